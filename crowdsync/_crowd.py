@@ -1,0 +1,262 @@
+"""The crowd engine (SPEC §8): every character advanced by one jitted call per frame.
+
+The clip library is shared (passed unbatched, like MJX's ``Model``); the per-character
+state (:class:`crowdsync.CharState` with a leading ``N`` axis on every leaf) is updated in
+place (its buffers are donated). Swapping in a library with the same capacity and
+``max_length``, or new parameter values, compiles nothing new.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _engine as E
+from . import _validate as V
+from ._sequence import ClipLibrary
+
+
+@dataclasses.dataclass(frozen=True)
+class CrowdConfig:
+    """Static shapes and host-validated defaults of a crowd.
+
+    Attributes:
+      slots: action slots per character ``A``.
+      window: planned steps after the current one ``nk`` (>= 2).
+      idle_step, min_step: seconds (> 0).
+      max_start_delay: retries of a pending start (``None``: forever).
+      tension: cardinal spline tension in ``[0, 1)``.
+    """
+
+    slots: int = 4
+    window: int = 5
+    idle_step: float = 0.25
+    min_step: float = 0.02
+    max_start_delay: int | None = 16
+    tension: float = 0.0
+
+    def __post_init__(self):
+        V.check_int("slots", self.slots, minimum=1)
+        V.check_int("window", self.window, minimum=2)
+        V.check_float("idle_step", self.idle_step, positive=True)
+        V.check_float("min_step", self.min_step, positive=True)
+        V.check_max_start_delay(self.max_start_delay)
+        V.check_tension(self.tension)
+
+    def params(self, dtype=jnp.float32) -> E.Params:
+        return E.Params(idle_step=jnp.asarray(self.idle_step, dtype),
+                        min_step=jnp.asarray(self.min_step, dtype),
+                        max_start_delay=jnp.asarray(V.check_max_start_delay(self.max_start_delay), jnp.int32),
+                        tension=jnp.asarray(self.tension, dtype))
+
+
+@functools.partial(jax.jit, static_argnames=("record",), donate_argnums=(3,))
+def _crowd_step(lib, prm, clip_tau0, state, cmds, dt, rate, record=False):
+    step = functools.partial(E.frame_step, record=record)
+    return jax.vmap(step, in_axes=(0, 0, None, None, None, None, 0))(
+        state, cmds, lib, prm, clip_tau0, dt, rate)
+
+
+@functools.partial(jax.jit, static_argnames=("record",))
+def _crowd_run(lib, prm, clip_tau0, state, cmds, dt, rate, record=False):
+    """Runs ``F`` frames (commands with a leading ``F`` axis) in one ``lax.scan``."""
+    step = functools.partial(E.frame_step, record=record)
+    vstep = jax.vmap(step, in_axes=(0, 0, None, None, None, None, 0))
+
+    def body(s, c):
+        return vstep(s, c, lib, prm, clip_tau0, dt, rate)
+
+    return jax.lax.scan(body, state, cmds)
+
+
+class Crowd:
+    """``N`` characters synchronizing their actions over one shared clip library.
+
+    Args:
+      library: the shared :class:`ClipLibrary`.
+      num_characters: ``N``.
+      slots: action slots per character ``A`` (default 4).
+      window: steps planned after the current one (default 5, at least 2).
+      idle_step: duration of a step nobody votes on (s, default 0.25).
+      min_step: shortest step (s, default 0.02).
+      max_start_delay: boundaries a pending start retries before it is dropped (default
+        16; 0: only its first try; None: forever).
+      tension: warp spline tension in ``[0, 1)`` (default 0).
+
+    Example::
+
+        crowd = Crowd(lib, 1000)
+        state = crowd.init()
+        cmds = crowd.commands(start=mask, clip=ids, priority=1.0, fade_in=0.3)
+        state, frame = crowd.step(state, cmds, dt=1 / 60)
+    """
+
+    def __init__(self, library: ClipLibrary, num_characters: int, *, slots: int = 4,
+                 window: int = 5, idle_step: float = 0.25, min_step: float = 0.02,
+                 max_start_delay: int | None = 16, tension: float = 0.0):
+        if not isinstance(library, ClipLibrary):
+            raise TypeError(f"library: expected a crowdsync.ClipLibrary, got {type(library).__name__}")
+        self.num_characters = V.check_int("num_characters", num_characters, minimum=1)
+        self.config = CrowdConfig(slots, window, idle_step, min_step, max_start_delay, tension)
+        self._library = library
+        self._clip_tau0 = None
+
+    # --- configuration -------------------------------------------------------------------
+    @property
+    def library(self) -> ClipLibrary:
+        return self._library
+
+    def set_library(self, library: ClipLibrary) -> None:
+        """Swaps the shared library (e.g. after :meth:`ClipLibrary.add`).
+
+        A library of the same capacity and max_length compiles nothing new.
+        """
+        if not isinstance(library, ClipLibrary):
+            raise TypeError(f"library: expected a crowdsync.ClipLibrary, got {type(library).__name__}")
+        self._library = library
+        self._clip_tau0 = None
+
+    def set_params(self, **kw) -> None:
+        """Changes ``idle_step``, ``min_step``, ``max_start_delay`` or ``tension`` (traced:
+        nothing recompiles)."""
+        self.config = dataclasses.replace(self.config, **kw)
+
+    @property
+    def clip_tau0(self):
+        if self._clip_tau0 is None:
+            t = np.zeros((self._library.capacity,), np.float32)
+            for i, c in enumerate(self._library.clips):
+                t[i] = c.tau0
+            self._clip_tau0 = jnp.asarray(t)
+        return self._clip_tau0
+
+    # --- state and commands ----------------------------------------------------------------
+    def init(self, *, record: bool = False) -> E.CharState:
+        """The state of ``N`` idle characters (``T_0 = 0``, nothing playing)."""
+        one = E.init_state(self.config.slots, self.config.window, self.config.params(), record=record)
+        n = self.num_characters
+        return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape).copy(), one)
+
+    def no_commands(self) -> E.Commands:
+        """A command batch that does nothing."""
+        return self.commands()
+
+    def commands(self, *, start=None, clip=None, priority=1.0, fade_in=0.2, fade_out=0.2,
+                 entry="first", stop=None, stop_fade=None, reset=None) -> E.Commands:
+        """Builds and validates one frame's command batch (host side, NumPy).
+
+        Args:
+          start: ``bool[N, A]`` slots to start an action in (None: none).
+          clip: ``int[N, A]`` (or broadcastable) clip ids or a clip name for every start.
+          priority: ``float[N, A]`` finite priorities (higher wins).
+          fade_in, fade_out: ``float[N, A]`` seconds, finite and >= 0.
+          entry: ``"first"`` or ``"best"`` (cyclic clips only), or a ``bool[N, A]`` array
+            that is True for ``"best"``.
+          stop: ``bool[N, A]`` slots to stop.
+          stop_fade: ``float[N, A]`` the stops' fade-outs; NaN or None for the action's own.
+          reset: ``bool[N]`` characters to return to idle.
+
+        Raises:
+          ValueError, TypeError: naming the field and the offending value.
+        """
+        n, a = self.num_characters, self.config.slots
+        lib = self._library
+        start = np.zeros((n, a), bool) if start is None else V.check_array("start", start, (n, a), "bool")
+        if isinstance(clip, str):
+            clip = lib.index(clip)
+        if clip is None:
+            if start.any():
+                raise ValueError("clip: starts were requested but clip is None")
+            clip = 0
+        clip = V.check_array("clip", clip, (n, a), "int").astype(np.int64)
+        bad = start & ((clip < 0) | (clip >= len(lib)))
+        if bad.any():
+            i = tuple(int(x) for x in np.argwhere(bad)[0])
+            raise ValueError(f"clip{list(i)}: unknown clip id {int(clip[i])} (library has {len(lib)} clips)")
+        priority = V.check_array("priority", priority, (n, a), "float")
+        fade_in = V.check_array("fade_in", fade_in, (n, a), "float")
+        fade_out = V.check_array("fade_out", fade_out, (n, a), "float")
+        for name, x in (("fade_in", fade_in), ("fade_out", fade_out)):
+            if (x < 0).any():
+                i = tuple(int(v) for v in np.argwhere(x < 0)[0])
+                raise ValueError(f"{name}{list(i)}: {x[i]!r} must be >= 0")
+        cyclic = np.array([c.cyclic for c in lib.clips] + [True] * (lib.capacity - len(lib)))
+        if isinstance(entry, str):
+            best_flag = V.check_entry(entry)
+            best = np.full((n, a), best_flag)
+        else:
+            best = V.check_array("entry", entry, (n, a), "bool")
+        bad = start & best & ~cyclic[np.clip(clip, 0, lib.capacity - 1)]
+        if bad.any():
+            i = tuple(int(x) for x in np.argwhere(bad)[0])
+            raise ValueError(
+                f"entry{list(i)}: 'best' needs a cyclic clip, but clip {lib.clips[int(clip[i])].name!r} is not cyclic")
+        stop = np.zeros((n, a), bool) if stop is None else V.check_array("stop", stop, (n, a), "bool")
+        if stop_fade is None:
+            sf = np.full((n, a), -1.0)
+        else:
+            sf = np.array(np.broadcast_to(np.asarray(stop_fade, np.float64), (n, a)))
+            finite = np.isfinite(sf)
+            if (finite & (sf < 0)).any() or np.isinf(sf).any():
+                i = tuple(int(x) for x in np.argwhere((finite & (sf < 0)) | np.isinf(sf))[0])
+                raise ValueError(f"stop_fade{list(i)}: {sf[i]!r} must be >= 0 and finite (NaN: the action's own)")
+            sf = np.where(np.isnan(sf), -1.0, sf)
+        reset = np.zeros((n,), bool) if reset is None else V.check_array("reset", reset, (n,), "bool")
+        return E.Commands(
+            reset=jnp.asarray(reset), stop=jnp.asarray(stop), stop_fade=jnp.asarray(sf, jnp.float32),
+            start=jnp.asarray(start), clip=jnp.asarray(clip, jnp.int32),
+            priority=jnp.asarray(priority, jnp.float32), fade_in=jnp.asarray(fade_in, jnp.float32),
+            fade_out=jnp.asarray(fade_out, jnp.float32), best=jnp.asarray(best))
+
+    # --- stepping --------------------------------------------------------------------------
+    def _rate(self, rate):
+        n = self.num_characters
+        if rate is None:
+            return jnp.ones((n,), jnp.float32)
+        if isinstance(rate, jax.Array):
+            if rate.shape not in ((), (n,)):
+                raise ValueError(f"rate: shape {rate.shape} must be () or ({n},)")
+            return jnp.broadcast_to(rate.astype(jnp.float32), (n,))
+        r = np.broadcast_to(np.asarray(rate, np.float64), (n,))
+        bad = ~(np.isfinite(r) & (r > 0))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"rate[{i}]: {r[i]!r} must be finite and > 0")
+        return jnp.asarray(r, jnp.float32)
+
+    def step(self, state: E.CharState, commands: E.Commands | None = None, dt: float = 1 / 60,
+             rate=None, *, record: bool = False):
+        """Advances every character by one frame.
+
+        Commands take effect at the frame's start; the returned frame describes the
+        characters at its end (``t + dt``). The state's buffers are donated: do not use
+        ``state`` after the call.
+
+        Args:
+          state: the crowd state from :meth:`init` or a previous step.
+          commands: from :meth:`commands` (None: no command).
+          dt: real seconds to advance, > 0.
+          rate: ``float[N]`` or scalar playback rates (> 0; default 1). A JAX array is not
+            checked on the host: a non-positive or non-finite value is clamped inside jit
+            and flagged in ``frame.rate_clamped``.
+          record: the state was built with ``init(record=True)``: also return step records.
+
+        Returns:
+          ``(state, Frame)`` with a leading ``N`` axis on every field.
+        """
+        dt = V.check_float("dt", dt, positive=True)
+        if commands is None:
+            commands = self.no_commands()
+        return _crowd_step(self._library.arrays, self.config.params(), self.clip_tau0, state,
+                           commands, jnp.float32(dt), self._rate(rate), record=record)
+
+    def run(self, state: E.CharState, commands: E.Commands, dt: float = 1 / 60, rate=None,
+            *, record: bool = False):
+        """Runs ``F`` frames in one jitted ``lax.scan`` (commands with a leading ``F`` axis)."""
+        dt = V.check_float("dt", dt, positive=True)
+        return _crowd_run(self._library.arrays, self.config.params(), self.clip_tau0, state,
+                          commands, jnp.float32(dt), self._rate(rate), record=record)

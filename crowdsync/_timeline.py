@@ -1,0 +1,427 @@
+"""One character's schedule in, its whole synchronized timeline out (SPEC §8).
+
+:func:`synchronize` is the crowd engine's frame step run for one character at
+``dt = 1 / fps``: a command at time ``t`` takes effect at frame ``ceil(t·fps - 1e-6)``
+(the first frame at or after ``t``), frame ``k`` spans ``[k/fps, (k+1)/fps)`` and reports
+the character at its end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence, Union
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _engine as E
+from . import _validate as V
+from ._algebra import Phase
+from ._crowd import Crowd, _crowd_run
+from ._sequence import ClipLibrary
+
+_CHUNK = 240  # frames per compiled scan: every duration reuses the same executable
+
+
+@dataclasses.dataclass(frozen=True)
+class Start:
+    """Start ``clip`` in ``slot`` at time ``t`` (seconds)."""
+
+    t: float
+    slot: int
+    clip: Union[int, str]
+    priority: float = 1.0
+    fade_in: float = 0.2
+    fade_out: float = 0.2
+    entry: str = "first"
+
+
+@dataclasses.dataclass(frozen=True)
+class Stop:
+    """Stop the action in ``slot`` at time ``t`` (``fade_out`` None: the action's own)."""
+
+    t: float
+    slot: int
+    fade_out: float | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Reset:
+    """Drop every action and pending start at time ``t``; a new idle step starts."""
+
+    t: float
+
+
+Command = Union[Start, Stop, Reset]
+
+
+@dataclasses.dataclass(frozen=True)
+class CommandResult:
+    """What became of one command of the schedule.
+
+    Attributes:
+      command: the command as given.
+      index: its position in the schedule.
+      effect_time: the frame time at which it took effect (``ceil(t·fps - 1e-6) / fps``).
+      join_time: for a start, when the action joined (None if it never did).
+      delay: ``join_time - command.t`` (None if it never joined).
+      delay_steps: failed tries before the join (0: joined at its first try).
+      dropped: for a start: it never joined and was dropped; for a stop: it was ignored.
+      reason: why it was dropped: ``"slot busy"``, ``"max_start_delay"``,
+        ``"stopped while pending"``, ``"reset"``, ``"still pending"`` (the timeline ended
+        first); for an ignored stop ``"nothing to stop"``; else ``""``.
+    """
+
+    command: Command
+    index: int
+    effect_time: float
+    join_time: float | None
+    delay: float | None
+    delay_steps: int | None
+    dropped: bool
+    reason: str
+
+
+@dataclasses.dataclass(frozen=True)
+class Timeline:
+    """A synchronized timeline (NumPy arrays; ``S`` steps, ``F`` frames, ``A`` slots).
+
+    Steps (the last one is the step still running at the end, ``step_finished`` False):
+      step_start ``float64[S]`` real time at which each step began; step_duration
+      ``float[S]`` its duration in character time; step_clip ``int32[S, A]`` (-1: slot
+      absent); step_element ``int64[S, A]`` unbounded element index (-1: absent);
+      step_phase ``int8[S, A]``; step_knot ``float[S, A]`` motion time at the step's knot
+      (clip time, including the clip's tau0; for a slot that joined during the step, at
+      its join); step_join_offset ``float[S, A]`` character time into the step of that
+      knot (0 unless it joined mid-step); step_weight, step_activation ``float[S, A]``
+      at the step's start; step_vote, step_share ``float[S, A]`` the frozen votes and
+      shares of eq. 6; step_adv, step_held, step_released, step_planned, step_fresh
+      ``bool[S, A]``; step_support ``int8[S]`` the combination (released slots as DS);
+      step_cut, step_clamped, step_voted, step_finished ``bool[S]``.
+
+    Frames:
+      frame_time ``float64[F]`` (end of each frame); clip ``int32[F, A]`` (-1 where
+      nothing plays); motion_time, weight, activation ``float[F, A]``; phase ``int8[F, A]``;
+      neutral ``float[F]``; support ``int8[F]``; footsteps ``int8[F]``; flags
+      ``dict[str, bool[F]]`` (pending, released, clamped, overflow, cut, stop_ignored).
+
+    Commands: ``commands`` one :class:`CommandResult` per schedule entry.
+    """
+
+    fps: float
+    slots: int
+    window: int
+    clip_names: tuple[str, ...]
+    step_start: np.ndarray
+    step_duration: np.ndarray
+    step_clip: np.ndarray
+    step_element: np.ndarray
+    step_phase: np.ndarray
+    step_knot: np.ndarray
+    step_join_offset: np.ndarray
+    step_weight: np.ndarray
+    step_activation: np.ndarray
+    step_vote: np.ndarray
+    step_share: np.ndarray
+    step_adv: np.ndarray
+    step_held: np.ndarray
+    step_released: np.ndarray
+    step_planned: np.ndarray
+    step_fresh: np.ndarray
+    step_support: np.ndarray
+    step_cut: np.ndarray
+    step_clamped: np.ndarray
+    step_voted: np.ndarray
+    step_finished: np.ndarray
+    frame_time: np.ndarray
+    clip: np.ndarray
+    motion_time: np.ndarray
+    weight: np.ndarray
+    activation: np.ndarray
+    phase: np.ndarray
+    neutral: np.ndarray
+    support: np.ndarray
+    footsteps: np.ndarray
+    flags: dict
+    commands: tuple
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.step_start.shape[0])
+
+    def to_text(self, max_steps: int | None = 40) -> str:
+        """A readable table: one line per step, each slot's clip:element:phase."""
+        names = self.clip_names
+        lines = [f"{'step':>4} {'start':>7} {'dur':>6}  support  " +
+                 "  ".join(f"slot{i:<14}" for i in range(self.slots))]
+        rows = range(self.num_steps if max_steps is None else min(self.num_steps, max_steps))
+        for s in rows:
+            cells = []
+            for i in range(self.slots):
+                if self.step_clip[s, i] < 0:
+                    cells.append(f"{'.':<18}")
+                    continue
+                mark = "=" if self.step_held[s, i] else ("*" if self.step_fresh[s, i] else " ")
+                if self.step_released[s, i]:
+                    mark = "!"
+                name = names[self.step_clip[s, i]][:8]
+                ph = Phase(int(self.step_phase[s, i])).name
+                cells.append(f"{mark}{name}:{self.step_element[s, i]}:{ph:<3}".ljust(18))
+            flag = ("c" if self.step_cut[s] else " ") + ("m" if self.step_clamped[s] else " ")
+            lines.append(f"{s:>4} {self.step_start[s]:7.3f} {self.step_duration[s]:6.3f}  "
+                         f"{Phase(int(self.step_support[s])).name:<5}{flag}  " + "  ".join(cells))
+        lines.append("(* joined this step, = held, ! released; c cut step, m clamped to min_step)")
+        for r in self.commands:
+            c = r.command
+            kind = type(c).__name__.lower()
+            if isinstance(c, Start):
+                what = f"start slot {c.slot} {names[c.clip] if isinstance(c.clip, int) else c.clip}"
+                if r.dropped:
+                    res = f"dropped ({r.reason})"
+                else:
+                    res = f"joined at {r.join_time:.3f} s (delay {r.delay:.3f} s, {r.delay_steps} failed tries)"
+            else:
+                what = f"{kind}" + (f" slot {c.slot}" if isinstance(c, Stop) else "")
+                res = f"ignored ({r.reason})" if r.dropped else "done"
+            lines.append(f"  t={c.t:.3f}  {what}: {res}")
+        return "\n".join(lines)
+
+    def __str__(self) -> str:  # pragma: no cover - convenience
+        return self.to_text()
+
+
+def _coerce(cmd, i: int) -> Command:
+    if isinstance(cmd, (Start, Stop, Reset)):
+        return cmd
+    if isinstance(cmd, dict):
+        kind = cmd.get("kind")
+        rest = {k: v for k, v in cmd.items() if k != "kind"}
+        cls = {"start": Start, "stop": Stop, "reset": Reset}.get(kind)
+        if cls is None:
+            raise ValueError(f"schedule[{i}].kind: {kind!r} must be 'start', 'stop' or 'reset'")
+        try:
+            return cls(**rest)
+        except TypeError as e:
+            raise TypeError(f"schedule[{i}]: {e}") from None
+    raise TypeError(f"schedule[{i}]: expected Start, Stop, Reset or a dict, got {type(cmd).__name__}")
+
+
+def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fps: float = 60.0,
+                window: int = 5, max_actions: int = 4, idle_step: float = 0.25,
+                min_step: float = 0.02, max_start_delay: int | None = 16, tension: float = 0.0,
+                rate: float = 1.0) -> Timeline:
+    """Synchronizes one character's schedule of commands.
+
+    Args:
+      library: the clips.
+      schedule: :class:`Start`, :class:`Stop` and :class:`Reset` commands (or dicts with
+        a ``kind``), at times in ``[0, duration)``.
+      duration: seconds to simulate (> 0).
+      fps: frames per second (> 0).
+      window: planned steps after the current one (>= 2).
+      max_actions: action slots ``A``.
+      idle_step, min_step, max_start_delay, tension: see :class:`Crowd`.
+      rate: playback rate (> 0).
+
+    Returns:
+      A :class:`Timeline`.
+
+    Raises:
+      ValueError, TypeError: on bad input, naming the field and the value.
+    """
+    if not isinstance(library, ClipLibrary):
+        raise TypeError(f"library: expected a crowdsync.ClipLibrary, got {type(library).__name__}")
+    duration = V.check_float("duration", duration, positive=True)
+    fps = V.check_float("fps", fps, positive=True)
+    rate = V.check_float("rate", rate, positive=True)
+    crowd = Crowd(library, 1, slots=max_actions, window=window, idle_step=idle_step,
+                  min_step=min_step, max_start_delay=max_start_delay, tension=tension)
+    a = crowd.config.slots
+    n_frames = max(1, int(math.ceil(duration * fps - 1e-9)))
+    cmds = [_coerce(c, i) for i, c in enumerate(schedule)]
+    arrays, host_dropped, effect = _command_arrays(library, cmds, a, fps, duration, n_frames)
+
+    state = crowd.init(record=True)
+    prm = crowd.config.params()
+    lib = library.arrays
+    pieces = []
+    n_chunks = -(-n_frames // _CHUNK)
+    pad = n_chunks * _CHUNK - n_frames
+    full = {k: np.concatenate([v, np.zeros((pad,) + v.shape[1:], v.dtype)]) if pad else v for k, v in arrays.items()}
+    full["stop_fade"][n_frames:] = -1.0
+    rate_arr = jnp.full((1,), rate, jnp.float32)
+    for c in range(n_chunks):
+        sl = slice(c * _CHUNK, (c + 1) * _CHUNK)
+        batch = E.Commands(**{k: jnp.asarray(v[sl][:, None]) for k, v in full.items()})
+        state, fr = _crowd_run(lib, prm, crowd.clip_tau0, state, batch, jnp.float32(1.0 / fps),
+                               rate_arr, record=True)
+        pieces.append(jax.tree_util.tree_map(lambda x: np.asarray(x[:, 0]), fr))
+    frames = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0)[:n_frames], *pieces)
+    last = jax.tree_util.tree_map(lambda x: np.asarray(x[0]), state)
+    current = jax.tree_util.tree_map(
+        np.asarray, E.step_record(jax.tree_util.tree_map(jnp.asarray, last), lib,
+                                  jnp.asarray(last.u), jnp.zeros((), bool)))
+    return _build(library, crowd, cmds, arrays, host_dropped, effect, frames, current, fps, n_frames)
+
+
+def _command_arrays(library, cmds, a, fps, duration, n_frames):
+    f = n_frames
+    arr = dict(reset=np.zeros((f,), bool), stop=np.zeros((f, a), bool),
+               stop_fade=-np.ones((f, a), np.float32), start=np.zeros((f, a), bool),
+               clip=np.zeros((f, a), np.int32), priority=np.zeros((f, a), np.float32),
+               fade_in=np.zeros((f, a), np.float32), fade_out=np.zeros((f, a), np.float32),
+               best=np.zeros((f, a), bool))
+    host_dropped = {}
+    effect = []
+    for i, c in enumerate(cmds):
+        t = V.check_float(f"schedule[{i}].t", c.t)
+        if not 0 <= t < duration:
+            raise ValueError(f"schedule[{i}].t: {c.t!r} must be in [0, duration={duration})")
+        k = int(math.ceil(t * fps - 1e-6))
+        k = min(max(k, 0), f - 1)
+        effect.append(k)
+        if isinstance(c, Reset):
+            arr["reset"][k] = True
+            continue
+        slot = V.check_int(f"schedule[{i}].slot", c.slot, minimum=0)
+        if slot >= a:
+            raise ValueError(f"schedule[{i}].slot: {slot} is outside [0, {a})")
+        if isinstance(c, Stop):
+            fo = -1.0 if c.fade_out is None else V.check_float(
+                f"schedule[{i}].fade_out", c.fade_out, nonnegative=True)
+            if arr["stop"][k, slot]:
+                host_dropped[i] = "nothing to stop"
+                continue
+            arr["stop"][k, slot] = True
+            arr["stop_fade"][k, slot] = fo
+            continue
+        clip_id = library.index(c.clip)
+        clip = library.clips[clip_id]
+        pr = V.check_float(f"schedule[{i}].priority", c.priority)
+        fi = V.check_float(f"schedule[{i}].fade_in", c.fade_in, nonnegative=True)
+        fo = V.check_float(f"schedule[{i}].fade_out", c.fade_out, nonnegative=True)
+        best = V.check_entry(c.entry, clip.cyclic, clip.name)
+        if arr["start"][k, slot]:
+            host_dropped[i] = "slot busy"
+            continue
+        arr["start"][k, slot] = True
+        arr["clip"][k, slot] = clip_id
+        arr["priority"][k, slot] = pr
+        arr["fade_in"][k, slot] = fi
+        arr["fade_out"][k, slot] = fo
+        arr["best"][k, slot] = best
+    return arr, host_dropped, effect
+
+
+def _build(library, crowd, cmds, arrays, host_dropped, effect, frames, current, fps, n_frames):
+    a = crowd.config.slots
+    frame_start = np.arange(n_frames, dtype=np.float64) / fps
+    rec = frames.records
+    valid = rec.valid  # [F, 9]
+    fi, ri = np.nonzero(valid)
+    take = lambda x: x[fi, ri]  # noqa: E731
+    ends = frame_start[fi] + take(rec.offset).astype(np.float64)
+    cur = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], current)
+    cat = lambda x, y: np.concatenate([take(x), y], 0)  # noqa: E731
+    r = jax.tree_util.tree_map(cat, rec, cur)
+    n_steps = r.duration.shape[0]
+    # Step starts: 0, then each step's end; a reset starts a new step at its frame.
+    starts = np.zeros((n_steps,), np.float64)
+    starts[1:] = ends
+    reset_frames = np.flatnonzero(arrays["reset"])
+    for k in reset_frames:
+        t_r = frame_start[k]
+        later = np.flatnonzero(np.concatenate([ends, [np.inf]]) >= t_r - 1e-12)
+        if later.size:
+            starts[later[0]] = max(starts[later[0]], t_r)
+    present = r.present
+    clip = np.where(present, r.clip, -1).astype(np.int32)
+    elem = np.full((n_steps, a), -1, np.int64)
+    held = np.zeros((n_steps, a), bool)
+    tau0 = np.array([c.tau0 for c in library.clips] + [0.0] * (library.capacity - len(library)))
+    for i in range(a):
+        prev = -1
+        for s in range(n_steps):
+            if not present[s, i]:
+                prev = -1
+                continue
+            if r.fresh[s, i] or prev < 0:
+                e = int(r.elem[s, i])
+            elif r.adv[s, i]:
+                e = prev + 1
+            else:
+                e = prev
+                held[s, i] = True
+            elem[s, i] = e
+            prev = e
+    knot = np.where(present, r.tau0 + tau0[np.clip(r.clip, 0, len(tau0) - 1)], 0.0)
+    finished = np.ones((n_steps,), bool)
+    finished[-1] = False
+    fr = frames
+    results = _command_results(cmds, arrays, host_dropped, effect, fr, frame_start, fps, a)
+    return Timeline(
+        fps=fps, slots=a, window=crowd.config.window, clip_names=library.names,
+        step_start=starts, step_duration=r.duration, step_clip=clip, step_element=elem,
+        step_phase=np.where(present, r.phase, 0).astype(np.int8), step_knot=knot,
+        step_join_offset=np.where(present, r.seg0, 0.0), step_weight=r.weight,
+        step_activation=r.activation, step_vote=r.vote, step_share=r.share, step_adv=r.adv & present,
+        step_held=held, step_released=r.released & present, step_planned=r.planned & present,
+        step_fresh=r.fresh & present, step_support=r.support, step_cut=r.cut,
+        step_clamped=r.clamped, step_voted=r.voted, step_finished=finished,
+        frame_time=frame_start + 1.0 / fps, clip=fr.clip, motion_time=fr.motion_time,
+        weight=fr.weight, activation=fr.activation, phase=fr.phase, neutral=fr.neutral,
+        support=fr.support, footsteps=fr.footsteps,
+        flags=dict(pending=fr.pending, released=fr.released, clamped=fr.clamped,
+                   overflow=fr.overflow, cut=fr.cut, stop_ignored=fr.stop_ignored),
+        commands=tuple(results))
+
+
+def _command_results(cmds, arrays, host_dropped, effect, fr, frame_start, fps, a):
+    n_frames = frame_start.shape[0]
+    # Status of each slot at each frame's start (after the previous frame).
+    status_before = np.concatenate([np.zeros((1, a), np.int8), fr.status[:-1]], 0)
+    out = []
+    for i, c in enumerate(cmds):
+        k = effect[i]
+        et = frame_start[k]
+        if i in host_dropped:
+            out.append(CommandResult(c, i, et, None, None, None, True, host_dropped[i]))
+            continue
+        if isinstance(c, Reset):
+            out.append(CommandResult(c, i, et, None, None, None, False, ""))
+            continue
+        if isinstance(c, Stop):
+            st = status_before[k, c.slot] if not arrays["reset"][k] else E.FREE
+            ignored = st in (E.FREE, E.STOPPING, E.LEAVING)
+            out.append(CommandResult(c, i, et, None, None, None, bool(ignored),
+                                     "nothing to stop" if ignored else ""))
+            continue
+        slot = c.slot
+        st = E.FREE if arrays["reset"][k] else status_before[k, slot]
+        if st != E.FREE and not (arrays["stop"][k, slot] and st == E.PENDING):
+            out.append(CommandResult(c, i, et, None, None, None, True, "slot busy"))
+            continue
+        join_t = None
+        reason = "still pending"
+        failed = None
+        for j in range(k, n_frames):
+            if j > k and arrays["reset"][j]:
+                reason = "reset"
+                break
+            if j > k and arrays["stop"][j, slot] and status_before[j, slot] == E.PENDING:
+                reason = "stopped while pending"
+                break
+            if fr.joined[j, slot]:
+                join_t = frame_start[j] + float(fr.join_offset[j, slot])
+                failed = int(fr.join_failed[j, slot])
+                break
+            if fr.dropped[j, slot] and fr.status[j, slot] != E.PENDING:
+                reason = "max_start_delay"
+                break
+        if join_t is not None:
+            out.append(CommandResult(c, i, et, join_t, join_t - float(c.t), failed, False, ""))
+        else:
+            out.append(CommandResult(c, i, et, None, None, None, True, reason))
+    return out
