@@ -139,15 +139,15 @@ def find_feet(joint_names: Sequence[str], parents, override: Mapping[str, object
             toe = next((index[t.lower()] for t in spec[3] if t.lower() in index), -1)
             got[f"{side}_toe"] = toe
         if missing:
-            if closest is None or len(missing) < len(closest[1]):
-                closest = (conv, missing)
+            if closest is None or len(missing) < closest[0]:
+                closest = (len(missing), f"closest convention {conv!r} lacks {', '.join(missing)}")
             continue
         chain_ok = all(
             _is_ancestor(parents, got[f"{s}_hip"], got[f"{s}_knee"])
             and _is_ancestor(parents, got[f"{s}_knee"], got[f"{s}_ankle"]) for s in ("left", "right"))
         if not chain_ok:
-            if closest is None or closest[1]:
-                closest = (conv, ["(hip, knee and ankle do not form a chain)"])
+            closest = (0, f"convention {conv!r} has the names, but its hip, knee and ankle "
+                          "do not form a chain in the hierarchy")
             continue
         for s in ("left", "right"):
             if got[f"{s}_toe"] < 0:
@@ -173,7 +173,7 @@ def find_feet(joint_names: Sequence[str], parents, override: Mapping[str, object
     if missing_roles:
         detail = ""
         if closest is not None and found is None:
-            detail = f"; closest convention {closest[0]!r} lacks {', '.join(closest[1])}"
+            detail = f"; {closest[1]}"
         shown = ", ".join(names[:40]) + (" ..." if len(names) > 40 else "")
         raise ValueError(
             f"find_feet: no leg joints for {', '.join(missing_roles)}{detail}. Joints: {shown}. "
