@@ -779,9 +779,12 @@ def calibrate_contacts(motions, labels, *, init=None, steps: int = 300,
             raise ValueError(f"{nm}: {v!r} must be finite and > 0")
     h, s, y = _relative_features(motions, labels, cyclic, floor)
     theta0 = jnp.log(jnp.asarray([h0, s0], jnp.float32))
-    theta, losses = _fit(theta0, jnp.asarray(h, jnp.float32), jnp.asarray(s, jnp.float32),
-                         jnp.asarray(y), jnp.float32(sharpness), jnp.float32(learning_rate),
-                         int(steps))
+    # optax's Adam raises an integer step count to a float power (bias correction), which
+    # strict dtype promotion refuses; the fit itself is all float32.
+    with jax.numpy_dtype_promotion("standard"):
+        theta, losses = _fit(theta0, jnp.asarray(h, jnp.float32), jnp.asarray(s, jnp.float32),
+                             jnp.asarray(y), jnp.float32(sharpness), jnp.float32(learning_rate),
+                             int(steps))
     h1, s1 = (float(v) for v in np.exp(np.asarray(theta, np.float64)))
 
     def agreement(ht, st):
