@@ -46,7 +46,7 @@ MAX_BOUNDARIES_PER_FRAME = 8
 # after). The engine in float32 cannot match ties of that kind anyway.
 BOUNDARY_EPS = 1e-9
 
-_DROP_REASONS = ("slot busy", "max_start_delay", "stopped while pending", "reset")
+DROP_REASONS = ("slot busy", "max_start_delay", "stopped while pending", "reset")  # reason values
 
 
 # ------------------------------------------------------------------------------------
@@ -319,7 +319,8 @@ class RefCharacter:
         if max_start_delay is not None and (
                 isinstance(max_start_delay, bool)
                 or not isinstance(max_start_delay, (int, np.integer)) or max_start_delay < 0):
-            raise ValueError(f"max_start_delay: {max_start_delay!r} must be None or an integer >= 0")
+            raise ValueError(
+                f"max_start_delay: {max_start_delay!r} must be None or an integer >= 0")
         if not (isinstance(tension, (int, float)) and 0.0 <= tension < 1.0):
             raise ValueError(f"tension: {tension!r} must be in [0, 1)")
         self.clips = [_ClipInfo(c) for c in clips]
@@ -458,6 +459,9 @@ class RefCharacter:
         return out_a, out_w, rem
 
     def _snapshot_start(self, t: float):
+        # READING: a step's "activation and blend weight at the step start" are taken
+        # after the boundary work (and again after joins at u = 0); an action that joins
+        # later in the step shows 0 there.
         a, w, n = self._weights(t)
         self._start = dict(act=a, weight=w, neutral=n)
 
@@ -527,6 +531,8 @@ class RefCharacter:
             for k, i in enumerate(voters):
                 row.v[i] = w[k]
         sv = sum(row.v[i] for i in voters)
+        # READING: a step "had a vote" when the votes sum to more than 0 (with the
+        # vote activations above this cannot be 0 while anyone votes).
         row.voted = sv > 0.0
         if row.voted:
             dur = sum(row.v[i] * row.d[i] for i in voters) / sv
@@ -580,6 +586,10 @@ class RefCharacter:
                    for r in range(self.nk + 1)):
                 self._join(req, e0, f, t, boundary)
                 return True
+        # READING: every failed try counts, the first included (`delay_steps` is the
+        # number of failed tries before joining); the request is dropped when the count
+        # exceeds max_start_delay, so 0 drops it at its first failure and 16 allows the
+        # first try plus 16 retries.
         req.fails += 1
         if self.max_start_delay is not None and req.fails > self.max_start_delay:
             self.slots[req.slot].clear()
@@ -657,6 +667,8 @@ class RefCharacter:
             per["held"].append(present and not row.adv[i] and was)
             per["released"].append(row.released[i] if present else False)
             pl = row.plan[i]
+            # READING: `planned` is masked by `present` (a slot that left the step since
+            # is not shown); the plan_* fields keep the planning snapshot unmasked.
             per["planned"].append(bool(present and pl is not None and pl[0] == s.action))
             per["joined_mid"].append(present and s.joined_mid)
             per["join_u"].append(s.seg_u0 if present and s.joined_mid else math.nan)
@@ -686,6 +698,10 @@ class RefCharacter:
             if old0.present[i]:
                 s = self.slots[i]
                 ends[i] = s.seg_tau0 + s.seg_len
+                # READING: the knot before T_{c+1} of an action that joined during step c
+                # is its join knot (SPEC §6: "a first knot at its join"), which keeps the
+                # warp C1 at T_{c+1}; semantics.md's formula (T_c - D_prev, tau0 - d_prev)
+                # is a virtual knot on the same line but gives another tangent there.
                 if self.virtual_join_knot:
                     s.prev_span_t, s.prev_span_tau = d_actual, old0.d[i]
                 else:
@@ -747,6 +763,9 @@ class RefCharacter:
                 joined = True
         # f. freeze (re-freeze row 0 if it had no vote and someone joined at f = 0)
         if joined and not self.rows[0].voted:
+            # READING: re-freezing row 0 recomputes its votes and duration only; the
+            # shares already frozen there (leavers') are kept (their remainder was
+            # allotted already), the joiners' shares are their entry elements.
             self._votes(0, tb)
         self._freeze_row1(tb)
         self._snapshot_start(tb)
@@ -758,6 +777,9 @@ class RefCharacter:
         self._boundary(tk, self.u, cut=True)
 
     def _reset(self, tk: float):
+        # READING: a reset ends the current step at the reset frame; it is recorded with
+        # its actual duration u (0 if the frame was on a boundary), flagged `reset`.
+        # Joined actions it removes are reported in their command's `removed_by_reset`.
         self._ev["reset"] = True
         self.steps.append(self._record_step(self.u, finished=True, reset=True))
         for s in self.slots:
@@ -783,6 +805,9 @@ class RefCharacter:
             s.clear()
             rec["outcome"] = "cancelled"
         elif s.status == ACTIVE:
+            # READING: a non-cyclic ACTIVE action whose cap is below 1 "counts as
+            # stopping" for its vote only; a stop still applies to it (its ramp restarts
+            # from the current effective activation, which may end it sooner).
             a = self._act(i, tk)
             fo = c.get("fade_out")
             fo = s.req.fade_out if fo is None else fo
@@ -829,7 +854,8 @@ class RefCharacter:
         if kind == "reset":
             return c
         slot = c.get("slot")
-        if isinstance(slot, bool) or not isinstance(slot, (int, np.integer)) or not 0 <= slot < self.A:
+        if (isinstance(slot, bool) or not isinstance(slot, (int, np.integer))
+                or not 0 <= slot < self.A):
             raise ValueError(f"commands[{k}].slot: {slot!r} is outside [0, {self.A})")
         c["slot"] = int(slot)
         if kind == "stop":
@@ -837,7 +863,8 @@ class RefCharacter:
                 c["fade_out"] = _check_nonneg_finite(c["fade_out"], f"commands[{k}].fade_out")
             return c
         clip = c.get("clip")
-        if isinstance(clip, bool) or not isinstance(clip, (int, np.integer)) or not 0 <= clip < len(self.clips):
+        if (isinstance(clip, bool) or not isinstance(clip, (int, np.integer))
+                or not 0 <= clip < len(self.clips)):
             raise ValueError(f"commands[{k}].clip: unknown clip id {clip!r}")
         c["clip"] = int(clip)
         pr = c.get("priority", 0.0)
@@ -857,7 +884,9 @@ class RefCharacter:
 
     def _apply_commands(self, commands, tk: float):
         cmds = [self._validate(c, k) for k, c in enumerate(commands)]
-        # Resets, then stops, then starts, each in slot order (stable: list order in a slot).
+        # Resets, then stops, then starts, each in slot order.
+        # READING: several resets in one frame act as one; commands of one kind on the
+        # same slot keep their list (schedule) order, so a second start is "slot busy".
         if any(c["kind"] == "reset" for c in cmds):
             self._reset(tk)
         for c in sorted((c for c in cmds if c["kind"] == "stop"), key=lambda c: c["slot"]):
@@ -918,6 +947,8 @@ class RefCharacter:
                                "present", "slot_released", "element")}
         for i in range(self.A):
             s = self.slots[i]
+            # READING: a frame's per-slot clip is -1 (and motion time NaN) unless the slot
+            # is joined (active, stopping or leaving); a pending request shows -1.
             j = self._joined(i)
             per["status"].append(s.status)
             per["clip"].append(s.req.clip if j else -1)
@@ -949,7 +980,10 @@ class RefCharacter:
                 self.u += rest  # carried: u may exceed D_c
                 return
             step = min(max(need, 0.0), rest)
-            carry = max(self.u - self.rows[0].D, 0.0)  # after an overflow
+            # READING: after an overflow the carried time puts u past D_c; that boundary
+            # is crossed at once, at the current real time (not earlier), and the excess
+            # is carried into the new step.
+            carry = max(self.u - self.rows[0].D, 0.0)
             t += step / rate
             rest = max(rest - step, 0.0)
             self._boundary(t, self.rows[0].D)
@@ -1131,7 +1165,8 @@ def ref_synchronize(clips: Sequence[Clip], schedule: Sequence[dict], *, duration
         if not isinstance(c, dict) or "t" not in c:
             raise ValueError(f"schedule[{n}]: expected a command dict with a time 't', got {c!r}")
         t = c["t"]
-        if not (isinstance(t, (int, float, np.integer, np.floating)) and math.isfinite(t) and t >= 0):
+        if not (isinstance(t, (int, float, np.integer, np.floating))
+                and math.isfinite(t) and t >= 0):
             raise ValueError(f"schedule[{n}].t: {t!r} must be finite and >= 0")
         c = dict(c, index=n)
         by_frame.setdefault(effect_frame(t, fps), []).append(c)
@@ -1147,6 +1182,8 @@ def ref_synchronize(clips: Sequence[Clip], schedule: Sequence[dict], *, duration
             continue
         rec = by_index.get(n)
         if rec is None:
+            # READING: a start whose effect frame is past the last frame never takes
+            # effect; it is reported with status "not_reached" (neither joined nor dropped).
             k = effect_frame(c["t"], fps)
             rec = dict(index=n, slot=c.get("slot"), clip=c.get("clip"), request_time=c["t"],
                        effect_frame=k, effect_time=k / float(fps), join_time=None,

@@ -321,6 +321,49 @@ def test_noncyclic_stops_itself_at_its_end():
     assert tl.steps[3]["T"] == pytest.approx(0.7) and not any(tl.steps[3]["present"])
 
 
+class _SlopeProbe(RefCharacter):
+    """Records the warp's one-sided slopes at every knot that has neighbours on both sides."""
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self.jumps = []  # (|left - right|, step entered, slot, joined during the step before)
+
+    def _boundary(self, tb, d_actual, cut=False):
+        h = 1e-7
+        left = {}
+        d0 = self.rows[0].D
+        for i in range(self.A):
+            if self.rows[0].present[i] and self.rows[1].present[i]:
+                slope = (self._tau_local(i, d0) - self._tau_local(i, d0 - h)) / h
+                left[i] = (self.slots[i].action, slope, self.slots[i].joined_mid)
+        super()._boundary(tb, d_actual, cut)
+        for i, (action, slope, joined) in left.items():
+            if not cut and self.slots[i].action == action and self.rows[0].present[i]:
+                right = (self._tau_local(i, h) - self._tau_local(i, 0.0)) / h
+                self.jumps.append((abs(slope - right), self.step_index, i, joined))
+
+
+@pytest.mark.parametrize("tension", [0.0, 0.4])
+def test_warp_is_c1_at_knots_with_neighbours_including_after_a_mid_step_join(tension):
+    walk = make_clip("walk", ["DS", "RS", "DS", "LS"], [0.12, 0.38, 0.11, 0.39], cyclic=True)
+    run = make_clip("run", ["FL", "RS", "FL", "LS"], [0.1, 0.2, 0.1, 0.2], cyclic=True)
+    cmds = {0: [dict(kind="start", slot=0, clip=0, priority=1.0)],
+            77: [dict(kind="start", slot=1, clip=1, priority=2.0, fade_in=0.3, fade_out=0.3)],
+            160: [dict(kind="stop", slot=1)]}
+    jumps = {}
+    for virtual in (False, True):
+        ch = _SlopeProbe([walk, run], window=3, tension=tension, virtual_join_knot=virtual,
+                         check=True)
+        for k in range(250):
+            ch.step(cmds.get(k, []), 0.01, time=k / 100)
+        jumps[virtual] = ch.jumps
+    assert any(j[3] for j in jumps[False])  # the run joined mid-step and was probed
+    assert max(j[0] for j in jumps[False]) < 1e-4
+    # The literal reading of semantics.md (a virtual previous knot at T_c for a mid-step
+    # joiner) breaks C1 at the joiner's first interior knot.
+    assert max(j[0] for j in jumps[True] if j[3]) > 1e-2
+
+
 # --------------------------------------------------------------------------------------
 # Properties over random clips and schedules
 # --------------------------------------------------------------------------------------
