@@ -30,6 +30,7 @@ order of ``:hierarchy``. This matches the cgspeed BVH layout joint for joint.
 from __future__ import annotations
 
 import math
+import numbers
 import os
 import re
 
@@ -386,8 +387,10 @@ def read_asf_amc(asf_path, amc_path, *, fps: float = 120.0, scale: float | None 
     from ._skeleton import find_feet, leg_length_of  # noqa: PLC0415  (import cycle)
 
     scale = check_scale(scale)
-    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (math.isfinite(fps) and fps > 0):
+    if isinstance(fps, (bool, np.bool_)) or not isinstance(fps, numbers.Real) or not (
+            math.isfinite(fps) and fps > 0):
         raise ValueError(f"fps: expected a positive finite number, got {fps!r}")
+    fps = float(fps)
     asf_lines = read_text(asf_path).split("\n")
     units, root, bones, by_name, children, order = _parse_asf(asf_lines, str(asf_path))
     ang = (lambda x: np.deg2rad(x)) if units["angle"] == "deg" else (lambda x: np.asarray(x, np.float64))
