@@ -20,7 +20,7 @@ parameters). Both thresholds are relative to the clip's leg length (hip-knee-ank
   (:func:`calibrate_contacts`, ``benchmarks/contacts.py``) lands at 1.29.
 
 The built-in clips resolve every event to the exact frame for any speed threshold from
-0.8 to 1.45 leg/s and any height threshold below 0.34 (see :mod:`crowdsync._generate`).
+0.8 to 1.5 leg/s and any height threshold below 0.34 (see :mod:`crowdsync._generate`).
 
 **The floor** is estimated per clip, in the clip's own units: the per-frame lowest
 foot-joint height, median-filtered over 0.05 s (at least 3 frames), and its minimum.

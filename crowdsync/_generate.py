@@ -35,8 +35,13 @@ With the lift-off/strike speed ``V`` of 2.4 m/s, a frame next to an event has a
 central-difference speed near ``V/4`` on the contact side and ``3V/4`` on the other, and
 the free foot of a hop is held 0.3 m up, so the contact rule of
 :mod:`crowdsync._contacts` recovers every frame exactly for any speed threshold from 0.8
-to 1.45 leg lengths per second (the default is 1.3) with any height threshold below 0.34
-leg lengths (default 0.2), at any frame rate from 24 to 120 fps.
+to 1.5 leg lengths per second (the default is 1.3) with any height threshold below 0.34
+leg lengths (default 0.2), at any frame rate from 24 to 120 fps. Feet leave and meet the
+floor steeply (75° for the walk, 69° for the run), so the GMD foot-skating ratio
+(:mod:`crowdsync._metrics`) above the true floor (``floor=0``) is 0 for every clip at
+those rates; with the default "lowest foot height" datum, which sits at the toe joint
+2.5 cm above the floor, the walk reads up to 0.1 at some rates, as the shared CMU
+captures do (0 to 0.12).
 """
 
 from __future__ import annotations
@@ -94,15 +99,17 @@ def _hermite(s, p0, p1, m0, m1):
 def _lift(s, duration, speed, peak):
     """Height of a swing: 0 at both ends, leaving/arriving at ``speed``, ``peak`` mid-way.
 
-    ``c1 s(1-s) + c2 s²(1-s)²`` has slopes ``±c1`` at the ends and the value
-    ``c1/4 + c2/16`` at ``s = 1/2``; it is a single hump when ``peak > c1/8``.
+    With ``c = speed · duration`` the end slope per unit ``s`` and ``u = 4 s (1 - s)``:
+    ``peak · (1 - (1 - u)^n)`` with ``n = c / (4 peak)`` when ``c > 4 peak`` (a quick lift
+    to a plateau), else ``c s(1-s) + c2 s²(1-s)²`` with ``c2 = 16 (peak - c/4)``; both
+    are a single hump with slopes ``±c`` at the ends and ``peak`` at ``s = 1/2``.
     """
-    c1 = speed * duration
-    if peak <= c1 / 8:
-        raise ValueError(f"lift peak {peak} too low for a {speed} m/s lift over {duration} s")
-    c2 = 16.0 * (peak - c1 / 4)
-    u = s * (1.0 - s)
-    return c1 * u + c2 * u * u
+    c = speed * duration
+    u = 4.0 * s * (1.0 - s)
+    if c > 4.0 * peak:
+        return peak * (1.0 - (1.0 - u) ** (c / (4.0 * peak)))
+    c2 = 16.0 * (peak - c / 4)
+    return c * u / 4 + c2 * u * u / 16
 
 
 def _segments(t, knots):
@@ -303,12 +310,12 @@ def _strike(angle):
 
 
 def _walk(fps):
-    return _gait(fps, cycle=1.1, speed=1.3, walking=True, extra=0.11, peak=0.07, **_strike(0.4), y_mid=0.955, bob=0.075, lean=0.05, arm_amp=0.3,
+    return _gait(fps, cycle=1.1, speed=1.3, walking=True, extra=0.11, peak=0.08, **_strike(1.3), y_mid=0.955, bob=0.075, lean=0.05, arm_amp=0.3,
                  arm_flex=0.3, sway=0.02)
 
 
 def _run(fps):
-    return _gait(fps, cycle=0.7, speed=3.0, walking=False, extra=0.1, peak=0.18, **_strike(0.5), y_mid=0.94, bob=0.07, lean=0.14, arm_amp=0.6,
+    return _gait(fps, cycle=0.7, speed=3.0, walking=False, extra=0.1, peak=0.18, **_strike(1.2), y_mid=0.94, bob=0.07, lean=0.14, arm_amp=0.6,
                  arm_flex=1.45, sway=0.01)
 
 

@@ -52,7 +52,7 @@ def test_given_floor_and_thresholds_in_the_good_range():
     motions, truth = builtin_motions(60), builtin_contacts(60)
     for clip in builtin_clips(60):
         m = motions[clip.name]
-        for height, speed in ((0.1, 0.9), (0.3, 1.4)):
+        for height, speed in ((0.1, 0.85), (0.3, 1.45)):
             got = ct.detect_contacts(m, cyclic=clip.cyclic, height=height, speed=speed,
                                      floor=gen.TOE_HEIGHT)
             assert np.array_equal(got, truth[clip.name]), (clip.name, height, speed)
@@ -323,16 +323,19 @@ def test_soft_contacts_converge_to_hard_ones():
 
 
 def test_soft_contacts_grads_float64():
+    rng = np.random.default_rng(0)
     with jax.enable_x64(True):
-        h, s = (jnp.asarray(x, jnp.float64) for x in _grid())
+        h = jnp.asarray(rng.uniform(0.0, 0.5, (12, 2)), jnp.float64)
+        s = jnp.asarray(rng.uniform(0.0, 3.0, (12, 2)), jnp.float64)
 
+        @jax.jit
         def f(ht, st_, k):
             return ct.soft_contacts(h, s, ht, st_, k)
 
         check_grads(f, (jnp.float64(0.2), jnp.float64(1.3), jnp.float64(6.0)), order=2,
                     modes=("fwd", "rev"))
-        check_grads(lambda hh, ss: ct.soft_contacts(hh, ss, 0.2, 1.3, 6.0), (h, s), order=1,
-                    modes=("rev",))
+        check_grads(jax.jit(lambda hh, ss: ct.soft_contacts(hh, ss, 0.2, 1.3, 6.0)), (h, s),
+                    order=1, modes=("rev",))
         assert f(0.2, 1.3, 6.0).dtype == jnp.float64
     assert jnp.zeros(1).dtype == jnp.float32  # x64 did not leak out
 
