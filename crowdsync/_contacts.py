@@ -54,7 +54,6 @@ import dataclasses
 import functools
 import math
 import sys
-from typing import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -64,6 +63,7 @@ import optax
 from ._algebra import Phase
 from ._motion import FootJoints, Motion
 from ._sequence import Clip
+from ._skeleton import find_feet, leg_length, normalize
 
 DEFAULT_HEIGHT = 0.2
 """Default contact height threshold, in leg lengths above the floor."""
@@ -77,13 +77,7 @@ FLOOR_WINDOW = 0.05
 
 # --- skeleton access --------------------------------------------------------------------
 def _feet(motion: Motion) -> FootJoints:
-    if motion.feet is not None:
-        return motion.feet
-    try:
-        from ._skeleton import find_feet
-    except ImportError:  # pragma: no cover - the skeleton module ships with the package
-        raise ValueError(f"motion {motion.name!r}: feet is None and crowdsync._skeleton is missing")
-    return find_feet(motion.joint_names, motion.parents)
+    return motion.feet if motion.feet is not None else find_feet(motion.joint_names, motion.parents)
 
 
 def _foot_table(feet: FootJoints, name: str) -> np.ndarray:
@@ -98,22 +92,9 @@ def _foot_table(feet: FootJoints, name: str) -> np.ndarray:
     return np.asarray(rows, np.int64)
 
 
-def leg_length(motion: Motion) -> float:
-    """The motion's hip-knee-ankle leg length (mean of both legs), in its units."""
-    try:
-        from ._skeleton import leg_length as skeleton_leg_length
-    except ImportError:  # pragma: no cover
-        skeleton_leg_length = None
-    if skeleton_leg_length is not None:
-        leg = float(skeleton_leg_length(motion, _feet(motion)))
-    else:  # pragma: no cover
-        f = _feet(motion)
-        p = np.asarray(motion.positions, np.float64)
-        leg = 0.0
-        for s in ("left", "right"):
-            h, k, a = (getattr(f, f"{s}_{r}") for r in ("hip", "knee", "ankle"))
-            leg += float(np.median(np.linalg.norm(p[:, h] - p[:, k], axis=-1)
-                                   + np.linalg.norm(p[:, k] - p[:, a], axis=-1))) / 2
+def _leg_length(motion: Motion) -> float:
+    """The hip-knee-ankle leg length (:func:`crowdsync._skeleton.leg_length`), checked."""
+    leg = float(leg_length(motion, _feet(motion)))
     if not (math.isfinite(leg) and leg > 0):
         raise ValueError(f"motion {motion.name!r}: leg length is {leg!r}; it must be > 0")
     return leg
@@ -261,7 +242,7 @@ def foot_features(motion, *, cyclic: bool = False, floor=None) -> FootFeatures:
                          for m in motions])
     root = np.stack([np.asarray(m.positions, np.float64)[:, _root(m)] for m in motions])
     fps = np.array([float(m.fps) for m in motions])
-    leg = np.array([leg_length(m) for m in motions])
+    leg = np.array([_leg_length(m) for m in motions])
     feats = _features_from_arrays(feet_pos, root, fps, leg, cyclic=bool(cyclic), floor=floor)
     if batched:
         return feats
@@ -439,14 +420,6 @@ def phases_from_contacts(contacts, fps: float, *, min_duration: float = DEFAULT_
     return np.asarray(phases, np.int8), np.asarray(durations, np.float64), tau0
 
 
-def _poses(motion: Motion):
-    try:
-        from ._skeleton import normalize
-    except ImportError:  # pragma: no cover
-        return motion
-    return normalize(motion)
-
-
 def detect_phases(motion: Motion, *, cyclic: bool = False, height: float | None = None,
                   speed: float | None = None, floor=None,
                   min_duration: float = DEFAULT_MIN_DURATION, name: str | None = None) -> Clip:
@@ -460,15 +433,15 @@ def detect_phases(motion: Motion, *, cyclic: bool = False, height: float | None 
       name: the clip's name (default: the motion's).
 
     Returns:
-      The clip, with ``poses`` the normalized motion (:func:`crowdsync._skeleton.normalize`)
-      and ``fps`` the motion's.
+      The clip, with ``poses`` the :class:`~crowdsync._skeleton.NormalizedMotion`
+      (:func:`crowdsync._skeleton.normalize`) and ``fps`` the motion's.
     """
     if not isinstance(motion, Motion):
         raise TypeError(f"motion: expected a crowdsync.Motion, got {type(motion).__name__}")
     contacts = detect_contacts(motion, cyclic=cyclic, height=height, speed=speed, floor=floor)
     phases, durations, tau0 = phases_from_contacts(contacts, motion.fps, min_duration=min_duration,
                                                    cyclic=bool(cyclic))
-    return Clip(name or motion.name, phases, durations, bool(cyclic), tau0, _poses(motion),
+    return Clip(name or motion.name, phases, durations, bool(cyclic), tau0, normalize(motion),
                 float(motion.fps))
 
 
@@ -521,7 +494,7 @@ def extract_cycle(motion: Motion, *, foot: str | None = None, height: float | No
     root = _root(motion)
     rel = p.copy()
     rel[..., [0, 2]] -= p[:, root:root + 1, [0, 2]]
-    leg = leg_length(motion)
+    leg = _leg_length(motion)
     sides = {"left": [0], "right": [1], None: [0, 1]}[foot]
     best = None
     for side in sides:
@@ -611,7 +584,8 @@ def plot_phases(motion: Motion, clip: Clip, ax=None, *, floor=None):
     ax.set_xlim(0.0, end)
     ax.set_xlabel("motion time (s)")
     ax.set_ylabel("lowest foot joint above floor")
-    ax.set_title(f"{clip.name}: " + " ".join(Phase(int(p)).name for p in clip.phases))
+    shown = " ".join(Phase(int(p)).name for p in clip.phases[:16])
+    ax.set_title(f"{clip.name}: {shown}" + (" ..." if clip.length > 16 else ""))
     handles = ax.get_legend_handles_labels()[0] + [
         Patch(color=PHASE_COLORS[p], alpha=0.6, label=p.name) for p in PHASE_COLORS]
     ax.legend(handles=handles, loc="upper right", ncol=6, fontsize="small")

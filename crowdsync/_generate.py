@@ -54,6 +54,7 @@ import numpy as np
 from ._algebra import Phase
 from ._motion import FootJoints, Motion
 from ._sequence import Clip, ClipLibrary
+from ._skeleton import normalize
 
 JOINT_NAMES: tuple[str, ...] = (
     "Hips",
@@ -497,28 +498,19 @@ def builtin_contacts(fps: float = 60) -> dict[str, np.ndarray]:
     return {k: v[1] for k, v in _generate_all(_check_fps(fps)).items()}
 
 
-def _poses(motion):
-    try:
-        from ._skeleton import normalize
-    except ImportError:
-        return motion
-    return normalize(motion)
-
-
 def builtin_clips(fps: float = 60) -> list[Clip]:
     """The built-in clips, with the generator's exact phases, durations and ``tau0``.
 
     Cyclic clips start their sequence half a frame after frame 0 (``tau0 = 0.5 / fps``:
-    the first event); non-cyclic ones at 0. ``poses`` is the normalized motion
-    (:func:`crowdsync._skeleton.normalize`) where that module exists, else the
-    :class:`~crowdsync.Motion`.
+    the first event); non-cyclic ones at 0. ``poses`` is the
+    :class:`~crowdsync._skeleton.NormalizedMotion` of the generated motion.
 
     Returns:
       the clips in the order of :data:`NAMES`.
     """
     clips = []
     for name, (motion, _, phases, durations, tau0, cyclic) in _generate_all(_check_fps(fps)).items():
-        clips.append(Clip(name, phases, durations, cyclic, tau0, _poses(motion), motion.fps))
+        clips.append(Clip(name, phases, durations, cyclic, tau0, normalize(motion), motion.fps))
     return clips
 
 

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from jax.test_util import check_grads
 
-from crowdsync import Clip, Motion, Phase
+from crowdsync import Clip, Phase
 from crowdsync import _contacts as ct
 from crowdsync import _generate as gen
 from crowdsync._generate import builtin_clips, builtin_contacts, builtin_motions
@@ -401,7 +401,7 @@ def test_displacement_contacts_rule():
 # --- real captures ----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def real(mocap_dir):
-    bvh = pytest.importorskip("crowdsync._bvh", reason="the BVH reader (crowdsync._bvh) is not there yet")
+    from crowdsync import _bvh as bvh
     out = {}
     for rel in sorted(set(WALKS + RUNS + TRAIN + HELD_OUT)):
         path = mocap_dir / f"{rel}.bvh"

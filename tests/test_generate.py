@@ -5,7 +5,8 @@ import pytest
 
 from crowdsync import Clip, ClipLibrary, Motion, Phase
 from crowdsync import _generate as gen
-from crowdsync._contacts import frame_phases, phases_from_contacts
+from crowdsync import _skeleton as skeleton
+from crowdsync._contacts import phases_from_contacts
 from crowdsync._generate import builtin_clips, builtin_contacts, builtin_library, builtin_motions
 
 DS, RS, LS, FL = Phase.DS, Phase.RS, Phase.LS, Phase.FL
@@ -35,7 +36,6 @@ def test_names_and_skeleton():
 
 
 def test_find_feet_recognizes_the_mb2_names():
-    skeleton = pytest.importorskip("crowdsync._skeleton")
     m = builtin_motions()["walk"]
     assert skeleton.find_feet(m.joint_names, m.parents) == gen.FEET
     assert skeleton.leg_length(m) == pytest.approx(gen.LEG, abs=1e-5)
@@ -139,7 +139,6 @@ def test_deterministic():
 
 
 def test_poses_are_normalized_motions():
-    skeleton = pytest.importorskip("crowdsync._skeleton")
     for clip in builtin_clips(30):
         assert isinstance(clip.poses, skeleton.NormalizedMotion)
         assert clip.poses.num_frames == builtin_motions(30)[clip.name].num_frames
