@@ -30,7 +30,8 @@ can be given instead (``floor=0.0`` for generated or synthesized motion).
 
 **The speed** is the 3-D speed of the lowest joint, by central differences (one-sided at
 the ends of a non-cyclic clip; across the wrap of a cyclic one, with the root's
-displacement over the cycle added back, so a loop has no seam). 3-D rather than
+displacement over the cycle added back, so a loop has no seam; a loop that turns is
+treated as going straight across its seam). 3-D rather than
 horizontal because a foot lifting straight up (a jump, a hop in place) is leaving the
 floor though its horizontal speed is zero.
 

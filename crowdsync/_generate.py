@@ -311,13 +311,13 @@ def _strike(angle):
 
 
 def _walk(fps):
-    return _gait(fps, cycle=1.1, speed=1.3, walking=True, extra=0.11, peak=0.08, **_strike(1.3), y_mid=0.955, bob=0.075, lean=0.05, arm_amp=0.3,
-                 arm_flex=0.3, sway=0.02)
+    return _gait(fps, walking=True, cycle=1.1, speed=1.3, extra=0.11, peak=0.08, **_strike(1.3),
+                 y_mid=0.955, bob=0.075, lean=0.05, arm_amp=0.3, arm_flex=0.3, sway=0.02)
 
 
 def _run(fps):
-    return _gait(fps, cycle=0.7, speed=3.0, walking=False, extra=0.1, peak=0.18, **_strike(1.2), y_mid=0.94, bob=0.07, lean=0.14, arm_amp=0.6,
-                 arm_flex=1.45, sway=0.01)
+    return _gait(fps, walking=False, cycle=0.7, speed=3.0, extra=0.1, peak=0.18, **_strike(1.2),
+                 y_mid=0.94, bob=0.07, lean=0.14, arm_amp=0.6, arm_flex=1.45, sway=0.01)
 
 
 def _hop_left(fps):
