@@ -63,14 +63,18 @@ def _crowd_step(lib, prm, clip_tau0, state, cmds, dt, rate, record=False):
 
 @functools.partial(jax.jit, static_argnames=("record",))
 def _crowd_run(lib, prm, clip_tau0, state, cmds, dt, rate, record=False):
-    """Runs ``F`` frames (commands with a leading ``F`` axis) in one ``lax.scan``."""
+    """Runs ``F`` frames (commands and ``dt`` with a leading ``F`` axis) in one ``lax.scan``.
+
+    A frame with ``dt = 0`` changes nothing but the pending requests' ages (padding).
+    """
     step = functools.partial(E.frame_step, record=record)
     vstep = jax.vmap(step, in_axes=(0, 0, None, None, None, None, 0))
 
-    def body(s, c):
-        return vstep(s, c, lib, prm, clip_tau0, dt, rate)
+    def body(s, x):
+        c, d = x
+        return vstep(s, c, lib, prm, clip_tau0, d, rate)
 
-    return jax.lax.scan(body, state, cmds)
+    return jax.lax.scan(body, state, (cmds, dt))
 
 
 class Crowd:
@@ -258,5 +262,7 @@ class Crowd:
             *, record: bool = False):
         """Runs ``F`` frames in one jitted ``lax.scan`` (commands with a leading ``F`` axis)."""
         dt = V.check_float("dt", dt, positive=True)
+        n_frames = jax.tree_util.tree_leaves(commands)[0].shape[0]
         return _crowd_run(self._library.arrays, self.config.params(), self.clip_tau0, state,
-                          commands, jnp.float32(dt), self._rate(rate), record=record)
+                          commands, jnp.full((n_frames,), dt, jnp.float32), self._rate(rate),
+                          record=record)

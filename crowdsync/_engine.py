@@ -71,7 +71,10 @@ class CharState:
     int8[] the last frame's support (footstep events). Only when recording (else None):
     ``w_start``/``a_start`` float[A] blend weights and activations at the step start,
     ``fresh`` bool[A] the slot joined during this step, ``join_offset`` float[A] real time
-    into the frame of the last join, ``join_failed`` int32[A] failed tries before it.
+    into the frame of the last join, ``join_failed`` int32[A] failed tries before it;
+    ``plan_cand`` int8[A, K] the candidate phases when each row was planned (DS for
+    non-participants), ``plan_rule`` int8[K] the rule used (0: not planned), ``plan_x``
+    int8[K] rule 2's constraint phase.
     """
 
     status: jax.Array
@@ -108,6 +111,9 @@ class CharState:
     fresh: jax.Array | None = None
     join_offset: jax.Array | None = None
     join_failed: jax.Array | None = None
+    plan_cand: jax.Array | None = None
+    plan_rule: jax.Array | None = None
+    plan_x: jax.Array | None = None
 
 
 @jax.tree_util.register_dataclass
@@ -141,7 +147,9 @@ class StepRecord(NamedTuple):
     boundary; ``duration`` float[] (actual, character time); ``cut``/``clamped``/``voted``
     bool[]; ``support`` int8[]; per slot ``present``, ``adv``, ``released``, ``planned``
     bool[A], ``clip``/``elem`` int32[A], ``phase`` int8[A], ``tau0``, ``seg0``, ``share``,
-    ``vote``, ``weight``, ``activation`` float[A]; ``fresh`` bool[A] (joined in this step).
+    ``vote``, ``weight``, ``activation`` float[A]; ``fresh`` bool[A] (joined in this step);
+    ``priority`` float[A]; ``rule``/``constraint`` int8[] and ``candidate`` int8[A]: how the
+    step was planned (rule 0: never planned, e.g. the first step).
     """
 
     valid: jax.Array
@@ -165,6 +173,10 @@ class StepRecord(NamedTuple):
     weight: jax.Array
     activation: jax.Array
     fresh: jax.Array
+    priority: jax.Array
+    rule: jax.Array
+    constraint: jax.Array
+    candidate: jax.Array
 
 
 class Frame(NamedTuple):
@@ -243,7 +255,10 @@ def init_state(slots: int, window: int, params: Params, dtype=jnp.float32,
         rem=z(a), tau0=z(a), seg0=z(a), u=z(), support_prev=jnp.zeros((), jnp.int8),
         w_start=z(a) if record else None, a_start=z(a) if record else None,
         fresh=b(a) if record else None, join_offset=z(a) if record else None,
-        join_failed=jnp.zeros((a,), jnp.int32) if record else None)
+        join_failed=jnp.zeros((a,), jnp.int32) if record else None,
+        plan_cand=jnp.zeros((a, k), jnp.int8) if record else None,
+        plan_rule=jnp.zeros((k,), jnp.int8) if record else None,
+        plan_x=jnp.zeros((k,), jnp.int8) if record else None)
 
 
 def no_commands(slots: int, dtype=jnp.float32) -> Commands:
@@ -291,22 +306,24 @@ def _played(s: CharState):
 
 
 def _effective(s: CharState, lib: LibraryArrays, tau):
-    """Effective activation ``min(ramp, cap)`` and whether the cap counts as stopping."""
+    """Effective activation ``min(ramp, cap)`` and the cap (1 for cyclic clips)."""
     n, cyclic, total = pl.clip_info(lib, s.clip)
     cap = activation_cap(tau, total, s.fade_out, cyclic)
     joined = _joined(s)
-    eff = jnp.where(joined, jnp.minimum(s.ramp, cap), 0.0)
-    capped = joined & ~cyclic & (cap < 1.0)
-    return eff, capped
+    eff = jnp.where(joined & (s.status != LEAVING), jnp.minimum(s.ramp, cap), 0.0)
+    return eff, cap
 
 
-def _vote_activation(s: CharState, eff, capped):
-    """Activations the voters are heading for: 1 if active, current value if stopping."""
-    stopping = (s.status == STOPPING) | capped
-    return jnp.where(stopping, eff, jnp.ones_like(eff))
+def _vote_activation(s: CharState, eff, cap):
+    """Activations the voters are heading for (SPEC §5).
+
+    An active action heads for 1 (even while fading in), or for its cap if a non-cyclic
+    clip is ending; a stopping one votes with its current value.
+    """
+    return jnp.where(s.status == STOPPING, eff, jnp.minimum(1.0, cap))
 
 
-def _freeze_row(s: CharState, lib: LibraryArrays, prm: Params, j: int, eff, capped,
+def _freeze_row(s: CharState, lib: LibraryArrays, prm: Params, j: int, eff, cap,
                 rem_in, recompute_shares: bool = True):
     """Shares, votes and duration of window row ``j`` (SPEC §5)."""
     n, cyclic, _ = pl.clip_info(lib, s.clip)
@@ -324,7 +341,7 @@ def _freeze_row(s: CharState, lib: LibraryArrays, prm: Params, j: int, eff, capp
         d = s.share[:, j]
         rem_out = s.rem
     voters = present & (s.status != LEAVING) & _joined(s) & ~pl.past_end(e, n, cyclic)
-    v, _ = layered_weights(s.priority, _vote_activation(s, eff, capped), voters)
+    v, _ = layered_weights(s.priority, _vote_activation(s, eff, cap), voters)
     dur, voted = weighted_duration(v, d, prm.idle_step)
     clamped = dur < prm.min_step
     dur = jnp.maximum(dur, prm.min_step).astype(d.dtype)
@@ -407,10 +424,10 @@ def _join(s: CharState, lib: LibraryArrays, i, e0, f, uj, do):
         share_prev=upd(s.share_prev, jnp.zeros((), s.share_prev.dtype)))
 
 
-def _refreeze(s: CharState, lib: LibraryArrays, prm: Params, rows: tuple[int, ...], eff, capped):
+def _refreeze(s: CharState, lib: LibraryArrays, prm: Params, rows: tuple[int, ...], eff, cap):
     """Re-freezes durations of steps that had no vote, now that someone joined at f = 0."""
     for j in rows:
-        _, v, dur, voted, clamped, _ = _freeze_row(s, lib, prm, j, eff, capped, s.rem,
+        _, v, dur, voted, clamped, _ = _freeze_row(s, lib, prm, j, eff, cap, s.rem,
                                                     recompute_shares=False)
         s = dataclasses.replace(s, vote=_set_col(s.vote, j, v), dur=s.dur.at[j].set(dur),
                                 voted=s.voted.at[j].set(voted),
@@ -430,7 +447,8 @@ def step_record(s: CharState, lib: LibraryArrays, duration, cut) -> StepRecord:
         present=s.present[:, 0], adv=s.adv[:, 0], released=s.released[:, 0],
         planned=s.planned[:, 0], clip=s.clip, elem=s.elem[:, 0], phase=phases0,
         tau0=s.tau0, seg0=s.seg0, share=s.share[:, 0], vote=s.vote[:, 0],
-        weight=s.w_start, activation=s.a_start, fresh=s.fresh)
+        weight=s.w_start, activation=s.a_start, fresh=s.fresh, priority=s.priority,
+        rule=s.plan_rule[0], constraint=s.plan_x[0], candidate=s.plan_cand[:, 0])
 
 
 def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
@@ -473,11 +491,16 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
         share=jnp.stack([s.share[:, 1], jnp.zeros_like(s.share[:, 1])], 1),
         vote=jnp.stack([s.vote[:, 1], jnp.zeros_like(s.vote[:, 1])], 1),
         u=jnp.where(cut, jnp.zeros_like(s.u), jnp.maximum(s.u - dc, 0.0)),
-        fresh=None if s.fresh is None else jnp.zeros_like(s.fresh))
+        fresh=None if s.fresh is None else jnp.zeros_like(s.fresh),
+        plan_cand=None if s.plan_cand is None else shift(s.plan_cand, 0),
+        plan_rule=None if s.plan_rule is None else shift(s.plan_rule[None], 0)[0],
+        plan_x=None if s.plan_x is None else shift(s.plan_x[None], 0)[0])
 
     # Activations at the boundary's own time; zero activation -> leaving.
-    eff, capped = _effective(s, lib, s.tau0)
-    newly = ((s.status == ACTIVE) | (s.status == STOPPING)) & (eff <= 0)
+    eff, cap = _effective(s, lib, s.tau0)
+    # A stopping action leaves when its activation is 0; an active one only when its
+    # clip's end caps it to 0 (not while it fades in from 0).
+    newly = ((s.status == STOPPING) & (eff <= 0)) | ((s.status == ACTIVE) & (cap <= 0))
     status = jnp.where(newly, jnp.int8(LEAVING), s.status)
     keep_rows = jnp.arange(k) < 2
     present = s.present & (~newly[:, None] | keep_rows[None, :])
@@ -487,8 +510,9 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
     clear = left[:, None]
     s = dataclasses.replace(
         s, status=jnp.where(left, jnp.int8(FREE), s.status),
-        present=s.present & ~clear, adv=s.adv & ~clear, released=s.released & ~clear,
-        planned=s.planned & ~clear)
+        present=s.present & ~clear, adv=s.adv & ~clear, released=s.released & ~clear)
+    # (``planned`` is kept: a timeline reports which slots took part in planning a step,
+    # including a leaver that has left it since.)
     replan = jnp.any(newly) | jnp.any(left)
     leaving = s.status == LEAVING
 
@@ -497,12 +521,17 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
         do = replan | (j == k - 1)
         col = lambda x: jax.lax.dynamic_index_in_dim(x, j - 1, 1, keepdims=False)  # noqa: E731
         part = col(s.present) & ~leaving
-        e, advj, rel, _ = pl.plan_row(lib, s.clip, s.priority, col(s.elem), part, n, cyclic)
+        e, advj, rel, (rule, x, cand) = pl.plan_row(lib, s.clip, s.priority, col(s.elem), part, n, cyclic)
         put = lambda x, v: jax.lax.dynamic_update_index_in_dim(  # noqa: E731
             x, jnp.where(do, v, jax.lax.dynamic_index_in_dim(x, j, 1, keepdims=False)), j, 1)
         s = dataclasses.replace(
             s, elem=put(s.elem, jnp.where(part, e, 0)), present=put(s.present, part),
             adv=put(s.adv, advj), released=put(s.released, rel), planned=put(s.planned, part))
+        if s.plan_cand is not None:
+            put0 = lambda x, v: x.at[j].set(jnp.where(do, v, x[j]))  # noqa: E731
+            s = dataclasses.replace(s, plan_cand=put(s.plan_cand, cand),
+                                    plan_rule=put0(s.plan_rule, rule.astype(jnp.int8)),
+                                    plan_x=put0(s.plan_x, x))
         return s, any_released | (do & jnp.any(rel))
 
     s, any_released = jax.lax.fori_loop(2, k, plan, (s, jnp.zeros((), bool)))
@@ -510,11 +539,11 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
     # Pending starts, queue order, at f = 0.
     pending = s.status == PENDING
     s, joined, dropped = _try_pending(s, lib, prm, pending, jnp.zeros((), dtype), jnp.zeros((), dtype))
-    eff, capped = _effective(s, lib, s.tau0)
+    eff, cap = _effective(s, lib, s.tau0)
     s = jax.tree_util.tree_map(
         lambda new, old: jnp.where(~s.voted[0] & jnp.any(joined), new, old),
-        _refreeze(s, lib, prm, (0,), eff, capped), s)
-    d, v, dur, voted, clamped, rem = _freeze_row(s, lib, prm, 1, eff, capped, s.rem)
+        _refreeze(s, lib, prm, (0,), eff, cap), s)
+    d, v, dur, voted, clamped, rem = _freeze_row(s, lib, prm, 1, eff, cap, s.rem)
     clamped_now = clamped | (s.clamped[0] & ~s.voted[0] & jnp.any(joined))
     s = dataclasses.replace(
         s, share=_set_col(s.share, 1, d), vote=_set_col(s.vote, 1, v), rem=rem,
@@ -592,9 +621,9 @@ def apply_commands(s: CharState, cmd: Commands, lib: LibraryArrays, prm: Params,
     dc = s.dur[0]
     f = jnp.where(at_start, 0.0, jnp.clip(s.u / jnp.where(dc > 0, dc, 1.0), 0.0, 1.0)).astype(dtype)
     s2, joined, dropped_t = _try_pending(s, lib, prm, eligible, f, jnp.where(at_start, 0.0, s.u).astype(dtype))
-    eff2, capped2 = _effective(s2, lib, s2.tau0)
+    eff2, cap2 = _effective(s2, lib, s2.tau0)
     refreeze = at_start & ~s2.voted[0] & jnp.any(joined)
-    s3 = _refreeze(s2, lib, prm, (0, 1), eff2, capped2)
+    s3 = _refreeze(s2, lib, prm, (0, 1), eff2, cap2)
     s3 = dataclasses.replace(s3, rem=jnp.where(joined, 0.0, s3.rem).astype(dtype))
     s = jax.tree_util.tree_map(lambda x, y: jnp.where(refreeze, x, y), s3, s2)
     if record:
@@ -617,7 +646,9 @@ def _empty_record(s: CharState, lib: LibraryArrays) -> StepRecord:
                       cut=f0, clamped=f0, voted=f0, support=jnp.zeros((), jnp.int8),
                       present=zb, adv=zb, released=zb, planned=zb, clip=s.clip,
                       elem=jnp.zeros((a,), jnp.int32), phase=jnp.zeros((a,), jnp.int8),
-                      tau0=zf, seg0=zf, share=zf, vote=zf, weight=zf, activation=zf, fresh=zb)
+                      tau0=zf, seg0=zf, share=zf, vote=zf, weight=zf, activation=zf, fresh=zb,
+                      priority=zf, rule=jnp.zeros((), jnp.int8), constraint=jnp.zeros((), jnp.int8),
+                      candidate=jnp.zeros((a,), jnp.int8))
 
 
 # --- evaluation and advance -----------------------------------------------------------------

@@ -100,8 +100,10 @@ def plan_row(lib, clip, priority, prev_e, participants, n, cyclic):
       n, cyclic: ``int32[A]``, ``bool[A]`` clip lengths and loop flags.
 
     Returns:
-      ``(e int32[A], adv bool[A], released bool[A], rule int32[])``: the new row's
-      indices, which slots advanced, which were released (rule 3), and the rule used.
+      ``(e int32[A], adv bool[A], released bool[A], info)``: the new row's indices,
+      which slots advanced, which were released (rule 3), and ``info = (rule int32[],
+      constraint int8[], candidates int8[A])``: the rule used, rule 2's constraint phase
+      and the candidates' phases.
     """
     cand = next_index(prev_e, n, cyclic)
     pc = phase_at(lib, clip, cand)
@@ -141,7 +143,8 @@ def plan_row(lib, clip, priority, prev_e, participants, n, cyclic):
     released = jnp.where(ok1 | ok2, jnp.zeros_like(rel3), rel3)
     e = jnp.where(hold, prev_e, cand)
     rule = jnp.where(ok1, 1, jnp.where(ok2, 2, 3)).astype(jnp.int32)
-    return e, participants & ~hold, released & participants, rule
+    info = (rule, x.astype(jnp.int8), jnp.where(participants, pc, DS))
+    return e, participants & ~hold, released & participants, info
 
 
 # --- joins -----------------------------------------------------------------------------

@@ -238,6 +238,14 @@ class ClipLibrary:
     def __len__(self) -> int:
         return len(self._clips)
 
+    def __repr__(self) -> str:
+        def one(c):
+            ph = " ".join(Phase(int(p)).name for p in c.phases)
+            du = ", ".join(f"{d:.4g}" for d in c.durations)
+            return f"  {c.name!r}: [{ph}] [{du}] {'cyclic' if c.cyclic else 'once'}"
+        body = "\n".join(one(c) for c in self._clips)
+        return f"ClipLibrary(capacity={self._capacity}, max_length={self._max_length},\n{body})"
+
     def __getitem__(self, key) -> Clip:
         return self._clips[self.index(key)]
 

@@ -69,9 +69,10 @@ class CommandResult:
       delay: ``join_time - command.t`` (None if it never joined).
       delay_steps: failed tries before the join (0: joined at its first try).
       dropped: for a start: it never joined and was dropped; for a stop: it was ignored.
+      drop_time: when a dropped start was dropped (the end of that frame), else None.
       reason: why it was dropped: ``"slot busy"``, ``"max_start_delay"``,
-        ``"stopped while pending"``, ``"reset"``, ``"still pending"`` (the timeline ended
-        first); for an ignored stop ``"nothing to stop"``; else ``""``.
+        ``"stopped while pending"``, ``"reset"``; ``"still pending"`` (not dropped: the
+        timeline ended first); for an ignored stop ``"nothing to stop"``; else ``""``.
     """
 
     command: Command
@@ -82,6 +83,7 @@ class CommandResult:
     delay_steps: int | None
     dropped: bool
     reason: str
+    drop_time: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,7 +101,10 @@ class Timeline:
       at the step's start; step_vote, step_share ``float[S, A]`` the frozen votes and
       shares of eq. 6; step_adv, step_held, step_released, step_planned, step_fresh
       ``bool[S, A]``; step_support ``int8[S]`` the combination (released slots as DS);
-      step_cut, step_clamped, step_voted, step_finished ``bool[S]``.
+      step_cut, step_clamped, step_voted, step_finished ``bool[S]``; how each step was
+      planned: step_rule ``int8[S]`` (1, 2 or 3; 0 for a step never planned, such as the
+      first), step_constraint ``int8[S]`` (rule 2's phase), step_candidate ``int8[S, A]``
+      the candidates' phases (DS outside step_planned); step_priority ``float[S, A]``.
 
     Frames:
       frame_time ``float64[F]`` (end of each frame); clip ``int32[F, A]`` (-1 where
@@ -135,6 +140,10 @@ class Timeline:
     step_clamped: np.ndarray
     step_voted: np.ndarray
     step_finished: np.ndarray
+    step_rule: np.ndarray
+    step_constraint: np.ndarray
+    step_candidate: np.ndarray
+    step_priority: np.ndarray
     frame_time: np.ndarray
     clip: np.ndarray
     motion_time: np.ndarray
@@ -252,10 +261,11 @@ def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fp
     full = {k: np.concatenate([v, np.zeros((pad,) + v.shape[1:], v.dtype)]) if pad else v for k, v in arrays.items()}
     full["stop_fade"][n_frames:] = -1.0
     rate_arr = jnp.full((1,), rate, jnp.float32)
+    dts = np.where(np.arange(n_chunks * _CHUNK) < n_frames, 1.0 / fps, 0.0).astype(np.float32)
     for c in range(n_chunks):
         sl = slice(c * _CHUNK, (c + 1) * _CHUNK)
         batch = E.Commands(**{k: jnp.asarray(v[sl][:, None]) for k, v in full.items()})
-        state, fr = _crowd_run(lib, prm, crowd.clip_tau0, state, batch, jnp.float32(1.0 / fps),
+        state, fr = _crowd_run(lib, prm, crowd.clip_tau0, state, batch, jnp.asarray(dts[sl]),
                                rate_arr, record=True)
         pieces.append(jax.tree_util.tree_map(lambda x: np.asarray(x[:, 0]), fr))
     frames = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0)[:n_frames], *pieces)
@@ -367,9 +377,11 @@ def _build(library, crowd, cmds, arrays, host_dropped, effect, frames, current, 
         step_phase=np.where(present, r.phase, 0).astype(np.int8), step_knot=knot,
         step_join_offset=np.where(present, r.seg0, 0.0), step_weight=r.weight,
         step_activation=r.activation, step_vote=r.vote, step_share=r.share, step_adv=r.adv & present,
-        step_held=held, step_released=r.released & present, step_planned=r.planned & present,
+        step_held=held, step_released=r.released & present, step_planned=r.planned,
         step_fresh=r.fresh & present, step_support=r.support, step_cut=r.cut,
         step_clamped=r.clamped, step_voted=r.voted, step_finished=finished,
+        step_rule=r.rule, step_constraint=r.constraint, step_candidate=r.candidate,
+        step_priority=r.priority,
         frame_time=frame_start + 1.0 / fps, clip=fr.clip, motion_time=fr.motion_time,
         weight=fr.weight, activation=fr.activation, phase=fr.phase, neutral=fr.neutral,
         support=fr.support, footsteps=fr.footsteps,
@@ -406,22 +418,23 @@ def _command_results(cmds, arrays, host_dropped, effect, fr, frame_start, fps, a
         join_t = None
         reason = "still pending"
         failed = None
+        drop_t = None
         for j in range(k, n_frames):
             if j > k and arrays["reset"][j]:
-                reason = "reset"
+                reason, drop_t = "reset", frame_start[j]
                 break
             if j > k and arrays["stop"][j, slot] and status_before[j, slot] == E.PENDING:
-                reason = "stopped while pending"
+                reason, drop_t = "stopped while pending", frame_start[j]
                 break
             if fr.joined[j, slot]:
                 join_t = frame_start[j] + float(fr.join_offset[j, slot])
                 failed = int(fr.join_failed[j, slot])
                 break
             if fr.dropped[j, slot] and fr.status[j, slot] != E.PENDING:
-                reason = "max_start_delay"
+                reason, drop_t = "max_start_delay", frame_start[j] + 1.0 / fps
                 break
         if join_t is not None:
             out.append(CommandResult(c, i, et, join_t, join_t - float(c.t), failed, False, ""))
         else:
-            out.append(CommandResult(c, i, et, None, None, None, True, reason))
+            out.append(CommandResult(c, i, et, None, None, None, reason != "still pending", reason, drop_t))
     return out
