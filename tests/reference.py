@@ -992,7 +992,7 @@ class RefCharacter:
 
     def step(self, commands=(), dt: float = 1.0 / 60.0, rate: float = 1.0,
              time: float | None = None) -> dict:
-        """Runs one frame: commands at its start, outputs at its time, then the advance.
+        """Runs one frame: commands at its start, the advance, then outputs at its end.
 
         Args:
           commands: this frame's command dicts (see the class docstring).
@@ -1019,8 +1019,10 @@ class RefCharacter:
         tk = self.t if time is None else float(time)
         self._ev = self._fresh_events()
         self._apply_commands(list(commands), tk)
-        out = self._evaluate(tk)
+        pending_after_commands = any(s.status == PENDING for s in self.slots)
         self._advance(float(dt), float(rate), tk)
+        # Outputs at the frame's end (t + dt), as the engine reports them.
+        out = self._evaluate(tk + dt)
         ev = self._ev
         out.update(ev)
         # READING: "released" and "clamped" flag the step shown at the frame's time, or a
@@ -1028,7 +1030,7 @@ class RefCharacter:
         # the advance (pending_at_output: after the commands).
         out["released"] = out["released_shown"] or ev["release_planned"]
         out["clamped"] = out["clamped_shown"] or ev["clamp_frozen"]
-        out["pending_at_output"] = out["pending"]
+        out["pending_at_output"] = pending_after_commands
         out["pending"] = any(s.status == PENDING for s in self.slots)
         out["rate"] = float(rate)
         self.frames.append(out)
