@@ -83,8 +83,11 @@ def compare(lib, sched, window):
     if err.max(initial=0) > 2e-4:
         f, i = np.unravel_index(np.argmax(err), err.shape)
         return f"motion time differs by {err.max():.2e} at frame {f} slot {i}"
-    if np.abs(ra["frames.weight"] - tl.weight).max(initial=0) > 2e-4:
-        return "weights differ"
+    werr = np.abs(ra["frames.weight"] - tl.weight).max(1)
+    if werr.max(initial=0) > 2e-4:
+        f = int(np.argmax(werr))
+        near = np.min(np.abs(bounds - (f + 1) / FPS), initial=np.inf)
+        return f"frame {f}: weights differ by {werr[f]:.2e} (nearest frame {near:.2e} s)"
     # Commands: joins and drops.
     ref_cmds = {r["index"]: r for r in ref.commands}
     for r in tl.commands:
