@@ -55,12 +55,14 @@ __all__ = [
     "warp_tangents",
 ]
 
-# refine_warp stops a row once its best objective has improved by less than `tol`
+# A refine_warp run stops once its objective has improved by less than `tol`
 # (relative) on this many consecutive steps (a line search can return one short step).
 _PATIENCE = 3
 # The inverse sigmoid of the cardinal tangent is clamped this far from the box ends so the
 # initial parameter is finite and has a usable gradient.
 _LOGIT_EPS = 1e-2
+# At most this many L-BFGS runs per row, each restarted from the best tangents so far.
+_ROUNDS = 4
 
 
 # ----------------------------------------------------------------------------------------
@@ -452,7 +454,13 @@ def step_warp(knot_t, knot_tau, has_prev, has_next, tension, u, *, knot_axis=-1)
     secant. Equals :func:`smooth_warp` on the same knots with
     ``valid = [has_prev, True, True, has_next]``. Elementwise and cheap: about 60 flops
     per evaluation, no gathers. Unlike :func:`smooth_warp` it does not check knot order
-    (it runs every frame inside the engine's jit, where nothing can raise).
+    (it runs every frame inside the engine's jit, where nothing can raise). For float32
+    precision over long runs, pass knot times relative to the current step's start and
+    motion times relative to ``knot_tau[1]`` (the warp commutes with both shifts).
+
+    Measured on the 2-core EPYC (benchmarks/warp.py, 10⁴ characters × 4 slots): forward
+    0.33 ms in the ``[N, A, 4]`` layout, 0.20 ms in ``[4, N, A]`` (``knot_axis=0``),
+    against 0.16 ms for a piecewise-linear warp; forward+backward about 2 ms.
 
     Args:
       knot_t: ``float[..., 4]`` knot times (character time), non-decreasing where present.
@@ -538,8 +546,9 @@ class RefineResult(NamedTuple):
       objective: ``float[...]`` ``∫ τ''² dt`` with the refined tangents (the best iterate,
         never above ``objective_cardinal``).
       objective_cardinal: ``float[...]`` the same integral with the cardinal tangents.
-      iterations: ``int32[...]`` optimizer steps taken by each row.
-      converged: ``bool[...]`` whether the row's stopping rule fired before ``steps``.
+      iterations: ``int32[...]`` optimizer steps taken by each row (all runs).
+      converged: ``bool[...]`` whether the row's last run stopped on the ``tol`` rule
+        (not on the ``steps`` budget).
     """
 
     tangents: jax.Array
@@ -553,9 +562,19 @@ class _RefineState(NamedTuple):
     i: jax.Array  # int32[]: steps taken
     theta: jax.Array  # float[K]: unconstrained parameters
     opt_state: optax.OptState
+    obj: jax.Array  # float[]: objective at theta
     best_obj: jax.Array  # float[]: the best objective seen
     best_theta: jax.Array  # float[K]: its parameters
     stall: jax.Array  # int32[]: consecutive steps with a relative improvement below tol
+
+
+class _RoundState(NamedTuple):
+    r: jax.Array  # int32[]: rounds run
+    best_m: jax.Array  # float[K]: the best tangents so far
+    best_obj: jax.Array  # float[]: their objective
+    iterations: jax.Array  # int32[]: optimizer steps over all rounds
+    converged: jax.Array  # bool[]: the last round stopped on its own
+    gain: jax.Array  # float[]: relative improvement made by the last round
 
 
 def _refine_row(times, taus, valid, tension, steps, learning_rate, tol, optimize_ends):
@@ -576,43 +595,62 @@ def _refine_row(times, taus, valid, tension, steps, learning_rate, tol, optimize
     def objective(theta):
         return _acceleration(times, taus, valid, tangents_of(theta))
 
-    # A cardinal tangent on the limiter would start where the sigmoid is flat; 0.01 away
-    # from the box ends the slope is ~0.01, which L-BFGS's scaling absorbs (1e-3 left rows
-    # stuck 7% above the optimum on random timelines).
-    ratio = jnp.clip(_safe_div(card, upper, free), _LOGIT_EPS, 1 - _LOGIT_EPS)
-    theta0 = jnp.where(free, jnp.log(ratio) - jnp.log1p(-ratio), 0)
-    obj_card = _acceleration(times, taus, valid, card)
+    def theta_of(m):
+        # A tangent on a box end would start where the sigmoid is flat: 0.01 away from
+        # the ends its slope is ~0.01, which L-BFGS's scaling absorbs (1e-3 left random
+        # rows 7% above the optimum).
+        ratio = jnp.clip(_safe_div(m, upper, free), _LOGIT_EPS, 1 - _LOGIT_EPS)
+        return jnp.where(free, jnp.log(ratio) - jnp.log1p(-ratio), 0)
 
+    obj_card = _acceleration(times, taus, valid, card)
     opt = optax.lbfgs(learning_rate=learning_rate)
     value_and_grad = optax.value_and_grad_from_state(objective)
     tiny = jnp.finfo(times.dtype).tiny
 
-    def cond(s):
-        return (s.i < steps) & (s.stall < _PATIENCE)
+    def one_round(rs):
+        """L-BFGS from the best tangents so far until it stalls or the budget is spent."""
 
-    def body(s):
-        value, grad = value_and_grad(s.theta, state=s.opt_state)
-        updates, opt_state = opt.update(grad, s.opt_state, s.theta, value=value, grad=grad, value_fn=objective)
-        theta = optax.apply_updates(s.theta, updates)
-        # A degenerate row (nothing free, zero objective) can make L-BFGS divide 0 by 0:
-        # keep the old parameters rather than carry NaN.
-        theta = jnp.where(jnp.isfinite(theta), theta, s.theta)
-        obj = objective(theta)
-        better = obj < s.best_obj  # False for NaN
-        best_obj = jnp.where(better, obj, s.best_obj)
-        best_theta = jnp.where(better, theta, s.best_theta)
-        rel = (s.best_obj - best_obj) / jnp.maximum(s.best_obj, tiny)
-        stall = jnp.where(rel < tol, s.stall + 1, 0)
-        return _RefineState(s.i + 1, theta, opt_state, best_obj, best_theta, stall)
+        def cond(s):
+            return (rs.iterations + s.i < steps) & (s.stall < _PATIENCE)
 
-    init = _RefineState(jnp.int32(0), theta0, opt.init(theta0), obj_card, theta0, jnp.int32(0))
-    s = lax.while_loop(cond, body, init)
-    # Until an iterate beats the cardinal spline, the best is the cardinal spline itself
-    # (theta0 may differ from it by the clamp above).
-    improved = s.best_obj < obj_card
-    best_m = jnp.where(improved, tangents_of(s.best_theta), card)
-    best_obj = jnp.where(improved, s.best_obj, obj_card)
-    return RefineResult(best_m, best_obj, obj_card, s.i, s.stall >= _PATIENCE)
+        def body(s):
+            value, grad = value_and_grad(s.theta, state=s.opt_state)
+            updates, opt_state = opt.update(grad, s.opt_state, s.theta, value=value, grad=grad, value_fn=objective)
+            theta = optax.apply_updates(s.theta, updates)
+            # A degenerate row (nothing free, zero objective) can make L-BFGS divide 0
+            # by 0: keep the old parameters rather than carry NaN.
+            theta = jnp.where(jnp.isfinite(theta), theta, s.theta)
+            obj = objective(theta)
+            better = obj < s.best_obj  # False for NaN
+            best_obj = jnp.where(better, obj, s.best_obj)
+            best_theta = jnp.where(better, theta, s.best_theta)
+            # Progress of the iterates (monotone under the line search), not of the
+            # best: the clamped start can lie above the best, and climbing back below
+            # it is progress.
+            rel = (s.obj - obj) / jnp.maximum(s.obj, tiny)
+            stall = jnp.where(rel < tol, s.stall + 1, 0)
+            return _RefineState(s.i + 1, theta, opt_state, obj, best_obj, best_theta, stall)
+
+        theta0 = theta_of(rs.best_m)
+        init = _RefineState(jnp.int32(0), theta0, opt.init(theta0), objective(theta0), rs.best_obj, theta0,
+                            jnp.int32(0))
+        s = lax.while_loop(cond, body, init)
+        improved = s.best_obj < rs.best_obj
+        best_m = jnp.where(improved, tangents_of(s.best_theta), rs.best_m)
+        best_obj = jnp.where(improved, s.best_obj, rs.best_obj)
+        gain = (rs.best_obj - best_obj) / jnp.maximum(rs.best_obj, tiny)
+        return _RoundState(rs.r + 1, best_m, best_obj, rs.iterations + s.i, s.stall >= _PATIENCE, gain)
+
+    def more_rounds(rs):
+        # A round restarts L-BFGS from the best tangents, re-clamped 0.01 inside the box:
+        # a tangent that a long step pushed against a box end, where the sigmoid's
+        # gradient vanishes, is free to come back (without restarts 1 row in 100 of
+        # extreme random transitions stayed 0.3-1.5% above the optimum).
+        return (rs.r < _ROUNDS) & (rs.iterations < steps) & ((rs.r == 0) | (rs.gain >= tol))
+
+    rs = _RoundState(jnp.int32(0), card, obj_card, jnp.int32(0), jnp.bool_(False), jnp.zeros_like(obj_card))
+    rs = lax.while_loop(more_rounds, one_round, rs)
+    return RefineResult(rs.best_m, rs.best_obj, obj_card, rs.iterations, rs.converged)
 
 
 @functools.partial(jax.jit, static_argnames=("optimize_ends", "use_lr", "dtype"))
@@ -638,14 +676,18 @@ def refine_warp(times, taus, valid, *, tension=0.0, steps=500, learning_rate=Non
     The warp stays the Hermite spline through the knots, so every knot stays exact by
     construction; each optimized tangent is ``m_k = 3 min(δ_{k-1}, δ_k) · sigmoid(θ_k)``,
     which cannot leave the monotone box, so the warp stays monotone at every iterate.
-    ``θ`` starts at the cardinal tangents (inverse sigmoid, clamped 0.01 away from the box
-    ends) and is optimized by optax's L-BFGS with its zoom line search, each row on its
-    own (vmapped ``lax.while_loop``, so rows stop independently). The best iterate per row
-    is kept, so the result is never worse than the cardinal spline. A row stops when its
-    best objective improved by less than ``tol`` (relative) on 3 consecutive steps, or
-    after ``steps``. (The objective is a convex quadratic in the tangents over a box;
-    on random timelines this reaches its exact minimum to ~1e-6 in ~11 steps, where Adam
-    needed hundreds and stalled 4% above it on some rows.)
+    ``θ`` starts at the cardinal tangents (inverse sigmoid, clamped 0.01 inside the box)
+    and is optimized by optax's L-BFGS with its zoom line search, each row on its own
+    (vmapped ``lax.while_loop``, so rows stop independently). A run stops when the
+    objective improved by less than ``tol`` (relative) on 3 consecutive steps; then
+    L-BFGS restarts from the best tangents, re-clamped inside the box (a tangent pushed
+    onto a box end sits where the sigmoid's gradient vanishes, a false stationary point),
+    up to 4 runs or until a run gains less than ``tol``, within ``steps`` steps in all.
+    The best iterate per row is kept, so the result is never worse than the cardinal
+    spline. The objective is a convex quadratic in the tangents over a box; measured on
+    300 random 12-knot timelines in float32, the result is within 2e-7 of its exact
+    minimum (median 16 steps, worst row 6e-5), where Adam (lr 0.05) took up to 500 steps
+    and stayed up to 4% above it.
 
     Endpoint tangents (first and last valid knot) keep the one-sided secant by default,
     as the real-time warp does (SPEC §6: the first knot of a joining action has a secant
@@ -653,8 +695,9 @@ def refine_warp(times, taus, valid, *, tension=0.0, steps=500, learning_rate=Non
     With ``optimize_ends=True`` they are optimized too, within ``[0, 3δ]``. Tangents
     whose box is empty (a neighbouring segment with zero slope) stay 0.
 
-    Differentiable in forward mode only (``lax.while_loop``); treat the refined tangents
-    as data. The compiled function depends only on shapes, dtypes, ``optimize_ends`` and
+    Reverse-mode differentiation through the optimizer is not supported
+    (``lax.while_loop``): treat the refined tangents as data, then :func:`hermite_warp`
+    with them is differentiable as usual. The compiled function depends only on shapes, dtypes, ``optimize_ends`` and
     whether ``learning_rate`` is None: new knots, tension, ``steps``, ``learning_rate``
     or ``tol`` values do not recompile.
 
@@ -664,7 +707,7 @@ def refine_warp(times, taus, valid, *, tension=0.0, steps=500, learning_rate=Non
       valid: ``bool[..., K]`` which knots exist; one contiguous run per row.
       tension: ``float[...]`` or a scalar in ``[0, 1)``: the cardinal spline to start from
         (and to compare with).
-      steps: maximum number of optimizer steps per row, an integer >= 0.
+      steps: maximum number of optimizer steps per row over all runs, an integer >= 0.
       learning_rate: None (the default) lets the line search choose each step; a float
         > 0 scales the L-BFGS direction before the line search.
       tol: relative improvement below which a step counts as flat, >= 0.

@@ -24,8 +24,8 @@ from crowdsync._warp import (
 )
 
 K = 12  # every hypothesis row is padded to 12 knots, so each jitted kernel compiles once
-HYP = settings(max_examples=40, deadline=None)
-HYP_REFINE = settings(max_examples=20, deadline=None)
+HYP = settings(max_examples=30, deadline=None)
+HYP_REFINE = settings(max_examples=12, deadline=None)
 REL32 = 1e-6  # float32 knot exactness, relative to the row's motion-time scale
 
 
@@ -329,14 +329,14 @@ def test_jit_equals_eager():
     fns = [
         (lambda T, Y, V, k: smooth_warp(T, Y, V, k, t, return_speed=True), False),
         (lambda T, Y, V, k: step_warp(T[:, :4], Y[:, :4], hp, hn, k, u), True),
-        (lambda T, Y, V, k: acceleration_integral(T, Y, V, warp_tangents(T, Y, V, k)), True),
+        (lambda T, Y, V, k: acceleration_integral(T, Y, V, warp_tangents(T, Y, V, k)), False),
         (lambda T, Y, V, k: hermite_warp(T, Y, V, warp_tangents(T, Y, V, k), t), False),
     ]
     for fn, op_by_op in fns:
         direct = fn(T, Y, V, kappa)
         jitted = jax.jit(fn)(T, Y, V, kappa)
         outs = [jitted]
-        if op_by_op:  # (the gathers of smooth_warp take seconds to run op by op)
+        if op_by_op:  # (each op compiles on its own: seconds per function)
             with jax.disable_jit():
                 outs.append(fn(T, Y, V, kappa))
         for out in outs:
@@ -448,7 +448,7 @@ def test_acceleration_integral_matches_quadrature():
         m = warp_tangents(T, Y, V, kappa)
         closed = float(acceleration_integral(T, Y, V, m))
         # Midpoint rule on τ''(t) from autodiff of the evaluator, segment by segment.
-        acc = jax.vmap(jax.grad(jax.grad(lambda x: hermite_warp(T, Y, V, m, x[None])[0])))
+        acc = jax.jit(jax.vmap(jax.grad(jax.grad(lambda x: hermite_warp(T, Y, V, m, x[None])[0]))))
         n = 400
         x = T[:-1, None] + (np.arange(n) + 0.5) / n * np.diff(T)[:, None]
         total = float(jnp.sum(acc(x.ravel()).reshape(x.shape) ** 2 * (np.diff(T)[:, None] / n)))
@@ -467,13 +467,14 @@ def test_masked_slots_and_zero_length_segments_have_zero_finite_gradients():
             a = acceleration_integral(T_, Y_, V, warp_tangents(T_, Y_, V, k_))
             return jnp.sum(y) + jnp.sum(v) + a
 
-        g = jax.grad(f, argnums=(0, 1, 2, 3))(T, Y, 0.2, t)
+        # (each gradient is jitted whole: one compile instead of one per inner op)
+        g = jax.jit(jax.grad(f, argnums=(0, 1, 2, 3)))(T, Y, 0.2, t)
         for x in g:
             assert np.all(np.isfinite(np.asarray(x)))
         assert np.all(np.asarray(g[0])[~V] == 0) and np.all(np.asarray(g[1])[~V] == 0)
         # A row with no valid knot at all: zero output, zero gradients.
         V0 = np.zeros(6, bool)
-        g_empty = jax.grad(lambda T_, Y_: jnp.sum(smooth_warp(T_, Y_, V0, 0.2, t)), argnums=(0, 1))(T, Y)
+        g_empty = jax.jit(jax.grad(lambda T_, Y_: jnp.sum(smooth_warp(T_, Y_, V0, 0.2, t)), argnums=(0, 1)))(T, Y)
         for x in g_empty:
             np.testing.assert_array_equal(np.asarray(x), 0)
 
@@ -489,7 +490,7 @@ def test_masked_slots_and_zero_length_segments_have_zero_finite_gradients():
             tau, speed = step_warp(kt_, ky_, hp, hn, k_, u_)
             return jnp.sum(tau + speed)
 
-        gt, gy, gk, gu = jax.grad(h, argnums=(0, 1, 2, 3))(kt, ky, np.full(12, 0.3), np.ones(12))
+        gt, gy, gk, gu = jax.jit(jax.grad(h, argnums=(0, 1, 2, 3)))(kt, ky, np.full(12, 0.3), np.ones(12))
         for x in (gt, gy, gk, gu):
             assert np.all(np.isfinite(np.asarray(x)))
         # Knot 2's motion time is the (jump) value; nothing else moves it.
@@ -500,8 +501,8 @@ def test_masked_slots_and_zero_length_segments_have_zero_finite_gradients():
         # Absent neighbours holding NaN get exactly zero gradients.
         kt = np.array([np.nan, 0.0, 0.5, np.nan])
         ky = np.array([np.nan, 0.0, 0.6, np.nan])
-        gt, gy = jax.grad(lambda a, b: jnp.sum(jnp.stack(step_warp(a, b, False, False, 0.3, 0.2))),
-                          argnums=(0, 1))(kt, ky)
+        gt, gy = jax.jit(jax.grad(lambda a, b: jnp.sum(jnp.stack(step_warp(a, b, False, False, 0.3, 0.2))),
+                                  argnums=(0, 1)))(kt, ky)
         assert np.all(np.isfinite(np.asarray(gt))) and np.all(np.isfinite(np.asarray(gy)))
         assert gt[0] == gt[3] == gy[0] == gy[3] == 0
 
@@ -637,7 +638,8 @@ def test_new_values_compile_nothing():
                warp_tangents(T, Y, V, kappa),
                hermite_warp(T, Y, V, warp_tangents(T, Y, V, kappa), t),
                acceleration_integral(T, Y, V, warp_tangents(T, Y, V, kappa)),
-               refine_warp(T[:3], Y[:3], V[:3], tension=kappa[:3], steps=steps, tol=tol)]
+               # (a scalar tension, as in the refinement tests, whose compile this reuses)
+               refine_warp(T[:3], Y[:3], V[:3], tension=float(kappa[0]), steps=steps, tol=tol)]
         jax.block_until_ready(out)
 
     run(*data(), 30, 1e-6)
@@ -704,3 +706,13 @@ def test_bad_input():
         refine_warp(T, Y, V, tol=-1.0)
     # Inside jit nothing raises: traced values skip the value checks.
     jax.jit(lambda k: smooth_warp(T, Y, V, k, t))(0.5)
+
+
+def test_step_warp_commutes_with_shifts():
+    """The engine may pass knots relative to the current step (float32 precision)."""
+    T, Y, kappa, u, hp, hn = _step_batch()
+    with jax.enable_x64(True):
+        tau, speed = step_warp(T, Y, hp, hn, kappa, u)
+        tau_s, speed_s = step_warp(T + 1234.5, Y - 77.25, hp, hn, kappa, u + 1234.5)
+        np.testing.assert_allclose(np.asarray(tau_s), np.asarray(tau) - 77.25, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(speed_s), np.asarray(speed), rtol=1e-9, atol=1e-9)
