@@ -54,25 +54,60 @@ class CrowdConfig:
                         tension=jnp.asarray(self.tension, dtype))
 
 
-@functools.partial(jax.jit, static_argnames=("record",), donate_argnums=(3,))
-def _crowd_step(lib, prm, clip_tau0, state, cmds, dt, rate, record=False):
-    step = functools.partial(E.frame_step, record=record)
-    return jax.vmap(step, in_axes=(0, 0, None, None, None, None, 0))(
-        state, cmds, lib, prm, clip_tau0, dt, rate)
+def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer):
+    """One frame for the whole crowd; its cost follows the work.
+
+    Every character takes the cheap quiet path (advance time, evaluate the warp and the
+    weights). The characters that have commands or cross a step boundary this frame are
+    compacted into buffers of ``buffer`` characters, run through the full frame step
+    (planning, joins, leaves, frozen durations), and scattered back: under ``vmap`` a
+    ``lax.cond`` would become a ``select`` and every character would pay for planning
+    every frame. Rounds repeat until every such character is done.
+    """
+    full = jax.vmap(functools.partial(E.frame_step, record=record),
+                    in_axes=(0, 0, None, None, None, None, 0))
+    if record or buffer is None:
+        return full(state, cmds, lib, prm, clip_tau0, dt, rate)
+    n = rate.shape[0]
+    need = jax.vmap(E.needs_full_step, in_axes=(0, 0, None, 0))(state, cmds, dt, rate)
+    quiet = jax.vmap(E.quiet_step, in_axes=(0, None, None, None, None, 0))
+    out_state, out_frame = quiet(state, lib, prm, clip_tau0, dt, rate)
+    b = min(buffer, n)
+
+    def cond(c):
+        return jnp.any(c[2])
+
+    def body(c):
+        st, fr, todo = c
+        idx = jnp.nonzero(todo, size=b, fill_value=n)[0]
+        gi = jnp.minimum(idx, n - 1)
+        take = lambda x: jnp.take(x, gi, axis=0, mode="clip")  # noqa: E731
+        s2, f2 = full(jax.tree_util.tree_map(take, state), jax.tree_util.tree_map(take, cmds),
+                      lib, prm, clip_tau0, dt, jnp.take(rate, gi, mode="clip"))
+        put = lambda o, v: o.at[idx].set(v, mode="drop")  # noqa: E731
+        st = jax.tree_util.tree_map(put, st, s2)
+        fr = jax.tree_util.tree_map(put, fr, f2)
+        return st, fr, todo.at[idx].set(False, mode="drop")
+
+    out_state, out_frame, _ = jax.lax.while_loop(cond, body, (out_state, out_frame, need))
+    return out_state, out_frame
 
 
-@functools.partial(jax.jit, static_argnames=("record",))
-def _crowd_run(lib, prm, clip_tau0, state, cmds, dt, rate, record=False):
+@functools.partial(jax.jit, static_argnames=("record", "buffer"), donate_argnums=(3,))
+def _crowd_step(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=None):
+    return _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer)
+
+
+@functools.partial(jax.jit, static_argnames=("record", "buffer"))
+def _crowd_run(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=None):
     """Runs ``F`` frames (commands and ``dt`` with a leading ``F`` axis) in one ``lax.scan``.
 
     A frame with ``dt = 0`` changes nothing but the pending requests' ages (padding).
     """
-    step = functools.partial(E.frame_step, record=record)
-    vstep = jax.vmap(step, in_axes=(0, 0, None, None, None, None, 0))
 
     def body(s, x):
         c, d = x
-        return vstep(s, c, lib, prm, clip_tau0, d, rate)
+        return _frame(lib, prm, clip_tau0, s, c, d, rate, record, buffer)
 
     return jax.lax.scan(body, state, (cmds, dt))
 
@@ -90,6 +125,10 @@ class Crowd:
       max_start_delay: boundaries a pending start retries before it is dropped (default
         16; 0: only its first try; None: forever).
       tension: warp spline tension in ``[0, 1)`` (default 0).
+      buffer: how many characters one round of the full frame step handles (those with
+        commands or crossing a step boundary; the others take a cheap path). Default
+        ``max(64, N // 8)``; more busy characters take more rounds. ``0`` runs the full
+        step for everyone (the plain ``vmap``, for comparison).
 
     Example::
 
@@ -101,13 +140,17 @@ class Crowd:
 
     def __init__(self, library: ClipLibrary, num_characters: int, *, slots: int = 4,
                  window: int = 5, idle_step: float = 0.25, min_step: float = 0.02,
-                 max_start_delay: int | None = 16, tension: float = 0.0):
+                 max_start_delay: int | None = 16, tension: float = 0.0, buffer: int | None = None):
         if not isinstance(library, ClipLibrary):
             raise TypeError(f"library: expected a crowdsync.ClipLibrary, got {type(library).__name__}")
         self.num_characters = V.check_int("num_characters", num_characters, minimum=1)
         self.config = CrowdConfig(slots, window, idle_step, min_step, max_start_delay, tension)
         self._library = library
         self._clip_tau0 = None
+        if buffer is None:
+            buffer = max(64, self.num_characters // 8)
+        buffer = V.check_int("buffer", buffer, minimum=0)
+        self.buffer = buffer if buffer > 0 else None
 
     # --- configuration -------------------------------------------------------------------
     @property
@@ -256,7 +299,8 @@ class Crowd:
         if commands is None:
             commands = self.no_commands()
         return _crowd_step(self._library.arrays, self.config.params(), self.clip_tau0, state,
-                           commands, jnp.float32(dt), self._rate(rate), record=record)
+                           commands, jnp.float32(dt), self._rate(rate), record=record,
+                           buffer=self.buffer)
 
     def run(self, state: E.CharState, commands: E.Commands, dt: float = 1 / 60, rate=None,
             *, record: bool = False):
@@ -265,4 +309,4 @@ class Crowd:
         n_frames = jax.tree_util.tree_leaves(commands)[0].shape[0]
         return _crowd_run(self._library.arrays, self.config.params(), self.clip_tau0, state,
                           commands, jnp.full((n_frames,), dt, jnp.float32), self._rate(rate),
-                          record=record)
+                          record=record, buffer=self.buffer)

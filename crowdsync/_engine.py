@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from . import _planner as pl
 from ._algebra import Phase
 from ._sequence import LibraryArrays
-from ._warp import step_warp
+from . import _warp
 from ._weights import activation_cap, layered_weights, ramp_advance, weighted_duration
 
 FREE, PENDING, ACTIVE, STOPPING, LEAVING = 0, 1, 2, 3, 4
@@ -285,13 +285,14 @@ def _warp_now(s: CharState, lib: LibraryArrays, prm: Params, u):
     n, cyclic, total = pl.clip_info(lib, s.clip)
     dc = s.dur[0]
     played = _played(s)
-    t = jnp.stack([
-        s.t_prev, s.seg0,
-        jnp.broadcast_to(dc, s.seg0.shape), jnp.broadcast_to(dc + s.dur[1], s.seg0.shape)], -1)
-    y = jnp.stack([-s.share_prev, jnp.zeros_like(played), played, played + s.share[:, 1]], -1)
     has_prev = s.has_prev & (s.seg0 <= 0)
     has_next = s.present[:, 1]
-    rel, _ = step_warp(t, y, has_prev, has_next, prm.tension, jnp.broadcast_to(u, s.seg0.shape))
+    bc = lambda x: jnp.broadcast_to(x, s.seg0.shape)  # noqa: E731
+    # The 4-knot Hermite segment of _warp, elementwise (no stacked [A, 4] knot arrays).
+    rel, _ = _warp._step_kernel(
+        s.t_prev, s.seg0, bc(dc), bc(dc + s.dur[1]), -s.share_prev, jnp.zeros_like(played), played,
+        played + s.share[:, 1], has_prev, has_next, jnp.asarray(prm.tension, s.u.dtype),
+        bc(u))
     tau = s.tau0 + rel
     safe_total = jnp.where(total > 0, total, 1.0)
     tau = jnp.where(cyclic, jnp.mod(tau, safe_total), jnp.minimum(tau, total))
@@ -659,7 +660,7 @@ def evaluate(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0):
     eff, _ = _effective(s, lib, tau)
     plays = _joined(s) & s.present[:, 0]
     w, neutral = layered_weights(s.priority, eff, plays)
-    phases = jnp.where(s.present[:, 0], _phases(s, lib)[:, 0], pl.DS)
+    phases = jnp.where(s.present[:, 0], pl.phase_at(lib, s.clip, s.elem[:, 0]), pl.DS)
     support = pl.combine_slots(phases, s.present[:, 0] & ~s.released[:, 0])
     motion = tau + jnp.take(clip_tau0, jnp.clip(s.clip, 0, clip_tau0.shape[0] - 1), mode="clip")
     return dict(clip=jnp.where(plays, s.clip, -1), motion_time=jnp.where(plays, motion, 0.0),
@@ -763,20 +764,50 @@ def frame_step(s: CharState, cmd: Commands, lib: LibraryArrays, prm: Params, cli
         s = dataclasses.replace(s, join_offset=jnp.zeros_like(s.join_offset))
     s, aflags, count, overflow, recs = advance(s, lib, prm, jnp.asarray(dt, dtype), rate, cut, record)
     flags = cflags.merge(aflags)
-    out = evaluate(s, lib, prm, clip_tau0)
-    footsteps = _footsteps(s.support_prev, out["support"])
-    s = dataclasses.replace(s, support_prev=out["support"])
     records = None
     if record:
         n_rec = count + flags.cut.astype(jnp.int32)
         records = recs._replace(valid=jnp.arange(MAX_CROSSINGS + 1) < n_rec)
+    return _finish(s, lib, prm, clip_tau0, rate, rate_bad, flags, count, overflow, records)
+
+
+def quiet_step(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0, dt, rate):
+    """:func:`frame_step` for a frame with no command and no step boundary.
+
+    The crowd engine runs this cheap path for every character, and the full frame step
+    only for the characters that have commands or cross a boundary; for the others both
+    compute the same operations, so the results are identical.
+    """
+    dtype = s.u.dtype
+    rate, rate_bad = sanitize_rate(rate, dtype)
+    left = (rate * jnp.asarray(dt, dtype)).astype(dtype)
+    s = _advance_time(s, left, left / rate)
+    s = dataclasses.replace(s, age=jnp.minimum(s.age + 1, _AGE_MAX))
+    a = s.elem.shape[0]
+    return _finish(s, lib, prm, clip_tau0, rate, rate_bad, _Flags.zeros(a), jnp.zeros((), jnp.int32),
+                   jnp.zeros((), bool), None)
+
+
+def needs_full_step(s: CharState, cmd: Commands, dt, rate):
+    """Whether a frame has commands or crosses a step boundary (else :func:`quiet_step`)."""
+    dtype = s.u.dtype
+    rate, _ = sanitize_rate(rate, dtype)
+    left = (rate * jnp.asarray(dt, dtype)).astype(dtype)
+    has_cmd = cmd.reset | jnp.any(cmd.stop) | jnp.any(cmd.start)
+    return has_cmd | (s.dur[0] - s.u <= left)
+
+
+def _finish(s, lib, prm, clip_tau0, rate, rate_bad, flags, count, overflow, records):
+    out = evaluate(s, lib, prm, clip_tau0)
+    footsteps = _footsteps(s.support_prev, out["support"])
+    s = dataclasses.replace(s, support_prev=out["support"])
     frame = Frame(
         clip=out["clip"], motion_time=out["motion_time"], weight=out["weight"],
         activation=out["activation"], phase=out["phase"], status=s.status,
         joined=flags.joined, dropped=flags.dropped, neutral=out["neutral"],
         support=out["support"], rate=rate, footsteps=footsteps,
-        pending=jnp.any(s.status == PENDING), released=flags.released, clamped=flags.clamped,
-        overflow=overflow, cut=flags.cut, stop_ignored=flags.stop_ignored,
+        pending=pl._unrolled(jnp.logical_or, s.status == PENDING, 0), released=flags.released,
+        clamped=flags.clamped, overflow=overflow, cut=flags.cut, stop_ignored=flags.stop_ignored,
         rate_clamped=rate_bad, boundaries=count + flags.cut.astype(jnp.int32), records=records,
         join_offset=s.join_offset, join_failed=s.join_failed)
     return s, frame

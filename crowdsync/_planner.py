@@ -68,15 +68,29 @@ def past_end(e, n, cyclic):
 
 # --- combinations ---------------------------------------------------------------------
 
+def _unrolled(op, x, axis):
+    """``op``-reduction over a small static ``axis`` written as elementwise ops.
+
+    XLA:CPU turns small-axis reductions into slow loops or YNNPACK fusions
+    (research/performance.md §2.3, §4.3); explicit ops on slices fuse into one loop.
+    """
+    parts = [jax.lax.index_in_dim(x, i, axis, keepdims=False) for i in range(x.shape[axis])]
+    out = parts[0]
+    for p in parts[1:]:
+        out = op(out, p)
+    return out
+
+
 def combine_slots(phases, mask, axis=0):
     """Combination over slots of ``phases`` where ``mask`` (others count as ``DS``)."""
     p = jnp.where(mask, phases, DS)
     fl = jnp.int8(Phase.FL)
-    any_fl = jnp.any(p == fl, axis=axis)
-    any_err = jnp.any(p == ERR, axis=axis)
-    any_rs = jnp.any(p == jnp.int8(Phase.RS), axis=axis)
-    any_ls = jnp.any(p == jnp.int8(Phase.LS), axis=axis)
-    m = jnp.max(p, axis=axis)
+    any_ = lambda c: _unrolled(jnp.logical_or, c, axis)  # noqa: E731
+    any_fl = any_(p == fl)
+    any_err = any_(p == ERR)
+    any_rs = any_(p == jnp.int8(Phase.RS))
+    any_ls = any_(p == jnp.int8(Phase.LS))
+    m = _unrolled(jnp.maximum, p, axis)
     out = jnp.where(any_err | (any_rs & any_ls), ERR, m)
     return jnp.where(any_fl, fl, out)
 

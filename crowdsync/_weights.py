@@ -28,20 +28,38 @@ def layered_weights(priority: jax.Array, activation: jax.Array, mask: jax.Array)
       neutral weight sum to 1.
     """
     a = jnp.where(mask, jnp.clip(activation, 0.0, 1.0), 0.0)
-    same = (priority[:, None] == priority[None, :]) & mask[:, None] & mask[None, :]
-    level_sum = jnp.sum(jnp.where(same, a[None, :], 0.0), axis=1)  # s of each slot's level
-    take = jnp.minimum(level_sum, 1.0)
-    # One representative per level (its lowest slot) so each level counts once.
     n = priority.shape[0]
-    lower = jnp.asarray(np.tril(np.ones((n, n), bool), -1))  # lower[i, j]: j < i
-    rep = mask & ~jnp.any(same & lower, axis=1)
-    higher = (priority[None, :] > priority[:, None]) & rep[None, :]  # [i, j]: level j above i
-    factor = jnp.where(higher, 1.0 - take[None, :], 1.0)
-    rem_before = jnp.prod(factor, axis=1)
-    safe_s = jnp.where(level_sum > 0, level_sum, 1.0)
-    w = jnp.where(mask & (level_sum > 0), rem_before * take * a / safe_s, 0.0)
-    neutral = jnp.clip(1.0 - jnp.sum(w), 0.0, 1.0)
-    return w, neutral
+    # Pairwise over the static, small slot axis, written out slot by slot (no small-axis
+    # reductions: research/performance.md §4.3).
+    same = [[(priority[i] == priority[j]) & mask[i] & mask[j] for j in range(n)] for i in range(n)]
+    level_sum = [_add([jnp.where(same[i][j], a[j], 0.0) for j in range(n)]) for i in range(n)]
+    take = [jnp.minimum(level_sum[i], 1.0) for i in range(n)]
+    # One representative per level (its lowest slot) so each level counts once.
+    rep = [mask[j] & ~_or([same[j][k] for k in range(j)]) for j in range(n)]
+    w = []
+    for i in range(n):
+        rem_before = jnp.ones_like(a[i])
+        for j in range(n):
+            above = rep[j] & (priority[j] > priority[i])
+            rem_before = rem_before * jnp.where(above, 1.0 - take[j], 1.0)
+        safe_s = jnp.where(level_sum[i] > 0, level_sum[i], 1.0)
+        w.append(jnp.where(mask[i] & (level_sum[i] > 0), rem_before * take[i] * a[i] / safe_s, 0.0))
+    neutral = jnp.clip(1.0 - _add(w), 0.0, 1.0)
+    return jnp.stack(w), neutral
+
+
+def _add(xs):
+    out = xs[0]
+    for x in xs[1:]:
+        out = out + x
+    return out
+
+
+def _or(xs):
+    out = jnp.zeros((), bool)
+    for x in xs:
+        out = out | x
+    return out
 
 
 def weighted_duration(votes: jax.Array, shares: jax.Array, idle_step):
@@ -55,10 +73,11 @@ def weighted_duration(votes: jax.Array, shares: jax.Array, idle_step):
     Returns:
       ``(duration float[], voted bool[])``.
     """
-    total = jnp.sum(votes)
+    total = _add([votes[i] for i in range(votes.shape[0])])
     voted = total > 0
     safe = jnp.where(voted, total, 1.0)
-    d = jnp.where(voted, jnp.sum(votes * shares) / safe, idle_step)
+    vd = votes * shares
+    d = jnp.where(voted, _add([vd[i] for i in range(vd.shape[0])]) / safe, idle_step)
     return d.astype(shares.dtype), voted
 
 
