@@ -20,6 +20,7 @@ Compile time is reported apart (``.lower().compile()``); runs are timed after wa
 per-round median (``best`` is the best round, about what a quiet machine gives).
 
     python benchmarks/warp.py [--n 1000 10000 100000] [--slots 4] [--rounds 7]
+    python benchmarks/warp.py --skip-step --timelines real.npz   # real timelines instead
 
 Writes ``benchmarks/out/warp.json``.
 """
@@ -205,8 +206,18 @@ def bench_step(ns, a, rounds, calls):
     return rows
 
 
-def bench_refine(b, k, subset, repeats, seed):
-    T, Y, V = transitions(b, k, seed)
+def load_timelines(path: pathlib.Path):
+    """Real timelines: an ``.npz`` with ``times``, ``taus`` (float[B, K]) and ``valid`` (bool[B, K])."""
+    with np.load(path) as z:
+        missing = {"times", "taus", "valid"} - set(z.files)
+        if missing:
+            raise SystemExit(f"{path}: missing arrays {sorted(missing)} (need times, taus, valid)")
+        return (z["times"].astype(np.float32), z["taus"].astype(np.float32), z["valid"].astype(bool))
+
+
+def bench_refine(b, k, subset, repeats, seed, path=None):
+    T, Y, V = load_timelines(path) if path is not None else transitions(b, k, seed)
+    b, k = T.shape
     t0 = time.perf_counter()
     out = jax.block_until_ready(refine_warp(T, Y, V))  # compile + first run
     first = time.perf_counter() - t0
@@ -218,8 +229,11 @@ def bench_refine(b, k, subset, repeats, seed):
     run = float(np.median(runs))
     obj, card = np.asarray(out.objective, np.float64), np.asarray(out.objective_cardinal, np.float64)
     it = np.asarray(out.iterations)
-    ex = np.array([exact_optimum(T[i], Y[i]) for i in range(min(subset, b))])
-    gap = (obj[: len(ex)] - ex) / ex
+    # The exact reference handles full rows only (every knot valid, no zero-length step).
+    full = [i for i in range(b) if V[i].all() and np.all(np.diff(T[i]) > 0)][:subset]
+    ex = np.array([exact_optimum(T[i], Y[i]) for i in full])
+    ok = ex > 0
+    gap = (obj[full][ok] - ex[ok]) / ex[ok] if ok.any() else np.zeros(1)
     return dict(
         timelines=b, knots=k, compile_and_first_run_s=first, run_s=run, us_per_timeline=run / b * 1e6,
         objective_cardinal_sum=float(card.sum()), objective_refined_sum=float(obj.sum()),
@@ -228,7 +242,8 @@ def bench_refine(b, k, subset, repeats, seed):
         iterations_median=float(np.median(it)), iterations_max=int(it.max()),
         converged_fraction=float(np.mean(np.asarray(out.converged))),
         never_worse=bool(np.all(obj <= card)),
-        exact_subset=len(ex), gap_to_exact_sum=float(obj[: len(ex)].sum() / ex.sum() - 1),
+        source=str(path) if path is not None else "synthetic gait transitions",
+        exact_subset=len(ex), gap_to_exact_sum=float(obj[full].sum() / max(ex.sum(), 1e-30) - 1),
         gap_to_exact_max=float(gap.max()),
     )
 
@@ -243,21 +258,26 @@ def main(argv=None):
     ap.add_argument("--refine-knots", type=int, default=16)
     ap.add_argument("--refine-exact", type=int, default=200, help="timelines checked against the exact optimum")
     ap.add_argument("--refine-repeats", type=int, default=3)
+    ap.add_argument("--timelines", type=pathlib.Path, default=None,
+                    help="refine these timelines instead (.npz with times, taus, valid of shape [B, K])")
+    ap.add_argument("--skip-step", action="store_true", help="only run the refinement part")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=pathlib.Path, default=HERE / "out" / "warp.json")
     args = ap.parse_args(argv)
 
     info = machine()
     print(f"machine: {info['cpu']}, {info['cores']} cores, jax {info['jax']} ({info['backend']})")
-    step_rows = bench_step(args.n, args.slots, args.rounds, args.calls)
-    print(f"\nstep_warp, {args.slots} slots per character (median of {args.rounds} rounds; best in brackets)")
-    print(f"{'N':>7} {'variant':<26} {'µs/call':>16} {'ns/slot':>8} {'chars·frames/s':>15} {'compile s':>9}")
+    step_rows = [] if args.skip_step else bench_step(args.n, args.slots, args.rounds, args.calls)
+    if step_rows:
+        print(f"\nstep_warp, {args.slots} slots per character (median of {args.rounds} rounds; best in brackets)")
+        print(f"{'N':>7} {'variant':<26} {'µs/call':>16} {'ns/slot':>8} {'chars·frames/s':>15} {'compile s':>9}")
     for r in step_rows:
         print(f"{r['n']:>7} {r['variant']:<26} {r['us_per_call']:>8.1f} [{r['best_us']:>6.1f}] "
               f"{r['ns_per_slot']:>8.2f} {r['char_frames_per_s']:>15.3g} {r['compile_s']:>9.3f}")
 
-    ref = bench_refine(args.refine_timelines, args.refine_knots, args.refine_exact, args.refine_repeats, args.seed)
-    print(f"\nrefine_warp on {ref['timelines']} synthetic gait-transition timelines of {ref['knots']} knots")
+    ref = bench_refine(args.refine_timelines, args.refine_knots, args.refine_exact, args.refine_repeats, args.seed,
+                       args.timelines)
+    print(f"\nrefine_warp on {ref['timelines']} timelines of {ref['knots']} knots ({ref['source']})")
     print(f"  compile + first run {ref['compile_and_first_run_s']:.2f} s; run {ref['run_s']:.3f} s "
           f"({ref['us_per_timeline']:.0f} µs per timeline)")
     print(f"  ∫τ''² summed: cardinal {ref['objective_cardinal_sum']:.4g} → refined {ref['objective_refined_sum']:.4g} "
