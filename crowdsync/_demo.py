@@ -1,0 +1,1056 @@
+"""The ``crowdsync demo`` and ``crowdsync bench`` commands: a crowd, its metrics, a report.
+
+**The demo.** ``N`` characters (default 1000) play the built-in clips (or the user's BVH
+files): every character starts or stops something every 1-3 s at random (walk, run,
+stand, jump, punch), through :meth:`crowdsync.Crowd.commands`, and the crowd is advanced
+frame by frame with :meth:`crowdsync.Crowd.step`, synchronized. A sample of characters is
+then posed twice with the same blend weights: synchronized (each slot at its warped
+motion time) and as a *naive crossfade* (each clip at its own clock from the moment its
+start was requested, as a plain crossfade starts a clip when asked; no warp), and the two are compared with the GMD foot-skating ratio and the mean
+sliding speed of the feet (:func:`crowdsync.skating_ratio`, :func:`crowdsync.sliding_speed`,
+at 20 fps, above the floor ``y = 0`` for the built-in clips). One sampled character's
+commands are replayed through :func:`crowdsync.synchronize` (the same frame step) for the
+timeline and warp plots. Everything lands in a report folder: ``index.html``,
+``metrics.json``, PNG plots and an animated ``preview.gif``.
+
+**Posing.** Each slot's pose is sampled at its motion time and blended with the frame's
+weights (the library's neutral clip, the stand, fills the rest). The root moves by the
+blended root velocity, each clip's velocity multiplied by the speed at which its motion
+time advances (``dτ/dt``, from consecutive frames): a warped or rate-scaled clip moves
+its root as fast as it moves its legs, so a planted foot stays planted.
+
+**The bench.** A self-contained crowd budget: for each ``N``, the same kind of random
+traffic precomputed for ``F`` frames, timed per frame with :meth:`Crowd.step` (one jitted
+call and a host sync per frame, what a game loop does) and with :meth:`Crowd.run` (all
+``F`` frames in one ``lax.scan``), compile time apart, medians of repeats.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import html
+import json
+import math
+import os
+import pathlib
+import platform
+import sys
+import time
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _engine as E
+from . import _pose as P
+from ._bvh import read_bvh
+from ._contacts import detect_phases, extract_cycle
+from ._crowd import Crowd
+from ._generate import builtin_library
+from ._metrics import skating_ratio, sliding_speed
+from ._motion import FootJoints
+from ._sequence import ClipLibrary
+from ._timeline import Start, Stop, synchronize
+
+LOOP_PRIORITY, SHOT_PRIORITY = 1.0, 2.0
+LOOP_FADE, SHOT_FADE_IN, SHOT_FADE_OUT = 0.4, 0.15, 0.2
+SHOT_SHARE = 0.3          # share of events that trigger a one-shot (jump, punch)
+
+
+# --- clips ------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class DemoClips:
+    """A clip library and what the demo does with it.
+
+    Attributes:
+      library: the :class:`ClipLibrary` (with a neutral clip).
+      poses: the clips' poses padded into a :class:`crowdsync.PoseLibrary` (row = clip id).
+      parents: parent of each pose joint (for drawing).
+      feet: the pose skeleton's feet.
+      loops: ids of the cyclic clips characters switch between (walk, run).
+      shots: ids of the non-cyclic one-shots (jump, punch).
+      leg_length: the characters' base leg length in metres.
+      floor: height datum of the metrics (0 for the built-in clips; None: lowest foot).
+      source: a description for the report.
+    """
+
+    library: ClipLibrary
+    poses: P.PoseLibrary
+    parents: tuple[int, ...]
+    feet: FootJoints
+    loops: tuple[int, ...]
+    shots: tuple[int, ...]
+    leg_length: float
+    floor: float | None
+    source: str
+
+
+def builtin_demo_clips() -> DemoClips:
+    """The built-in clips: walk and run as loops, jump and punch as one-shots, idle neutral."""
+    lib = builtin_library()
+    norms = [c.poses for c in lib.clips]
+    return DemoClips(
+        library=lib, poses=P.make_pose_library(norms, [c.cyclic for c in lib.clips]),
+        parents=tuple(norms[0].parents), feet=norms[0].feet,
+        loops=(lib.index("walk"), lib.index("run")), shots=(lib.index("jump"), lib.index("punch")),
+        leg_length=float(norms[0].leg_length), floor=0.0, source="built-in clips")
+
+
+LOOP_MIN_SPEED = 0.5
+"""Root speed (leg lengths per second) a gait cycle needs to count as locomotion."""
+
+
+def load_clip(path) -> "Clip":  # noqa: F821
+    """Reads one BVH file and detects its phases; a walk or run cycle is cut out of a gait.
+
+    A take with a clean gait cycle (:func:`crowdsync.extract_cycle`) that alternates the
+    feet (both ``RS`` and ``LS``) and moves its root at least :data:`LOOP_MIN_SPEED` leg
+    lengths per second becomes a cyclic clip of that cycle (a walk, a run); any other take
+    (a jump, a punch, hops in place) is used whole, non-cyclic.
+    """
+    from ._algebra import Phase
+
+    path = pathlib.Path(path)
+    motion = read_bvh(path)
+    try:
+        clip = detect_phases(extract_cycle(motion), cyclic=True, name=path.stem)
+    except ValueError:
+        clip = None
+    if clip is not None:
+        feet = {int(Phase.RS), int(Phase.LS)} <= {int(p) for p in clip.phases}
+        speed = float(np.linalg.norm(np.asarray(clip.poses.root_velocity).mean(axis=0)))
+        if feet and speed >= LOOP_MIN_SPEED:
+            return clip
+    return detect_phases(motion, cyclic=False, name=path.stem)
+
+
+def user_demo_clips(folder) -> DemoClips:
+    """The user's ``*.bvh`` files in ``folder`` (cyclic ones loop, the others are one-shots).
+
+    Clips are brought to the common leg skeleton (:func:`crowdsync.common_joints`) so that
+    any skeletons can blend; the built-in stand is the neutral clip.
+
+    Raises:
+      ValueError: no ``.bvh`` file, or no file usable as a loop or a one-shot.
+      crowdsync.MotionFileError: a malformed file.
+    """
+    folder = pathlib.Path(folder)
+    if not folder.is_dir():
+        raise ValueError(f"--clips: {str(folder)!r} is not a folder")
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() == ".bvh")
+    if not files:
+        raise ValueError(f"--clips: no .bvh files in {str(folder)!r}")
+    clips = [load_clip(p) for p in files]
+    idle = builtin_library()["idle"]
+    names = {c.name for c in clips}
+    neutral = "idle" if "idle" not in names else "crowdsync_idle"
+    idle = dataclasses.replace(idle, name=neutral)
+    lib = ClipLibrary(clips + [idle], capacity=len(clips) + 2, neutral=neutral)
+    norms = [P.common_joints(c.poses) for c in lib.clips]
+    loops = tuple(i for i, c in enumerate(clips) if c.cyclic)
+    shots = tuple(i for i, c in enumerate(clips) if not c.cyclic)
+    if not loops and not shots:  # pragma: no cover - clips is never empty here
+        raise ValueError(f"--clips: no usable clip in {str(folder)!r}")
+    legs = [c.poses.leg_length for c in clips]
+    return DemoClips(
+        library=lib, poses=P.make_pose_library(norms, [c.cyclic for c in lib.clips]),
+        parents=P.COMMON_PARENTS, feet=P.COMMON_FEET, loops=loops, shots=shots,
+        leg_length=float(np.median(legs)), floor=None,
+        source=f"{len(clips)} BVH files from {folder} ({len(loops)} loops, {len(shots)} one-shots)")
+
+
+# --- command traffic ----------------------------------------------------------------------
+
+class Traffic:
+    """Random command traffic: each character starts or stops something every 1-3 s.
+
+    At each of its events a character either triggers a one-shot (jump, punch) in a free
+    slot, or changes its locomotion: from standing, walking or running to one of the
+    others. Going from one loop to another starts the new loop in a free slot and stops
+    the old one only when the new one has joined (a synchronized start may wait for a
+    compatible step; stopping at once would let the stand fill the gap). A character whose
+    locomotion start was dropped keeps its old loop. Vectorized over characters.
+
+    Args:
+      clips: the :class:`DemoClips`.
+      num_characters: ``N``.
+      slots: ``A``.
+      fps: frame rate.
+      rng: a ``numpy.random.Generator``.
+      log: characters whose commands are recorded (as :class:`Start`/:class:`Stop`).
+    """
+
+    def __init__(self, clips: DemoClips, num_characters: int, slots: int, fps: float,
+                 rng: np.random.Generator, log: Sequence[int] = ()):
+        self.clips = clips
+        self.n, self.a, self.fps, self.rng = num_characters, slots, float(fps), rng
+        self.next_t = rng.uniform(0.0, 1.0, num_characters)
+        self.loop_slot = np.full(num_characters, -1)      # the loop playing (or joining)
+        self.loop_clip = np.full(num_characters, -1)
+        self.old_slot = np.full(num_characters, -1)       # the loop to stop once the new joins
+        self.old_clip = np.full(num_characters, -1)
+        self.log = {int(i): [] for i in log}
+        self.starts = self.stops = self.no_slot = 0
+        self.issued = np.full((num_characters, slots), -1)   # frame of a start not yet joined
+
+    def frame(self, k: int, status: np.ndarray, joined: np.ndarray | None = None):
+        """The command arguments of frame ``k`` (a dict for :meth:`Crowd.commands`) or None.
+
+        Args:
+          k: the frame index (time ``k / fps``).
+          status: ``int8[N, A]`` slot status after the previous frame.
+          joined: ``bool[N, A]`` slots that joined in the previous frame (None: none).
+        """
+        n, a, rng, c = self.n, self.a, self.rng, self.clips
+        t = k / self.fps
+        rows = np.arange(n)
+        start = np.zeros((n, a), bool)
+        stop = np.zeros((n, a), bool)
+        clip = np.zeros((n, a), np.int64)
+        prio = np.full((n, a), LOOP_PRIORITY)
+        fin = np.full((n, a), LOOP_FADE)
+        fout = np.full((n, a), LOOP_FADE)
+        cur = np.maximum(self.loop_slot, 0)
+        switching = self.old_slot >= 0
+        # A switch resolves: the new loop joined (stop the old one), or it was dropped.
+        if joined is not None:
+            done = switching & (self.loop_slot >= 0) & joined[rows, cur]
+            stop[rows[done], self.old_slot[done]] = True
+            self.old_slot[done] = -1
+            self.old_clip[done] = -1
+        lost = (self.loop_slot >= 0) & (status[rows, cur] == E.FREE)
+        back = lost & (self.old_slot >= 0)
+        self.loop_slot[lost] = np.where(back[lost], self.old_slot[lost], -1)
+        self.loop_clip[lost] = np.where(back[lost], self.old_clip[lost], -1)
+        self.old_slot[lost] = -1
+        self.old_clip[lost] = -1
+        due = self.next_t <= t + 1e-9
+        if due.any():
+            self.next_t[due] = t + rng.uniform(1.0, 3.0, int(due.sum()))
+            free = status == E.FREE
+            has_free = free.any(axis=1)
+            first_free = np.argmax(free, axis=1)
+            shot = due & (rng.random(n) < SHOT_SHARE) & (len(c.shots) > 0)
+            loop = due & ~shot & (len(c.loops) > 0) & (self.old_slot < 0)
+            # One-shots.
+            go = shot & has_free
+            fs = first_free[go]
+            start[go, fs] = True
+            clip[go, fs] = rng.choice(np.asarray(c.shots), int(go.sum())) if go.any() else 0
+            prio[go, fs] = SHOT_PRIORITY
+            fin[go, fs] = SHOT_FADE_IN
+            fout[go, fs] = SHOT_FADE_OUT
+            self.no_slot += int((shot & ~has_free).sum())
+            # Locomotion: choose among stand (-1) and the loops, other than the current one.
+            options = np.asarray((-1,) + tuple(c.loops))
+            pick = rng.integers(0, len(options) - 1, n)
+            cur_pos = np.argmax(options[None, :] == self.loop_clip[:, None], axis=1)  # stand: 0
+            new = options[np.where(pick >= cur_pos, pick + 1, pick)]
+            blocked = loop & (new >= 0) & ~has_free
+            self.no_slot += int(blocked.sum())
+            change = loop & ~blocked
+            halt = change & (new < 0) & (self.loop_slot >= 0)     # to standing: stop now
+            stop[rows[halt], self.loop_slot[halt]] = True
+            go = change & (new >= 0)
+            fs = first_free[go]
+            start[go, fs] = True
+            clip[go, fs] = new[go]
+            swap = go & (self.loop_slot >= 0)
+            self.old_slot[swap] = self.loop_slot[swap]
+            self.old_clip[swap] = self.loop_clip[swap]
+            self.loop_slot[change] = np.where(new[change] >= 0, first_free[change], -1)
+            self.loop_clip[change] = new[change]
+        if not (start.any() or stop.any()):
+            return None
+        self.starts += int(start.sum())
+        self.stops += int(stop.sum())
+        self.issued[start] = k
+        for i, rec in self.log.items():
+            for s in np.flatnonzero(stop[i]):
+                rec.append(Stop(t, int(s)))
+            for s in np.flatnonzero(start[i]):
+                rec.append(Start(t, int(s), int(clip[i, s]), priority=float(prio[i, s]),
+                                 fade_in=float(fin[i, s]), fade_out=float(fout[i, s])))
+        return dict(start=start, clip=clip, priority=prio, fade_in=fin, fade_out=fout, stop=stop)
+
+
+# --- posing -------------------------------------------------------------------------------
+
+@jax.jit
+def _pose_batch(plib, clip_ids, taus, speed, weights, dt, scale):
+    """World positions of ``S`` characters over ``F`` frames.
+
+    Args:
+      plib: the :class:`PoseLibrary`.
+      clip_ids: ``int32[S, F, A]`` clip of each slot (the neutral included as a slot).
+      taus: ``float32[S, F, A]`` motion times.
+      speed: ``float32[S, F, A]`` motion-time speed ``dτ/dt`` of each slot.
+      weights: ``float32[S, F, A]`` blend weights.
+      dt: ``float32[]`` seconds per frame.
+      scale: ``float32[S]`` leg lengths in metres.
+
+    Returns:
+      ``(float32[S, F, J, 3] positions, float32[S, F, 2] root, float32[S, F] heading)``.
+    """
+    pose = P.sample_library(plib, clip_ids, taus)
+    local = P.blend_poses(pose.local, weights)
+    vel, rate = P.blend_root(pose.root_velocity * speed[..., None], pose.heading_rate * speed, weights)
+    root, heading = jax.vmap(P.root_path, in_axes=(0, 0, None, 0))(vel, rate, dt, scale)
+    return P.to_world(local, root, heading, scale[:, None]), root, heading
+
+
+def _cycle_lengths(plib: P.PoseLibrary) -> np.ndarray:
+    """Seconds of one loop of each pose row (``inf`` for a non-cyclic clip)."""
+    n = np.asarray(plib.num_frames, np.float64)
+    fps = np.asarray(plib.fps, np.float64)
+    return np.where(np.asarray(plib.cyclic), n / fps, np.inf)
+
+
+def motion_speed(clip_ids: np.ndarray, taus: np.ndarray, cycles: np.ndarray, dt: float) -> np.ndarray:
+    """``dτ/dt`` of each slot from frame ``f`` to ``f + 1`` (wraps undone; 1 where the clip changes).
+
+    Args:
+      clip_ids: ``int[..., F, A]`` (-1 where nothing plays).
+      taus: ``float[..., F, A]`` motion times (kept modulo the cycle for cyclic clips).
+      cycles: ``float[C]`` cycle length of each clip (``inf``: non-cyclic).
+      dt: seconds per frame.
+
+    Returns:
+      ``float32[..., F, A]``.
+    """
+    taus = np.asarray(taus, np.float64)
+    d = np.diff(taus, axis=-2)
+    cyc = cycles[np.clip(clip_ids[..., 1:, :], 0, cycles.size - 1)]
+    finite = np.isfinite(cyc)
+    safe = np.where(finite, cyc, 1.0)
+    d = np.where(finite, d - np.round(d / safe) * safe, d)
+    same = (clip_ids[..., 1:, :] == clip_ids[..., :-1, :]) & (clip_ids[..., 1:, :] >= 0)
+    sp = np.where(same, d / dt, 1.0)
+    sp = np.concatenate([sp, sp[..., -1:, :]], axis=-2)
+    return np.clip(sp, 0.0, 10.0).astype(np.float32)
+
+
+def naive_times(clip_ids: np.ndarray, dt: float, rate=None, requested=None) -> np.ndarray:
+    """Each slot's clip at its own clock from its start (the unsynchronized baseline).
+
+    Args:
+      clip_ids: ``int[S, F, A]`` (-1 where nothing plays).
+      dt: seconds per frame.
+      rate: ``float[S, F]`` playback rate (default 1).
+      requested: ``int[S, F, A]``: at the first frame of each run of one clip in a slot,
+        the frame its start was requested (the clip's clock starts there, as a plain
+        crossfade starts a clip when asked); -1 or None: that first frame.
+
+    Returns:
+      ``float32[S, F, A]`` motion times: 0 at the start of the request's frame (or of the
+      run's first frame), advancing by ``rate · dt`` per frame.
+    """
+    s, f, a = clip_ids.shape
+    r = np.ones((s, f)) if rate is None else np.asarray(rate, np.float64)
+    req = np.full((s, f, a), -1) if requested is None else np.asarray(requested)
+    out = np.zeros((s, f, a))
+    tau = np.zeros((s, a))
+    prev = np.full((s, a), -1)
+    for k in range(f):
+        cur = clip_ids[:, k]
+        new = cur != prev
+        # A clip requested ``k - q`` frames ago has already played ``(k - q) · rate · dt``.
+        head = np.where(req[:, k] >= 0, (k - req[:, k]) * r[:, k, None] * dt, 0.0)
+        tau = np.where(new, head, tau) + r[:, k, None] * dt
+        out[:, k] = np.where(cur >= 0, tau, 0.0)
+        prev = cur
+    return out.astype(np.float32)
+
+
+def pose_characters(clips: DemoClips, clip_ids, taus, weights, neutral, dt: float, scale,
+                    *, naive: bool = False, rate=None, requested=None):
+    """Poses ``S`` characters from crowd frames, synchronized or as a naive crossfade.
+
+    Args:
+      clips: the :class:`DemoClips`.
+      clip_ids: ``int[S, F, A]`` from ``Frame.clip``.
+      taus: ``float[S, F, A]`` from ``Frame.motion_time`` (ignored when ``naive``).
+      weights: ``float[S, F, A]`` from ``Frame.weight``.
+      neutral: ``float[S, F]`` from ``Frame.neutral``.
+      dt: seconds per frame.
+      scale: ``float[S]`` leg lengths in metres.
+      naive: play each clip at its own clock from its start instead of ``taus``.
+      rate: ``float[S, F]`` playback rates (default 1).
+      requested: for ``naive``, the request frames of :func:`naive_times`.
+
+    Returns:
+      ``(positions float32[S, F, J, 3], root float32[S, F, 2], heading float32[S, F])``.
+    """
+    clip_ids = np.asarray(clip_ids)
+    s, f, a = clip_ids.shape
+    r = np.ones((s, f), np.float32) if rate is None else np.asarray(rate, np.float32)
+    cycles = _cycle_lengths(clips.poses)
+    if naive:
+        t = naive_times(clip_ids, dt, r, requested)
+        sp = np.broadcast_to(r[..., None], t.shape).astype(np.float32)
+    else:
+        t = np.asarray(taus, np.float32)
+        sp = motion_speed(clip_ids, t, cycles, dt)
+    nid = clips.library.neutral
+    if nid < 0:
+        raise ValueError("clips: the library has no neutral clip to fill the remaining weight")
+    t_idle = np.mod(np.cumsum(np.broadcast_to(r, (s, f)) * dt, axis=1), cycles[nid] if np.isfinite(cycles[nid]) else 1e9)
+    ids = np.concatenate([np.maximum(clip_ids, 0), np.full((s, f, 1), nid)], -1).astype(np.int32)
+    taus_all = np.concatenate([t, t_idle[..., None]], -1).astype(np.float32)
+    speed = np.concatenate([sp, r[..., None]], -1).astype(np.float32)
+    w = np.concatenate([np.where(clip_ids >= 0, weights, 0.0), np.asarray(neutral)[..., None]], -1)
+    out = _pose_batch(clips.poses, jnp.asarray(ids), jnp.asarray(taus_all), jnp.asarray(speed),
+                      jnp.asarray(w, jnp.float32), jnp.float32(dt), jnp.asarray(scale, jnp.float32))
+    return tuple(np.asarray(x) for x in out)
+
+
+def phases_at(library: ClipLibrary, clip_ids, taus) -> np.ndarray:
+    """The phase each clip shows at its motion time (host-side, from the clips' sequences).
+
+    Args:
+      library: the clips.
+      clip_ids: ``int[...]`` (-1: nothing, reported as ``DS``).
+      taus: ``float[...]`` motion times in seconds (including each clip's ``tau0``).
+
+    Returns:
+      ``int8[...]`` phase codes (a non-cyclic clip past its end shows its last phase).
+    """
+    clips = library.clips
+    length = max(c.length for c in clips)
+    cum = np.full((len(clips), length + 1), np.inf)
+    ph = np.zeros((len(clips), length), np.int8)
+    for i, c in enumerate(clips):
+        cum[i, 0] = 0.0
+        cum[i, 1:c.length + 1] = np.cumsum(c.durations)
+        ph[i, :c.length] = c.phases
+    tau0 = np.array([c.tau0 for c in clips])
+    total = np.array([c.total for c in clips])
+    cyc = np.array([c.cyclic for c in clips])
+    n = np.array([c.length for c in clips])
+    ids = np.asarray(clip_ids)
+    cid = np.clip(ids, 0, len(clips) - 1)
+    rel = np.asarray(taus, np.float64) - tau0[cid]
+    rel = np.where(cyc[cid], np.mod(rel, total[cid]), rel)
+    e = (rel[..., None] >= cum[cid][..., 1:]).sum(-1)
+    e = np.minimum(e, n[cid] - 1)
+    return np.where(ids >= 0, ph[cid, e], 0).astype(np.int8)
+
+
+def incompatible_frames(library: ClipLibrary, clip_ids, taus, weights, *, min_weight: float = 1e-3):
+    """Which frames blend phases that combine to ``ERR`` (a right foot planted in one clip
+    while another plants the left), counting the slots whose weight exceeds ``min_weight``.
+
+    Returns:
+      ``bool[...]`` over the leading axes of ``clip_ids`` (``[..., A]``).
+    """
+    from ._algebra import COMBINE_TABLE, Phase
+
+    ph = phases_at(library, clip_ids, taus)
+    ph = np.where((np.asarray(weights) > min_weight) & (np.asarray(clip_ids) >= 0), ph, 0)
+    table = np.asarray(COMBINE_TABLE)
+    acc = np.zeros(ph.shape[:-1], np.int64)
+    for a in range(ph.shape[-1]):
+        acc = table[acc, ph[..., a]]
+    return acc == int(Phase.ERR)
+
+
+# --- progress and statistics --------------------------------------------------------------
+
+class Progress:
+    """A plain-text progress bar on stderr (one updating line on a terminal, else 10 % lines)."""
+
+    def __init__(self, total: int, label: str, *, enabled: bool = True, stream=None):
+        self.total, self.label, self.enabled = max(int(total), 1), label, enabled
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.shown = -1
+        self.t0 = time.perf_counter()
+
+    def update(self, done: int) -> None:
+        if not self.enabled:
+            return
+        frac = min(max(done / self.total, 0.0), 1.0)
+        pct = int(frac * 100)
+        if self.tty:
+            if pct == self.shown and done != self.total:
+                return
+            bar = "#" * int(frac * 30)
+            el = time.perf_counter() - self.t0
+            self.stream.write(f"\r{self.label} [{bar:<30}] {pct:3d}%  {done}/{self.total}  {el:5.1f} s")
+            self.stream.flush()
+            self.shown = pct
+        elif pct // 10 != self.shown // 10 or (done == self.total and self.shown != 100):
+            self.stream.write(f"{self.label}: {pct:3d}%  {done}/{self.total}\n")
+            self.stream.flush()
+            self.shown = pct
+
+    def close(self) -> None:
+        if self.enabled and self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _stats(x) -> dict:
+    x = np.asarray(x, np.float64)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"count": 0, "median": 0.0, "mean": 0.0, "p95": 0.0, "max": 0.0}
+    return {"count": int(x.size), "median": float(np.median(x)), "mean": float(x.mean()),
+            "p95": float(np.percentile(x, 95)), "max": float(x.max())}
+
+
+def _finite(obj):
+    """``obj`` with every non-finite float replaced by 0 (metrics.json holds finite figures)."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else 0.0
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def machine() -> str:
+    """A short description of this machine."""
+    return (f"{platform.machine()} {platform.system()}, {os.cpu_count()} CPUs, "
+            f"Python {platform.python_version()}, jax {jax.__version__} ({jax.default_backend()})")
+
+
+# --- the demo -----------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class DemoResult:
+    """What :func:`run_demo` measured (``metrics`` is what ``metrics.json`` holds)."""
+
+    metrics: dict
+    out: pathlib.Path | None
+    files: tuple[str, ...]
+
+
+def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0, seed: int = 0,
+             clips_dir=None, out="crowdsync-report", sample: int = 32, preview: int = 3,
+             preview_seconds: float = 6.0, progress: bool = True, report: bool = True) -> DemoResult:
+    """Runs the demo crowd and writes its report (module docstring).
+
+    Args:
+      characters: ``N`` (>= 1).
+      seconds: simulated seconds (> 0).
+      fps: frame rate (> 0).
+      seed: seed of the random traffic and sizes.
+      clips_dir: a folder of BVH files to use instead of the built-in clips.
+      out: the report folder (created; existing report files are overwritten).
+      sample: how many characters are posed and measured for foot skating.
+      preview: characters side by side in ``preview.gif`` (0: no GIF).
+      preview_seconds: length of the GIF.
+      progress: show a progress bar on stderr.
+      report: write the report folder (else only measure).
+
+    Returns:
+      :class:`DemoResult`.
+
+    Raises:
+      ValueError, TypeError: bad arguments; crowdsync.MotionFileError: a bad BVH file.
+    """
+    from . import _validate as V
+
+    n = V.check_int("--characters", characters, minimum=1)
+    seconds = V.check_float("--seconds", seconds, positive=True)
+    fps = V.check_float("--fps", fps, positive=True)
+    seed = V.check_int("--seed", seed)
+    sample = V.check_int("--sample", sample, minimum=1)
+    preview = V.check_int("--preview", preview, minimum=0)
+    clips = builtin_demo_clips() if clips_dir is None else user_demo_clips(clips_dir)
+    lib = clips.library
+    rng = np.random.default_rng(seed)
+    frames = max(1, int(round(seconds * fps)))
+    dt = 1.0 / fps
+    slots = 4
+    crowd = Crowd(lib, n, slots=slots)
+    sample_idx = np.sort(rng.choice(n, size=min(sample, n), replace=False))
+    scale = clips.leg_length * rng.uniform(0.9, 1.1, n)
+    traffic = Traffic(clips, n, slots, fps, rng, log=sample_idx[:1])
+
+    t0 = time.perf_counter()
+    warm, fr = crowd.step(crowd.init(), None, dt)
+    jax.block_until_ready(fr)
+    compile_s = time.perf_counter() - t0
+    del warm, fr
+
+    state = crowd.init()
+    status = np.zeros((n, slots), np.int8)
+    s_clip = np.zeros((len(sample_idx), frames, slots), np.int32)
+    s_tau = np.zeros((len(sample_idx), frames, slots), np.float32)
+    s_w = np.zeros((len(sample_idx), frames, slots), np.float32)
+    s_neutral = np.zeros((len(sample_idx), frames), np.float32)
+    s_req = np.full((len(sample_idx), frames, slots), -1, np.int64)
+    step_ms = np.zeros(frames)
+    counts = dict(joins=0, dropped_starts=0, releases=0, clamps=0, overflows=0, stops_ignored=0,
+                  rate_clamped=0, pending_character_frames=0)
+    delays = []
+    bar = Progress(frames, "crowd", enabled=progress)
+    joined = None
+    for k in range(frames):
+        kw = traffic.frame(k, status, joined)
+        cmds = crowd.commands(**kw) if kw is not None else None
+        t0 = time.perf_counter()
+        state, fr = crowd.step(state, cmds, dt)
+        jax.block_until_ready(fr)
+        step_ms[k] = 1e3 * (time.perf_counter() - t0)
+        (status, joined, dropped, released, clamped, overflow, ignored, rclamp, pending,
+         clip, tau, w, neu) = jax.device_get(
+            (fr.status, fr.joined, fr.dropped, fr.released, fr.clamped, fr.overflow,
+             fr.stop_ignored, fr.rate_clamped, fr.pending, fr.clip, fr.motion_time, fr.weight,
+             fr.neutral))
+        j = joined & (traffic.issued >= 0)
+        delays.extend(((k - traffic.issued[j]) * dt).tolist())
+        s_req[:, k] = np.where(j[sample_idx], traffic.issued[sample_idx], -1)
+        traffic.issued[j | dropped] = -1
+        counts["joins"] += int(joined.sum())
+        counts["dropped_starts"] += int(dropped.sum())
+        counts["releases"] += int(released.sum())
+        counts["clamps"] += int(clamped.sum())
+        counts["overflows"] += int(overflow.sum())
+        counts["stops_ignored"] += int(ignored.sum())
+        counts["rate_clamped"] += int(rclamp.sum())
+        counts["pending_character_frames"] += int(pending.sum())
+        s_clip[:, k] = clip[sample_idx]
+        s_tau[:, k] = tau[sample_idx]
+        s_w[:, k] = w[sample_idx]
+        s_neutral[:, k] = neu[sample_idx]
+        bar.update(k + 1)
+    bar.close()
+    counts.update(starts=traffic.starts, stops=traffic.stops, events_without_free_slot=traffic.no_slot)
+
+    t0 = time.perf_counter()
+    sc = scale[sample_idx]
+    pos_s, root_s, head_s = pose_characters(clips, s_clip, s_tau, s_w, s_neutral, dt, sc)
+    pos_n, root_n, head_n = pose_characters(clips, s_clip, s_tau, s_w, s_neutral, dt, sc, naive=True,
+                                            requested=s_req)
+    feet = clips.feet
+    sk_s = skating_ratio(pos_s, fps, feet, floor=clips.floor)
+    sk_n = skating_ratio(pos_n, fps, feet, floor=clips.floor)
+    sl_s = sliding_speed(pos_s, fps, feet, floor=clips.floor)
+    sl_n = sliding_speed(pos_n, fps, feet, floor=clips.floor)
+    t_naive = naive_times(s_clip, dt, requested=s_req)
+    bad_s = incompatible_frames(lib, s_clip, s_tau, s_w)
+    bad_n = incompatible_frames(lib, s_clip, t_naive, s_w)
+    pose_s = time.perf_counter() - t0
+
+    run_ms = step_ms[1:] if frames > 1 else step_ms
+    metrics = {
+        "characters": n, "seconds": seconds, "fps": fps, "frames": frames, "seed": seed,
+        "slots": slots, "clips": list(lib.names), "source": clips.source, "machine": machine(),
+        "compile_s": compile_s,
+        "ms_per_frame": {"median": float(np.median(run_ms)), "mean": float(run_ms.mean()),
+                         "p90": float(np.percentile(run_ms, 90)), "min": float(run_ms.min())},
+        "character_frames_per_s": float(n / (np.median(run_ms) / 1e3)),
+        "skating": {
+            "sample_characters": int(len(sample_idx)), "metric_fps": sk_s.fps,
+            "floor": "y = 0" if clips.floor is not None else "lowest foot height per character",
+            "sync": {"ratio_mean": float(sk_s.ratio.mean()), "ratio_max": float(sk_s.ratio.max()),
+                     "sliding_cm_s": float(np.nanmean(sl_s.speed)) if np.isfinite(sl_s.speed).any() else 0.0},
+            "naive": {"ratio_mean": float(sk_n.ratio.mean()), "ratio_max": float(sk_n.ratio.max()),
+                      "sliding_cm_s": float(np.nanmean(sl_n.speed)) if np.isfinite(sl_n.speed).any() else 0.0},
+        },
+        "incompatible_blend_frames": {
+            "sync": float(bad_s.mean()), "naive": float(bad_n.mean()),
+            "what": "share of sampled character-frames whose weighted clips show phases "
+                    "combining to ERR (one clip on the right foot, another on the left)"},
+        "start_delay_s": _stats(delays),
+        "counts": counts,
+        "pose_s": pose_s,
+    }
+    files: list[str] = []
+    out_path = None
+    if report:
+        out_path = pathlib.Path(out)
+        out_path.mkdir(parents=True, exist_ok=True)
+        files = _write_report(out_path, clips, metrics, traffic, sample_idx, s_clip, s_w,
+                              pos_s, pos_n, root_s, root_n, head_s, head_n, sk_s, sk_n,
+                              np.asarray(delays), frames, fps, seconds, preview, preview_seconds,
+                              progress)
+    metrics = _finite(metrics)
+    if report:
+        (out_path / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        files = ["metrics.json"] + files
+        _write_html(out_path, metrics, files)
+        files = ["index.html"] + files
+    return DemoResult(metrics=metrics, out=out_path, files=tuple(files))
+
+
+def summary(metrics: dict) -> str:
+    """The demo's printed summary."""
+    m = metrics
+    sk = m["skating"]
+    d = m["start_delay_s"]
+    c = m["counts"]
+    ms = m["ms_per_frame"]
+    lines = [
+        f"crowdsync demo: {m['characters']} characters, {m['frames']} frames at {m['fps']:g} fps "
+        f"({m['seconds']:g} s), {m['source']}",
+        f"  crowd step      {ms['median']:.2f} ms per frame (median; p90 {ms['p90']:.2f}, "
+        f"min {ms['min']:.2f}); compile {m['compile_s']:.1f} s apart",
+        f"                  {m['character_frames_per_s']:,.0f} character-frames per second",
+        f"  foot skating    on {sk['sample_characters']} characters, GMD ratio at {sk['metric_fps']:g} fps, "
+        f"floor {sk['floor']}",
+        f"                  synchronized    ratio {sk['sync']['ratio_mean']:.4f}  "
+        f"sliding {sk['sync']['sliding_cm_s']:.2f} cm/s",
+        f"                  naive crossfade ratio {sk['naive']['ratio_mean']:.4f}  "
+        f"sliding {sk['naive']['sliding_cm_s']:.2f} cm/s",
+        f"  incompatible    blends of RS with LS: synchronized {100 * m['incompatible_blend_frames']['sync']:.2f} % "
+        f"of frames, naive {100 * m['incompatible_blend_frames']['naive']:.2f} %",
+        f"  start delays    median {d['median']:.3f} s, p95 {d['p95']:.3f} s, max {d['max']:.3f} s "
+        f"({d['count']} joins)",
+        f"  commands        {c['starts']} starts, {c['stops']} stops; dropped starts {c['dropped_starts']}, "
+        f"releases {c['releases']}, clamps {c['clamps']}, overflows {c['overflows']}",
+    ]
+    return "\n".join(lines)
+
+
+# --- the report ---------------------------------------------------------------------------
+
+def _write_report(out, clips, metrics, traffic, sample_idx, s_clip, s_w, pos_s, pos_n, root_s,
+                  root_n, head_s, head_n, sk_s, sk_n, delays, frames, fps, seconds, preview,
+                  preview_seconds, progress):
+    import matplotlib.pyplot as plt
+
+    from . import plot as cp
+
+    files = []
+    lib = clips.library
+    # One character's schedule replayed through synchronize (the same frame step).
+    who = int(sample_idx[0])
+    schedule = traffic.log[who]
+    tl = synchronize(lib, schedule, duration=seconds, fps=fps, max_actions=traffic.a)
+    f = min(frames, tl.weight.shape[0])
+    metrics["timeline"] = {
+        "character": who, "commands": len(schedule), "steps": tl.num_steps,
+        "held_elements": int(np.asarray(tl.step_held).sum()),
+        "max_weight_difference_vs_crowd": float(np.abs(tl.weight[:f] - s_w[0, :f]).max()) if f else 0.0,
+    }
+    fig = cp.plot_timeline(tl, title=f"character {who}: support-phase timeline "
+                                     f"({len(schedule)} commands, {int(np.asarray(tl.step_held).sum())} held elements)")
+    fig.savefig(out / "timeline.png", dpi=90)
+    plt.close(fig)
+    files.append("timeline.png")
+    busy = [(int((tl.clip[:, a] >= 0).sum()), a) for a in range(tl.slots)]
+    slot = max(busy)[1]
+    fig = cp.plot_warp(tl, slot, library=lib, title=f"character {who}, slot {slot}: time warp "
+                                                     "(knots, linear, smoothed, own clock)")
+    fig.savefig(out / "warp.png", dpi=90)
+    plt.close(fig)
+    files.append("warp.png")
+    # The sampled character whose feet the sync helps most.
+    gain = sk_n.ratio - sk_s.ratio
+    i = int(np.argmax(gain))
+    fig = cp.plot_feet(pos_s[i], pos_n[i], fps, clips.feet, floor=clips.floor)
+    fig.suptitle(f"character {int(sample_idx[i])}: feet with and without synchronization")
+    fig.savefig(out / "feet.png", dpi=90)
+    plt.close(fig)
+    files.append("feet.png")
+    metrics["feet_character"] = int(sample_idx[i])
+    # Skating ratio of every sampled character, with and without.
+    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    order = np.argsort(sk_n.ratio)
+    x = np.arange(len(order))
+    ax.bar(x - 0.2, sk_n.ratio[order], 0.4, color="#de2d26", label="naive crossfade")
+    ax.bar(x + 0.2, sk_s.ratio[order], 0.4, color="#3182bd", label="synchronized")
+    ax.set_xlabel("sampled character (sorted by naive skating)")
+    ax.set_ylabel(f"GMD foot-skating ratio ({sk_s.fps:g} fps)")
+    ax.set_title("foot skating per character")
+    ax.legend()
+    ax.grid(alpha=0.3, axis="y")
+    fig.savefig(out / "skating.png", dpi=90)
+    plt.close(fig)
+    files.append("skating.png")
+    # Start delays.
+    fig, ax = plt.subplots(figsize=(7, 3.5), constrained_layout=True)
+    if delays.size:
+        ax.hist(delays, bins=np.arange(0.0, max(delays.max(), 0.05) + 1.0 / fps, 1.0 / fps * 3),
+                color="#756bb1")
+    ax.set_xlabel("start delay (s): request to join")
+    ax.set_ylabel("starts")
+    d = metrics["start_delay_s"]
+    ax.set_title(f"start delays: median {d['median']:.3f} s, p95 {d['p95']:.3f} s")
+    ax.grid(alpha=0.3)
+    fig.savefig(out / "delays.png", dpi=90)
+    plt.close(fig)
+    files.append("delays.png")
+    if preview > 0:
+        _write_gif(out / "preview.gif", clips, pos_s, pos_n, root_s, root_n, head_s, head_n,
+                   sk_s, sk_n, sample_idx, fps, min(preview_seconds, seconds), preview, progress)
+        files.append("preview.gif")
+    return files
+
+
+def _write_gif(path, clips, pos_s, pos_n, root_s, root_n, head_s, head_n, sk_s, sk_n,
+               sample_idx, fps, seconds, count, progress):
+    """Stick figures, synchronized (top) and naive (bottom), each seen from its side."""
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.collections import LineCollection
+
+    gif_fps = 12
+    step = max(1, int(round(fps / gif_fps)))
+    last = min(pos_s.shape[1], int(round(seconds * fps)))
+    ks = np.arange(0, last, step)
+    who = np.argsort(-(sk_n.ratio - sk_s.ratio))[:count]
+    parents = clips.parents
+    bones = [(j, p) for j, p in enumerate(parents) if p >= 0]
+    ft = clips.feet
+    left = {ft.left_hip, ft.left_knee, ft.left_ankle, ft.left_toe} - {-1}
+    right = {ft.right_hip, ft.right_knee, ft.right_ankle, ft.right_toe} - {-1}
+    bone_colors = ["#2171b5" if j in left else ("#cb181d" if j in right else "k") for j, _ in bones]
+    feet = [j for j in (clips.feet.left_toe, clips.feet.right_toe) if j >= 0] or \
+        [clips.feet.left_ankle, clips.feet.right_ankle]
+
+    def side_view(pos, root, head):
+        """Forward (along the heading) and up coordinates relative to the root, metres."""
+        rel = pos[..., [0, 2]] - root[..., None, :]
+        fwd = rel[..., 0] * np.sin(head)[..., None] + rel[..., 1] * np.cos(head)[..., None]
+        return np.stack([fwd, pos[..., 1]], -1)
+
+    views = []
+    for pos, root, head in ((pos_s, root_s, head_s), (pos_n, root_n, head_n)):
+        views.append(side_view(pos[who], root[who], head[who]))
+    travel = [np.concatenate([np.zeros((len(who), 1)), np.cumsum(np.linalg.norm(np.diff(r[who], axis=1), axis=-1), 1)], 1)
+              for r in (root_s, root_n)]
+    speeds = []
+    for pos in (pos_s, pos_n):
+        v = np.zeros(pos[who][..., 0].shape)
+        v[:, 1:] = np.linalg.norm(np.diff(pos[who][..., [0, 2]], axis=1), axis=-1) * fps
+        speeds.append(v)
+    height = float(max(np.max(views[0][..., 1]), np.max(views[1][..., 1]), 1.0)) * 1.1
+    floor = 0.0 if clips.floor is not None else float(min(np.min(pos_s[who][..., 1]), np.min(pos_n[who][..., 1])))
+    fig, axes = plt.subplots(2, len(who), figsize=(2.6 * len(who), 5.2), squeeze=False)
+    arts = []
+    for r, label in enumerate(("synchronized", "naive crossfade")):
+        for c in range(len(who)):
+            ax = axes[r, c]
+            ax.set_xlim(-1.1, 1.1)
+            ax.set_ylim(floor - 0.1, floor + height)
+            ax.set_aspect("equal")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.axhline(floor, color="0.4", lw=1)
+            ratio = (sk_s if r == 0 else sk_n).ratio[who[c]]
+            ax.set_title(f"{label}\nchar {int(sample_idx[who[c]])}, skating {ratio:.2f}", fontsize=8)
+            lc = LineCollection([], colors=bone_colors, linewidths=1.6)
+            ax.add_collection(lc)
+            ticks, = ax.plot([], [], "|", color="0.5", ms=6, transform=ax.transData)
+            dots = ax.scatter([0.0, 0.0], [floor, floor], s=22, c=["g", "g"], zorder=3)
+            arts.append((r, c, lc, ticks, dots))
+    fig.tight_layout()
+    bar = Progress(len(ks), "preview", enabled=progress)
+
+    def draw(i):
+        k = ks[i]
+        out = []
+        for r, c, lc, ticks, dots in arts:
+            xy = views[r][c, k]
+            lc.set_segments([[xy[j], xy[p]] for j, p in bones])
+            # Ground marks every 0.25 m of travel, so the floor moves under the feet.
+            off = -np.mod(travel[r][c, k], 0.25)
+            marks = off + np.arange(-1.25, 1.5, 0.25)
+            ticks.set_data(marks, np.full_like(marks, floor))
+            h = pos_s[who[c], k, feet, 1] if r == 0 else pos_n[who[c], k, feet, 1]
+            sp = speeds[r][c, k, feet]
+            slide = (h - floor < 0.05) & (sp > 0.5)
+            dots.set_offsets(xy[feet])
+            dots.set_color(["#de2d26" if s else "#31a354" for s in slide])
+            out += [lc, ticks, dots]
+        bar.update(i + 1)
+        return out
+
+    anim = FuncAnimation(fig, draw, frames=len(ks), blit=False)
+    anim.save(str(path), writer=PillowWriter(fps=gif_fps), dpi=60)
+    bar.close()
+    plt.close(fig)
+
+
+def _write_html(out, metrics, files):
+    m = metrics
+    sk = m["skating"]
+    d = m["start_delay_s"]
+    c = m["counts"]
+    ms = m["ms_per_frame"]
+    rows = [
+        ("characters", f"{m['characters']:,}"),
+        ("frames", f"{m['frames']} at {m['fps']:g} fps ({m['seconds']:g} s)"),
+        ("clips", html.escape(", ".join(m["clips"]))),
+        ("crowd step, ms per frame (median / p90)", f"{ms['median']:.2f} / {ms['p90']:.2f}"),
+        ("compile (apart)", f"{m['compile_s']:.1f} s"),
+        ("character-frames per second", f"{m['character_frames_per_s']:,.0f}"),
+        (f"foot-skating ratio, synchronized ({sk['sample_characters']} characters)",
+         f"{sk['sync']['ratio_mean']:.4f}"),
+        ("foot-skating ratio, naive crossfade", f"{sk['naive']['ratio_mean']:.4f}"),
+        ("sliding speed in contact, synchronized", f"{sk['sync']['sliding_cm_s']:.2f} cm/s"),
+        ("sliding speed in contact, naive crossfade", f"{sk['naive']['sliding_cm_s']:.2f} cm/s"),
+        ("frames blending RS with LS, synchronized", f"{100 * m['incompatible_blend_frames']['sync']:.2f} %"),
+        ("frames blending RS with LS, naive crossfade", f"{100 * m['incompatible_blend_frames']['naive']:.2f} %"),
+        ("start delay (median / p95 / max)", f"{d['median']:.3f} / {d['p95']:.3f} / {d['max']:.3f} s"),
+        ("starts / stops / joins", f"{c['starts']} / {c['stops']} / {c['joins']}"),
+        ("dropped starts", str(c["dropped_starts"])),
+        ("releases (character-frames)", str(c["releases"])),
+        ("clamps (character-frames)", str(c["clamps"])),
+        ("overflows (character-frames)", str(c["overflows"])),
+    ]
+    table = "\n".join(f"<tr><th>{html.escape(k)}</th><td>{v}</td></tr>" for k, v in rows)
+    captions = {
+        "preview.gif": "Stick figures seen from the side, synchronized (top) and naive crossfade "
+                       "(bottom). A foot dot turns red when it slides on the floor (below 5 cm, "
+                       "faster than 0.5 m/s).",
+        "feet.png": "Foot heights and horizontal foot speed in contact, with and without "
+                    "synchronization (the paper's Figure 12).",
+        "skating.png": "GMD foot-skating ratio of every sampled character.",
+        "timeline.png": "One character's support-phase timeline: each action and their "
+                        "combination, held elements hatched, delayed starts as arrows (Figure 9).",
+        "warp.png": "The time warp of that character's busiest slot: knots, linear warp, "
+                    "smoothed warp and the clip's own clock (Figure 10).",
+        "delays.png": "Start delays: from each start request to its join.",
+    }
+    figs = "\n".join(
+        f'<figure><img src="{f}" alt="{html.escape(f)}"><figcaption>{html.escape(captions[f])}'
+        f"</figcaption></figure>" for f in ("preview.gif", "feet.png", "skating.png", "timeline.png",
+                                             "warp.png", "delays.png") if f in files)
+    page = f"""<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<title>crowdsync demo report</title>
+<style>
+body {{ font-family: sans-serif; margin: 2em auto; max-width: 1100px; color: #222; }}
+table {{ border-collapse: collapse; margin-bottom: 2em; }}
+th, td {{ border: 1px solid #ccc; padding: 4px 10px; text-align: left; }}
+th {{ background: #f3f3f3; font-weight: normal; }}
+figure {{ margin: 0 0 2em 0; }}
+img {{ max-width: 100%; border: 1px solid #ddd; }}
+figcaption {{ font-size: 90%; color: #555; }}
+</style>
+</head>
+<body>
+<h1>crowdsync demo</h1>
+<p>{m['characters']:,} characters switching between the clips at random, synchronized by
+crowdsync's crowd engine, against a naive crossfade of the same clips with the same blend
+weights. Machine: {html.escape(m['machine'])}. Figures are in <a href="metrics.json">metrics.json</a>.</p>
+<table>
+{table}
+</table>
+{figs}
+</body>
+</html>
+"""
+    (out / "index.html").write_text(page)
+
+
+# --- the bench ----------------------------------------------------------------------------
+
+def bench_commands(crowd: Crowd, frames: int, fps: float, rng: np.random.Generator, clips: DemoClips):
+    """``F`` frames of random traffic that does not depend on the state (for timing)."""
+    n, a = crowd.num_characters, crowd.config.slots
+    status = np.zeros((n, a), np.int8)
+    traffic = Traffic(clips, n, a, fps, rng)
+    cmds = []
+    joined = np.zeros((n, a), bool)
+    for k in range(frames):
+        kw = traffic.frame(k, status, joined)
+        # Pretend every start joins at once and stays busy until stopped, and that
+        # stopped slots are free again within two seconds.
+        cmds.append(crowd.commands(**kw) if kw is not None else crowd.no_commands())
+        joined = kw["start"] if kw is not None else np.zeros((n, a), bool)
+        if kw is not None:
+            status = np.where(kw["start"], E.ACTIVE, status).astype(np.int8)
+            status = np.where(kw["stop"], E.STOPPING, status).astype(np.int8)
+        if k % int(2 * fps) == 0:
+            status = np.where(status == E.STOPPING, E.FREE, status).astype(np.int8)
+    return cmds
+
+
+def run_bench(sizes=(1000, 10000), *, frames: int = 240, repeats: int = 3, fps: float = 60.0,
+              seed: int = 0, methods=("step", "run"), progress: bool = True) -> list[dict]:
+    """Times the crowd engine for each ``N`` (module docstring).
+
+    Returns:
+      a list of ``{"method", "N", "frames", "median_ms", "p10_ms", "p90_ms", "compile_s",
+      "character_frames_per_s", "machine"}`` dicts (for :func:`crowdsync.plot.plot_budget`).
+    """
+    from . import _validate as V
+
+    sizes = [V.check_int("--sizes", s, minimum=1) for s in sizes]
+    frames = V.check_int("--frames", frames, minimum=2)
+    repeats = V.check_int("--repeats", repeats, minimum=1)
+    for m in methods:
+        if m not in ("step", "run"):
+            raise ValueError(f"--methods: {m!r} must be 'step' or 'run'")
+    clips = builtin_demo_clips()
+    dt = 1.0 / fps
+    results = []
+    mach = machine()
+    for n in sizes:
+        crowd = Crowd(clips.library, n)
+        cmds = bench_commands(crowd, frames, fps, np.random.default_rng(seed), clips)
+        if "step" in methods:
+            t0 = time.perf_counter()
+            st, fr = crowd.step(crowd.init(), cmds[0], dt)
+            jax.block_until_ready(fr)
+            compile_s = time.perf_counter() - t0
+            per = []
+            bar = Progress(repeats * frames, f"step N={n}", enabled=progress)
+            for r in range(repeats):
+                st = crowd.init()
+                for k in range(frames):
+                    t0 = time.perf_counter()
+                    st, fr = crowd.step(st, cmds[k], dt)
+                    jax.block_until_ready(fr)
+                    per.append(time.perf_counter() - t0)
+                    bar.update(r * frames + k + 1)
+            bar.close()
+            per = 1e3 * np.asarray(per)
+            results.append(dict(method="step", N=n, frames=frames, median_ms=float(np.median(per)),
+                                p10_ms=float(np.percentile(per, 10)), p90_ms=float(np.percentile(per, 90)),
+                                compile_s=compile_s, character_frames_per_s=float(n / np.median(per) * 1e3),
+                                machine=mach))
+        if "run" in methods:
+            batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *cmds)
+            t0 = time.perf_counter()
+            st, fr = crowd.run(crowd.init(), batch, dt)
+            jax.block_until_ready(fr)
+            compile_s = time.perf_counter() - t0
+            per = []
+            bar = Progress(repeats, f"run N={n}", enabled=progress)
+            for r in range(repeats):
+                st = crowd.init()
+                jax.block_until_ready(st)
+                t0 = time.perf_counter()
+                st, fr = crowd.run(st, batch, dt)
+                jax.block_until_ready(fr)
+                per.append((time.perf_counter() - t0) / frames)
+                bar.update(r + 1)
+            bar.close()
+            per = 1e3 * np.asarray(per)
+            results.append(dict(method="run (lax.scan)", N=n, frames=frames, median_ms=float(np.median(per)),
+                                p10_ms=float(np.percentile(per, 10)), p90_ms=float(np.percentile(per, 90)),
+                                compile_s=compile_s, character_frames_per_s=float(n / np.median(per) * 1e3),
+                                machine=mach))
+    return results
+
+
+def bench_table(results: list[dict]) -> str:
+    """The bench's printed table."""
+    lines = [f"{'method':<16} {'N':>8} {'frames':>7} {'ms/frame':>9} {'p10':>8} {'p90':>8} "
+             f"{'char-frames/s':>14} {'compile s':>10}"]
+    for r in results:
+        ok = "" if r["median_ms"] <= 1000 / 60 else "  (over 16.7 ms)"
+        lines.append(f"{r['method']:<16} {r['N']:>8} {r['frames']:>7} {r['median_ms']:>9.2f} "
+                     f"{r['p10_ms']:>8.2f} {r['p90_ms']:>8.2f} {r['character_frames_per_s']:>14,.0f} "
+                     f"{r['compile_s']:>10.1f}{ok}")
+    if results:
+        lines.append(f"machine: {results[0]['machine']}")
+    return "\n".join(lines)

@@ -1,0 +1,394 @@
+"""JuPedSim pedestrians animated by crowdsync: simulator trajectories in, foot skating out.
+
+A JuPedSim simulation (``jupedsim<2``, CPU, no GUI dependencies needed) moves a few hundred
+pedestrians through a 24 x 16 m hall: walkers, slow walkers and runners heading for random
+targets, some of them stopping for a while. Their speeds drive a
+:class:`crowdsync._controller.LocomotionController` (smoothing, hysteresis, stand / walk /
+run commands, playback rates) and the crowd engine animates them with the built-in clips.
+Each sampled character is then posed on the simulator's own trajectory (root position and
+heading from JuPedSim, legs from the blended clips), synchronized and as a naive
+crossfade (the same weights and rates, each clip at its own clock from its start
+request), and the feet are measured with the GMD foot-skating ratio and the mean sliding
+speed (20 fps, floor y = 0). Two tracks are measured: the raw one (a first-order model
+stops an agent dead, which no animation can follow without sliding) and the same
+filtered with the controller's smoothing time constant (the character follows its agent
+about 0.25 s behind, moving as fast as the speed the controller matches).
+
+Install JuPedSim without its visualizer's 1.2 GB of GUI dependencies::
+
+    pip install --no-deps "jupedsim<2" && pip install shapely deprecated
+
+Run::
+
+    python examples/jupedsim_crowd.py --agents 300 --seconds 20 --out jupedsim-report
+
+It writes ``feet.png`` (one agent's feet, synchronized and not, the paper's Figure 12),
+``skating.png`` (every sampled agent), ``speeds.png`` (one agent's simulator speed, its
+smoothed speed, the animation's root speed and its state), ``tracks.png`` (top view,
+coloured by locomotion state) and ``metrics.json``, and prints a summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+
+def simulate(agents: int, seconds: float, fps: float, seed: int, *, progress: bool = True):
+    """Runs JuPedSim and samples every agent at ``fps``.
+
+    Returns:
+      ``dict(pos=float64[F, N, 2], heading=float64[F, N], speed=float64[F, N],
+      desired=float64[N])``: positions (m), headings (rad, crowdsync's convention: ``+Z``,
+      here the simulator's ``+y``, is heading 0), backward-difference speeds (m/s).
+    """
+    import jupedsim as jps
+    import shapely
+
+    dt_sim = 0.01
+    stride = int(round(1.0 / (fps * dt_sim)))
+    if abs(stride * fps * dt_sim - 1.0) > 1e-9:
+        raise ValueError(f"--fps: {fps} must divide 100 (JuPedSim steps are 0.01 s), e.g. 25 or 50")
+    rng = np.random.default_rng(seed)
+    width, depth = 24.0, 16.0
+    area = shapely.box(0.0, 0.0, width, depth)
+    sim = jps.Simulation(model=jps.CollisionFreeSpeedModel(), geometry=area, dt=dt_sim)
+    stage = sim.add_direct_steering_stage()
+    journey = sim.add_journey(jps.JourneyDescription([stage]))
+    start = jps.distribute_by_number(polygon=shapely.box(1.0, 1.0, width - 1.0, depth - 1.0),
+                                     number_of_agents=agents, distance_to_agents=0.6,
+                                     distance_to_polygon=0.3, seed=seed)
+    kind = rng.choice(3, size=agents, p=[0.2, 0.65, 0.15])       # slow, walker, runner
+    desired = np.where(kind == 0, rng.normal(0.8, 0.1, agents),
+                       np.where(kind == 1, rng.normal(1.35, 0.15, agents), rng.uniform(2.8, 4.2, agents)))
+    desired = np.clip(desired, 0.5, 4.5)
+    ids = []
+    for p, v in zip(start, desired):
+        ids.append(sim.add_agent(jps.CollisionFreeSpeedModelAgentParameters(
+            position=p, journey_id=journey, stage_id=stage, desired_speed=float(v),
+            radius=0.2, time_gap=0.6 if v > 2.5 else 1.0)))
+    column = {aid: i for i, aid in enumerate(ids)}
+    low, high = np.array([1.0, 1.0]), np.array([width - 1.0, depth - 1.0])
+    target = rng.uniform(low, high, (agents, 2))
+    for a in sim.agents():
+        a.target = tuple(target[column[a.id]])
+    # Pauses: each agent stops for 1.5-4 s at a random time, some twice.
+    pause_at = rng.uniform(1.0, seconds, (agents, 2))
+    pause_len = rng.uniform(1.5, 4.0, (agents, 2))
+    pause_at[rng.random(agents) < 0.5, 1] = np.inf
+    frames = int(round(seconds * fps))
+    pos = np.zeros((frames, agents, 2))
+    ori = np.zeros((frames, agents, 2))
+    paused = np.zeros(agents, bool)
+    t0 = time.perf_counter()
+    for k in range(frames):
+        for _ in range(stride):
+            sim.iterate()
+        t = sim.elapsed_time()
+        want = ((t >= pause_at) & (t < pause_at + pause_len)).any(axis=1)
+        for a in sim.agents():
+            i = column[a.id]
+            x, y = a.position
+            pos[k, i] = (x, y)
+            ori[k, i] = a.orientation
+            if want[i] != paused[i]:
+                a.model.desired_speed = 0.0 if want[i] else float(desired[i])
+            if np.hypot(x - target[i, 0], y - target[i, 1]) < 0.8:
+                target[i] = rng.uniform(low, high)
+                a.target = tuple(target[i])
+        paused = want
+        if progress and (k + 1) % max(1, frames // 10) == 0:
+            print(f"jupedsim: {100 * (k + 1) // frames:3d}%  {k + 1}/{frames}", file=sys.stderr)
+    speed = np.zeros((frames, agents))
+    speed[1:] = np.linalg.norm(np.diff(pos, axis=0), axis=-1) * fps
+    speed[0] = speed[1] if frames > 1 else 0.0
+    heading = np.arctan2(ori[..., 0], ori[..., 1])
+    return dict(pos=pos, heading=heading, speed=speed, desired=desired,
+                wall_s=time.perf_counter() - t0)
+
+
+def animate(sim: dict, fps: float, *, progress: bool = True):
+    """Drives the crowd engine with the locomotion controller from the simulated speeds.
+
+    Returns:
+      per frame and agent: ``clip``, ``motion_time``, ``weight`` ``[N, F, A]``, ``neutral``
+      and ``rate`` ``[N, F]``, ``requested`` (frame of each joining start's request)
+      ``[N, F, A]``, ``state`` ``[N, F]``, ``smoothed`` speeds ``[N, F]``, the start times
+      of every agent, the controller and the timing.
+    """
+    import jax
+
+    import crowdsync as cs
+    from crowdsync._controller import LocomotionController
+
+    speed = sim["speed"]
+    frames, n = speed.shape
+    lib = cs.builtin_library()
+    ctl = LocomotionController(lib, n)
+    crowd = cs.Crowd(lib, n, slots=ctl.slots)
+    dt = 1.0 / fps
+    t0 = time.perf_counter()
+    warm, fr = crowd.step(crowd.init(), None, dt)
+    jax.block_until_ready(fr)
+    compile_s = time.perf_counter() - t0
+    state = crowd.init()
+    a = ctl.slots
+    out = {k: np.zeros((n, frames, a), np.float32) for k in ("motion_time", "weight")}
+    out["clip"] = np.zeros((n, frames, a), np.int32)
+    out["requested"] = np.full((n, frames, a), -1, np.int64)
+    out["neutral"] = np.zeros((n, frames), np.float32)
+    out["rate"] = np.zeros((n, frames), np.float32)
+    out["state"] = np.zeros((n, frames), np.int8)
+    out["smoothed"] = np.zeros((n, frames), np.float32)
+    issued = np.full((n, a), -1, np.int64)
+    starts = [[] for _ in range(n)]
+    fr = None
+    step_s = 0.0
+    for k in range(frames):
+        cmds, rate = ctl.update(speed[k], dt, fr)
+        begun = np.asarray(cmds.start)
+        issued[begun] = k
+        for i in np.flatnonzero(begun.any(axis=1)):
+            starts[i].append(k * dt)
+        t1 = time.perf_counter()
+        state, fr = crowd.step(state, cmds, dt, rate)
+        jax.block_until_ready(fr)
+        step_s += time.perf_counter() - t1
+        clip, tau, w, neu, r, joined, dropped = jax.device_get(
+            (fr.clip, fr.motion_time, fr.weight, fr.neutral, fr.rate, fr.joined, fr.dropped))
+        out["clip"][:, k] = clip
+        out["motion_time"][:, k] = tau
+        out["weight"][:, k] = w
+        out["neutral"][:, k] = neu
+        out["rate"][:, k] = r
+        out["state"][:, k] = ctl.state
+        out["smoothed"][:, k] = ctl.smoothed
+        out["requested"][:, k] = np.where(joined & (issued >= 0), issued, -1)
+        issued[joined | dropped] = -1
+        if progress and (k + 1) % max(1, frames // 10) == 0:
+            print(f"animation: {100 * (k + 1) // frames:3d}%  {k + 1}/{frames}", file=sys.stderr)
+    out.update(starts=starts, controller=ctl, library=lib, compile_s=compile_s,
+               ms_per_frame=1e3 * step_s / frames)
+    return out
+
+
+def smooth_tracks(pos: np.ndarray, heading: np.ndarray, fps: float, time_constant: float):
+    """The tracks filtered like the controller's speeds (exponential, ``time_constant`` s).
+
+    A character that follows its agent through this filter moves as fast as the smoothed
+    speed the controller matches (lagging it by about ``time_constant``), instead of
+    stopping dead when a first-order pedestrian model does.
+
+    Args:
+      pos: ``float[F, N, 2]``; heading: ``float[F, N]`` radians.
+
+    Returns:
+      ``(float[F, N, 2], float[F, N])``.
+    """
+    if time_constant <= 0:
+        return pos.copy(), heading.copy()
+    alpha = 1.0 - math.exp(-1.0 / (fps * time_constant))
+    head = np.unwrap(heading, axis=0)
+    out_p = np.empty_like(pos)
+    out_h = np.empty_like(head)
+    out_p[0], out_h[0] = pos[0], head[0]
+    for k in range(1, pos.shape[0]):
+        out_p[k] = out_p[k - 1] + alpha * (pos[k] - out_p[k - 1])
+        out_h[k] = out_h[k - 1] + alpha * (head[k] - out_h[k - 1])
+    return out_p, out_h
+
+
+def pose_on_tracks(anim: dict, tracks, agents: np.ndarray, fps: float, *, naive: bool):
+    """World joint positions of ``agents`` on tracks (``float32[S, F, J, 3]``).
+
+    The legs come from the blended clips (synchronized motion times, or each clip at its
+    own clock at the same rates when ``naive``); the root follows ``tracks``, a pair
+    ``(pos float[F, N, 2], heading float[F, N])`` (the simulator's, raw or smoothed).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from crowdsync import _demo as D
+    from crowdsync import _pose as P
+
+    lib = anim["library"]
+    clips = D.builtin_demo_clips()
+    dt = 1.0 / fps
+    ids = anim["clip"][agents]
+    rate = anim["rate"][agents]
+    f = ids.shape[1]
+    if naive:
+        taus = D.naive_times(ids, dt, rate, anim["requested"][agents])
+    else:
+        taus = anim["motion_time"][agents]
+    nid = lib.neutral
+    idle_cycle = float(lib.clips[nid].total)
+    t_idle = np.mod(np.cumsum(rate * dt, axis=1), idle_cycle)
+    all_ids = np.concatenate([np.maximum(ids, 0), np.full(ids.shape[:2] + (1,), nid)], -1)
+    all_taus = np.concatenate([taus, t_idle[..., None]], -1)
+    w = np.concatenate([np.where(ids >= 0, anim["weight"][agents], 0.0), anim["neutral"][agents][..., None]], -1)
+
+    @jax.jit
+    def local_pose(ids, taus, w):
+        pose = P.sample_library(clips.poses, ids, taus)
+        return P.blend_poses(pose.local, w)
+
+    local = local_pose(jnp.asarray(all_ids, jnp.int32), jnp.asarray(all_taus, jnp.float32),
+                       jnp.asarray(w, jnp.float32))
+    root = jnp.asarray(np.transpose(tracks[0][:f, agents], (1, 0, 2)), jnp.float32)
+    heading = jnp.asarray(np.transpose(tracks[1][:f, agents], (1, 0)), jnp.float32)
+    scale = jnp.asarray(anim["controller"].scale[agents], jnp.float32)
+    return np.asarray(P.to_world(local, root, heading, scale[:, None]))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--agents", type=int, default=300, help="pedestrians (default 300)")
+    p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds (default 20)")
+    p.add_argument("--fps", type=float, default=50.0, help="animation frame rate, dividing 100 (default 50)")
+    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    p.add_argument("--sample", type=int, default=24, help="agents posed and measured (default 24)")
+    p.add_argument("--out", type=pathlib.Path, default=pathlib.Path("jupedsim-report"),
+                   help="output folder (default ./jupedsim-report)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    args = p.parse_args(argv)
+    if args.agents < 1 or args.seconds <= 0 or args.sample < 1:
+        p.error("--agents, --seconds and --sample must be positive")
+    try:
+        import jupedsim  # noqa: F401
+    except ImportError:
+        print("jupedsim_crowd: error: jupedsim is not installed; pip install --no-deps 'jupedsim<2' "
+              "&& pip install shapely deprecated", file=sys.stderr)
+        return 1
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import crowdsync as cs
+    import crowdsync.plot as csplot
+
+    progress = not args.quiet
+    fps = args.fps
+    sim = simulate(args.agents, args.seconds, fps, args.seed, progress=progress)
+    anim = animate(sim, fps, progress=progress)
+    rng = np.random.default_rng(args.seed)
+    who = np.sort(rng.choice(args.agents, size=min(args.sample, args.agents), replace=False))
+    feet = cs.builtin_motions()["walk"].feet
+    raw = (sim["pos"], sim["heading"])
+    smooth = smooth_tracks(sim["pos"], sim["heading"], fps, anim["controller"].smoothing)
+    skating = {}
+    for track_name, tracks in (("smoothed_tracks", smooth), ("raw_tracks", raw)):
+        res = {}
+        for version, naive in (("sync", False), ("naive", True)):
+            pos = pose_on_tracks(anim, tracks, who, fps, naive=naive)
+            res[version] = (pos, cs.skating_ratio(pos, fps, feet, floor=0.0),
+                            cs.sliding_speed(pos, fps, feet, floor=0.0))
+        skating[track_name] = res
+    pos_s, sk_s, sl_s = skating["smoothed_tracks"]["sync"]
+    pos_n, sk_n, sl_n = skating["smoothed_tracks"]["naive"]
+    frames = sim["speed"].shape[0]
+    dt = 1.0 / fps
+    gaps = [np.diff(s) for s in anim["starts"] if len(s) > 1]
+    min_gap = float(min(g.min() for g in gaps)) if gaps else float(args.seconds)
+    starts_per_s = float(sum(len(s) for s in anim["starts"]) / (args.agents * args.seconds))
+    # Root speed of the animation (rate × blended clip speed) against the simulator's.
+    ctl = anim["controller"]
+    clip_v = ctl.clip_speed[np.clip(anim["clip"], 0, ctl.clip_speed.size - 1)]
+    anim_v = anim["rate"] * (np.where(anim["clip"] >= 0, anim["weight"], 0.0) * clip_v).sum(-1) * ctl.scale[:, None]
+    sim_v = anim["smoothed"]
+    moving = (sim_v > 0.65) & (sim_v < 6.0)
+    match = float(np.mean(np.abs(anim_v[moving] - sim_v[moving]) / sim_v[moving] < 0.1)) if moving.any() else 1.0
+
+    def finite(x):
+        x = float(x)
+        return x if math.isfinite(x) else 0.0
+
+    metrics = {
+        "agents": args.agents, "seconds": args.seconds, "fps": fps, "frames": frames, "seed": args.seed,
+        "simulation_wall_s": sim["wall_s"], "crowd_compile_s": anim["compile_s"],
+        "crowd_ms_per_frame": anim["ms_per_frame"],
+        "skating": {
+            "sample_agents": int(who.size), "metric_fps": sk_s.fps, "floor": "y = 0",
+            **{track: {version: {"ratio_mean": finite(r[1].ratio.mean()),
+                                 "sliding_cm_s": finite(np.nanmean(r[2].speed)) if np.isfinite(r[2].speed).any() else 0.0}
+                       for version, r in res.items()}
+               for track, res in skating.items()},
+        },
+        "controller": {
+            "starts_per_agent_second": starts_per_s, "min_seconds_between_starts": min_gap,
+            "rate_min": finite(anim["rate"].min()), "rate_max": finite(anim["rate"].max()),
+            "share_of_moving_frames_within_10pct": match,
+            "state_share": {name: float(np.mean(anim["state"] == i)) for i, name in enumerate(("stand", "walk", "run"))},
+        },
+    }
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    i = int(np.argmax(sk_n.ratio - sk_s.ratio))
+    fig = csplot.plot_feet(pos_s[i], pos_n[i], fps, feet)
+    fig.suptitle(f"agent {int(who[i])} on its (smoothed) JuPedSim track: feet with and without synchronization")
+    fig.savefig(out / "feet.png", dpi=90)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    order = np.argsort(sk_n.ratio)
+    x = np.arange(who.size)
+    ax.bar(x - 0.2, sk_n.ratio[order], 0.4, color="#de2d26", label="naive crossfade")
+    ax.bar(x + 0.2, sk_s.ratio[order], 0.4, color="#3182bd", label="synchronized")
+    ax.set_xlabel("sampled agent (sorted by naive skating)")
+    ax.set_ylabel("GMD foot-skating ratio (20 fps)")
+    ax.set_title("foot skating on JuPedSim tracks")
+    ax.legend()
+    fig.savefig(out / "skating.png", dpi=90)
+    plt.close(fig)
+    a = int(who[i])
+    t = np.arange(frames) * dt
+    fig, ax = plt.subplots(figsize=(10, 3.5), constrained_layout=True)
+    ax.plot(t, sim["speed"][:, a], color="0.7", lw=0.8, label="simulator speed")
+    ax.plot(t, anim["smoothed"][a], color="k", lw=1.2, label="smoothed")
+    ax.plot(t, anim_v[a], color="tab:blue", lw=1.2, label="animation root speed (rate × blended clip speed)")
+    for s, col in ((1, "#a1d99b"), (2, "#fdae6b")):
+        on = anim["state"][a] == s
+        ax.fill_between(t, 0, 1, where=on, transform=ax.get_xaxis_transform(), color=col, alpha=0.3,
+                        label=("walk" if s == 1 else "run"))
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("m/s")
+    ax.legend(fontsize="small", ncol=3)
+    ax.set_title(f"agent {a}: speed, controller state and animation root speed")
+    fig.savefig(out / "speeds.png", dpi=90)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(8, 5.5), constrained_layout=True)
+    cols = np.array(["0.6", "#31a354", "#e6550d"])
+    for j in who[:12]:
+        st = anim["state"][j]
+        ax.scatter(sim["pos"][:, j, 0], sim["pos"][:, j, 1], c=cols[st], s=2)
+    ax.set_aspect("equal")
+    ax.set_xlim(0, 24)
+    ax.set_ylim(0, 16)
+    ax.set_title("tracks of 12 agents: grey stand, green walk, orange run")
+    fig.savefig(out / "tracks.png", dpi=90)
+    plt.close(fig)
+    sk = metrics["skating"]
+    c = metrics["controller"]
+    print(f"jupedsim_crowd: {args.agents} agents, {frames} frames at {fps:g} fps; simulation "
+          f"{sim['wall_s']:.1f} s, crowd step {anim['ms_per_frame']:.2f} ms/frame (compile {anim['compile_s']:.1f} s)")
+    for track, label in (("smoothed_tracks", "smoothed tracks"), ("raw_tracks", "raw tracks")):
+        print(f"  foot skating on {who.size} agents' {label} (GMD, 20 fps): synchronized "
+              f"{sk[track]['sync']['ratio_mean']:.4f} ({sk[track]['sync']['sliding_cm_s']:.1f} cm/s), naive "
+              f"{sk[track]['naive']['ratio_mean']:.4f} ({sk[track]['naive']['sliding_cm_s']:.1f} cm/s)")
+    print(f"  controller: {c['starts_per_agent_second']:.3f} starts per agent-second, at least "
+          f"{c['min_seconds_between_starts']:.2f} s apart; rate in [{c['rate_min']:.2f}, {c['rate_max']:.2f}]; "
+          f"root speed within 10 % on {100 * c['share_of_moving_frames_within_10pct']:.1f} % of moving frames")
+    print(f"  wrote {out}/: metrics.json feet.png skating.png speeds.png tracks.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
