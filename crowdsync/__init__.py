@@ -69,6 +69,10 @@ from ._timeline import Start as Start
 from ._timeline import Stop as Stop
 from ._timeline import Timeline as Timeline
 from ._timeline import synchronize as synchronize
+from ._warp import RefineResult as RefineResult
+from ._warp import acceleration_integral as acceleration_integral
+from ._warp import hermite_warp as hermite_warp
+from ._warp import refine_warp as refine_warp
 from ._warp import smooth_warp as smooth_warp
 from ._warp import step_warp as step_warp
 from ._warp import warp_tangents as warp_tangents

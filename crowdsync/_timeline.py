@@ -160,6 +160,62 @@ class Timeline:
     def num_steps(self) -> int:
         return int(self.step_start.shape[0])
 
+    def knots(self, max_knots: int | None = None):
+        """The warp knots of every action in the timeline, one row per action.
+
+        An action is a run of consecutive steps in which a slot shows the same action.
+        Its knots are ``(step start, motion time)`` at each of its steps (a mid-step
+        joiner's first knot is at its join) and at the end of its last finished step;
+        motion times are unwrapped across the cycle of cyclic clips.
+
+        Returns:
+          ``(times float64[B, K], taus float64[B, K], valid bool[B, K], slots int[B])``
+          ready for :func:`crowdsync.refine_warp` and :func:`crowdsync.smooth_warp`
+          (rows padded to the longest, or to ``max_knots``).
+        """
+        rows = []
+        names = []
+        clips_total = None
+        for i in range(self.slots):
+            s = 0
+            while s < self.num_steps:
+                if self.step_clip[s, i] < 0:
+                    s += 1
+                    continue
+                first = s
+                s += 1
+                while s < self.num_steps and self.step_clip[s, i] >= 0 and not self.step_fresh[s, i]:
+                    s += 1
+                run = range(first, s)
+                t = [self.step_start[k] + (self.step_join_offset[k, i] if k == first else 0.0) for k in run]
+                y = [float(self.step_knot[k, i]) for k in run]
+                shares = [float(self.step_share[k, i]) for k in run]
+                last = run[-1]
+                if self.step_finished[last]:
+                    t.append(self.step_start[last] + self.step_duration[last])
+                    y.append(None)
+                # Unwrap: each knot is the previous one plus what the step played.
+                out_y = [y[0]]
+                for k in range(1, len(t)):
+                    played = shares[k - 1] * (1.0 - (self.step_join_offset[first, i] / self.step_duration[first]
+                                                      if k == 1 and self.step_duration[first] > 0 else 0.0))
+                    out_y.append(out_y[-1] + played)
+                rows.append((np.asarray(t, np.float64), np.asarray(out_y, np.float64)))
+                names.append(i)
+        k = max((len(r[0]) for r in rows), default=1)
+        if max_knots is not None:
+            k = max_knots
+        b = len(rows)
+        times = np.zeros((b, k))
+        taus = np.zeros((b, k))
+        valid = np.zeros((b, k), bool)
+        for r, (t, y) in enumerate(rows):
+            m = min(len(t), k)
+            times[r, :m], taus[r, :m], valid[r, :m] = t[:m], y[:m], True
+            times[r, m:] = times[r, m - 1] if m else 0.0
+            taus[r, m:] = taus[r, m - 1] if m else 0.0
+        return times, taus, valid, np.asarray(names, np.int64)
+
     def to_text(self, max_steps: int | None = 40) -> str:
         """A readable table: one line per step, each slot's clip:element:phase."""
         names = self.clip_names
