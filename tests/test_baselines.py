@@ -1,0 +1,294 @@
+"""Engine-style timing baselines (benchmarks/baselines.py) and the foot-skating benchmark."""
+
+import importlib.util
+import json
+import math
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import crowdsync as cs
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("baselines", ROOT / "benchmarks" / "baselines.py")
+B = importlib.util.module_from_spec(_spec)
+sys.modules.setdefault("baselines", B)  # dataclasses look their module up by name
+_spec.loader.exec_module(B)
+
+FPS = 60.0
+DT = 1.0 / FPS
+
+
+@pytest.fixture(scope="module")
+def lib():
+    return cs.builtin_library()
+
+
+def _walk_to_run(t=1.3, fade=0.3):
+    return [cs.Start(0.0, 0, "walk", fade_in=0.0, fade_out=fade), cs.Stop(t, 0),
+            cs.Start(t, 1, "run", fade_in=fade, fade_out=fade)]
+
+
+@pytest.fixture(scope="module")
+def walk_run(lib):
+    acts = B.schedule_weights(lib, _walk_to_run(), duration=3.0, fps=FPS)
+    return acts, {"naive": B.naive_timing(acts), "normalized": B.normalized_timing(acts),
+                  "marker": B.marker_timing(acts, [B.foot_markers(c) for c in lib.clips])}
+
+
+# --- markers ----------------------------------------------------------------------------------
+
+def test_markers_of_builtin_clips(lib):
+    L, R = B.LEFT_DOWN, B.RIGHT_DOWN
+    walk = lib["walk"]  # DS RS DS LS: the right foot lands on DS after LS (the wrap), the left after RS
+    m = B.foot_markers(walk)
+    assert m.names.tolist() == [R, L]
+    np.testing.assert_allclose(m.times, [walk.tau0, walk.tau0 + walk.durations[:2].sum()])
+    run = lib["run"]  # RS FL LS FL: each foot lands as its single support starts
+    m = B.foot_markers(run)
+    assert m.names.tolist() == [R, L]
+    np.testing.assert_allclose(m.times, [run.tau0, run.tau0 + run.durations[:2].sum()])
+    jump = lib["jump"]  # DS FL DS, non-cyclic: both feet land together, left listed first
+    m = B.foot_markers(jump)
+    assert m.names.tolist() == [L, R] and not m.cyclic
+    np.testing.assert_allclose(m.times, [jump.durations[:2].sum()] * 2)
+    assert B.foot_markers(lib["hop_left"]).names.tolist() == [L]
+    assert B.foot_markers(lib["idle"]).names.size == 0
+
+
+def test_markers_of_a_mirrored_clip_swap_feet(lib):
+    m, mm = B.foot_markers(lib["walk"]), B.foot_markers(lib["walk"].mirrored())
+    assert mm.names.tolist() == (1 - m.names).tolist()
+    np.testing.assert_allclose(mm.times, m.times)
+
+
+# --- weights -------------------------------------------------------------------------------------
+
+def test_weights_are_identical_across_baselines(walk_run):
+    acts, pbs = walk_run
+    for pb in pbs.values():
+        assert np.array_equal(pb.weight, acts.weight) and np.array_equal(pb.neutral, acts.neutral)
+        assert np.array_equal(pb.clip, acts.clip)
+    np.testing.assert_allclose(acts.weight.sum(1) + acts.neutral, 1.0, atol=1e-6)
+
+
+def test_weight_pass_follows_the_engine_rules(lib):
+    # Walk at full weight; a jump (non-cyclic, 1 s) at priority 2 from t = 0.5 with fades of 0.25 s.
+    sched = [cs.Start(0.0, 0, "walk", fade_in=0.0), cs.Start(0.5, 1, "jump", priority=2.0,
+                                                              fade_in=0.25, fade_out=0.25)]
+    acts = B.schedule_weights(lib, sched, duration=2.0, fps=FPS)
+    k0 = 30  # ceil(0.5 * 60)
+    t = acts.frame_time
+    jump = lib["jump"]
+    tau = np.clip(t - k0 / FPS, 0.0, jump.total)
+    expect = np.minimum(np.clip((t - k0 / FPS) / 0.25, 0, 1), np.clip((jump.total - tau) / 0.25, 0, 1))
+    playing = acts.clip[:, 1] == lib.index("jump")
+    assert not playing[:k0].any() and playing[k0]
+    np.testing.assert_allclose(acts.activation[playing, 1], expect[playing], atol=1e-6)
+    # The jump's level takes its activation, the walk the rest, nothing is left for the stand.
+    np.testing.assert_allclose(acts.weight[playing, 1], expect[playing], atol=1e-6)
+    np.testing.assert_allclose(acts.weight[playing, 0], 1 - expect[playing], atol=1e-6)
+    np.testing.assert_allclose(acts.neutral, 0.0, atol=1e-6)
+    # The jump frees its slot when its clip ends (activation 0 at the end).
+    last = np.flatnonzero(playing)[-1]
+    assert acts.activation[last, 1] == 0.0 and t[last] >= k0 / FPS + jump.total - 1e-9
+
+
+def test_stop_fades_from_the_current_activation(lib):
+    sched = [cs.Start(0.0, 0, "walk", fade_in=0.5), cs.Stop(0.25, 0, fade_out=0.1)]
+    acts = B.schedule_weights(lib, sched, duration=1.0, fps=FPS)
+    k = 15  # the stop's frame: activation 0.25/0.5 = 0.5 at its start
+    np.testing.assert_allclose(acts.activation[k:k + 3, 0], [0.5 - DT / 0.1 * i for i in (1, 2, 3)], atol=1e-6)
+    np.testing.assert_allclose(acts.neutral[k:k + 3], 1 - acts.activation[k:k + 3, 0], atol=1e-6)
+    assert (acts.clip[k + 7:, 0] == -1).all()  # freed once the fade is over
+
+
+def test_bad_schedules_are_refused(lib):
+    with pytest.raises(TypeError, match=r"schedule\[1\]"):
+        B.schedule_weights(lib, [cs.Start(0.0, 0, "walk"), cs.Reset(0.5)], duration=1.0)
+    with pytest.raises(ValueError, match=r"schedule\[0\]\.slot"):
+        B.schedule_weights(lib, [cs.Start(0.0, 4, "walk")], duration=1.0, slots=4)
+    with pytest.raises(ValueError, match=r"schedule\[0\]\.t"):
+        B.schedule_weights(lib, [cs.Start(1.0, 0, "walk")], duration=1.0)
+    with pytest.raises(ValueError, match=r"schedule\[0\]\.fade_in"):
+        B.schedule_weights(lib, [cs.Start(0.0, 0, "walk", fade_in=-1.0)], duration=1.0)
+    with pytest.raises(ValueError, match="unknown clip"):
+        B.schedule_weights(lib, [cs.Start(0.0, 0, "moonwalk")], duration=1.0)
+    with pytest.raises(ValueError, match="methods"):
+        B.play_all(lib, [cs.Start(0.0, 0, "walk")], duration=1.0, methods=("naive", "magic"))
+
+
+def test_a_start_into_a_busy_slot_is_dropped(lib):
+    sched = [cs.Start(0.0, 0, "walk"), cs.Start(0.5, 0, "run")]
+    acts = B.schedule_weights(lib, sched, duration=1.0, fps=FPS)
+    assert acts.dropped == (1,)
+    assert (acts.clip[:, 0] == lib.index("walk")).all()
+    assert B.naive_timing(acts).delays == (0.0, None)
+
+
+# --- timing ---------------------------------------------------------------------------------------
+
+def test_naive_keeps_each_clock(walk_run, lib):
+    acts, pbs = walk_run
+    pb = pbs["naive"]
+    for slot, name, join in ((0, "walk", 0.0), (1, "run", 78 / FPS)):
+        c = lib[name]
+        on = pb.clip[:, slot] == lib.index(name)
+        expect = np.mod(c.tau0 + pb.frame_time[on] - join, c.total)
+        np.testing.assert_allclose(pb.motion_time[on, slot], expect, atol=1e-9)
+    np.testing.assert_allclose(B.warp_speed(pb, [c.total if c.cyclic else np.inf for c in lib.clips])
+                               [pb.clip >= 0], 1.0, atol=1e-9)
+
+
+def test_normalized_time_shares_one_phase(walk_run, lib):
+    acts, pbs = walk_run
+    pb = pbs["normalized"]
+    cw, cr = lib["walk"].total, lib["run"].total
+    both = (pb.clip[:, 0] >= 0) & (pb.clip[:, 1] >= 0)
+    assert both.sum() > 10
+    np.testing.assert_allclose(pb.motion_time[both, 0] / cw, pb.motion_time[both, 1] / cr, atol=1e-9)
+    # The phase advances at the weighted mean frequency.
+    phase = pb.motion_time[:, 1] / cr
+    k = np.flatnonzero(both[1:] & both[:-1]) + 1
+    w = pb.weight[k].astype(np.float64)
+    rate = (w[:, 0] / cw + w[:, 1] / cr) / (w[:, 0] + w[:, 1])
+    np.testing.assert_allclose(np.mod(phase[k] - phase[k - 1], 1.0), DT * rate, atol=1e-9)
+    # Alone, the walk plays at its own clock from its entry (as the naive method).
+    alone = pb.clip[:, 1] < 0
+    np.testing.assert_allclose(pb.motion_time[alone, 0], pbs["naive"].motion_time[alone, 0], atol=1e-9)
+
+
+def _crossed(markers, a, b):
+    """Marker names crossed going from motion time ``a`` to ``b`` (forward, cyclic)."""
+    t = markers.times
+    if b >= a:
+        hit = (t > a) & (t <= b)
+    else:
+        hit = (t > a) | (t <= b)
+    return sorted(markers.names[hit].tolist())
+
+
+def test_marker_sync_aligns_the_followers_foot_downs(walk_run, lib):
+    acts, pbs = walk_run
+    pb = pbs["marker"]
+    mw, mr = B.foot_markers(lib["walk"]), B.foot_markers(lib["run"])
+    both = (pb.clip[:, 0] >= 0) & (pb.clip[:, 1] >= 0)
+    lead = pb.leader
+    # The leader is the highest-weight clip, ties to the lower slot.
+    assert (lead[both] == np.where(pb.weight[both, 1] > pb.weight[both, 0], 1, 0)).all()
+    assert {0, 1} <= set(lead[both].tolist())  # leadership passes from the walk to the run
+    crossings = 0
+    for k in np.flatnonzero(both[1:] & both[:-1]) + 1:
+        lm, fm = (mw, mr) if lead[k] == 0 else (mr, mw)
+        f = 1 - lead[k]
+        # Same fraction of the way between the two markers they share.
+        jl, a, b = B._segment(lm, pb.motion_time[k, lead[k]])
+        jf, c, d = B._segment(fm, pb.motion_time[k, f])
+        assert lm.names[jl] == fm.names[jf]
+        assert (pb.motion_time[k, lead[k]] - a) / (b - a) == pytest.approx((pb.motion_time[k, f] - c) / (d - c), abs=1e-9)
+        # Foot-down markers are crossed in the same frames by both.
+        got = _crossed(fm, pb.motion_time[k - 1, f], pb.motion_time[k, f])
+        want = _crossed(lm, pb.motion_time[k - 1, lead[k]], pb.motion_time[k, lead[k]])
+        if lead[k] == lead[k - 1]:
+            assert got == want
+            crossings += len(want)
+    assert crossings >= 1
+    # The leader plays at its own clock.
+    speed = B.warp_speed(pb, [c.total if c.cyclic else np.inf for c in lib.clips])
+    rows = np.flatnonzero(both[1:] & both[:-1] & (lead[1:] == lead[:-1])) + 1
+    np.testing.assert_allclose(speed[rows, lead[rows]], 1.0, atol=1e-6)
+
+
+def test_marker_follower_without_the_leaders_pair_keeps_its_clock(lib):
+    # hop_left has only left-foot-down markers: it lacks the walk's (R, L) and (L, R) pairs.
+    sched = [cs.Start(0.0, 0, "walk", fade_in=0.0), cs.Start(0.5, 1, "hop_left", fade_in=1.0)]
+    acts = B.schedule_weights(lib, sched, duration=1.2, fps=FPS)
+    pb = B.marker_timing(acts, [B.foot_markers(c) for c in lib.clips])
+    naive = B.naive_timing(acts)
+    on = pb.clip[:, 1] >= 0
+    assert (pb.leader[on] == 0).all()
+    np.testing.assert_allclose(pb.motion_time[on, 1], naive.motion_time[on, 1], atol=1e-9)
+    assert B.marker_position(B.foot_markers(lib["walk"]), 0.3, B.foot_markers(lib["hop_left"]), 0.0) is None
+    assert B.marker_position(B.foot_markers(lib["idle"]), 0.3, B.foot_markers(lib["walk"]), 0.0) is None
+
+
+def test_marker_sync_puts_a_mirrored_walk_on_the_same_foot(lib):
+    mirror = lib["walk"].mirrored(name="walk_m")
+    lib2 = lib.add(mirror)
+    sched = [cs.Start(0.0, 0, "walk", fade_in=0.0), cs.Start(0.4, 1, "walk_m", fade_in=0.5)]
+    acts = B.schedule_weights(lib2, sched, duration=1.0, fps=FPS)
+    pb = B.marker_timing(acts, [B.foot_markers(c) for c in lib2.clips])
+    on = np.flatnonzero(pb.clip[:, 1] >= 0)
+    # The mirror's phases are the walk's with the feet swapped: in step, it is half a cycle away.
+    half = 0.5 * mirror.total
+    e = np.mod(pb.motion_time[on, 1] - pb.motion_time[on, 0] - half, mirror.total)
+    np.testing.assert_allclose(np.minimum(e, mirror.total - e), 0.0, atol=1e-6)
+
+
+# --- crowdsync and posing ------------------------------------------------------------------------------
+
+def test_crowdsync_weights_equal_the_baselines_when_every_start_joins_at_once(lib):
+    # From idle, a start joins at once (an idle cut); stops never wait.
+    sched = [cs.Start(0.3, 0, "walk", fade_in=0.3, fade_out=0.4), cs.Stop(1.2, 0),
+             cs.Start(2.3, 1, "run", fade_in=0.2)]
+    # Two slots and a window of 2 compile in a third of the time; weights do not depend on them.
+    pbs = B.play_all(lib, sched, duration=3.0, fps=FPS, slots=2, window=2)
+    assert pbs["crowdsync"].delays[0] == pytest.approx(0.0, abs=1e-6)
+    assert pbs["crowdsync"].delays[1] == pytest.approx(0.0, abs=1e-6)
+    for m in ("naive", "normalized", "marker"):
+        np.testing.assert_allclose(pbs[m].weight, pbs["crowdsync"].weight, atol=2e-5)
+        np.testing.assert_allclose(pbs[m].neutral, pbs["crowdsync"].neutral, atol=2e-5)
+    # And a clip alone plays the same motion times in every method (same entry, own pace).
+    alone = (pbs["naive"].clip[:, 0] >= 0) & (pbs["naive"].frame_time < 1.6)
+    assert alone.sum() > 60
+    for m in ("normalized", "marker", "crowdsync"):
+        np.testing.assert_allclose(pbs[m].motion_time[alone, 0], pbs["naive"].motion_time[alone, 0], atol=1e-4)
+
+
+def test_pose_root_follows_the_warp_speed(lib):
+    sched = [cs.Start(0.0, 0, "walk", fade_in=0.0)]
+    acts = B.schedule_weights(lib, sched, duration=2.0, fps=FPS)
+    pb = B.naive_timing(acts)
+    poses = B.make_poses(lib)
+    full = B.pose(pb, poses, lib, scale=0.9)
+    np.testing.assert_allclose(full, B.pose(pb, poses, lib, scale=0.9, warp_root=False), atol=1e-5)
+    tau0 = lib["walk"].tau0
+    slow = B.Playback(**{**pb.__dict__, "motion_time": tau0 + 0.5 * (pb.motion_time - tau0)})
+    half = B.pose(slow, poses, lib, scale=0.9)
+    raw = B.pose(slow, poses, lib, scale=0.9, warp_root=False)
+    travel = lambda p, k: float(np.linalg.norm(p[k, 0, [0, 2]] - p[0, 0, [0, 2]]))  # noqa: E731
+    k = 60  # one second: the slowed walk covers half a second of its own motion
+    assert travel(half, k) == pytest.approx(travel(full, k // 2), rel=0.03)
+    assert travel(raw, k) == pytest.approx(travel(full, k), rel=0.03)
+    # Slowed down with its root, the walk's planted feet stay planted.
+    assert B.measure(half, FPS)["ratio"] == 0.0
+    assert B.measure(raw, FPS)["ratio"] > 0.2
+
+
+# --- the benchmark on real clips ------------------------------------------------------------------------
+
+@pytest.mark.mocap
+def test_foot_skating_quick_writes_finite_figures(mocap_dir, tmp_path):
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "foot_skating.py"), "--quick", "--mocap", str(mocap_dir),
+         "--out", str(tmp_path)], capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    doc = json.loads((tmp_path / "foot_skating.json").read_text())
+    assert (tmp_path / "foot_skating.png").stat().st_size > 0
+    assert doc["config"]["timeline_fps"] == 60.0 and doc["config"]["metric_fps"] == 20.0
+    assert "y = 0" in doc["config"]["height_datum"]
+    assert [t["name"] for t in doc["transitions"]] == ["walk>run", "run>walk", "walk>stand"]
+    for tr in doc["transitions"] + [dict(pooled=doc["overall"], runs=[])]:
+        for m in B.METHODS:
+            assert 0.0 <= tr["pooled"][m]["ratio"] <= 1.0
+            assert math.isfinite(tr["pooled"][m]["speed"])
+        for run in tr["runs"]:
+            assert run["window_s"][1] > run["window_s"][0] and not run["clipped"]
+            assert all(d is not None and d >= 0 for d in run["crowdsync"]["delays"])
+    # A stop is only timing-independent blending: all four methods agree on it.
+    stand = doc["transitions"][2]["pooled"]
+    assert len({round(stand[m]["ratio"], 12) for m in B.METHODS}) == 1
+    assert "overall" in proc.stdout and "crowdsync" in proc.stdout
