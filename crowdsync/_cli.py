@@ -1,7 +1,8 @@
 """The ``crowdsync`` command line: ``demo``, ``phases`` and ``bench``.
 
 Every error a user can cause (a bad option, a missing or malformed file) is reported as
-one line on stderr with a non-zero exit status, never a traceback::
+one line on stderr with a non-zero exit status, never a traceback. Compiled kernels are
+kept in ``~/.cache/crowdsync/jax`` between runs (:func:`enable_compilation_cache`)::
 
     crowdsync demo                       # 1000 characters, report in ./crowdsync-report
     crowdsync phases walk.bvh --cycle    # support phases of a clip
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import sys
 
@@ -229,6 +231,29 @@ def _cmd_bench(args) -> int:
 _COMMANDS = {"demo": _cmd_demo, "phases": _cmd_phases, "bench": _cmd_bench}
 
 
+def enable_compilation_cache() -> str | None:
+    """Keeps JAX's compiled kernels between runs (the crowd step compiles in seconds).
+
+    Uses ``$XDG_CACHE_HOME/crowdsync/jax`` (``~/.cache/crowdsync/jax``) unless
+    ``JAX_COMPILATION_CACHE_DIR`` is already set (then JAX uses that) or
+    ``CROWDSYNC_NO_CACHE`` is set. Returns the folder in use, or None.
+    """
+    if os.environ.get("CROWDSYNC_NO_CACHE"):
+        return None
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return os.environ["JAX_COMPILATION_CACHE_DIR"]
+    base = pathlib.Path(os.environ.get("XDG_CACHE_HOME") or pathlib.Path.home() / ".cache")
+    folder = base / "crowdsync" / "jax"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    return str(folder)
+
+
 def main(argv=None) -> int:
     """Runs the ``crowdsync`` command line; returns the exit status."""
     parser = build_parser()
@@ -240,6 +265,8 @@ def main(argv=None) -> int:
 
     matplotlib.use("Agg")
     from ._bvh import MotionFileError
+
+    enable_compilation_cache()
 
     try:
         return _COMMANDS[args.command](args)
