@@ -204,14 +204,15 @@ def _unwrap(tau: np.ndarray, cycle: float | None) -> np.ndarray:
     if tau.size < 2:
         return tau.copy()
     d = np.diff(tau)
-    pos = d[d > 0]
-    inc = float(np.median(pos)) if pos.size else 0.0
     add = np.zeros_like(d)
-    wrap = d < -1e-6
+    wrap = np.flatnonzero(d < -1e-6)
     if cycle is not None and cycle > 0:
         add[wrap] = cycle
     else:
-        add[wrap] = -d[wrap] + inc
+        # The increment across the wrap, estimated from the frames on both sides of it.
+        for i in wrap:
+            side = [d[j] for j in (i - 1, i + 1) if 0 <= j < d.size and d[j] >= 0]
+            add[i] = -d[i] + (float(np.mean(side)) if side else 0.0)
     return tau + np.concatenate([[0.0], np.cumsum(add)])
 
 

@@ -1,0 +1,167 @@
+"""crowdsync.plot: what each figure draws, checked against the data it was given."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+
+import crowdsync as cs  # noqa: E402
+from crowdsync import plot as cp  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def timeline():
+    """The paper's Figure 8 case (the hop wins: the walk holds), a jump that waits for a
+    boundary and a start into a busy slot (dropped)."""
+    walk = cs.make_clip("walk", ["DS", "RS", "DS", "LS"], [0.25] * 4, cyclic=True)
+    hop = cs.make_clip("hop", ["FL", "LS"], [0.25, 0.25], cyclic=True)
+    idle = cs.make_clip("idle", ["DS"], [1.0], cyclic=True)
+    jump = cs.make_clip("jump", ["DS", "FL", "DS"], [0.3, 0.4, 0.3], cyclic=False)
+    lib = cs.ClipLibrary([idle, walk, hop, jump], neutral="idle", capacity=6, max_length=6)
+    sched = [cs.Start(0.0, 0, "walk", priority=1.0, fade_in=0.0),
+             cs.Start(0.55, 1, "hop", priority=2.0, fade_in=0.0),
+             cs.Start(1.3, 2, "jump", priority=3.0, fade_in=0.1),
+             cs.Start(1.4, 0, "hop")]
+    tl = cs.synchronize(lib, sched, duration=3.0, fps=60, window=2)
+    assert tl.step_held.any() and tl.commands[2].delay > 0 and tl.commands[3].dropped
+    return lib, tl
+
+
+def _colors(fig):
+    fig.canvas.draw()
+    img = np.asarray(fig.canvas.buffer_rgba())[..., :3].reshape(-1, 3)
+    return len(np.unique(img, axis=0))
+
+
+def test_timeline_draws_every_step_of_every_slot(timeline):
+    lib, tl = timeline
+    fig = cp.plot_timeline(tl)
+    ax = fig.axes[0]
+    boxes = [p for p in ax.patches if isinstance(p, Rectangle)]
+    present = int((tl.step_clip >= 0).sum())
+    assert len(boxes) == present + tl.num_steps          # one per (step, slot) + combined row
+    hatched = [p for p in boxes if p.get_hatch() == "//"]
+    assert len(hatched) == int((tl.step_held & ~tl.step_released).sum())
+    # Box colours are the phases shown, step by step.
+    want = sorted(cp.PHASE_COLORS[int(p)] for p in tl.step_phase[tl.step_clip >= 0]) + \
+        sorted(cp.PHASE_COLORS[int(p)] for p in tl.step_support)
+    got = [matplotlib.colors.to_hex(p.get_facecolor()) for p in boxes]
+    assert sorted(got[:present]) == sorted(want[:present])
+    assert sorted(got[present:]) == sorted(want[present:])
+    # The delayed jump is an arrow from its request to its join; the dropped start a cross.
+    arrows = [c for c in ax.get_children() if isinstance(c, matplotlib.text.Annotation)]
+    r = tl.commands[2]
+    assert any(abs(a.xy[0] - r.join_time) < 1e-9 and abs(a.xyann[0] - r.command.t) < 1e-9 for a in arrows)
+    crosses = [ln for ln in ax.get_lines() if ln.get_marker() == "x"]
+    assert len(crosses) == 1 and crosses[0].get_xdata()[0] == pytest.approx(1.4)
+    labels = [t.get_text() for t in ax.get_yticklabels()]
+    assert labels == ["slot 0", "slot 1", "slot 2", "combined"]
+    assert _colors(fig) > 50
+    plt.close(fig)
+
+
+def test_timeline_draws_into_a_given_axes(timeline):
+    fig, (a, b) = plt.subplots(2, 1)
+    out = cp.plot_timeline(timeline[1], ax=b, title="mine")
+    assert out is fig and b.get_title() == "mine" and not a.patches
+    plt.close(fig)
+    with pytest.raises(TypeError, match="timeline"):
+        cp.plot_timeline("not a timeline")
+
+
+def test_warp_passes_through_its_knots(timeline):
+    lib, tl = timeline
+    fig = cp.plot_warp(tl, 1, library=lib)
+    ax = fig.axes[0]
+    solid = [ln for ln in ax.get_lines() if ln.get_linestyle() == "-"]
+    dots = [ln for ln in ax.get_lines() if ln.get_marker() == "o"]
+    assert len(solid) == 1 and len(dots) == 1        # one action in slot 1: the hop
+    t, tau = (np.asarray(x, float) for x in solid[0].get_data())
+    kt, kv = (np.asarray(x, float) for x in dots[0].get_data())
+    assert kt.size == int((tl.step_clip[:, 1] == 2).sum())
+    assert np.all(np.diff(tau) > 0)                     # unwrapped and monotone
+    # The smoothed warp is exact at its knots (to a frame of interpolation).
+    inside = (kt >= t[0]) & (kt <= t[-1])
+    np.testing.assert_allclose(np.interp(kt[inside], t, tau), kv[inside], atol=1.2 / 60)
+    plt.close(fig)
+    # Without the library the cycle is estimated from the frames around each wrap.
+    fig2 = cp.plot_warp(tl, 1)
+    tau2 = [ln for ln in fig2.axes[0].get_lines() if ln.get_linestyle() == "-"][0].get_ydata()
+    np.testing.assert_allclose(tau2, tau, atol=1e-3)
+    plt.close(fig2)
+
+
+@pytest.mark.parametrize("slot", [-1, 4, 1.5, True])
+def test_warp_rejects_bad_slots(timeline, slot):
+    with pytest.raises(ValueError, match="slot"):
+        cp.plot_warp(timeline[1], slot)
+
+
+def _feet_motion(slide):
+    """Two feet on the floor 1 m apart, walking a root forward; the left slides at ``slide``."""
+    fps, f = 60, 120
+    t = np.arange(f) / fps
+    p = np.zeros((f, 3, 3))
+    p[:, 0] = [0.0, 0.9, 0.0]
+    p[:, 1] = [0.1, 0.025, 0.0]
+    p[:, 2] = [-0.1, 0.025, 0.5]
+    p[:, 1, 2] += slide * t
+    return p
+
+
+def test_feet_legend_reports_the_metrics():
+    sync, naive = _feet_motion(0.0), _feet_motion(1.0)
+    fig = cp.plot_feet(sync, naive, 60, [1, 2])
+    heights, speeds = fig.axes
+    labels = [t.get_text() for t in speeds.get_legend().get_texts()]
+    assert labels[0].startswith("synchronized: skating 0.000, sliding 0.0 cm/s")
+    r = cs.skating_ratio(naive, 60, [1, 2], floor=0.0).ratio
+    assert labels[1].startswith(f"naive crossfade: skating {float(r):.3f}") and r > 0.9
+    # The speed panel shows the sliding foot's speed on contact frames only.
+    lines = speeds.get_lines()
+    dashed = [ln for ln in lines if ln.get_linestyle() == "--"]
+    v = np.asarray(dashed[0].get_ydata(), float)
+    np.testing.assert_allclose(v[np.isfinite(v)], 1.0, atol=1e-6)
+    assert heights.get_ylabel() == "foot height (m)"
+    plt.close(fig)
+
+
+def test_feet_single_axes_and_errors():
+    fig, ax = plt.subplots()
+    assert cp.plot_feet(_feet_motion(0), _feet_motion(0.3), 60, [1, 2], ax=ax) is fig
+    assert len(fig.axes) == 1 and len(ax.get_lines()) == 5     # 4 feet + the 0.5 m/s line
+    plt.close(fig)
+    with pytest.raises(ValueError, match="positions_sync"):
+        cp.plot_feet(np.zeros((10, 3)), _feet_motion(0), 60, [1, 2])
+    with pytest.raises(ValueError, match="fps"):
+        cp.plot_feet(_feet_motion(0), _feet_motion(0), 0, [1, 2])
+    with pytest.raises(ValueError, match="feet"):
+        cp.plot_feet(_feet_motion(0), _feet_motion(0), 60, [1, 7])
+
+
+def test_budget_lines_per_method_and_missing_entries():
+    results = [{"method": "step", "N": 10000, "median_ms": 40.0},
+               {"method": "step", "N": 1000, "median_ms": 4.0, "p10_ms": 3.5, "p90_ms": 5.0},
+               {"method": "run", "N": 1000, "median_ms": 3.0},
+               {"method": "run", "N": 10000, "median_ms": float("nan")},
+               {"method": "numba baseline", "N": 1000, "median_ms": None}]
+    fig = cp.plot_budget(results)
+    ax = fig.axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels[0] == "step (in budget up to N=1,000)"
+    assert labels[1] == "run (in budget up to N=1,000)"
+    assert labels[-1].startswith("16.7 ms")
+    step = next(ln for ln in ax.get_lines() if ln.get_label().startswith("step"))
+    np.testing.assert_array_equal(step.get_xdata(), [1000, 10000])   # sorted by N
+    np.testing.assert_array_equal(step.get_ydata(), [4.0, 40.0])
+    budget = next(ln for ln in ax.get_lines() if ln.get_label().startswith("16.7"))
+    assert budget.get_ydata()[0] == pytest.approx(1000 / 60)
+    assert ax.get_xscale() == "log" and ax.get_yscale() == "log"
+    plt.close(fig)
+    plt.close(cp.plot_budget([]))
+    with pytest.raises(ValueError, match=r"results\[0\]"):
+        cp.plot_budget([{"N": 10, "median_ms": 1.0}])
