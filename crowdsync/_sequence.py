@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from typing import Any, Sequence
 
 import jax
@@ -48,12 +49,15 @@ class Clip:
         name = self.name
         if not isinstance(name, str) or not name:
             raise TypeError(f"Clip.name: expected a non-empty string, got {name!r}")
-        p = np.asarray(self.phases)
+        try:
+            p = np.asarray(self.phases)
+        except (ValueError, TypeError):
+            raise TypeError(f"Clip {name!r}: phases {self.phases!r:.80} is not an array of phase codes") from None
         if p.ndim != 1:
             raise ValueError(f"Clip {name!r}: phases must be 1-D, got shape {p.shape}")
         if p.size == 0:
             raise ValueError(f"Clip {name!r}: phases is an empty sequence")
-        if not (np.issubdtype(p.dtype, np.integer) or p.dtype == np.bool_):
+        if not np.issubdtype(p.dtype, np.integer):
             raise TypeError(f"Clip {name!r}: phases must be integer codes, got dtype {p.dtype}")
         bad = np.flatnonzero((p < 0) | (p >= NUM_PHASES))
         if bad.size:
@@ -72,7 +76,12 @@ class Clip:
             raise ValueError(
                 f"Clip {name!r}: cyclic clip's last phase equals its first "
                 f"({Phase(int(p[0])).name}); merge them")
-        d = np.asarray(self.durations, dtype=np.float64)
+        d = np.asarray(self.durations)
+        if not (np.issubdtype(d.dtype, np.floating) or np.issubdtype(d.dtype, np.integer)) or d.dtype == np.bool_:
+            raise TypeError(
+                f"Clip {name!r}: durations must be real numbers (seconds), got {self.durations!r:.80} "
+                f"(dtype {d.dtype})")
+        d = d.astype(np.float64)
         if d.shape != p.shape:
             raise ValueError(
                 f"Clip {name!r}: durations has shape {d.shape}, phases has shape {p.shape}")
@@ -82,11 +91,13 @@ class Clip:
                 f"Clip {name!r}: durations[{bad[0]}] = {d[bad[0]]!r} must be finite and > 0")
         if not isinstance(self.cyclic, (bool, np.bool_)):
             raise TypeError(f"Clip {name!r}: cyclic must be a bool, got {self.cyclic!r}")
-        tau0 = float(self.tau0)
+        tau0 = _real(name, "tau0", self.tau0)
         if not math.isfinite(tau0):
             raise ValueError(f"Clip {name!r}: tau0 = {self.tau0!r} must be finite")
-        if self.fps is not None and not (math.isfinite(self.fps) and self.fps > 0):
-            raise ValueError(f"Clip {name!r}: fps = {self.fps!r} must be finite and > 0")
+        if self.fps is not None:
+            fps = _real(name, "fps", self.fps)
+            if not (math.isfinite(fps) and fps > 0):
+                raise ValueError(f"Clip {name!r}: fps = {self.fps!r} must be finite and > 0")
         p = p.astype(np.int8)
         p.setflags(write=False)
         d.setflags(write=False)
@@ -147,6 +158,12 @@ class Clip:
                     self.cyclic, self.tau0, poses, self.fps)
 
 
+def _real(clip: str, field: str, value) -> float:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.floating, np.integer)):
+        raise TypeError(f"Clip {clip!r}: {field} must be a real number, got {value!r}")
+    return float(value)
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class LibraryArrays:
@@ -186,7 +203,12 @@ class ClipLibrary:
 
     def __init__(self, clips: Sequence[Clip], *, capacity: int | None = None,
                  max_length: int | None = None, neutral: str | None = None):
-        clips = list(clips)
+        if isinstance(clips, Clip) or isinstance(clips, (str, bytes)):
+            raise TypeError(f"clips: expected a sequence of crowdsync.Clip, got {type(clips).__name__}")
+        try:
+            clips = list(clips)
+        except TypeError:
+            raise TypeError(f"clips: expected a sequence of crowdsync.Clip, got {type(clips).__name__}") from None
         for i, c in enumerate(clips):
             if not isinstance(c, Clip):
                 raise TypeError(f"clips[{i}]: expected a crowdsync.Clip, got {type(c).__name__}")
@@ -205,6 +227,8 @@ class ClipLibrary:
             max_length = longest
         if isinstance(max_length, bool) or not isinstance(max_length, (int, np.integer)) or max_length < longest:
             raise ValueError(f"max_length: {max_length!r} must be an integer >= the longest clip ({longest})")
+        if neutral is not None and not isinstance(neutral, str):
+            raise TypeError(f"neutral: expected a clip name or None, got {neutral!r}")
         if neutral is not None and neutral not in seen:
             raise ValueError(f"neutral: unknown clip name {neutral!r}")
         self._clips = clips
@@ -268,6 +292,8 @@ class ClipLibrary:
         Raises:
           ValueError: if the library is full, the clip is too long or its name is taken.
         """
+        if not isinstance(clip, Clip):
+            raise TypeError(f"clip: expected a crowdsync.Clip, got {type(clip).__name__}")
         if len(self._clips) >= self._capacity:
             raise ValueError(f"clip: library is full (capacity {self._capacity}); build it with a larger capacity")
         if clip.length > self._max_length:
@@ -315,9 +341,22 @@ def _pad(clips: Sequence[Clip], capacity: int, max_length: int) -> LibraryArrays
 def make_clip(name: str, phases, durations, *, cyclic: bool, tau0: float = 0.0,
               poses: Any = None, fps: float | None = None) -> Clip:
     """Builds a validated :class:`Clip` (phases may be names like ``"RS"`` or codes)."""
-    p = [Phase[x] if isinstance(x, str) else x for x in phases] if not isinstance(phases, np.ndarray) else phases
+    if isinstance(phases, str):
+        raise TypeError(f"Clip {name!r}: phases {phases!r} must be a sequence of phase names or codes, not a str")
+    p = phases
+    if not isinstance(phases, np.ndarray):
+        try:
+            p = list(phases)
+        except TypeError:
+            raise TypeError(f"Clip {name!r}: phases {phases!r} is not a sequence of phase codes") from None
+        for i, x in enumerate(p):
+            if isinstance(x, str):
+                if x not in Phase.__members__:
+                    raise ValueError(f"Clip {name!r}: phases[{i}] = {x!r} is not a phase name "
+                                     f"({', '.join(p.name for p in Phase if p != Phase.ERR)})")
+                p[i] = Phase[x]
     try:
         p = np.asarray(p)
     except Exception as e:  # noqa: BLE001 - reported with the field name
         raise TypeError(f"Clip {name!r}: phases {phases!r} is not a sequence of phase codes") from e
-    return Clip(name, p, np.asarray(durations, dtype=np.float64), cyclic, tau0, poses, fps)
+    return Clip(name, p, durations, cyclic, tau0, poses, fps)

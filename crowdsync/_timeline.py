@@ -301,6 +301,14 @@ def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fp
     duration = V.check_float("duration", duration, positive=True)
     fps = V.check_float("fps", fps, positive=True)
     rate = V.check_float("rate", rate, positive=True)
+    max_actions = V.check_int("max_actions", max_actions, minimum=1)
+    if isinstance(schedule, (str, bytes, Start, Stop, Reset, dict)):
+        raise TypeError(f"schedule: expected a sequence of Start, Stop and Reset commands, got {type(schedule).__name__}")
+    try:
+        schedule = list(schedule)
+    except TypeError:
+        raise TypeError(f"schedule: expected a sequence of Start, Stop and Reset commands, "
+                        f"got {type(schedule).__name__}") from None
     crowd = Crowd(library, 1, slots=max_actions, window=window, idle_step=idle_step,
                   min_step=min_step, max_start_delay=max_start_delay, tension=tension)
     a = crowd.config.slots
@@ -363,12 +371,16 @@ def _command_arrays(library, cmds, a, fps, duration, n_frames):
             arr["stop"][k, slot] = True
             arr["stop_fade"][k, slot] = fo
             continue
-        clip_id = library.index(c.clip)
+        try:
+            clip_id = library.index(c.clip)
+        except (ValueError, TypeError) as e:
+            msg = str(e).removeprefix("clip: ")
+            raise type(e)(f"schedule[{i}].clip: {msg}") from None
         clip = library.clips[clip_id]
         pr = V.check_float(f"schedule[{i}].priority", c.priority)
         fi = V.check_float(f"schedule[{i}].fade_in", c.fade_in, nonnegative=True)
         fo = V.check_float(f"schedule[{i}].fade_out", c.fade_out, nonnegative=True)
-        best = V.check_entry(c.entry, clip.cyclic, clip.name)
+        best = V.check_entry(c.entry, clip.cyclic, clip.name, name=f"schedule[{i}].entry")
         if arr["start"][k, slot]:
             host_dropped[i] = "slot busy"
             continue

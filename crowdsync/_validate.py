@@ -45,12 +45,13 @@ def check_max_start_delay(value) -> int:
     return check_int("max_start_delay", value, minimum=0)
 
 
-def check_entry(value, cyclic: bool | None = None, clip_name: str | None = None) -> bool:
+def check_entry(value, cyclic: bool | None = None, clip_name: str | None = None,
+                name: str = "entry") -> bool:
     """Returns True for ``"best"``."""
-    if value not in ("first", "best"):
-        raise ValueError(f"entry: {value!r} must be 'first' or 'best'")
+    if not isinstance(value, str) or value not in ("first", "best"):
+        raise ValueError(f"{name}: {value!r} must be 'first' or 'best'")
     if value == "best" and cyclic is False:
-        raise ValueError(f"entry: 'best' needs a cyclic clip, but clip {clip_name!r} is not cyclic")
+        raise ValueError(f"{name}: 'best' needs a cyclic clip, but clip {clip_name!r} is not cyclic")
     return value == "best"
 
 
@@ -79,3 +80,91 @@ def check_array(name: str, value, shape: tuple[int, ...], kind: str):
             idx = tuple(int(i) for i in np.argwhere(bad)[0])
             raise ValueError(f"{name}{list(idx)}: {a[idx]!r} must be finite")
     return a
+
+
+def check_rate(value, n: int) -> np.ndarray:
+    """Host playback rates: ``float64[N]`` (a scalar broadcasts), each finite and ``> 0``."""
+    r = check_array("rate", value, (n,), "float").astype(np.float64)
+    bad = ~(r > 0)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(f"rate[{i}]: {r[i]!r} must be finite and > 0")
+    return r
+
+
+def check_stop_fade(value, shape: tuple[int, ...]) -> np.ndarray:
+    """Stop fade-outs ``float64[shape]``: finite and ``>= 0``, or NaN for the action's own
+    (returned as ``-1``); ``None`` is NaN everywhere."""
+    if value is None:
+        return np.full(shape, -1.0)
+    a = np.asarray(value)
+    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)) or a.dtype == np.bool_:
+        raise TypeError(f"stop_fade: expected a real array (NaN: the action's own), got dtype {a.dtype}")
+    try:
+        a = np.broadcast_to(a, shape).astype(np.float64)
+    except ValueError:
+        raise ValueError(f"stop_fade: shape {np.shape(value)} does not broadcast to {shape}") from None
+    bad = np.isinf(a) | (a < 0)
+    if bad.any():
+        i = tuple(int(x) for x in np.argwhere(bad)[0])
+        raise ValueError(f"stop_fade{list(i)}: {a[i]!r} must be >= 0 and finite (NaN: the action's own)")
+    return np.where(np.isnan(a), -1.0, a)
+
+
+def _leading_shapes(tree, what: str):
+    import jax  # noqa: PLC0415  (this module is NumPy only at import time)
+
+    leaves, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return [(f"{what}{jax.tree_util.keystr(path)}", tuple(np.shape(x))) for path, x in leaves]
+
+
+def check_commands(commands, n: int, slots: int, frames: bool = False):
+    """A command batch for ``n`` characters and ``slots`` slots (``frames``: with a leading
+    ``F`` axis, as :meth:`crowdsync.Crowd.run` takes); returns ``F`` (or None).
+
+    Raises:
+      TypeError: not a :class:`crowdsync.Commands`.
+      ValueError: a field whose shape is not ``[F,] N`` (``reset``) or ``[F,] N, A``.
+    """
+    from ._engine import Commands  # noqa: PLC0415  (import cycle)
+
+    if not isinstance(commands, Commands):
+        raise TypeError(
+            f"commands: expected a crowdsync.Commands (from Crowd.commands), got {type(commands).__name__}")
+    lead = ()
+    n_frames = None
+    if frames:
+        r = np.shape(commands.reset)
+        if len(r) != 2:
+            raise ValueError(
+                f"commands.reset: shape {r} must be (F, {n}) for Crowd.run (stack F batches of Crowd.commands)")
+        n_frames = int(r[0])
+        if n_frames < 1:
+            raise ValueError(f"commands.reset: shape {r} has no frame (F = 0)")
+        lead = (n_frames,)
+    for name, shape in _leading_shapes(commands, "commands"):
+        want = lead + ((n,) if name.endswith(".reset") else (n, slots))
+        if shape != want:
+            raise ValueError(f"{name}: shape {shape} must be {want} (a batch for {n} characters and {slots} slots)")
+    return n_frames
+
+
+def check_state(state, n: int, slots: int):
+    """A crowd state for ``n`` characters and ``slots`` slots (from that crowd's init)."""
+    from ._engine import CharState  # noqa: PLC0415  (import cycle)
+
+    if not isinstance(state, CharState):
+        raise TypeError(f"state: expected a crowdsync.CharState (from Crowd.init), got {type(state).__name__}")
+    for name in ("status", "elem"):
+        shape = tuple(np.shape(getattr(state, name)))
+        if shape[:2] != (n, slots):
+            raise ValueError(
+                f"state.{name}: shape {shape} does not start with ({n}, {slots}): a state of another crowd?")
+    if any(getattr(x, "is_deleted", lambda: False)() for x in jax_leaves(state)):
+        raise ValueError("state: its buffers were donated to an earlier step; pass the state that step returned")
+
+
+def jax_leaves(tree):
+    import jax  # noqa: PLC0415
+
+    return jax.tree_util.tree_leaves(tree)
