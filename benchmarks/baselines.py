@@ -536,16 +536,6 @@ def warp_speed(pb: Playback, periods) -> np.ndarray:
     return np.where(clip >= 0, speed, 0.0)
 
 
-@jax.jit
-def _animate_warped(lib, ids, taus, weights, speeds, dt, scale):
-    from crowdsync import _pose as P
-    pose_ = P.sample_library(lib, ids, taus)
-    local = P.blend_poses(pose_.local, weights)
-    vel, rate = P.blend_root(pose_.root_velocity * speeds[..., None], pose_.heading_rate * speeds, weights)
-    root, heading = P.root_path(vel, rate, dt, scale)
-    return P.to_world(local, root, heading, scale)
-
-
 def pose(pb: Playback, poses: cs.PoseLibrary, library: cs.ClipLibrary, *, scale: float,
          warp_root: bool = True) -> np.ndarray:
     """World joint positions of the character a playback describes.
@@ -581,10 +571,8 @@ def pose(pb: Playback, poses: cs.PoseLibrary, library: cs.ClipLibrary, *, scale:
         weights = np.concatenate([weights, pb.neutral[:, None]], 1)
         speeds = np.concatenate([speeds, np.ones((ids.shape[0], 1))], 1)
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    if not warp_root:
-        return np.asarray(cs.animate_library(poses, ids, f32(taus), f32(weights), 1.0 / pb.fps, scale))
-    return np.asarray(_animate_warped(poses, jnp.asarray(ids), f32(taus), f32(weights), f32(speeds),
-                                      f32(1.0 / pb.fps), f32(scale)))
+    sp = f32(speeds) if warp_root else jnp.ones(ids.shape, jnp.float32)
+    return np.asarray(cs.animate_library(poses, ids, f32(taus), f32(weights), 1.0 / pb.fps, scale, speeds=sp))
 
 
 def measure(positions: np.ndarray, fps: float, *, frames: slice | None = None, floor: float = 0.0,

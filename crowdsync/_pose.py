@@ -321,8 +321,13 @@ def sample_library(lib: PoseLibrary, clip_ids, taus) -> Pose:
 
 
 def animate_library(lib: PoseLibrary, clip_ids, taus, weights, dt, scale,
-                    root_xz0=None, heading0=0.0):
+                    root_xz0=None, heading0=0.0, speeds=None):
     """World joint positions of one character over ``F`` frames.
+
+    Each slot's root velocity and heading rate are multiplied by its motion-time speed
+    ``dτ/dt`` before blending: a clip the warp plays at half speed moves its root at
+    half speed, as its feet do (otherwise a time-warped clip's feet slide by the
+    difference).
 
     Args:
       lib: the clips.
@@ -333,6 +338,9 @@ def animate_library(lib: PoseLibrary, clip_ids, taus, weights, dt, scale,
       scale: the character's leg length in metres.
       root_xz0: ``float32[2]`` starting root position (default the origin).
       heading0: starting heading in radians.
+      speeds: ``float32[F, A]`` motion-time speeds; default: from the increments of
+        ``taus`` (a cyclic clip's wrap removed; an action's first frame takes its second
+        frame's speed). Pass ones for each clip's own root speed.
 
     Returns:
       ``float32[F, J, 3]`` world positions in metres. ``vmap`` it over characters with
@@ -340,22 +348,48 @@ def animate_library(lib: PoseLibrary, clip_ids, taus, weights, dt, scale,
       compiled code.
     """
     root0 = jnp.zeros((2,), jnp.float32) if root_xz0 is None else jnp.asarray(root_xz0, jnp.float32)
-    return _animate(lib, jnp.asarray(clip_ids, jnp.int32), jnp.asarray(taus, jnp.float32),
-                    jnp.asarray(weights, jnp.float32), jnp.asarray(dt, jnp.float32),
-                    jnp.asarray(scale, jnp.float32), root0, jnp.asarray(heading0, jnp.float32))
+    ids = jnp.asarray(clip_ids, jnp.int32)
+    taus = jnp.asarray(taus, jnp.float32)
+    dt = jnp.asarray(dt, jnp.float32)
+    sp = motion_speeds(lib, ids, taus, dt) if speeds is None else jnp.asarray(speeds, jnp.float32)
+    return _animate(lib, ids, taus, jnp.asarray(weights, jnp.float32), dt,
+                    jnp.asarray(scale, jnp.float32), root0, jnp.asarray(heading0, jnp.float32), sp)
 
 
 @jax.jit
-def _animate(lib, clip_ids, taus, weights, dt, scale, root_xz0, heading0):
+def motion_speeds(lib: PoseLibrary, clip_ids, taus, dt):
+    """``float32[F, A]``: each slot's motion-time speed ``dτ/dt`` from its motion times.
+
+    From the increment since the previous frame, a cyclic clip's wrap removed (a step
+    back by more than half a cycle is a wrap); an action's first frame takes the speed
+    of its second; 1 where a slot plays a single frame.
+    """
+    c = jnp.clip(clip_ids, 0, lib.num_frames.shape[0] - 1)
+    period = jnp.where(jnp.take(lib.cyclic, c, mode="clip"),
+                       jnp.take(lib.num_frames, c, mode="clip").astype(jnp.float32)
+                       / jnp.take(lib.fps, c, mode="clip"), jnp.inf)
+    d = taus[1:] - taus[:-1]
+    same = clip_ids[1:] == clip_ids[:-1]
+    d = jnp.where(same & (d < -0.5 * period[1:]), d + period[1:], d)
+    inc = jnp.where(same, d / dt, 1.0)
+    speed = jnp.concatenate([inc[:1], inc], 0)
+    first = jnp.concatenate([jnp.ones_like(same[:1]), ~same], 0)
+    nxt = jnp.concatenate([inc, inc[-1:]], 0)
+    nxt_same = jnp.concatenate([same, jnp.zeros_like(same[:1])], 0)
+    return jnp.where(first, jnp.where(nxt_same, nxt, 1.0), speed).astype(jnp.float32)
+
+
+@jax.jit
+def _animate(lib, clip_ids, taus, weights, dt, scale, root_xz0, heading0, speeds):
     pose = sample_library(lib, clip_ids, taus)
     local = blend_poses(pose.local, weights)
-    vel, rate = blend_root(pose.root_velocity, pose.heading_rate, weights)
+    vel, rate = blend_root(pose.root_velocity * speeds[..., None], pose.heading_rate * speeds, weights)
     root, heading = root_path(vel, rate, dt, scale, root_xz0, heading0)
     return to_world(local, root, heading, scale)
 
 
 def animate(norms: Sequence[NormalizedMotion], clip_ids, taus, weights, dt, scale, *,
-            cyclic=False, root_xz0=None, heading0=0.0):
+            cyclic=False, root_xz0=None, heading0=0.0, speeds=None):
     """:func:`animate_library` on a library built from ``norms`` (see there).
 
     Raises:
@@ -373,7 +407,7 @@ def animate(norms: Sequence[NormalizedMotion], clip_ids, taus, weights, dt, scal
     if ids.ndim != 2 or taus.shape != ids.shape or weights.shape != ids.shape:
         raise ValueError(f"clip_ids, taus, weights: expected one shape [F, A], got "
                          f"{ids.shape}, {taus.shape}, {weights.shape}")
-    return animate_library(lib, ids.astype(np.int32), taus, weights, dt, scale, root_xz0, heading0)
+    return animate_library(lib, ids.astype(np.int32), taus, weights, dt, scale, root_xz0, heading0, speeds)
 
 
 def common_joints(norm: NormalizedMotion) -> NormalizedMotion:
