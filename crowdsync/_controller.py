@@ -8,8 +8,10 @@ runs once per frame and costs microseconds per agent):
 
 1. **Smoothing.** Simulator speeds jitter from frame to frame (first-order models have no
    inertia; research/jupedsim.md measured |Δspeed| up to 2.4 m/s per 1/30 s frame). Each
-   agent's speed is smoothed exponentially with time constant ``smoothing`` (default
-   0.25 s): ``s += (1 - exp(-dt / smoothing)) (v - s)``.
+   agent's speed first goes through a median of its last three readings (``despike``:
+   a one-frame spike is dropped entirely, a step passes one frame late), then is smoothed
+   exponentially with time constant ``smoothing`` (default 0.25 s):
+   ``s += (1 - exp(-dt / smoothing)) (v - s)``.
 2. **Hysteresis.** Two thresholds split stand / walk / run; an agent leaves a state only
    ``hysteresis`` past a threshold (default 0.1 m/s), and changes state at most once per
    ``min_dwell`` seconds (default 1 s), so an agent starts at most one clip per second.
@@ -79,6 +81,8 @@ class LocomotionController:
       hysteresis: m/s past a threshold before the state changes (>= 0, default 0.1).
       smoothing: time constant of the exponential speed smoothing in seconds (>= 0; 0
         is none; default 0.25).
+      despike: take the median of each agent's last three speeds before smoothing
+        (default True).
       min_dwell: shortest time between two state changes of an agent, seconds (>= 0,
         default 1).
       fade_in, fade_out: the locomotion clips' fades in seconds (default 0.3).
@@ -97,7 +101,8 @@ class LocomotionController:
 
     def __init__(self, library: ClipLibrary, num_agents: int, *, walk: str = "walk",
                  run: str | None = "run", idle: str = "idle", thresholds=None,
-                 hysteresis: float = 0.1, smoothing: float = 0.25, min_dwell: float = 1.0,
+                 hysteresis: float = 0.1, smoothing: float = 0.25, despike: bool = True,
+                 min_dwell: float = 1.0,
                  fade_in: float = 0.3, fade_out: float = 0.3, priority: float = 1.0,
                  entry: str = "first", scale=None, slots: int = 4, locomotion_slots=None,
                  rate_range=(0.5, 2.0)):
@@ -123,6 +128,9 @@ class LocomotionController:
         self.idle_is_neutral = self.clip_ids["idle"] == library.neutral
         self.hysteresis = V.check_float("hysteresis", hysteresis, nonnegative=True)
         self.smoothing = V.check_float("smoothing", smoothing, nonnegative=True)
+        if not isinstance(despike, (bool, np.bool_)):
+            raise TypeError(f"despike: expected a bool, got {despike!r}")
+        self.despike = bool(despike)
         self.min_dwell = V.check_float("min_dwell", min_dwell, nonnegative=True)
         self.fade_in = V.check_float("fade_in", fade_in, nonnegative=True)
         self.fade_out = V.check_float("fade_out", fade_out, nonnegative=True)
@@ -215,6 +223,7 @@ class LocomotionController:
             self.starts = np.zeros(n, np.int64)
             self.time = 0.0
             self._fresh = np.ones(n, bool)
+            self._history = np.zeros((2, n))
             return
         self.state[mask] = IDLE
         self.smoothed[mask] = 0.0
@@ -249,6 +258,8 @@ class LocomotionController:
           ValueError, TypeError: bad speeds or ``dt``.
         """
         n, A = self.num_agents, self.slots
+        if np.shape(speeds) != (n,):
+            raise ValueError(f"speeds: shape {np.shape(speeds)} must be ({n},)")
         v = V.check_array("speeds", speeds, (n,), "float").astype(np.float64)
         if (v < 0).any():
             i = int(np.argmax(v < 0))
@@ -256,6 +267,11 @@ class LocomotionController:
         dt = V.check_float("dt", dt, positive=True)
         rows = np.arange(n)
         alpha = 1.0 if self.smoothing == 0 else 1.0 - math.exp(-dt / self.smoothing)
+        self._history[:, self._fresh] = v[self._fresh]
+        raw = v
+        if self.despike:
+            v = np.median(np.stack([self._history[0], self._history[1], raw]), axis=0)
+        self._history = np.stack([self._history[1], raw])
         self.smoothed = np.where(self._fresh, v, self.smoothed + alpha * (v - self.smoothed))
         self._fresh[:] = False
         self.time += dt
