@@ -26,6 +26,7 @@ from ._weights import activation_cap, layered_weights, ramp_advance, weighted_du
 
 FREE, PENDING, ACTIVE, STOPPING, LEAVING = 0, 1, 2, 3, 4
 MAX_CROSSINGS = 8  # step boundaries crossed in one frame at most (SPEC §8)
+_ELEM = jnp.int16  # bounded element indices (< the library's max_length)
 _AGE_MAX = 2**30
 
 
@@ -61,14 +62,16 @@ class CharState:
     ``rem`` float, ``tau0`` float (knot sequence time at the start of the slot's segment
     in this step), ``seg0`` float (step-relative start of that segment).
 
-    Per slot and row (``[A, K]``): ``elem`` int32 (bounded element index), ``present``,
-    ``adv``, ``released``, ``planned`` bool.
+    Per slot and row (``[A, K]``): ``elem`` int16 (bounded element index), ``present``,
+    ``adv``, ``released`` bool.
 
     Frozen durations: ``dur`` float[2] (D_c, D_{c+1}), ``voted`` bool[2], ``clamped``
-    bool[2], ``share`` float[A, 2], ``vote`` float[A, 2].
+    bool[2], ``share`` float[A, 2].
 
     Time: ``u`` float[] character time since the start of step c. ``support_prev``
     int8[] the last frame's support (footstep events). Only when recording (else None):
+    ``planned`` bool[A, K] (slots that took part in planning each row), ``vote``
+    float[A, 2] (the frozen votes),
     ``w_start``/``a_start`` float[A] blend weights and activations at the step start,
     ``fresh`` bool[A] the slot joined during this step, ``join_offset`` float[A] real time
     into the frame of the last join, ``join_failed`` int32[A] failed tries before it;
@@ -92,12 +95,10 @@ class CharState:
     present: jax.Array
     adv: jax.Array
     released: jax.Array
-    planned: jax.Array
     dur: jax.Array
     voted: jax.Array
     clamped: jax.Array
     share: jax.Array
-    vote: jax.Array
     t_prev: jax.Array
     share_prev: jax.Array
     has_prev: jax.Array
@@ -106,6 +107,8 @@ class CharState:
     seg0: jax.Array
     u: jax.Array
     support_prev: jax.Array
+    planned: jax.Array | None = None
+    vote: jax.Array | None = None
     w_start: jax.Array | None = None
     a_start: jax.Array | None = None
     fresh: jax.Array | None = None
@@ -249,9 +252,10 @@ def init_state(slots: int, window: int, params: Params, dtype=jnp.float32,
         status=jnp.zeros((a,), jnp.int8), clip=jnp.zeros((a,), jnp.int32),
         priority=z(a), fade_in=z(a), fade_out=z(a), best=b(a), ramp=z(a), slope=z(a),
         tried=b(a), retries=jnp.zeros((a,), jnp.int32), age=jnp.zeros((a,), jnp.int32),
-        elem=jnp.zeros((a, k), jnp.int32), present=b(a, k), adv=b(a, k), released=b(a, k),
-        planned=b(a, k), dur=jnp.stack([idle, idle]), voted=b(2), clamped=b(2),
-        share=z(a, 2), vote=z(a, 2), t_prev=z(a), share_prev=z(a), has_prev=b(a),
+        elem=jnp.zeros((a, k), _ELEM), present=b(a, k), adv=b(a, k), released=b(a, k),
+        dur=jnp.stack([idle, idle]), voted=b(2), clamped=b(2),
+        share=z(a, 2), t_prev=z(a), share_prev=z(a), has_prev=b(a),
+        planned=b(a, k) if record else None, vote=z(a, 2) if record else None,
         rem=z(a), tau0=z(a), seg0=z(a), u=z(), support_prev=jnp.zeros((), jnp.int8),
         w_start=z(a) if record else None, a_start=z(a) if record else None,
         fresh=b(a) if record else None, join_offset=z(a) if record else None,
@@ -277,7 +281,7 @@ def _joined(s: CharState):
 
 
 def _phases(s: CharState, lib: LibraryArrays):
-    return pl.phase_at(lib, s.clip[:, None], s.elem)
+    return pl.phase_at(lib, s.clip[:, None], s.elem.astype(jnp.int32))
 
 
 def _warp_now(s: CharState, lib: LibraryArrays, prm: Params, u):
@@ -328,7 +332,7 @@ def _freeze_row(s: CharState, lib: LibraryArrays, prm: Params, j: int, eff, cap,
                 rem_in, recompute_shares: bool = True):
     """Shares, votes and duration of window row ``j`` (SPEC §5)."""
     n, cyclic, _ = pl.clip_info(lib, s.clip)
-    e = s.elem[:, j]
+    e = s.elem[:, j].astype(jnp.int32)
     present = s.present[:, j]
     if recompute_shares:
         full = pl.duration_at(lib, s.clip, e, n, cyclic)
@@ -413,14 +417,15 @@ def _join(s: CharState, lib: LibraryArrays, i, e0, f, uj, do):
     return dataclasses.replace(
         s,
         status=upd(s.status, jnp.int8(ACTIVE)),
-        elem=upd(s.elem, rows), present=upd(s.present, ones), adv=upd(s.adv, ones),
-        released=upd(s.released, ~ones), planned=upd(s.planned, ~ones),
+        elem=upd(s.elem, rows.astype(_ELEM)), present=upd(s.present, ones), adv=upd(s.adv, ones),
+        released=upd(s.released, ~ones),
+        planned=None if s.planned is None else upd(s.planned, ~ones),
         ramp=upd(s.ramp, jnp.where(instant, 1.0, 0.0).astype(s.ramp.dtype)),
         slope=upd(s.slope, jnp.where(instant, 0.0, 1.0 / safe_fi).astype(s.slope.dtype)),
         tau0=upd(s.tau0, tau.astype(s.tau0.dtype)), seg0=upd(s.seg0, uj.astype(s.seg0.dtype)),
         has_prev=upd(s.has_prev, jnp.zeros((), bool)),
         share=upd(s.share, jnp.stack([l0, l1]).astype(s.share.dtype)),
-        vote=upd(s.vote, jnp.zeros((2,), s.vote.dtype)),
+        vote=None if s.vote is None else upd(s.vote, jnp.zeros((2,), s.vote.dtype)),
         rem=upd(s.rem, jnp.zeros((), s.rem.dtype)),
         share_prev=upd(s.share_prev, jnp.zeros((), s.share_prev.dtype)))
 
@@ -430,7 +435,8 @@ def _refreeze(s: CharState, lib: LibraryArrays, prm: Params, rows: tuple[int, ..
     for j in rows:
         _, v, dur, voted, clamped, _ = _freeze_row(s, lib, prm, j, eff, cap, s.rem,
                                                     recompute_shares=False)
-        s = dataclasses.replace(s, vote=_set_col(s.vote, j, v), dur=s.dur.at[j].set(dur),
+        s = dataclasses.replace(s, vote=None if s.vote is None else _set_col(s.vote, j, v),
+                                dur=s.dur.at[j].set(dur),
                                 voted=s.voted.at[j].set(voted),
                                 clamped=s.clamped.at[j].set(clamped))
     return s
@@ -446,7 +452,7 @@ def step_record(s: CharState, lib: LibraryArrays, duration, cut) -> StepRecord:
         clamped=s.clamped[0], voted=s.voted[0],
         support=pl.combine_slots(phases0, s.present[:, 0] & ~s.released[:, 0]),
         present=s.present[:, 0], adv=s.adv[:, 0], released=s.released[:, 0],
-        planned=s.planned[:, 0], clip=s.clip, elem=s.elem[:, 0], phase=phases0,
+        planned=s.planned[:, 0], clip=s.clip, elem=s.elem[:, 0].astype(jnp.int32), phase=phases0,
         tau0=s.tau0, seg0=s.seg0, share=s.share[:, 0], vote=s.vote[:, 0],
         weight=s.w_start, activation=s.a_start, fresh=s.fresh, priority=s.priority,
         rule=s.plan_rule[0], constraint=s.plan_x[0], candidate=s.plan_cand[:, 0])
@@ -476,8 +482,8 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
     present = shift(s.present, False)
     adv = shift(s.adv, False)
     released = shift(s.released, False)
-    planned = shift(s.planned, False)
-    start_e = pl.start_at(lib, s.clip, elem[:, 0])
+    planned = None if s.planned is None else shift(s.planned, False)
+    start_e = pl.start_at(lib, s.clip, elem[:, 0].astype(jnp.int32))
     tau_lin = s.tau0 + played
     safe_total = jnp.where(total > 0, total, 1.0)
     tau_lin = jnp.where(cyclic, jnp.mod(tau_lin, safe_total), jnp.minimum(tau_lin, total))
@@ -490,7 +496,7 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
         dur=jnp.stack([s.dur[1], s.dur[1]]), voted=jnp.stack([s.voted[1], jnp.zeros((), bool)]),
         clamped=jnp.stack([s.clamped[1], jnp.zeros((), bool)]),
         share=jnp.stack([s.share[:, 1], jnp.zeros_like(s.share[:, 1])], 1),
-        vote=jnp.stack([s.vote[:, 1], jnp.zeros_like(s.vote[:, 1])], 1),
+        vote=None if s.vote is None else jnp.stack([s.vote[:, 1], jnp.zeros_like(s.vote[:, 1])], 1),
         u=jnp.where(cut, jnp.zeros_like(s.u), jnp.maximum(s.u - dc, 0.0)),
         fresh=None if s.fresh is None else jnp.zeros_like(s.fresh),
         plan_cand=None if s.plan_cand is None else shift(s.plan_cand, 0),
@@ -522,12 +528,13 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
         do = replan | (j == k - 1)
         col = lambda x: jax.lax.dynamic_index_in_dim(x, j - 1, 1, keepdims=False)  # noqa: E731
         part = col(s.present) & ~leaving
-        e, advj, rel, (rule, x, cand) = pl.plan_row(lib, s.clip, s.priority, col(s.elem), part, n, cyclic)
+        e, advj, rel, (rule, x, cand) = pl.plan_row(lib, s.clip, s.priority, col(s.elem).astype(jnp.int32), part, n, cyclic)
         put = lambda x, v: jax.lax.dynamic_update_index_in_dim(  # noqa: E731
             x, jnp.where(do, v, jax.lax.dynamic_index_in_dim(x, j, 1, keepdims=False)), j, 1)
         s = dataclasses.replace(
-            s, elem=put(s.elem, jnp.where(part, e, 0)), present=put(s.present, part),
-            adv=put(s.adv, advj), released=put(s.released, rel), planned=put(s.planned, part))
+            s, elem=put(s.elem, jnp.where(part, e, 0).astype(_ELEM)), present=put(s.present, part),
+            adv=put(s.adv, advj), released=put(s.released, rel),
+            planned=None if s.planned is None else put(s.planned, part))
         if s.plan_cand is not None:
             put0 = lambda x, v: x.at[j].set(jnp.where(do, v, x[j]))  # noqa: E731
             s = dataclasses.replace(s, plan_cand=put(s.plan_cand, cand),
@@ -539,15 +546,18 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
 
     # Pending starts, queue order, at f = 0.
     pending = s.status == PENDING
+    idle = ~jnp.any(s.present[:, 0] & (s.status != LEAVING) & _joined(s))
     s, joined, dropped = _try_pending(s, lib, prm, pending, jnp.zeros((), dtype), jnp.zeros((), dtype))
     eff, cap = _effective(s, lib, s.tau0)
     s = jax.tree_util.tree_map(
-        lambda new, old: jnp.where(~s.voted[0] & jnp.any(joined), new, old),
+        # Beyond SPEC (which names only a step without votes): a step whose voters are
+        # all leaving is re-frozen too, so a joiner is not squeezed into their pace.
+        lambda new, old: jnp.where((~s.voted[0] | idle) & jnp.any(joined), new, old),
         _refreeze(s, lib, prm, (0,), eff, cap), s)
     d, v, dur, voted, clamped, rem = _freeze_row(s, lib, prm, 1, eff, cap, s.rem)
-    clamped_now = clamped | (s.clamped[0] & ~s.voted[0] & jnp.any(joined))
+    clamped_now = clamped | (s.clamped[0] & (~s.voted[0] | idle) & jnp.any(joined))
     s = dataclasses.replace(
-        s, share=_set_col(s.share, 1, d), vote=_set_col(s.vote, 1, v), rem=rem,
+        s, share=_set_col(s.share, 1, d), vote=None if s.vote is None else _set_col(s.vote, 1, v), rem=rem,
         dur=s.dur.at[1].set(dur), voted=s.voted.at[1].set(voted),
         clamped=s.clamped.at[1].set(clamped))
     if record:
@@ -623,7 +633,7 @@ def apply_commands(s: CharState, cmd: Commands, lib: LibraryArrays, prm: Params,
     f = jnp.where(at_start, 0.0, jnp.clip(s.u / jnp.where(dc > 0, dc, 1.0), 0.0, 1.0)).astype(dtype)
     s2, joined, dropped_t = _try_pending(s, lib, prm, eligible, f, jnp.where(at_start, 0.0, s.u).astype(dtype))
     eff2, cap2 = _effective(s2, lib, s2.tau0)
-    refreeze = at_start & ~s2.voted[0] & jnp.any(joined)
+    refreeze = (at_start | ((s.u <= 0) & ~s2.voted[0])) & jnp.any(joined)
     s3 = _refreeze(s2, lib, prm, (0, 1), eff2, cap2)
     s3 = dataclasses.replace(s3, rem=jnp.where(joined, 0.0, s3.rem).astype(dtype))
     s = jax.tree_util.tree_map(lambda x, y: jnp.where(refreeze, x, y), s3, s2)
@@ -660,7 +670,7 @@ def evaluate(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0):
     eff, _ = _effective(s, lib, tau)
     plays = _joined(s) & s.present[:, 0]
     w, neutral = layered_weights(s.priority, eff, plays)
-    phases = jnp.where(s.present[:, 0], pl.phase_at(lib, s.clip, s.elem[:, 0]), pl.DS)
+    phases = jnp.where(s.present[:, 0], pl.phase_at(lib, s.clip, s.elem[:, 0].astype(jnp.int32)), pl.DS)
     support = pl.combine_slots(phases, s.present[:, 0] & ~s.released[:, 0])
     motion = tau + jnp.take(clip_tau0, jnp.clip(s.clip, 0, clip_tau0.shape[0] - 1), mode="clip")
     return dict(clip=jnp.where(plays, s.clip, -1), motion_time=jnp.where(plays, motion, 0.0),

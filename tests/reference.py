@@ -758,11 +758,14 @@ class RefCharacter:
         self._plan(self.nk)
         # e. pending starts in queue order
         joined = False
+        idle_before = self._idle()
         for req in self._queue():
             if self._try(req, 0.0, tb, boundary=True):
                 joined = True
-        # f. freeze (re-freeze row 0 if it had no vote and someone joined at f = 0)
-        if joined and not self.rows[0].voted:
+        # f. freeze (re-freeze row 0 if it had no vote, or every action in it is leaving,
+        # and someone joined at f = 0: beyond SPEC, whose rule names only the first case;
+        # the leavers' votes would otherwise squeeze the joiner into their pace)
+        if joined and (not self.rows[0].voted or idle_before):
             # READING: re-freezing row 0 recomputes its votes and duration only; the
             # shares already frozen there (leavers') are kept (their remainder was
             # allotted already), the joiners' shares are their entry elements.
@@ -907,7 +910,7 @@ class RefCharacter:
             for r in new:
                 if self._try(r, 0.0, tk, boundary=False):
                     joined = True
-            if joined and not self.rows[0].voted:
+            if joined:
                 # READING: joining at f = 0 on an idle step at u = 0 (outside boundary
                 # work) re-freezes that step and the next with the joiners' votes, as
                 # SPEC §4 says; the shares already frozen (leavers') are kept, only the
