@@ -7,6 +7,9 @@ import numbers
 
 import numpy as np
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+"""Largest finite float32: host values beyond it would become infinite on the device."""
+
 
 def check_int(name: str, value, *, minimum: int | None = None) -> int:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral, np.integer)):
@@ -24,6 +27,8 @@ def check_float(name: str, value, *, positive: bool = False, nonnegative: bool =
     v = float(value)
     if finite and not math.isfinite(v):
         raise ValueError(f"{name}: {value!r} must be finite")
+    if finite and abs(v) > FLOAT32_MAX:
+        raise ValueError(f"{name}: {value!r} is out of the float32 range the engine computes in (|x| <= 3.4e38)")
     if positive and not v > 0:
         raise ValueError(f"{name}: {value!r} must be > 0")
     if nonnegative and not v >= 0:
@@ -75,10 +80,16 @@ def check_array(name: str, value, shape: tuple[int, ...], kind: str):
     except ValueError:
         raise ValueError(f"{name}: shape {a.shape} does not broadcast to {shape}") from None
     if kind == "float":
-        bad = ~np.isfinite(a.astype(np.float64))
+        a64 = a.astype(np.float64)
+        bad = ~np.isfinite(a64)
         if bad.any():
             idx = tuple(int(i) for i in np.argwhere(bad)[0])
             raise ValueError(f"{name}{list(idx)}: {a[idx]!r} must be finite")
+        bad = np.abs(a64) > FLOAT32_MAX
+        if bad.any():
+            idx = tuple(int(i) for i in np.argwhere(bad)[0])
+            raise ValueError(
+                f"{name}{list(idx)}: {a[idx]!r} is out of the float32 range the engine computes in (|x| <= 3.4e38)")
     return a
 
 
@@ -104,7 +115,7 @@ def check_stop_fade(value, shape: tuple[int, ...]) -> np.ndarray:
         a = np.broadcast_to(a, shape).astype(np.float64)
     except ValueError:
         raise ValueError(f"stop_fade: shape {np.shape(value)} does not broadcast to {shape}") from None
-    bad = np.isinf(a) | (a < 0)
+    bad = np.isinf(a) | (a < 0) | (np.abs(a) > FLOAT32_MAX)
     if bad.any():
         i = tuple(int(x) for x in np.argwhere(bad)[0])
         raise ValueError(f"stop_fade{list(i)}: {a[i]!r} must be >= 0 and finite (NaN: the action's own)")
