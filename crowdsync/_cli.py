@@ -254,8 +254,15 @@ def enable_compilation_cache() -> str | None:
     return str(folder)
 
 
-def main(argv=None) -> int:
-    """Runs the ``crowdsync`` command line; returns the exit status."""
+def main(argv=None, *, cache: bool | None = None) -> int:
+    """Runs the ``crowdsync`` command line; returns the exit status.
+
+    Args:
+      argv: the arguments (default ``sys.argv[1:]``).
+      cache: keep compiled kernels between runs (:func:`enable_compilation_cache`);
+        default: only when run as a program (``argv`` is None), so that calling
+        ``main([...])`` from Python changes no global JAX setting.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
@@ -266,7 +273,10 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     from ._bvh import MotionFileError
 
-    enable_compilation_cache()
+    if cache is None:
+        cache = argv is None
+    if cache:
+        enable_compilation_cache()
 
     try:
         return _COMMANDS[args.command](args)
