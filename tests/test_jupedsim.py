@@ -1,0 +1,53 @@
+"""examples/jupedsim_crowd.py: JuPedSim pedestrians animated by the controller and the crowd.
+
+Skips where jupedsim (``jupedsim<2``) is not installed.
+"""
+
+import json
+import math
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+jupedsim = pytest.importorskip(
+    "jupedsim", reason="jupedsim is not installed: pip install --no-deps 'jupedsim<2' shapely deprecated")
+
+EXAMPLE = pathlib.Path(__file__).resolve().parents[1] / "examples" / "jupedsim_crowd.py"
+
+
+def _numbers(obj, path="metrics"):
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from _numbers(v, f"{path}.{k}")
+    elif isinstance(obj, (int, float)) and not isinstance(obj, bool):
+        yield path, obj
+
+
+def test_jupedsim_crowd_small(tmp_path, tmp_path_factory):
+    if int(jupedsim.__version__.split(".")[0]) >= 2:
+        pytest.skip(f"the example needs jupedsim<2 (1.x API), found {jupedsim.__version__}")
+    env = dict(os.environ)
+    cache = tmp_path_factory.getbasetemp() / "jax_cache"
+    cache.mkdir(exist_ok=True)
+    env.update(JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    out = tmp_path / "report"
+    r = subprocess.run([sys.executable, str(EXAMPLE), "--agents", "24", "--seconds", "6", "--sample", "6",
+                        "--out", str(out), "--quiet"], capture_output=True, text=True, env=env, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    for name in ("metrics.json", "feet.png", "skating.png", "speeds.png", "tracks.png"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 1000, name
+    m = json.loads((out / "metrics.json").read_text())
+    for path, v in _numbers(m):
+        assert math.isfinite(v), path
+    assert m["agents"] == 24 and m["frames"] == 300
+    c = m["controller"]
+    assert c["min_seconds_between_starts"] >= 1.0 - 1e-6
+    assert 0.5 - 1e-6 <= c["rate_min"] <= c["rate_max"] <= 2.0 + 1e-6
+    assert c["state_share"]["walk"] > 0.2                 # pedestrians mostly walk
+    for track in ("smoothed_tracks", "raw_tracks"):
+        for version in ("sync", "naive"):
+            assert 0.0 <= m["skating"][track][version]["ratio_mean"] <= 1.0
+    assert "foot skating" in r.stdout and "controller" in r.stdout
