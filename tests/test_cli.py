@@ -236,3 +236,14 @@ def test_top_level_help_lists_commands(capsys):
     for command in ("demo", "phases", "bench"):
         assert command in text
     assert _cli.main([]) == _cli.EXIT_USAGE
+
+
+@pytest.mark.slow
+def test_quickstart_example_runs(tmp_path_factory):
+    """The README's quick start (examples/quickstart.py) runs as printed."""
+    script = pathlib.Path(__file__).resolve().parents[1] / "examples" / "quickstart.py"
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                       env=_env(tmp_path_factory), timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "character 0: clips" in r.stdout and "foot-skating ratio:" in r.stdout
+    assert "start slot 1 run: joined" in r.stdout
