@@ -1,0 +1,817 @@
+"""Event-driven scalar baseline compiled with numba: what an engine would write in C++.
+
+The same discrete algorithm as crowdsync and as the plain-Python oracle
+``tests/reference.py`` (SPEC §3–§6, ``notes/semantics.md``), transcribed from the
+reference into fixed-shape per-character arrays (a struct of arrays, ``N`` first) and
+``@numba.njit`` loops over characters. Float64, element indices bounded (``e mod n`` for a
+cyclic clip, ``min(e, n)`` otherwise, holds and advances kept per row), time relative to
+the current step.
+
+Event-driven: a frame applies the commands of the few characters that have one (a serial
+pass over the frame's event list), then, per character, crosses step boundaries only if
+one falls in the frame (the planning work: shift, leave, plan rules 1–3, joins, freeze);
+every other character only advances its time. Every character then evaluates its warp,
+activations and blend weights for the frame's outputs, as the JAX engine does.
+
+``NumbaCrowd(clips, N, parallel=True)`` runs the character loop with ``numba.prange``
+over the machine's cores; ``parallel=False`` runs it on one thread.
+
+Run ``python benchmarks/crowd_budget.py --check`` to compare it with the reference.
+"""
+
+from __future__ import annotations
+
+import collections
+import time
+
+import numba
+import numpy as np
+from numba import prange
+
+from numpy_baseline import (ACTIVE, BOUNDARY_EPS, CLAMPED, CUT, DROPPED, DS, ERR, FREE, LEAVING, LS,
+                            MAX_BOUNDARIES, OVERFLOW, PENDING, RELEASED, RESET, RS, STOP_IGNORED,
+                            STOPPING, PENDING_FLAG, clip_tables)
+
+State = collections.namedtuple("State", [
+    # per slot [N, A]
+    "status", "clip", "prio", "fi", "fo", "best", "qframe", "fails",
+    "t0", "a0", "slope", "seg_u0", "seg_tau0", "seg_len", "prev_t", "prev_tau", "has_prev", "rem",
+    # per slot and row [N, A, K]
+    "e", "present", "adv", "rel",
+    # frozen rows 0 and 1: d, v [N, 2, A]; D, voted, clamped [N, 2]
+    "d", "v", "D", "voted", "clamped",
+    # time [N], frame accumulators [N]
+    "u", "fl", "nb",
+    # per-character scratch (thread-safe under prange)
+    "s_mask", "s_tmp", "s_done", "s_new", "s_sup",
+])
+Lib = collections.namedtuple("Lib", ["ph", "dur", "starts", "n", "cyc", "total", "table"])
+Out = collections.namedtuple("Out", ["clip", "tau", "act", "weight", "phase", "elem", "neutral",
+                                     "support", "flags", "boundaries"])
+
+_SCRATCH = ("s_mask", "s_tmp", "s_done", "s_new", "s_sup")
+
+
+def make_state(n: int, a: int, k: int, idle_step: float, min_step: float) -> State:
+    f = lambda *s: np.zeros(s, np.float64)  # noqa: E731
+    b = lambda *s: np.zeros(s, np.bool_)  # noqa: E731
+    st = State(
+        status=np.zeros((n, a), np.int8), clip=np.zeros((n, a), np.int32), prio=f(n, a), fi=f(n, a),
+        fo=f(n, a), best=b(n, a), qframe=np.zeros((n, a), np.int64), fails=np.zeros((n, a), np.int32),
+        t0=f(n, a), a0=f(n, a), slope=f(n, a), seg_u0=f(n, a), seg_tau0=f(n, a), seg_len=f(n, a),
+        prev_t=f(n, a), prev_tau=f(n, a), has_prev=b(n, a), rem=f(n, a),
+        e=np.zeros((n, a, k), np.int32), present=b(n, a, k), adv=b(n, a, k), rel=b(n, a, k),
+        d=f(n, 2, a), v=f(n, 2, a), D=f(n, 2), voted=b(n, 2), clamped=b(n, 2),
+        u=f(n), fl=np.zeros(n, np.int32), nb=np.zeros(n, np.int32),
+        s_mask=b(n, a), s_tmp=f(n, a), s_done=b(n, a), s_new=b(n, a), s_sup=np.zeros((n, k), np.int8))
+    st.D[:] = max(idle_step, min_step)
+    st.clamped[:] = idle_step < min_step
+    return st
+
+
+def make_out(n: int, a: int) -> Out:
+    return Out(clip=np.full((n, a), -1, np.int32), tau=np.zeros((n, a)), act=np.zeros((n, a)),
+               weight=np.zeros((n, a)), phase=np.zeros((n, a), np.int8), elem=np.full((n, a), -1, np.int32),
+               neutral=np.ones(n), support=np.zeros(n, np.int8), flags=np.zeros(n, np.int32),
+               boundaries=np.zeros(n, np.int32))
+
+
+# --- extended indexing (bounded element indices) ------------------------------------------
+
+@numba.njit(inline="always")
+def _phase(L, c, e):
+    n = L.n[c]
+    if L.cyc[c]:
+        return L.ph[c, e % n]
+    return L.ph[c, min(e, n - 1)]
+
+
+@numba.njit(inline="always")
+def _length(L, c, e):
+    n = L.n[c]
+    if L.cyc[c]:
+        return L.dur[c, e % n]
+    return L.dur[c, e] if e < n else 0.0
+
+
+@numba.njit(inline="always")
+def _start(L, c, e):
+    n = L.n[c]
+    if L.cyc[c]:
+        return L.starts[c, e % n]
+    return L.starts[c, min(e, n)]
+
+
+@numba.njit(inline="always")
+def _past_end(L, c, e):
+    return (not L.cyc[c]) and e >= L.n[c]
+
+
+@numba.njit(inline="always")
+def _offset(L, c, e, r):
+    n = L.n[c]
+    if L.cyc[c]:
+        return (e + r) % n
+    return min(e + r, n)
+
+
+@numba.njit(inline="always")
+def _wrap(L, c, tau):
+    if not L.cyc[c]:
+        return tau
+    tot = L.total[c]
+    r = tau % tot
+    return 0.0 if r >= tot else r
+
+
+# --- warp, activation, weights --------------------------------------------------------------
+
+@numba.njit
+def _hermite(x, t0, tau0, t1, tau1, hp, pt, ptau, hn, nt, ntau, tension):
+    h = t1 - t0
+    if not h > 0.0:
+        return tau0
+    delta = (tau1 - tau0) / h
+    m0 = delta
+    if hp and t0 - pt > 0.0:
+        dm = (tau0 - ptau) / (t0 - pt)
+        m0 = (1.0 - tension) * (tau1 - ptau) / (t1 - pt)
+        m0 = min(max(m0, 0.0), 3.0 * min(dm, delta))
+    m1 = delta
+    if hn and nt - t1 > 0.0:
+        dp = (ntau - tau1) / (nt - t1)
+        m1 = (1.0 - tension) * (ntau - tau0) / (nt - t0)
+        m1 = min(max(m1, 0.0), 3.0 * min(dp, delta))
+    s = min(max((x - t0) / h, 0.0), 1.0)
+    s2 = s * s
+    s3 = s2 * s
+    return ((2.0 * s3 - 3.0 * s2 + 1.0) * tau0 + (s3 - 2.0 * s2 + s) * h * m0
+            + (-2.0 * s3 + 3.0 * s2) * tau1 + (s3 - s2) * h * m1)
+
+
+@numba.njit
+def _tau_local(S, n, i, u, tension):
+    t0 = S.seg_u0[n, i]
+    tau0 = S.seg_tau0[n, i]
+    t1 = S.D[n, 0]
+    tau1 = tau0 + S.seg_len[n, i]
+    hp = S.has_prev[n, i] and S.prev_t[n, i] > 0.0
+    hn = S.present[n, i, 1]
+    return _hermite(u, t0, tau0, t1, tau1, hp, t0 - S.prev_t[n, i], tau0 - S.prev_tau[n, i],
+                    hn, t1 + S.D[n, 1], tau1 + S.d[n, 1, i], tension)
+
+
+@numba.njit
+def _cap(S, L, n, i, tension):
+    c = S.clip[n, i]
+    if L.cyc[c]:
+        return 1.0
+    tau = _tau_local(S, n, i, S.u[n], tension)
+    fo = S.fo[n, i]
+    tot = L.total[c]
+    if fo == 0.0:
+        return 1.0 if tau < tot else 0.0
+    return min(max((tot - tau) / fo, 0.0), 1.0)
+
+
+@numba.njit(inline="always")
+def _ramp(S, n, i, t):
+    if S.slope[n, i] == 0.0:
+        return min(max(S.a0[n, i], 0.0), 1.0)
+    return min(max(S.a0[n, i] + S.slope[n, i] * (t - S.t0[n, i]), 0.0), 1.0)
+
+
+@numba.njit
+def _act(S, L, n, i, t, tension):
+    st = S.status[n, i]
+    if st == ACTIVE or st == STOPPING:
+        return min(_ramp(S, n, i, t), _cap(S, L, n, i, tension))
+    return 0.0
+
+
+@numba.njit
+def _layered(prio, act, mask, done, w):
+    """Layered blend weights over ``mask`` (SPEC §5), written into ``w``; returns the rest."""
+    a = prio.shape[0]
+    for i in range(a):
+        w[i] = 0.0
+        done[i] = not mask[i]
+    rem = 1.0
+    while True:
+        top = -1
+        for i in range(a):
+            if not done[i] and (top < 0 or prio[i] > prio[top]):
+                top = i
+        if top < 0:
+            break
+        level = prio[top]
+        s = 0.0
+        for i in range(a):
+            if not done[i] and prio[i] == level:
+                s += act[i]
+        if s > 0.0:
+            take = rem * min(1.0, s)
+            for i in range(a):
+                if not done[i] and prio[i] == level:
+                    w[i] = take * act[i] / s
+            rem -= take
+        for i in range(a):
+            if not done[i] and prio[i] == level:
+                done[i] = True
+    return rem
+
+
+# --- rows ---------------------------------------------------------------------------------
+
+@numba.njit
+def _row_support(S, L, T, n, r):
+    """Combination of row ``r`` (released slots count as DS)."""
+    out = DS
+    for i in range(S.status.shape[1]):
+        if S.present[n, i, r] and not S.rel[n, i, r]:
+            out = T[out, _phase(L, S.clip[n, i], S.e[n, i, r])]
+    return out
+
+
+@numba.njit
+def _row_support_without(S, L, T, n, r, exclude):
+    """Combination of row ``r`` without the slots where ``exclude``."""
+    out = DS
+    for i in range(S.status.shape[1]):
+        if S.present[n, i, r] and not S.rel[n, i, r] and not exclude[i]:
+            out = T[out, _phase(L, S.clip[n, i], S.e[n, i, r])]
+    return out
+
+
+@numba.njit
+def _remove(S, n, i, r):
+    S.present[n, i, r] = False
+    S.e[n, i, r] = 0
+    S.adv[n, i, r] = False
+    S.rel[n, i, r] = False
+    if r < 2:
+        S.d[n, r, i] = 0.0
+        S.v[n, r, i] = 0.0
+
+
+@numba.njit
+def _clear_slot(S, n, i):
+    S.status[n, i] = FREE
+    S.fails[n, i] = 0
+    S.t0[n, i] = 0.0
+    S.a0[n, i] = 0.0
+    S.slope[n, i] = 0.0
+    S.seg_u0[n, i] = 0.0
+    S.seg_tau0[n, i] = 0.0
+    S.seg_len[n, i] = 0.0
+    S.has_prev[n, i] = False
+    S.prev_t[n, i] = 0.0
+    S.prev_tau[n, i] = 0.0
+    S.rem[n, i] = 0.0
+
+
+@numba.njit
+def _plan(S, L, T, n, j):
+    """Plans row ``j`` from row ``j - 1`` with rules 1–3 (SPEC §4)."""
+    a = S.status.shape[1]
+    comb = DS
+    for i in range(a):
+        part = S.present[n, i, j - 1] and S.status[n, i] != LEAVING
+        S.present[n, i, j] = part
+        S.rel[n, i, j] = False
+        if part:
+            S.e[n, i, j] = _offset(L, S.clip[n, i], S.e[n, i, j - 1], 1)
+            S.adv[n, i, j] = True
+            comb = T[comb, _phase(L, S.clip[n, i], S.e[n, i, j])]
+        else:
+            S.e[n, i, j] = 0
+            S.adv[n, i, j] = False
+    if comb != ERR:
+        return
+    # Rule 2: the highest-priority foot among the candidates is the constraint.
+    top = -1
+    for i in range(a):
+        if S.present[n, i, j]:
+            p = _phase(L, S.clip[n, i], S.e[n, i, j])
+            if (p == RS or p == LS) and (top < 0 or S.prio[n, i] > S.prio[n, top]):
+                top = i
+    x = _phase(L, S.clip[n, top], S.e[n, top, j])
+    opp = LS if x == RS else RS
+    comb = DS
+    for i in range(a):
+        if S.present[n, i, j]:
+            if _phase(L, S.clip[n, i], S.e[n, i, j]) == opp:
+                S.e[n, i, j] = S.e[n, i, j - 1]
+                S.adv[n, i, j] = False
+            comb = T[comb, _phase(L, S.clip[n, i], S.e[n, i, j])]
+    if comb != ERR:
+        return
+    # Rule 3: by priority (ties: lower slot) advance, else hold, else advance released.
+    done = S.s_done[n]
+    for i in range(a):
+        done[i] = not S.present[n, i, j]
+    run = DS
+    released = False
+    while True:
+        k = -1
+        for i in range(a):
+            if not done[i] and (k < 0 or S.prio[n, i] > S.prio[n, k]):
+                k = i
+        if k < 0:
+            break
+        done[k] = True
+        c = S.clip[n, k]
+        cand = _offset(L, c, S.e[n, k, j - 1], 1)
+        S.e[n, k, j] = cand
+        S.adv[n, k, j] = True
+        r = T[run, _phase(L, c, cand)]
+        if r != ERR:
+            run = r
+            continue
+        r = T[run, _phase(L, c, S.e[n, k, j - 1])]
+        if r != ERR:
+            run = r
+            S.e[n, k, j] = S.e[n, k, j - 1]
+            S.adv[n, k, j] = False
+        else:
+            S.rel[n, k, j] = True
+            released = True
+    if released:
+        S.fl[n] |= RELEASED
+
+
+@numba.njit
+def _votes(S, L, P, n, j, t):
+    """Votes and duration of row ``j`` from its shares (SPEC §5, eq. 6)."""
+    a = S.status.shape[1]
+    idle_step, min_step, tension = P[0], P[1], P[3]
+    mask = S.s_mask[n]
+    act = S.s_tmp[n]
+    for i in range(a):
+        c = S.clip[n, i]
+        mask[i] = S.present[n, i, j] and S.status[n, i] != LEAVING and not _past_end(L, c, S.e[n, i, j])
+        act[i] = 0.0
+        if mask[i]:
+            if S.status[n, i] == ACTIVE:
+                act[i] = min(1.0, _cap(S, L, n, i, tension))
+            else:
+                act[i] = _act(S, L, n, i, t, tension)
+    v = S.v[n, j]
+    _layered(S.prio[n], act, mask, S.s_done[n], v)
+    sv = 0.0
+    for i in range(a):
+        if mask[i]:
+            sv += v[i]
+    voted = sv > 0.0
+    if voted:
+        num = 0.0
+        for i in range(a):
+            if mask[i]:
+                num += v[i] * S.d[n, j, i]
+        dur = num / sv
+    else:
+        dur = idle_step
+    S.voted[n, j] = voted
+    S.clamped[n, j] = dur < min_step
+    if dur < min_step:
+        dur = min_step
+        S.fl[n] |= CLAMPED
+    S.D[n, j] = dur
+
+
+@numba.njit
+def _freeze_row1(S, L, P, n, t):
+    a, k = S.e.shape[1], S.e.shape[2]
+    for i in range(a):
+        if not S.present[n, i, 1]:
+            S.d[n, 1, i] = 0.0
+            continue
+        m = _length(L, S.clip[n, i], S.e[n, i, 1]) if S.adv[n, i, 1] else S.rem[n, i]
+        count = 1
+        for r in range(2, k):
+            if S.present[n, i, r] and not S.adv[n, i, r]:
+                count += 1
+            else:
+                break
+        S.d[n, 1, i] = m / count
+        S.rem[n, i] = m - S.d[n, 1, i]
+    _votes(S, L, P, n, 1, t)
+
+
+# --- requests -----------------------------------------------------------------------------
+
+@numba.njit
+def _join(S, L, n, i, e0, f, t, boundary):
+    k = S.e.shape[2]
+    c = S.clip[n, i]
+    S.status[n, i] = ACTIVE
+    S.t0[n, i] = t
+    if S.fi[n, i] == 0.0:
+        S.a0[n, i] = 1.0
+        S.slope[n, i] = 0.0
+    else:
+        S.a0[n, i] = 0.0
+        S.slope[n, i] = 1.0 / S.fi[n, i]
+    for r in range(k):
+        S.present[n, i, r] = True
+        S.e[n, i, r] = _offset(L, c, e0, r)
+        S.adv[n, i, r] = True
+        S.rel[n, i, r] = False
+    l0 = _length(L, c, e0)
+    S.seg_u0[n, i] = S.u[n]
+    S.seg_tau0[n, i] = _start(L, c, e0) + f * l0
+    S.seg_len[n, i] = (1.0 - f) * l0
+    S.has_prev[n, i] = False
+    S.prev_t[n, i] = 0.0
+    S.prev_tau[n, i] = 0.0
+    S.d[n, 0, i] = l0
+    S.v[n, 0, i] = 0.0
+    if not boundary:
+        S.d[n, 1, i] = _length(L, c, _offset(L, c, e0, 1))
+        S.v[n, 1, i] = 0.0
+        S.rem[n, i] = 0.0
+
+
+@numba.njit
+def _try(S, L, T, P, n, i, f, t, boundary):
+    """One try of slot ``i``'s pending request on row 0 at progress ``f``."""
+    k = S.e.shape[2]
+    c = S.clip[n, i]
+    sup = S.s_sup[n]
+    for r in range(k):
+        sup[r] = _row_support(S, L, T, n, r)
+    n_entries = L.n[c] if S.best[n, i] else 1
+    for e0 in range(n_entries):
+        ok = True
+        for r in range(k):
+            if T[sup[r], _phase(L, c, _offset(L, c, e0, r))] == ERR:
+                ok = False
+                break
+        if ok:
+            _join(S, L, n, i, e0, f, t, boundary)
+            return True
+    S.fails[n, i] += 1
+    msd = P[2]
+    if msd >= 0 and S.fails[n, i] > msd:
+        _clear_slot(S, n, i)
+        S.fl[n] |= DROPPED
+    return False
+
+
+# --- the boundary ---------------------------------------------------------------------------
+
+@numba.njit
+def _boundary(S, L, T, P, n, tb, d_actual):
+    """Ends step c after ``d_actual`` and runs the boundary work at real time ``tb``."""
+    a, k = S.e.shape[1], S.e.shape[2]
+    tension = P[3]
+    S.nb[n] += 1
+    ends = S.s_tmp[n]
+    was = S.s_mask[n]
+    for i in range(a):
+        was[i] = S.present[n, i, 0]
+        if was[i]:
+            ends[i] = S.seg_tau0[n, i] + S.seg_len[n, i]
+            S.prev_t[n, i] = d_actual - S.seg_u0[n, i]
+            S.prev_tau[n, i] = S.seg_len[n, i]
+    # a. shift
+    for i in range(a):
+        for r in range(k - 1):
+            S.e[n, i, r] = S.e[n, i, r + 1]
+            S.present[n, i, r] = S.present[n, i, r + 1]
+            S.adv[n, i, r] = S.adv[n, i, r + 1]
+            S.rel[n, i, r] = S.rel[n, i, r + 1]
+        S.e[n, i, k - 1] = 0
+        S.present[n, i, k - 1] = False
+        S.adv[n, i, k - 1] = False
+        S.rel[n, i, k - 1] = False
+        S.d[n, 0, i] = S.d[n, 1, i]
+        S.v[n, 0, i] = S.v[n, 1, i]
+        S.d[n, 1, i] = 0.0
+        S.v[n, 1, i] = 0.0
+    S.D[n, 0] = S.D[n, 1]
+    S.voted[n, 0] = S.voted[n, 1]
+    S.clamped[n, 0] = S.clamped[n, 1]
+    S.D[n, 1] = 0.0
+    S.voted[n, 1] = False
+    S.clamped[n, 1] = False
+    S.u[n] = 0.0
+    for i in range(a):
+        if not S.present[n, i, 0]:
+            S.has_prev[n, i] = False
+            continue
+        c = S.clip[n, i]
+        if S.adv[n, i, 0]:
+            S.seg_tau0[n, i] = _start(L, c, S.e[n, i, 0])
+        else:
+            S.seg_tau0[n, i] = _wrap(L, c, ends[i])
+        S.seg_u0[n, i] = 0.0
+        S.seg_len[n, i] = S.d[n, 0, i]
+        S.has_prev[n, i] = was[i]
+    # b. actions whose activation is 0 begin leaving
+    changed = False
+    for i in range(a):
+        st = S.status[n, i]
+        if st != ACTIVE and st != STOPPING:
+            continue
+        val = _cap(S, L, n, i, tension) if st == ACTIVE else _act(S, L, n, i, tb, tension)
+        if val <= 0.0:
+            S.status[n, i] = LEAVING
+            for r in range(2, k):
+                _remove(S, n, i, r)
+            changed = True
+    # c. leave pass in slot order, seeing the removals made before
+    ex = S.s_new[n]  # (free here: the commands are applied already)
+    for i in range(a):
+        ex[i] = False
+    for i in range(a):
+        if S.status[n, i] != LEAVING:
+            continue
+        ex[i] = True
+        if _row_support_without(S, L, T, n, 0, ex) != ERR and _row_support_without(S, L, T, n, 1, ex) != ERR:
+            for r in range(k):
+                _remove(S, n, i, r)
+            _clear_slot(S, n, i)
+            changed = True
+        else:
+            ex[i] = False
+    # d. re-plan after a change, then the new frontier
+    if changed:
+        for j in range(2, k - 1):
+            _plan(S, L, T, n, j)
+    _plan(S, L, T, n, k - 1)
+    # e. pending starts in queue order (effect frame, then slot)
+    idle_before = True  # every action in the current step is leaving (or none is there)
+    for i in range(a):
+        if S.present[n, i, 0] and S.status[n, i] != LEAVING:
+            idle_before = False
+    done = S.s_done[n]
+    for i in range(a):
+        done[i] = S.status[n, i] != PENDING
+    joined = False
+    while True:
+        q = -1
+        for i in range(a):
+            if not done[i] and (q < 0 or S.qframe[n, i] < S.qframe[n, q]):
+                q = i
+        if q < 0:
+            break
+        done[q] = True
+        if S.status[n, q] == PENDING and _try(S, L, T, P, n, q, 0.0, tb, True):
+            joined = True
+    # f. freeze: re-freeze row 0 if someone joined at f = 0 and it had no vote, or every
+    # action in it was leaving (the leavers' votes would squeeze the joiner into their pace)
+    if joined and (not S.voted[n, 0] or idle_before):
+        _votes(S, L, P, n, 0, tb)
+    _freeze_row1(S, L, P, n, tb)
+
+
+@numba.njit
+def _reset(S, P, n):
+    a, k = S.e.shape[1], S.e.shape[2]
+    S.fl[n] |= RESET
+    for i in range(a):
+        if S.status[n, i] == PENDING:
+            S.fl[n] |= DROPPED
+        _clear_slot(S, n, i)
+        for r in range(k):
+            _remove(S, n, i, r)
+        S.d[n, 0, i] = 0.0
+        S.d[n, 1, i] = 0.0
+        S.v[n, 0, i] = 0.0
+        S.v[n, 1, i] = 0.0
+    S.u[n] = 0.0
+    idle = max(P[0], P[1])
+    for r in range(2):
+        S.D[n, r] = idle
+        S.clamped[n, r] = P[0] < P[1]
+        S.voted[n, r] = False
+
+
+# --- commands -----------------------------------------------------------------------------
+
+@numba.njit
+def _apply_commands(S, L, T, P, n, lo, hi, ev_kind, ev_slot, ev_clip, ev_prio, ev_fi, ev_fo,
+                    ev_sfade, ev_best, tk, frame):
+    """The commands of character ``n`` (events ``lo..hi-1``, sorted by kind then slot)."""
+    a = S.status.shape[1]
+    tension = P[3]
+    for q in range(lo, hi):
+        if ev_kind[q] == 0:
+            _reset(S, P, n)
+            break
+    for q in range(lo, hi):
+        if ev_kind[q] != 1:
+            continue
+        i = ev_slot[q]
+        st = S.status[n, i]
+        if st == PENDING:
+            S.fl[n] |= DROPPED
+            _clear_slot(S, n, i)
+        elif st == ACTIVE:
+            act = _act(S, L, n, i, tk, tension)
+            fo = ev_sfade[q] if ev_sfade[q] >= 0.0 else S.fo[n, i]
+            S.status[n, i] = STOPPING
+            S.t0[n, i] = tk
+            if fo == 0.0:
+                S.a0[n, i] = 0.0
+                S.slope[n, i] = 0.0
+            else:
+                S.a0[n, i] = act
+                S.slope[n, i] = -1.0 / fo
+        else:
+            S.fl[n] |= STOP_IGNORED
+    new = S.s_new[n]
+    any_new = False
+    for i in range(a):
+        new[i] = False
+    for q in range(lo, hi):
+        if ev_kind[q] != 2:
+            continue
+        i = ev_slot[q]
+        if S.status[n, i] != FREE:
+            S.fl[n] |= DROPPED
+            continue
+        _clear_slot(S, n, i)
+        S.status[n, i] = PENDING
+        S.clip[n, i] = ev_clip[q]
+        S.prio[n, i] = ev_prio[q]
+        S.fi[n, i] = ev_fi[q]
+        S.fo[n, i] = ev_fo[q]
+        S.best[n, i] = ev_best[q]
+        S.qframe[n, i] = frame
+        new[i] = True
+        any_new = True
+    if not any_new:
+        return
+    idle = True
+    for i in range(a):
+        if S.present[n, i, 0] and S.status[n, i] != LEAVING:
+            idle = False
+    if idle and S.u[n] > 0.0:
+        S.fl[n] |= CUT
+        _boundary(S, L, T, P, n, tk, S.u[n])
+        return
+    joined = False
+    if idle:
+        for i in range(a):
+            if new[i] and _try(S, L, T, P, n, i, 0.0, tk, False):
+                joined = True
+        at_start = True
+    else:
+        f = min(max(S.u[n] / S.D[n, 0], 0.0), 1.0)
+        for i in range(a):
+            if new[i] and L.cyc[S.clip[n, i]] and _try(S, L, T, P, n, i, f, tk, False):
+                joined = True
+        at_start = S.u[n] == 0.0
+    # Re-freeze rows 0 and 1 with the joiners' votes: always on an idle step at u = 0, on a
+    # busy one only if row 0 had no vote and the try landed at u = 0.
+    if joined and (idle or (at_start and not S.voted[n, 0])):
+        _votes(S, L, P, n, 0, tk)
+        _votes(S, L, P, n, 1, tk)
+
+
+@numba.njit
+def _commands(S, L, T, P, ev_char, ev_kind, ev_slot, ev_clip, ev_prio, ev_fi, ev_fo, ev_sfade,
+              ev_best, tk, frame):
+    q = 0
+    m = ev_char.shape[0]
+    while q < m:
+        n = ev_char[q]
+        hi = q
+        while hi < m and ev_char[hi] == n:
+            hi += 1
+        _apply_commands(S, L, T, P, n, q, hi, ev_kind, ev_slot, ev_clip, ev_prio, ev_fi, ev_fo,
+                        ev_sfade, ev_best, tk, frame)
+        q = hi
+
+
+# --- advance and outputs -------------------------------------------------------------------
+
+@numba.njit
+def _one(S, L, T, P, O, n, tk, dt, rate):
+    """Advance character ``n`` by one frame (event-driven), then write its outputs."""
+    a = S.status.shape[1]
+    tension = P[3]
+    rest = rate * dt
+    t = tk
+    count = 0
+    while True:
+        need = S.D[n, 0] - S.u[n]
+        if need > rest + BOUNDARY_EPS:
+            S.u[n] += rest
+            break
+        if count == MAX_BOUNDARIES:
+            S.fl[n] |= OVERFLOW
+            S.u[n] += rest
+            break
+        h = min(max(need, 0.0), rest)
+        carry = max(S.u[n] - S.D[n, 0], 0.0)
+        t += h / rate
+        rest = max(rest - h, 0.0)
+        _boundary(S, L, T, P, n, t, S.D[n, 0])
+        S.u[n] = carry
+        count += 1
+    # Outputs at the frame's end.
+    te = tk + dt
+    u = S.u[n]
+    mask = S.s_mask[n]
+    act = O.act[n]
+    flags = S.fl[n]
+    for i in range(a):
+        st = S.status[n, i]
+        joined = st == ACTIVE or st == STOPPING or st == LEAVING
+        mask[i] = joined
+        act[i] = _act(S, L, n, i, te, tension) if joined else 0.0
+        c = S.clip[n, i]
+        if joined:
+            O.clip[n, i] = c
+            O.tau[n, i] = _wrap(L, c, _tau_local(S, n, i, u, tension))
+        else:
+            O.clip[n, i] = -1
+            O.tau[n, i] = 0.0
+        if S.present[n, i, 0]:
+            O.phase[n, i] = _phase(L, c, S.e[n, i, 0])
+            O.elem[n, i] = S.e[n, i, 0]
+            if S.rel[n, i, 0]:
+                flags |= RELEASED
+        else:
+            O.phase[n, i] = DS
+            O.elem[n, i] = -1
+        if st == PENDING:
+            flags |= PENDING_FLAG
+    O.neutral[n] = _layered(S.prio[n], act, mask, S.s_done[n], O.weight[n])
+    O.support[n] = _row_support(S, L, T, n, 0)
+    if S.clamped[n, 0]:
+        flags |= CLAMPED
+    O.flags[n] = flags
+    O.boundaries[n] = S.nb[n]
+    S.fl[n] = 0
+    S.nb[n] = 0
+
+
+def _frame_impl(S, L, T, P, O, tk, dt, rate):
+    for n in prange(S.u.shape[0]):
+        _one(S, L, T, P, O, n, tk, dt, rate[n])
+
+
+_frame_serial = numba.njit(_frame_impl)
+_frame_parallel = numba.njit(parallel=True)(_frame_impl)
+
+
+class NumbaCrowd:
+    """``N`` characters, one numba call per frame (commands, then the character loop).
+
+    Args:
+      clips: the library's clips (a clip id indexes them).
+      num_characters: ``N``.
+      slots, window, idle_step, min_step, max_start_delay, tension: as ``cs.Crowd``.
+      parallel: run the character loop with ``prange`` over every core.
+    """
+
+    def __init__(self, clips, num_characters: int, *, slots: int = 4, window: int = 5,
+                 idle_step: float = 0.25, min_step: float = 0.02, max_start_delay: int | None = 16,
+                 tension: float = 0.0, parallel: bool = False):
+        tab = clip_tables(clips)
+        self.lib = Lib(tab["phases"], tab["durations"], tab["starts"], tab["length"], tab["cyclic"],
+                       tab["total"], tab["table"])
+        self.n, self.a, self.k = int(num_characters), int(slots), int(window) + 1
+        self.params = np.array([idle_step, min_step, -1 if max_start_delay is None else max_start_delay,
+                                tension], np.float64)
+        self.state = make_state(self.n, self.a, self.k, idle_step, min_step)
+        self.out = make_out(self.n, self.a)
+        self.parallel = bool(parallel)
+        self.frame = 0
+
+    def compile(self) -> float:
+        """Compiles the kernels on a throwaway crowd of 2 characters; returns seconds."""
+        t = time.perf_counter()
+        tmp = make_state(2, self.a, self.k, self.params[0], self.params[1])
+        out = make_out(2, self.a)
+        ev = empty_events()
+        _commands(tmp, self.lib, self.lib.table, self.params, *(ev[k] for k in EVENT_KEYS), 0.0, 0)
+        fn = _frame_parallel if self.parallel else _frame_serial
+        fn(tmp, self.lib, self.lib.table, self.params, out, 0.0, 1 / 60, np.ones(2))
+        return time.perf_counter() - t
+
+    def step(self, events: dict, tk: float, dt: float, rate) -> Out:
+        """One frame at real time ``tk``: ``events`` sorted by (char, kind, slot)."""
+        S, L = self.state, self.lib
+        if events["char"].shape[0]:
+            _commands(S, L, L.table, self.params, *(events[k] for k in EVENT_KEYS), float(tk), self.frame)
+        fn = _frame_parallel if self.parallel else _frame_serial
+        fn(S, L, L.table, self.params, self.out, float(tk), float(dt), rate)
+        self.frame += 1
+        return self.out
+
+    def state_bytes(self) -> int:
+        return sum(x.nbytes for name, x in self.state._asdict().items() if name not in _SCRATCH)
+
+
+EVENT_KEYS = ("char", "kind", "slot", "clip", "prio", "fade_in", "fade_out", "stop_fade", "best")
+
+
+def empty_events() -> dict:
+    return dict(char=np.zeros(0, np.int32), kind=np.zeros(0, np.int8), slot=np.zeros(0, np.int32),
+                clip=np.zeros(0, np.int32), prio=np.zeros(0), fade_in=np.zeros(0), fade_out=np.zeros(0),
+                stop_fade=np.zeros(0), best=np.zeros(0, np.bool_))
