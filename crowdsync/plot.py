@@ -382,7 +382,9 @@ def plot_budget(results: Sequence[Mapping], ax=None, *, budget_ms: float = BUDGE
       results: a list of dicts ``{"method": str, "N": int, "median_ms": float, ...}``
         (what ``crowdsync bench --json`` and ``benchmarks/crowd_budget.py`` write); any set
         of methods, each drawn as one line (optional ``"p10_ms"``/``"p90_ms"`` give error
-        bars); entries with a missing or non-finite ``median_ms`` are skipped.
+        bars); entries with a missing or non-finite ``median_ms``, or with a ``"kind"``
+        other than ``"budget"`` (benchmarks/crowd_budget.py's boundary-mix rows), are
+        skipped.
       ax: the ``Axes`` to draw on (default: a new figure's).
       budget_ms: the frame budget line (default 16.7 ms, 60 fps).
       title: the axes title.
@@ -400,6 +402,8 @@ def plot_budget(results: Sequence[Mapping], ax=None, *, budget_ms: float = BUDGE
             raise ValueError(f"results[{i}]: expected a dict with 'method' and 'N', got {r!r}")
         ms = r.get("median_ms")
         if ms is None or not np.isfinite(float(ms)) or float(ms) <= 0:
+            continue
+        if r.get("kind", "budget") != "budget":     # e.g. crowd_budget.py's boundary-mix rows
             continue
         by.setdefault(str(r["method"]), []).append(r)
     markers = "osD^v<>p*h"

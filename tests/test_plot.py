@@ -148,7 +148,8 @@ def test_budget_lines_per_method_and_missing_entries():
                {"method": "step", "N": 1000, "median_ms": 4.0, "p10_ms": 3.5, "p90_ms": 5.0},
                {"method": "run", "N": 1000, "median_ms": 3.0},
                {"method": "run", "N": 10000, "median_ms": float("nan")},
-               {"method": "numba baseline", "N": 1000, "median_ms": None}]
+               {"method": "numba baseline", "N": 1000, "median_ms": None},
+               {"method": "step", "kind": "boundary_mix", "N": 1000, "median_ms": 9.0}]
     fig = cp.plot_budget(results)
     ax = fig.axes[0]
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
