@@ -50,6 +50,7 @@ from ._skeleton import find_feet as find_feet
 from ._skeleton import leg_length as leg_length
 from ._skeleton import mirror_motion as mirror_motion
 from ._skeleton import normalize as normalize
+from ._controller import LocomotionController as LocomotionController
 from ._crowd import Crowd as Crowd
 from ._crowd import CrowdConfig as CrowdConfig
 from ._engine import CharState as CharState

@@ -147,8 +147,8 @@ class StepRecord(NamedTuple):
     """The step that just ended (only produced when recording, for timelines).
 
     ``valid`` bool[]; ``offset`` float[] real time from the frame's start to the
-    boundary; ``duration`` float[] (actual, character time); ``cut``/``clamped``/``voted``
-    bool[]; ``support`` int8[]; per slot ``present``, ``adv``, ``released``, ``planned``
+    boundary; ``duration`` float[] (actual, character time); ``cut``/``reset`` (the step
+    was cut short by an idle join / ended by a reset), ``clamped``/``voted`` bool[]; ``support`` int8[]; per slot ``present``, ``adv``, ``released``, ``planned``
     bool[A], ``clip``/``elem`` int32[A], ``phase`` int8[A], ``tau0``, ``seg0``, ``share``,
     ``vote``, ``weight``, ``activation`` float[A]; ``fresh`` bool[A] (joined in this step);
     ``priority`` float[A]; ``rule``/``constraint`` int8[] and ``candidate`` int8[A]: how the
@@ -159,6 +159,7 @@ class StepRecord(NamedTuple):
     offset: jax.Array
     duration: jax.Array
     cut: jax.Array
+    reset: jax.Array
     clamped: jax.Array
     voted: jax.Array
     support: jax.Array
@@ -449,7 +450,7 @@ def step_record(s: CharState, lib: LibraryArrays, duration, cut) -> StepRecord:
     phases0 = _phases(s, lib)[:, 0]
     return StepRecord(
         valid=jnp.ones((), bool), offset=jnp.zeros((), s.u.dtype), duration=duration, cut=cut,
-        clamped=s.clamped[0], voted=s.voted[0],
+        reset=jnp.zeros((), bool), clamped=s.clamped[0], voted=s.voted[0],
         support=pl.combine_slots(phases0, s.present[:, 0] & ~s.released[:, 0]),
         present=s.present[:, 0], adv=s.adv[:, 0], released=s.released[:, 0],
         planned=s.planned[:, 0], clip=s.clip, elem=s.elem[:, 0].astype(jnp.int32), phase=phases0,
@@ -581,13 +582,18 @@ def apply_commands(s: CharState, cmd: Commands, lib: LibraryArrays, prm: Params,
     """Resets, then stops, then starts (slot order), then first tries (SPEC §4).
 
     Returns:
-      ``(state, flags, cut)``: ``cut`` is True when an idle character must end its step
-      now (the advance loop's first boundary).
+      ``(state, flags, cut, reset_record)``: ``cut`` is True when an idle character must
+      end its step now (the advance loop's first boundary); ``reset_record`` (recording
+      only) is the step a reset ended.
     """
     a, k = s.elem.shape
     dtype = s.u.dtype
     flags = _Flags.zeros(a)
-    # Resets.
+    # Resets (a reset ends the current step where it stands).
+    reset_rec = None
+    if record:
+        reset_rec = step_record(s, lib, jnp.minimum(s.u, s.dur[0]), jnp.zeros((), bool))._replace(
+            valid=cmd.reset, reset=cmd.reset)
     fresh, dropped_r = _reset(s, prm)
     s = jax.tree_util.tree_map(lambda x, y: jnp.where(cmd.reset, x, y), fresh, s)
     dropped = cmd.reset & dropped_r
@@ -644,7 +650,7 @@ def apply_commands(s: CharState, cmd: Commands, lib: LibraryArrays, prm: Params,
             a_start=jnp.where(at_start, eff2, jnp.where(joined, 0.0, s.a_start)))
     flags = flags._replace(joined=joined, dropped=dropped | dropped_t,
                            clamped=refreeze & jnp.any(s.clamped), stop_ignored=jnp.any(ignored))
-    return s, flags, do_cut
+    return s, flags, do_cut, reset_rec
 
 
 def _empty_record(s: CharState, lib: LibraryArrays) -> StepRecord:
@@ -654,7 +660,7 @@ def _empty_record(s: CharState, lib: LibraryArrays) -> StepRecord:
     zb = jnp.zeros((a,), bool)
     f0 = jnp.zeros((), bool)
     return StepRecord(valid=f0, offset=jnp.zeros((), dtype), duration=jnp.zeros((), dtype),
-                      cut=f0, clamped=f0, voted=f0, support=jnp.zeros((), jnp.int8),
+                      cut=f0, reset=f0, clamped=f0, voted=f0, support=jnp.zeros((), jnp.int8),
                       present=zb, adv=zb, released=zb, planned=zb, clip=s.clip,
                       elem=jnp.zeros((a,), jnp.int32), phase=jnp.zeros((a,), jnp.int8),
                       tau0=zf, seg0=zf, share=zf, vote=zf, weight=zf, activation=zf, fresh=zb,
@@ -682,7 +688,7 @@ def _advance_time(s: CharState, h_char, h_real):
     return dataclasses.replace(s, u=s.u + h_char, ramp=ramp_advance(s.ramp, s.slope, h_real))
 
 
-def advance(s: CharState, lib: LibraryArrays, prm: Params, dt, rate, cut, record: bool):
+def advance(s: CharState, lib: LibraryArrays, prm: Params, dt, rate, cut, record: bool, first=0):
     """Advances one frame: real time ``dt``, character time ``rate * dt`` (SPEC §5, §8).
 
     One loop handles every boundary of the frame: first the idle cut (at zero time) if
@@ -690,7 +696,8 @@ def advance(s: CharState, lib: LibraryArrays, prm: Params, dt, rate, cut, record
     in ``u`` (flagged as overflow).
 
     Returns:
-      ``(state, flags, crossings int32[], overflow bool[], records)``.
+      ``(state, flags, crossings int32[], overflow bool[], records)``; the records of
+      the boundaries start at row ``first``.
     """
     a = s.elem.shape[0]
     dtype = s.u.dtype
@@ -709,7 +716,7 @@ def advance(s: CharState, lib: LibraryArrays, prm: Params, dt, rate, cut, record
         h = jnp.where(cut, 0.0, jnp.maximum(s.dur[0] - s.u, 0.0)).astype(dtype)
         s = _advance_time(s, h, h / rate)
         elapsed = elapsed + h / rate
-        idx = count + (~cut & flags.cut).astype(jnp.int32)
+        idx = first + count + (~cut & flags.cut).astype(jnp.int32)
         s, fl, rec = boundary(s, lib, prm, cut, record)
         if record:
             s = dataclasses.replace(s, join_offset=jnp.where(fl.joined, elapsed, s.join_offset).astype(dtype))
@@ -769,14 +776,18 @@ def frame_step(s: CharState, cmd: Commands, lib: LibraryArrays, prm: Params, cli
     """
     dtype = s.u.dtype
     rate, rate_bad = sanitize_rate(rate, dtype)
-    s, cflags, cut = apply_commands(s, cmd, lib, prm, record)
+    s, cflags, cut, reset_rec = apply_commands(s, cmd, lib, prm, record)
     if record:
         s = dataclasses.replace(s, join_offset=jnp.zeros_like(s.join_offset))
-    s, aflags, count, overflow, recs = advance(s, lib, prm, jnp.asarray(dt, dtype), rate, cut, record)
+    s, aflags, count, overflow, recs = advance(s, lib, prm, jnp.asarray(dt, dtype), rate, cut, record,
+                                               first=cmd.reset.astype(jnp.int32))
     flags = cflags.merge(aflags)
     records = None
     if record:
-        n_rec = count + flags.cut.astype(jnp.int32)
+        # Row 0 holds the step a reset ended (a reset leaves u = 0: no cut that frame).
+        recs = jax.tree_util.tree_map(lambda buf, r: jnp.where(cmd.reset, buf.at[0].set(r), buf),
+                                      recs, reset_rec)
+        n_rec = count + flags.cut.astype(jnp.int32) + cmd.reset.astype(jnp.int32)
         records = recs._replace(valid=jnp.arange(MAX_CROSSINGS + 1) < n_rec)
     return _finish(s, lib, prm, clip_tau0, rate, rate_bad, flags, count, overflow, records)
 

@@ -101,7 +101,8 @@ class Timeline:
       at the step's start; step_vote, step_share ``float[S, A]`` the frozen votes and
       shares of eq. 6; step_adv, step_held, step_released, step_planned, step_fresh
       ``bool[S, A]``; step_support ``int8[S]`` the combination (released slots as DS);
-      step_cut, step_clamped, step_voted, step_finished ``bool[S]``; how each step was
+      step_cut, step_reset (ended by a reset), step_clamped, step_voted, step_finished
+      ``bool[S]``; how each step was
       planned: step_rule ``int8[S]`` (1, 2 or 3; 0 for a step never planned, such as the
       first), step_constraint ``int8[S]`` (rule 2's phase), step_candidate ``int8[S, A]``
       the candidates' phases (DS outside step_planned); step_priority ``float[S, A]``.
@@ -137,6 +138,7 @@ class Timeline:
     step_fresh: np.ndarray
     step_support: np.ndarray
     step_cut: np.ndarray
+    step_reset: np.ndarray
     step_clamped: np.ndarray
     step_voted: np.ndarray
     step_finished: np.ndarray
@@ -405,15 +407,9 @@ def _build(library, crowd, cmds, arrays, host_dropped, effect, frames, current, 
     cat = lambda x, y: np.concatenate([take(x), y], 0)  # noqa: E731
     r = jax.tree_util.tree_map(cat, rec, cur)
     n_steps = r.duration.shape[0]
-    # Step starts: 0, then each step's end; a reset starts a new step at its frame.
+    # Step starts: 0, then each step's end (a reset ends a step at its frame's start).
     starts = np.zeros((n_steps,), np.float64)
     starts[1:] = ends
-    reset_frames = np.flatnonzero(arrays["reset"])
-    for k in reset_frames:
-        t_r = frame_start[k]
-        later = np.flatnonzero(np.concatenate([ends, [np.inf]]) >= t_r - 1e-12)
-        if later.size:
-            starts[later[0]] = max(starts[later[0]], t_r)
     present = r.present
     clip = np.where(present, r.clip, -1).astype(np.int32)
     elem = np.full((n_steps, a), -1, np.int64)
@@ -446,7 +442,7 @@ def _build(library, crowd, cmds, arrays, host_dropped, effect, frames, current, 
         step_join_offset=np.where(present, r.seg0, 0.0), step_weight=r.weight,
         step_activation=r.activation, step_vote=r.vote, step_share=r.share, step_adv=r.adv & present,
         step_held=held, step_released=r.released & present, step_planned=r.planned,
-        step_fresh=r.fresh & present, step_support=r.support, step_cut=r.cut,
+        step_fresh=r.fresh & present, step_support=r.support, step_cut=r.cut, step_reset=r.reset,
         step_clamped=r.clamped, step_voted=r.voted, step_finished=finished,
         step_rule=r.rule, step_constraint=r.constraint, step_candidate=r.candidate,
         step_priority=r.priority,

@@ -98,7 +98,7 @@ def check_timeline(lib, tl, schedule, *, idle_step=0.25, min_step=0.02, tol=2e-4
     np.testing.assert_allclose(tl.weight.sum(1) + tl.neutral, 1.0, atol=1e-5)
     # 7. Step durations are the vote-weighted mean of the shares.
     for s in range(S):
-        if tl.step_cut[s] or not tl.step_finished[s]:
+        if tl.step_cut[s] or tl.step_reset[s] or not tl.step_finished[s]:
             continue
         v, d = tl.step_vote[s], tl.step_share[s]
         want = (v * d).sum() / v.sum() if v.sum() > 0 else idle_step

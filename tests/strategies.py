@@ -38,7 +38,7 @@ def schedules(draw, lib, slots=4, horizon=4.0, max_commands=8):
     out = []
     for _ in range(draw(st.integers(1, max_commands))):
         t = round(draw(st.floats(0, horizon)), 4)
-        kind = draw(st.sampled_from(["start", "start", "start", "stop"]))
+        kind = draw(st.sampled_from(["start"] * 6 + ["stop"] * 2 + ["reset"]))
         slot = draw(st.integers(0, slots - 1))
         if kind == "start":
             clip = draw(st.integers(1, len(lib) - 1)) if len(lib) > 1 else 0
@@ -48,6 +48,8 @@ def schedules(draw, lib, slots=4, horizon=4.0, max_commands=8):
                                 fade_in=draw(st.sampled_from([0.0, 0.1, 0.3])),
                                 fade_out=draw(st.sampled_from([0.0, 0.1, 0.3])),
                                 entry=draw(st.sampled_from(["first", "best"])) if cyc else "first"))
-        else:
+        elif kind == "stop":
             out.append(cs.Stop(t, slot, fade_out=draw(st.sampled_from([None, 0.0, 0.2]))))
+        else:
+            out.append(cs.Reset(t))
     return sorted(out, key=lambda c: c.t)
