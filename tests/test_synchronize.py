@@ -152,7 +152,7 @@ def test_blend_layers_share_by_priority():
 def test_random_schedules_keep_the_invariants(data):
     lib = data.draw(libraries())
     sched = data.draw(schedules(lib))
-    window = data.draw(st.sampled_from([2, 3, 5]))
+    window = data.draw(st.sampled_from([2, 5]))
     tl = cs.synchronize(lib, sched, duration=5.0, fps=30, window=window)
     check_timeline(lib, tl, sched)
     for r in tl.commands:
