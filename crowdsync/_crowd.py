@@ -243,15 +243,7 @@ class Crowd:
             raise ValueError(
                 f"entry{list(i)}: 'best' needs a cyclic clip, but clip {lib.clips[int(clip[i])].name!r} is not cyclic")
         stop = np.zeros((n, a), bool) if stop is None else V.check_array("stop", stop, (n, a), "bool")
-        if stop_fade is None:
-            sf = np.full((n, a), -1.0)
-        else:
-            sf = np.array(np.broadcast_to(np.asarray(stop_fade, np.float64), (n, a)))
-            finite = np.isfinite(sf)
-            if (finite & (sf < 0)).any() or np.isinf(sf).any():
-                i = tuple(int(x) for x in np.argwhere((finite & (sf < 0)) | np.isinf(sf))[0])
-                raise ValueError(f"stop_fade{list(i)}: {sf[i]!r} must be >= 0 and finite (NaN: the action's own)")
-            sf = np.where(np.isnan(sf), -1.0, sf)
+        sf = V.check_stop_fade(stop_fade, (n, a))
         reset = np.zeros((n,), bool) if reset is None else V.check_array("reset", reset, (n,), "bool")
         return E.Commands(
             reset=jnp.asarray(reset), stop=jnp.asarray(stop), stop_fade=jnp.asarray(sf, jnp.float32),
@@ -268,12 +260,7 @@ class Crowd:
             if rate.shape not in ((), (n,)):
                 raise ValueError(f"rate: shape {rate.shape} must be () or ({n},)")
             return jnp.broadcast_to(rate.astype(jnp.float32), (n,))
-        r = np.broadcast_to(np.asarray(rate, np.float64), (n,))
-        bad = ~(np.isfinite(r) & (r > 0))
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise ValueError(f"rate[{i}]: {r[i]!r} must be finite and > 0")
-        return jnp.asarray(r, jnp.float32)
+        return jnp.asarray(V.check_rate(rate, n), jnp.float32)
 
     def step(self, state: E.CharState, commands: E.Commands | None = None, dt: float = 1 / 60,
              rate=None, *, record: bool = False):
@@ -296,8 +283,10 @@ class Crowd:
           ``(state, Frame)`` with a leading ``N`` axis on every field.
         """
         dt = V.check_float("dt", dt, positive=True)
+        V.check_state(state, self.num_characters, self.config.slots)
         if commands is None:
             commands = self.no_commands()
+        V.check_commands(commands, self.num_characters, self.config.slots)
         return _crowd_step(self._library.arrays, self.config.params(), self.clip_tau0, state,
                            commands, jnp.float32(dt), self._rate(rate), record=record,
                            buffer=self.buffer)
@@ -306,7 +295,8 @@ class Crowd:
             *, record: bool = False):
         """Runs ``F`` frames in one jitted ``lax.scan`` (commands with a leading ``F`` axis)."""
         dt = V.check_float("dt", dt, positive=True)
-        n_frames = jax.tree_util.tree_leaves(commands)[0].shape[0]
+        V.check_state(state, self.num_characters, self.config.slots)
+        n_frames = V.check_commands(commands, self.num_characters, self.config.slots, frames=True)
         return _crowd_run(self._library.arrays, self.config.params(), self.clip_tau0, state,
                           commands, jnp.full((n_frames,), dt, jnp.float32), self._rate(rate),
                           record=record, buffer=self.buffer)
