@@ -14,7 +14,12 @@ every other character only advances its time. Every character then evaluates its
 activations and blend weights for the frame's outputs, as the JAX engine does.
 
 ``NumbaCrowd(clips, N, parallel=True)`` runs the character loop with ``numba.prange``
-over the machine's cores; ``parallel=False`` runs it on one thread.
+over the machine's cores; ``parallel=False`` runs it on one thread. Compiled code is cached
+in ``benchmarks/__pycache__`` (numba ``cache=True``): the first run compiles for a few
+minutes on a busy 2-core machine, later runs load it in about a second. Every kernel is
+compiled with ``_nrt=False`` (no reference counting; nothing is allocated inside): with
+numba's runtime on, each call of a helper taking the state namedtuple increfs and decrefs
+its ~40 arrays, which measured 25x slower (49.7 against 2.0 ms for 10 000 characters).
 
 Run ``python benchmarks/crowd_budget.py --check`` to compare it with the reference.
 """
@@ -78,7 +83,7 @@ def make_out(n: int, a: int) -> Out:
 
 # --- extended indexing (bounded element indices) ------------------------------------------
 
-@numba.njit(inline="always")
+@numba.njit(cache=True, _nrt=False)
 def _phase(L, c, e):
     n = L.n[c]
     if L.cyc[c]:
@@ -86,7 +91,7 @@ def _phase(L, c, e):
     return L.ph[c, min(e, n - 1)]
 
 
-@numba.njit(inline="always")
+@numba.njit(cache=True, _nrt=False)
 def _length(L, c, e):
     n = L.n[c]
     if L.cyc[c]:
@@ -94,7 +99,7 @@ def _length(L, c, e):
     return L.dur[c, e] if e < n else 0.0
 
 
-@numba.njit(inline="always")
+@numba.njit(cache=True, _nrt=False)
 def _start(L, c, e):
     n = L.n[c]
     if L.cyc[c]:
@@ -102,12 +107,12 @@ def _start(L, c, e):
     return L.starts[c, min(e, n)]
 
 
-@numba.njit(inline="always")
+@numba.njit(cache=True, _nrt=False)
 def _past_end(L, c, e):
     return (not L.cyc[c]) and e >= L.n[c]
 
 
-@numba.njit(inline="always")
+@numba.njit(cache=True, _nrt=False)
 def _offset(L, c, e, r):
     n = L.n[c]
     if L.cyc[c]:
@@ -115,7 +120,7 @@ def _offset(L, c, e, r):
     return min(e + r, n)
 
 
-@numba.njit(inline="always")
+@numba.njit(cache=True, _nrt=False)
 def _wrap(L, c, tau):
     if not L.cyc[c]:
         return tau
@@ -126,7 +131,7 @@ def _wrap(L, c, tau):
 
 # --- warp, activation, weights --------------------------------------------------------------
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _hermite(x, t0, tau0, t1, tau1, hp, pt, ptau, hn, nt, ntau, tension):
     h = t1 - t0
     if not h > 0.0:
@@ -149,7 +154,7 @@ def _hermite(x, t0, tau0, t1, tau1, hp, pt, ptau, hn, nt, ntau, tension):
             + (-2.0 * s3 + 3.0 * s2) * tau1 + (s3 - s2) * h * m1)
 
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _tau_local(S, n, i, u, tension):
     t0 = S.seg_u0[n, i]
     tau0 = S.seg_tau0[n, i]
@@ -161,7 +166,7 @@ def _tau_local(S, n, i, u, tension):
                     hn, t1 + S.D[n, 1], tau1 + S.d[n, 1, i], tension)
 
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _cap(S, L, n, i, tension):
     c = S.clip[n, i]
     if L.cyc[c]:
@@ -174,14 +179,14 @@ def _cap(S, L, n, i, tension):
     return min(max((tot - tau) / fo, 0.0), 1.0)
 
 
-@numba.njit(inline="always")
+@numba.njit(cache=True, _nrt=False)
 def _ramp(S, n, i, t):
     if S.slope[n, i] == 0.0:
         return min(max(S.a0[n, i], 0.0), 1.0)
     return min(max(S.a0[n, i] + S.slope[n, i] * (t - S.t0[n, i]), 0.0), 1.0)
 
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _act(S, L, n, i, t, tension):
     st = S.status[n, i]
     if st == ACTIVE or st == STOPPING:
@@ -189,7 +194,7 @@ def _act(S, L, n, i, t, tension):
     return 0.0
 
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _layered(prio, act, mask, done, w):
     """Layered blend weights over ``mask`` (SPEC §5), written into ``w``; returns the rest."""
     a = prio.shape[0]
@@ -223,7 +228,7 @@ def _layered(prio, act, mask, done, w):
 
 # --- rows ---------------------------------------------------------------------------------
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _row_support(S, L, T, n, r):
     """Combination of row ``r`` (released slots count as DS)."""
     out = DS
@@ -233,7 +238,7 @@ def _row_support(S, L, T, n, r):
     return out
 
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _row_support_without(S, L, T, n, r, exclude):
     """Combination of row ``r`` without the slots where ``exclude``."""
     out = DS
@@ -243,7 +248,7 @@ def _row_support_without(S, L, T, n, r, exclude):
     return out
 
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _remove(S, n, i, r):
     S.present[n, i, r] = False
     S.e[n, i, r] = 0
@@ -254,7 +259,7 @@ def _remove(S, n, i, r):
         S.v[n, r, i] = 0.0
 
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _clear_slot(S, n, i):
     S.status[n, i] = FREE
     S.fails[n, i] = 0
@@ -270,7 +275,7 @@ def _clear_slot(S, n, i):
     S.rem[n, i] = 0.0
 
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _plan(S, L, T, n, j):
     """Plans row ``j`` from row ``j - 1`` with rules 1–3 (SPEC §4)."""
     a = S.status.shape[1]
@@ -340,7 +345,7 @@ def _plan(S, L, T, n, j):
         S.fl[n] |= RELEASED
 
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _votes(S, L, P, n, j, t):
     """Votes and duration of row ``j`` from its shares (SPEC §5, eq. 6)."""
     a = S.status.shape[1]
@@ -379,7 +384,7 @@ def _votes(S, L, P, n, j, t):
     S.D[n, j] = dur
 
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _freeze_row1(S, L, P, n, t):
     a, k = S.e.shape[1], S.e.shape[2]
     for i in range(a):
@@ -400,7 +405,7 @@ def _freeze_row1(S, L, P, n, t):
 
 # --- requests -----------------------------------------------------------------------------
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _join(S, L, n, i, e0, f, t, boundary):
     k = S.e.shape[2]
     c = S.clip[n, i]
@@ -432,7 +437,7 @@ def _join(S, L, n, i, e0, f, t, boundary):
         S.rem[n, i] = 0.0
 
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _try(S, L, T, P, n, i, f, t, boundary):
     """One try of slot ``i``'s pending request on row 0 at progress ``f``."""
     k = S.e.shape[2]
@@ -460,7 +465,7 @@ def _try(S, L, T, P, n, i, f, t, boundary):
 
 # --- the boundary ---------------------------------------------------------------------------
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _boundary(S, L, T, P, n, tb, d_actual):
     """Ends step c after ``d_actual`` and runs the boundary work at real time ``tb``."""
     a, k = S.e.shape[1], S.e.shape[2]
@@ -566,7 +571,7 @@ def _boundary(S, L, T, P, n, tb, d_actual):
     _freeze_row1(S, L, P, n, tb)
 
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _reset(S, P, n):
     a, k = S.e.shape[1], S.e.shape[2]
     S.fl[n] |= RESET
@@ -590,7 +595,7 @@ def _reset(S, P, n):
 
 # --- commands -----------------------------------------------------------------------------
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _apply_commands(S, L, T, P, n, lo, hi, ev_kind, ev_slot, ev_clip, ev_prio, ev_fi, ev_fo,
                     ev_sfade, ev_best, tk, frame):
     """The commands of character ``n`` (events ``lo..hi-1``, sorted by kind then slot)."""
@@ -671,7 +676,7 @@ def _apply_commands(S, L, T, P, n, lo, hi, ev_kind, ev_slot, ev_clip, ev_prio, e
         _votes(S, L, P, n, 1, tk)
 
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _commands(S, L, T, P, ev_char, ev_kind, ev_slot, ev_clip, ev_prio, ev_fi, ev_fo, ev_sfade,
               ev_best, tk, frame):
     q = 0
@@ -688,7 +693,7 @@ def _commands(S, L, T, P, ev_char, ev_kind, ev_slot, ev_clip, ev_prio, ev_fi, ev
 
 # --- advance and outputs -------------------------------------------------------------------
 
-@numba.njit
+@numba.njit(cache=True, _nrt=False)
 def _one(S, L, T, P, O, n, tk, dt, rate):
     """Advance character ``n`` by one frame (event-driven), then write its outputs."""
     a = S.status.shape[1]
@@ -750,13 +755,16 @@ def _one(S, L, T, P, O, n, tk, dt, rate):
     S.nb[n] = 0
 
 
-def _frame_impl(S, L, T, P, O, tk, dt, rate):
-    for n in prange(S.u.shape[0]):
+@numba.njit(cache=True, _nrt=False)
+def _frame_serial(S, L, T, P, O, tk, dt, rate):
+    for n in range(S.u.shape[0]):
         _one(S, L, T, P, O, n, tk, dt, rate[n])
 
 
-_frame_serial = numba.njit(_frame_impl)
-_frame_parallel = numba.njit(parallel=True)(_frame_impl)
+@numba.njit(cache=True, parallel=True, _nrt=False)
+def _frame_parallel(S, L, T, P, O, tk, dt, rate):
+    for n in prange(S.u.shape[0]):
+        _one(S, L, T, P, O, n, tk, dt, rate[n])
 
 
 class NumbaCrowd:
