@@ -28,18 +28,49 @@ clip's end. Each transition is run at ``--offsets`` request times spread over th
 outgoing clip's cycle, ``t = 2 s + j·C/K``, so the phase at which it is requested varies.
 Timelines run 8 s at 60 fps; crowdsync uses its defaults (``entry="first"``, window 5).
 
+**When a switch stops the outgoing clip.** The baselines join every start at once, so
+their stop is at the request, which is also the join. crowdsync may delay a join until it
+can synchronize; two modes place its stop (both are always run and reported; the flag
+picks the primary one, the ``crowdsync`` entries of the JSON, the targets and the plot's
+order):
+
+- ``--stop-on-join`` (default): what a game does with the crowd engine's ``joined``
+  report: stop the old action once the new one has joined. A first synchronize leaves
+  the outgoing clip playing and reads the incoming start's ``join_time``; the stop is
+  moved there and the schedule synchronized again (same join, checked). A start that can
+  never join while the outgoing clip plays (a one-element hop on one foot against a walk:
+  the window always holds the other foot) falls back to the stop at the request, as a
+  game would have to (``fallback``). So every method stops the outgoing clip when the
+  incoming one joins: the fair comparison.
+- ``--stop-at-request``: the stop as written, at the request; a delayed join leaves a gap
+  that the stand fills.
+
+**Counterfactual ``cs:same``** (always run, never primary): stop on join, and the incoming
+cyclic clip entered at the element whose next four phases equal the outgoing clip's most
+often from the element it shows at the request (so a walk joins a walk in the same
+support, at once, mid-step). The library's ``entry`` rules cannot ask for that (``first``
+takes element 0, ``best`` the first element that is merely compatible, which a single
+support against a double support is), so it is emulated with rotated copies of each
+cyclic clip (``name@k``: the same motion, its sequence starting at element ``k``) entered
+with ``entry="first"``. It measures what a same-support entry rule would buy; it is not a
+method of the library.
+
 **Measure.** World positions at 60 fps are resampled by the metric to 20 fps (GMD's
 constants: contact below 5 cm on two consecutive frames, skating above 0.5 m/s,
 5-interval mean). Height datum: y = 0, each clip's floor (see above), the same for all
-four methods. The toes are measured. The window runs from the request to 0.5 s after
-the last frame where, in any of the four methods, more than one motion (the stand
-included) has weight; all four are measured on the same window. Root motion: each slot's
+methods. The toes are measured. The window runs from the request to 0.5 s after the last
+frame where, in any method or mode, more than one motion (the stand included) has
+weight; every method and mode is measured on the same window. Root motion: each slot's
 root velocity and turn rate are scaled by its time-warp speed dτ/dt before blending (a
-clip played slower moves slower; ``baselines.pose``). ``crowdsync.animate`` as it stands
-moves the root at the clips' own speeds whatever the warp; that variant is reported too
-(``clip-speed root``), as it penalises every method that warps.
+clip played slower moves slower; ``baselines.pose``, ``cs.animate_library(speeds=)``); the
+ablation with the root at the clips' own speeds (``speeds`` = 1) is in the JSON.
+Every 20 fps interval is also put in one frame category by what its frames blend
+(``blend, other phase``: two actions with weight whose support phases differ; ``blend,
+same phase``; ``with the stand``; ``one motion``), per method, so the skating can be
+traced to shifted steps.
 
-    python benchmarks/foot_skating.py [--quick] [--offsets K] [--out DIR] [--mocap DIR]
+    python benchmarks/foot_skating.py [--quick] [--offsets K] [--entry first|best]
+        [--stop-on-join | --stop-at-request] [--only NAME ...] [--out DIR] [--mocap DIR]
 
 Writes ``DIR/foot_skating.json`` and ``DIR/foot_skating.png`` (default ``benchmarks/out``).
 """
@@ -120,12 +151,17 @@ class Transition:
     def clips(self):
         return [c for c in (self.a, self.b) if c is not None]
 
-    def schedule(self, t: float, entry: str = "first"):
-        """The commands for a request at ``t`` (``entry`` for cyclic incoming clips)."""
+    def schedule(self, t: float, entry: str = "first", stop="request"):
+        """The commands for a request at ``t`` (``entry`` for cyclic incoming clips).
+
+        ``stop`` places a switch's stop of the outgoing clip: ``"request"`` at ``t``, a
+        number at that time, None nowhere (the outgoing clip keeps playing).
+        """
         walk = [cs.Start(0.0, 0, self.a, fade_in=0.0, fade_out=FADE)] if self.a else []
         e = entry if self.b in CYCLES or self.b in MIRRORS else "first"
         if self.kind == "switch":
-            return walk + [cs.Stop(t, 0), cs.Start(t, 1, self.b, fade_in=FADE, fade_out=FADE, entry=e)]
+            stops = [] if stop is None else [cs.Stop(t if stop == "request" else float(stop), 0)]
+            return walk + stops + [cs.Start(t, 1, self.b, fade_in=FADE, fade_out=FADE, entry=e)]
         if self.kind == "layered":
             return walk + [cs.Start(t, 1, self.b, priority=2.0, fade_in=FADE, fade_out=FADE)]
         if self.kind == "stop":
@@ -205,6 +241,98 @@ def load_clips(mocap: pathlib.Path, names) -> tuple[dict, dict]:
 
 # --- running ----------------------------------------------------------------------------------
 
+BASELINES = tuple(m for m in B.METHODS if m != "crowdsync")
+MODES = ("stop_on_join", "stop_at_request")
+"""How a switch's outgoing clip is stopped for crowdsync (module docstring)."""
+SAME = "same_support_entry"
+"""The counterfactual variant (module docstring): stop on join, same-support entry."""
+VARIANTS = MODES + (SAME,)
+LABEL = {"stop_on_join": "cs:join", "stop_at_request": "cs:request", SAME: "cs:same"}
+CATEGORIES = ("blend, other phase", "blend, same phase", "with the stand", "one motion")
+
+
+def rotated(clip: cs.Clip, k: int) -> cs.Clip:
+    """A cyclic clip whose sequence starts at element ``k`` (the same motion: ``name@k``)."""
+    return dataclasses.replace(clip, name=f"{clip.name}@{k}", phases=np.roll(clip.phases, -k),
+                               durations=np.roll(clip.durations, -k),
+                               tau0=float(clip.tau0 + np.sum(clip.durations[:k])))
+
+
+def load_library(mocap: pathlib.Path, suite):
+    """The suite's clip library (the stand first: the neutral clip; then the clips by name,
+    then the rotations :func:`rotated` of every cyclic gait), its clips and their info."""
+    clips, info = load_clips(mocap, [c for t in suite for c in t.clips()])
+    names = ["stand"] + sorted(n for n in clips if n != "stand")
+    rots = [rotated(clips[n], k) for n in names[1:] if clips[n].cyclic for k in range(1, len(clips[n].phases))]
+    every = [clips[n] for n in names] + rots
+    return cs.ClipLibrary(every, capacity=len(every), neutral="stand"), clips, info
+
+
+def incoming(tl: cs.Timeline, sched):
+    """The CommandResult of the transition's incoming start (the last start after t = 0), or None."""
+    idx = [i for i, c in enumerate(sched) if isinstance(c, cs.Start) and c.t > 0]
+    return next(r for r in tl.commands if r.index == idx[-1]) if idx else None
+
+
+def same_support_rotation(library, tr: Transition, t: float, **kw) -> int:
+    """The rotation ``k`` of the incoming cycle whose next 4 phases equal the outgoing clip's
+    most often, from the element the outgoing clip shows at the request (ties: smallest)."""
+    alone = B.crowdsync_timing(library, [cs.Start(0.0, 0, tr.a, fade_in=0.0, fade_out=FADE)],
+                               duration=DURATION, fps=FPS, slots=SLOTS, **kw).timeline
+    te = math.ceil(t * FPS - 1e-6) / FPS
+    s = int(np.searchsorted(alone.step_start, te + 1e-9) - 1)
+    e = int(alone.step_element[s, 0])
+    po, pi = library[tr.a].phases, library[tr.b].phases
+    score = lambda k: sum(int(pi[(k + i) % len(pi)] == po[(e + i) % len(po)]) for i in range(4))  # noqa: E731
+    return max(range(len(pi)), key=lambda k: (score(k), -k))
+
+
+def crowdsync_playback(library, tr: Transition, t: float, entry: str, mode: str, **kw):
+    """crowdsync on one request of a transition, the outgoing clip stopped as ``mode`` says.
+
+    ``stop_at_request``: the stop is given with the request (the schedule as written).
+    ``stop_on_join``: the outgoing clip is stopped when the incoming one has joined (what
+    a game does with the engine's ``joined`` report). A first :func:`crowdsync.synchronize`
+    leaves the outgoing clip playing (all the game has until the engine reports the join)
+    and reads the incoming start's ``join_time``; the stop is moved there and the schedule
+    synchronized again. Everything before the stop is the same in both runs, so the second
+    one joins at the same time (``consistent``). A stop placed at a frame-aligned join
+    takes effect in the join's own frame, one frame before a game could react. A start
+    that never joins while the outgoing clip plays (``fallback``: a one-element hop on one
+    foot against a walk) would leave the game on the old clip: its stop stays at the
+    request. ``same_support_entry``: ``stop_on_join`` with the incoming cyclic clip rotated
+    by :func:`same_support_rotation` (the counterfactual of the module docstring). Only
+    switches have a stop to move (and a cyclic incoming clip to rotate); every other
+    transition is the same in all modes. ``kw`` go to :func:`crowdsync.synchronize`.
+
+    Returns:
+      ``(Playback, schedule, info)``, ``info = dict(stop_s, fallback, consistent, probe_join_s,
+      rotation)``.
+    """
+    rotation = 0
+    if mode == SAME and tr.kind == "switch" and library[tr.b].cyclic:
+        rotation = same_support_rotation(library, tr, t, **kw)
+        if rotation:
+            tr = dataclasses.replace(tr, b=f"{tr.b}@{rotation}")
+    sched = tr.schedule(t, entry)
+    info = dict(stop_s=t if tr.kind in ("switch", "stop") else None, fallback=None, consistent=True,
+                probe_join_s=None, rotation=rotation)
+    if mode in ("stop_on_join", SAME) and tr.kind == "switch":
+        probe_sched = tr.schedule(t, entry, stop=None)
+        probe = B.crowdsync_timing(library, probe_sched, duration=DURATION, fps=FPS, slots=SLOTS, **kw).timeline
+        res = incoming(probe, probe_sched)
+        if res.join_time is None:
+            info["fallback"] = f"never joins while the outgoing clip plays ({res.reason})"
+        else:
+            sched = tr.schedule(t, entry, stop=res.join_time)
+            info.update(stop_s=float(res.join_time), probe_join_s=float(res.join_time))
+    pb = B.crowdsync_timing(library, sched, duration=DURATION, fps=FPS, slots=SLOTS, **kw)
+    if info["probe_join_s"] is not None:
+        got = incoming(pb.timeline, sched).join_time
+        info["consistent"] = bool(got is not None and abs(got - info["probe_join_s"]) < 1e-9)
+    return pb, sched, info
+
+
 def join_info(tl: cs.Timeline, sched, periods, frames: slice) -> dict | None:
     """How crowdsync joined the transition's incoming start (None if there is none).
 
@@ -216,13 +344,12 @@ def join_info(tl: cs.Timeline, sched, periods, frames: slice) -> dict | None:
     ``max_speed`` is the incoming clip's largest time-warp speed dτ/dt while it has weight
     in the window.
     """
-    idx = [i for i, c in enumerate(sched) if isinstance(c, cs.Start) and c.t > 0]
-    if not idx:
+    res = incoming(tl, sched)
+    if res is None:
         return None
-    res = next(r for r in tl.commands if r.index == idx[-1])
     if res.join_time is None:
         return dict(kind="never", old=None, new=None, progress=None, max_speed=None)
-    slot = sched[idx[-1]].slot
+    slot = res.command.slot
     s = int(np.searchsorted(tl.step_start, res.join_time + 1e-9) - 1)  # the step it joined in
     new = cs.Phase(int(tl.step_phase[s, slot])).name
     others = [a for a in range(tl.slots) if a != slot and tl.step_clip[s, a] >= 0]
@@ -245,39 +372,90 @@ def join_info(tl: cs.Timeline, sched, periods, frames: slice) -> dict | None:
                 max_speed=float(speed.max()) if speed.size else None)
 
 
-def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: str = "first"):
-    """All methods on one transition at ``offsets`` request times."""
+def phases_of(pb: B.Playback, library) -> np.ndarray:
+    """``int8[F, A]``: each slot's support phase at its motion time (DS where nothing plays)."""
+    out = np.zeros(pb.clip.shape, np.int8)
+    for c in np.unique(pb.clip[pb.clip >= 0]):
+        clip = library.clips[int(c)]
+        starts = clip.tau0 + np.concatenate([[0.0], np.cumsum(clip.durations)])
+        on = pb.clip == c
+        tau = pb.motion_time[on]
+        if clip.cyclic:
+            tau = clip.tau0 + np.mod(tau - clip.tau0, clip.total)
+        i = np.clip(np.searchsorted(starts, tau + 1e-9, side="right") - 1, 0, len(clip.phases) - 1)
+        out[on] = np.asarray(clip.phases)[i]
+    return out
+
+
+def skating_by_frame(pb: B.Playback, library, positions, frames: slice, eps: float = 1e-6) -> dict:
+    """Skating intervals and intervals of the window per frame category (:data:`CATEGORIES`).
+
+    An interval (20 fps: frames ``3i .. 3i+3`` of the window) takes the first category in
+    :data:`CATEGORIES` order that any of its frames has.
+    """
+    sk = cs.skating_ratio(np.asarray(positions)[frames], FPS, B.COMMON_FEET, floor=0.0).skating
+    w = pb.weight[frames] > eps
+    ph = phases_of(pb, library)[frames]
+    two = w.sum(1) >= 2
+    same = two & np.all(np.where(w, ph, ph[np.arange(len(ph)), np.argmax(w, 1)][:, None]) ==
+                        ph[np.arange(len(ph)), np.argmax(w, 1)][:, None], axis=1)
+    cat = np.where(two & ~same, 0, np.where(same, 1, np.where(pb.neutral[frames] > eps, 2, 3)))
+    step = int(round(FPS / 20.0))
+    out = {c: [0, 0] for c in CATEGORIES}
+    for i, s in enumerate(sk):
+        c = CATEGORIES[int(cat[step * i: step * i + step + 1].min())]
+        out[c][0] += int(s)
+        out[c][1] += 1
+    return out
+
+
+def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: str = "first",
+                   primary: str = "stop_on_join"):
+    """Every method and crowdsync variant on one transition at ``offsets`` request times."""
     period = clips[tr.a].total if tr.a else clips["stand"].total
     scale = clips[tr.a or tr.b].poses.leg_length
     periods = [c.total if c.cyclic else np.inf for c in library.clips]
     runs = []
     for j in range(offsets):
         t = round(LEAD + j * period / offsets, 4)
-        sched = tr.schedule(t, entry)
-        pbs = B.play_all(library, sched, duration=DURATION, fps=FPS, slots=SLOTS)
+        pbs = B.play_all(library, tr.schedule(t, entry), duration=DURATION, fps=FPS, slots=SLOTS, methods=BASELINES)
+        cs_runs = {v: crowdsync_playback(library, tr, t, entry, v) for v in VARIANTS}
         k0 = int(math.ceil(t * FPS - 1e-6))
+        # One window for every method and variant, so the baselines have one figure.
+        every = list(pbs.values()) + [pb for pb, _, _ in cs_runs.values()]
         last = max(int(np.flatnonzero(B.blending_frames(pb))[-1]) if B.blending_frames(pb).any() else k0
-                   for pb in pbs.values())
+                   for pb in every)
         k1 = min(pbs["naive"].clip.shape[0], last + 1 + int(round(TAIL * FPS)))
         frames = slice(k0, k1)
         run = dict(t=t, window_s=[k0 / FPS, k1 / FPS], clipped=k1 >= pbs["naive"].clip.shape[0])
-        for m, pb in pbs.items():
+
+        def measured(pb):
             pos = B.pose(pb, poses, library, scale=scale)
-            run[m] = B.measure(pos, FPS, frames=frames)
-            pos_raw = B.pose(pb, poses, library, scale=scale, warp_root=False)
-            run[m]["clip_speed_root"] = B.measure(pos_raw, FPS, frames=frames)
-        cs_pb = pbs["crowdsync"]
-        starts = [i for i, c in enumerate(sched) if isinstance(c, cs.Start)]
-        run["crowdsync"]["delays"] = [cs_pb.delays[n] for n, i in enumerate(starts) if sched[i].t > 0]
-        tl = cs_pb.timeline
-        run["crowdsync"]["dropped"] = [r.reason for r in tl.commands if isinstance(r.command, cs.Start) and r.dropped]
-        run["crowdsync"]["join"] = join_info(tl, sched, periods, frames)
+            out = B.measure(pos, FPS, frames=frames)
+            out["by_frame"] = skating_by_frame(pb, library, pos, frames)
+            out["clip_speed_root"] = B.measure(B.pose(pb, poses, library, scale=scale, warp_root=False), FPS,
+                                               frames=frames)
+            return out
+
+        for m, pb in pbs.items():
+            run[m] = measured(pb)
+        run["crowdsync_modes"] = {}
+        for v, (pb, sched, info) in cs_runs.items():
+            starts = [i for i, c in enumerate(sched) if isinstance(c, cs.Start)]
+            tl = pb.timeline
+            run["crowdsync_modes"][v] = dict(
+                measured(pb), delays=[pb.delays[n] for n, i in enumerate(starts) if sched[i].t > 0],
+                dropped=[r.reason for r in tl.commands if isinstance(r.command, cs.Start) and r.dropped],
+                join=join_info(tl, sched, periods, frames), neutral_peak=float(pb.neutral[frames].max()), **info)
+        run["crowdsync"] = run["crowdsync_modes"][primary]
         run["neutral_peak"] = {m: float(pb.neutral[frames].max()) for m, pb in pbs.items()}
         runs.append(run)
     return dict(name=tr.name, what=tr.what, kind=tr.kind, a=tr.a, b=tr.b, scale_m=round(scale, 4),
                 runs=runs, pooled={m: pool([r[m] for r in runs]) for m in B.METHODS},
+                pooled_modes={v: pool([r["crowdsync_modes"][v] for r in runs]) for v in VARIANTS},
                 pooled_clip_speed_root={m: pool([r[m]["clip_speed_root"] for r in runs]) for m in B.METHODS},
-                delays=[d for r in runs for d in r["crowdsync"]["delays"]])
+                delays=[d for r in runs for d in r["crowdsync"]["delays"]],
+                delays_modes={v: [d for r in runs for d in r["crowdsync_modes"][v]["delays"]] for v in VARIANTS})
 
 
 def pool(rows):
@@ -290,45 +468,67 @@ def pool(rows):
                 skating=sk, intervals=n, contact=c)
 
 
+def pool_frames(rows):
+    """Skating intervals and intervals per frame category, summed over runs."""
+    return {c: [sum(r["by_frame"][c][0] for r in rows), sum(r["by_frame"][c][1] for r in rows)] for c in CATEGORIES}
+
+
 # --- reporting --------------------------------------------------------------------------------
 
-def table(results, overall, key="pooled"):
-    head = f"{'transition':<18}" + "".join(f"{m:>11}" for m in B.METHODS) + " |" + \
-        "".join(f"{m:>11}" for m in B.METHODS) + "  crowdsync delays (s)"
-    lines = [f"{'':<18}{'skating ratio (GMD, 20 fps)':^44} |{'sliding speed (cm/s)':^44}", head]
+def columns(primary):
+    """Table columns: the baselines, crowdsync in the primary mode, the other mode, the counterfactual."""
+    return list(BASELINES) + [primary] + [m for m in MODES if m != primary] + [SAME]
+
+
+def _cell(pooled, pooled_modes, col):
+    return pooled_modes[col] if col in VARIANTS else pooled[col]
+
+
+def table(results, overall, overall_modes, primary, key="pooled"):
+    cols = columns(primary)
+    names = [LABEL.get(c, c) for c in cols]
+    w = 11 * len(cols)
+    head = f"{'transition':<18}" + "".join(f"{n:>11}" for n in names) + " |" + \
+        "".join(f"{n:>11}" for n in names) + f"  {LABEL[primary]} delays (s)"
+    lines = [f"{'':<18}{'skating ratio (GMD, 20 fps)':^{w}} |{'sliding speed (cm/s)':^{w}}", head]
     for r in results:
-        p = r[key]
-        d = [x for x in r["delays"] if x is not None]
+        p, pm = r[key], r["pooled_modes"]
+        d = [x for x in r["delays_modes"][primary] if x is not None]
         dl = f"  mean {np.mean(d):.3f} max {np.max(d):.3f}" if d else ""
-        nd = sum(1 for x in r["delays"] if x is None)
+        nd = sum(1 for x in r["delays_modes"][primary] if x is None)
         if nd:
             dl += f" ({nd} never joined)"
-        lines.append(f"{r['name']:<18}" + "".join(f"{p[m]['ratio']:>11.3f}" for m in B.METHODS) + " |" +
-                     "".join(f"{p[m]['speed']:>11.1f}" for m in B.METHODS) + dl)
-    lines.append(f"{'overall':<18}" + "".join(f"{overall[m]['ratio']:>11.3f}" for m in B.METHODS) + " |" +
-                 "".join(f"{overall[m]['speed']:>11.1f}" for m in B.METHODS))
+        nf = sum(1 for run in r["runs"] if run["crowdsync_modes"][primary]["fallback"])
+        if nf:
+            dl += f" ({nf} stopped at the request: never join)"
+        lines.append(f"{r['name']:<18}" + "".join(f"{_cell(p, pm, c)['ratio']:>11.3f}" for c in cols) + " |" +
+                     "".join(f"{_cell(p, pm, c)['speed']:>11.1f}" for c in cols) + dl)
+    lines.append(f"{'overall':<18}" + "".join(f"{_cell(overall, overall_modes, c)['ratio']:>11.3f}" for c in cols) +
+                 " |" + "".join(f"{_cell(overall, overall_modes, c)['speed']:>11.1f}" for c in cols))
     return "\n".join(lines)
 
 
-def plot(results, overall, path):
+def plot(results, overall, overall_modes, primary, path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    cols = columns(primary)
     names = [r["name"] for r in results] + ["overall"]
-    fig, axes = plt.subplots(2, 1, figsize=(max(8, 0.9 * len(names) + 2), 7), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(max(8, 1.1 * len(names) + 2), 7), sharex=True)
     x = np.arange(len(names))
-    wdt = 0.8 / len(B.METHODS)
-    for i, m in enumerate(B.METHODS):
-        ratio = [r["pooled"][m]["ratio"] for r in results] + [overall[m]["ratio"]]
-        speed = [r["pooled"][m]["speed"] for r in results] + [overall[m]["speed"]]
-        axes[0].bar(x + (i - 1.5) * wdt, ratio, wdt, label=m)
-        axes[1].bar(x + (i - 1.5) * wdt, speed, wdt, label=m)
+    wdt = 0.8 / len(cols)
+    for i, c in enumerate(cols):
+        cells = [_cell(r["pooled"], r["pooled_modes"], c) for r in results] + [_cell(overall, overall_modes, c)]
+        off = (i - (len(cols) - 1) / 2) * wdt
+        axes[0].bar(x + off, [v["ratio"] for v in cells], wdt, label=LABEL.get(c, c))
+        axes[1].bar(x + off, [v["speed"] for v in cells], wdt, label=LABEL.get(c, c))
     axes[0].set_ylabel("skating ratio (GMD, 20 fps)")
     axes[1].set_ylabel("contact sliding speed (cm/s)")
-    axes[0].legend(ncol=4, fontsize=8)
+    axes[0].legend(ncol=len(cols), fontsize=8)
     axes[1].set_xticks(x)
     axes[1].set_xticklabels(names, rotation=40, ha="right", fontsize=8)
-    fig.suptitle(f"Foot skating of CMU transitions ({FPS:g} fps timelines, metric at 20 fps, floor y = 0)")
+    fig.suptitle(f"Foot skating of CMU transitions ({FPS:g} fps timelines, metric at 20 fps, floor y = 0; "
+                 f"cs:same is a counterfactual)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -347,85 +547,137 @@ def machine() -> dict:
     return dict(cpu=cpu, cores=os.cpu_count(), python=platform.python_version(), jax=jax.__version__)
 
 
-def main(argv=None):
+def select(ap, args):
+    """The transitions the arguments ask for (``--quick``, ``--only``)."""
+    wanted = args.only or (QUICK if args.quick else [t.name for t in SUITE])
+    unknown = [n for n in wanted if n not in {t.name for t in SUITE}]
+    if unknown:
+        ap.error(f"--only: unknown transition {unknown[0]!r}")
+    return [t for t in SUITE if t.name in wanted]
+
+
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help=f"only {', '.join(QUICK)}, one request time each")
     ap.add_argument("--offsets", type=int, default=None, help="request times per transition (default 4; 1 with --quick)")
     ap.add_argument("--only", nargs="+", default=None, help="transitions to run (names)")
     ap.add_argument("--entry", choices=("first", "best"), default="first",
                     help="crowdsync's entry rule for cyclic incoming clips (default: the paper's 'first')")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--stop-on-join", dest="mode", action="store_const", const="stop_on_join",
+                      help="primary mode (default): crowdsync's outgoing clip stops when the incoming one joins")
+    mode.add_argument("--stop-at-request", dest="mode", action="store_const", const="stop_at_request",
+                      help="primary mode: the outgoing clip stops at the request (the stand fills a delayed join)")
+    ap.set_defaults(mode="stop_on_join")
     ap.add_argument("--mocap", type=pathlib.Path, default=DEFAULT_MOCAP, help="shared mocap folder")
     ap.add_argument("--out", type=pathlib.Path, default=HERE / "out", help="output folder")
+    return ap
+
+
+def main(argv=None):
+    ap = parser()
     args = ap.parse_args(argv)
     offsets = args.offsets if args.offsets is not None else (1 if args.quick else 4)
     if offsets < 1:
         ap.error(f"--offsets: {offsets} must be >= 1")
-    wanted = args.only or (QUICK if args.quick else [t.name for t in SUITE])
-    unknown = [n for n in wanted if n not in {t.name for t in SUITE}]
-    if unknown:
-        ap.error(f"--only: unknown transition {unknown[0]!r}")
-    suite = [t for t in SUITE if t.name in wanted]
+    suite = select(ap, args)
+    primary = args.mode
 
     t_start = time.perf_counter()
-    clips, info = load_clips(args.mocap, [c for t in suite for c in t.clips()])
-    names = ["stand"] + sorted(n for n in clips if n != "stand")
-    library = cs.ClipLibrary([clips[n] for n in names], capacity=len(names), neutral="stand")
+    library, clips, info = load_library(args.mocap, suite)
     poses = B.make_poses(library)
     t_load = time.perf_counter() - t_start
 
     results = []
     for tr in suite:
         t0 = time.perf_counter()
-        results.append(run_transition(tr, library, poses, clips, offsets, args.entry))
+        results.append(run_transition(tr, library, poses, clips, offsets, args.entry, primary))
         print(f"  {tr.name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-    overall = {m: pool([run[m] for r in results for run in r["runs"]]) for m in B.METHODS}
-    overall_raw = {m: pool([run[m]["clip_speed_root"] for r in results for run in r["runs"]]) for m in B.METHODS}
+    every_run = [run for r in results for run in r["runs"]]
+    overall = {m: pool([run[m] for run in every_run]) for m in B.METHODS}
+    overall_modes = {v: pool([run["crowdsync_modes"][v] for run in every_run]) for v in VARIANTS}
+    overall_raw = {m: pool([run[m]["clip_speed_root"] for run in every_run]) for m in B.METHODS}
+    overall_raw_modes = {v: pool([run["crowdsync_modes"][v]["clip_speed_root"] for run in every_run])
+                         for v in VARIANTS}
+    by_frame = {m: pool_frames([run[m] for run in every_run]) for m in BASELINES}
+    by_frame.update({v: pool_frames([run["crowdsync_modes"][v] for run in every_run]) for v in VARIANTS})
     elapsed = time.perf_counter() - t_start
 
-    ratio = {m: overall[m]["ratio"] for m in B.METHODS}
-    targets = dict(
-        half_of_naive=bool(ratio["crowdsync"] <= 0.5 * ratio["naive"]),
-        below_normalized=bool(ratio["crowdsync"] < ratio["normalized"]),
-        below_marker=bool(ratio["crowdsync"] < ratio["marker"]))
-    delays = [d for r in results for d in r["delays"]]
-    joined = [d for d in delays if d is not None]
-    by_join = {}
-    for r in results:
-        for run in r["runs"]:
-            j = run["crowdsync"]["join"]
-            by_join.setdefault(j["kind"] if j else "no start", []).append(run)
-    by_join = {k: dict(runs=len(v), **{m: pool([run[m] for run in v]) for m in B.METHODS})
-               for k, v in sorted(by_join.items())}
+    def targets_of(cs_ratio):
+        return dict(half_of_naive=bool(cs_ratio <= 0.5 * overall["naive"]["ratio"]),
+                    below_normalized=bool(cs_ratio < overall["normalized"]["ratio"]),
+                    below_marker=bool(cs_ratio < overall["marker"]["ratio"]))
+
+    targets = targets_of(overall["crowdsync"]["ratio"])
+    targets_modes = {v: targets_of(overall_modes[v]["ratio"]) for v in VARIANTS}
+
+    def delay_stats(v):
+        d = [x for r in results for x in r["delays_modes"][v]]
+        j = [x for x in d if x is not None]
+        return dict(joined=len(j), never=len(d) - len(j), mean=float(np.mean(j)) if j else None,
+                    max=float(np.max(j)) if j else None,
+                    fallback=sum(1 for run in every_run if run["crowdsync_modes"][v]["fallback"]),
+                    inconsistent=sum(1 for run in every_run if not run["crowdsync_modes"][v]["consistent"]))
+
+    delays_modes = {v: delay_stats(v) for v in VARIANTS}
+
+    def by_join(v):
+        groups = {}
+        for run in every_run:
+            j = run["crowdsync_modes"][v]["join"]
+            groups.setdefault(j["kind"] if j else "no start", []).append(run)
+        return {k: dict(runs=len(g), **{m: pool([run[m] for run in g]) for m in BASELINES},
+                        crowdsync=pool([run["crowdsync_modes"][v] for run in g]))
+                for k, g in sorted(groups.items())}
+
+    by_join_modes = {v: by_join(v) for v in VARIANTS}
+    cols = columns(primary)
 
     print(f"Foot skating, {len(suite)} transitions x {offsets} request times; timelines {FPS:g} fps, "
-          f"metric at 20 fps (GMD), height datum y = 0 (each clip's floor), toes measured")
-    print(table(results, overall))
-    print("\nclip-speed root (crowdsync.animate as is: root at the clips' own speeds, whatever the warp):")
-    print(table(results, overall_raw, key="pooled_clip_speed_root"))
-    print(f"\ncrowdsync start delays: {len(joined)} joined, mean {np.mean(joined):.3f} s, max "
-          f"{np.max(joined):.3f} s; {len(delays) - len(joined)} never joined" if joined else "")
-    print("\nby how crowdsync joined the incoming clip (pooled skating ratio of every method on those runs):")
-    for k, v in by_join.items():
-        print(f"  {k:<15} {v['runs']:>3} runs  " + "  ".join(f"{m} {v[m]['ratio']:.3f}" for m in B.METHODS))
-    print(f"targets: crowdsync ratio <= half of naive: {targets['half_of_naive']}; below normalized: "
-          f"{targets['below_normalized']}; below marker: {targets['below_marker']}")
+          f"metric at 20 fps (GMD), height datum y = 0 (each clip's floor), toes measured; crowdsync entry "
+          f"{args.entry!r}. cs:join: the outgoing clip stops when the incoming one joins (default); cs:request: "
+          f"at the request; cs:same: counterfactual, stop on join and a same-support entry (rotated cycles). "
+          f"The baselines join at once: their stop is at the request in every mode.")
+    print(table(results, overall, overall_modes, primary))
+    print("\nablation, root at the clips' own speeds (speeds = 1), overall: " +
+          ", ".join(f"{LABEL.get(c, c)} {_cell(overall_raw, overall_raw_modes, c)['ratio']:.3f}" for c in cols))
+    print("\nskating intervals / intervals by frame category, all runs:")
+    for cat in CATEGORIES:
+        print(f"  {cat:<20}" + "".join(f"{LABEL.get(c, c):>11} {by_frame[c][cat][0]:>3}/{by_frame[c][cat][1]:<4}"
+                                         for c in cols))
+    for v in VARIANTS:
+        d = delays_modes[v]
+        print(f"\n{LABEL[v]}: start delays {d['joined']} joined, mean {d['mean']:.3f} s, max {d['max']:.3f} s; "
+              f"{d['never']} never joined; {d['fallback']} stopped at the request (never join while the outgoing "
+              f"clip plays); {d['inconsistent']} re-run joins differing from the probe")
+        print("  by how crowdsync joined the incoming clip (pooled skating ratio of every method on those runs):")
+        for k, g in by_join_modes[v].items():
+            print(f"    {k:<15} {g['runs']:>3} runs  " + "  ".join(f"{m} {g[m]['ratio']:.3f}" for m in B.METHODS))
+        t = targets_modes[v]
+        print(f"  targets: ratio <= half of naive: {t['half_of_naive']}; below normalized: "
+              f"{t['below_normalized']}; below marker: {t['below_marker']}")
     print(f"run time {elapsed:.1f} s (clips {t_load:.1f} s)")
 
     args.out.mkdir(parents=True, exist_ok=True)
     doc = dict(
-        benchmark="foot_skating", suite=[t.name for t in suite], offsets=offsets,
+        benchmark="foot_skating", suite=[t.name for t in suite], offsets=offsets, mode=primary,
+        modes=list(MODES), variants=list(VARIANTS), labels=LABEL,
         config=dict(timeline_fps=FPS, metric_fps=20.0, duration_s=DURATION, fade_s=FADE, lead_s=LEAD,
                     tail_s=TAIL, slots=SLOTS, height_datum="y = 0: each clip's floor (contact floor "
                     "estimate of its whole take) moved to 0 before normalization; same for all methods",
                     measured_joints="toes (common joint set)", root="warp-aware (velocity x dtau/dt)",
-                    crowdsync=dict(entry=args.entry, window=5, max_start_delay=16)),
-        clips=info, transitions=results, overall=overall, overall_clip_speed_root=overall_raw,
-        targets=targets, by_crowdsync_join=by_join, crowdsync_delays=dict(joined=len(joined), never=len(delays) - len(joined),
-                                               mean=float(np.mean(joined)) if joined else None,
-                                               max=float(np.max(joined)) if joined else None),
+                    window="request to 0.5 s after the last frame where any method or variant blends",
+                    crowdsync=dict(entry=args.entry, window=5, max_start_delay=16, mode=primary),
+                    same_support_entry="counterfactual: stop on join, incoming cycle rotated to the element whose "
+                    "next 4 phases equal the outgoing clip's most often (not a library method)"),
+        clips=info, transitions=results, overall=overall, overall_modes=overall_modes,
+        overall_clip_speed_root=overall_raw, overall_clip_speed_root_modes=overall_raw_modes,
+        skating_by_frame=by_frame, targets=targets, targets_modes=targets_modes,
+        by_crowdsync_join=by_join_modes[primary], by_crowdsync_join_modes=by_join_modes,
+        crowdsync_delays=delays_modes[primary], crowdsync_delays_modes=delays_modes,
         run_time_s=elapsed, load_time_s=t_load, machine=machine())
     (args.out / "foot_skating.json").write_text(json.dumps(doc, indent=1, default=float))
-    plot(results, overall, args.out / "foot_skating.png")
+    plot(results, overall, overall_modes, primary, args.out / "foot_skating.png")
     print(f"wrote {args.out / 'foot_skating.json'} and {args.out / 'foot_skating.png'}")
     return doc
 

@@ -17,6 +17,10 @@ _spec = importlib.util.spec_from_file_location("baselines", ROOT / "benchmarks" 
 B = importlib.util.module_from_spec(_spec)
 sys.modules.setdefault("baselines", B)  # dataclasses look their module up by name
 _spec.loader.exec_module(B)
+_spec = importlib.util.spec_from_file_location("foot_skating", ROOT / "benchmarks" / "foot_skating.py")
+FS = importlib.util.module_from_spec(_spec)
+sys.modules.setdefault("foot_skating", FS)
+_spec.loader.exec_module(FS)
 
 FPS = 60.0
 DT = 1.0 / FPS
@@ -268,6 +272,79 @@ def test_pose_root_follows_the_warp_speed(lib):
     assert B.measure(raw, FPS)["ratio"] > 0.2
 
 
+# --- the suite's schedule modes (builtin clips; two slots and a window of 2, as above) -------------------
+
+SYNC = dict(window=2)  # the executable compiled by the test above (same library shapes, two slots)
+
+
+def _stops(sched):
+    return [c.t for c in sched if isinstance(c, cs.Stop)]
+
+
+def test_stop_on_join_moves_the_outgoing_stop_to_the_join(lib):
+    # A punch (non-cyclic) waits for the next step boundary: its join comes after the request.
+    tr = FS.Transition("walk>punch", "", "switch", "walk", "punch")
+    t = 1.3
+    pb, sched, info = FS.crowdsync_playback(lib, tr, t, "first", "stop_on_join", **SYNC)
+    join = FS.incoming(pb.timeline, sched).join_time
+    assert join > t + 1e-3 and info["consistent"] and info["fallback"] is None
+    assert _stops(sched) == [join] and info["stop_s"] == join == info["probe_join_s"]
+    k = int(math.ceil(join * FPS - 1e-6))
+    # The walk plays at full weight until the punch joins, then fades out over its 0.3 s.
+    assert np.all(pb.activation[:k, 0] == 1.0) and pb.activation[k, 0] < 1.0
+    np.testing.assert_allclose(pb.activation[k + 2, 0], 1 - 3 * DT / FS.FADE, atol=1e-5)
+    # Stopped at the request instead, the same join finds the walk already fading.
+    pr, sr, ir = FS.crowdsync_playback(lib, tr, t, "first", "stop_at_request", **SYNC)
+    assert _stops(sr) == [t] and ir["stop_s"] == t
+    assert FS.incoming(pr.timeline, sr).join_time == pytest.approx(join, abs=1e-9)
+    assert pr.activation[k - 1, 0] < 1.0
+
+
+def test_stop_on_join_falls_back_to_the_request_when_the_start_never_joins(lib):
+    # A one-element left-foot stand never fits a window of a trot (RS, LS, RS, ...).
+    lib2 = lib.add(cs.make_clip("trot", ["RS", "LS"], [0.3, 0.3], cyclic=True))
+    lib2 = lib2.add(cs.make_clip("lean_left", ["LS"], [1.0], cyclic=False))
+    tr = FS.Transition("trot>lean", "", "switch", "trot", "lean_left")
+    pb, sched, info = FS.crowdsync_playback(lib2, tr, 1.3, "first", "stop_on_join", **SYNC)
+    assert "never joins" in info["fallback"] and info["stop_s"] == 1.3 and _stops(sched) == [1.3]
+    # Stopped at the request, the trot leaves and the lean joins once it has.
+    join = FS.incoming(pb.timeline, sched).join_time
+    assert join is not None and join > 1.3 + FS.FADE - 1e-9
+
+
+def test_rotated_clip_is_the_same_motion_from_another_element(lib):
+    walk = lib["walk"]
+    r = FS.rotated(walk, 3)
+    assert r.name == "walk@3" and r.total == pytest.approx(walk.total)
+    assert r.phases.tolist() == np.roll(walk.phases, -3).tolist()
+    assert r.tau0 == pytest.approx(walk.tau0 + walk.durations[:3].sum())
+    assert r.poses is walk.poses
+
+
+def _single_against_double(tl):
+    """Steps where one slot shows a single support and the other a double support."""
+    both = (tl.step_clip >= 0).all(1)
+    single = np.isin(tl.step_phase, (int(cs.Phase.RS), int(cs.Phase.LS)))
+    ds = tl.step_phase == int(cs.Phase.DS)
+    return int((both & ((single[:, 0] & ds[:, 1]) | (ds[:, 0] & single[:, 1]))).sum())
+
+
+def test_same_support_entry_never_puts_a_single_support_on_a_double_support(lib):
+    lib2 = lib
+    for k in range(1, 4):
+        lib2 = lib2.add(FS.rotated(lib["walk"], k).mirrored(name=f"walk_m@{k}"))
+    lib2 = lib2.add(lib["walk"].mirrored(name="walk_m"))
+    tr = FS.Transition("walk>walk_m", "", "switch", "walk", "walk_m")
+    shifted = 0
+    for t in (1.3, 1.45, 1.6):
+        pb, sched, info = FS.crowdsync_playback(lib2, tr, t, "first", FS.SAME, **SYNC)
+        assert _single_against_double(pb.timeline) == 0
+        assert FS.incoming(pb.timeline, sched).delay <= DT + 1e-9  # joins at once (the request's frame)
+        first, _, _ = FS.crowdsync_playback(lib2, tr, t, "first", "stop_on_join", **SYNC)
+        shifted += _single_against_double(first.timeline)
+    assert shifted > 0  # entry="first" does pair them (the paper's algebra: DS is neutral)
+
+
 # --- the benchmark on real clips ------------------------------------------------------------------------
 
 @pytest.mark.mocap
@@ -292,3 +369,20 @@ def test_foot_skating_quick_writes_finite_figures(mocap_dir, tmp_path):
     stand = doc["transitions"][2]["pooled"]
     assert len({round(stand[m]["ratio"], 12) for m in B.METHODS}) == 1
     assert "overall" in proc.stdout and "crowdsync" in proc.stdout
+    # Both stop modes (and the counterfactual) are reported; stop on join is the default.
+    assert doc["mode"] == "stop_on_join" and set(doc["overall_modes"]) == set(FS.VARIANTS)
+    assert doc["overall"]["crowdsync"] == doc["overall_modes"]["stop_on_join"]
+    assert all(label in proc.stdout for label in ("cs:join", "cs:request", "cs:same"))
+    for tr in doc["transitions"]:
+        for run in tr["runs"]:
+            modes = run["crowdsync_modes"]
+            assert all(modes[v]["consistent"] for v in FS.VARIANTS)
+            if tr["kind"] == "switch":
+                assert modes["stop_at_request"]["stop_s"] == run["t"]
+                join = run["t"] + modes["stop_on_join"]["delays"][0]
+                assert modes["stop_on_join"]["stop_s"] == pytest.approx(join, abs=1e-6)
+            for m in list(FS.BASELINES) + [modes[v] for v in FS.VARIANTS]:
+                cell = run[m] if isinstance(m, str) else m
+                cats = cell["by_frame"]
+                assert sum(c[1] for c in cats.values()) == cell["intervals"]
+                assert sum(c[0] for c in cats.values()) == cell["skating"]
