@@ -33,7 +33,7 @@ and motion times and weights (to 1e-9) with the reference on a few characters.
 Usage::
 
     python benchmarks/crowd_budget.py                 # full sweep (long: N = 10^6, A = 8)
-    python benchmarks/crowd_budget.py --quick         # N = 1 000, 10 000; A = 4; a few frames
+    python benchmarks/crowd_budget.py --quick         # N = 100, 1 000, 10 000; A = 4; a few frames
     python benchmarks/crowd_budget.py --check         # baselines against the reference
     python benchmarks/crowd_budget.py -N 100000 -A 8 --methods jax,numba_par --frames 30
 """
@@ -476,14 +476,15 @@ def machine() -> str:
 
 def print_table(rows):
     head = f"{'method':10s} {'N':>9s} {'A':>2s} {'median ms':>10s} {'p95 ms':>9s} {'compile s':>9s} " \
-           f"{'B/char':>7s} {'chars*frames/s':>15s} {'of 16.7ms':>9s} {'crossing':>8s}"
+           f"{'B/char':>7s} {'chars*frames/s':>15s} {'of 16.7ms':>9s} {'crossing':>8s} {'recomp':>6s}"
     print(head)
     print("-" * len(head))
     for r in rows:
         bpc = "-" if r["bytes_per_char"] is None else f"{r['bytes_per_char']:.0f}"
         print(f"{r['method']:10s} {r['N']:>9d} {r['A']:>2d} {r['median_ms']:>10.3f} {r['p95_ms']:>9.3f} "
               f"{r['compile_s']:>9.2f} {bpc:>7s} {r['chars_frames_per_s']:>15.3g} "
-              f"{r['budget_share']:>8.1%} {r['crossing_mean']:>8.1%}")
+              f"{r['budget_share']:>8.1%} {r['crossing_mean']:>8.1%} "
+              f"{'-' if r['recompiles_timed'] is None else r['recompiles_timed']:>6}")
 
 
 def print_mix(rows):
@@ -496,7 +497,7 @@ def print_mix(rows):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("-N", "--n", default="1000,10000,100000,1000000", help="comma-separated crowd sizes")
+    ap.add_argument("-N", "--n", default="100,1000,10000,100000,1000000", help="comma-separated crowd sizes")
     ap.add_argument("-A", "--slots", default="2,4,8", help="comma-separated slot counts")
     ap.add_argument("--methods", default="jax,numba,numba_par,numpy,python",
                     help="comma-separated: jax, numba, numba_par, numpy, python")
@@ -506,8 +507,8 @@ def main(argv=None):
     ap.add_argument("--python-max-n", type=int, default=1000, help="largest N for the Python reference")
     ap.add_argument("--numpy-max-n", type=int, default=100000, help="largest N for the NumPy baseline")
     ap.add_argument("--mix-n", default="10000,100000", help="crowd sizes of the boundary-mix measurement ('' skips)")
-    ap.add_argument("--mix-methods", default="jax,numba_par,numpy")
-    ap.add_argument("--quick", action="store_true", help="N = 1000, 10000; A = 4; 10 frames (smoke run)")
+    ap.add_argument("--mix-methods", default="jax,numba,numba_par,numpy")
+    ap.add_argument("--quick", action="store_true", help="N = 100, 1000, 10000; A = 4; 10 frames (smoke run)")
     ap.add_argument("--check", action="store_true", help="only compare the baselines with the reference")
     ap.add_argument("--out", default=str(HERE / "out" / "crowd_budget.json"))
     args = ap.parse_args(argv)
@@ -517,7 +518,7 @@ def main(argv=None):
     slots = [int(x) for x in args.slots.split(",") if x]
     mix_n = [int(x) for x in args.mix_n.split(",") if x]
     if args.quick:
-        ns, slots, mix_n = [1000, 10000], [4], [10000]
+        ns, slots, mix_n = [100, 1000, 10000], [4], [10000]
         args.frames, args.warmup = 10, 20
     methods = [m for m in args.methods.split(",") if m]
     print(f"machine: {machine()}")
