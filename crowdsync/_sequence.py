@@ -88,7 +88,7 @@ class Clip:
         bad = np.flatnonzero(~np.isfinite(d) | (d <= 0))
         if bad.size:
             raise ValueError(
-                f"Clip {name!r}: durations[{bad[0]}] = {d[bad[0]]!r} must be finite and > 0")
+                f"Clip {name!r}: durations[{bad[0]}] = {float(d[bad[0]])!r} must be finite and > 0")
         if not isinstance(self.cyclic, (bool, np.bool_)):
             raise TypeError(f"Clip {name!r}: cyclic must be a bool, got {self.cyclic!r}")
         tau0 = _real(name, "tau0", self.tau0)

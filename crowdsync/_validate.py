@@ -84,12 +84,12 @@ def check_array(name: str, value, shape: tuple[int, ...], kind: str):
         bad = ~np.isfinite(a64)
         if bad.any():
             idx = tuple(int(i) for i in np.argwhere(bad)[0])
-            raise ValueError(f"{name}{list(idx)}: {a[idx]!r} must be finite")
+            raise ValueError(f"{name}{list(idx)}: {a[idx].item()!r} must be finite")
         bad = np.abs(a64) > FLOAT32_MAX
         if bad.any():
             idx = tuple(int(i) for i in np.argwhere(bad)[0])
             raise ValueError(
-                f"{name}{list(idx)}: {a[idx]!r} is out of the float32 range the engine computes in (|x| <= 3.4e38)")
+                f"{name}{list(idx)}: {a[idx].item()!r} is out of the float32 range the engine computes in (|x| <= 3.4e38)")
     return a
 
 
@@ -99,7 +99,7 @@ def check_rate(value, n: int) -> np.ndarray:
     bad = ~(r > 0)
     if bad.any():
         i = int(np.argmax(bad))
-        raise ValueError(f"rate[{i}]: {r[i]!r} must be finite and > 0")
+        raise ValueError(f"rate[{i}]: {r[i].item()!r} must be finite and > 0")
     return r
 
 
@@ -118,7 +118,7 @@ def check_stop_fade(value, shape: tuple[int, ...]) -> np.ndarray:
     bad = np.isinf(a) | (a < 0) | (np.abs(a) > FLOAT32_MAX)
     if bad.any():
         i = tuple(int(x) for x in np.argwhere(bad)[0])
-        raise ValueError(f"stop_fade{list(i)}: {a[i]!r} must be >= 0 and finite (NaN: the action's own)")
+        raise ValueError(f"stop_fade{list(i)}: {a[i].item()!r} must be >= 0 and finite (NaN: the action's own)")
     return np.where(np.isnan(a), -1.0, a)
 
 

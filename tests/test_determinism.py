@@ -346,9 +346,6 @@ def test_ignored_stop_is_flagged():
     assert bool(fr.stop_ignored[0])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "needs the lead (crowdsync/_crowd.py): a donated state fails inside XLA with 'Buffer has "
-    "been deleted or donated', not naming the state; call V.check_state(state, n, a) in step/run"))
 def test_reusing_a_donated_state_is_a_named_error():
     crowd = _crowd()
     old = crowd.init()

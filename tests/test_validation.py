@@ -5,8 +5,8 @@ exception type (``ValueError``/``TypeError``, or ``cs.MotionFileError`` for file
 the message contains the field's name and the offending value. Clip and library
 construction, ``synchronize`` and its schedule, ``Crowd(...)``, ``Crowd.commands``,
 ``Crowd.step``/``run`` (``dt``, ``rate``, the batch and the state), the warp functions, the
-BVH and ASF/AMC readers, and the command line. Rows marked ``xfail(strict=True)`` are
-gaps in files this suite's author does not own; the reason says the fix.
+BVH and ASF/AMC readers, and the command line. A row marked ``xfail(strict=True)`` is a
+gap in a file this suite's author does not own; its reason says the fix.
 
 Nothing here compiles the crowd engine: every check runs on the host before the jitted
 step (the rows that reach ``jax.vmap`` fail while tracing, before any compile).
@@ -132,10 +132,6 @@ def _asf_amc(tmp: pathlib.Path, asf: str = ASF, amc: str = AMC, **kw):
 
 def _bvh(text: str):
     return cs.parse_bvh(text, filename="bad.bvh")
-
-
-def _lead(reason: str):
-    return pytest.mark.xfail(strict=True, reason=f"needs the lead (crowdsync/_crowd.py): {reason}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -299,10 +295,9 @@ ROWS = [
     R("commands-stop-fade-inf", lambda t: _cmds(stop=START, stop_fade=INF), ValueError,
       ("stop_fade[0, 0]", "inf")),
     R("commands-stop-fade-str", lambda t: _cmds(stop=START, stop_fade="slow"), TypeError,
-      ("stop_fade", "<U4"), _lead("stop_fade is converted with np.asarray(..., float64) unnamed; use "
-                                  "V.check_stop_fade(stop_fade, (n, a))")),
+      ("stop_fade", "<U4")),
     R("commands-stop-fade-shape", lambda t: _cmds(stop=START, stop_fade=np.ones(3)), ValueError,
-      ("stop_fade", "(3,)"), _lead("np.broadcast_to raises unnamed; use V.check_stop_fade(stop_fade, (n, a))")),
+      ("stop_fade", "(3,)")),
     R("commands-reset-shape", lambda t: _cmds(reset=np.ones((N, A), bool)), ValueError, ("reset", "(2, 4)")),
     R("commands-reset-float", lambda t: _cmds(reset=np.ones(N)), TypeError, ("reset", "float64")),
     # --- Crowd.step / Crowd.run -------------------------------------------------------------
@@ -317,24 +312,19 @@ ROWS = [
     R("step-rate-nan", lambda t: _step(rate=np.array([NAN, 1.0])), ValueError, ("rate[0]", "nan")),
     R("step-rate-inf", lambda t: _step(rate=INF), ValueError, ("rate[0]", "inf")),
     R("step-rate-jax-shape", lambda t: _step(rate=jnp.ones(3)), ValueError, ("rate", "(3,)")),
-    R("step-rate-shape", lambda t: _step(rate=np.ones(3)), ValueError, ("rate", "(3,)"),
-      _lead("Crowd._rate broadcasts with np.broadcast_to, unnamed; use V.check_rate(rate, n)")),
-    R("step-rate-beyond-float32", lambda t: _step(rate=1e39), ValueError, ("rate[0]", "1e+39", "float32"),
-      _lead("Crowd._rate accepts a rate that is infinite in float32; use V.check_rate(rate, n)")),
-    R("step-rate-str", lambda t: _step(rate="fast"), TypeError, ("rate", "<U4"),
-      _lead("Crowd._rate converts with np.asarray(..., float64), unnamed; use V.check_rate(rate, n)")),
+    R("step-rate-shape", lambda t: _step(rate=np.ones(3)), ValueError, ("rate", "(3,)")),
+    R("step-rate-beyond-float32", lambda t: _step(rate=1e39), ValueError, ("rate[0]", "1e+39", "float32")),
+    R("step-rate-str", lambda t: _step(rate="fast"), TypeError, ("rate", "<U4")),
     R("step-commands-other-crowd", lambda t: CROWD.step(CROWD.init(), cs.Crowd(LIB, 3).commands()), ValueError,
-      ("commands", "(3,)"), _lead("step does not check the batch; call V.check_commands(commands, n, a)")),
+      ("commands", "(3,)")),
     R("step-commands-not-commands", lambda t: CROWD.step(CROWD.init(), {"start": START}), TypeError,
-      ("commands", "dict"), _lead("step does not check the batch; call V.check_commands(commands, n, a)")),
+      ("commands", "dict")),
     R("step-state-other-crowd", lambda t: CROWD.step(cs.Crowd(LIB, 3).init(), None), ValueError,
-      ("state", "(3, 4)"), _lead("step does not check the state; call V.check_state(state, n, a)")),
+      ("state", "(3, 4)")),
     R("run-dt-zero", lambda t: _run(_frames(), dt=0.0), ValueError, ("dt", "0.0")),
     R("run-rate-negative", lambda t: _run(_frames(), rate=-1.0), ValueError, ("rate[0]", "-1.0")),
-    R("run-commands-none", lambda t: _run(None), TypeError, ("commands", "NoneType"),
-      _lead("run indexes tree_leaves(commands)[0] (IndexError); call V.check_commands(commands, n, a, frames=True)")),
-    R("run-commands-no-frame-axis", lambda t: _run(CROWD.commands()), ValueError, ("commands.reset", "(2,)"),
-      _lead("run takes the batch's first axis as F unchecked; call V.check_commands(commands, n, a, frames=True)")),
+    R("run-commands-none", lambda t: _run(None), TypeError, ("commands", "NoneType")),
+    R("run-commands-no-frame-axis", lambda t: _run(CROWD.commands()), ValueError, ("commands.reset", "(2,)")),
     # --- warp ---------------------------------------------------------------------------------
     R("warp-tension-1", lambda t: cs.smooth_warp(KNOTS, KNOTS, VALID, 1.0, KNOTS), ValueError, ("tension", "1.0")),
     R("warp-tension-negative", lambda t: cs.warp_tangents(KNOTS, KNOTS, VALID, -0.5), ValueError,
@@ -446,8 +436,8 @@ def test_valid_inputs_pass():
     assert cs.parse_bvh(BVH).positions.shape == (2, 3, 3)
 
 
-def test_validate_helpers_for_the_lead():
-    """The host checks in ``crowdsync._validate`` that ``Crowd`` can call (see the xfail rows)."""
+def test_validate_helpers():
+    """The host checks in ``crowdsync._validate`` that ``Crowd.step``/``run``/``commands`` call."""
     from crowdsync import _validate as V
 
     np.testing.assert_array_equal(V.check_rate(1.5, 3), [1.5, 1.5, 1.5])
