@@ -7,6 +7,9 @@ What it measures (SPEC §8; research/performance.md §2.8 for the method):
   the built-in library. Compile time apart (the first call minus a steady frame), then
   per-frame wall time with ``block_until_ready``: median and p95 ms, characters·frames
   per second, bytes of state per character, share of a 16.7 ms frame.
+* ``jax_full`` (optional): the same with ``Crowd(buffer=0)``, every character running the
+  full frame step every frame (a plain ``vmap``; what the compaction of busy characters
+  saves).
 * ``python``: the plain-Python per-character reference (``tests/reference.py``,
   ``RefCharacter``), small N only.
 * ``numpy``: the same algorithm vectorized over characters with NumPy
@@ -207,8 +210,8 @@ def ref_commands(ev: dict, n: int) -> list:
 class JaxRunner:
     name = "jax"
 
-    def __init__(self, lib, n, slots, traffic, window=5):
-        self.crowd = cs.Crowd(lib, n, slots=slots, window=window)
+    def __init__(self, lib, n, slots, traffic, window=5, **crowd_kw):
+        self.crowd = cs.Crowd(lib, n, slots=slots, window=window, **crowd_kw)
         self.traffic = traffic
         self.state = self.crowd.init()
         self.none = self.crowd.no_commands()
@@ -279,6 +282,10 @@ class HostRunner:
 def make_runner(method, lib, n, slots, traffic, window=5):
     if method == "jax":
         return JaxRunner(lib, n, slots, traffic, window)
+    if method == "jax_full":  # every character runs the full frame step (a plain vmap)
+        r = JaxRunner(lib, n, slots, traffic, window, buffer=0)
+        r.name = method
+        return r
     if method == "numpy":
         from numpy_baseline import NumpyCrowd
         return HostRunner("numpy", NumpyCrowd(list(lib.clips), n, slots=slots, window=window), traffic, n)
@@ -322,7 +329,7 @@ def measure(method, lib, n, slots, *, frames, warmup, repeats, seed=0, window=5)
     sb = r.state_bytes()
     compile_s = getattr(r, "compile_s", None)
     if compile_s is None:
-        compile_s = max(first - med, 0.0) if method == "jax" else 0.0
+        compile_s = max(first - med, 0.0) if method.startswith("jax") else 0.0
     return dict(method=method, N=n, A=slots, window=window, frames=int(len(times)), warmup=warmup,
                 median_ms=med * 1e3, p95_ms=float(np.percentile(times, 95)) * 1e3,
                 mean_ms=float(times.mean()) * 1e3, best_repeat_ms=float(reps.min()) * 1e3,
@@ -500,14 +507,15 @@ def main(argv=None):
     ap.add_argument("-N", "--n", default="100,1000,10000,100000,1000000", help="comma-separated crowd sizes")
     ap.add_argument("-A", "--slots", default="2,4,8", help="comma-separated slot counts")
     ap.add_argument("--methods", default="jax,numba,numba_par,numpy,python",
-                    help="comma-separated: jax, numba, numba_par, numpy, python")
+                    help="comma-separated: jax, jax_full (buffer=0: the full step for every "
+                         "character), numba, numba_par, numpy, python")
     ap.add_argument("--frames", type=int, default=30, help="timed frames per repeat")
     ap.add_argument("--warmup", type=int, default=90, help="untimed frames first (frame 0 compiles)")
     ap.add_argument("--repeats", type=int, default=1, help="repeats of the timed frames")
     ap.add_argument("--python-max-n", type=int, default=1000, help="largest N for the Python reference")
     ap.add_argument("--numpy-max-n", type=int, default=100000, help="largest N for the NumPy baseline")
     ap.add_argument("--mix-n", default="10000,100000", help="crowd sizes of the boundary-mix measurement ('' skips)")
-    ap.add_argument("--mix-methods", default="jax,numba,numba_par,numpy")
+    ap.add_argument("--mix-methods", default="jax,jax_full,numba,numba_par,numpy")
     ap.add_argument("--quick", action="store_true", help="N = 100, 1000, 10000; A = 4; 10 frames (smoke run)")
     ap.add_argument("--check", action="store_true", help="only compare the baselines with the reference")
     ap.add_argument("--out", default=str(HERE / "out" / "crowd_budget.json"))
