@@ -159,7 +159,11 @@ def runs(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def here():
+def here(request):
+    # Start the subprocesses first (they compile while this process does), but only if a
+    # test that needs them was selected (``-m "not slow"`` skips them).
+    if any(item.get_closest_marker("slow") and item.module is request.module for item in request.session.items):
+        request.getfixturevalue("runs")
     return _NS["workload"]()
 
 
@@ -170,7 +174,7 @@ def _bitwise_equal(a: dict, b: dict) -> list[str]:
             or a[k].tobytes() != b[k].tobytes()]
 
 
-def test_same_inputs_twice_in_one_process_are_bit_identical(runs, here):
+def test_same_inputs_twice_in_one_process_are_bit_identical(here):
     again = _NS["workload"]()
     assert _bitwise_equal(here, again) == []
     # The workload exercises the engine (not a crowd standing still).
