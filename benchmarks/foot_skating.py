@@ -78,6 +78,7 @@ Writes ``DIR/foot_skating.json`` and ``DIR/foot_skating.png`` (default ``benchma
 from __future__ import annotations
 
 import argparse
+from _machine import machine  # noqa: E402  (benchmarks/ is on sys.path)
 import dataclasses
 import json
 import math
@@ -532,19 +533,6 @@ def plot(results, overall, overall_modes, primary, path):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def machine() -> dict:
-    cpu = platform.processor() or "?"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import jax
-    return dict(cpu=cpu, cores=os.cpu_count(), python=platform.python_version(), jax=jax.__version__)
 
 
 def select(ap, args):

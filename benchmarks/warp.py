@@ -40,21 +40,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from crowdsync._warp import refine_warp, step_warp
+from _machine import machine  # noqa: E402  (benchmarks/ is on sys.path)
 
 HERE = pathlib.Path(__file__).resolve().parent
-
-
-def machine() -> dict:
-    cpu = platform.processor() or "?"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return dict(cpu=cpu, cores=os.cpu_count(), python=platform.python_version(), jax=jax.__version__,
-                backend=jax.default_backend(), xla_flags=os.environ.get("XLA_FLAGS", ""))
 
 
 # ----------------------------------------------------------------------------------------

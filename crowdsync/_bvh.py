@@ -454,6 +454,8 @@ def parse_bvh(text: str, *, filename="<string>", scale: float | None = None,
     scale = check_scale(scale)
     drop_tpose = parse_bool_or_auto(drop_tpose)
     path = filename
+    if not isinstance(text, str):
+        raise TypeError(f"text: expected the BVH file's content as a str, got {type(text).__name__}")
     text = text.replace("\r\n", "\n").replace("\r", "\n")
     lines = text.split("\n")
     joints, motion_at = _parse_hierarchy(lines, path)

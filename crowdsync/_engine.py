@@ -106,6 +106,7 @@ class CharState:
     tau0: jax.Array
     seg0: jax.Array
     u: jax.Array
+    u_err: jax.Array
     support_prev: jax.Array
     planned: jax.Array | None = None
     vote: jax.Array | None = None
@@ -257,7 +258,7 @@ def init_state(slots: int, window: int, params: Params, dtype=jnp.float32,
         dur=jnp.stack([idle, idle]), voted=b(2), clamped=b(2),
         share=z(a, 2), t_prev=z(a), share_prev=z(a), has_prev=b(a),
         planned=b(a, k) if record else None, vote=z(a, 2) if record else None,
-        rem=z(a), tau0=z(a), seg0=z(a), u=z(), support_prev=jnp.zeros((), jnp.int8),
+        rem=z(a), tau0=z(a), seg0=z(a), u=z(), u_err=z(), support_prev=jnp.zeros((), jnp.int8),
         w_start=z(a) if record else None, a_start=z(a) if record else None,
         fresh=b(a) if record else None, join_offset=z(a) if record else None,
         join_failed=jnp.zeros((a,), jnp.int32) if record else None,
@@ -499,6 +500,7 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
         share=jnp.stack([s.share[:, 1], jnp.zeros_like(s.share[:, 1])], 1),
         vote=None if s.vote is None else jnp.stack([s.vote[:, 1], jnp.zeros_like(s.vote[:, 1])], 1),
         u=jnp.where(cut, jnp.zeros_like(s.u), jnp.maximum(s.u - dc, 0.0)),
+        u_err=jnp.where(cut, jnp.zeros_like(s.u), s.u_err + jnp.minimum(s.u - dc, 0.0)),
         fresh=None if s.fresh is None else jnp.zeros_like(s.fresh),
         plan_cand=None if s.plan_cand is None else shift(s.plan_cand, 0),
         plan_rule=None if s.plan_rule is None else shift(s.plan_rule[None], 0)[0],
@@ -685,7 +687,13 @@ def evaluate(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0):
 
 
 def _advance_time(s: CharState, h_char, h_real):
-    return dataclasses.replace(s, u=s.u + h_char, ramp=ramp_advance(s.ramp, s.slope, h_real))
+    # Compensated (TwoSum) accumulation: the low bits that u + h loses to rounding are
+    # carried in u_err and added back next time, so the step clock does not drift.
+    y = h_char + s.u_err
+    t = s.u + y
+    bp = t - s.u
+    err = (s.u - (t - bp)) + (y - bp)
+    return dataclasses.replace(s, u=t, u_err=err, ramp=ramp_advance(s.ramp, s.slope, h_real))
 
 
 def advance(s: CharState, lib: LibraryArrays, prm: Params, dt, rate, cut, record: bool, first=0):

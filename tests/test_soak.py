@@ -61,11 +61,6 @@ def test_motion_time_after_five_minutes_is_accurate(result):
     assert last < result["float32_clock_err_last_chunk"] / 10, result
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "needs the lead (crowdsync/_engine.py): u += rate*dt in float32 rounds the same way "
-    "frame after frame, so the step clock drifts ~2.4e-7 s per simulated second (8.6e-4 s "
-    "after an hour); a compensated (TwoSum) u with a u_err leaf keeps the last second as "
-    "precise as the first (measured: 1.0e-7 s vs 6.0e-8 s after an hour)"))
 def test_last_second_is_as_precise_as_the_first(result):
     first, last = result["err_first_second"], result["err_last_second"]
     assert last <= max(4 * first, 5e-7), (first, last)

@@ -368,9 +368,7 @@ ROWS = [
     R("bvh-drop-tpose", lambda t: cs.parse_bvh(BVH, drop_tpose="yes"), ValueError, ("drop_tpose", "'yes'")),
     R("bvh-file-garbage", lambda t: (t / "x.bvh").write_bytes(bytes(range(256)) * 4) and cs.read_bvh(t / "x.bvh"),
       cs.MotionFileError, ("x.bvh", "line 1")),
-    R("bvh-text-not-str", lambda t: cs.parse_bvh(None), TypeError, ("text", "NoneType"),
-      pytest.mark.xfail(strict=True, reason="needs the owner of crowdsync/_bvh.py: parse_bvh calls text.replace "
-                        "(AttributeError); check isinstance(text, str) first")),
+    R("bvh-text-not-str", lambda t: cs.parse_bvh(None), TypeError, ("text", "NoneType")),
     # --- ASF/AMC ---------------------------------------------------------------------------------
     R("asf-length-nan", lambda t: _asf_amc(t, asf=ASF.replace("length 7", "length nan")), cs.MotionFileError,
       ("t.asf", "line 19", "'nan'")),
