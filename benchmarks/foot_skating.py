@@ -78,7 +78,6 @@ Writes ``DIR/foot_skating.json`` and ``DIR/foot_skating.png`` (default ``benchma
 from __future__ import annotations
 
 import argparse
-from _machine import machine  # noqa: E402  (benchmarks/ is on sys.path)
 import dataclasses
 import json
 import math
@@ -95,6 +94,7 @@ sys.path.insert(0, str(HERE))
 
 import crowdsync as cs  # noqa: E402
 import baselines as B  # noqa: E402
+from _machine import machine  # noqa: E402
 
 DEFAULT_MOCAP = pathlib.Path(os.environ.get("CROWDSYNC_MOCAP", HERE.parents[1] / "shared" / "mocap"))
 FPS = 60.0

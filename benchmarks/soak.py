@@ -51,6 +51,8 @@ import crowdsync as cs  # noqa: F401  (applies the XLA:CPU flags before JAX star
 import jax
 import jax.numpy as jnp
 import numpy as np
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # benchmarks/, for _machine
+from _machine import machine  # noqa: E402
 
 HERE = pathlib.Path(__file__).resolve().parent
 ERR = int(cs.Phase.ERR)
@@ -59,19 +61,6 @@ AGE_MAX = 2**30
 REFERENCE = (("walk", 1.0), ("walk", 1.37), ("run", 0.8), ("hop_left", 1.0))
 # Tolerance of the float checks on the state and frames (float32 arithmetic).
 TOL = 1e-5
-
-
-def machine() -> dict:
-    cpu = platform.processor() or "?"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return dict(cpu=cpu, cores=os.cpu_count(), python=platform.python_version(), jax=jax.__version__,
-                backend=jax.default_backend(), xla_flags=os.environ.get("XLA_FLAGS", ""))
 
 
 # --- traffic ---------------------------------------------------------------------------------

@@ -31,6 +31,7 @@ import argparse
 import json
 import os
 import pathlib
+import sys
 import platform
 import time
 
@@ -40,7 +41,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from crowdsync._warp import refine_warp, step_warp
-from _machine import machine  # noqa: E402  (benchmarks/ is on sys.path)
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # benchmarks/, for _machine
+from _machine import machine  # noqa: E402
 
 HERE = pathlib.Path(__file__).resolve().parent
 

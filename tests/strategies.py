@@ -11,18 +11,23 @@ CAPACITY = 6  # fixed library shapes: every example reuses one compiled step
 MAX_LEN = 12
 
 
+DURATIONS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.45)
+
+
 @st.composite
-def clips(draw, name="c"):
+def clips(draw, name="c", max_len=MAX_LEN, durations=DURATIONS, jitter=0.01, tau0s=(0.0,)):
+    """A valid random clip: cyclic or not, 1..max_len elements, every ground phase."""
     cyclic = draw(st.booleans())
-    n = draw(st.integers(1, MAX_LEN))
+    n = draw(st.integers(1, max_len))
     seq = [draw(st.sampled_from(GROUND))]
     for _ in range(n - 1):
         seq.append(draw(st.sampled_from([p for p in GROUND if p != seq[-1]])))
     if cyclic and n >= 2 and seq[-1] == seq[0]:
         seq[-1] = draw(st.sampled_from([p for p in GROUND if p not in (seq[-2], seq[0])]))
-    durs = draw(st.lists(st.sampled_from([0.05, 0.1, 0.15, 0.2, 0.3, 0.45]), min_size=n, max_size=n))
-    durs = [d + draw(st.floats(0, 0.01)) for d in durs]
-    return cs.Clip(name, np.array(seq, np.int8), np.array(durs), cyclic)
+    durs = draw(st.lists(st.sampled_from(list(durations)), min_size=n, max_size=n))
+    if jitter:
+        durs = [d + draw(st.floats(0, jitter)) for d in durs]
+    return cs.Clip(name, np.array(seq, np.int8), np.array(durs), cyclic, draw(st.sampled_from(list(tau0s))))
 
 
 @st.composite

@@ -28,6 +28,8 @@ from hypothesis import strategies as st
 
 import crowdsync as cs
 
+import strategies
+
 ERR = int(cs.Phase.ERR)
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
@@ -332,17 +334,9 @@ NV, FV, CAPACITY, MAX_LEN = 32, 600, 16, 4
 GROUND = [int(p) for p in (cs.Phase.DS, cs.Phase.RS, cs.Phase.LS, cs.Phase.FL)]
 
 
-@st.composite
-def clips(draw, name: str):
-    cyclic = draw(st.booleans())
-    n = draw(st.integers(1, MAX_LEN))
-    seq = [draw(st.sampled_from(GROUND))]
-    for _ in range(n - 1):
-        seq.append(draw(st.sampled_from([p for p in GROUND if p != seq[-1]])))
-    if cyclic and n >= 2 and seq[-1] == seq[0]:
-        seq[-1] = draw(st.sampled_from([p for p in GROUND if p not in (seq[-2], seq[0])]))
-    durs = draw(st.lists(st.sampled_from([0.03, 0.1, 0.2, 0.45, 1.0]), min_size=n, max_size=n))
-    return cs.make_clip(name, seq, durs, cyclic=cyclic, tau0=draw(st.sampled_from([0.0, 0.5])))
+def clips(name: str):
+    return strategies.clips(name, max_len=MAX_LEN, durations=(0.03, 0.1, 0.2, 0.45, 1.0), jitter=0,
+                            tau0s=(0.0, 0.5))
 
 
 @st.composite
