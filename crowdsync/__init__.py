@@ -45,6 +45,9 @@ from ._pose import make_pose_library as make_pose_library
 from ._pose import sample_library as sample_library
 from ._pose import sample_pose as sample_pose
 from ._pose import to_world as to_world
+from ._shard import make_mesh as make_mesh
+from ._shard import shard_commands as shard_commands
+from ._shard import shard_state as shard_state
 from ._skeleton import NormalizedMotion as NormalizedMotion
 from ._skeleton import find_feet as find_feet
 from ._skeleton import leg_length as leg_length
