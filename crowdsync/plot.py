@@ -262,7 +262,8 @@ def plot_warp(timeline, slot: int, ax=None, *, library=None, title: str | None =
         name = tl.clip_names[c] if 0 <= c < len(tl.clip_names) else str(c)
         ax.plot(t[i:j], tau, color=col, lw=2.0, label=f"{name} (smoothed)")
         t0, t1 = t[i] - 1.0 / tl.fps, t[j - 1]
-        ks = np.flatnonzero((step_c == c) & (step_t >= t0 - 1e-9) & (step_t <= t1 + 1e-9))
+        # (float32 times: a knot at a frame time may land a few ulps either side of it)
+        ks = np.flatnonzero((step_c == c) & (step_t >= t0 - 1e-5) & (step_t <= t1 + 1e-5))
         if ks.size:
             kt = step_t[ks]
             kv = np.asarray(tl.step_knot[ks, slot], np.float64)
