@@ -20,7 +20,7 @@ import crowdsync as cs
 from reference import ref_synchronize
 from strategies import libraries, schedules
 
-FPS = 30.0
+FPS = 31.0  # not a divisor of the strategies' round durations: fewer exact frame/boundary ties
 DURATION = 5.0
 
 
