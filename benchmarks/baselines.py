@@ -79,8 +79,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import crowdsync as cs
-from crowdsync._contacts import foot_features
-from crowdsync._pose import COMMON_FEET
+from crowdsync.motion._contacts import foot_features
+from crowdsync.motion._pose import COMMON_FEET
 from crowdsync._weights import layered_weights
 
 METHODS = ("naive", "normalized", "marker", "crowdsync")

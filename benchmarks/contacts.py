@@ -1,7 +1,7 @@
 """Calibrating the contact thresholds on real CMU captures, checked on held-out clips.
 
 Labels come from an independent rule: HumanML3D's displacement test
-(:func:`crowdsync._contacts.displacement_contacts`: at 20 fps a joint is still when it
+(:func:`crowdsync.motion._contacts.displacement_contacts`: at 20 fps a joint is still when it
 moves less than sqrt(0.002) m per frame; a foot when its ankle or toe is). The two
 thresholds of crowdsync's height-and-speed rule are fitted with optax (Adam, log
 parameters, binary cross-entropy of the sigmoid version) on the training clips, starting
@@ -27,8 +27,8 @@ import time
 import numpy as np
 
 import crowdsync
-from crowdsync import _contacts as ct
-from crowdsync._bvh import read_bvh
+from crowdsync.motion import _contacts as ct
+from crowdsync.motion._bvh import read_bvh
 
 HERE = pathlib.Path(__file__).resolve().parent
 DEFAULT_MOCAP = pathlib.Path(os.environ.get("CROWDSYNC_MOCAP", HERE.parents[1] / "shared" / "mocap"))

@@ -271,7 +271,7 @@ def main(argv=None, *, cache: bool | None = None) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
-    from ._bvh import MotionFileError
+    from .motion._bvh import MotionFileError
 
     if cache is None:
         cache = argv is None

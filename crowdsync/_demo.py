@@ -43,13 +43,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _engine as E
-from . import _pose as P
-from ._bvh import read_bvh
-from ._contacts import detect_phases, extract_cycle
+from .motion import _pose as P
+from .motion._bvh import read_bvh
+from .motion._contacts import detect_phases, extract_cycle
 from ._crowd import Crowd
-from ._generate import builtin_library
-from ._metrics import skating_ratio, sliding_speed
-from ._motion import FootJoints
+from .motion._generate import builtin_library
+from .motion._metrics import skating_ratio, sliding_speed
+from .motion._motion import FootJoints
 from ._sequence import ClipLibrary
 from ._timeline import Start, Stop, synchronize
 

@@ -31,8 +31,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ._algebra import Phase
-from ._contacts import PHASE_COLORS as _CONTACT_COLORS
-from ._metrics import GMD_HEIGHT, _foot_indices, skating_ratio, sliding_speed
+from .motion._contacts import PHASE_COLORS as _CONTACT_COLORS
+from .motion._metrics import GMD_HEIGHT, _foot_indices, skating_ratio, sliding_speed
 
 PHASE_COLORS = {**{int(k): v for k, v in _CONTACT_COLORS.items()}, int(Phase.ERR): "#de2d26"}
 """Fill colour of each phase code."""

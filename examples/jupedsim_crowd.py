@@ -215,7 +215,7 @@ def pose_on_tracks(anim: dict, tracks, agents: np.ndarray, fps: float, *, naive:
     import jax.numpy as jnp
 
     from crowdsync import _demo as D
-    from crowdsync import _pose as P
+    from crowdsync.motion import _pose as P
 
     lib = anim["library"]
     clips = D.builtin_demo_clips()

@@ -5,9 +5,9 @@ import re
 import numpy as np
 import pytest
 
-from crowdsync._asfamc import read_asf_amc
-from crowdsync._bvh import CMU_UNIT, MotionFileError, read_bvh
-from crowdsync._skeleton import leg_length
+from crowdsync.motion._asfamc import read_asf_amc
+from crowdsync.motion._bvh import CMU_UNIT, MotionFileError, read_bvh
+from crowdsync.motion._skeleton import leg_length
 
 ASF = """# a test skeleton
 :version 1.10

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from crowdsync._bvh import CMU_UNIT, MotionFileError, infer_scale, parse_bvh, read_bvh
+from crowdsync.motion._bvh import CMU_UNIT, MotionFileError, infer_scale, parse_bvh, read_bvh
 
 BVH_FILES = sorted(
     ["cmu_mb2/" + f for f in ("01_01", "02_01", "02_02", "02_03", "02_04", "02_05", "05_06", "06_10",
@@ -45,7 +45,7 @@ def test_every_shared_clip_parses(mocap_dir, clip):
     assert m.joint_names[m.feet.left_toe] == TOES[folder]
     assert m.source == str(path) and m.name == path.stem
     # Metres, Y up: an adult's leg, feet near the floor, hips about a metre up.
-    from crowdsync._skeleton import leg_length
+    from crowdsync.motion._skeleton import leg_length
 
     assert 0.7 < leg_length(m) < 0.95
     toes = m.positions[:, [m.feet.left_toe, m.feet.right_toe], 1]

@@ -1,4 +1,4 @@
-"""Foot contacts, support phases, cycles, soft contacts and calibration (crowdsync._contacts)."""
+"""Foot contacts, support phases, cycles, soft contacts and calibration (crowdsync.motion._contacts)."""
 
 import dataclasses
 import io
@@ -12,9 +12,9 @@ from hypothesis import strategies as st
 from jax.test_util import check_grads
 
 from crowdsync import Clip, Phase
-from crowdsync import _contacts as ct
-from crowdsync import _generate as gen
-from crowdsync._generate import builtin_clips, builtin_contacts, builtin_motions
+from crowdsync.motion import _contacts as ct
+from crowdsync.motion import _generate as gen
+from crowdsync.motion._generate import builtin_clips, builtin_contacts, builtin_motions
 
 DS, RS, LS, FL = (int(p) for p in (Phase.DS, Phase.RS, Phase.LS, Phase.FL))
 
@@ -401,7 +401,7 @@ def test_displacement_contacts_rule():
 # --- real captures ----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def real(mocap_dir):
-    from crowdsync import _bvh as bvh
+    from crowdsync.motion import _bvh as bvh
     out = {}
     for rel in sorted(set(WALKS + RUNS + TRAIN + HELD_OUT)):
         path = mocap_dir / f"{rel}.bvh"

@@ -1,13 +1,13 @@
-"""The built-in kinematic clips (crowdsync._generate)."""
+"""The built-in kinematic clips (crowdsync.motion._generate)."""
 
 import numpy as np
 import pytest
 
 from crowdsync import Clip, ClipLibrary, Motion, Phase
-from crowdsync import _generate as gen
-from crowdsync import _skeleton as skeleton
-from crowdsync._contacts import phases_from_contacts
-from crowdsync._generate import builtin_clips, builtin_contacts, builtin_library, builtin_motions
+from crowdsync.motion import _generate as gen
+from crowdsync.motion import _skeleton as skeleton
+from crowdsync.motion._contacts import phases_from_contacts
+from crowdsync.motion._generate import builtin_clips, builtin_contacts, builtin_library, builtin_motions
 
 DS, RS, LS, FL = Phase.DS, Phase.RS, Phase.LS, Phase.FL
 

@@ -7,11 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from crowdsync._bvh import read_bvh
-from crowdsync._pose import (COMMON_JOINTS, _animate, animate, animate_library, blend_poses, blend_root,
+from crowdsync.motion._bvh import read_bvh
+from crowdsync.motion._pose import (COMMON_JOINTS, _animate, animate, animate_library, blend_poses, blend_root,
                              common_joints, integrate_root, make_pose_library, root_path,
                              sample_library, sample_pose, to_world)
-from crowdsync._skeleton import NormalizedMotion, find_feet, heading_of, normalize
+from crowdsync.motion._skeleton import NormalizedMotion, find_feet, heading_of, normalize
 
 
 _sample = jax.jit(sample_pose, static_argnums=2)

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from crowdsync import FootJoints, Motion
-from crowdsync._asfamc import read_asf_amc
-from crowdsync._bvh import CMU_UNIT, read_bvh
-from crowdsync._skeleton import (NormalizedMotion, find_feet, heading_of, leg_length, mirror_motion,
+from crowdsync.motion._asfamc import read_asf_amc
+from crowdsync.motion._bvh import CMU_UNIT, read_bvh
+from crowdsync.motion._skeleton import (NormalizedMotion, find_feet, heading_of, leg_length, mirror_motion,
                                  mirror_permutation, normalize)
 
 SMPL = ["Pelvis", "L_Hip", "R_Hip", "Spine1", "L_Knee", "R_Knee", "Spine2", "L_Ankle", "R_Ankle",

@@ -26,7 +26,7 @@ forward kinematics, so every bone keeps its length on every frame.
 Exact phases. Every event (a strike or a lift-off) is scheduled midway between two frames,
 so each frame is unambiguously in contact or not, and phase durations are whole numbers
 of frames (the nominal durations above rounded to the frame rate). This is the convention
-of :func:`crowdsync._contacts.phases_from_contacts` (boundaries between frames), so the
+of :func:`crowdsync.motion._contacts.phases_from_contacts` (boundaries between frames), so the
 generator's clips are what an exact detector recovers. A cyclic motion of ``F`` frames
 covers one cycle of ``F / fps`` seconds (frame ``F`` would be frame 0 again, moved by the
 cycle's displacement); a non-cyclic one spans ``(F - 1) / fps``.
@@ -34,11 +34,11 @@ cycle's displacement); a non-cyclic one spans ``(F - 1) / fps``.
 With the lift-off/strike speed ``V`` of 2.4 m/s, a frame next to an event has a
 central-difference speed near ``V/4`` on the contact side and ``3V/4`` on the other, and
 the free foot of a hop is held 0.3 m up, so the contact rule of
-:mod:`crowdsync._contacts` recovers every frame exactly for any speed threshold from 0.8
+:mod:`crowdsync.motion._contacts` recovers every frame exactly for any speed threshold from 0.8
 to 1.5 leg lengths per second (the default is 1.3) with any height threshold below 0.34
 leg lengths (default 0.2), at any frame rate from 24 to 120 fps. Feet leave and meet the
 floor steeply (75° for the walk, 69° for the run), so the GMD foot-skating ratio
-(:mod:`crowdsync._metrics`) above the true floor (``floor=0``) is 0 for every clip at
+(:mod:`crowdsync.motion._metrics`) above the true floor (``floor=0``) is 0 for every clip at
 those rates; with the default "lowest foot height" datum, which sits at the toe joint
 2.5 cm above the floor, the walk reads up to 0.1 at some rates, as the shared CMU
 captures do (0 to 0.12).
@@ -51,9 +51,9 @@ import math
 
 import numpy as np
 
-from ._algebra import Phase
+from .._algebra import Phase
 from ._motion import FootJoints, Motion
-from ._sequence import Clip, ClipLibrary
+from .._sequence import Clip, ClipLibrary
 from ._skeleton import normalize
 
 JOINT_NAMES: tuple[str, ...] = (
@@ -503,7 +503,7 @@ def builtin_clips(fps: float = 60) -> list[Clip]:
 
     Cyclic clips start their sequence half a frame after frame 0 (``tau0 = 0.5 / fps``:
     the first event); non-cyclic ones at 0. ``poses`` is the
-    :class:`~crowdsync._skeleton.NormalizedMotion` of the generated motion.
+    :class:`~crowdsync.motion._skeleton.NormalizedMotion` of the generated motion.
 
     Returns:
       the clips in the order of :data:`NAMES`.

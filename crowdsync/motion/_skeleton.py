@@ -22,7 +22,7 @@ convention has.
 frame ``f`` to ``f + 1`` (the last frame repeats the one before): the root's horizontal
 displacement over that interval, expressed in the heading frame at the interval's
 midpoint heading, in leg lengths per second, and the heading change in rad/s. Integrating
-them with the midpoint rule (:func:`crowdsync._pose.integrate_root`) at ``dt = 1/fps``
+them with the midpoint rule (:func:`crowdsync.motion._pose.integrate_root`) at ``dt = 1/fps``
 reproduces the clip's root path exactly.
 """
 
@@ -100,7 +100,7 @@ def find_feet(joint_names: Sequence[str], parents, override: Mapping[str, object
     lFoot``, the toe being the foot's End Site), ASF (``lfemur ltibia lfoot ltoes``),
     SMPL (``L_Hip L_Knee L_Ankle L_Foot``; ``left_hip ... left_foot``), Unity humanoid
     (``LeftUpperLeg LeftLowerLeg LeftFoot LeftToes``) and the common joint set of
-    :func:`crowdsync._pose.common_joints` (``left_hip ... left_toe``). A convention
+    :func:`crowdsync.motion._pose.common_joints` (``left_hip ... left_toe``). A convention
     matches when all six leg joints exist and each leg is a chain (hip above knee above
     ankle). Without a toe joint, the ankle's End Site child is the toe; with neither, ``-1``.
 

@@ -20,7 +20,7 @@ parameters). Both thresholds are relative to the clip's leg length (hip-knee-ank
   (:func:`calibrate_contacts`, ``benchmarks/contacts.py``) lands at 1.29.
 
 The built-in clips resolve every event to the exact frame for any speed threshold from
-0.8 to 1.5 leg/s and any height threshold below 0.34 (see :mod:`crowdsync._generate`).
+0.8 to 1.5 leg/s and any height threshold below 0.34 (see :mod:`crowdsync.motion._generate`).
 
 **The floor** is estimated per clip, in the clip's own units: the per-frame lowest
 foot-joint height, median-filtered over 0.05 s (at least 3 frames), and its minimum.
@@ -61,9 +61,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ._algebra import Phase
+from .._algebra import Phase
 from ._motion import FootJoints, Motion
-from ._sequence import Clip
+from .._sequence import Clip
 from ._skeleton import find_feet, leg_length, normalize
 
 DEFAULT_HEIGHT = 0.2
@@ -94,7 +94,7 @@ def _foot_table(feet: FootJoints, name: str) -> np.ndarray:
 
 
 def _leg_length(motion: Motion) -> float:
-    """The hip-knee-ankle leg length (:func:`crowdsync._skeleton.leg_length`), checked."""
+    """The hip-knee-ankle leg length (:func:`crowdsync.motion._skeleton.leg_length`), checked."""
     leg = float(leg_length(motion, _feet(motion)))
     if not (math.isfinite(leg) and leg > 0):
         raise ValueError(f"motion {motion.name!r}: leg length is {leg!r}; it must be > 0")
@@ -434,8 +434,8 @@ def detect_phases(motion: Motion, *, cyclic: bool = False, height: float | None 
       name: the clip's name (default: the motion's).
 
     Returns:
-      The clip, with ``poses`` the :class:`~crowdsync._skeleton.NormalizedMotion`
-      (:func:`crowdsync._skeleton.normalize`) and ``fps`` the motion's.
+      The clip, with ``poses`` the :class:`~crowdsync.motion._skeleton.NormalizedMotion`
+      (:func:`crowdsync.motion._skeleton.normalize`) and ``fps`` the motion's.
     """
     if not isinstance(motion, Motion):
         raise TypeError(f"motion: expected a crowdsync.Motion, got {type(motion).__name__}")

@@ -373,7 +373,7 @@ def read_asf_amc(asf_path, amc_path, *, fps: float = 120.0, scale: float | None 
       amc_path: the ``.amc`` motion.
       fps: the capture's frame rate (not stored in AMC files; CMU: 120).
       scale: metres per file unit; ``None`` uses ``0.0254 / length`` from ``:units``
-        (or, without it, the leg-length rule of :func:`crowdsync._bvh.infer_scale`).
+        (or, without it, the leg-length rule of :func:`crowdsync.motion._bvh.infer_scale`).
       name: the motion's name (default: the AMC file's stem).
 
     Returns:
