@@ -68,8 +68,10 @@ class CharState:
     Frozen durations: ``dur`` float[2] (D_c, D_{c+1}), ``voted`` bool[2], ``clamped``
     bool[2], ``share`` float[A, 2].
 
-    Time: ``u`` float[] character time since the start of step c. ``support_prev``
-    int8[] the last frame's support (footstep events). Only when recording (else None):
+    Time: ``u`` float[] character time since the start of step c. ``neutral_tau``
+    float[] the neutral clip's sequence time (character time since the character was
+    created or reset, wrapped to the neutral's cycle; 0 without a neutral clip).
+    ``support_prev`` int8[] the last frame's support (footstep events). Only when recording (else None):
     ``planned`` bool[A, K] (slots that took part in planning each row), ``vote``
     float[A, 2] (the frozen votes),
     ``w_start``/``a_start`` float[A] blend weights and activations at the step start,
@@ -107,6 +109,7 @@ class CharState:
     seg0: jax.Array
     u: jax.Array
     u_err: jax.Array
+    neutral_tau: jax.Array
     support_prev: jax.Array
     planned: jax.Array | None = None
     vote: jax.Array | None = None
@@ -191,7 +194,11 @@ class Frame(NamedTuple):
     (warped, seconds of clip time including the clip's tau0), ``weight`` float,
     ``activation`` float, ``phase`` int8 (DS where nothing plays), ``status`` int8,
     ``joined`` bool (joined this frame), ``dropped`` bool (a start dropped this frame).
-    Per character: ``neutral`` float (the neutral clip's weight), ``support`` int8
+    Per character: ``neutral`` float (the neutral clip's weight), ``neutral_time``
+    float (the neutral clip's motion time in seconds of clip time, including its tau0:
+    it advances with the character's clock, ``rate * dt`` per frame, from 0 when the
+    character is created or reset, wrapped to the neutral's cycle (held at its end if
+    it is not cyclic); 0 when the library has no neutral clip), ``support`` int8
     (released slots as DS), ``rate`` float (in use), ``footsteps`` int8 bit set
     (1 left landed, 2 left lifted, 4 right landed, 8 right lifted), ``pending`` bool,
     ``released``/``clamped``/``overflow``/``cut``/``stop_ignored``/``rate_clamped`` bool,
@@ -208,6 +215,7 @@ class Frame(NamedTuple):
     joined: jax.Array
     dropped: jax.Array
     neutral: jax.Array
+    neutral_time: jax.Array
     support: jax.Array
     rate: jax.Array
     footsteps: jax.Array
@@ -258,7 +266,7 @@ def init_state(slots: int, window: int, params: Params, dtype=jnp.float32,
         dur=jnp.stack([idle, idle]), voted=b(2), clamped=b(2),
         share=z(a, 2), t_prev=z(a), share_prev=z(a), has_prev=b(a),
         planned=b(a, k) if record else None, vote=z(a, 2) if record else None,
-        rem=z(a), tau0=z(a), seg0=z(a), u=z(), u_err=z(), support_prev=jnp.zeros((), jnp.int8),
+        rem=z(a), tau0=z(a), seg0=z(a), u=z(), u_err=z(), neutral_tau=z(), support_prev=jnp.zeros((), jnp.int8),
         w_start=z(a) if record else None, a_start=z(a) if record else None,
         fresh=b(a) if record else None, join_offset=z(a) if record else None,
         join_failed=jnp.zeros((a,), jnp.int32) if record else None,
@@ -686,6 +694,15 @@ def evaluate(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0):
                 support=support)
 
 
+def _advance_neutral(s: CharState, lib: LibraryArrays, h_char):
+    """The neutral clip's sequence time ``h_char`` of character time later (wrapped)."""
+    _, cyclic, total = pl.clip_info(lib, lib.neutral)
+    t = s.neutral_tau + h_char
+    safe = jnp.where(total > 0, total, 1.0)
+    t = jnp.where(cyclic, jnp.mod(t, safe), jnp.minimum(t, total))
+    return dataclasses.replace(s, neutral_tau=jnp.where(lib.neutral >= 0, t, 0.0).astype(s.neutral_tau.dtype))
+
+
 def _advance_time(s: CharState, h_char, h_real):
     # Compensated (TwoSum) accumulation: the low bits that u + h loses to rounding are
     # carried in u_err and added back next time, so the step clock does not drift.
@@ -710,6 +727,7 @@ def advance(s: CharState, lib: LibraryArrays, prm: Params, dt, rate, cut, record
     a = s.elem.shape[0]
     dtype = s.u.dtype
     left = (rate * dt).astype(dtype)
+    s = _advance_neutral(s, lib, left)
     recs0 = None
     if record:
         proto = _empty_record(s, lib)
@@ -810,6 +828,7 @@ def quiet_step(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0, dt, rat
     dtype = s.u.dtype
     rate, rate_bad = sanitize_rate(rate, dtype)
     left = (rate * jnp.asarray(dt, dtype)).astype(dtype)
+    s = _advance_neutral(s, lib, left)
     s = _advance_time(s, left, left / rate)
     s = dataclasses.replace(s, age=jnp.minimum(s.age + 1, _AGE_MAX))
     a = s.elem.shape[0]
@@ -830,11 +849,13 @@ def _finish(s, lib, prm, clip_tau0, rate, rate_bad, flags, count, overflow, reco
     out = evaluate(s, lib, prm, clip_tau0)
     footsteps = _footsteps(s.support_prev, out["support"])
     s = dataclasses.replace(s, support_prev=out["support"])
+    nid = jnp.clip(lib.neutral, 0, clip_tau0.shape[0] - 1)
+    neutral_time = jnp.where(lib.neutral >= 0, s.neutral_tau + jnp.take(clip_tau0, nid, mode="clip"), 0.0)
     frame = Frame(
         clip=out["clip"], motion_time=out["motion_time"], weight=out["weight"],
         activation=out["activation"], phase=out["phase"], status=s.status,
         joined=flags.joined, dropped=flags.dropped, neutral=out["neutral"],
-        support=out["support"], rate=rate, footsteps=footsteps,
+        neutral_time=neutral_time.astype(s.u.dtype), support=out["support"], rate=rate, footsteps=footsteps,
         pending=pl._unrolled(jnp.logical_or, s.status == PENDING, 0), released=flags.released,
         clamped=flags.clamped, overflow=overflow, cut=flags.cut, stop_ignored=flags.stop_ignored,
         rate_clamped=rate_bad, boundaries=count + flags.cut.astype(jnp.int32), records=records,

@@ -176,6 +176,8 @@ class LibraryArrays:
       length: ``int32[C]`` sequence lengths (0 for an empty slot of the library).
       cyclic: ``bool[C]``.
       total: ``float32[C]`` cycle or span.
+      neutral: ``int32[]`` the neutral clip's id, -1 for none (traced: changing it
+        compiles nothing new).
     """
 
     phases: jax.Array
@@ -184,6 +186,7 @@ class LibraryArrays:
     length: jax.Array
     cyclic: jax.Array
     total: jax.Array
+    neutral: jax.Array
 
 
 class ClipLibrary:
@@ -306,11 +309,11 @@ class ClipLibrary:
     def arrays(self) -> LibraryArrays:
         """The padded device arrays (built once, cached)."""
         if self._arrays is None:
-            self._arrays = _pad(self._clips, self._capacity, self._max_length)
+            self._arrays = _pad(self._clips, self._capacity, self._max_length, self.neutral)
         return self._arrays
 
 
-def _pad(clips: Sequence[Clip], capacity: int, max_length: int) -> LibraryArrays:
+def _pad(clips: Sequence[Clip], capacity: int, max_length: int, neutral: int = -1) -> LibraryArrays:
     c, n = capacity, max_length
     phases = np.zeros((c, n), np.int8)
     durations = np.zeros((c, n), np.float64)
@@ -335,6 +338,7 @@ def _pad(clips: Sequence[Clip], capacity: int, max_length: int) -> LibraryArrays
         length=jnp.asarray(length),
         cyclic=jnp.asarray(cyclic),
         total=jnp.asarray(total, jnp.float32),
+        neutral=jnp.asarray(neutral, jnp.int32),
     )
 
 

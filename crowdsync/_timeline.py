@@ -110,7 +110,9 @@ class Timeline:
     Frames:
       frame_time ``float64[F]`` (end of each frame); clip ``int32[F, A]`` (-1 where
       nothing plays); motion_time, weight, activation ``float[F, A]``; phase ``int8[F, A]``;
-      neutral ``float[F]``; support ``int8[F]``; footsteps ``int8[F]``; flags
+      neutral ``float[F]`` (the neutral clip's weight); neutral_time ``float[F]`` (its
+      motion time, including its tau0: the character's clock since the start or the
+      last reset, wrapped to its cycle; 0 without a neutral clip); support ``int8[F]``; footsteps ``int8[F]``; flags
       ``dict[str, bool[F]]`` (pending, released, clamped, overflow, cut, stop_ignored).
 
     Commands: ``commands`` one :class:`CommandResult` per schedule entry.
@@ -153,6 +155,7 @@ class Timeline:
     activation: np.ndarray
     phase: np.ndarray
     neutral: np.ndarray
+    neutral_time: np.ndarray
     support: np.ndarray
     footsteps: np.ndarray
     flags: dict
@@ -447,7 +450,7 @@ def _build(library, crowd, cmds, arrays, host_dropped, effect, frames, current, 
         step_rule=r.rule, step_constraint=r.constraint, step_candidate=r.candidate,
         step_priority=r.priority,
         frame_time=frame_start + 1.0 / fps, clip=fr.clip, motion_time=fr.motion_time,
-        weight=fr.weight, activation=fr.activation, phase=fr.phase, neutral=fr.neutral,
+        weight=fr.weight, activation=fr.activation, phase=fr.phase, neutral=fr.neutral, neutral_time=fr.neutral_time,
         support=fr.support, footsteps=fr.footsteps,
         flags=dict(pending=fr.pending, released=fr.released, clamped=fr.clamped,
                    overflow=fr.overflow, cut=fr.cut, stop_ignored=fr.stop_ignored),

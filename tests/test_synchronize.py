@@ -180,3 +180,27 @@ def test_library_add_keeps_shapes():
     assert jax.tree_util.tree_map(lambda x: x.shape, a) == jax.tree_util.tree_map(lambda x: x.shape, b)
     with pytest.raises(ValueError, match="max_length"):
         lib2.add(cs.make_clip("long", ["RS", "LS"] * 4, [0.1] * 8, cyclic=True))
+
+
+NEUTRAL_TOL = 1e-5  # float32 accumulation of 1/fps over a few seconds
+
+
+@pytest.mark.parametrize("rate", [1.0, 1.5])
+def test_neutral_time_follows_the_character_clock_and_restarts_at_a_reset(rate):
+    """``neutral_time``: the neutral clip's motion time, ``rate * dt`` per frame from 0,
+    wrapped to its cycle, its tau0 included, from 0 again after a reset."""
+    walk = cs.make_clip("walk", ["DS", "RS", "DS", "LS"], [0.25] * 4, cyclic=True)
+    stand = cs.make_clip("stand", ["DS"], [0.8], cyclic=True, tau0=0.5)
+    lib = cs.ClipLibrary([walk, stand], neutral="stand")
+    fps, reset_frame = 50, 60
+    sched = [cs.Start(0.0, 0, "walk", fade_in=0.2), cs.Reset(reset_frame / fps)]
+    tl = cs.synchronize(lib, sched, duration=2.0, fps=fps, rate=rate)
+    k = np.arange(tl.frame_time.shape[0])
+    since = np.where(k < reset_frame, k + 1, k - reset_frame + 1) * rate / fps
+    want = 0.5 + np.mod(since, 0.8)
+    err = np.abs(tl.neutral_time - want)
+    err = np.minimum(err, 0.8 - err)  # the wrap may land on either side of 0.8
+    assert err.max() < NEUTRAL_TOL
+    no_neutral = cs.ClipLibrary([walk, stand])
+    tl2 = cs.synchronize(no_neutral, sched, duration=2.0, fps=fps)
+    assert np.all(tl2.neutral_time == 0.0)
