@@ -622,7 +622,8 @@ def cut(motion: cs.Motion, start: float, stop: float, name: str | None = None) -
                          f"(0 to {motion.num_frames / motion.fps:.3f} s)")
     p = np.array(motion.positions[a:b])
     p.setflags(write=False)
-    return dataclasses.replace(motion, positions=p, name=name or f"{motion.name}_{a}_{b}")
+    q = None if motion.rotations is None else np.array(motion.rotations[a:b])
+    return dataclasses.replace(motion, positions=p, rotations=q, name=name or f"{motion.name}_{a}_{b}")
 
 
 def clip_from_motion(motion: cs.Motion, *, name: str, cyclic: bool, cycle: bool = False,

@@ -237,7 +237,7 @@ def test_detect_errors():
     with pytest.raises(TypeError, match="motion"):
         ct.detect_phases(m.positions)
     with pytest.raises(ValueError, match="at least 2 frames"):
-        ct.detect_contacts(dataclasses.replace(m, positions=m.positions[:1]))
+        ct.detect_contacts(dataclasses.replace(m, positions=m.positions[:1], rotations=None, offsets=None))
     with pytest.raises(ValueError, match="floor"):
         ct.detect_contacts(m, floor=float("nan"))
 
@@ -248,7 +248,7 @@ def _repeat(m, times):
     step = p[-1, 0] - p[0, 0] + (p[1, 0] - p[0, 0])
     step[1] = 0.0
     long = np.concatenate([p + k * step for k in range(times)]).astype(np.float32)
-    return dataclasses.replace(m, name=f"{m.name}_x{times}", positions=long)
+    return dataclasses.replace(m, name=f"{m.name}_x{times}", positions=long, rotations=None, offsets=None)
 
 
 @pytest.mark.parametrize("name", ["walk", "run"])

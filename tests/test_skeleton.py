@@ -195,9 +195,9 @@ def test_normalized_layout(walk):
     speed = np.linalg.norm(np.diff(walk.positions[:, 0, [0, 2]], axis=0), axis=-1).sum() / walk.duration
     assert n.root_velocity[:, 1].mean() * n.leg_length == pytest.approx(speed, rel=0.03)
     assert abs(n.root_velocity[:, 0].mean()) < 0.1 * n.root_velocity[:, 1].mean()
-    # A registered pytree: three array leaves, the rest static.
+    # A registered pytree: five array leaves (with rotations and offsets), the rest static.
     leaves = jax.tree_util.tree_leaves(n)
-    assert len(leaves) == 3
+    assert len(leaves) == 5
     total = jax.jit(lambda x: x.local.sum() + x.heading_rate.sum())(n)
     assert np.isfinite(total)
 

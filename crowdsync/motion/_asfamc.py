@@ -18,7 +18,9 @@ The AMC holds no frame rate; pass ``fps`` (CMU captures are 120 fps).
 AMC rotations composed in ``dof`` order, the first listed applied first (``rx ry rz``:
 ``M = Rz Ry Rx``); the root's is ``R(orientation) M`` with ``M`` in ``:root order``, at
 ``position`` plus the AMC translation. The composed rotations of the ancestors turn each
-bone's rest vector ``length · direction``.
+bone's rest vector ``length · direction``. The motion keeps these as rotations too
+(``Motion.rotations``: each joint's ``C M C⁻¹`` as a quaternion, identity for End Sites;
+``Motion.offsets``: the parent bone's vector in metres, the root's ``position``).
 
 **Joints.** One joint per bone, placed at the bone's *start* and named after the bone
 (``lfemur`` is the hip, ``ltibia`` the knee, ``lfoot`` the ankle, ``ltoes`` the toe
@@ -37,6 +39,7 @@ import re
 import numpy as np
 
 from . import _fk
+from . import _quat
 from ._bvh import MotionFileError, check_scale, infer_scale, parse_number, read_text
 from ._motion import Motion
 
@@ -469,7 +472,13 @@ def read_asf_amc(asf_path, amc_path, *, fps: float = 120.0, scale: float | None 
     pos = (pos * np.float32(scale)).astype(np.float32)
     pos.setflags(write=False)
     parents_arr.setflags(write=False)
+    quats = _quat.quat_continuous(_quat.quat_from_matrix(rot), axis=0).astype(np.float32)
+    rest = np.concatenate([np.asarray(root["position"], np.float64)[None], trans[0, 1:]])
+    rest = (rest * scale).astype(np.float32)
+    quats.setflags(write=False)
+    rest.setflags(write=False)
     stem = os.path.splitext(os.path.basename(str(amc_path)))[0]
     return Motion(name=name if name is not None else stem, joint_names=tuple(names),
-                  parents=parents_arr, positions=pos, fps=float(fps), feet=feet, source=str(amc_path))
+                  parents=parents_arr, positions=pos, fps=float(fps), feet=feet, source=str(amc_path),
+                  rotations=quats, offsets=rest)
 

@@ -8,7 +8,10 @@ What the reader accepts:
   ``X/Y/Zrotation`` in any order, so 3 or 6 channels as usual, but also 1, 2, 4 or 5).
   Keywords are case-insensitive. Rotations compose in declared order, the first
   declared outermost (``Zrotation Xrotation Yrotation`` is ``Rz @ Rx @ Ry``), angles in
-  degrees. Position channels are added to the joint's ``OFFSET``.
+  degrees. Position channels are added to the joint's ``OFFSET``. The motion keeps the
+  channels as rotations too (``Motion.rotations``: the composed Euler rotations as
+  quaternions, identity for End Sites; ``Motion.offsets``: the ``OFFSET`` in metres), so
+  a rotation rig of the file's own skeleton reproduces its positions.
 * ``MOTION`` with ``Frames: N`` and ``Frame Time: t`` (any float spelling: ``.0083333``,
   ``0.00833333``, ``8.3e-3``; a ``:`` and tabs or spaces), then exactly ``N`` rows of
   exactly as many numbers as declared channels; blank lines are ignored.
@@ -44,11 +47,13 @@ from __future__ import annotations
 import math
 import os
 import re
+import warnings
 from typing import Sequence
 
 import numpy as np
 
 from . import _fk
+from . import _quat
 from ._motion import Motion
 
 MAX_ABS_VALUE = 1e9
@@ -509,10 +514,32 @@ def parse_bvh(text: str, *, filename="<string>", scale: float | None = None,
     pos = (pos * np.float32(scale)).astype(np.float32)
     pos.setflags(write=False)
     parents_arr.setflags(write=False)
+    rotations, rest = _rig_of(angles, axes, trans, offsets, scale, names, path)
     stem = os.path.splitext(os.path.basename(str(filename)))[0] if filename != "<string>" else "motion"
     return Motion(name=name if name is not None else stem, joint_names=names, parents=parents_arr,
                   positions=pos, fps=snap_fps(1.0 / frame_time), feet=feet,
-                  source=None if filename == "<string>" else str(filename))
+                  source=None if filename == "<string>" else str(filename),
+                  rotations=rotations, offsets=rest)
+
+
+def _rig_of(angles, axes, trans, offsets, scale, names, path):
+    """The rotation fields of a BVH motion: quaternions of the channels, offsets in metres.
+
+    A joint other than the root whose position channels move makes its offset vary per
+    frame, which a rig of fixed offsets cannot hold: then both fields are ``None`` (with a
+    warning naming the joint), and the positions stay exact.
+    """
+    moving = np.ptp(trans[:, 1:], axis=0).max(axis=-1) if trans.shape[1] > 1 else np.zeros(0)
+    if moving.size and moving.max() > 0:
+        j = 1 + int(np.argmax(moving))
+        warnings.warn(f"{path}: joint {names[j]!r} has moving position channels (by {moving.max():g} "
+                      "file units); Motion.rotations and offsets are left out", stacklevel=3)
+        return None, None
+    q = _quat.quat_continuous(_quat.quat_from_euler(angles, axes), axis=0).astype(np.float32)
+    rest = (np.concatenate([offsets[:1], trans[0, 1:]]) * scale).astype(np.float32)
+    q.setflags(write=False)
+    rest.setflags(write=False)
+    return q, rest
 
 
 def read_bvh(path, *, scale: float | None = None, name: str | None = None,

@@ -517,9 +517,11 @@ def extract_cycle(motion: Motion, *, foot: str | None = None, height: float | No
     _, s, e = best
     positions = np.array(motion.positions[s:e])
     positions.setflags(write=False)
+    rotations = None if motion.rotations is None else np.array(motion.rotations[s:e])
     return Motion(name=f"{motion.name}_cycle", joint_names=motion.joint_names,
                   parents=motion.parents, positions=positions, fps=motion.fps,
-                  feet=motion.feet, source=motion.source)
+                  feet=motion.feet, source=motion.source, rotations=rotations,
+                  offsets=motion.offsets)
 
 
 # --- listing and plotting ---------------------------------------------------------------

@@ -21,7 +21,11 @@ and a swing is a cubic Hermite curve that leaves and reaches the floor with a se
 speed (2.4 m/s: a foot that leaves the floor is moving). The root follows a designed
 path (gait oscillation, ballistic flight), lowered where needed so that both legs reach
 their feet; knees come from analytic two-bone inverse kinematics, arms and torso from
-forward kinematics, so every bone keeps its length on every frame.
+forward kinematics, so every bone keeps its length on every frame. The pelvis keeps its
+orientation and the torso leans and turns at the spine joint, so each motion is also an
+exact rotation rig: its local joint rotations (``Motion.rotations``, derived from the
+positions by :func:`crowdsync.motion._rig.local_rotations_from_positions` on the rest
+offsets :data:`REST_OFFSETS`) reproduce the positions by forward kinematics.
 
 Exact phases. Every event (a strike or a lift-off) is scheduled midway between two frames,
 so each frame is unambiguously in contact or not, and phase durations are whole numbers
@@ -53,6 +57,7 @@ import numpy as np
 
 from .._algebra import Phase
 from ._motion import FootJoints, Motion
+from ._rig import local_rotations_from_positions
 from .._sequence import Clip, ClipLibrary
 from ._skeleton import normalize
 
@@ -83,6 +88,16 @@ HEAD = np.array([0.0, 0.14, 0.02])
 SHOULDER = np.array([0.17, -0.05, 0.0])  # left shoulder from the neck
 UPPER_ARM, FOREARM = 0.28, 0.26
 GRAVITY = 9.81
+
+REST_OFFSETS = np.array([
+    [0.0, ANKLE_HEIGHT + THIGH + SHIN - HIP[1], 0.0],   # Hips: standing rest height
+    HIP, [0.0, -THIGH, 0.0], [0.0, -SHIN, 0.0], TOE,
+    HIP * [-1.0, 1.0, 1.0], [0.0, -THIGH, 0.0], [0.0, -SHIN, 0.0], TOE,
+    SPINE, NECK, HEAD,
+    SHOULDER, [0.0, -UPPER_ARM, 0.0], [0.0, -FOREARM, 0.0],
+    SHOULDER * [-1.0, 1.0, 1.0], [0.0, -UPPER_ARM, 0.0], [0.0, -FOREARM, 0.0],
+], np.float64)
+"""Rest offsets of the built-in skeleton (metres): standing, legs straight, arms hanging."""
 REACH = 0.995 * LEG                    # the root is lowered so no leg stretches past this
 STRIKE_SPEED = 2.4                     # 3-D foot speed (m/s) when it leaves or meets the floor
 
@@ -219,7 +234,10 @@ def _assemble(root, ankles, *, lean, yaw, arm_swing, arm_flex):
     p = np.empty((f, len(JOINT_NAMES), 3))
     p[:, 0] = root
     torso = np.einsum("fij,fjk->fik", _rot_y(yaw), _rot_x(lean))
-    p[:, 9] = root + torso @ SPINE
+    # The pelvis does not turn (hips at fixed offsets from the root) and the torso leans
+    # and turns at the spine joint, so the root's three children are rigid and the clip is
+    # exactly a rotation rig (``REST_OFFSETS``).
+    p[:, 9] = root + SPINE
     p[:, 10] = p[:, 9] + torso @ NECK
     p[:, 11] = p[:, 10] + torso @ HEAD
     forward = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (f, 3))
@@ -468,8 +486,13 @@ def _generate_all(fps: float):
         contacts.setflags(write=False)
         parents = PARENTS.copy()
         parents.setflags(write=False)
+        rotations = local_rotations_from_positions(p, PARENTS, REST_OFFSETS)
+        rotations.setflags(write=False)
+        offsets = REST_OFFSETS.astype(np.float32)
+        offsets.setflags(write=False)
         motion = Motion(name=name, joint_names=JOINT_NAMES, parents=parents,
-                        positions=positions, fps=fps, feet=FEET, source="crowdsync builtin")
+                        positions=positions, fps=fps, feet=FEET, source="crowdsync builtin",
+                        rotations=rotations, offsets=offsets)
         out[name] = (motion, contacts, np.asarray(phases, np.int8),
                      np.asarray(durations, np.float64), float(tau0), cyclic)
     return out

@@ -1,8 +1,12 @@
-"""Captured or generated motion as world joint positions (SPEC §7).
+"""Captured or generated motion as world joint positions, and its joint rotations (SPEC §7).
 
 A :class:`Motion` is what the readers (BVH, ASF/AMC) and the built-in generator produce:
 per-frame world positions of every joint, in metres, Y up, with the skeleton's hierarchy
-and the joints that make the feet.
+and the joints that make the feet. The readers and the generator also give the same
+motion as rotations: each joint's local rotation relative to its parent (quaternions
+``(x, y, z, w)``, see :mod:`crowdsync.motion._quat`) and each joint's rest offset in its
+parent's frame, with the root following ``positions[:, root]``; forward kinematics of those
+reproduces ``positions`` (:func:`crowdsync.motion._rig.rotations_fk`).
 """
 
 from __future__ import annotations
@@ -53,6 +57,17 @@ class Motion:
       fps: frames per second.
       feet: the leg and foot joints, if known.
       source: the file it was read from, if any.
+      rotations: ``float32[F, J, 4]`` or ``None``: each joint's local rotation relative
+        to its parent's frame, unit quaternions ``(x, y, z, w)`` (the root's relative to
+        the world); identity for End Sites.
+      offsets: ``float32[J, 3]`` or ``None`` (given with ``rotations``): each joint's
+        origin in its parent's frame in metres (the BVH ``OFFSET``, the ASF bone vector);
+        the root's entry is its rest position, while its trajectory is
+        ``positions[:, root]``.
+
+    Code that changes ``positions`` must change the rotation fields the same way or drop
+    them (``rotations=None, offsets=None``); a frame or joint count that does not match
+    ``positions`` is refused.
     """
 
     name: str
@@ -62,6 +77,22 @@ class Motion:
     fps: float
     feet: FootJoints | None = None
     source: str | None = None
+    rotations: np.ndarray | None = None
+    offsets: np.ndarray | None = None
+
+    def __post_init__(self):
+        if (self.rotations is None) != (self.offsets is None):
+            raise ValueError(f"Motion {self.name!r}: rotations and offsets come together; got "
+                             f"rotations={'None' if self.rotations is None else 'an array'}, "
+                             f"offsets={'None' if self.offsets is None else 'an array'}")
+        if self.rotations is None:
+            return
+        f, j = np.shape(self.positions)[:2]
+        if np.shape(self.rotations) != (f, j, 4):
+            raise ValueError(f"Motion {self.name!r}: rotations: expected shape ({f}, {j}, 4) to match "
+                             f"positions, got {np.shape(self.rotations)}")
+        if np.shape(self.offsets) != (j, 3):
+            raise ValueError(f"Motion {self.name!r}: offsets: expected shape ({j}, 3), got {np.shape(self.offsets)}")
 
     @property
     def num_frames(self) -> int:

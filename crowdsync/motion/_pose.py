@@ -425,5 +425,6 @@ def common_joints(norm: NormalizedMotion) -> NormalizedMotion:
         idx += [getattr(f, f"{s}_hip"), getattr(f, f"{s}_knee"), ankle, toe if toe >= 0 else ankle]
     local = np.array(np.asarray(norm.local)[:, idx], np.float32)
     local.setflags(write=False)
+    # The joints in between (pelvis, toes' parents) are gone, so the rotations do not carry over.
     return dataclasses.replace(norm, local=local, joint_names=COMMON_JOINTS,
-                               parents=COMMON_PARENTS, feet=COMMON_FEET)
+                               parents=COMMON_PARENTS, feet=COMMON_FEET, rotations=None, offsets=None)

@@ -18,6 +18,13 @@ have no 2π jumps. Hips are used rather than a root orientation because a
 :class:`~crowdsync.Motion` holds positions only, and the hips are what every leg
 convention has.
 
+**Rotations.** When the motion has joint rotations (:class:`~crowdsync.Motion`
+``rotations``/``offsets``), the normalized clip keeps them: every joint's local rotation as
+it is, the root's relative to the heading frame (``yaw(-θ) ⊗ q_root``), and the rest
+offsets divided by the leg length. Placed with a root at ``(x, h·leg, z)`` and heading
+``θ`` (root orientation ``yaw(θ) ⊗ q``), forward kinematics on offsets times the leg
+length gives back the clip.
+
 **Root motion.** ``root_velocity[f]`` and ``heading_rate[f]`` describe the interval from
 frame ``f`` to ``f + 1`` (the last frame repeats the one before): the root's horizontal
 displacement over that interval, expressed in the heading frame at the interval's
@@ -35,7 +42,9 @@ from typing import Mapping, Sequence
 import jax
 import numpy as np
 
+from . import _quat
 from ._motion import FootJoints, Motion
+from ._rig import mirror_rotations, yaw_quat
 
 ROLES = tuple(f.name for f in dataclasses.fields(FootJoints))
 """The :class:`FootJoints` fields: ``left_hip, left_knee, left_ankle, left_toe, right_...``."""
@@ -297,9 +306,12 @@ def mirror_motion(motion: Motion, name: str | None = None) -> Motion:
     pos = np.array(motion.positions[:, perm], np.float32)
     pos[..., 0] *= -1.0
     pos.setflags(write=False)
+    rot = off = None
+    if motion.rotations is not None:
+        rot, off = mirror_rotations(motion.rotations, motion.offsets, perm)
     return Motion(name=name or f"{motion.name}_mirror", joint_names=motion.joint_names,
                   parents=motion.parents, positions=pos, fps=motion.fps, feet=motion.feet,
-                  source=motion.source)
+                  source=motion.source, rotations=rot, offsets=off)
 
 
 # --- normalized skeleton ----------------------------------------------------------------
@@ -367,6 +379,11 @@ class NormalizedMotion:
       parents: ``J`` parent indices (``-1`` for the root), a tuple.
       feet: the leg and foot joints.
       name: the clip's name.
+      rotations: ``float32[F, J, 4]`` or ``None`` (when the motion has no rotations):
+        local joint rotations ``(x, y, z, w)`` as in :class:`~crowdsync.Motion`, except
+        the root's, which is relative to the frame's heading frame (``yaw(-θ) ⊗ q_root``).
+        The root's normalized position is ``local[:, root]`` = ``(0, height, 0)``.
+      offsets: ``float32[J, 3]`` or ``None``: the rest offsets divided by the leg length.
     """
 
     local: np.ndarray
@@ -378,6 +395,8 @@ class NormalizedMotion:
     parents: tuple[int, ...] = dataclasses.field(metadata=dict(static=True))
     feet: FootJoints = dataclasses.field(metadata=dict(static=True))
     name: str = dataclasses.field(default="", metadata=dict(static=True))
+    rotations: np.ndarray | None = None
+    offsets: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -400,8 +419,11 @@ class NormalizedMotion:
         vel = np.array(self.root_velocity, np.float32)
         vel[..., 0] *= -1.0
         rate = -np.asarray(self.heading_rate, np.float32)
+        rot = off = None
+        if self.rotations is not None:
+            rot, off = (_ro(x) for x in mirror_rotations(self.rotations, self.offsets, perm))
         return dataclasses.replace(self, local=_ro(local), root_velocity=_ro(vel), heading_rate=_ro(rate),
-                                   name=f"{self.name}_mirror")
+                                   name=f"{self.name}_mirror", rotations=rot, offsets=off)
 
 
 def _ro(x: np.ndarray) -> np.ndarray:
@@ -447,7 +469,14 @@ def normalize(motion: Motion, *, feet: FootJoints | None = None,
     else:
         vel = np.zeros((f, 2))
         rate = np.zeros((f,))
+    rot = off = None
+    if motion.rotations is not None:
+        q = np.array(motion.rotations, np.float64)
+        q[:, root] = _quat.quat_multiply(yaw_quat(-theta), q[:, root])
+        rot = _ro(_quat.quat_continuous(q, axis=0).astype(np.float32))
+        off = _ro((np.asarray(motion.offsets, np.float64) / leg).astype(np.float32))
     return NormalizedMotion(
         local=_ro(local.astype(np.float32)), root_velocity=_ro(vel.astype(np.float32)),
         heading_rate=_ro(rate.astype(np.float32)), leg_length=float(leg), fps=float(motion.fps),
-        joint_names=tuple(motion.joint_names), parents=parents, feet=feet, name=motion.name)
+        joint_names=tuple(motion.joint_names), parents=parents, feet=feet, name=motion.name,
+        rotations=rot, offsets=off)
