@@ -45,6 +45,15 @@ from .motion._pose import make_pose_library as make_pose_library
 from .motion._pose import sample_library as sample_library
 from .motion._pose import sample_pose as sample_pose
 from .motion._pose import to_world as to_world
+from .motion._rig import local_rotations_from_positions as local_rotations_from_positions
+from .motion._rig import rotations_fk as rotations_fk
+from .motion._rigpose import PoseState as PoseState
+from .motion._rigpose import RigLibrary as RigLibrary
+from .motion._rigpose import RigPose as RigPose
+from .motion._rigpose import init_pose_state as init_pose_state
+from .motion._rigpose import make_rig_library as make_rig_library
+from .motion._rigpose import pose_frame as pose_frame
+from .motion._rigpose import pose_frames as pose_frames
 from ._shard import make_mesh as make_mesh
 from ._shard import shard_commands as shard_commands
 from ._shard import shard_state as shard_state
