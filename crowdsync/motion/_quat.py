@@ -288,8 +288,8 @@ def quat_blend(q, weights, refine: int = 1, axis: int = -2):
 
     Args:
       q: ``float[..., K, 4]`` unit quaternions (any signs).
-      weights: ``float[..., K]`` non-negative weights (need not sum to 1). Where they are
-        all zero the result is the identity.
+      weights: ``float[..., K]`` non-negative weights (need not sum to 1), broadcast
+        against ``q``'s batch shape. Where they are all zero the result is the identity.
       refine: static number of power-iteration steps towards the eigenvector (Markley)
         average after the hemisphere-aligned normalized sum.
       axis: the ``K`` axis of ``q`` (the last batch axis by default).
@@ -300,8 +300,15 @@ def quat_blend(q, weights, refine: int = 1, axis: int = -2):
     xp = _xp(q, weights)
     if axis != -2:
         q = xp.moveaxis(q, axis, -2)
+    # The reference by a one-hot sum, not a gather: weights may be shared by all joints
+    # (``[K]`` against ``q [J, K, 4]``), and a sum vectorizes where a gather does not
+    # (2x faster for a crowd frame).
+    k = weights.shape[-1]
+    onehot = xp.arange(k).reshape((1,) * (weights.ndim - 1) + (k,)) == xp.argmax(weights, axis=-1)[..., None]
+    onehot = xp.broadcast_to(onehot, q.shape[:-1])
+    weights = xp.broadcast_to(weights, q.shape[:-1])
     w = weights[..., None]
-    ref = xp.take_along_axis(q, xp.argmax(weights, axis=-1)[..., None, None], axis=-2)
+    ref = xp.sum(xp.where(onehot[..., None], q, 0.0), axis=-2, keepdims=True)
     aligned = quat_align(q, ref)
     m = quat_normalize(xp.sum(w * aligned, axis=-2))
     for _ in range(int(refine)):

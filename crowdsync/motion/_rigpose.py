@@ -232,7 +232,11 @@ def _speeds(rig, ids, taus, prev_ids, prev_taus, same, dt, rate):
 
 def _pose_one(rig: RigLibrary, state: PoseState, clip, tau, weight, neutral, neutral_time, rate,
               dt, scale, given_xz, given_heading, *, given: bool, slerp: bool, refine: int):
-    """One character: ``clip``/``tau``/``weight`` ``[A]``, the rest scalars (``given_xz`` ``[2]``)."""
+    """One character's blend: ``clip``/``tau``/``weight`` ``[A]``, the rest scalars (``given_xz`` ``[2]``).
+
+    Returns the next state, the local rotations ``[J, 4]`` (the root's in the world), the
+    local translations ``[J, 3]`` (the root's: its world position) and the root used.
+    """
     a = clip.shape[0]
     nid = jnp.maximum(rig.neutral, 0)
     has_neutral = rig.neutral >= 0
@@ -265,8 +269,7 @@ def _pose_one(rig: RigLibrary, state: PoseState, clip, tau, weight, neutral, neu
     else:
         qs = jnp.concatenate([q0, q1], 0)
         ws = jnp.concatenate([w * (1.0 - f), w * f])
-    j = qs.shape[1]
-    q = Q.quat_blend(jnp.swapaxes(qs, 0, 1), jnp.broadcast_to(ws, (j, ws.shape[0])), refine=refine)  # [J, 4]
+    q = Q.quat_blend(jnp.swapaxes(qs, 0, 1), ws, refine=refine)                           # [J, 4]
 
     height = jnp.sum(w * _lerp(gather(rig.root_height, flat0), gather(rig.root_height, flat1), f))
     vel = jnp.sum((w * speed)[:, None] * _lerp(gather(rig.root_velocity, flat0),
@@ -278,20 +281,21 @@ def _pose_one(rig: RigLibrary, state: PoseState, clip, tau, weight, neutral, neu
     q = q.at[r].set(Q.quat_multiply(yaw_quat(th), q[r]))
     trans = rig.offsets * scale
     trans = trans.at[r].set(jnp.stack([xz[0], height * scale, xz[1]]))
-    levels = len(_fk.depth_levels(rig.parents))
-    pos, ori = _fk._fk(Q.quat_to_matrix(q)[None], trans[None], jnp.asarray(rig.parents, jnp.int32), levels)
     nxt_xz, nxt_th = integrate_root(xz, th, vel, turn, dt, scale)
     new = PoseState(root_xz=nxt_xz, heading=nxt_th, clip=clip.astype(jnp.int32), motion_time=tau.astype(jnp.float32),
                     neutral_time=neutral_time.astype(jnp.float32), started=jnp.ones((), bool))
-    return new, RigPose(positions=pos[0], rotations=q, orientations=ori[0], root_xz=xz, heading=th)
+    return new, q, trans, xz, th
 
 
 @functools.partial(jax.jit, static_argnames=("given", "slerp", "refine"))
 def _pose_crowd(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
                 given_heading, *, given, slerp, refine):
     one = functools.partial(_pose_one, given=given, slerp=slerp, refine=refine)
-    return jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0, 0, None, 0, 0, 0))(
+    new, q, trans, xz, th = jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0, 0, None, 0, 0, 0))(
         rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz, given_heading)
+    # FK batch-first over the crowd, joint by joint (see fk_unrolled for the figures).
+    pos, ori = _fk.fk_unrolled(Q.quat_to_matrix(q), trans, rig.parents)
+    return new, RigPose(positions=pos, rotations=q, orientations=ori, root_xz=xz, heading=th)
 
 
 def _frame_arrays(frame: Any, lead: int):

@@ -1,0 +1,105 @@
+"""Cost of posing a crowd frame: the rotation pose stage against the position pose stage.
+
+Both pose ``N`` characters of the built-in library (18 joints) from one crowd frame with
+``A`` = 4 slots plus the neutral clip (random clips, motion times and weights, the same
+for both), in one jitted call each:
+
+* ``rotations``: :func:`crowdsync.pose_frame` (sample two frames per slot, blend the
+  local rotations with ``refine`` Markley steps, root integration, FK);
+* ``positions``: the position stage per frame (``sample_library``, ``blend_poses``,
+  ``blend_root``, ``integrate_root``, ``to_world``), what :func:`crowdsync.animate_library`
+  does per frame.
+
+Compile time apart; run time the median of ``--repeats`` calls after a warm-up, with
+``block_until_ready``. Reports ms per frame and characters·frames per second.
+
+    python benchmarks/pose_stage.py [--n 1000 10000] [--repeats 30] [--refine 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+HERE = pathlib.Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import crowdsync as cs  # noqa: E402
+from crowdsync.motion import _pose as P  # noqa: E402
+from _machine import machine  # noqa: E402
+
+
+class _Frame:
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+
+def crowd_frame(rng, n, a, lib):
+    clip = rng.integers(0, len(lib), size=(n, a)).astype(np.int32)
+    clip[rng.uniform(size=(n, a)) < 0.3] = -1
+    return _Frame(clip=clip, motion_time=rng.uniform(0, 2, (n, a)).astype(np.float32),
+                  weight=rng.uniform(0, 1, (n, a)).astype(np.float32),
+                  neutral=rng.uniform(0, 0.3, n).astype(np.float32),
+                  neutral_time=rng.uniform(0, 2, n).astype(np.float32), rate=np.ones(n, np.float32))
+
+
+@jax.jit
+def position_stage(plib, ids, taus, weights, root_xz, heading, dt, scale):
+    pose = P.sample_library(plib, ids, taus)
+    local = P.blend_poses(pose.local, weights)
+    vel, rate = P.blend_root(pose.root_velocity, pose.heading_rate, weights)
+    nxt = P.integrate_root(root_xz, heading, vel, rate, dt, scale)
+    return P.to_world(local, root_xz, heading, scale), nxt
+
+
+def timed(fn, repeats):
+    out = fn()
+    jax.block_until_ready(out)
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--n", type=int, nargs="+", default=[1000, 10000])
+    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--refine", type=int, default=1)
+    args = ap.parse_args(argv)
+    print(machine())
+    lib = cs.builtin_library()
+    rig = cs.make_rig_library(lib)
+    plib = cs.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
+    rng = np.random.default_rng(0)
+    a = 4
+    print(f"{'N':>7} {'stage':>10} {'compile s':>10} {'ms/frame':>10} {'chars*frames/s':>15} {'ratio':>7}")
+    for n in args.n:
+        fr = crowd_frame(rng, n, a, lib)
+        state = cs.init_pose_state(a, n)
+        t = time.perf_counter()
+        jax.block_until_ready(cs.pose_frame(rig, state, fr, 1 / 60, refine=args.refine))
+        c_rot = time.perf_counter() - t
+        rot = timed(lambda: cs.pose_frame(rig, state, fr, 1 / 60, refine=args.refine), args.repeats)
+        ids = jnp.asarray(np.concatenate([np.maximum(fr.clip, 0), np.full((n, 1), lib.neutral)], 1), jnp.int32)
+        taus = jnp.asarray(np.concatenate([fr.motion_time, fr.neutral_time[:, None]], 1))
+        w = jnp.asarray(np.concatenate([np.where(fr.clip >= 0, fr.weight, 0), fr.neutral[:, None]], 1), jnp.float32)
+        xz, th, sc = jnp.zeros((n, 2)), jnp.zeros((n,)), jnp.full((n,), 0.86, jnp.float32)
+        t = time.perf_counter()
+        jax.block_until_ready(position_stage(plib, ids, taus, w, xz, th, jnp.float32(1 / 60), sc))
+        c_pos = time.perf_counter() - t
+        pos = timed(lambda: position_stage(plib, ids, taus, w, xz, th, jnp.float32(1 / 60), sc), args.repeats)
+        for name, c, r in (("rotations", c_rot, rot), ("positions", c_pos, pos)):
+            print(f"{n:7d} {name:>10} {c:10.2f} {r * 1e3:10.2f} {n / r:15.3g} {r / pos:7.2f}")
+
+
+if __name__ == "__main__":
+    main()
