@@ -1,0 +1,97 @@
+"""BVH export: written poses read back with the project's reader give the same joints."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import crowdsync as cs
+from crowdsync.motion import _export as X
+from crowdsync.motion import _quat as Q
+
+READ_BACK = 1e-3   # metres: the issue's bound for exported poses read back
+EXACT = 1e-12
+FPS = 60.0
+
+angles = st.floats(-math.pi, math.pi, allow_nan=False)
+
+
+@pytest.mark.parametrize("order", X.TAIT_BRYAN)
+@settings(deadline=None)
+@given(a=angles, b=angles, c=angles)
+def test_euler_round_trip(order, a, b, c):
+    q = Q.quat_from_euler(np.array([a, b, c]), order)
+    e = X.quat_to_euler(q, order)
+    assert -math.pi / 2 - EXACT <= e[1] <= math.pi / 2 + EXACT
+    assert Q.quat_angle(Q.quat_from_euler(e, order), q) < 1e-7
+
+
+@pytest.mark.parametrize("order", X.TAIT_BRYAN)
+@pytest.mark.parametrize("b", [math.pi / 2, -math.pi / 2])
+def test_euler_at_gimbal_lock(order, b):
+    q = Q.quat_from_euler(np.array([0.3, b, -0.4]), order)
+    e = X.quat_to_euler(q, order)
+    assert e[2] == 0.0 and abs(abs(e[1]) - math.pi / 2) < 1e-6
+    assert Q.quat_angle(Q.quat_from_euler(e, order), q) < 1e-6
+
+
+def test_euler_order_checked():
+    with pytest.raises(ValueError, match="order: expected one of XYZ"):
+        X.quat_to_euler(np.array([0.0, 0.0, 0.0, 1.0]), "ZXZ")
+
+
+@pytest.fixture(scope="module")
+def walk_run():
+    lib = cs.builtin_library()
+    rig = cs.make_rig_library(lib)
+    sched = [cs.Start(0.0, 0, "walk", fade_in=0.0, fade_out=0.3), cs.Stop(2.0, 0),
+             cs.Start(2.0, 1, "run", fade_in=0.3, fade_out=0.3)]
+    tl = cs.synchronize(lib, sched, duration=3.5, fps=FPS, max_actions=2)
+    return rig, tl
+
+
+def read_back(path, rig, unit=0.01):
+    m = cs.read_bvh(path, scale=unit, drop_tpose=False)
+    return m, np.asarray(m.positions)[:, [m.joint_names.index(n) for n in rig.joint_names]]
+
+
+@pytest.mark.parametrize("order, unit", [("ZXY", 0.01), ("XYZ", 1.0), ("YZX", 0.0254)])
+def test_blended_walk_to_run_reads_back(tmp_path, walk_run, order, unit):
+    rig, tl = walk_run
+    _, pose = cs.pose_frames(rig, cs.init_pose_state(2), tl, 1.0 / FPS)
+    path = cs.write_bvh(tmp_path / "walk_run.bvh", rig, pose, FPS, order=order, unit=unit)
+    m, got = read_back(path, rig, unit)
+    assert m.fps == FPS and m.num_frames == tl.clip.shape[0]
+    assert np.abs(got - np.asarray(pose.positions)).max() <= READ_BACK
+
+
+def test_one_character_of_a_crowd(tmp_path, walk_run):
+    rig, tl = walk_run
+    stack = lambda f: np.stack([getattr(tl, f)] * 2, axis=1)  # noqa: E731
+    fr = type("F", (), {f: stack(f) for f in ("clip", "motion_time", "weight", "neutral", "neutral_time")})()
+    _, pose = cs.pose_frames(rig, cs.init_pose_state(2, 2, root_xz=[[0, 0], [5, 1]], heading=[0.0, 2.0]), fr,
+                             1.0 / FPS, scale=np.array([0.86, 0.7], np.float32))
+    path = cs.write_bvh(tmp_path / "c1.bvh", rig, pose, FPS, character=1, scale=0.7)
+    _, got = read_back(path, rig)
+    assert np.abs(got - np.asarray(pose.positions[:, 1])).max() <= READ_BACK
+    with pytest.raises(ValueError, match="character: expected an index in"):
+        cs.write_bvh(tmp_path / "c9.bvh", rig, pose, FPS, character=9)
+    with pytest.raises(ValueError, match="pass character="):
+        cs.write_bvh(tmp_path / "cx.bvh", rig, pose, FPS)
+
+
+@pytest.mark.mocap
+def test_capture_skeleton_reads_back_with_its_end_sites(tmp_path, mocap_dir):
+    walk = cs.read_bvh(mocap_dir / "cmu_mb2" / "02_01.bvh")
+    clip = cs.detect_phases(walk, cyclic=False, name="walk")
+    rig = cs.make_rig_library(cs.ClipLibrary([clip]))
+    n = 120
+    fr = type("F", (), dict(clip=np.zeros((n, 1), np.int32), motion_time=(np.arange(n) / walk.fps)[:, None],
+                            weight=np.ones((n, 1)), neutral=np.zeros(n), neutral_time=np.zeros(n)))()
+    _, pose = cs.pose_frames(rig, cs.init_pose_state(1), fr, 1.0 / walk.fps)
+    path = cs.write_bvh(tmp_path / "walk.bvh", rig, pose, walk.fps)
+    m, got = read_back(path, rig)
+    assert m.joint_names == rig.joint_names  # End Sites written back as End Sites
+    assert np.abs(got - np.asarray(pose.positions)).max() <= READ_BACK
