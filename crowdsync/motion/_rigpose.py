@@ -18,8 +18,10 @@ By default the frame interpolation is folded into the blend: each slot contribut
 two frames with weights ``w (1 - f)`` and ``w f`` to one
 :func:`~crowdsync.motion._quat.quat_blend` per joint (hemisphere-aligned normalized sum and
 ``refine`` Markley power steps); ``slerp=True`` interpolates each slot's frames with
-slerp first (consecutive frames are close, so both agree to ~1e-7 rad at 60 fps on the
-built-in clips; see the tests).
+slerp first (1.5x the cost). Measured on the built-in walk → run at 60 fps (6 request
+times): the two differ by at most 6.5e-4 rad in any joint rotation and 0.3 mm in any
+joint position; ``refine=0`` (1.6x faster for 10 000 characters) differs from the exact
+eigenvector average by up to 2.6e-2 rad and 16 mm, ``refine=1`` by 2.3e-3 rad and 1.9 mm.
 
 **Online state.** The root integration and the motion-time speeds need the previous
 frame: a :class:`PoseState` per character (its root, heading, and the clips and motion
