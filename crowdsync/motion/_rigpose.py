@@ -229,7 +229,9 @@ def _speeds(rig, ids, taus, prev_ids, prev_taus, same, dt, rate):
     d = taus - prev_taus
     same = same & (ids == prev_ids)
     d = jnp.where(same & (d < -0.5 * period), d + period, d)
-    return jnp.where(same, d / dt, rate)
+    # A clip restarted in its slot, or the neutral clock reset, jumps back for one frame:
+    # clamped as the demo's motion_speed does, so the root never runs backwards.
+    return jnp.clip(jnp.where(same, d / dt, rate), 0.0, 10.0)
 
 
 def _pose_one(rig: RigLibrary, state: PoseState, clip, tau, weight, neutral, neutral_time, rate,
