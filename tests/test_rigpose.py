@@ -10,7 +10,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import crowdsync as cs
-from crowdsync.motion import _rigpose as RP
 from crowdsync.motion import _skeleton as SK
 
 FK_TOL = 1e-4      # metres: a clip played alone reproduces its positions
@@ -211,6 +210,8 @@ def test_errors_name_the_field(rig, lib):
     bad = cs.ClipLibrary([dataclasses.replace(c, poses=cs.common_joints(c.poses)) for c in lib.clips])
     with pytest.raises(ValueError, match="library clip 'walk': poses.rotations"):
         cs.make_rig_library(bad)
+    with pytest.raises(TypeError, match="library: expected a crowdsync.ClipLibrary"):
+        cs.make_rig_library(list(lib.clips))
     fr = frames([[0, -1]], [[0.0, 0.0]], [[1.0, 0.0]])
     with pytest.raises(ValueError, match=r"state.clip: expected shape \(1, 2\)"):
         cs.pose_frame(rig, cs.init_pose_state(3, 1), fr, 1.0 / FPS)

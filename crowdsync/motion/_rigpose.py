@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._sequence import ClipLibrary
 from . import _fk
 from . import _quat as Q
 from ._motion import FootJoints
@@ -113,6 +114,8 @@ def make_rig_library(library, *, skeleton: str | int | None = None) -> RigLibrar
     Raises:
       ValueError: a clip without rotations, on another skeleton, or an unknown ``skeleton``.
     """
+    if not isinstance(library, ClipLibrary):
+        raise TypeError(f"library: expected a crowdsync.ClipLibrary, got {type(library).__name__}")
     clips = library.clips
     if not clips:
         raise ValueError("library: expected at least one clip, got none")
