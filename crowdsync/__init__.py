@@ -3,7 +3,10 @@
 The public API is this module; everything else is private.
 """
 
-from . import _xla  # noqa: F401  (must run before JAX initialises its CPU backend)
+from ._args import answer_early as _answer_early
+
+_answer_early()  # the `crowdsync` command: --help and usage errors answer before JAX loads
+from . import _xla  # noqa: E402, F401  (XLA flags and compile cache, before JAX computes)
 from ._algebra import COMBINE_TABLE as COMBINE_TABLE
 from ._algebra import Phase as Phase
 from ._algebra import combine as combine

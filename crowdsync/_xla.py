@@ -1,24 +1,119 @@
-"""XLA:CPU flags applied before JAX starts its backend.
+"""JAX settings crowdsync applies when it is imported: XLA:CPU flags and a compile cache.
 
-jax/jaxlib 0.10.x route small reductions on XLA:CPU through YNNPACK fusions that measured
-about 20x slower for the crowd kernels (research/performance.md §2.3, jax-ml/jax#37465).
-Unless the user already chose a value, crowdsync turns that fusion type off for
-reductions. It only takes effect if crowdsync is imported before JAX runs its first
-computation; set ``XLA_FLAGS`` yourself otherwise. ``CROWDSYNC_KEEP_XLA_FLAGS=1`` leaves
-the flags alone.
+Both are applied by ``import crowdsync`` (library use and the command line alike), before
+crowdsync runs anything:
+
+* **XLA:CPU flags.** jax/jaxlib 0.10.x route small reductions on XLA:CPU through YNNPACK
+  fusions that measured about 20x slower for the crowd kernels (jax-ml/jax#37465). Unless
+  ``XLA_FLAGS`` already chooses a value, crowdsync turns that fusion type off for
+  reductions. ``CROWDSYNC_KEEP_XLA_FLAGS=1`` leaves the flags alone.
+* **Persistent compilation cache.** The crowd engine takes tens of seconds to compile;
+  JAX can keep compiled kernels on disk so that the next process loads them instead.
+  crowdsync points JAX's cache at ``$XDG_CACHE_HOME/crowdsync/jax`` (by default
+  ``~/.cache/crowdsync/jax``) unless a cache folder is already chosen
+  (``JAX_COMPILATION_CACHE_DIR`` or ``jax.config.update("jax_compilation_cache_dir",
+  ...)``, which are then kept). ``CROWDSYNC_NO_CACHE=1`` turns crowdsync's default off.
+  Deleting the folder is always safe.
+
+XLA reads its flags once, when JAX starts its backend (the first computation). If JAX has
+already computed something when crowdsync is imported, the flags come too late: crowdsync
+prints a one-line warning and the process runs without them (import crowdsync before the
+first JAX computation, or set ``XLA_FLAGS`` yourself).
 """
 
+from __future__ import annotations
+
 import os
+import pathlib
+import sys
+import warnings
 
 _FLAG = "--xla_cpu_experimental_ynn_fusion_type=-reduce"
 
+NO_CACHE_ENV = "CROWDSYNC_NO_CACHE"
+"""Set (to anything non-empty) to keep crowdsync from turning JAX's compile cache on."""
 
-def apply() -> None:
-    if os.environ.get("CROWDSYNC_KEEP_XLA_FLAGS"):
-        return
+KEEP_FLAGS_ENV = "CROWDSYNC_KEEP_XLA_FLAGS"
+"""Set to keep crowdsync from changing ``XLA_FLAGS``."""
+
+
+def cache_folder() -> pathlib.Path:
+    """crowdsync's default compile-cache folder: ``$XDG_CACHE_HOME/crowdsync/jax``."""
+    base = os.environ.get("XDG_CACHE_HOME") or pathlib.Path.home() / ".cache"
+    return pathlib.Path(base) / "crowdsync" / "jax"
+
+
+def _backend_started() -> bool:
+    """Whether JAX has already started a backend (computed something) in this process."""
+    if "jax" not in sys.modules:
+        return False
+    try:
+        from jax._src import xla_bridge
+    except ImportError:  # pragma: no cover - a JAX without this module
+        return False
+    started = getattr(xla_bridge, "backends_are_initialized", None)
+    return bool(started()) if started is not None else bool(getattr(xla_bridge, "_backends", None))
+
+
+def apply_flags() -> bool:
+    """Adds crowdsync's XLA:CPU flag to ``XLA_FLAGS``; returns whether it changed them.
+
+    Warns (one line) when the flag is needed but JAX's backend already started.
+    """
+    if os.environ.get(KEEP_FLAGS_ENV):
+        return False
     flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_experimental_ynn_fusion_type" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " " + _FLAG).strip()
+    if "xla_cpu_experimental_ynn_fusion_type" in flags:
+        return False
+    os.environ["XLA_FLAGS"] = (flags + " " + _FLAG).strip()
+    if _backend_started():
+        warnings.warn(
+            "crowdsync was imported after JAX had already computed something, so its XLA:CPU "
+            f"flag ({_FLAG}) does not apply and the crowd step may run slower; import crowdsync "
+            f"first, or set XLA_FLAGS yourself ({KEEP_FLAGS_ENV}=1 silences this)",
+            RuntimeWarning, stacklevel=3)
+    return True
 
 
-apply()
+def enable_compilation_cache() -> str | None:
+    """Turns on JAX's persistent compilation cache in crowdsync's folder (module docstring).
+
+    Returns:
+      The folder JAX caches in (crowdsync's, or the one the user had chosen), or None when
+      the cache is off (``CROWDSYNC_NO_CACHE`` set and no folder chosen, or the folder
+      cannot be created).
+    """
+    import jax
+
+    chosen = jax.config.jax_compilation_cache_dir
+    if chosen:
+        return str(chosen)
+    if os.environ.get(NO_CACHE_ENV):
+        return None
+    folder = cache_folder()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    return str(folder)
+
+
+def cached_kernels(folder: str | os.PathLike | None) -> int:
+    """How many compiled kernels the cache folder holds (0 for None or a missing folder)."""
+    if folder is None:
+        return 0
+    try:
+        return sum(1 for p in pathlib.Path(folder).iterdir() if not p.name.startswith("."))
+    except OSError:
+        return 0
+
+
+def apply() -> str | None:
+    """Applies the flags and the compile cache; returns the cache folder (or None)."""
+    apply_flags()
+    return enable_compilation_cache()
+
+
+CACHE_DIR = apply()
+"""The compile-cache folder in use after ``import crowdsync`` (None: off)."""

@@ -48,12 +48,6 @@ def demo_report(tmp_path_factory):
     return out, done.read_text(), (out / "stderr.txt").read_text()
 
 
-@pytest.fixture(autouse=True)
-def _no_user_cache(monkeypatch):
-    """In-process runs must not point JAX at ~/.cache."""
-    monkeypatch.setenv("CROWDSYNC_NO_CACHE", "1")
-
-
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     return demo_report(tmp_path_factory)
@@ -144,6 +138,66 @@ def test_phases_prints_a_shared_clip(mocap_dir, tmp_path_factory, tmp_path):
               str(mocap_dir / "cmu_asfamc" / "11_01.amc")], _env(tmp_path_factory))
     assert r.returncode == 0, r.stderr
     assert r.stdout.count("non-cyclic") == 2 and "FL" in r.stdout
+
+
+def test_phases_reads_a_folder_and_names_feet_with_an_option(mocap_dir, tmp_path, tmp_path_factory):
+    """``phases DIR`` reads every motion file in it; ``--feet`` names unknown leg joints."""
+    import re
+
+    text = (mocap_dir / "cmu_mb2" / "02_01.bvh").read_text()
+    for side, s in (("Left", "L"), ("Right", "R")):
+        for a, b in (("UpLeg", "Thigh"), ("Leg", "Shin"), ("Foot", "Paw"), ("ToeBase", "Claw")):
+            text = re.sub(rf"\b{side}{a}\b", f"{b}{s}", text)
+    folder = tmp_path / "takes"
+    folder.mkdir()
+    (folder / "odd.bvh").write_text(text)
+    (folder / "notes.txt").write_text("not a motion")
+    env = _env(tmp_path_factory)
+    r = _run(["phases", str(folder)], env)
+    assert r.returncode == _cli.EXIT_ERROR
+    assert r.stderr.count("\n") == 1 and "--feet left_hip=JOINT" in r.stderr
+    assert "override=" not in r.stderr
+    feet = [f"{side}_{role}={name}{s}" for side, s in (("left", "L"), ("right", "R"))
+            for role, name in (("hip", "Thigh"), ("knee", "Shin"), ("ankle", "Paw"), ("toe", "Claw"))]
+    r = _run(["phases", str(folder), "--cycle", "--feet", *feet], env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("odd: cyclic, 4 phases") and "warning" not in r.stderr
+    r = _run(["phases", str(folder), str(mocap_dir / "cmu_mb2" / "09_01.bvh"), "--feet", "left_hip=Nope"], env)
+    assert r.returncode == _cli.EXIT_ERROR and "--feet 'left_hip': unknown joint 'Nope'" in r.stderr
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert _cli.main(["phases", str(empty)]) == _cli.EXIT_ERROR
+
+
+def test_cycle_warns_on_a_take_that_is_not_a_gait(mocap_dir, tmp_path_factory):
+    r = _run(["phases", str(mocap_dir / "cmu_mb2" / "02_04.bvh"), "--cycle"], _env(tmp_path_factory))
+    assert r.returncode == 0, r.stderr
+    warned = [line for line in r.stderr.splitlines() if "warning" in line]
+    assert len(warned) == 1 and "not a gait cycle" in warned[0] and "RS DS" in warned[0]
+
+
+def test_help_usage_and_argument_errors_answer_before_jax(tmp_path):
+    """``crowdsync --help``, usage errors and an existing output file never import JAX."""
+    existing = tmp_path / "report.html"
+    existing.write_text("mine")
+    cases = [(["--help"], 0, "COMMAND"), ([], _cli.EXIT_USAGE, "usage"),
+             (["demo", "--help"], 0, "--characters"), (["demo", "--bogus"], _cli.EXIT_USAGE, "--bogus"),
+             (["demo", "--out", str(existing)], _cli.EXIT_ERROR, "exists and is not a folder"),
+             (["phases", str(tmp_path / "gone.bvh")], _cli.EXIT_ERROR, "gone.bvh: no such file"),
+             (["bench", "--json", str(tmp_path)], _cli.EXIT_ERROR, "is a folder")]
+    for module in ("crowdsync._cli", "crowdsync"):
+        for argv, code, expect in cases:
+            r = subprocess.run([sys.executable, "-X", "importtime", "-m", module, *argv],
+                               capture_output=True, text=True, timeout=300)
+            assert r.returncode == code, (argv, r.stderr[-500:])
+            imported = [line.split("|")[-1].strip() for line in r.stderr.splitlines()
+                        if line.startswith("import time:")]
+            assert "crowdsync" in imported and "argparse" in imported, argv
+            assert not [m for m in imported if m == "jax" or m.startswith("jax.")], argv
+            said = r.stdout + "\n".join(line for line in r.stderr.splitlines()
+                                         if not line.startswith("import time:"))
+            assert expect in said, (argv, said)
+    assert existing.read_text() == "mine"
 
 
 def test_bench_tiny(tmp_path_factory, tmp_path):

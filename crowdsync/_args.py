@@ -1,0 +1,223 @@
+"""The ``crowdsync`` command line's parser, and the answers that need no JAX.
+
+``import crowdsync`` imports JAX, which takes seconds on a loaded machine; parsing does
+not need it. :func:`answer_early` runs first thing in ``crowdsync/__init__.py``: when the
+process is the ``crowdsync`` command, ``--help``, usage errors and the checks of the
+arguments that need no computation (an output that is a file, a missing input) answer
+and exit before JAX is imported. The commands themselves are in ``crowdsync/_cli.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+
+EXIT_ERROR = 1
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose usage errors are one line on stderr."""
+
+    def error(self, message):  # noqa: D401 - argparse API
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
+    return v
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return v
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``crowdsync`` argument parser (``demo``, ``phases``, ``bench``)."""
+    p = _Parser(prog="crowdsync",
+                description="Support-phase synchronization of blended motions for crowds "
+                            "(Ménardais et al., SCA 2004), on JAX.",
+                epilog="Run 'crowdsync COMMAND --help' for the options of each command.")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    d = sub.add_parser(
+        "demo", help="animate a random crowd, synchronized and not, and write a report",
+        description="Animate a crowd whose characters switch between walking, running, standing, "
+                    "jumping and punching at random (one start or stop every 1-3 s each), advance "
+                    "it frame by frame with the crowd engine, and compare its foot skating with a "
+                    "naive crossfade of the same clips with the same weights. Prints a summary and "
+                    "writes a report folder: index.html, metrics.json, PNG plots and preview.gif.")
+    d.add_argument("--characters", type=_positive_int, default=1000, metavar="N",
+                   help="number of characters (default 1000)")
+    d.add_argument("--seconds", type=_positive_float, default=10.0, metavar="S",
+                   help="simulated seconds (default 10)")
+    d.add_argument("--fps", type=_positive_float, default=60.0,
+                   help="frames per second (default 60)")
+    d.add_argument("--clips", type=pathlib.Path, default=None, metavar="DIR",
+                   help="a folder of BVH files to use instead of the built-in clips: takes with a "
+                        "gait cycle loop (walk, run), the others play once; the built-in stand is "
+                        "the neutral pose (default: the built-in clips)")
+    d.add_argument("--out", type=pathlib.Path, default=pathlib.Path("crowdsync-report"), metavar="DIR",
+                   help="report folder, created if needed (default ./crowdsync-report)")
+    d.add_argument("--seed", type=_int, default=0, help="random seed of the traffic (default 0)")
+    d.add_argument("--sample", type=_positive_int, default=32, metavar="K",
+                   help="characters posed and measured for foot skating (default 32)")
+    d.add_argument("--preview", type=_nonnegative_int, default=3, metavar="K",
+                   help="characters side by side in preview.gif; 0 writes no GIF (default 3)")
+    d.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+
+    ph = sub.add_parser(
+        "phases", help="detect and print the support phases of motion files",
+        description="Read motion files (BVH, or ASF/AMC), detect their foot contacts and print "
+                    "their support-phase sequences (DS double support, RS/LS right/left foot, "
+                    "FL flight) with start, end and duration of every phase.")
+    ph.add_argument("files", nargs="+", type=pathlib.Path, metavar="FILE",
+                    help=".bvh or .amc files, or folders (every .bvh and .amc file in a folder, "
+                         "by name); an .amc needs its skeleton: --asf, or SUBJECT.asf beside it "
+                         "for SUBJECT_TRIAL.amc")
+    ph.add_argument("--cyclic", action="store_true",
+                    help="the files are loops: detect them as cyclic clips (runs across the wrap merged)")
+    ph.add_argument("--cycle", action="store_true",
+                    help="cut one clean gait cycle out of each take first, then detect it as cyclic "
+                         "(warns when the cycle found is not a walk or run: both feet in turn, "
+                         "the root moving)")
+    ph.add_argument("--feet", nargs="+", default=None, metavar="ROLE=JOINT",
+                    help="name the leg joints of a skeleton whose feet are not recognized, e.g. "
+                         "--feet left_hip=lThigh left_knee=lShin left_ankle=lFoot right_hip=rThigh "
+                         "right_knee=rShin right_ankle=rFoot (roles: left_/right_ hip, knee, "
+                         "ankle, toe; a JOINT is a name or an index, -1 for no toe)")
+    ph.add_argument("--plot", type=pathlib.Path, default=None, metavar="OUT.png",
+                    help="also plot the feet's heights with the phases as bands into this PNG")
+    ph.add_argument("--asf", type=pathlib.Path, default=None, metavar="FILE",
+                    help="the ASF skeleton of .amc files")
+    ph.add_argument("--height", type=_positive_float, default=None,
+                    help="contact height threshold in leg lengths above the floor (default 0.2)")
+    ph.add_argument("--speed", type=_positive_float, default=None,
+                    help="contact speed threshold in leg lengths per second (default 1.3)")
+    ph.add_argument("--min-duration", type=_positive_float, default=0.04, metavar="S",
+                    help="shortest phase kept, in seconds (default 0.04)")
+
+    b = sub.add_parser(
+        "bench", help="measure the crowd step cost per frame for growing crowds",
+        description="Time the crowd engine on random command traffic for each crowd size: "
+                    "'step' is one jitted call and a host sync per frame (a game loop), 'run' is "
+                    "all frames in one lax.scan. Compile time is reported apart; ms per frame are "
+                    "medians over the repeats.")
+    b.add_argument("--sizes", type=_positive_int, nargs="+", default=[1000, 10000], metavar="N",
+                   help="crowd sizes (default 1000 10000)")
+    b.add_argument("--frames", type=_positive_int, default=240, metavar="F",
+                   help="frames per repeat, at least 2 (default 240)")
+    b.add_argument("--repeats", type=_positive_int, default=3, help="timed repeats (default 3)")
+    b.add_argument("--methods", nargs="+", choices=("step", "run"), default=["step", "run"],
+                   help="what to time (default both)")
+    b.add_argument("--seed", type=_int, default=0, help="random seed of the traffic (default 0)")
+    b.add_argument("--json", type=pathlib.Path, default=None, metavar="FILE",
+                   help="write the results as a JSON list of {method, N, median_ms, ...}")
+    b.add_argument("--plot", type=pathlib.Path, default=None, metavar="OUT.png",
+                   help="plot ms per frame against N with the 16.7 ms line into this PNG")
+    b.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+    return p
+
+
+# --- checks that need no JAX ----------------------------------------------------------
+
+def _output_file_problem(option: str, path: pathlib.Path | None) -> str | None:
+    if path is not None and path.is_dir():
+        return f"{option}: {str(path)!r} is a folder; give a file name"
+    return None
+
+
+def _check_demo(args) -> str | None:
+    if args.out.exists() and not args.out.is_dir():
+        return (f"--out: {str(args.out)!r} exists and is not a folder; give a folder for the "
+                "report (created if needed)")
+    if args.clips is not None and not args.clips.is_dir():
+        return f"--clips: {str(args.clips)!r} is not a folder"
+    return None
+
+
+def _check_phases(args) -> str | None:
+    for path in args.files:
+        if not path.exists():
+            return f"{path}: no such file"
+    return _output_file_problem("--plot", args.plot)
+
+
+def _check_bench(args) -> str | None:
+    return _output_file_problem("--json", args.json) or _output_file_problem("--plot", args.plot)
+
+
+EARLY_CHECKS = {"demo": _check_demo, "phases": _check_phases, "bench": _check_bench}
+"""Checks of the arguments that need no JAX: run before the command starts (one line, exit 1)."""
+
+
+def _is_this_command() -> bool:
+    """Whether this process is the ``crowdsync`` command (console script or ``python -m``)."""
+    orig = list(getattr(sys, "orig_argv", ()))
+    for i, a in enumerate(orig[:-1]):
+        if a == "-m":
+            return orig[i + 1] in ("crowdsync", "crowdsync._cli")
+    script = sys.argv[0] if sys.argv else ""
+    name = os.path.basename(script).lower()
+    if name in ("crowdsync.exe",):
+        return True
+    if name not in ("crowdsync", "crowdsync-script.py"):
+        return False
+    try:
+        with open(script, encoding="utf-8", errors="replace") as f:
+            return "crowdsync._cli" in f.read(4096)
+    except OSError:
+        return False
+
+
+def answer_early() -> None:
+    """Answers ``--help``, a missing command and usage errors before JAX is imported.
+
+    ``import crowdsync`` imports JAX (seconds on a loaded machine); the parser does not
+    need it. Called first thing by ``crowdsync/__init__.py``: when this process is the
+    ``crowdsync`` command, the command line is parsed at once, so help and usage errors
+    print and exit without loading JAX; anything else returns and the import goes on.
+    """
+    if not _is_this_command():
+        return
+    parser = build_parser()
+    args = parser.parse_args(sys.argv[1:])   # --help and usage errors exit here
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        sys.exit(EXIT_USAGE)
+    check = EARLY_CHECKS.get(args.command)
+    if check is not None:
+        message = check(args)
+        if message:
+            print(f"crowdsync {args.command}: error: {message}", file=sys.stderr)
+            sys.exit(EXIT_ERROR)
