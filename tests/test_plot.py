@@ -59,9 +59,37 @@ def test_timeline_draws_every_step_of_every_slot(timeline):
     crosses = [ln for ln in ax.get_lines() if ln.get_marker() == "x"]
     assert len(crosses) == 1 and crosses[0].get_xdata()[0] == pytest.approx(1.4)
     labels = [t.get_text() for t in ax.get_yticklabels()]
-    assert labels == ["slot 0", "slot 1", "slot 2", "combined"]
+    assert labels == ["slot 0: walk", "slot 1: hop", "slot 2: jump", "support (crowdsync)"]
     assert _colors(fig) > 50
     plt.close(fig)
+
+
+def test_timeline_compare_rows_show_another_methods_support(timeline):
+    """A compare row draws one box per run of equal phases, ERR in red and in the legend."""
+    lib, tl = timeline
+    f = len(tl.frame_time)
+    naive = np.zeros(f, np.int64)
+    naive[30:45] = int(cs.Phase.ERR)
+    naive[45:90] = int(cs.Phase.LS)
+    fig = cp.plot_timeline(tl, compare={"naive crossfade": naive})
+    ax = fig.axes[0]
+    boxes = [p for p in ax.patches if isinstance(p, Rectangle)]
+    present = int((tl.step_clip >= 0).sum())
+    assert len(boxes) == present + tl.num_steps + 4          # DS, ERR, LS, DS runs
+    row = sorted((b for b in boxes if b.get_y() == pytest.approx(0.1)), key=lambda b: b.get_x())
+    assert [matplotlib.colors.to_hex(b.get_facecolor()) for b in row] == [
+        cp.PHASE_COLORS[0], cp.PHASE_COLORS[int(cs.Phase.ERR)], cp.PHASE_COLORS[int(cs.Phase.LS)],
+        cp.PHASE_COLORS[0]]
+    # The ERR run spans frames 30..44: from the start of frame 30 to the time of frame 44.
+    assert row[1].get_x() == pytest.approx(tl.frame_time[30] - 1 / 60)
+    assert row[1].get_x() + row[1].get_width() == pytest.approx(tl.frame_time[44])
+    labels = [t.get_text() for t in ax.get_yticklabels()]
+    assert labels[-2:] == ["support (crowdsync)", "support (naive crossfade)"]
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert any(t.startswith("ERR") for t in legend)
+    plt.close(fig)
+    with pytest.raises(ValueError, match="compare"):
+        cp.plot_timeline(tl, compare={"naive": naive[:-1]})
 
 
 def test_timeline_draws_into_a_given_axes(timeline):
@@ -95,6 +123,24 @@ def test_warp_passes_through_its_knots(timeline):
     plt.close(fig2)
 
 
+def test_warp_legend_names_every_curve_and_the_speed_panel_is_the_slope(timeline):
+    lib, tl = timeline
+    fig, (a, b) = plt.subplots(2, 1)
+    cp.plot_warp(tl, 0, library=lib, ax=(a, b))
+    texts = [t.get_text() for lg in a.get_children() if isinstance(lg, matplotlib.legend.Legend)
+             for t in lg.get_texts()]
+    for want in ("walk", "knots (step boundaries)", "linear warp", "smoothed warp (played)",
+                 "own clock (slope 1)"):
+        assert want in texts, texts
+    warp = next(ln for ln in a.get_lines() if ln.get_linestyle() == "-")
+    speed = next(ln for ln in b.get_lines() if ln.get_label() == "walk")
+    t, tau = (np.asarray(x, float) for x in warp.get_data())
+    np.testing.assert_allclose(speed.get_ydata(), np.diff(tau) * 60, rtol=1e-9)
+    # The walk holds while the hop joins (Figure 8): it slows below its own pace somewhere.
+    assert np.min(speed.get_ydata()) < 0.9
+    plt.close(fig)
+
+
 @pytest.mark.parametrize("slot", [-1, 4, 1.5, True])
 def test_warp_rejects_bad_slots(timeline, slot):
     with pytest.raises(ValueError, match="slot"):
@@ -126,8 +172,37 @@ def test_feet_legend_reports_the_metrics():
     dashed = [ln for ln in lines if ln.get_linestyle() == "--"]
     v = np.asarray(dashed[0].get_ydata(), float)
     np.testing.assert_allclose(v[np.isfinite(v)], 1.0, atol=1e-6)
-    assert heights.get_ylabel() == "foot height (m)"
+    assert heights.get_ylabel() == "foot height above the floor (m)"
     plt.close(fig)
+    # Any number of versions, by name, one line style each.
+    fig = cp.plot_feet({"a": sync, "b": naive, "c": _feet_motion(0.5)}, fps=60, feet=[1, 2])
+    labels = [t.get_text() for t in fig.axes[1].get_legend().get_texts()]
+    assert [x.split(":")[0] for x in labels] == ["a", "b", "c"]
+    plt.close(fig)
+
+
+def test_footprints_from_above_side_by_side():
+    """One panel per version; contact dots on the floor plane, the sliding ones ringed."""
+    versions = {"synchronized": _feet_motion(0.0), "naive crossfade": _feet_motion(1.0)}
+    fig = cp.plot_footprints(versions, 60, [1, 2])
+    assert len(fig.axes) == 2
+    for ax, (name, p) in zip(fig.axes, versions.items()):
+        assert ax.get_title().startswith(name + "\nskating ")
+        dots = [ln for ln in ax.get_lines() if ln.get_marker() == "o" and ln.get_linestyle() == "None"]
+        contact, ringed = dots[0::2], dots[1::2]
+        # Both feet are always in contact (2.5 cm): every frame is a contact dot, at (x, z).
+        for k, ln in enumerate(contact):
+            np.testing.assert_allclose(ln.get_xdata(), p[:, 1 + k, 0])
+            np.testing.assert_allclose(ln.get_ydata(), p[:, 1 + k, 2])
+        rings = sum(len(ln.get_xdata()) for ln in ringed)
+        assert rings == (0 if name == "synchronized" else 120)   # the left foot slides at 1 m/s
+    assert fig.axes[0].get_xlabel() == "floor x (m)" and fig.axes[0].get_ylabel() == "floor z (m)"
+    plt.close(fig)
+    fig = cp.plot_footprints(versions, 60, [1, 2], frames=(10, 20))
+    assert len(fig.axes[0].get_lines()[1].get_xdata()) == 10
+    plt.close(fig)
+    with pytest.raises(ValueError, match="no version"):
+        cp.plot_footprints({}, 60, [1, 2])
 
 
 def test_feet_single_axes_and_errors():
