@@ -22,6 +22,7 @@ import json
 import os
 import pathlib
 import platform
+import sys
 import time
 
 import numpy as np
@@ -31,6 +32,9 @@ from crowdsync.motion import _contacts as ct
 from crowdsync.motion._bvh import read_bvh
 
 HERE = pathlib.Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from _data import missing_clip  # noqa: E402
+
 DEFAULT_MOCAP = pathlib.Path(os.environ.get("CROWDSYNC_MOCAP", HERE.parents[1] / "shared" / "mocap"))
 TRAIN = ["cmu_mb2/02_01", "cmu_mb2/07_01", "cmu_mb2/02_03", "cmu_mb2/09_01", "cmu_mb2/02_04"]
 HELD_OUT = ["cmu_mb2/02_02", "cmu_mb2/12_01", "cmu_amc2bvh/02_01", "cmu_mb2/09_02",
@@ -63,7 +67,7 @@ def main(argv=None):
     for rel in names:
         path = args.mocap / f"{rel}.bvh"
         if not path.exists():
-            raise SystemExit(f"missing clip {path} (set --mocap)")
+            raise missing_clip(path)
         motions[rel] = read_bvh(path)
         labels[rel] = ct.displacement_contacts(motions[rel])
 

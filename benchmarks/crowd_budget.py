@@ -36,7 +36,7 @@ and motion times and weights (to 1e-9) with the reference on a few characters.
 Usage::
 
     python benchmarks/crowd_budget.py                 # full sweep (long: N = 10^6, A = 8)
-    python benchmarks/crowd_budget.py --quick         # N = 100, 1 000, 10 000; A = 4; a few frames
+    python benchmarks/crowd_budget.py --quick         # N = 1 000, A = 4, 10 frames: under a minute
     python benchmarks/crowd_budget.py --check         # baselines against the reference
     python benchmarks/crowd_budget.py -N 100000 -A 8 --methods jax,numba_par --frames 30
 """
@@ -60,6 +60,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import crowdsync as cs  # noqa: E402
+from _data import BENCH_EXTRA, have  # noqa: E402
 
 FPS = 60.0
 DT = 1.0 / FPS
@@ -516,19 +517,30 @@ def main(argv=None):
     ap.add_argument("--numpy-max-n", type=int, default=100000, help="largest N for the NumPy baseline")
     ap.add_argument("--mix-n", default="10000,100000", help="crowd sizes of the boundary-mix measurement ('' skips)")
     ap.add_argument("--mix-methods", default="jax,jax_full,numba,numba_par,numpy")
-    ap.add_argument("--quick", action="store_true", help="N = 100, 1000, 10000; A = 4; 10 frames (smoke run)")
+    ap.add_argument("--quick", action="store_true",
+                    help="a smoke run in under a minute: N = 1000, A = 4, 10 frames, jax, numba (if "
+                         "installed) and numpy, no boundary mix")
     ap.add_argument("--check", action="store_true", help="only compare the baselines with the reference")
     ap.add_argument("--out", default=str(HERE / "out" / "crowd_budget.json"))
     args = ap.parse_args(argv)
     if args.check:
+        if not have("numba"):
+            raise SystemExit(f"--check compares the numba baselines too; numba is not installed: {BENCH_EXTRA}")
         return 0 if check() else 1
     ns = [int(x) for x in args.n.split(",") if x]
     slots = [int(x) for x in args.slots.split(",") if x]
     mix_n = [int(x) for x in args.mix_n.split(",") if x]
-    if args.quick:
-        ns, slots, mix_n = [100, 1000, 10000], [4], [10000]
-        args.frames, args.warmup = 10, 20
     methods = [m for m in args.methods.split(",") if m]
+    mix_methods = [m for m in args.mix_methods.split(",") if m]
+    if args.quick:
+        ns, slots, mix_n = [1000], [4], []
+        args.frames, args.warmup = 10, 20
+        methods = [m for m in methods if m in ("jax", "numba", "numpy")]
+    if not have("numba") and any(m.startswith("numba") for m in methods + mix_methods):
+        print(f"numba is not installed, so the numba baselines are skipped: {BENCH_EXTRA} installs it",
+              file=sys.stderr)
+        methods = [m for m in methods if not m.startswith("numba")]
+        mix_methods = [m for m in mix_methods if not m.startswith("numba")]
     print(f"machine: {machine()}")
     print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; window 5, {FPS:.0f} Hz, built-in library")
     rows = []
@@ -549,7 +561,7 @@ def main(argv=None):
                 print_table(rows[-1:])
     mix = []
     for n in mix_n:
-        for m in args.mix_methods.split(","):
+        for m in mix_methods:
             if m:
                 print(f"... boundary mix {m} N={n}", flush=True)
                 mix.extend(boundary_mix(m, cs.builtin_library(), n, 4))

@@ -94,6 +94,7 @@ sys.path.insert(0, str(HERE))
 
 import crowdsync as cs  # noqa: E402
 import baselines as B  # noqa: E402
+from _data import missing_clip  # noqa: E402
 from _machine import machine  # noqa: E402
 
 DEFAULT_MOCAP = pathlib.Path(os.environ.get("CROWDSYNC_MOCAP", HERE.parents[1] / "shared" / "mocap"))
@@ -210,7 +211,7 @@ def load_clips(mocap: pathlib.Path, names) -> tuple[dict, dict]:
         if rel not in takes:
             path = mocap / f"{rel}.bvh"
             if not path.exists():
-                raise SystemExit(f"missing clip {path} (set --mocap)")
+                raise missing_clip(path)
             m = cs.read_bvh(path)
             takes[rel] = (B.on_floor(m), B.floor_of(m))
         return takes[rel]
