@@ -292,8 +292,14 @@ def test_plot_phases():
         m = builtin_motions(60)[name]
         clip = ct.detect_phases(m, cyclic=name == "walk")
         ax = ct.plot_phases(m, clip)
-        assert len(ax.lines) == 2
+        assert len(ax.lines) == 3              # two feet and the contact height
+        assert ax.lines[2].get_ydata()[0] == ct.DEFAULT_HEIGHT
+        assert "(leg lengths)" in ax.get_ylabel()
         assert len(ax.patches) >= clip.length  # one band per element at least
+        # The legend sits beside the axes, not over the curves.
+        ax.figure.canvas.draw()
+        legend = ax.get_legend().get_window_extent()
+        assert legend.x0 >= ax.get_window_extent().x1
         plt.close(ax.figure)
 
 

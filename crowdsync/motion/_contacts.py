@@ -582,14 +582,18 @@ def plot_phases(motion: Motion, clip: Clip, ax=None, *, floor=None):
                 ax.axvspan(lo, hi, color=PHASE_COLORS[Phase(int(p))], alpha=0.6, lw=0)
     ax.plot(t, feats.heights[:, 0], color="tab:green", label="left foot")
     ax.plot(t, feats.heights[:, 1], color="tab:orange", label="right foot")
+    ax.axhline(DEFAULT_HEIGHT, color="0.3", lw=0.8, ls=":",
+               label=f"contact height ({DEFAULT_HEIGHT:g} leg lengths)")
     ax.set_xlim(0.0, end)
     ax.set_xlabel("motion time (s)")
-    ax.set_ylabel("lowest foot joint above floor")
+    ax.set_ylabel("foot height\n(leg lengths)")
     shown = " ".join(Phase(int(p)).name for p in clip.phases[:16])
     ax.set_title(f"{clip.name}: {shown}" + (" ..." if clip.length > 16 else ""))
     handles = ax.get_legend_handles_labels()[0] + [
-        Patch(color=PHASE_COLORS[p], alpha=0.6, label=p.name) for p in PHASE_COLORS]
-    ax.legend(handles=handles, loc="upper right", ncol=6, fontsize="small")
+        Patch(color=PHASE_COLORS[p], alpha=0.6, label=f"{p.name} band") for p in PHASE_COLORS]
+    # Beside the axes, not over the curves.
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
+              title="height of the lowest joint of each foot; bands: phases", title_fontsize="x-small")
     return ax
 
 
