@@ -14,9 +14,10 @@ stops an agent dead, which no animation can follow without sliding) and the same
 filtered with the controller's smoothing time constant (the character follows its agent
 about 0.25 s behind, moving as fast as the speed the controller matches).
 
-Install JuPedSim without its visualizer's 1.2 GB of GUI dependencies::
+Install JuPedSim without its visualizer's 1.2 GB of GUI dependencies (its own dependencies
+first, then JuPedSim alone, so that pip has nothing to complain about)::
 
-    pip install --no-deps "jupedsim<2" && pip install shapely deprecated
+    pip install shapely "deprecated~=1.2.18" wrapt && pip install --no-deps "jupedsim<2"
 
 Run::
 
@@ -332,9 +333,12 @@ def main(argv=None) -> int:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    i = int(np.argmax(sk_n.ratio - sk_s.ratio))
+    # A representative agent: the median of the sample for the skating gain (not a best case).
+    gain = sk_n.ratio - sk_s.ratio
+    i = int(np.argsort(gain, kind="stable")[(gain.size - 1) // 2])
     fig = csplot.plot_feet(pos_s[i], pos_n[i], fps, feet)
-    fig.suptitle(f"agent {int(who[i])} on its (smoothed) JuPedSim track: feet with and without synchronization")
+    fig.suptitle(f"agent {int(who[i])} on its (smoothed) JuPedSim track, the median of the "
+                 f"{who.size} sampled agents for naive minus synchronized skating", fontsize="medium")
     fig.savefig(out / "feet.png", dpi=90)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
@@ -364,15 +368,29 @@ def main(argv=None) -> int:
     ax.set_title(f"agent {a}: speed, controller state and animation root speed")
     fig.savefig(out / "speeds.png", dpi=90)
     plt.close(fig)
-    fig, ax = plt.subplots(figsize=(8, 5.5), constrained_layout=True)
+    from matplotlib.lines import Line2D
+
+    fig, ax = plt.subplots(figsize=(9, 5.5), constrained_layout=True)
+    names = ("stand", "walk", "run")
     cols = np.array(["0.6", "#31a354", "#e6550d"])
-    for j in who[:12]:
+    # Twelve sampled agents, those that ran first, so every state shown appears.
+    shown = sorted(who, key=lambda j: -int(anim["state"][j].max()))[:12]
+    share = np.bincount(np.concatenate([anim["state"][j] for j in shown]), minlength=3)
+    share = share / max(share.sum(), 1)
+    for j in shown:
         st = anim["state"][j]
         ax.scatter(sim["pos"][:, j, 0], sim["pos"][:, j, 1], c=cols[st], s=2)
     ax.set_aspect("equal")
     ax.set_xlim(0, 24)
     ax.set_ylim(0, 16)
-    ax.set_title("tracks of 12 agents: grey stand, green walk, orange run")
+    ax.set_xlabel("x in the hall (m)")
+    ax.set_ylabel("y in the hall (m)")
+    ax.legend(handles=[Line2D([], [], color=cols[k], marker="o", ls="", ms=5,
+                              label=f"{names[k]} ({100 * share[k]:.0f} % of these frames)")
+                       for k in range(3)],
+              title="controller state", loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+    ax.set_title(f"JuPedSim tracks of {len(shown)} sampled agents, coloured by the state the "
+                 "controller chose", fontsize="medium")
     fig.savefig(out / "tracks.png", dpi=90)
     plt.close(fig)
     sk = metrics["skating"]
