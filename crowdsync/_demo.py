@@ -52,6 +52,7 @@ from .motion._metrics import skating_ratio, sliding_speed
 from .motion._motion import FootJoints
 from ._sequence import ClipLibrary
 from ._timeline import Start, Stop, synchronize
+from ._algebra import Phase as _Phase
 
 LOOP_PRIORITY, SHOT_PRIORITY = 1.0, 2.0
 LOOP_FADE, SHOT_FADE_IN, SHOT_FADE_OUT = 0.4, 0.15, 0.2
@@ -438,14 +439,15 @@ def phases_at(library: ClipLibrary, clip_ids, taus) -> np.ndarray:
     return np.where(ids >= 0, ph[cid, e], 0).astype(np.int8)
 
 
-def incompatible_frames(library: ClipLibrary, clip_ids, taus, weights, *, min_weight: float = 1e-3):
-    """Which frames blend phases that combine to ``ERR`` (a right foot planted in one clip
-    while another plants the left), counting the slots whose weight exceeds ``min_weight``.
+def blended_support(library: ClipLibrary, clip_ids, taus, weights, *, min_weight: float = 1e-3):
+    """The phase the weighted clips of each frame combine to (``ERR``: a right foot
+    planted in one clip while another plants the left), counting the slots whose weight
+    exceeds ``min_weight``.
 
     Returns:
-      ``bool[...]`` over the leading axes of ``clip_ids`` (``[..., A]``).
+      ``int64[...]`` phase codes over the leading axes of ``clip_ids`` (``[..., A]``).
     """
-    from ._algebra import COMBINE_TABLE, Phase
+    from ._algebra import COMBINE_TABLE
 
     ph = phases_at(library, clip_ids, taus)
     ph = np.where((np.asarray(weights) > min_weight) & (np.asarray(clip_ids) >= 0), ph, 0)
@@ -453,10 +455,42 @@ def incompatible_frames(library: ClipLibrary, clip_ids, taus, weights, *, min_we
     acc = np.zeros(ph.shape[:-1], np.int64)
     for a in range(ph.shape[-1]):
         acc = table[acc, ph[..., a]]
-    return acc == int(Phase.ERR)
+    return acc
+
+
+def incompatible_frames(library: ClipLibrary, clip_ids, taus, weights, *, min_weight: float = 1e-3):
+    """Which frames blend phases that combine to ``ERR`` (:func:`blended_support`).
+
+    Returns:
+      ``bool[...]`` over the leading axes of ``clip_ids`` (``[..., A]``).
+    """
+    from ._algebra import Phase
+
+    return blended_support(library, clip_ids, taus, weights, min_weight=min_weight) == int(Phase.ERR)
 
 
 # --- progress and statistics --------------------------------------------------------------
+
+def say(message: str, enabled: bool = True, stream=None) -> None:
+    """One progress line on stderr (what the demo is doing, and how long it should take)."""
+    if enabled:
+        out = stream if stream is not None else sys.stderr
+        out.write(message + "\n")
+        out.flush()
+
+
+FIRST_COMPILE_S = {"crowd": 40, "pose": 15}
+"""Seconds the demo's kernels took to compile the first time on this project's 2-core
+machine (jax 0.10.2, CPU, lightly loaded): the estimates printed before compiling."""
+
+
+def _cache_note() -> str:
+    from . import _xla
+
+    if _xla.CACHE_DIR is None:
+        return "the compile cache is off, so every run compiles"
+    return f"later runs load the compiled kernels from {_xla.CACHE_DIR}"
+
 
 class Progress:
     """A plain-text progress bar on stderr (one updating line on a terminal, else 10 % lines)."""
@@ -575,13 +609,16 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     crowd = Crowd(lib, n, slots=slots)
     sample_idx = np.sort(rng.choice(n, size=min(sample, n), replace=False))
     scale = clips.leg_length * rng.uniform(0.9, 1.1, n)
-    traffic = Traffic(clips, n, slots, fps, rng, log=sample_idx[:1])
+    traffic = Traffic(clips, n, slots, fps, rng, log=sample_idx)
 
+    say(f"compiling the crowd step for {n:,} characters (first run: about "
+        f"{FIRST_COMPILE_S['crowd']} s on 2 cores; {_cache_note()})", progress)
     t0 = time.perf_counter()
     warm, fr = crowd.step(crowd.init(), None, dt)
     jax.block_until_ready(fr)
     compile_s = time.perf_counter() - t0
     del warm, fr
+    say(f"  ready in {compile_s:.1f} s; running {frames} frames", progress)
 
     state = crowd.init()
     status = np.zeros((n, slots), np.int8)
@@ -628,6 +665,8 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     bar.close()
     counts.update(starts=traffic.starts, stops=traffic.stops, events_without_free_slot=traffic.no_slot)
 
+    say(f"posing {len(sample_idx)} sampled characters both ways (first run: about "
+        f"{FIRST_COMPILE_S['pose']} s to compile)", progress)
     t0 = time.perf_counter()
     sc = scale[sample_idx]
     pos_s, root_s, head_s = pose_characters(clips, s_clip, s_tau, s_w, s_neutral, dt, sc)
@@ -640,8 +679,10 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     sl_n = sliding_speed(pos_n, fps, feet, floor=clips.floor)
     t_naive = naive_times(s_clip, dt, requested=s_req)
     bad_s = incompatible_frames(lib, s_clip, s_tau, s_w)
-    bad_n = incompatible_frames(lib, s_clip, t_naive, s_w)
+    sup_n = blended_support(lib, s_clip, t_naive, s_w)
+    bad_n = sup_n == int(_Phase.ERR)
     pose_s = time.perf_counter() - t0
+    say(f"  posed in {pose_s:.1f} s", progress)
 
     run_ms = step_ms[1:] if frames > 1 else step_ms
     metrics = {
@@ -672,10 +713,19 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     if report:
         out_path = pathlib.Path(out)
         out_path.mkdir(parents=True, exist_ok=True)
+        say(f"writing the report in {out_path}: replaying up to {MECHANISM_CANDIDATES} sampled "
+            "characters through synchronize (its first call takes about 15 s to trace and "
+            "compile), plots, then preview.gif", progress)
+        t0 = time.perf_counter()
+        # The versions compared, in drawing order (each plot takes this list).
+        versions = {
+            "synchronized": Version(pos_s, root_s, head_s, sk_s.ratio, s_tau),
+            "naive crossfade": Version(pos_n, root_n, head_n, sk_n.ratio, t_naive, sup_n),
+        }
         files = _write_report(out_path, clips, metrics, traffic, sample_idx, s_clip, s_w,
-                              pos_s, pos_n, root_s, root_n, head_s, head_n, sk_s, sk_n,
-                              np.asarray(delays), frames, fps, seconds, preview, preview_seconds,
-                              progress)
+                              versions, np.asarray(delays), frames, fps, seconds, preview,
+                              preview_seconds, progress)
+        say(f"  written in {time.perf_counter() - t0:.1f} s", progress)
     metrics = _finite(metrics)
     if report:
         (out_path / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
@@ -716,61 +766,234 @@ def summary(metrics: dict) -> str:
 
 # --- the report ---------------------------------------------------------------------------
 
-def _write_report(out, clips, metrics, traffic, sample_idx, s_clip, s_w, pos_s, pos_n, root_s,
-                  root_n, head_s, head_n, sk_s, sk_n, delays, frames, fps, seconds, preview,
-                  preview_seconds, progress):
+@dataclasses.dataclass(frozen=True)
+class Version:
+    """One way of playing the sampled characters' clips (synchronized, naive crossfade, ...).
+
+    Attributes:
+      positions: ``float32[S, F, J, 3]`` world joint positions, metres.
+      root: ``float32[S, F, 2]`` root position on the floor.
+      heading: ``float32[S, F]`` heading, radians.
+      ratio: ``float[S]`` GMD foot-skating ratio of each sampled character.
+      motion_time: ``float32[S, F, A]`` the motion time each slot played.
+      support: ``int[S, F]`` the phase its weighted clips combine to per frame (None: the
+        synchronized support, taken from the timeline).
+    """
+
+    positions: np.ndarray
+    root: np.ndarray
+    heading: np.ndarray
+    ratio: np.ndarray
+    motion_time: np.ndarray
+    support: np.ndarray | None = None
+
+
+MECHANISM_CANDIDATES = 8
+"""Sampled characters replayed through :func:`synchronize` (about a second each) to find one
+that shows the mechanism."""
+
+
+def representative(gain: np.ndarray, count: int) -> list[tuple[int, float]]:
+    """``count`` sampled characters at evenly spaced quantiles of ``gain`` (median for one).
+
+    Returns:
+      ``[(index into the sample, quantile in [0, 1])]``, lowest gain first.
+    """
+    order = np.argsort(np.asarray(gain), kind="stable")
+    out = []
+    for k in range(count):
+        q = (k + 0.5) / count
+        out.append((int(order[int(round(q * (order.size - 1)))]), q))
+    return out
+
+
+def find_mechanism(lib: ClipLibrary, traffic: "Traffic", sample_idx, conflict, seconds: float,
+                   fps: float, slots: int):
+    """The sampled character and moment that show synchronization at work.
+
+    Each candidate's commands are replayed through :func:`synchronize` (the crowd's own
+    frame step). A moment is a step where an element was held (rule 2); it scores by
+    whether a start was delayed within a second of it and by how many frames the naive
+    crossfade of the same clips and weights blends ``RS`` with ``LS`` within that second.
+
+    Args:
+      conflict: ``bool[S, F]`` naive-crossfade ``ERR`` frames of the sampled characters.
+
+    Returns:
+      ``(index into the sample, timeline, moment in seconds or None, what it shows: dict)``.
+    """
+    best = None
+    total_held = replayed = 0
+    for i, who in enumerate(list(sample_idx)[:MECHANISM_CANDIDATES]):
+        sched = traffic.log[int(who)]
+        if not sched:
+            continue
+        tl = synchronize(lib, sched, duration=seconds, fps=fps, max_actions=slots)
+        ft = np.asarray(tl.frame_time, np.float64)
+        held = np.asarray(tl.step_held) & ~np.asarray(tl.step_released)
+        total_held += int(held.sum())
+        replayed += 1
+        joins = np.array([r.join_time for r in tl.commands if isinstance(r.command, Start)
+                          and r.delay is not None and r.delay > 1e-6], np.float64)
+        bad = np.asarray(conflict[i][:ft.size])
+        moments = [float(tl.step_start[k]) for k in np.flatnonzero(held.any(axis=1))]
+        if not moments:
+            moments = [float(t) for t in joins] or [None]
+        for t in moments:
+            if t is None:
+                score = (0, 0, 0, 0)
+            else:
+                near = np.abs(ft - t) <= 1.0
+                n_bad = int(bad[near[:bad.size]].sum())
+                score = (int(held.any()), int(np.any(np.abs(joins - t) <= 1.0)), int(n_bad > 0), n_bad)
+            if best is None or score > best[0]:
+                best = (score, i, tl, t)
+        if best is not None and all(best[0][:3]):
+            break                                   # a hold, a delay and a conflict: enough
+    if best is None:
+        return None
+    score, i, tl, t = best
+    shows = {"hold": bool(score[0]), "delayed_start": bool(score[1]),
+             "naive_conflict": bool(score[2]), "naive_conflict_frames": int(score[3]),
+             "replayed_characters": replayed, "held_elements_in_all_replays": total_held}
+    return i, tl, t, shows
+
+
+def _most_bent_slot(tl, lib: ClipLibrary, lo: float, hi: float) -> int:
+    """The slot whose warp speed ``dτ/dt`` departs most from 1 within ``[lo, hi]`` seconds."""
+    t = np.asarray(tl.frame_time, np.float64)
+    cycles = np.array([c.total if c.cyclic else np.inf for c in lib.clips])
+    sp = motion_speed(np.asarray(tl.clip)[None], np.asarray(tl.motion_time)[None], cycles,
+                      1.0 / tl.fps)[0]
+    inside = (t >= lo) & (t <= hi)
+    on = (np.asarray(tl.clip) >= 0) & (np.asarray(tl.weight) > 1e-3) & inside[:, None]
+    dev = np.where(on, np.abs(sp - 1.0), 0.0).max(axis=0)
+    return int(np.argmax(dev))
+
+
+def _write_report(out, clips, metrics, traffic, sample_idx, s_clip, s_w, versions, delays,
+                  frames, fps, seconds, preview, preview_seconds, progress):
     import matplotlib.pyplot as plt
 
     from . import plot as cp
 
     files = []
     lib = clips.library
-    # One character's schedule replayed through synchronize (the same frame step).
-    who = int(sample_idx[0])
-    schedule = traffic.log[who]
-    tl = synchronize(lib, schedule, duration=seconds, fps=fps, max_actions=traffic.a)
-    f = min(frames, tl.weight.shape[0])
-    metrics["timeline"] = {
-        "character": who, "commands": len(schedule), "steps": tl.num_steps,
-        "held_elements": int(np.asarray(tl.step_held).sum()),
-        "max_weight_difference_vs_crowd": float(np.abs(tl.weight[:f] - s_w[0, :f]).max()) if f else 0.0,
-    }
-    fig = cp.plot_timeline(tl, title=f"character {who}: support-phase timeline "
-                                     f"({len(schedule)} commands, {int(np.asarray(tl.step_held).sum())} held elements)")
-    fig.savefig(out / "timeline.png", dpi=90)
-    plt.close(fig)
-    files.append("timeline.png")
-    busy = [(int((tl.clip[:, a] >= 0).sum()), a) for a in range(tl.slots)]
-    slot = max(busy)[1]
-    fig = cp.plot_warp(tl, slot, library=lib, title=f"character {who}, slot {slot}: time warp "
-                                                     "(knots, linear, smoothed, own clock)")
-    fig.savefig(out / "warp.png", dpi=90)
-    plt.close(fig)
-    files.append("warp.png")
-    # The sampled character whose feet the sync helps most.
-    gain = sk_n.ratio - sk_s.ratio
-    i = int(np.argmax(gain))
-    fig = cp.plot_feet(pos_s[i], pos_n[i], fps, clips.feet, floor=clips.floor)
-    fig.suptitle(f"character {int(sample_idx[i])}: feet with and without synchronization")
+    names = list(versions)
+    sync, naive = versions[names[0]], versions[names[1]]
+    n_s = len(sample_idx)
+    conflict = naive.support == int(_Phase.ERR)
+
+    # 1. The mechanism: one character where a hold, a delayed start and a naive conflict met.
+    found = find_mechanism(lib, traffic, sample_idx, conflict, seconds, fps, traffic.a)
+    if found is not None:
+        i, tl, moment, shows = found
+        who = int(sample_idx[i])
+        f = min(frames, tl.weight.shape[0])
+        lo = 0.0 if moment is None else max(0.0, moment - 1.5)
+        hi = min(seconds, lo + 4.0)
+        lo = max(0.0, hi - 4.0)
+        held = np.asarray(tl.step_held) & ~np.asarray(tl.step_released)
+        seen = [k for k, v in (("a hold", shows["hold"]), ("a delayed start", shows["delayed_start"]),
+                               ("a naive-crossfade conflict", shows["naive_conflict"])) if v]
+        missing = [k for k, v in (("hold", shows["hold"]), ("delayed start", shows["delayed_start"]),
+                                  ("naive conflict", shows["naive_conflict"])) if not v]
+        why = (f"chosen among {shows['replayed_characters']} sampled characters for showing "
+               + (" and ".join(seen) if seen else "the most") + " within a second"
+               + (f"; none of them had a {' or '.join(missing)} there" if missing else ""))
+        if not shows["hold"]:
+            why += (f" (no element was held in any of the {shows['replayed_characters']}: a start "
+                    "joins only where the whole planned window stays compatible, and the built-in "
+                    "cycles then stay in step, so here synchronization works by delaying starts "
+                    "and by the step durations it shares)")
+        metrics["timeline"] = {
+            "character": who, "commands": len(traffic.log[who]), "steps": tl.num_steps,
+            "held_elements": int(held.sum()),
+            "delayed_starts": int(sum(1 for r in tl.commands if isinstance(r.command, Start)
+                                      and r.delay is not None and r.delay > 1e-6)),
+            "moment_s": moment, "window_s": [lo, hi], "shows": shows, "chosen_because": why,
+            "max_weight_difference_vs_crowd": float(np.abs(tl.weight[:f] - s_w[i, :f]).max()) if f else 0.0,
+        }
+        compare = {label: np.asarray(v.support[i][:len(tl.frame_time)])
+                   for label, v in versions.items() if v.support is not None}
+        import textwrap
+
+        fig = cp.plot_timeline(tl, compare=compare, title="\n".join(textwrap.wrap(
+            f"character {who}: support-phase timeline, synchronized, with the support a naive "
+            f"crossfade of the same clips and weights would blend ({int(held.sum())} held "
+            f"elements); {why}", 130)))
+        ax = fig.axes[0]
+        ax.axvspan(lo, hi, color="#fee391", alpha=0.35, zorder=0, lw=0)
+        ax.title.set_fontsize("medium")
+        fig.savefig(out / "timeline.png", dpi=90)
+        plt.close(fig)
+        files.append("timeline.png")
+        # The warp of the slot that held (else the busiest), over the window.
+        slot = None
+        if moment is not None:
+            k = int(np.argmin(np.abs(np.asarray(tl.step_start) - moment)))
+            if held[k].any():
+                slot = int(np.flatnonzero(held[k])[0])
+        if slot is None:
+            slot = _most_bent_slot(tl, lib, lo, hi)
+        fig, (a0, a1) = plt.subplots(2, 1, figsize=(9, 7), sharex=True, constrained_layout=True)
+        cp.plot_warp(tl, slot, library=lib, ax=(a0, a1),
+                     title=f"character {who}, slot {slot}: time warp, {lo:.1f}-{hi:.1f} s "
+                           "(the window shaded in the timeline)")
+        for axx in (a0, a1):
+            axx.set_xlim(lo, hi)
+        shown = []
+        for ln in a0.get_lines():
+            x, y = (np.asarray(v, np.float64) for v in ln.get_data())
+            if x.size == y.size and x.size:
+                shown.append(y[(x >= lo) & (x <= hi)])
+        shown = np.concatenate(shown) if shown else np.zeros(0)
+        if shown.size:
+            a0.set_ylim(float(shown.min()) - 0.1, float(shown.max()) + 0.1)
+        fig.savefig(out / "warp.png", dpi=90)
+        plt.close(fig)
+        files.append("warp.png")
+        # Feet traced on the floor from above over the same window, every version side by side.
+        k0, k1 = int(round(lo * fps)), int(round(hi * fps))
+        fig = cp.plot_footprints({label: v.positions[i] for label, v in versions.items()}, fps,
+                                 clips.feet, floor=clips.floor, frames=(k0, k1),
+                                 title=f"character {who}, {lo:.1f}-{hi:.1f} s: feet on the floor, "
+                                       "seen from above")
+        fig.savefig(out / "footprints.png", dpi=90)
+        plt.close(fig)
+        files.append("footprints.png")
+
+    # 2. A representative character's feet: the median of the sample for the skating gain.
+    gain = naive.ratio - sync.ratio
+    (i, _), = representative(gain, 1)
+    rule = (f"the median of the {n_s} sampled characters for naive minus synchronized "
+            "skating ratio (not a best case)")
+    fig = cp.plot_feet({label: v.positions[i] for label, v in versions.items()}, fps=fps,
+                       feet=clips.feet, floor=clips.floor)
+    fig.suptitle(f"character {int(sample_idx[i])}: {rule}", fontsize="medium")
     fig.savefig(out / "feet.png", dpi=90)
     plt.close(fig)
     files.append("feet.png")
     metrics["feet_character"] = int(sample_idx[i])
-    # Skating ratio of every sampled character, with and without.
-    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
-    order = np.argsort(sk_n.ratio)
+    metrics["feet_character_rule"] = rule
+    # 3. Skating ratio of every sampled character, every version.
+    fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
+    order = np.argsort(naive.ratio, kind="stable")
     x = np.arange(len(order))
-    ax.bar(x - 0.2, sk_n.ratio[order], 0.4, color="#de2d26", label="naive crossfade")
-    ax.bar(x + 0.2, sk_s.ratio[order], 0.4, color="#3182bd", label="synchronized")
-    ax.set_xlabel("sampled character (sorted by naive skating)")
-    ax.set_ylabel(f"GMD foot-skating ratio ({sk_s.fps:g} fps)")
-    ax.set_title("foot skating per character")
-    ax.legend()
+    width = 0.8 / len(versions)
+    for k, (label, v) in enumerate(versions.items()):
+        ax.bar(x + (k - (len(versions) - 1) / 2) * width, v.ratio[order], width,
+               color=cp.METHOD_COLORS[k % len(cp.METHOD_COLORS)],
+               label=f"{label} (mean {float(np.mean(v.ratio)):.3f})")
+    ax.set_xlabel(f"sampled character (sorted by {names[1]} skating)")
+    ax.set_ylabel(f"GMD foot-skating ratio ({metrics['skating']['metric_fps']:g} fps)")
+    ax.set_title("foot skating per character: share of frames with a foot sliding in contact")
+    ax.legend(fontsize="small")
     ax.grid(alpha=0.3, axis="y")
     fig.savefig(out / "skating.png", dpi=90)
     plt.close(fig)
     files.append("skating.png")
-    # Start delays.
+    # 4. Start delays.
     fig, ax = plt.subplots(figsize=(7, 3.5), constrained_layout=True)
     if delays.size:
         ax.hist(delays, bins=np.arange(0.0, max(delays.max(), 0.05) + 1.0 / fps, 1.0 / fps * 3),
@@ -784,95 +1007,117 @@ def _write_report(out, clips, metrics, traffic, sample_idx, s_clip, s_w, pos_s, 
     plt.close(fig)
     files.append("delays.png")
     if preview > 0:
-        _write_gif(out / "preview.gif", clips, pos_s, pos_n, root_s, root_n, head_s, head_n,
-                   sk_s, sk_n, sample_idx, fps, min(preview_seconds, seconds), preview, progress)
+        picks = representative(gain, min(preview, n_s))
+        metrics["preview_characters"] = [int(sample_idx[j]) for j, _ in picks]
+        t0 = time.perf_counter()
+        write_gif(out / "preview.gif", clips, versions, sample_idx, picks, fps,
+                  min(preview_seconds, seconds), progress)
+        metrics["preview_s"] = time.perf_counter() - t0
         files.append("preview.gif")
     return files
 
 
-def _write_gif(path, clips, pos_s, pos_n, root_s, root_n, head_s, head_n, sk_s, sk_n,
-               sample_idx, fps, seconds, count, progress):
-    """Stick figures, synchronized (top) and naive (bottom), each seen from its side."""
-    import matplotlib.pyplot as plt
-    from matplotlib.animation import FuncAnimation, PillowWriter
-    from matplotlib.collections import LineCollection
+LEG_COLORS = {"left": (33, 113, 181), "right": (230, 85, 13)}
+"""Left leg blue, right leg orange in the preview (red is kept for sliding feet)."""
 
-    gif_fps = 12
+
+def _font(size: int):
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:  # pragma: no cover - Pillow < 10.1
+        return ImageFont.load_default()
+
+
+def write_gif(path, clips: DemoClips, versions: dict, sample_idx, picks, fps: float, seconds: float,
+              progress: bool = True, *, gif_fps: int = 12, cell=(200, 230)) -> None:
+    """Stick figures seen from the side, one row per version, one column per character.
+
+    Drawn with Pillow (a few milliseconds a frame). Each cell's header names the version,
+    the character, why it was picked (its quantile of the skating gain) and its skating
+    ratio; the bottom band explains the colours.
+    """
+    from PIL import Image, ImageDraw
+
     step = max(1, int(round(fps / gif_fps)))
-    last = min(pos_s.shape[1], int(round(seconds * fps)))
+    first = next(iter(versions.values()))
+    last = min(first.positions.shape[1], int(round(seconds * fps)))
     ks = np.arange(0, last, step)
-    who = np.argsort(-(sk_n.ratio - sk_s.ratio))[:count]
-    parents = clips.parents
-    bones = [(j, p) for j, p in enumerate(parents) if p >= 0]
+    who = [j for j, _ in picks]
+    bones = [(j, p) for j, p in enumerate(clips.parents) if p >= 0]
     ft = clips.feet
     left = {ft.left_hip, ft.left_knee, ft.left_ankle, ft.left_toe} - {-1}
     right = {ft.right_hip, ft.right_knee, ft.right_ankle, ft.right_toe} - {-1}
-    bone_colors = ["#2171b5" if j in left else ("#cb181d" if j in right else "k") for j, _ in bones]
-    feet = [j for j in (clips.feet.left_toe, clips.feet.right_toe) if j >= 0] or \
-        [clips.feet.left_ankle, clips.feet.right_ankle]
+    colors = [LEG_COLORS["left"] if j in left else (LEG_COLORS["right"] if j in right else (0, 0, 0))
+              for j, _ in bones]
+    feet = [j for j in (ft.left_toe, ft.right_toe) if j >= 0] or [ft.left_ankle, ft.right_ankle]
+    floor = 0.0 if clips.floor is not None else float(min(
+        np.min(v.positions[who][..., 1]) for v in versions.values()))
+    height = max(float(np.max(v.positions[who][..., 1])) for v in versions.values()) - floor
+    height = max(height, 1.0) * 1.1
+    cw, ch = cell
+    header, legend_h = 44, 40
+    rows, cols = len(versions), len(who)
+    width, total_h = cw * cols, (ch + header) * rows + legend_h
+    scale = (ch - 14) / (height + 0.1)
+    font, small = _font(12), _font(10)
 
-    def side_view(pos, root, head):
-        """Forward (along the heading) and up coordinates relative to the root, metres."""
+    views, travel, speeds = [], [], []
+    for v in versions.values():
+        pos, root, head = v.positions[who], v.root[who], v.heading[who]
         rel = pos[..., [0, 2]] - root[..., None, :]
         fwd = rel[..., 0] * np.sin(head)[..., None] + rel[..., 1] * np.cos(head)[..., None]
-        return np.stack([fwd, pos[..., 1]], -1)
+        views.append(np.stack([fwd, pos[..., 1] - floor], -1))
+        travel.append(np.concatenate([np.zeros((len(who), 1)),
+                                      np.cumsum(np.linalg.norm(np.diff(root, axis=1), axis=-1), 1)], 1))
+        sp = np.zeros(pos[..., 0].shape)
+        sp[:, 1:] = np.linalg.norm(np.diff(pos[..., [0, 2]], axis=1), axis=-1) * fps
+        speeds.append(sp)
 
-    views = []
-    for pos, root, head in ((pos_s, root_s, head_s), (pos_n, root_n, head_n)):
-        views.append(side_view(pos[who], root[who], head[who]))
-    travel = [np.concatenate([np.zeros((len(who), 1)), np.cumsum(np.linalg.norm(np.diff(r[who], axis=1), axis=-1), 1)], 1)
-              for r in (root_s, root_n)]
-    speeds = []
-    for pos in (pos_s, pos_n):
-        v = np.zeros(pos[who][..., 0].shape)
-        v[:, 1:] = np.linalg.norm(np.diff(pos[who][..., [0, 2]], axis=1), axis=-1) * fps
-        speeds.append(v)
-    height = float(max(np.max(views[0][..., 1]), np.max(views[1][..., 1]), 1.0)) * 1.1
-    floor = 0.0 if clips.floor is not None else float(min(np.min(pos_s[who][..., 1]), np.min(pos_n[who][..., 1])))
-    fig, axes = plt.subplots(2, len(who), figsize=(2.6 * len(who), 5.2), squeeze=False)
-    arts = []
-    for r, label in enumerate(("synchronized", "naive crossfade")):
-        for c in range(len(who)):
-            ax = axes[r, c]
-            ax.set_xlim(-1.1, 1.1)
-            ax.set_ylim(floor - 0.1, floor + height)
-            ax.set_aspect("equal")
-            ax.set_xticks([])
-            ax.set_yticks([])
-            ax.axhline(floor, color="0.4", lw=1)
-            ratio = (sk_s if r == 0 else sk_n).ratio[who[c]]
-            ax.set_title(f"{label}\nchar {int(sample_idx[who[c]])}, skating {ratio:.2f}", fontsize=8)
-            lc = LineCollection([], colors=bone_colors, linewidths=1.6)
-            ax.add_collection(lc)
-            ticks, = ax.plot([], [], "|", color="0.5", ms=6, transform=ax.transData)
-            dots = ax.scatter([0.0, 0.0], [floor, floor], s=22, c=["g", "g"], zorder=3)
-            arts.append((r, c, lc, ticks, dots))
-    fig.tight_layout()
+    base = Image.new("RGB", (width, total_h), "white")
+    d = ImageDraw.Draw(base)
+    for r, (label, v) in enumerate(versions.items()):
+        for c, (j, q) in enumerate(picks):
+            x0, y0 = c * cw, r * (ch + header)
+            d.rectangle([x0, y0, x0 + cw - 1, y0 + header + ch - 1], outline=(200, 200, 200))
+            d.text((x0 + 6, y0 + 4), label, fill=(0, 0, 0), font=font)
+            d.text((x0 + 6, y0 + 20), f"char {int(sample_idx[j])} (p{round(100 * q)} of gain), "
+                                      f"skating {float(v.ratio[j]):.2f}", fill=(70, 70, 70), font=small)
+    ly = total_h - legend_h + 6
+    d.text((6, ly), "left leg", fill=LEG_COLORS["left"], font=small)
+    d.text((60, ly), "right leg", fill=LEG_COLORS["right"], font=small)
+    d.text((125, ly), "foot dot: green planted, red sliding (< 5 cm, > 0.5 m/s)", fill=(60, 60, 60), font=small)
+    d.text((6, ly + 16), "characters at evenly spaced quantiles of naive minus synchronized skating",
+           fill=(60, 60, 60), font=small)
+
     bar = Progress(len(ks), "preview", enabled=progress)
-
-    def draw(i):
-        k = ks[i]
-        out = []
-        for r, c, lc, ticks, dots in arts:
-            xy = views[r][c, k]
-            lc.set_segments([[xy[j], xy[p]] for j, p in bones])
-            # Ground marks every 0.25 m of travel, so the floor moves under the feet.
-            off = -np.mod(travel[r][c, k], 0.25)
-            marks = off + np.arange(-1.25, 1.5, 0.25)
-            ticks.set_data(marks, np.full_like(marks, floor))
-            h = pos_s[who[c], k, feet, 1] if r == 0 else pos_n[who[c], k, feet, 1]
-            sp = speeds[r][c, k, feet]
-            slide = (h - floor < 0.05) & (sp > 0.5)
-            dots.set_offsets(xy[feet])
-            dots.set_color(["#de2d26" if s else "#31a354" for s in slide])
-            out += [lc, ticks, dots]
-        bar.update(i + 1)
-        return out
-
-    anim = FuncAnimation(fig, draw, frames=len(ks), blit=False)
-    anim.save(str(path), writer=PillowWriter(fps=gif_fps), dpi=60)
+    images = []
+    for n_k, k in enumerate(ks):
+        im = base.copy()
+        d = ImageDraw.Draw(im)
+        for r in range(rows):
+            for c in range(cols):
+                ox = c * cw + cw / 2
+                oy = r * (ch + header) + header + ch - 10     # the floor line
+                d.line([c * cw + 4, oy, c * cw + cw - 4, oy], fill=(110, 110, 110), width=1)
+                off = -np.mod(travel[r][c, k], 0.25)
+                for m in off + np.arange(-1.25, 1.5, 0.25):
+                    if abs(m) < (cw / 2 - 6) / scale:
+                        d.line([ox + m * scale, oy, ox + m * scale, oy + 4], fill=(150, 150, 150))
+                xy = views[r][c, k]
+                px = ox + xy[:, 0] * scale
+                py = oy - xy[:, 1] * scale
+                for (jj, pp), col in zip(bones, colors):
+                    d.line([px[jj], py[jj], px[pp], py[pp]], fill=col, width=2)
+                for jf in feet:
+                    slide = xy[jf, 1] < 0.05 and speeds[r][c, k, jf] > 0.5
+                    fill = (222, 45, 38) if slide else (49, 163, 84)
+                    d.ellipse([px[jf] - 3, py[jf] - 3, px[jf] + 3, py[jf] + 3], fill=fill)
+        images.append(im.convert("P", palette=Image.Palette.ADAPTIVE, colors=64))
+        bar.update(n_k + 1)
     bar.close()
-    plt.close(fig)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / gif_fps), loop=0)
 
 
 def _write_html(out, metrics, files):
@@ -903,23 +1148,40 @@ def _write_html(out, metrics, files):
         ("overflows (character-frames)", str(c["overflows"])),
     ]
     table = "\n".join(f"<tr><th>{html.escape(k)}</th><td>{v}</td></tr>" for k, v in rows)
+    tlm = m.get("timeline", {})
+    why = tlm.get("chosen_because", "")
+    win = tlm.get("window_s", [0.0, 0.0])
     captions = {
-        "preview.gif": "Stick figures seen from the side, synchronized (top) and naive crossfade "
-                       "(bottom). A foot dot turns red when it slides on the floor (below 5 cm, "
-                       "faster than 0.5 m/s).",
-        "feet.png": "Foot heights and horizontal foot speed in contact, with and without "
-                    "synchronization (the paper's Figure 12).",
-        "skating.png": "GMD foot-skating ratio of every sampled character.",
-        "timeline.png": "One character's support-phase timeline: each action and their "
-                        "combination, held elements hatched, delayed starts as arrows (Figure 9).",
-        "warp.png": "The time warp of that character's busiest slot: knots, linear warp, "
-                    "smoothed warp and the clip's own clock (Figure 10).",
+        "timeline.png": f"How synchronization works, on character {tlm.get('character')} ({why}). "
+                        "Each slot's actions step by step, coloured by the support phase they show "
+                        "(DS both feet, RS right, LS left, FL flight); hatched: an element held "
+                        "(enlarged) until the feet agree; arrow: a start delayed to a compatible step; "
+                        "black line: the blend weight. The crowdsync support row is what the "
+                        "synchronized blend stands on; the naive-crossfade row is what the same clips "
+                        "with the same weights would combine to, played at their own clocks: red ERR "
+                        "where one clip plants the right foot while another plants the left. "
+                        f"Shaded: the window of the next two figures ({win[0]:.1f}-{win[1]:.1f} s).",
+        "warp.png": "The time warp of the slot that held, over the shaded window: motion time "
+                    "against real time (knots at step boundaries, linear warp, smoothed warp, the "
+                    "clip's own clock), and below, its speed dτ/dt: below 1 the clip is slowed or "
+                    "held, above 1 hurried, so the hold shows as a dip (the paper's Figure 10).",
+        "footprints.png": "The same character's feet traced on the floor from above over the window, "
+                          "each version side by side (left foot blue, right orange; a dot per frame "
+                          "in contact; ringed red where a foot in contact slides faster than 0.5 m/s).",
+        "feet.png": f"Foot heights and horizontal foot speed in contact of character "
+                    f"{m.get('feet_character')}: {m.get('feet_character_rule', '')} (the paper's Figure 12).",
+        "skating.png": "GMD foot-skating ratio of every sampled character, every version.",
+        "preview.gif": "Stick figures seen from the side, one row per version; characters at evenly "
+                       "spaced quantiles of the skating gain (naive minus synchronized), so neither "
+                       "the best nor the worst case. Left leg blue, right leg orange; a foot dot "
+                       "turns red when it slides on the floor (below 5 cm, faster than 0.5 m/s).",
         "delays.png": "Start delays: from each start request to its join.",
     }
+    order = ("timeline.png", "warp.png", "footprints.png", "preview.gif", "feet.png", "skating.png",
+             "delays.png")
     figs = "\n".join(
         f'<figure><img src="{f}" alt="{html.escape(f)}"><figcaption>{html.escape(captions[f])}'
-        f"</figcaption></figure>" for f in ("preview.gif", "feet.png", "skating.png", "timeline.png",
-                                             "warp.png", "delays.png") if f in files)
+        f"</figcaption></figure>" for f in order if f in files)
     page = f"""<!DOCTYPE html>
 <html lang="en">
 <head>

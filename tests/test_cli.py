@@ -17,8 +17,8 @@ import pytest
 
 from crowdsync import _cli
 
-REPORT_FILES = ("index.html", "metrics.json", "timeline.png", "warp.png", "feet.png",
-                "skating.png", "delays.png", "preview.gif")
+REPORT_FILES = ("index.html", "metrics.json", "timeline.png", "warp.png", "footprints.png",
+                "feet.png", "skating.png", "delays.png", "preview.gif")
 
 
 def _env(tmp_path_factory):
@@ -100,6 +100,23 @@ def test_demo_timeline_replays_the_crowd(report):
     m = json.loads((report[0] / "metrics.json").read_text())
     assert m["timeline"]["commands"] > 0 and m["timeline"]["steps"] > 2
     assert m["timeline"]["max_weight_difference_vs_crowd"] < 1e-5
+
+
+def test_demo_says_how_its_pictures_were_chosen(report):
+    """No picture is an unlabelled best case: each names its character and the rule."""
+    out, stdout, stderr = report
+    m = json.loads((out / "metrics.json").read_text())
+    assert "median" in m["feet_character_rule"] and "not a best case" in m["feet_character_rule"]
+    assert len(set(m["preview_characters"])) == 2        # --preview 2: two distinct quantiles
+    shows = m["timeline"]["shows"]
+    assert m["timeline"]["chosen_because"].startswith("chosen among")
+    assert shows["replayed_characters"] >= 1
+    if not shows["hold"]:
+        assert "no element was held" in m["timeline"]["chosen_because"]
+    page = (out / "index.html").read_text()
+    assert "quantiles of the skating gain" in page and m["timeline"]["chosen_because"] in page
+    # Progress while compiling, with what to expect.
+    assert "compiling the crowd step" in stderr and "first run: about" in stderr
 
 
 class _Images(html.parser.HTMLParser):
