@@ -612,7 +612,8 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     traffic = Traffic(clips, n, slots, fps, rng, log=sample_idx)
 
     say(f"compiling the crowd step for {n:,} characters (first run: about "
-        f"{FIRST_COMPILE_S['crowd']} s on 2 cores; {_cache_note()})", progress)
+        f"{FIRST_COMPILE_S['crowd']} s on an idle 2-core machine, more when it is busy; "
+        f"{_cache_note()})", progress)
     t0 = time.perf_counter()
     warm, fr = crowd.step(crowd.init(), None, dt)
     jax.block_until_ready(fr)
@@ -918,13 +919,13 @@ def _write_report(out, clips, metrics, traffic, sample_idx, s_clip, s_w, version
                    for label, v in versions.items() if v.support is not None}
         import textwrap
 
-        fig = cp.plot_timeline(tl, compare=compare, title="\n".join(textwrap.wrap(
-            f"character {who}: support-phase timeline, synchronized, with the support a naive "
-            f"crossfade of the same clips and weights would blend ({int(held.sum())} held "
-            f"elements); {why}", 130)))
+        fig = cp.plot_timeline(tl, compare=compare, title="\n".join(
+            [f"character {who}: support-phase timeline ({int(held.sum())} held elements),",
+             "with the support a naive crossfade of the same clips and weights would blend"]
+            + textwrap.wrap(why, 115)))
         ax = fig.axes[0]
+        ax.title.set_fontsize(9)
         ax.axvspan(lo, hi, color="#fee391", alpha=0.35, zorder=0, lw=0)
-        ax.title.set_fontsize("medium")
         fig.savefig(out / "timeline.png", dpi=90)
         plt.close(fig)
         files.append("timeline.png")

@@ -37,7 +37,8 @@ import numpy as np
 
 from ._algebra import Phase
 from .motion._contacts import PHASE_COLORS as _CONTACT_COLORS
-from .motion._metrics import GMD_HEIGHT, GMD_SPEED, _foot_indices, skating_ratio, sliding_speed
+from .motion._metrics import (GMD_HEIGHT, GMD_RATE, GMD_SPEED, GMD_WINDOW, _foot_indices, _window_mean,
+                              skating_ratio, sliding_speed)
 
 PHASE_COLORS = {**{int(k): v for k, v in _CONTACT_COLORS.items()}, int(Phase.ERR): "#de2d26"}
 """Fill colour of each phase code."""
@@ -323,9 +324,10 @@ def plot_warp(timeline, slot: int, ax=None, *, library=None, title: str | None =
         tau = _unwrap(np.asarray(tl.motion_time[i:j, slot], np.float64), cycle)
         col = colors[k % len(colors)]
         name = tl.clip_names[c] if 0 <= c < len(tl.clip_names) else str(c)
-        ax.plot(t[i:j], tau, color=col, lw=2.0, label=name)
+        label = f"{name} (from {t[i] - 1.0 / tl.fps:.2f} s)"
+        ax.plot(t[i:j], tau, color=col, lw=2.0, label=label)
         if ax_speed is not None and j - i >= 2:
-            ax_speed.plot(t[i + 1:j], np.diff(tau) * tl.fps, color=col, lw=1.5, label=name)
+            ax_speed.plot(t[i + 1:j], np.diff(tau) * tl.fps, color=col, lw=1.5, label=label)
         t0, t1 = t[i] - 1.0 / tl.fps, t[j - 1]
         # (float32 times: a knot at a frame time may land a few ulps either side of it)
         ks = np.flatnonzero((step_c == c) & (step_t >= t0 - 1e-5) & (step_t <= t1 + 1e-5))
@@ -508,15 +510,17 @@ def plot_feet(positions_sync, positions_naive=None, fps=None, feet=None, ax=None
 
 def plot_footprints(positions: Mapping[str, np.ndarray], fps: float, feet, axes=None, *,
                     floor=0.0, up_axis: int = 1, frames=None, title: str | None = None):
-    """The feet traced on the floor from above, one panel per version, side by side.
+    """The feet traced on the floor from above, one panel per version, on the same path.
 
     Each foot's contact joint (the toe, else the ankle) is traced on the floor plane
     (left foot blue, right foot orange, a thin line for its whole path). Frames where it
     is in contact (below 5 cm) are dots: a planted foot leaves a single dot per step, a
-    foot that slides leaves a streak, and contact frames faster than 0.5 m/s (sliding,
-    the GMD metric's threshold) are ringed in red. Panels share their axes (metres), so
-    versions compare at a glance; each panel's title gives its skating ratio and mean
-    sliding speed over the frames shown.
+    foot that slides leaves a streak, and contact frames that the GMD metric would call
+    sliding (faster than 0.5 m/s, and on average over its 0.25 s window) are ringed in red. The floor is drawn in path
+    coordinates, the same for every version: along the main direction of travel
+    (horizontal, metres from the first frame) and across it (vertical, magnified), one
+    panel per version stacked so that steps line up; each panel's title gives its
+    skating ratio and mean sliding speed over the frames shown.
 
     Args:
       positions: ``{label: float[F, J, 3]}`` world joint positions in metres, in drawing
@@ -546,35 +550,54 @@ def plot_footprints(positions: Mapping[str, np.ndarray], fps: float, feet, axes=
     if frames is not None:
         methods = {k: p[frames] for k, p in methods.items()}
     if axes is None:
-        fig, axes = plt.subplots(1, len(methods), figsize=(4.6 * len(methods), 4.8), squeeze=False,
-                                 sharex=True, sharey=True, constrained_layout=True)
-        axes = list(axes[0])
+        fig, axes = plt.subplots(len(methods), 1, figsize=(10, 1.2 + 2.2 * len(methods)),
+                                 squeeze=False, sharex=True, sharey=True, constrained_layout=True)
+        axes = list(axes[:, 0])
     else:
         axes = list(axes)
         if len(axes) != len(methods):
             raise ValueError(f"axes: expected {len(methods)} Axes (one per version), got {len(axes)}")
         fig = axes[0].figure
+    # Path coordinates from the first version's feet: origin at their first frame, the
+    # first axis along the main direction of travel.
+    first = next(iter(methods.values()))
+    _, _, xy0, _ = _foot_tracks(first, fps, idx, up_axis, floor)
+    pts = xy0.reshape(-1, 2)
+    origin = xy0[0].mean(axis=0) if xy0.shape[0] else np.zeros(2)
+    if pts.shape[0] >= 2 and np.ptp(pts, axis=0).max() > 1e-6:
+        _, _, vt = np.linalg.svd(pts - pts.mean(axis=0), full_matrices=False)
+        along = vt[0]
+        if xy0.shape[0] >= 2 and np.dot(xy0[-1].mean(axis=0) - xy0[0].mean(axis=0), along) < 0:
+            along = -along
+    else:
+        along = np.array([1.0, 0.0])
+    across = np.array([-along[1], along[0]])
     for ax, (lab, p) in zip(axes, methods.items()):
         datum, h, xy, v = _foot_tracks(p, fps, idx, up_axis, floor)
+        rel = xy - origin
+        u, w = rel @ along, rel @ across
         contact = h < GMD_HEIGHT
+        # Sliding as the GMD metric counts it: fast now and on average over its window.
+        mean = _window_mean(v, max(1, int(round(GMD_WINDOW * float(fps) / GMD_RATE))))
         for k in range(idx.size):
             col = FOOT_COLORS[k % 2]
-            ax.plot(xy[:, k, 0], xy[:, k, 1], "-", color=col, lw=0.6, alpha=0.5)
+            ax.plot(u[:, k], w[:, k], "-", color=col, lw=0.6, alpha=0.5)
             c = contact[:, k]
-            ax.plot(xy[c, k, 0], xy[c, k, 1], "o", color=col, ms=3.0, alpha=0.8, mec="none")
-            sl = c & (v[:, k] > GMD_SPEED)
-            ax.plot(xy[sl, k, 0], xy[sl, k, 1], "o", mfc="none", mec="#de2d26", ms=6.0, mew=1.0)
-        ax.set_title(f"{lab}\n{_metrics_tag(p, fps, idx, up_axis, datum)}", fontsize="medium")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("floor x (m)")
+            ax.plot(u[c, k], w[c, k], "o", color=col, ms=3.0, alpha=0.8, mec="none")
+            sl = c & (v[:, k] > GMD_SPEED) & (mean[:, k] > GMD_SPEED)
+            ax.plot(u[sl, k], w[sl, k], "o", mfc="none", mec="#de2d26", ms=6.0, mew=1.0)
+        ax.set_title(f"{lab}: {_metrics_tag(p, fps, idx, up_axis, datum)}", fontsize="medium",
+                     loc="left")
+        ax.set_ylabel("across (m)")
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("floor z (m)")
+    axes[-1].set_xlabel("along the path (m), seen from above")
     handles = [Line2D([], [], color=FOOT_COLORS[0], marker="o", ms=4, lw=0.6, label="left foot"),
                Line2D([], [], color=FOOT_COLORS[1], marker="o", ms=4, lw=0.6, label="right foot"),
                Line2D([], [], color="0.4", marker="o", ls="", ms=3,
                       label=f"in contact (below {100 * GMD_HEIGHT:g} cm)"),
                Line2D([], [], marker="o", mfc="none", mec="#de2d26", ls="", ms=6,
-                      label=f"sliding (in contact, faster than {GMD_SPEED:g} m/s)")]
+                      label=f"sliding (in contact, faster than {GMD_SPEED:g} m/s, also over "
+                            f"{GMD_WINDOW / GMD_RATE:g} s)")]
     fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize="small", frameon=False)
     if title:
         fig.suptitle(title)
