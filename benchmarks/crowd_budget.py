@@ -518,8 +518,9 @@ def main(argv=None):
     ap.add_argument("--mix-n", default="10000,100000", help="crowd sizes of the boundary-mix measurement ('' skips)")
     ap.add_argument("--mix-methods", default="jax,jax_full,numba,numba_par,numpy")
     ap.add_argument("--quick", action="store_true",
-                    help="a smoke run in under a minute: N = 1000, A = 4, 10 frames, jax, numba (if "
-                         "installed) and numpy, no boundary mix")
+                    help="a smoke run of about a minute: N = 1000, A = 4, 10 frames, jax and numpy, "
+                         "no boundary mix (numba compiles for minutes the first time: add it with "
+                         "--methods jax,numba,numpy)")
     ap.add_argument("--check", action="store_true", help="only compare the baselines with the reference")
     ap.add_argument("--out", default=str(HERE / "out" / "crowd_budget.json"))
     args = ap.parse_args(argv)
@@ -535,7 +536,8 @@ def main(argv=None):
     if args.quick:
         ns, slots, mix_n = [1000], [4], []
         args.frames, args.warmup = 10, 20
-        methods = [m for m in methods if m in ("jax", "numba", "numpy")]
+        if args.methods == ap.get_default("methods"):
+            methods = ["jax", "numpy"]
     if not have("numba") and any(m.startswith("numba") for m in methods + mix_methods):
         print(f"numba is not installed, so the numba baselines are skipped: {BENCH_EXTRA} installs it",
               file=sys.stderr)
