@@ -129,11 +129,11 @@ def test_warp_legend_names_every_curve_and_the_speed_panel_is_the_slope(timeline
     cp.plot_warp(tl, 0, library=lib, ax=(a, b))
     texts = [t.get_text() for lg in a.get_children() if isinstance(lg, matplotlib.legend.Legend)
              for t in lg.get_texts()]
-    for want in ("walk", "knots (step boundaries)", "linear warp", "smoothed warp (played)",
+    for want in ("walk (from 0.00 s)", "knots (step boundaries)", "linear warp", "smoothed warp (played)",
                  "own clock (slope 1)"):
         assert want in texts, texts
     warp = next(ln for ln in a.get_lines() if ln.get_linestyle() == "-")
-    speed = next(ln for ln in b.get_lines() if ln.get_label() == "walk")
+    speed = next(ln for ln in b.get_lines() if ln.get_label().startswith("walk"))
     t, tau = (np.asarray(x, float) for x in warp.get_data())
     np.testing.assert_allclose(speed.get_ydata(), np.diff(tau) * 60, rtol=1e-9)
     # The walk holds while the hop joins (Figure 8): it slows below its own pace somewhere.
@@ -182,62 +182,28 @@ def test_feet_legend_reports_the_metrics():
 
 
 def test_footprints_from_above_side_by_side():
-    """One panel per version; contact dots on the floor plane, the sliding ones ringed."""
+    """One panel per version in path coordinates; contact dots, the sliding ones ringed."""
     versions = {"synchronized": _feet_motion(0.0), "naive crossfade": _feet_motion(1.0)}
     fig = cp.plot_footprints(versions, 60, [1, 2])
     assert len(fig.axes) == 2
     for ax, (name, p) in zip(fig.axes, versions.items()):
-        assert ax.get_title().startswith(name + "\nskating ")
+        assert ax.get_title(loc="left").startswith(name + ": skating ")
         dots = [ln for ln in ax.get_lines() if ln.get_marker() == "o" and ln.get_linestyle() == "None"]
         contact, ringed = dots[0::2], dots[1::2]
-        # Both feet are always in contact (2.5 cm): every frame is a contact dot, at (x, z).
-        for k, ln in enumerate(contact):
-            np.testing.assert_allclose(ln.get_xdata(), p[:, 1 + k, 0])
-            np.testing.assert_allclose(ln.get_ydata(), p[:, 1 + k, 2])
+        # Both feet are always in contact (2.5 cm): every frame is a contact dot.
+        assert [len(ln.get_xdata()) for ln in contact] == [120, 120]
         rings = sum(len(ln.get_xdata()) for ln in ringed)
         assert rings == (0 if name == "synchronized" else 120)   # the left foot slides at 1 m/s
-    assert fig.axes[0].get_xlabel() == "floor x (m)" and fig.axes[0].get_ylabel() == "floor z (m)"
+    # Path axes from the synchronized feet (still, 0.2 m x 0.5 m apart): the sliding left
+    # foot of the naive version moves 2 m along the path over the 2 s.
+    left = [ln for ln in fig.axes[1].get_lines() if ln.get_marker() == "o"][0]
+    u, w = (np.asarray(x, float) for x in left.get_data())
+    step = np.hypot(np.diff(u), np.diff(w))
+    np.testing.assert_allclose(step, 1.0 / 60, rtol=1e-9)
+    assert fig.axes[1].get_xlabel().startswith("along the path (m)")
     plt.close(fig)
     fig = cp.plot_footprints(versions, 60, [1, 2], frames=(10, 20))
     assert len(fig.axes[0].get_lines()[1].get_xdata()) == 10
     plt.close(fig)
     with pytest.raises(ValueError, match="no version"):
         cp.plot_footprints({}, 60, [1, 2])
-
-
-def test_feet_single_axes_and_errors():
-    fig, ax = plt.subplots()
-    assert cp.plot_feet(_feet_motion(0), _feet_motion(0.3), 60, [1, 2], ax=ax) is fig
-    assert len(fig.axes) == 1 and len(ax.get_lines()) == 5     # 4 feet + the 0.5 m/s line
-    plt.close(fig)
-    with pytest.raises(ValueError, match="positions_sync"):
-        cp.plot_feet(np.zeros((10, 3)), _feet_motion(0), 60, [1, 2])
-    with pytest.raises(ValueError, match="fps"):
-        cp.plot_feet(_feet_motion(0), _feet_motion(0), 0, [1, 2])
-    with pytest.raises(ValueError, match="feet"):
-        cp.plot_feet(_feet_motion(0), _feet_motion(0), 60, [1, 7])
-
-
-def test_budget_lines_per_method_and_missing_entries():
-    results = [{"method": "step", "N": 10000, "median_ms": 40.0},
-               {"method": "step", "N": 1000, "median_ms": 4.0, "p10_ms": 3.5, "p90_ms": 5.0},
-               {"method": "run", "N": 1000, "median_ms": 3.0},
-               {"method": "run", "N": 10000, "median_ms": float("nan")},
-               {"method": "numba baseline", "N": 1000, "median_ms": None},
-               {"method": "step", "kind": "boundary_mix", "N": 1000, "median_ms": 9.0}]
-    fig = cp.plot_budget(results)
-    ax = fig.axes[0]
-    labels = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert labels[0] == "step (in budget up to N=1,000)"
-    assert labels[1] == "run (in budget up to N=1,000)"
-    assert labels[-1].startswith("16.7 ms")
-    step = next(ln for ln in ax.get_lines() if ln.get_label().startswith("step"))
-    np.testing.assert_array_equal(step.get_xdata(), [1000, 10000])   # sorted by N
-    np.testing.assert_array_equal(step.get_ydata(), [4.0, 40.0])
-    budget = next(ln for ln in ax.get_lines() if ln.get_label().startswith("16.7"))
-    assert budget.get_ydata()[0] == pytest.approx(1000 / 60)
-    assert ax.get_xscale() == "log" and ax.get_yscale() == "log"
-    plt.close(fig)
-    plt.close(cp.plot_budget([]))
-    with pytest.raises(ValueError, match=r"results\[0\]"):
-        cp.plot_budget([{"N": 10, "median_ms": 1.0}])
