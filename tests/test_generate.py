@@ -19,6 +19,10 @@ EXPECTED = {  # name: (cyclic, phases, nominal durations in s)
     "hop_left": (True, [LS, FL], [0.367, 0.233]),
     "hop_right": (True, [RS, FL], [0.367, 0.233]),
     "punch": (False, [DS], [1.2]),
+    "shuffle": (True, [DS, RS, DS, LS], [0.3, 0.3, 0.3, 0.3]),
+    "slow_walk": (True, [DS, RS, DS, LS], [0.2, 0.45, 0.2, 0.45]),
+    "jog": (True, [RS, FL, LS, FL], [0.34, 0.06, 0.34, 0.06]),
+    "sprint": (True, [RS, FL, LS, FL], [0.2, 0.1, 0.2, 0.1]),
 }
 FPS = (24, 30, 60, 120)
 
@@ -95,7 +99,9 @@ def test_clips_carry_the_exact_phases(fps):
 
 def test_realistic_speeds_and_cycles():
     m = builtin_motions(60)
-    for name, cycle, speed in (("walk", 1.1, 1.3), ("run", 0.7, 3.0), ("hop_left", 0.6, 0.5)):
+    for name, cycle, speed in (("walk", 1.1, 1.3), ("run", 0.7, 3.0), ("hop_left", 0.6, 0.5),
+                               ("shuffle", 1.2, 0.35), ("slow_walk", 1.3, 0.7), ("jog", 0.8, 2.0),
+                               ("sprint", 0.6, 4.5)):
         root = m[name].positions[:, 0].astype(np.float64)
         assert m[name].num_frames / 60 == pytest.approx(cycle, abs=1 / 60)
         v = (root[-1, 2] - root[0, 2]) / m[name].duration
@@ -147,13 +153,13 @@ def test_poses_are_normalized_motions():
 def test_library():
     lib = builtin_library()
     assert isinstance(lib, ClipLibrary)
-    assert lib.capacity == 16 and len(lib) == 7
+    assert lib.capacity == 16 and len(lib) == len(gen.NAMES) == 11
     assert lib.neutral == lib.index("idle")
     assert lib.arrays.phases.shape == (16, 4)
     bigger = lib.add(builtin_clips(60)[0].mirrored())
-    assert len(bigger) == 8 and bigger.arrays.phases.shape == (16, 4)
+    assert len(bigger) == 12 and bigger.arrays.phases.shape == (16, 4)
     with pytest.raises(ValueError, match="capacity"):
-        builtin_library(capacity=3)
+        builtin_library(capacity=10)
 
 
 @pytest.mark.parametrize("fps", [0, -60, float("nan"), 5, 5000])

@@ -1,6 +1,6 @@
 """Built-in clips: a kinematic generator of the project's own motions (SPEC §7).
 
-Seven motions, deterministic and fast, on an 18-joint skeleton named in the CMU/cgspeed
+Eleven motions, deterministic and fast, on an 18-joint skeleton named in the CMU/cgspeed
 "mb2" convention (``Hips``, ``LeftUpLeg``, ``LeftLeg``, ``LeftFoot``, ``LeftToeBase``, ...):
 
 ===========  =======  ==============================  =====================================
@@ -13,7 +13,15 @@ jump         no       DS FL DS (.39 .30 .31)          two-footed jump 0.3 m forw
 hop_left     yes      LS FL (.367 .233)               hops on the left foot, 0.5 m/s
 hop_right    yes      RS FL (.367 .233)               the mirror of ``hop_left``
 punch        no       DS (1.2)                        a right straight punch, feet planted
+shuffle      yes      DS RS DS LS (.3 .3 .3 .3)       1.2 s cycle, 0.35 m/s, short quick steps
+slow_walk    yes      DS RS DS LS (.2 .45 .2 .45)     1.3 s cycle, 0.7 m/s
+jog          yes      RS FL LS FL (.333 .067 ...)     0.8 s cycle, 2.0 m/s, with flight
+sprint       yes      RS FL LS FL (.2 .1 .2 .1)       0.6 s cycle, 4.5 m/s, with flight
 ===========  =======  ==============================  =====================================
+
+The locomotion clips form a ladder of speeds (0.35, 0.7, 1.3, 2.0, 3.0, 4.5 m/s) close
+enough that :class:`crowdsync.LocomotionController` covers 0.3 to 5.6 m/s with playback
+rates in [0.8, 1.25], blending neighbours where a speed falls between two.
 
 How the motions are built. The feet are animated first, in world space: a foot in contact
 is *exactly* still (same float32 position on every frame of a stance, so no slide at all),
@@ -36,7 +44,9 @@ central-difference speed near ``V/4`` on the contact side and ``3V/4`` on the ot
 the free foot of a hop is held 0.3 m up, so the contact rule of
 :mod:`crowdsync.motion._contacts` recovers every frame exactly for any speed threshold from 0.8
 to 1.5 leg lengths per second (the default is 1.3) with any height threshold below 0.34
-leg lengths (default 0.2), at any frame rate from 24 to 120 fps. Feet leave and meet the
+leg lengths (default 0.2), at any frame rate from 24 to 120 fps (at 24 and 30 fps the
+slow walk, shuffle and sprint keep that range narrower, 0.85 to 1.4; the defaults recover
+every clip exactly at every rate). Feet leave and meet the
 floor steeply (75° for the walk, 69° for the run), so the GMD foot-skating ratio
 (:mod:`crowdsync.motion._metrics`) above the true floor (``floor=0``) is 0 for every clip at
 those rates; with the default "lowest foot height" datum, which sits at the toe joint
@@ -67,7 +77,8 @@ JOINT_NAMES: tuple[str, ...] = (
 PARENTS = np.array([-1, 0, 1, 2, 3, 0, 5, 6, 7, 0, 9, 10, 10, 12, 13, 10, 15, 16], np.int32)
 FEET = FootJoints(left_hip=1, left_knee=2, left_ankle=3, left_toe=4,
                   right_hip=5, right_knee=6, right_ankle=7, right_toe=8)
-NAMES: tuple[str, ...] = ("walk", "run", "idle", "jump", "hop_left", "hop_right", "punch")
+NAMES: tuple[str, ...] = ("walk", "run", "idle", "jump", "hop_left", "hop_right", "punch",
+                          "shuffle", "slow_walk", "jog", "sprint")
 """The built-in clip names, in the order :func:`builtin_clips` returns them."""
 
 # Skeleton (metres). Y up, the character faces +Z, its left is +X.
@@ -320,6 +331,28 @@ def _run(fps):
                  y_mid=0.94, bob=0.07, lean=0.14, arm_amp=0.6, arm_flex=1.45, sway=0.01)
 
 
+def _shuffle(fps):
+    # Short quick steps with long double support: the swing is short (0.3 s) so the foot
+    # is never slow while it is off the floor, however little it is lifted.
+    return _gait(fps, walking=True, cycle=1.2, speed=0.35, extra=0.3, peak=0.05, **_strike(0.85),
+                 y_mid=0.975, bob=0.01, lean=0.02, arm_amp=0.06, arm_flex=0.25, sway=0.015)
+
+
+def _slow_walk(fps):
+    return _gait(fps, walking=True, cycle=1.3, speed=0.7, extra=0.2, peak=0.06, **_strike(1.1),
+                 y_mid=0.97, bob=0.03, lean=0.03, arm_amp=0.15, arm_flex=0.25, sway=0.02)
+
+
+def _jog(fps):
+    return _gait(fps, walking=False, cycle=0.8, speed=2.0, extra=0.06, peak=0.12, **_strike(1.2),
+                 y_mid=0.95, bob=0.05, lean=0.09, arm_amp=0.45, arm_flex=1.3, sway=0.012)
+
+
+def _sprint(fps):
+    return _gait(fps, walking=False, cycle=0.6, speed=4.5, extra=0.1, peak=0.22, **_strike(1.2),
+                 y_mid=0.92, bob=0.07, lean=0.22, arm_amp=0.8, arm_flex=1.5, sway=0.008)
+
+
 def _hop_left(fps):
     dt = 1.0 / fps
     n = _frames(0.6, fps)
@@ -444,7 +477,9 @@ def _punch(fps):
 
 _BUILDERS = {"walk": (_walk, True), "run": (_run, True), "idle": (_idle, True),
              "jump": (_jump, False), "hop_left": (_hop_left, True),
-             "hop_right": (_hop_right, True), "punch": (_punch, False)}
+             "hop_right": (_hop_right, True), "punch": (_punch, False),
+             "shuffle": (_shuffle, True), "slow_walk": (_slow_walk, True), "jog": (_jog, True),
+             "sprint": (_sprint, True)}
 
 
 def _check_fps(fps):
@@ -518,7 +553,7 @@ def builtin_library(capacity: int = 16, *, fps: float = 60) -> ClipLibrary:
     """A :class:`~crowdsync.ClipLibrary` of the built-in clips with ``neutral="idle"``.
 
     Args:
-      capacity: room for clips (at least the 7 built-in ones), so that more can be added
+      capacity: room for clips (at least the 11 built-in ones), so that more can be added
         with :meth:`ClipLibrary.add` without changing any shape.
       fps: frame rate of the generated poses.
     """
