@@ -54,6 +54,13 @@ from .motion._skeleton import leg_length as leg_length
 from .motion._skeleton import mirror_motion as mirror_motion
 from .motion._skeleton import normalize as normalize
 from ._controller import LocomotionController as LocomotionController
+from ._tracks import Tracks as Tracks
+from ._tracks import from_simulator as from_simulator
+from ._tracks import read_jupedsim as read_jupedsim
+from ._tracks import read_tracks as read_tracks
+from ._tracks import to_simulator as to_simulator
+from ._tracks import tracks_from_samples as tracks_from_samples
+from ._tracks import write_tracks as write_tracks
 from ._crowd import Crowd as Crowd
 from ._crowd import CrowdConfig as CrowdConfig
 from ._engine import CharState as CharState

@@ -1,0 +1,208 @@
+"""Tracks in: the simulator frame mapping (a rotation, not a mirror), the CSV format, JuPedSim's SQLite."""
+
+import math
+import sqlite3
+
+import hypothesis.strategies as st
+import numpy as np
+import pytest
+from hypothesis import given, settings
+
+import crowdsync as cs
+from crowdsync.motion._generate import FEET, builtin_clips, builtin_contacts
+
+ATOL = 1e-9   # float64 coordinate round trips
+POSE_ATOL = 1e-5  # float32 poses, metres
+
+
+def _first_strike_side(direction_sim, mapping):
+    """Poses the built-in walk (its right foot lands first) along ``direction_sim``, maps it
+    to crowdsync with ``mapping`` and back with the inverse of the same mapping, and
+    returns the sign of the landing foot's side: negative is right of travel (z up)."""
+    walk = {c.name: c for c in builtin_clips(60)}["walk"]
+    contacts = builtin_contacts(60)["walk"]
+    # Frame 1 is the first with the right foot down and the left one up (DS, then RS).
+    first = 1 + int(np.argmax(contacts[1:, 1] & ~contacts[1:, 0]))
+    assert contacts[first].tolist() == [False, True]
+    d = np.asarray(direction_sim, np.float64)
+    d = d / np.linalg.norm(d)
+    root_sim = np.array([3.0, -2.0])
+    root_cs, heading = mapping(root_sim, d)
+    world = np.asarray(cs.to_world(walk.poses.local[first], root_cs, heading, walk.poses.leg_length),
+                       np.float64)
+    right_ankle = world[FEET.right_ankle]
+    root = world[0]
+    # Back to the simulator's (x, y) with the mapping's inverse: x = X, y = -Z (or +Z).
+    back = mapping.inverse(right_ankle[[0, 2]]) - mapping.inverse(root[[0, 2]])
+    return float(d[0] * back[1] - d[1] * back[0])
+
+
+class _Rotation:
+    def __call__(self, p, d):
+        g, h = cs.from_simulator(p, d)
+        return g, h
+
+    @staticmethod
+    def inverse(g):
+        return cs.to_simulator(g)[0]
+
+
+class _Mirror:
+    """The mapping the issue found in the old example: z = +y (a mirror)."""
+
+    def __call__(self, p, d):
+        return np.array([p[0], p[1]]), math.atan2(d[0], d[1])
+
+    @staticmethod
+    def inverse(g):
+        return np.array([g[0], g[1]])
+
+
+@settings(deadline=None)  # the first example compiles to_world
+@given(st.floats(-math.pi, math.pi))
+def test_right_foot_first_stays_right_after_the_mapping(angle):
+    d = (math.cos(angle), math.sin(angle))
+    assert _first_strike_side(d, _Rotation()) < -0.05          # right of travel: right-footed
+    assert _first_strike_side(d, _Mirror()) > 0.05             # the mirror makes it left-footed
+
+
+@given(st.lists(st.floats(-1e3, 1e3), min_size=2, max_size=2), st.floats(-math.pi, math.pi))
+def test_mapping_is_a_proper_rotation(p, angle):
+    d = np.array([math.cos(angle), math.sin(angle)])
+    g, h = cs.from_simulator(np.array(p), d)
+    # The 3-D map (x, y, up) → (x, up, -y) has determinant +1.
+    m = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+    assert np.linalg.det(m) == pytest.approx(1.0)
+    np.testing.assert_allclose(g, (m @ np.array([p[0], p[1], 0.0]))[[0, 2]], atol=ATOL)
+    # The heading faces the mapped direction: (sin h, cos h) = (dx, -dy).
+    np.testing.assert_allclose([math.sin(h), math.cos(h)], [d[0], -d[1]], atol=ATOL)
+    back, dd = cs.to_simulator(g, h)
+    np.testing.assert_allclose(back, p, atol=ATOL)
+    np.testing.assert_allclose(dd, d, atol=ATOL)
+
+
+def test_simulator_heading_conventions():
+    # Facing the simulator's +y (north) is facing crowdsync's -Z: heading π.
+    _, h = cs.from_simulator([0.0, 0.0], [0.0, 1.0])
+    assert abs(abs(h) - math.pi) < ATOL
+    _, h = cs.from_simulator([0.0, 0.0], [1.0, 0.0])       # +x stays +x: heading π/2
+    assert h == pytest.approx(math.pi / 2)
+    with pytest.raises(ValueError, match="positions"):
+        cs.from_simulator(np.zeros(3))
+    with pytest.raises(ValueError, match="directions"):
+        cs.from_simulator(np.zeros(2), np.zeros(3))
+
+
+CSV = """agent,time,x,y,heading
+7,0.0,1.5,2.0,1.5707963267948966
+7,0.1,1.5,2.13,
+3,0.1,0.0,0.0,0.0
+3,0.2,0.1,0.0,0.0
+7,0.3,1.5,2.4,3.141592653589793
+"""
+
+
+def test_read_tracks(tmp_path):
+    f = tmp_path / "t.csv"
+    f.write_text(CSV)
+    t = cs.read_tracks(f)
+    assert t.agent.tolist() == [3, 7]
+    assert t.dt == pytest.approx(0.1) and t.num_frames == 4 and t.num_agents == 2
+    np.testing.assert_allclose(t.time, [0.0, 0.1, 0.2, 0.3], atol=1e-12)
+    assert t.alive.tolist() == [[False, True], [True, True], [True, False], [False, True]]
+    # Ground (x, z = -y); held where absent (the first sample before entering, the last after).
+    np.testing.assert_allclose(t.position[:, 1], [[1.5, -2.0], [1.5, -2.13], [1.5, -2.13], [1.5, -2.4]], atol=ATOL)
+    np.testing.assert_allclose(t.position[:, 0], [[0.0, 0.0], [0.0, 0.0], [0.1, 0.0], [0.1, 0.0]], atol=ATOL)
+    # Heading π/2 from +x is the simulator's +y: crowdsync's π; 0 is +x: π/2; π is -x: -π/2.
+    assert abs(abs(t.heading[0, 1]) - math.pi) < ATOL and np.isnan(t.heading[1, 1])
+    assert t.heading[1, 0] == pytest.approx(math.pi / 2) and t.heading[3, 1] == pytest.approx(-math.pi / 2)
+    assert np.isnan(t.heading[0, 0])
+
+
+def test_tracks_round_trip(tmp_path):
+    rng = np.random.default_rng(3)
+    f, n = 6, 3
+    alive = rng.random((f, n)) < 0.7
+    alive[0] = alive[-1] = True
+    rows = np.argwhere(alive)
+    pos = rng.normal(size=(rows.shape[0], 2)) * 10
+    head = rng.uniform(-3, 3, rows.shape[0])
+    t = cs.tracks_from_samples(np.array([10, 20, 30])[rows[:, 1]], rows[:, 0] / 30.0,
+                               pos[:, 0], pos[:, 1], head)
+    path = tmp_path / "r.csv"
+    cs.write_tracks(path, t)
+    u = cs.read_tracks(path)
+    assert t.num_frames == f and t.dt == pytest.approx(1 / 30)
+    assert u.agent.tolist() == t.agent.tolist() and np.array_equal(u.alive, t.alive)
+    np.testing.assert_allclose(u.position, t.position, atol=ATOL)
+    np.testing.assert_allclose(np.where(t.alive, u.heading, 0), np.where(t.alive, t.heading, 0), atol=ATOL)
+
+
+@pytest.mark.parametrize("text, match", [
+    ("", r"t.csv:1: empty file"),
+    ("agent,time,x\n", r"t.csv:1: header: missing column\(s\) y"),
+    ("agent,time,x,y\n1,0.0,abc,2\n", r"t.csv:2: x: 'abc' is not a number"),
+    ("agent,time,x,y\n1,0.0,1,2\n1,0.1,1,nan\n", r"t.csv:3: y: 'nan' must be finite"),
+    ("agent,time,x,y\n1.5,0.0,1,2\n", r"t.csv:2: agent: '1.5' is not an integer id"),
+    ("agent,time,x,y\n1,0.0,1,2\n1,0.0,1,2\n", r"t.csv:3: time: agent 1 already has a sample at 0.0 s \(line 2\)"),
+    ("agent,time,x,y\n1,0.0,1,2\n1,0.1,1,2\n2,0.2,1,2\n2,0.33,1,2\n", r"t.csv:5: time: 0.33 is not on the grid"),
+    ("agent,time,x,y\n1,0.0,1\n", r"t.csv:2: expected 4 fields, got 3"),
+    ("agent,time,x,y,heading\n1,0.0,1,2,north\n", r"t.csv:2: heading: 'north' is not a number"),
+    ("agent,time,x,y\n", r"t.csv:2: no samples"),
+])
+def test_read_tracks_errors_name_line_and_field(tmp_path, text, match):
+    f = tmp_path / "t.csv"
+    f.write_text(text)
+    with pytest.raises(ValueError, match=match):
+        cs.read_tracks(f)
+
+
+def _jupedsim_db(path, fps, rows):
+    """A file with JuPedSim's SqliteTrajectoryWriter schema (version 2)."""
+    con = sqlite3.connect(path)
+    con.execute("CREATE TABLE trajectory_data (frame INTEGER NOT NULL, id INTEGER NOT NULL, pos_x REAL NOT NULL,"
+                " pos_y REAL NOT NULL, ori_x REAL NOT NULL, ori_y REAL NOT NULL)")
+    con.execute("CREATE TABLE metadata(key TEXT NOT NULL UNIQUE PRIMARY KEY, value TEXT NOT NULL)")
+    con.executemany("INSERT INTO metadata VALUES(?, ?)", (("version", 2), ("fps", fps)))
+    con.executemany("INSERT INTO trajectory_data VALUES(?, ?, ?, ?, ?, ?)", rows)
+    con.commit()
+    con.close()
+
+
+def test_read_jupedsim_schema(tmp_path):
+    db = tmp_path / "traj.sqlite"
+    _jupedsim_db(db, 25.0, [(0, 5, 1.0, 2.0, 0.0, 1.0), (1, 5, 1.0, 2.04, 0.0, 1.0), (1, 9, 4.0, 4.0, 1.0, 0.0)])
+    t = cs.read_jupedsim(db)
+    assert t.agent.tolist() == [5, 9] and t.dt == pytest.approx(0.04)
+    np.testing.assert_allclose(t.time, [0.0, 0.04])
+    assert t.alive.tolist() == [[True, False], [True, True]]
+    np.testing.assert_allclose(t.position[1], [[1.0, -2.04], [4.0, -4.0]], atol=ATOL)
+    assert abs(abs(t.heading[0, 0]) - math.pi) < ATOL and t.heading[1, 1] == pytest.approx(math.pi / 2)
+    bad = tmp_path / "bad.sqlite"
+    sqlite3.connect(bad).close()
+    with pytest.raises(ValueError, match="not a JuPedSim trajectory database"):
+        cs.read_jupedsim(bad)
+
+
+def test_read_jupedsim_from_the_simulator(tmp_path):
+    jps = pytest.importorskip("jupedsim", reason="jupedsim is not installed (pip install --no-deps 'jupedsim<2')")
+    shapely = pytest.importorskip("shapely")
+    db = tmp_path / "sim.sqlite"
+    sim = jps.Simulation(model=jps.CollisionFreeSpeedModel(), geometry=shapely.box(0, 0, 10, 10), dt=0.01,
+                         trajectory_writer=jps.SqliteTrajectoryWriter(output_file=db, every_nth_frame=4,
+                                                                                   commit_every_nth_write=1))
+    stage = sim.add_waypoint_stage((9.0, 5.0), 0.5)
+    journey = sim.add_journey(jps.JourneyDescription([stage]))
+    sim.add_agent(jps.CollisionFreeSpeedModelAgentParameters(position=(1.0, 5.0), journey_id=journey,
+                                                            stage_id=stage, desired_speed=1.2))
+    for _ in range(200):
+        sim.iterate()
+    x_end = sim.agents().__next__().position[0]
+    del sim
+    t = cs.read_jupedsim(db)
+    assert t.num_agents == 1 and t.dt == pytest.approx(0.04)
+    # It walks toward +x (crowdsync heading π/2), x growing to the simulator's last position.
+    assert t.position[-1, 0, 0] == pytest.approx(x_end, abs=0.1)
+    moving = np.diff(t.position[:, 0, 0]) > 0.01
+    assert moving.sum() > 20
+    np.testing.assert_allclose(np.sin(t.heading[1:][moving, 0]), 1.0, atol=0.05)
