@@ -41,20 +41,26 @@ Stages of one :meth:`LocomotionController.update`:
    between consecutive states sit at the geometric mean of their speeds (standing ↔
    the slowest gait at 0.8 of its speed); an agent leaves a state only ``hysteresis``
    (a fraction, default 0.05) past a threshold, and changes state at most once per
-   ``min_dwell`` seconds (default 1 s). A change may jump several states when the slots
-   allow it (a stand to walk start is one change).
+   ``min_dwell`` seconds (default 1 s) unless the rate cannot stretch the current state's
+   speed to the agent's (the rate is the last resort). The state is chosen for the speed
+   expected ``anticipate`` seconds ahead (default ``fade_in``: when the new clips have
+   their weight), from the smoothed speed's trend (its change, smoothed the same way). A change may jump several states
+   when the slots allow it (a stand to walk start is one change).
 5. **Commands.** Entering a state starts its clips that are not playing, in free slots
-   (fade-in/out ``fade_in``/``fade_out``), and stops the others. When the previous frame
+   (fade-in/out ``fade_in``/``fade_out``, default 0.15 s), and stops the others. When the previous frame
    is passed to :meth:`update`, the old clips are stopped only once the new ones have
    joined (a synchronized start can wait for a compatible step; stopping at once would let
    the stand fill the gap), and a dropped start is noticed and retried. Standing is the
    library's neutral clip when ``idle`` is the neutral (nothing to start), else the
    ``idle`` clip is started like the others.
 6. **Rate.** The rate is ``s / V_blend`` with ``V_blend = (Σ w)(Σ w_i V_i T_i) / (Σ w_i
-   T_i)`` over the clips playing (blend weights ``w_i`` of the previous frame when given,
+   T_i)`` over the clips playing (blend weights ``w_i`` extrapolated from the last two
+   frames when given (fades are linear ramps),
    else equal weights over the current state's clips), clamped to ``rate_range``
-   (default [0.8, 1.25]); 1 while nothing moving plays. With the built-in ladder (0.35,
-   0.7, 1.3, 2.0, 3.0 and 4.5 m/s) the rate stays inside the range from 0.28 to 5.6 m/s.
+   (default [0.5, 2]); 1 while nothing moving plays. With the built-in ladder (0.35,
+   0.7, 1.3, 2.0, 3.0 and 4.5 m/s) a settled speed from 0.28 to 5.6 m/s is played at a
+   rate inside ``rate_band`` (default [0.8, 1.25]); the rate leaves the band only while
+   fades catch up with a fast change of speed.
 
 Resets. ``update(..., reset=mask)`` (or :meth:`LocomotionController.reset`) returns the
 agents to standing, forgets their tracks, and puts the crowd reset of the same characters
@@ -141,13 +147,15 @@ class LocomotionController:
       despike: take the median of each agent's last three speeds before smoothing
         (default True).
       min_dwell: shortest time between two state changes of an agent, seconds (>= 0,
-        default 1).
+        default 1), unless the rate cannot match the agent's speed in the current state.
       hold_speed: below it (m/s) the travel direction is held (default 0.3).
       max_turn_rate, turn_in_place_rate: heading rate limits in rad/s, moving and below
         ``hold_speed`` (> 0, defaults 4 and 2).
       step_turn: heading error (rad) above which a standing character steps in place
         with the slowest gait to turn (default 0.6; ``inf``: never).
-      fade_in, fade_out: the locomotion clips' fades in seconds (default 0.3).
+      anticipate: the state is chosen for the speed expected this many seconds ahead
+        (the smoothed speed's trend; default ``fade_in``, when a new clip has its weight).
+      fade_in, fade_out: the locomotion clips' fades in seconds (default 0.15).
       priority: their priority (default 1).
       entry: ``"first"`` or ``"best"`` (cyclic clips only).
       scale: the characters' leg lengths in metres (float or ``float[N]``; default the
@@ -155,7 +163,12 @@ class LocomotionController:
       slots: the crowd's action slots ``A`` (default 4, as :class:`crowdsync.Crowd`).
       locomotion_slots: the slots the controller may use (default all but the last, left
         for the user's one-shots; at least two, for crossfades).
-      rate_range: ``(lowest, highest)`` playback rate (default (0.8, 1.25)).
+      rate_band: ``(lowest, highest)`` rates the gait choice keeps to (default (0.8,
+        1.25)): a state whose speed needs a rate outside changes without waiting
+        ``min_dwell``.
+      rate_range: ``(lowest, highest)`` playback rate, the hard clamp (default (0.5, 2)):
+        only transitions (fades lag a fast change of speed) and speeds beyond the gaits
+        use the rates between the band and the range.
 
     Attributes:
       state: ``int8[N]`` each agent's state, an index into :attr:`state_names`.
@@ -173,9 +186,10 @@ class LocomotionController:
                  hysteresis: float = 0.05, smoothing: float = 0.25, despike: bool = True,
                  min_dwell: float = 1.0, hold_speed: float = 0.3, max_turn_rate: float = 4.0,
                  turn_in_place_rate: float = 2.0, step_turn: float = 0.6,
-                 fade_in: float = 0.3, fade_out: float = 0.3, priority: float = 1.0,
+                 anticipate: float | None = None,
+                 fade_in: float = 0.15, fade_out: float = 0.15, priority: float = 1.0,
                  entry: str = "first", scale=None, slots: int = 4, locomotion_slots=None,
-                 rate_range=(0.8, 1.25)):
+                 rate_band=(0.8, 1.25), rate_range=(0.5, 2.0)):
         if not isinstance(library, ClipLibrary):
             raise TypeError(f"library: expected a crowdsync.ClipLibrary, got {type(library).__name__}")
         n = V.check_int("num_agents", num_agents, minimum=1)
@@ -229,16 +243,21 @@ class LocomotionController:
         self.step_turn = V.check_float("step_turn", step_turn, positive=True, finite=False)
         self.fade_in = V.check_float("fade_in", fade_in, nonnegative=True)
         self.fade_out = V.check_float("fade_out", fade_out, nonnegative=True)
+        self.anticipate = (self.fade_in if anticipate is None
+                           else V.check_float("anticipate", anticipate, nonnegative=True))
         self.priority = V.check_float("priority", priority)
         V.check_entry(entry)
         self.entry = entry
-        try:
-            lo, hi = (float(x) for x in rate_range)
-        except (TypeError, ValueError):
-            raise TypeError(f"rate_range: expected (lowest, highest), got {rate_range!r}") from None
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
-            raise ValueError(f"rate_range: {rate_range!r} must be finite with 0 < lowest <= highest")
-        self.rate_range = (lo, hi)
+        for name, value in (("rate_band", rate_band), ("rate_range", rate_range)):
+            try:
+                lo, hi = (float(x) for x in value)
+            except (TypeError, ValueError):
+                raise TypeError(f"{name}: expected (lowest, highest), got {value!r}") from None
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
+                raise ValueError(f"{name}: {value!r} must be finite with 0 < lowest <= highest")
+            setattr(self, name, (lo, hi))
+        if not (self.rate_range[0] <= self.rate_band[0] and self.rate_band[1] <= self.rate_range[1]):
+            raise ValueError(f"rate_band: {rate_band!r} must lie inside rate_range {rate_range!r}")
         self.slots = V.check_int("slots", slots, minimum=2)
         if locomotion_slots is None:
             locomotion_slots = tuple(range(max(self.slots - 1, 2)))
@@ -345,6 +364,7 @@ class LocomotionController:
             self.state = np.zeros(n, np.int8)
             self.old_state = np.zeros(n, np.int8)
             self.smoothed = np.zeros(n)
+            self.trend = np.zeros(n)
             self.velocity = np.zeros((n, 2))
             self.heading = np.zeros(n)
             self.since_change = np.full(n, np.inf)
@@ -358,10 +378,13 @@ class LocomotionController:
             self._position = np.zeros((n, 2))
             self._placed = np.zeros(n, bool)
             self._facing = np.zeros(n, bool)
+            self._last_clip = np.full((n, self.slots), -1)
+            self._last_weight = np.zeros((n, self.slots))
         else:
             self.state[mask] = IDLE
             self.old_state[mask] = IDLE
             self.smoothed[mask] = 0.0
+            self.trend[mask] = 0.0
             self.velocity[mask] = 0.0
             self.heading[mask] = 0.0
             self.since_change[mask] = np.inf
@@ -371,6 +394,8 @@ class LocomotionController:
             self._fresh[mask] = True
             self._placed[mask] = False
             self._facing[mask] = False
+            self._last_clip[mask] = -1
+            self._last_weight[mask] = 0.0
         return self._builder.commands(reset=mask)
 
     # --- one frame -------------------------------------------------------------------------
@@ -413,6 +438,8 @@ class LocomotionController:
             v = np.median(np.stack([self._history[0], self._history[1], raw]), axis=0)
         self._history = np.where(known, np.stack([self._history[1], raw]), self._history)
         s = np.where(fresh, v, self.smoothed + alpha * (v - self.smoothed))
+        trend = np.where(known & ~fresh, (s - self.smoothed) / dt, 0.0)
+        self.trend = np.where(known & ~fresh, self.trend + alpha * (trend - self.trend), 0.0)
         self.smoothed = np.where(known, s, self.smoothed)
         vs = np.where(fresh[:, None], vel, self.velocity + alpha * (vel - self.velocity))
         self.velocity = np.where(known[:, None], vs, self.velocity)
@@ -520,13 +547,20 @@ class LocomotionController:
 
         # Stage 4: the state the speed asks for (hysteresis, turning in place).
         h = self.hysteresis
-        s = self.smoothed[:, None]
+        # The speed expected once a change's fades are over (the trend of the smoothed speed).
+        s = np.maximum(self.smoothed + self.anticipate * self.trend, 0.0)[:, None]
         up = (s > self.thresholds * (1 + h)).sum(axis=1)
         down = (s > self.thresholds * (1 - h)).sum(axis=1)
         st = self.state.astype(np.int64)
         target = np.where(up > st, up, np.where(down < st, down, st))
         target = np.where((target == IDLE) & off_course & np.isfinite(self.step_turn), 1, target)
-        want = (((target != st) | missing.any(axis=1)) & (self.since_change >= self.min_dwell)
+        # The rate is the last resort: a state whose speed the rate cannot stretch to the
+        # agent's (or a stand while the slowest gait would be too slow) changes at once.
+        lo, hi = self.rate_band
+        u = self.state_speeds[rows, st]
+        sv = self.smoothed
+        urgent = np.where(st > IDLE, (sv < lo * u) | (sv > hi * u), sv > self.state_speeds[:, min(1, len(self.state_names) - 1)])
+        want = (((target != st) | missing.any(axis=1)) & ((self.since_change >= self.min_dwell) | urgent)
                 & ~unresolved)
         # The nearest feasible state on the way to the target (enough free slots).
         loco = np.zeros(A, bool)
@@ -574,6 +608,11 @@ class LocomotionController:
         if frame is not None:
             ids = np.asarray(frame.clip)
             w = np.where((ids >= 0) & ~reset[:, None], np.asarray(frame.weight, np.float64), 0.0)
+            # This frame's weights, extrapolated from the last two (fades are linear ramps).
+            same = (ids == self._last_clip) & (ids >= 0)
+            w_next = np.where(same, np.clip(2 * w - self._last_weight, 0.0, 1.0), w)
+            self._last_clip, self._last_weight = ids.copy(), w
+            w = w_next
             cid = np.clip(ids, 0, self.clip_speed.size - 1)
         else:
             cid = np.maximum(self.state_clips[self.state], 0)

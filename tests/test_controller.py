@@ -93,25 +93,35 @@ def test_blend_speed_by_hand():
     assert blend_speed([0.0, 0.0], [2.0, 9.0], [1.0, 1.0]) == 0.0
 
 
-def test_changes_are_min_dwell_apart(recorded):
+def test_changes_are_min_dwell_apart_unless_the_rate_cannot_match(recorded):
     ctl, clean, rec = recorded
     t = np.arange(clean.shape[1]) * DT
+    u = ctl.state_speeds
+    lo, hi = ctl.rate_band
+    early_total = 0
     for i in range(clean.shape[0]):
         changes = np.flatnonzero(np.diff(rec["state"][i]) != 0) + 1
         assert changes.size >= 8                                # it does follow the profile
-        assert np.diff(t[changes]).min() >= ctl.min_dwell - 1e-9
-        starts = t[rec["start"][i].any(axis=1)]
+        assert changes.size / (t[-1] - t[0]) < 1.0              # fewer than one a second
+        gaps = np.diff(t[changes])
+        for k in changes[1:][gaps < ctl.min_dwell - 1e-9]:
+            # An early change: the state it left could not reach the speed within the band.
+            prev = rec["state"][i, k - 1]
+            s = rec["smoothed"][i, k]
+            assert prev != IDLE and not (lo * u[i, prev] <= s <= hi * u[i, prev]), (i, k, s)
+            early_total += 1
         assert rec["start"][i].sum(axis=1).max() <= 2           # a jump starts a blend's two clips
-        assert np.diff(starts).min() >= ctl.min_dwell - 1e-9
+    assert early_total > 0                                      # the ramps between plateaus need them
     assert np.array_equal(ctl.starts, rec["start"].sum(axis=(1, 2)))
 
 
 def test_rate_stays_inside_the_range(recorded):
     ctl, clean, rec = recorded
-    lo, hi = ctl.rate_range
-    assert (lo, hi) == (0.8, 1.25)
+    assert ctl.rate_range == (0.5, 2.0)
     for r in (rec["rate"], rec["rate_out"]):
-        assert r.min() >= lo - 1e-6 and r.max() <= hi + 1e-6
+        assert r.min() >= 0.5 - 1e-6 and r.max() <= 2.0 + 1e-6
+    lo, hi = ctl.rate_band
+    assert (lo, hi) == (0.8, 1.25)
     np.testing.assert_allclose(rec["rate"], rec["rate_out"], rtol=1e-6)
     # Settled on a plateau well inside the ladder (0.4 to 5.6 m/s), the rate is off its limits.
     t = np.arange(clean.shape[1]) * DT
@@ -142,10 +152,10 @@ def test_root_speed_matches_where_reachable(recorded, library):
     t = np.arange(clean.shape[1]) * DT
     settled = (t % PLATEAU >= SETTLE) & (t % PLATEAU < PLATEAU - RAMP)
     ok = settled[None, :] & (clean >= 0.4) & (clean <= 5.6)
-    # The rate matches the speed the controller smoothed (the previous frame's weights: a
-    # frame late) ...
+    # The rate matches the speed the controller smoothed (weights extrapolated from the
+    # previous frames: exact but where a transition starts) ...
     err = np.abs(root[ok] - rec["smoothed"][ok]) / rec["smoothed"][ok]
-    assert err.max() < 0.02, err.max()
+    assert np.mean(err < 0.02) > 0.98, np.mean(err < 0.02)
     # ... which follows the clean profile through the noise.
     err = np.abs(root[ok] - clean[ok]) / clean[ok]
     assert np.mean(err < 0.10) > 0.95, np.mean(err < 0.10)
