@@ -12,7 +12,9 @@ run on the same tracks:
 - ``ladder``: the default, the built-in gaits (shuffle 0.35, slow walk 0.7, walk 1.3, jog
   2.0, run 3.0, sprint 4.5 m/s) and half-and-half synchronized blends of neighbours,
   the rate kept in [0.8, 1.25] by the choice of gait (a state that cannot reach the
-  speed in that band changes without waiting), clamped to [0.5, 2].
+  speed in that band changes without waiting), clamped to [0.5, 2];
+- ``ladder-no-step-turn``: the same without stepping in place to turn (a standing
+  character more than 0.6 rad off its direction otherwise steps with the shuffle).
 
 Printed per configuration, over the agent-frames where a locomotion clip plays:
 
@@ -54,6 +56,7 @@ def _example():
 CONFIGS = {
     "three-state": dict(gaits=("walk", "run"), blend=False, rate_band=(0.5, 2.0), thresholds=(0.39, 1.97)),
     "ladder": dict(),
+    "ladder-no-step-turn": dict(step_turn=float("inf")),
 }
 
 
@@ -158,7 +161,8 @@ def main(argv=None) -> int:
     p.add_argument("--fps", type=float, default=50.0, help="frame rate dividing 100 (default 50)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.add_argument("--moving", type=float, default=0.3, help="moving frames: smoothed speed >= this, m/s (default 0.3)")
-    p.add_argument("--configs", default=",".join(CONFIGS), help=f"comma-separated, of {', '.join(CONFIGS)}")
+    p.add_argument("--configs", default="three-state,ladder",
+                   help=f"comma-separated, of {', '.join(CONFIGS)} (default three-state,ladder)")
     p.add_argument("--json", type=pathlib.Path, help="also write the figures here")
     args = p.parse_args(argv)
     try:

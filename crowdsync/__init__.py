@@ -54,8 +54,12 @@ from .motion._skeleton import leg_length as leg_length
 from .motion._skeleton import mirror_motion as mirror_motion
 from .motion._skeleton import normalize as normalize
 from ._controller import LocomotionController as LocomotionController
+from ._table import read_play_table as read_play_table
+from ._table import write_play_table as write_play_table
+from ._tracks import TrackPlay as TrackPlay
 from ._tracks import Tracks as Tracks
 from ._tracks import from_simulator as from_simulator
+from ._tracks import play_tracks as play_tracks
 from ._tracks import read_jupedsim as read_jupedsim
 from ._tracks import read_tracks as read_tracks
 from ._tracks import to_simulator as to_simulator

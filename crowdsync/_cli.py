@@ -141,6 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--plot", type=pathlib.Path, default=None, metavar="OUT.png",
                    help="plot ms per frame against N with the 16.7 ms line into this PNG")
     b.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+
+    from . import _cli_tracks
+    _cli_tracks.add_parser(sub, _positive_float)
     return p
 
 
@@ -228,7 +231,13 @@ def _cmd_bench(args) -> int:
     return 0
 
 
-_COMMANDS = {"demo": _cmd_demo, "phases": _cmd_phases, "bench": _cmd_bench}
+def _cmd_animate_tracks(args) -> int:
+    from . import _cli_tracks
+    return _cli_tracks.run(args)
+
+
+_COMMANDS = {"demo": _cmd_demo, "phases": _cmd_phases, "bench": _cmd_bench,
+             "animate-tracks": _cmd_animate_tracks}
 
 
 def enable_compilation_cache() -> str | None:

@@ -287,3 +287,78 @@ def read_jupedsim(path) -> Tracks:
     return tracks_from_samples(rows[:, 1].astype(np.int64), frame / fps,
                                rows[:, 2], rows[:, 3], heading, where=f"{path}: trajectory_data row",
                                dt=1.0 / fps)
+
+
+class TrackPlay(NamedTuple):
+    """The crowd's animation of :class:`Tracks` (:func:`play_tracks`).
+
+    Attributes:
+      frames: the :class:`crowdsync.Frame` of every frame, NumPy arrays stacked ``[F, N, ...]``.
+      heading: ``float64[F, N]`` the headings the characters face.
+      speed: ``float64[F, N]`` the controller's smoothed speeds.
+      state: ``int8[F, N]`` the controller's states (names: ``controller.state_names``).
+      controller: the :class:`crowdsync.LocomotionController` after the last frame.
+    """
+
+    frames: object
+    heading: np.ndarray
+    speed: np.ndarray
+    state: np.ndarray
+    controller: object
+
+
+def play_tracks(tracks: Tracks, library=None, *, use_headings: bool = False, progress=None,
+                **controller) -> TrackPlay:
+    """Drives a :class:`crowdsync.LocomotionController` and a :class:`crowdsync.Crowd` with tracks.
+
+    One crowd column per agent of ``tracks``; an agent that enters or leaves is reset (its
+    column starts again from standing), so recycled ids and late entries need nothing else.
+
+    Args:
+      tracks: from :func:`read_tracks`, :func:`read_jupedsim` or :func:`tracks_from_samples`.
+      library: the clip library (default :func:`crowdsync.builtin_library`).
+      use_headings: face the tracks' headings where given instead of the direction of
+        travel (simulators' orientations often flip at low speed: off by default).
+      progress: called with ``(frame, frames)`` after each frame, or None.
+      **controller: keyword arguments of :class:`crowdsync.LocomotionController`.
+
+    Returns:
+      :class:`TrackPlay`.
+    """
+    import jax
+
+    from ._controller import LocomotionController
+    from ._crowd import Crowd
+    from ._engine import Frame
+    from .motion._generate import builtin_library
+
+    if not isinstance(tracks, Tracks):
+        raise TypeError(f"tracks: expected crowdsync.Tracks, got {type(tracks).__name__}")
+    lib = builtin_library() if library is None else library
+    f, n = tracks.num_frames, tracks.num_agents
+    ctl = LocomotionController(lib, n, **controller)
+    crowd = Crowd(lib, n, slots=ctl.slots)
+    state, fr = crowd.init(), None
+    fields = [name for name in Frame._fields if name != "records"]
+    out = {name: [] for name in fields}
+    heading = np.zeros((f, n))
+    speed = np.zeros((f, n))
+    states = np.zeros((f, n), np.int8)
+    alive = tracks.alive
+    for k in range(f):
+        reset = (alive[k] != alive[k - 1]) if k > 0 else None
+        head = None
+        if use_headings:
+            given = np.isfinite(tracks.heading[k])
+            if given.all():
+                head = tracks.heading[k]
+        cmds, rate = ctl.update(None, tracks.dt, fr, positions=tracks.position[k], headings=head, reset=reset)
+        state, fr = crowd.step(state, cmds, tracks.dt, rate)
+        host = jax.device_get({name: getattr(fr, name) for name in fields if getattr(fr, name) is not None})
+        for name in fields:
+            out[name].append(host.get(name))
+        heading[k], speed[k], states[k] = ctl.heading, ctl.smoothed, ctl.state
+        if progress is not None:
+            progress(k + 1, f)
+    stacked = Frame(**{name: (None if v[0] is None else np.stack(v)) for name, v in out.items()})
+    return TrackPlay(stacked, heading, speed, states, ctl)

@@ -326,7 +326,7 @@ def main(argv=None) -> int:
             "starts_per_agent_second": starts_per_s, "min_seconds_between_starts": min_gap,
             "rate_min": finite(anim["rate"].min()), "rate_max": finite(anim["rate"].max()),
             "share_of_moving_frames_within_10pct": match,
-            "state_share": {name: float(np.mean(anim["state"] == i)) for i, name in enumerate(("stand", "walk", "run"))},
+            "state_share": {name: float(np.mean(anim["state"] == i)) for i, name in enumerate(ctl.state_names)},
         },
     }
     out = args.out
@@ -354,8 +354,11 @@ def main(argv=None) -> int:
     ax.plot(t, sim["speed"][:, a], color="0.7", lw=0.8, label="simulator speed")
     ax.plot(t, anim["smoothed"][a], color="k", lw=1.2, label="smoothed")
     ax.plot(t, anim_v[a], color="tab:blue", lw=1.2, label="animation root speed (rate × blended clip speed)")
+    # Gaits up to the walk are "walk", faster ones "run" (a blend counts by its faster gait).
+    kind = np.array([0] + [1 if any(g in n.split("+")[-1] for g in ("walk", "shuffle")) else 2
+                           for n in ctl.state_names[1:]])
     for s, col in ((1, "#a1d99b"), (2, "#fdae6b")):
-        on = anim["state"][a] == s
+        on = kind[anim["state"][a]] == s
         ax.fill_between(t, 0, 1, where=on, transform=ax.get_xaxis_transform(), color=col, alpha=0.3,
                         label=("walk" if s == 1 else "run"))
     ax.set_xlabel("time (s)")
@@ -367,7 +370,7 @@ def main(argv=None) -> int:
     fig, ax = plt.subplots(figsize=(8, 5.5), constrained_layout=True)
     cols = np.array(["0.6", "#31a354", "#e6550d"])
     for j in who[:12]:
-        st = anim["state"][j]
+        st = kind[anim["state"][j]]
         ax.scatter(sim["pos"][:, j, 0], sim["pos"][:, j, 1], c=cols[st], s=2)
     ax.set_aspect("equal")
     ax.set_xlim(0, 24)

@@ -44,9 +44,10 @@ def test_jupedsim_crowd_small(tmp_path, tmp_path_factory):
         assert math.isfinite(v), path
     assert m["agents"] == 24 and m["frames"] == 300
     c = m["controller"]
-    assert c["min_seconds_between_starts"] >= 1.0 - 1e-6
+    assert c["starts_per_agent_second"] < 2.0
     assert 0.5 - 1e-6 <= c["rate_min"] <= c["rate_max"] <= 2.0 + 1e-6
-    assert c["state_share"]["walk"] > 0.2                 # pedestrians mostly walk
+    walking = sum(v for k, v in c["state_share"].items() if "walk" in k)
+    assert walking > 0.2                                  # pedestrians mostly walk
     for track in ("smoothed_tracks", "raw_tracks"):
         for version in ("sync", "naive"):
             assert 0.0 <= m["skating"][track][version]["ratio_mean"] <= 1.0

@@ -206,3 +206,67 @@ def test_read_jupedsim_from_the_simulator(tmp_path):
     moving = np.diff(t.position[:, 0, 0]) > 0.01
     assert moving.sum() > 20
     np.testing.assert_allclose(np.sin(t.heading[1:][moving, 0]), 1.0, atol=0.05)
+
+
+def _walkers_csv(path):
+    """Four agents at 20 fps for 4 s: a walker along +x, a runner along y, one entering at
+    1 s, one leaving at 2 s."""
+    dt, f = 0.05, 80
+    t = np.arange(f) * dt
+    rows = []
+    for k in range(f):
+        rows.append((1, t[k], 1.3 * t[k], 0.0))
+        rows.append((2, t[k], 5.0, 3.0 * t[k]))
+        if t[k] >= 1.0:
+            rows.append((3, t[k], 2.0 - 0.7 * (t[k] - 1.0), 1.0))
+        if t[k] < 2.0:
+            rows.append((4, t[k], 0.0, 2.0))
+    with open(path, "w") as fh:
+        fh.write("agent,time,x,y\n")
+        for a, tt, x, y in rows:
+            fh.write(f"{a},{float(tt)!r},{float(x)!r},{float(y)!r}\n")
+    return dt, f
+
+
+def test_animate_tracks_cli(tmp_path):
+    import json
+
+    from crowdsync._cli import main
+
+    src = tmp_path / "tracks.csv"
+    dt, f = _walkers_csv(src)
+    out = tmp_path / "out"
+    assert main(["animate-tracks", str(src), "--out", str(out), "--quiet"]) == 0
+    for name in ("play.csv", "metrics.json", "speeds.png"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 100, name
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["agents"] == 4 and m["frames"] == f and m["alive_agent_frames"] == 2 * f + 60 + 40
+    table = cs.read_play_table(out / "play.csv")
+    neutral = table["slot"] == -1
+    # One neutral row per alive agent-frame, at the tracks' times.
+    assert neutral.sum() == m["alive_agent_frames"]
+    assert table["frame"][neutral & (table["agent"] == 3)].min() == 20
+    assert table["frame"][neutral & (table["agent"] == 4)].max() == 39
+    np.testing.assert_allclose(np.unique(table["time"]), np.arange(f) * dt, atol=1e-9)
+    # The walker walks and the runner runs once settled (the last second).
+    late = table["time"] > 3.0
+    assert set(table["clip"][late & (table["agent"] == 1) & ~neutral]) <= {"walk", "slow_walk", "jog"}
+    assert "walk" in set(table["clip"][late & (table["agent"] == 1)])
+    assert "run" in set(table["clip"][late & (table["agent"] == 2)])
+    assert m["rate_at_limit_share"] < 0.2
+
+
+def test_play_tracks_faces_the_mapped_direction_and_resets(tmp_path):
+    src = tmp_path / "tracks.csv"
+    dt, f = _walkers_csv(src)
+    tracks = cs.read_tracks(src)
+    play = cs.play_tracks(tracks)
+    # Agent 1 walks along the simulator's +x: crowdsync heading π/2; agent 2 along +y: ±π.
+    assert play.heading[-1, 0] == pytest.approx(math.pi / 2, abs=1e-6)
+    assert abs(abs(play.heading[-1, 1]) - math.pi) < 1e-6
+    # Agent 3 enters at frame 20 (reset there): standing before, walking toward -x after.
+    assert (play.state[:20, 2] == 0).all() and play.heading[-1, 2] == pytest.approx(-math.pi / 2, abs=1e-6)
+    # Agent 4 leaves at frame 40: reset, nothing plays after.
+    assert (play.frames.clip[41:, 3] < 0).all() and (play.state[41:, 3] == 0).all()
+    with pytest.raises(TypeError, match="tracks"):
+        cs.play_tracks(np.zeros((3, 2)))
