@@ -299,10 +299,13 @@ def main(argv=None) -> int:
     gaps = [np.diff(s) for s in anim["starts"] if len(s) > 1]
     min_gap = float(min(g.min() for g in gaps)) if gaps else float(args.seconds)
     starts_per_s = float(sum(len(s) for s in anim["starts"]) / (args.agents * args.seconds))
-    # Root speed of the animation (rate × blended clip speed) against the simulator's.
+    # Root speed of the animation (rate × synchronized blend speed) against the simulator's.
+    from crowdsync._controller import blend_speed
+
     ctl = anim["controller"]
-    clip_v = ctl.clip_speed[np.clip(anim["clip"], 0, ctl.clip_speed.size - 1)]
-    anim_v = anim["rate"] * (np.where(anim["clip"] >= 0, anim["weight"], 0.0) * clip_v).sum(-1) * ctl.scale[:, None]
+    cid = np.clip(anim["clip"], 0, ctl.clip_speed.size - 1)
+    w = np.where(anim["clip"] >= 0, anim["weight"], 0.0)
+    anim_v = anim["rate"] * blend_speed(w, ctl.clip_speed[cid], ctl.clip_cycle[cid]) * ctl.scale[:, None]
     sim_v = anim["smoothed"]
     moving = (sim_v > 0.65) & (sim_v < 6.0)
     match = float(np.mean(np.abs(anim_v[moving] - sim_v[moving]) / sim_v[moving] < 0.1)) if moving.any() else 1.0
