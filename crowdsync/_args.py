@@ -140,6 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--plot", type=pathlib.Path, default=None, metavar="OUT.png",
                    help="plot ms per frame against N with the 16.7 ms line into this PNG")
     b.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+
+    from . import _cli_tracks
+    _cli_tracks.add_parser(sub, _positive_float)
     return p
 
 

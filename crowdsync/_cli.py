@@ -192,7 +192,13 @@ def _cmd_bench(args) -> int:
     return 0
 
 
-_COMMANDS = {"demo": _cmd_demo, "phases": _cmd_phases, "bench": _cmd_bench}
+def _cmd_animate_tracks(args) -> int:
+    from . import _cli_tracks
+    return _cli_tracks.run(args)
+
+
+_COMMANDS = {"demo": _cmd_demo, "phases": _cmd_phases, "bench": _cmd_bench,
+             "animate-tracks": _cmd_animate_tracks}
 
 
 def main(argv=None) -> int:

@@ -300,10 +300,13 @@ def main(argv=None) -> int:
     gaps = [np.diff(s) for s in anim["starts"] if len(s) > 1]
     min_gap = float(min(g.min() for g in gaps)) if gaps else float(args.seconds)
     starts_per_s = float(sum(len(s) for s in anim["starts"]) / (args.agents * args.seconds))
-    # Root speed of the animation (rate × blended clip speed) against the simulator's.
+    # Root speed of the animation (rate × synchronized blend speed) against the simulator's.
+    from crowdsync._controller import blend_speed
+
     ctl = anim["controller"]
-    clip_v = ctl.clip_speed[np.clip(anim["clip"], 0, ctl.clip_speed.size - 1)]
-    anim_v = anim["rate"] * (np.where(anim["clip"] >= 0, anim["weight"], 0.0) * clip_v).sum(-1) * ctl.scale[:, None]
+    cid = np.clip(anim["clip"], 0, ctl.clip_speed.size - 1)
+    w = np.where(anim["clip"] >= 0, anim["weight"], 0.0)
+    anim_v = anim["rate"] * blend_speed(w, ctl.clip_speed[cid], ctl.clip_cycle[cid]) * ctl.scale[:, None]
     sim_v = anim["smoothed"]
     moving = (sim_v > 0.65) & (sim_v < 6.0)
     match = float(np.mean(np.abs(anim_v[moving] - sim_v[moving]) / sim_v[moving] < 0.1)) if moving.any() else 1.0
@@ -327,7 +330,7 @@ def main(argv=None) -> int:
             "starts_per_agent_second": starts_per_s, "min_seconds_between_starts": min_gap,
             "rate_min": finite(anim["rate"].min()), "rate_max": finite(anim["rate"].max()),
             "share_of_moving_frames_within_10pct": match,
-            "state_share": {name: float(np.mean(anim["state"] == i)) for i, name in enumerate(("stand", "walk", "run"))},
+            "state_share": {name: float(np.mean(anim["state"] == i)) for i, name in enumerate(ctl.state_names)},
         },
     }
     out = args.out
@@ -358,8 +361,11 @@ def main(argv=None) -> int:
     ax.plot(t, sim["speed"][:, a], color="0.7", lw=0.8, label="simulator speed")
     ax.plot(t, anim["smoothed"][a], color="k", lw=1.2, label="smoothed")
     ax.plot(t, anim_v[a], color="tab:blue", lw=1.2, label="animation root speed (rate × blended clip speed)")
+    # Gaits up to the walk are "walk", faster ones "run" (a blend counts by its faster gait).
+    kind = np.array([0] + [1 if any(g in n.split("+")[-1] for g in ("walk", "shuffle")) else 2
+                           for n in ctl.state_names[1:]])
     for s, col in ((1, "#a1d99b"), (2, "#fdae6b")):
-        on = anim["state"][a] == s
+        on = kind[anim["state"][a]] == s
         ax.fill_between(t, 0, 1, where=on, transform=ax.get_xaxis_transform(), color=col, alpha=0.3,
                         label=("walk" if s == 1 else "run"))
     ax.set_xlabel("time (s)")
@@ -374,11 +380,11 @@ def main(argv=None) -> int:
     names = ("stand", "walk", "run")
     cols = np.array(["0.6", "#31a354", "#e6550d"])
     # Twelve sampled agents, those that ran first, so every state shown appears.
-    shown = sorted(who, key=lambda j: -int(anim["state"][j].max()))[:12]
-    share = np.bincount(np.concatenate([anim["state"][j] for j in shown]), minlength=3)
+    shown = sorted(who, key=lambda j: -int(kind[anim["state"][j]].max()))[:12]
+    share = np.bincount(np.concatenate([kind[anim["state"][j]] for j in shown]), minlength=3)
     share = share / max(share.sum(), 1)
     for j in shown:
-        st = anim["state"][j]
+        st = kind[anim["state"][j]]
         ax.scatter(sim["pos"][:, j, 0], sim["pos"][:, j, 1], c=cols[st], s=2)
     ax.set_aspect("equal")
     ax.set_xlim(0, 24)
