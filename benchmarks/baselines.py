@@ -588,7 +588,7 @@ def measure(positions: np.ndarray, fps: float, *, frames: slice | None = None, f
     r = cs.skating_ratio(p, fps, feet, floor=floor)
     s = cs.sliding_speed(p, fps, feet, floor=floor)
     return dict(ratio=float(r.ratio), skating=int(r.skating.sum()), intervals=int(r.skating.size),
-                speed=float(s.speed), contact=int(s.contact), fps=r.fps, floor=float(floor),
+                speed=float(s.speed), contact=int(s.contact), fps=r.fps, floor=None if floor is None else float(floor),
                 datum=r.datum)
 
 

@@ -103,6 +103,7 @@ FADE = 0.3
 LEAD = 2.0
 TAIL = 0.5
 SLOTS = 2  # no transition of the suite plays more than two actions at once
+FLOOR = 0.0  # height datum of the metric (--datum window: None, the lowest toe in the window)
 
 # Cyclic gaits: (clip name, file, extract_cycle arguments).
 CYCLES = {
@@ -394,7 +395,7 @@ def skating_by_frame(pb: B.Playback, library, positions, frames: slice, eps: flo
     An interval (20 fps: frames ``3i .. 3i+3`` of the window) takes the first category in
     :data:`CATEGORIES` order that any of its frames has.
     """
-    sk = cs.skating_ratio(np.asarray(positions)[frames], FPS, B.COMMON_FEET, floor=0.0).skating
+    sk = cs.skating_ratio(np.asarray(positions)[frames], FPS, B.COMMON_FEET, floor=FLOOR).skating
     w = pb.weight[frames] > eps
     ph = phases_of(pb, library)[frames]
     two = w.sum(1) >= 2
@@ -432,10 +433,10 @@ def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: s
 
         def measured(pb):
             pos = B.pose(pb, poses, library, scale=scale)
-            out = B.measure(pos, FPS, frames=frames)
+            out = B.measure(pos, FPS, frames=frames, floor=FLOOR)
             out["by_frame"] = skating_by_frame(pb, library, pos, frames)
             out["clip_speed_root"] = B.measure(B.pose(pb, poses, library, scale=scale, warp_root=False), FPS,
-                                               frames=frames)
+                                               frames=frames, floor=FLOOR)
             return out
 
         for m, pb in pbs.items():
@@ -549,7 +550,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--quick", action="store_true", help=f"only {', '.join(QUICK)}, one request time each")
     ap.add_argument("--offsets", type=int, default=None, help="request times per transition (default 4; 1 with --quick)")
     ap.add_argument("--only", nargs="+", default=None, help="transitions to run (names)")
-    ap.add_argument("--entry", choices=("first", "best"), default="first",
+    ap.add_argument("--entry", choices=("first", "best", "same"), default="first",
                     help="crowdsync's entry rule for cyclic incoming clips (default: the paper's 'first')")
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--stop-on-join", dest="mode", action="store_const", const="stop_on_join",
@@ -557,6 +558,8 @@ def parser() -> argparse.ArgumentParser:
     mode.add_argument("--stop-at-request", dest="mode", action="store_const", const="stop_at_request",
                       help="primary mode: the outgoing clip stops at the request (the stand fills a delayed join)")
     ap.set_defaults(mode="stop_on_join")
+    ap.add_argument("--datum", choices=("floor", "window"), default="floor",
+                    help="height datum: y = 0 (default) or the lowest toe in the window (the metric's default)")
     ap.add_argument("--mocap", type=pathlib.Path, default=DEFAULT_MOCAP, help="shared mocap folder")
     ap.add_argument("--out", type=pathlib.Path, default=HERE / "out", help="output folder")
     return ap
@@ -570,6 +573,8 @@ def main(argv=None):
         ap.error(f"--offsets: {offsets} must be >= 1")
     suite = select(ap, args)
     primary = args.mode
+    global FLOOR
+    FLOOR = None if args.datum == "window" else 0.0
 
     t_start = time.perf_counter()
     library, clips, info = load_library(args.mocap, suite)

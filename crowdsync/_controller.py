@@ -87,7 +87,7 @@ class LocomotionController:
         default 1).
       fade_in, fade_out: the locomotion clips' fades in seconds (default 0.3).
       priority: their priority (default 1).
-      entry: ``"first"`` or ``"best"`` (cyclic clips only).
+      entry: ``"first"``, ``"best"`` (cyclic clips only) or ``"same"``.
       scale: the characters' leg lengths in metres (float or ``float[N]``; default the
         walk clip's own, i.e. the captured size).
       slots: the crowd's action slots ``A`` (default 4, as :class:`crowdsync.Crowd`).

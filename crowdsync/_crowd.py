@@ -201,8 +201,9 @@ class Crowd:
           clip: ``int[N, A]`` (or broadcastable) clip ids or a clip name for every start.
           priority: ``float[N, A]`` finite priorities (higher wins).
           fade_in, fade_out: ``float[N, A]`` seconds, finite and >= 0.
-          entry: ``"first"`` or ``"best"`` (cyclic clips only), or a ``bool[N, A]`` array
-            that is True for ``"best"``.
+          entry: ``"first"``, ``"best"`` (cyclic clips only) or ``"same"``, or an
+            ``int[N, A]`` array of their codes (0, 1, 2), or a ``bool[N, A]`` array that
+            is True for ``"best"`` and False for ``"first"``.
           stop: ``bool[N, A]`` slots to stop.
           stop_fade: ``float[N, A]`` the stops' fade-outs; NaN or None for the action's own.
           reset: ``bool[N]`` characters to return to idle.
@@ -233,10 +234,17 @@ class Crowd:
                 raise ValueError(f"{name}{list(i)}: {x[i]!r} must be >= 0")
         cyclic = np.array([c.cyclic for c in lib.clips] + [True] * (lib.capacity - len(lib)))
         if isinstance(entry, str):
-            best_flag = V.check_entry(entry)
-            best = np.full((n, a), best_flag)
+            code = np.full((n, a), V.check_entry(entry), np.int8)
+        elif np.asarray(entry).dtype == np.bool_:
+            code = np.where(V.check_array("entry", entry, (n, a), "bool"), 1, 0).astype(np.int8)
         else:
-            best = V.check_array("entry", entry, (n, a), "bool")
+            code = V.check_array("entry", entry, (n, a), "int")
+            bad = (code < 0) | (code >= len(V.ENTRIES))
+            if bad.any():
+                i = tuple(int(x) for x in np.argwhere(bad)[0])
+                raise ValueError(f"entry{list(i)}: {int(code[i])} is not an entry code (0 first, 1 best, 2 same)")
+            code = code.astype(np.int8)
+        best = code == 1
         bad = start & best & ~cyclic[np.clip(clip, 0, lib.capacity - 1)]
         if bad.any():
             i = tuple(int(x) for x in np.argwhere(bad)[0])
@@ -249,7 +257,7 @@ class Crowd:
             reset=jnp.asarray(reset), stop=jnp.asarray(stop), stop_fade=jnp.asarray(sf, jnp.float32),
             start=jnp.asarray(start), clip=jnp.asarray(clip, jnp.int32),
             priority=jnp.asarray(priority, jnp.float32), fade_in=jnp.asarray(fade_in, jnp.float32),
-            fade_out=jnp.asarray(fade_out, jnp.float32), best=jnp.asarray(best))
+            fade_out=jnp.asarray(fade_out, jnp.float32), entry=jnp.asarray(code))
 
     # --- stepping --------------------------------------------------------------------------
     def _rate(self, rate):

@@ -54,7 +54,8 @@ class CharState:
     """One character (a leading ``N`` axis on every leaf in a crowd).
 
     Per slot (``[A]``): ``status`` int8 (FREE, PENDING, ACTIVE, STOPPING, LEAVING),
-    ``clip`` int32, ``priority``/``fade_in``/``fade_out`` float, ``best`` bool (entry),
+    ``clip`` int32, ``priority``/``fade_in``/``fade_out`` float, ``entry`` int8 (the entry
+    rule's code, ``_planner.ENTRY_*``),
     ``ramp``/``slope`` float (activation ramp and its slope per real second),
     ``tried`` bool and ``retries`` int32 (pending tries), ``age`` int32 (frames since the
     request took effect, for queue order), ``t_prev``/``share_prev`` float and
@@ -87,7 +88,7 @@ class CharState:
     priority: jax.Array
     fade_in: jax.Array
     fade_out: jax.Array
-    best: jax.Array
+    entry: jax.Array
     ramp: jax.Array
     slope: jax.Array
     tried: jax.Array
@@ -133,7 +134,8 @@ class Commands:
       stop: ``bool[A]``; ``stop_fade`` ``float[A]`` the stop's fade-out, ``< 0`` for the
         action's own.
       start: ``bool[A]`` with ``clip`` int32[A], ``priority``, ``fade_in``, ``fade_out``
-        float[A] and ``best`` bool[A] (``entry="best"``).
+        float[A] and ``entry`` int8[A] (the entry rule: 0 ``"first"``, 1 ``"best"``,
+        2 ``"same"``).
     """
 
     reset: jax.Array
@@ -144,7 +146,7 @@ class Commands:
     priority: jax.Array
     fade_in: jax.Array
     fade_out: jax.Array
-    best: jax.Array
+    entry: jax.Array
 
 
 class StepRecord(NamedTuple):
@@ -260,7 +262,7 @@ def init_state(slots: int, window: int, params: Params, dtype=jnp.float32,
     idle = jnp.asarray(params.idle_step, dtype)
     return CharState(
         status=jnp.zeros((a,), jnp.int8), clip=jnp.zeros((a,), jnp.int32),
-        priority=z(a), fade_in=z(a), fade_out=z(a), best=b(a), ramp=z(a), slope=z(a),
+        priority=z(a), fade_in=z(a), fade_out=z(a), entry=jnp.zeros((a,), jnp.int8), ramp=z(a), slope=z(a),
         tried=b(a), retries=jnp.zeros((a,), jnp.int32), age=jnp.zeros((a,), jnp.int32),
         elem=jnp.zeros((a, k), _ELEM), present=b(a, k), adv=b(a, k), released=b(a, k),
         dur=jnp.stack([idle, idle]), voted=b(2), clamped=b(2),
@@ -281,7 +283,7 @@ def no_commands(slots: int, dtype=jnp.float32) -> Commands:
                     stop_fade=-jnp.ones((a,), dtype), start=jnp.zeros((a,), bool),
                     clip=jnp.zeros((a,), jnp.int32), priority=jnp.zeros((a,), dtype),
                     fade_in=jnp.zeros((a,), dtype), fade_out=jnp.zeros((a,), dtype),
-                    best=jnp.zeros((a,), bool))
+                    entry=jnp.zeros((a,), jnp.int8))
 
 
 # --- derived quantities ------------------------------------------------------------------
@@ -388,7 +390,7 @@ def _try_pending(s: CharState, lib: LibraryArrays, prm: Params, eligible, f, uj)
         i = order[q]
         go = eligible[i] & (s.status[i] == PENDING)
         comb = pl.row_combination(_phases(s, lib), s.present, s.released)
-        e0, ok = pl.choose_entry(lib, s.clip[i], s.best[i], comb)
+        e0, ok = pl.choose_entry(lib, s.clip[i], s.entry[i], comb)
         join = go & ok
         fail = go & ~ok
         rd = jnp.where(s.tried[i], s.retries[i] + 1, 0)
@@ -632,7 +634,7 @@ def apply_commands(s: CharState, cmd: Commands, lib: LibraryArrays, prm: Params,
     s = dataclasses.replace(
         s, status=upd(s.status, jnp.int8(PENDING)), clip=upd(s.clip, cmd.clip),
         priority=upd(s.priority, cmd.priority), fade_in=upd(s.fade_in, cmd.fade_in),
-        fade_out=upd(s.fade_out, cmd.fade_out), best=upd(s.best, cmd.best),
+        fade_out=upd(s.fade_out, cmd.fade_out), entry=upd(s.entry, cmd.entry),
         tried=upd(s.tried, False), retries=upd(s.retries, 0), age=upd(s.age, 0))
     dropped = dropped | busy
 

@@ -16,6 +16,10 @@ from ._sequence import LibraryArrays
 DS = jnp.int8(Phase.DS)
 ERR = jnp.int8(Phase.ERR)
 
+ENTRY_FIRST, ENTRY_BEST, ENTRY_SAME = 0, 1, 2
+ENTRIES = ("first", "best", "same")
+"""Entry rules by code (``int8``): the element a cyclic clip enters at (:func:`choose_entry`)."""
+
 
 # --- extended indexing (SPEC §3) -------------------------------------------------------
 
@@ -182,8 +186,21 @@ def can_join(lib, clip, e0, comb):
     return jnp.all(_combine_jnp(comb, p) != ERR)
 
 
-def choose_entry(lib, clip, best, comb):
-    """The entry element: 0, or with ``best`` the smallest cyclic ``e0`` that joins.
+def choose_entry(lib, clip, entry, comb):
+    """The entry element of a clip joining a window whose rows combine to ``comb``.
+
+    ``entry`` (an ``ENTRY_*`` code) for a cyclic clip: ``ENTRY_FIRST`` (the paper's)
+    element 0; ``ENTRY_BEST`` the smallest ``e0`` that joins; ``ENTRY_SAME`` (same support)
+    the ``e0`` that joins whose phases equal the window's single supports (``RS``, ``LS``)
+    in the most rows, ties to the smallest (so with no single support to match, it is
+    ``ENTRY_BEST``): a walk joining a run enters on the run's foot. A non-cyclic clip
+    always enters at 0.
+
+    Args:
+      lib: the library arrays.
+      clip: ``int32[]`` the clip.
+      entry: ``int8[]`` the rule.
+      comb: ``int8[K]`` each window row's combined support.
 
     Returns:
       ``(e0 int32[], ok bool[])``.
@@ -195,9 +212,14 @@ def choose_entry(lib, clip, best, comb):
     first_ok = oks[0]
     any_ok = jnp.any(oks)
     e_best = jnp.argmax(oks).astype(jnp.int32)
-    use_best = best & cyclic
-    e0 = jnp.where(use_best, jnp.where(any_ok, e_best, 0), 0).astype(jnp.int32)
-    ok = jnp.where(use_best, any_ok, first_ok)
+    rows = jax.vmap(lambda e0: phase_at(lib, clip, entry_rows(lib, clip, e0, comb.shape[0])))(cands)
+    foot = (comb == jnp.int8(Phase.RS)) | (comb == jnp.int8(Phase.LS))
+    score = jnp.sum((rows == comb[None, :]) & foot[None, :], axis=1, dtype=jnp.int32)
+    e_same = jnp.argmax(jnp.where(oks, score, -1)).astype(jnp.int32)
+    search = cyclic & (entry != ENTRY_FIRST)
+    e_pick = jnp.where(entry == ENTRY_SAME, e_same, e_best)
+    e0 = jnp.where(search & any_ok, e_pick, 0).astype(jnp.int32)
+    ok = jnp.where(search, any_ok, first_ok)
     return e0, ok
 
 

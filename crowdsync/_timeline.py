@@ -351,7 +351,7 @@ def _command_arrays(library, cmds, a, fps, duration, n_frames):
                stop_fade=-np.ones((f, a), np.float32), start=np.zeros((f, a), bool),
                clip=np.zeros((f, a), np.int32), priority=np.zeros((f, a), np.float32),
                fade_in=np.zeros((f, a), np.float32), fade_out=np.zeros((f, a), np.float32),
-               best=np.zeros((f, a), bool))
+               entry=np.zeros((f, a), np.int8))
     host_dropped = {}
     effect = []
     for i, c in enumerate(cmds):
@@ -385,7 +385,7 @@ def _command_arrays(library, cmds, a, fps, duration, n_frames):
         pr = V.check_float(f"schedule[{i}].priority", c.priority)
         fi = V.check_float(f"schedule[{i}].fade_in", c.fade_in, nonnegative=True)
         fo = V.check_float(f"schedule[{i}].fade_out", c.fade_out, nonnegative=True)
-        best = V.check_entry(c.entry, clip.cyclic, clip.name, name=f"schedule[{i}].entry")
+        entry = V.check_entry(c.entry, clip.cyclic, clip.name, name=f"schedule[{i}].entry")
         if arr["start"][k, slot]:
             host_dropped[i] = "slot busy"
             continue
@@ -394,7 +394,7 @@ def _command_arrays(library, cmds, a, fps, duration, n_frames):
         arr["priority"][k, slot] = pr
         arr["fade_in"][k, slot] = fi
         arr["fade_out"][k, slot] = fo
-        arr["best"][k, slot] = best
+        arr["entry"][k, slot] = entry
     return arr, host_dropped, effect
 
 

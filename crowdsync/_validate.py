@@ -50,14 +50,20 @@ def check_max_start_delay(value) -> int:
     return check_int("max_start_delay", value, minimum=0)
 
 
+ENTRIES = ("first", "best", "same")  # by code (crowdsync._planner.ENTRY_*)
+
+
 def check_entry(value, cyclic: bool | None = None, clip_name: str | None = None,
-                name: str = "entry") -> bool:
-    """Returns True for ``"best"``."""
-    if not isinstance(value, str) or value not in ("first", "best"):
-        raise ValueError(f"{name}: {value!r} must be 'first' or 'best'")
+                name: str = "entry") -> int:
+    """The entry rule's code (0 ``"first"``, 1 ``"best"``, 2 ``"same"``).
+
+    ``"best"`` needs a cyclic clip; ``"same"`` on a non-cyclic clip enters at its start.
+    """
+    if not isinstance(value, str) or value not in ENTRIES:
+        raise ValueError(f"{name}: {value!r} must be 'first', 'best' or 'same'")
     if value == "best" and cyclic is False:
         raise ValueError(f"{name}: 'best' needs a cyclic clip, but clip {clip_name!r} is not cyclic")
-    return value == "best"
+    return ENTRIES.index(value)
 
 
 def check_array(name: str, value, shape: tuple[int, ...], kind: str):

@@ -295,7 +295,7 @@ class RefCharacter:
 
     Commands (``step``'s ``commands``) are dicts ``{"kind": "start" | "stop" | "reset",
     "slot": int, "clip": int, "priority": float, "fade_in": float, "fade_out": float,
-    "entry": "first" | "best"}`` (a stop may carry ``fade_out`` or None; an optional
+    "entry": "first" | "best" | "same"}`` (a stop may carry ``fade_out`` or None; an optional
     ``"t"`` gives the request time reported; ``"index"`` is copied into the record).
     """
 
@@ -580,12 +580,22 @@ class RefCharacter:
     def _try(self, req: _Request, f: float, t: float, boundary: bool) -> bool:
         """One try of a pending request on row 0 at progress ``f``; joins if it can."""
         clip = self.clips[req.clip]
-        entries = range(clip.n) if req.entry == "best" else (0,)
-        for e0 in entries:
-            if all(combine2(self._row_support(self.rows[r]), clip.phase(e0 + r)) != ERR
-                   for r in range(self.nk + 1)):
-                self._join(req, e0, f, t, boundary)
-                return True
+        search = req.entry in ("best", "same") and clip.cyclic
+        entries = range(clip.n) if search else (0,)
+        support = [self._row_support(self.rows[r]) for r in range(self.nk + 1)]
+        ok = [e0 for e0 in entries
+              if all(combine2(support[r], clip.phase(e0 + r)) != ERR for r in range(self.nk + 1))]
+        if ok:
+            e0 = ok[0]
+            if req.entry == "same" and search:
+                # The same-support entry: the joinable e0 whose phases equal the rows'
+                # single supports (RS, LS) most often; ties to the smallest.
+                def score(e):
+                    return sum(1 for r in range(self.nk + 1)
+                               if support[r] in (RS, LS) and clip.phase(e + r) == support[r])
+                e0 = max(ok, key=lambda e: (score(e), -e))
+            self._join(req, e0, f, t, boundary)
+            return True
         # READING: every failed try counts, the first included (`delay_steps` is the
         # number of failed tries before joining); the request is dropped when the count
         # exceeds max_start_delay, so 0 drops it at its first failure and 16 allows the
@@ -877,8 +887,8 @@ class RefCharacter:
         c["fade_in"] = _check_nonneg_finite(c.get("fade_in", 0.0), f"commands[{k}].fade_in")
         c["fade_out"] = _check_nonneg_finite(c.get("fade_out", 0.0), f"commands[{k}].fade_out")
         entry = c.get("entry", "first")
-        if entry not in ("first", "best"):
-            raise ValueError(f"commands[{k}].entry: {entry!r} is not 'first' or 'best'")
+        if entry not in ("first", "best", "same"):
+            raise ValueError(f"commands[{k}].entry: {entry!r} is not 'first', 'best' or 'same'")
         if entry == "best" and not self.clips[c["clip"]].cyclic:
             raise ValueError(f"commands[{k}].entry: 'best' needs a cyclic clip, "
                              f"clip {c['clip']} ({self.clips[c['clip']].name!r}) is not")

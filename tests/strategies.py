@@ -52,7 +52,7 @@ def schedules(draw, lib, slots=4, horizon=4.0, max_commands=8):
                                 priority=draw(st.sampled_from([0.0, 1.0, 2.0, 3.0, 1.5])),
                                 fade_in=draw(st.sampled_from([0.0, 0.1, 0.3])),
                                 fade_out=draw(st.sampled_from([0.0, 0.1, 0.3])),
-                                entry=draw(st.sampled_from(["first", "best"])) if cyc else "first"))
+                                entry=draw(st.sampled_from(["first", "best", "same"])) if cyc else "first"))
         elif kind == "stop":
             out.append(cs.Stop(t, slot, fade_out=draw(st.sampled_from([None, 0.0, 0.2]))))
         else:

@@ -424,7 +424,7 @@ def scenarios(draw):
             sched.append(stop(t, slot, draw(st.sampled_from([None, 0.0, 0.1, 0.4]))))
             continue
         clip = draw(st.integers(0, len(clips) - 1))
-        entry = draw(st.sampled_from(["first", "best"])) if clips[clip].cyclic else "first"
+        entry = draw(st.sampled_from(["first", "best", "same"])) if clips[clip].cyclic else "first"
         sched.append(start(t, slot, clip, draw(st.sampled_from([0.0, 1.0, 1.0, 2.0, 2.5])),
                            draw(st.sampled_from([0.0, 0.1, 0.3])),
                            draw(st.sampled_from([0.0, 0.05, 0.3])), entry))
@@ -458,7 +458,7 @@ def conflict_scenarios(draw):
         sched.append(start(draw(st.floats(0.0, 0.6)), slot, clip,
                            draw(st.sampled_from([0.0, 1.0, 2.0, 3.0])),
                            draw(st.sampled_from([0.0, 0.2])), draw(st.sampled_from([0.0, 0.2])),
-                           draw(st.sampled_from(["first", "best"])) if clips[clip].cyclic
+                           draw(st.sampled_from(["first", "best", "same"])) if clips[clip].cyclic
                            else "first"))
     for _ in range(draw(st.integers(0, 3))):
         sched.append(stop(draw(st.floats(0.3, 2.0)), draw(st.integers(0, slots - 1)),

@@ -1,6 +1,9 @@
 """synchronize: the paper's examples and the algorithm's invariants (SPEC §4–§6)."""
 
+import math
+
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -204,3 +207,59 @@ def test_neutral_time_follows_the_character_clock_and_restarts_at_a_reset(rate):
     no_neutral = cs.ClipLibrary([walk, stand])
     tl2 = cs.synchronize(no_neutral, sched, duration=2.0, fps=fps)
     assert np.all(tl2.neutral_time == 0.0)
+
+
+def _walk_run_library():
+    walk = cs.make_clip("walk", ["DS", "RS", "DS", "LS"], [0.25] * 4, cyclic=True)
+    run = cs.make_clip("run", ["LS", "FL", "RS", "FL"], [0.2, 0.1, 0.2, 0.1], cyclic=True)
+    idle = cs.make_clip("idle", ["DS"], [1.0], cyclic=True)
+    return cs.ClipLibrary([idle, walk, run], neutral="idle")
+
+
+@pytest.mark.parametrize("entry, e0", [("first", None), ("best", 1), ("same", 2)])
+def test_same_support_entry_starts_a_run_on_the_walks_foot(entry, e0):
+    """The run is requested at 0.3 s, while the walk shows its RS (element 1, 0.25-0.5 s).
+
+    Window rows (window 5): the walk's RS DS LS DS RS DS. The run entering at 0 puts its
+    LS on the walk's RS (cannot join now); at 1 (``best``: the first that joins) its FL,
+    RS, FL, LS, FL, RS matches no single support; at 2 (``same``) its RS, FL, LS, FL, RS, FL
+    matches rows 0, 2 and 4; at 3 none again."""
+    lib = _walk_run_library()
+    sched = [cs.Start(0.0, 0, "walk", fade_in=0.0), cs.Start(0.3, 1, "run", fade_in=0.3, entry=entry)]
+    tl = cs.synchronize(lib, sched, duration=2.0, fps=60)
+    res = tl.commands[1]
+    if e0 is None:  # "first" waits for a boundary where element 0 fits
+        assert res.join_time is None or res.join_time > 0.3 + 1e-6
+        return
+    assert res.join_time == pytest.approx(math.ceil(0.3 * 60 - 1e-6) / 60, abs=1e-6)
+    s = int(np.searchsorted(tl.step_start, res.join_time + 1e-9) - 1)
+    assert tl.step_element[s, 1] == e0 and tl.step_element[s, 0] == 1
+    if entry == "same":
+        assert tl.step_phase[s, 1] == tl.step_phase[s, 0] == RS
+    check_timeline(lib, tl, sched)
+
+
+def test_same_support_entry_without_a_single_support_is_best():
+    """From standing (every row DS) nothing is matched: ``same`` takes the smallest e0 that
+    joins, 0, as ``first`` and ``best`` do; a non-cyclic clip enters at 0."""
+    lib = _walk_run_library()
+    jump = cs.make_clip("jump", ["DS", "FL", "DS"], [0.2, 0.3, 0.2], cyclic=False)
+    lib = cs.ClipLibrary(list(lib.clips) + [jump], neutral="idle")
+    for clip in ("run", "jump"):
+        tl = cs.synchronize(lib, [cs.Start(0.0, 0, clip, entry="same")], duration=1.0, fps=60)
+        assert tl.step_element[0, 0] == 0
+
+
+def test_choose_entry_jit_matches_eager():
+    from crowdsync import _planner as pl
+    lib = _walk_run_library().arrays
+    rng = np.random.default_rng(3)
+    f = jax.jit(pl.choose_entry)
+    for _ in range(20):
+        comb = jnp.asarray(rng.choice([DS, RS, LS, FL], size=6), jnp.int8)
+        for clip in (1, 2):
+            for entry in (0, 1, 2):
+                got = f(lib, np.int32(clip), np.int8(entry), comb)
+                with jax.disable_jit():
+                    want = pl.choose_entry(lib, np.int32(clip), np.int8(entry), comb)
+                assert int(got[0]) == int(want[0]) and bool(got[1]) == bool(want[1])
