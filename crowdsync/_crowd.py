@@ -30,6 +30,8 @@ class CrowdConfig:
       idle_step, min_step: seconds (> 0).
       max_start_delay: retries of a pending start (``None``: forever).
       tension: cardinal spline tension in ``[0, 1)``.
+      join_vote: an action joining at a step's start votes on that step (a one-shot
+        plays its own element durations); False: the paper's frozen durations.
     """
 
     slots: int = 4
@@ -38,6 +40,7 @@ class CrowdConfig:
     min_step: float = 0.02
     max_start_delay: int | None = 16
     tension: float = 0.0
+    join_vote: bool = False
 
     def __post_init__(self):
         V.check_int("slots", self.slots, minimum=1)
@@ -46,12 +49,15 @@ class CrowdConfig:
         V.check_float("min_step", self.min_step, positive=True)
         V.check_max_start_delay(self.max_start_delay)
         V.check_tension(self.tension)
+        if not isinstance(self.join_vote, (bool, np.bool_)):
+            raise TypeError(f"join_vote: expected a bool, got {self.join_vote!r}")
 
     def params(self, dtype=jnp.float32) -> E.Params:
         return E.Params(idle_step=jnp.asarray(self.idle_step, dtype),
                         min_step=jnp.asarray(self.min_step, dtype),
                         max_start_delay=jnp.asarray(V.check_max_start_delay(self.max_start_delay), jnp.int32),
-                        tension=jnp.asarray(self.tension, dtype))
+                        tension=jnp.asarray(self.tension, dtype),
+                        join_vote=jnp.asarray(bool(self.join_vote)))
 
 
 def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer):
@@ -125,6 +131,8 @@ class Crowd:
       max_start_delay: boundaries a pending start retries before it is dropped (default
         16; 0: only its first try; None: forever).
       tension: warp spline tension in ``[0, 1)`` (default 0).
+      join_vote: an action joining at a step's start votes on that step, so a one-shot
+        plays its own element durations (default False: the paper's frozen durations).
       buffer: how many characters one round of the full frame step handles (those with
         commands or crossing a step boundary; the others take a cheap path). Default
         ``max(64, N // 8)``; more busy characters take more rounds. ``0`` runs the full
@@ -140,11 +148,12 @@ class Crowd:
 
     def __init__(self, library: ClipLibrary, num_characters: int, *, slots: int = 4,
                  window: int = 5, idle_step: float = 0.25, min_step: float = 0.02,
-                 max_start_delay: int | None = 16, tension: float = 0.0, buffer: int | None = None):
+                 max_start_delay: int | None = 16, tension: float = 0.0, buffer: int | None = None,
+                 join_vote: bool = False):
         if not isinstance(library, ClipLibrary):
             raise TypeError(f"library: expected a crowdsync.ClipLibrary, got {type(library).__name__}")
         self.num_characters = V.check_int("num_characters", num_characters, minimum=1)
-        self.config = CrowdConfig(slots, window, idle_step, min_step, max_start_delay, tension)
+        self.config = CrowdConfig(slots, window, idle_step, min_step, max_start_delay, tension, join_vote)
         self._library = library
         self._clip_tau0 = None
         if buffer is None:
@@ -168,7 +177,7 @@ class Crowd:
         self._clip_tau0 = None
 
     def set_params(self, **kw) -> None:
-        """Changes ``idle_step``, ``min_step``, ``max_start_delay`` or ``tension`` (traced:
+        """Changes ``idle_step``, ``min_step``, ``max_start_delay``, ``tension`` or ``join_vote`` (traced:
         nothing recompiles)."""
         self.config = dataclasses.replace(self.config, **kw)
 

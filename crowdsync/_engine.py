@@ -40,12 +40,18 @@ class Params:
       min_step: ``float[]`` shortest step duration (s).
       max_start_delay: ``int32[]`` retries of a pending start; ``-1`` waits forever.
       tension: ``float[]`` cardinal spline tension in ``[0, 1)``.
+      join_vote: ``bool[]`` an action that joins at a step's start (a boundary, or
+        ``u = 0``) votes on that step, re-frozen with its vote (so a one-shot plays its
+        own element durations); False (the paper's): the step keeps the duration frozen
+        before the join (unless it had no vote or all its voters are leaving), and the
+        joiner's vote first counts in the next one.
     """
 
     idle_step: jax.Array
     min_step: jax.Array
     max_start_delay: jax.Array
     tension: jax.Array
+    join_vote: jax.Array
 
 
 @jax.tree_util.register_dataclass
@@ -302,7 +308,10 @@ def _warp_now(s: CharState, lib: LibraryArrays, prm: Params, u):
     dc = s.dur[0]
     played = _played(s)
     has_prev = s.has_prev & (s.seg0 <= 0)
-    has_next = s.present[:, 1]
+    # A next step that plays nothing of the slot (past the end of a non-cyclic clip) is
+    # no neighbour: the last knot takes the one-sided secant, so a one-shot plays to its
+    # end at its own pace instead of slowing to a stop while it fades out.
+    has_next = s.present[:, 1] & (s.share[:, 1] > 0)
     bc = lambda x: jnp.broadcast_to(x, s.seg0.shape)  # noqa: E731
     # The 4-knot Hermite segment of _warp, elementwise (no stacked [A, 4] knot arrays).
     rel, _ = _warp._step_kernel(
@@ -562,13 +571,15 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
     idle = ~jnp.any(s.present[:, 0] & (s.status != LEAVING) & _joined(s))
     s, joined, dropped = _try_pending(s, lib, prm, pending, jnp.zeros((), dtype), jnp.zeros((), dtype))
     eff, cap = _effective(s, lib, s.tau0)
-    s = jax.tree_util.tree_map(
-        # Beyond SPEC (which names only a step without votes): a step whose voters are
-        # all leaving is re-frozen too, so a joiner is not squeezed into their pace.
-        lambda new, old: jnp.where((~s.voted[0] | idle) & jnp.any(joined), new, old),
-        _refreeze(s, lib, prm, (0,), eff, cap), s)
+    # Beyond SPEC (which names only a step without votes): a step whose voters are all
+    # leaving is re-frozen too, so a joiner is not squeezed into their pace; with
+    # ``join_vote`` every step an action joins at its start is (nothing of it has been
+    # played yet), so a one-shot is not squeezed into the others' element durations.
+    redo = (~s.voted[0] | idle | prm.join_vote) & jnp.any(joined)
+    s = jax.tree_util.tree_map(lambda new, old: jnp.where(redo, new, old),
+                               _refreeze(s, lib, prm, (0,), eff, cap), s)
     d, v, dur, voted, clamped, rem = _freeze_row(s, lib, prm, 1, eff, cap, s.rem)
-    clamped_now = clamped | (s.clamped[0] & (~s.voted[0] | idle) & jnp.any(joined))
+    clamped_now = clamped | (s.clamped[0] & redo)
     s = dataclasses.replace(
         s, share=_set_col(s.share, 1, d), vote=None if s.vote is None else _set_col(s.vote, 1, v), rem=rem,
         dur=s.dur.at[1].set(dur), voted=s.voted.at[1].set(voted),
@@ -651,7 +662,9 @@ def apply_commands(s: CharState, cmd: Commands, lib: LibraryArrays, prm: Params,
     f = jnp.where(at_start, 0.0, jnp.clip(s.u / jnp.where(dc > 0, dc, 1.0), 0.0, 1.0)).astype(dtype)
     s2, joined, dropped_t = _try_pending(s, lib, prm, eligible, f, jnp.where(at_start, 0.0, s.u).astype(dtype))
     eff2, cap2 = _effective(s2, lib, s2.tau0)
-    refreeze = (at_start | ((s.u <= 0) & ~s2.voted[0])) & jnp.any(joined)
+    # A join at u = 0 re-freezes the step and the next with its vote if the step had
+    # none (or with ``join_vote``).
+    refreeze = (at_start | ((s.u <= 0) & (~s2.voted[0] | prm.join_vote))) & jnp.any(joined)
     s3 = _refreeze(s2, lib, prm, (0, 1), eff2, cap2)
     s3 = dataclasses.replace(s3, rem=jnp.where(joined, 0.0, s3.rem).astype(dtype))
     s = jax.tree_util.tree_map(lambda x, y: jnp.where(refreeze, x, y), s3, s2)
@@ -772,8 +785,9 @@ def sanitize_rate(rate, dtype):
 
 def _footsteps(prev, now):
     def on(s):
-        left = (s == Phase.DS) | (s == Phase.LS)
-        right = (s == Phase.DS) | (s == Phase.RS)
+        ds, ls, rs = (jnp.int8(p) for p in (Phase.DS, Phase.LS, Phase.RS))
+        left = (s == ds) | (s == ls)
+        right = (s == ds) | (s == rs)
         return left, right
     pl_, pr = on(prev)
     nl, nr = on(now)

@@ -292,6 +292,8 @@ class RefCharacter:
         ``(t_join, τ_join)``. True (the literal formula of semantics.md): the virtual
         knot ``(T_c, τ(T_{c+1}) - d(c))``, collinear with it but not the same tangent.
       check: assert the window invariants after every change (slow; for tests).
+      join_vote: an action that joins at a step's start votes on that step (re-frozen);
+        False (the paper's): only a step without a vote, or whose voters all leave, is.
 
     Commands (``step``'s ``commands``) are dicts ``{"kind": "start" | "stop" | "reset",
     "slot": int, "clip": int, "priority": float, "fade_in": float, "fade_out": float,
@@ -302,7 +304,7 @@ class RefCharacter:
     def __init__(self, clips: Sequence[Clip], *, window: int = 5, slots: int = 4,
                  idle_step: float = 0.25, min_step: float = 0.02,
                  max_start_delay: int | None = 16, tension: float = 0.0,
-                 virtual_join_knot: bool = False, check: bool = False):
+                 virtual_join_knot: bool = False, check: bool = False, join_vote: bool = False):
         clips = list(clips)
         if not clips:
             raise ValueError("clips: at least one clip is needed")
@@ -332,6 +334,7 @@ class RefCharacter:
         self.tension = float(tension)
         self.virtual_join_knot = bool(virtual_join_knot)
         self.check = bool(check)
+        self.join_vote = bool(join_vote)
 
         self.t = 0.0  # real time of the next frame
         self.frame = 0  # index of the next frame
@@ -396,7 +399,9 @@ class RefCharacter:
         if s.has_prev and s.prev_span_t > 0.0:
             prev = (t0 - s.prev_span_t, tau0 - s.prev_span_tau)
         nxt = None
-        if r1.present[i]:
+        # A next step that plays nothing of the slot (past the end of a non-cyclic clip)
+        # is no neighbour: the one-sided secant at the last knot.
+        if r1.present[i] and r1.d[i] > 0.0:
             nxt = (t1 + r1.D, tau1 + r1.d[i])
         return hermite_segment(u, t0, tau0, t1, tau1, prev, nxt, self.tension)
 
@@ -774,8 +779,9 @@ class RefCharacter:
                 joined = True
         # f. freeze (re-freeze row 0 if it had no vote, or every action in it is leaving,
         # and someone joined at f = 0: beyond SPEC, whose rule names only the first case;
-        # the leavers' votes would otherwise squeeze the joiner into their pace)
-        if joined and (not self.rows[0].voted or idle_before):
+        # the leavers' votes would otherwise squeeze the joiner into their pace; with
+        # join_vote, whenever someone joined: the joiner votes on the step it joins)
+        if joined and (not self.rows[0].voted or idle_before or self.join_vote):
             # READING: re-freezing row 0 recomputes its votes and duration only; the
             # shares already frozen there (leavers') are kept (their remainder was
             # allotted already), the joiners' shares are their entry elements.
@@ -939,11 +945,11 @@ class RefCharacter:
                     if self._try(r, f, tk, boundary=False):
                         joined = True
             if joined and self.u == 0.0:
-                if not self.rows[0].voted:
+                if not self.rows[0].voted or self.join_vote:
                     # READING: SPEC's rule ("actions that join at f = 0 on a step whose
                     # frozen duration had no vote re-freeze that step and the next") also
                     # applies to a mid-step try that lands at u = 0 (semantics.md names
-                    # it only for boundary work).
+                    # it only for boundary work); with join_vote, always.
                     self._votes(0, tk)
                     self._votes(1, tk)
                 self._snapshot_start(tk)
@@ -1145,7 +1151,7 @@ def ref_synchronize(clips: Sequence[Clip], schedule: Sequence[dict], *, duration
                     fps: float, window: int = 5, slots: int = 4, idle_step: float = 0.25,
                     min_step: float = 0.02, max_start_delay: int | None = 16,
                     tension: float = 0.0, rate: float = 1.0, virtual_join_knot: bool = False,
-                    check: bool = False) -> RefTimeline:
+                    check: bool = False, join_vote: bool = False) -> RefTimeline:
     """One character's schedule in, its whole timeline out (the oracle of ``synchronize``).
 
     Frames are at ``t_k = k / fps`` for ``k = 0 .. ceil(duration·fps) - 1``, each run by
@@ -1158,7 +1164,7 @@ def ref_synchronize(clips: Sequence[Clip], schedule: Sequence[dict], *, duration
       duration: seconds of real time (> 0).
       fps: frames per second (> 0).
       window, slots, idle_step, min_step, max_start_delay, tension, virtual_join_knot,
-        check: as :class:`RefCharacter`.
+        check, join_vote: as :class:`RefCharacter`.
       rate: the character's constant playback rate.
 
     Returns:
@@ -1173,7 +1179,7 @@ def ref_synchronize(clips: Sequence[Clip], schedule: Sequence[dict], *, duration
         raise ValueError(f"fps: {fps!r} must be finite and > 0")
     ch = RefCharacter(clips, window=window, slots=slots, idle_step=idle_step,
                       min_step=min_step, max_start_delay=max_start_delay, tension=tension,
-                      virtual_join_knot=virtual_join_knot, check=check)
+                      virtual_join_knot=virtual_join_knot, check=check, join_vote=join_vote)
     nframes = int(math.ceil(float(duration) * float(fps)))
     by_frame: dict[int, list] = {}
     for n, c in enumerate(schedule):

@@ -37,9 +37,9 @@ def _as_dicts(sched):
     return out
 
 
-def compare(lib, sched, window):
-    tl = cs.synchronize(lib, sched, duration=DURATION, fps=FPS, window=window)
-    ref = ref_synchronize(list(lib.clips), _as_dicts(sched), duration=DURATION, fps=FPS, window=window)
+def compare(lib, sched, window, **kw):
+    tl = cs.synchronize(lib, sched, duration=DURATION, fps=FPS, window=window, **kw)
+    ref = ref_synchronize(list(lib.clips), _as_dicts(sched), duration=DURATION, fps=FPS, window=window, **kw)
     ra = ref.arrays()
     s_ref = ra["steps.element"].shape[0]
     s_eng = tl.num_steps

@@ -15,6 +15,7 @@ from crowdsync import _crowd
 
 from checks import check_timeline
 from strategies import libraries, schedules
+from test_oracle import _near_tie, compare
 
 DS, RS, LS, FL, ERR = (int(p) for p in Phase)
 
@@ -263,3 +264,88 @@ def test_choose_entry_jit_matches_eager():
                 with jax.disable_jit():
                     want = pl.choose_entry(lib, np.int32(clip), np.int8(entry), comb)
                 assert int(got[0]) == int(want[0]) and bool(got[1]) == bool(want[1])
+
+
+DUR_TOL = 1e-5  # float32 step durations
+
+
+def _walk_punch_library():
+    walk = cs.make_clip("walk", ["DS", "RS", "DS", "LS"], [0.1, 0.4, 0.1, 0.4], cyclic=True)
+    punch = cs.make_clip("punch", ["DS", "RS", "DS"], [0.9, 0.2, 0.5], cyclic=False)
+    idle = cs.make_clip("idle", ["DS"], [1.0], cyclic=True)
+    return cs.ClipLibrary([idle, walk, punch], neutral="idle")
+
+
+@pytest.mark.parametrize("join_vote", [False, True])
+def test_one_shot_joining_at_a_boundary_plays_its_own_durations_with_join_vote(join_vote):
+    """A punch (priority 2 over the walk, whose vote it outweighs) requested at 0.3 s waits
+    for a boundary (non-cyclic). At 0.5 s (walk DS LS DS RS .. ahead) its RS would meet the
+    walk's LS; at 0.6 s (walk LS DS RS DS ..) it joins, in the walk's LS (0.4 s). With
+    ``join_vote`` that step is re-frozen with the punch's vote: it lasts the punch's own
+    0.9 s and the punch plays at rate 1; without it the step keeps the walk's 0.4 s and the
+    punch's 0.9 s element is squeezed 2.25x into it (the paper's frozen durations). Either
+    way the next steps follow the punch: 0.2 s, 0.5 s."""
+    lib = _walk_punch_library()
+    sched = [cs.Start(0.0, 0, "walk", fade_in=0.0), cs.Start(0.3, 1, "punch", priority=2.0, fade_in=0.2)]
+    tl = cs.synchronize(lib, sched, duration=3.0, fps=50, join_vote=join_vote)
+    assert tl.commands[1].join_time == pytest.approx(0.6, abs=1e-6)
+    s = int(np.searchsorted(tl.step_start, 0.6 + 1e-6) - 1)
+    assert tl.step_element[s, 1] == 0 and tl.step_element[s, 0] == 3
+    want = 0.9 if join_vote else 0.4
+    assert tl.step_duration[s] == pytest.approx(want, abs=DUR_TOL)
+    assert tl.step_duration[s + 1] == pytest.approx(0.2, abs=DUR_TOL)
+    assert tl.step_duration[s + 2] == pytest.approx(0.5, abs=DUR_TOL)
+    # The punch's motion time over its first step: its own pace with join_vote.
+    k = (tl.frame_time > 0.6 + 1e-6) & (tl.frame_time < 0.6 + want - 1e-6)
+    rate = np.diff(tl.motion_time[k, 1]) * 50
+    if join_vote:
+        assert np.all(np.abs(rate - 1.0) < 0.35) and abs(rate.mean() - 1.0) < 0.1
+    check_timeline(lib, tl, sched)
+
+
+def test_one_shot_plays_to_its_end_at_its_own_pace():
+    """The last knot of a non-cyclic clip (nothing of it in the next step) takes the
+    one-sided secant: alone, a one-shot plays at rate 1 to its end (the spline no longer
+    slows it to a stop while it fades out)."""
+    lib = _walk_punch_library()
+    tl = cs.synchronize(lib, [cs.Start(0.0, 0, "punch", fade_in=0.0, fade_out=0.3)], duration=2.0, fps=50)
+    k = (tl.clip[:, 0] >= 0) & (tl.frame_time <= 1.6 + 1e-6)
+    rate = np.diff(tl.motion_time[k, 0]) * 50
+    np.testing.assert_allclose(rate, 1.0, atol=1e-3)
+
+
+def test_join_vote_jit_matches_eager():
+    """The frame step with ``join_vote`` (boundary re-freeze, last-knot secant) gives the
+    same state and outputs under jit as eagerly, frame by frame."""
+    from crowdsync import _engine as E
+    lib = _walk_punch_library()
+    crowd = _crowd.Crowd(lib, 1, slots=2, join_vote=True)
+    prm = crowd.config.params()
+    arrays = lib.arrays
+    tau0 = crowd.clip_tau0
+    st = jax.tree_util.tree_map(lambda x: x[0], crowd.init())
+    none = E.no_commands(2)
+    start_walk = none.__class__(**{**vars(none), "start": jnp.array([True, False]), "clip": jnp.array([1, 2], jnp.int32),
+                                   "priority": jnp.array([1.0, 2.0]), "fade_in": jnp.zeros(2), "fade_out": jnp.full(2, 0.3)})
+    start_punch = none.__class__(**{**vars(start_walk), "start": jnp.array([False, True])})
+    step = jax.jit(E.frame_step)
+    st_e = st
+    for k in range(40):
+        cmd = start_walk if k == 0 else start_punch if k == 15 else none
+        st, fr = step(st, cmd, arrays, prm, tau0, jnp.float32(0.02), jnp.float32(1.0))
+        with jax.disable_jit(), jax.numpy_dtype_promotion("standard"):  # eager ops on Python IntEnums
+            st_e, fr_e = E.frame_step(st_e, cmd, arrays, prm, tau0, jnp.float32(0.02), jnp.float32(1.0))
+        for a, b in zip(jax.tree_util.tree_leaves((st, fr)), jax.tree_util.tree_leaves((st_e, fr_e))):
+            np.testing.assert_allclose(np.asarray(a, np.float64), np.asarray(b, np.float64), atol=1e-6)
+
+
+@settings(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(data=st.data())
+def test_engine_matches_reference_with_join_vote(data):
+    """``join_vote=True``: the engine and the float64 reference agree (as test_oracle checks
+    for the default), boundary ties between float32 and float64 aside."""
+    lib = data.draw(libraries())
+    sched = data.draw(schedules(lib))
+    msg = compare(lib, sched, data.draw(st.sampled_from([2, 5])), join_vote=True)
+    if not _near_tie(msg):
+        assert msg is None, f"{msg}\n{lib!r}\n{sched}"
