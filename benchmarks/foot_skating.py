@@ -550,8 +550,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--quick", action="store_true", help=f"only {', '.join(QUICK)}, one request time each")
     ap.add_argument("--offsets", type=int, default=None, help="request times per transition (default 4; 1 with --quick)")
     ap.add_argument("--only", nargs="+", default=None, help="transitions to run (names)")
-    ap.add_argument("--entry", choices=("first", "best", "same"), default="first",
-                    help="crowdsync's entry rule for cyclic incoming clips (default: the paper's 'first')")
+    ap.add_argument("--entry", choices=("first", "best", "same"), default="same",
+                    help="crowdsync's entry rule for cyclic incoming clips (default: the library's 'same'; "
+                    "the paper's is 'first')")
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--stop-on-join", dest="mode", action="store_const", const="stop_on_join",
                       help="primary mode (default): crowdsync's outgoing clip stops when the incoming one joins")

@@ -37,7 +37,7 @@ from _machine import machine  # noqa: E402
 EPS_W = 1e-6  # a slot "has weight" above this
 
 
-def run_rates(library, clips, tr, offsets, entry, mode):
+def run_rates(library, clips, tr, offsets, entry, mode, **kw):
     """Rates of every weighted slot-frame of one transition's crowdsync runs.
 
     Returns:
@@ -49,7 +49,7 @@ def run_rates(library, clips, tr, offsets, entry, mode):
     out = []
     for j in range(offsets):
         t = round(fs.LEAD + j * period / offsets, 4)  # the request times of foot_skating.run_transition
-        pb, _, _ = fs.crowdsync_playback(library, tr, t, entry, mode)
+        pb, _, _ = fs.crowdsync_playback(library, tr, t, entry, mode, **kw)
         tl = pb.timeline
         k0 = int(math.ceil(t * fs.FPS - 1e-6))
         blend = B.blending_frames(pb)
@@ -85,6 +85,8 @@ def parser():
                     "(default: foot_skating's default)")
     ap.add_argument("--stop-at-request", dest="mode", action="store_const", const="stop_at_request",
                     default="stop_on_join", help="stop the outgoing clip at the request (default: on the join)")
+    ap.add_argument("--join-vote", action="store_true", help="synchronize(join_vote=True): a joiner at a "
+                    "step's start votes on that step")
     ap.add_argument("--lo", type=float, default=0.67, help="lowest rate counted as in range")
     ap.add_argument("--hi", type=float, default=1.5, help="highest rate counted as in range")
     ap.add_argument("--mocap", type=pathlib.Path, default=fs.DEFAULT_MOCAP, help="shared mocap folder")
@@ -102,13 +104,13 @@ def main(argv=None):
     library, clips, _ = fs.load_library(args.mocap, suite)
     lo, hi = args.lo, args.hi
     print(f"crowdsync time-warp rates dτ/dt of weighted slot-frames, {len(suite)} transitions x {offsets} "
-          f"request times, {fs.FPS:g} fps, entry {entry!r}, {args.mode}; in range: [{lo}, {hi}]; "
+          f"request times, {fs.FPS:g} fps, entry {entry!r}, {args.mode}, join_vote {args.join_vote}; in range: [{lo}, {hi}]; "
           f"forced: the slot is held by rule 2 or 3 in that step (not counted in the share)")
     print(f"{'transition':<18}{'slot-fr':>8}{'forced':>7}{'in range':>9}{'<lo':>5}{'>hi':>5}"
           f"{'min':>7}{'p1':>7}{'p5':>7}{'p50':>7}{'p95':>7}{'p99':>7}{'max':>7}")
     every_r, every_f, worst = [], [], []
     for tr in suite:
-        runs = run_rates(library, clips, tr, offsets, entry, args.mode)
+        runs = run_rates(library, clips, tr, offsets, entry, args.mode, join_vote=args.join_vote)
         r = np.concatenate([x["rate"] for x in runs])
         f = np.concatenate([x["forced"] for x in runs])
         every_r.append(r)

@@ -202,7 +202,7 @@ class Crowd:
         return self.commands()
 
     def commands(self, *, start=None, clip=None, priority=1.0, fade_in=0.2, fade_out=0.2,
-                 entry="first", stop=None, stop_fade=None, reset=None) -> E.Commands:
+                 entry="same", stop=None, stop_fade=None, reset=None) -> E.Commands:
         """Builds and validates one frame's command batch (host side, NumPy).
 
         Args:
@@ -210,7 +210,8 @@ class Crowd:
           clip: ``int[N, A]`` (or broadcastable) clip ids or a clip name for every start.
           priority: ``float[N, A]`` finite priorities (higher wins).
           fade_in, fade_out: ``float[N, A]`` seconds, finite and >= 0.
-          entry: ``"first"``, ``"best"`` (cyclic clips only) or ``"same"``, or an
+          entry: ``"same"`` (default: a cyclic clip enters on the current support's foot),
+            ``"first"`` (the paper's: element 0), ``"best"`` (cyclic clips only), or an
             ``int[N, A]`` array of their codes (0, 1, 2), or a ``bool[N, A]`` array that
             is True for ``"best"`` and False for ``"first"``.
           stop: ``bool[N, A]`` slots to stop.

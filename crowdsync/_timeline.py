@@ -27,7 +27,14 @@ _CHUNK = 240  # frames per compiled scan: every duration reuses the same executa
 
 @dataclasses.dataclass(frozen=True)
 class Start:
-    """Start ``clip`` in ``slot`` at time ``t`` (seconds)."""
+    """Start ``clip`` in ``slot`` at time ``t`` (seconds).
+
+    ``entry``: the element a cyclic clip enters at. ``"same"`` (default; beyond the
+    paper): the one that joins whose phases equal the planned steps' single supports
+    most often, so a walk joining a run starts on the run's foot (ties, and nothing to
+    match: the smallest that joins). ``"first"`` (the paper's): element 0, waiting for a
+    step where it fits. ``"best"``: the smallest that joins. A one-shot starts at 0.
+    """
 
     t: float
     slot: int
@@ -35,7 +42,7 @@ class Start:
     priority: float = 1.0
     fade_in: float = 0.2
     fade_out: float = 0.2
-    entry: str = "first"
+    entry: str = "same"
 
 
 @dataclasses.dataclass(frozen=True)

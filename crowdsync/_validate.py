@@ -7,6 +7,8 @@ import numbers
 
 import numpy as np
 
+from ._planner import ENTRIES  # the entry rules by code
+
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 """Largest finite float32: host values beyond it would become infinite on the device."""
 
@@ -50,7 +52,6 @@ def check_max_start_delay(value) -> int:
     return check_int("max_start_delay", value, minimum=0)
 
 
-ENTRIES = ("first", "best", "same")  # by code (crowdsync._planner.ENTRY_*)
 
 
 def check_entry(value, cyclic: bool | None = None, clip_name: str | None = None,
