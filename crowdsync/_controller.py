@@ -87,7 +87,7 @@ class LocomotionController:
         default 1).
       fade_in, fade_out: the locomotion clips' fades in seconds (default 0.3).
       priority: their priority (default 1).
-      entry: ``"same"`` (default), ``"first"`` (the paper's) or ``"best"`` (cyclic clips only).
+      entry: ``"first"`` or ``"best"`` (cyclic clips only).
       scale: the characters' leg lengths in metres (float or ``float[N]``; default the
         walk clip's own, i.e. the captured size).
       slots: the crowd's action slots ``A`` (default 4, as :class:`crowdsync.Crowd`).
@@ -104,7 +104,7 @@ class LocomotionController:
                  hysteresis: float = 0.1, smoothing: float = 0.25, despike: bool = True,
                  min_dwell: float = 1.0,
                  fade_in: float = 0.3, fade_out: float = 0.3, priority: float = 1.0,
-                 entry: str = "same", scale=None, slots: int = 4, locomotion_slots=None,
+                 entry: str = "first", scale=None, slots: int = 4, locomotion_slots=None,
                  rate_range=(0.5, 2.0)):
         if not isinstance(library, ClipLibrary):
             raise TypeError(f"library: expected a crowdsync.ClipLibrary, got {type(library).__name__}")
