@@ -27,7 +27,14 @@ _CHUNK = 240  # frames per compiled scan: every duration reuses the same executa
 
 @dataclasses.dataclass(frozen=True)
 class Start:
-    """Start ``clip`` in ``slot`` at time ``t`` (seconds)."""
+    """Start ``clip`` in ``slot`` at time ``t`` (seconds).
+
+    ``entry``: the element a cyclic clip enters at. ``"same"`` (default; beyond the
+    paper): the one that joins whose phases equal the planned steps' single supports
+    most often, so a walk joining a run starts on the run's foot (ties, and nothing to
+    match: the smallest that joins). ``"first"`` (the paper's): element 0, waiting for a
+    step where it fits. ``"best"``: the smallest that joins. A one-shot starts at 0.
+    """
 
     t: float
     slot: int
@@ -35,7 +42,7 @@ class Start:
     priority: float = 1.0
     fade_in: float = 0.2
     fade_out: float = 0.2
-    entry: str = "first"
+    entry: str = "same"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -281,7 +288,7 @@ def _coerce(cmd, i: int) -> Command:
 def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fps: float = 60.0,
                 window: int = 5, max_actions: int = 4, idle_step: float = 0.25,
                 min_step: float = 0.02, max_start_delay: int | None = 16, tension: float = 0.0,
-                rate: float = 1.0) -> Timeline:
+                rate: float = 1.0, join_vote: bool = False) -> Timeline:
     """Synchronizes one character's schedule of commands.
 
     Args:
@@ -292,7 +299,7 @@ def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fp
       fps: frames per second (> 0).
       window: planned steps after the current one (>= 2).
       max_actions: action slots ``A``.
-      idle_step, min_step, max_start_delay, tension: see :class:`Crowd`.
+      idle_step, min_step, max_start_delay, tension, join_vote: see :class:`Crowd`.
       rate: playback rate (> 0).
 
     Returns:
@@ -315,7 +322,7 @@ def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fp
         raise TypeError(f"schedule: expected a sequence of Start, Stop and Reset commands, "
                         f"got {type(schedule).__name__}") from None
     crowd = Crowd(library, 1, slots=max_actions, window=window, idle_step=idle_step,
-                  min_step=min_step, max_start_delay=max_start_delay, tension=tension)
+                  min_step=min_step, max_start_delay=max_start_delay, tension=tension, join_vote=join_vote)
     a = crowd.config.slots
     n_frames = max(1, int(math.ceil(duration * fps - 1e-9)))
     cmds = [_coerce(c, i) for i, c in enumerate(schedule)]
@@ -351,7 +358,7 @@ def _command_arrays(library, cmds, a, fps, duration, n_frames):
                stop_fade=-np.ones((f, a), np.float32), start=np.zeros((f, a), bool),
                clip=np.zeros((f, a), np.int32), priority=np.zeros((f, a), np.float32),
                fade_in=np.zeros((f, a), np.float32), fade_out=np.zeros((f, a), np.float32),
-               best=np.zeros((f, a), bool))
+               entry=np.zeros((f, a), np.int8))
     host_dropped = {}
     effect = []
     for i, c in enumerate(cmds):
@@ -385,7 +392,7 @@ def _command_arrays(library, cmds, a, fps, duration, n_frames):
         pr = V.check_float(f"schedule[{i}].priority", c.priority)
         fi = V.check_float(f"schedule[{i}].fade_in", c.fade_in, nonnegative=True)
         fo = V.check_float(f"schedule[{i}].fade_out", c.fade_out, nonnegative=True)
-        best = V.check_entry(c.entry, clip.cyclic, clip.name, name=f"schedule[{i}].entry")
+        entry = V.check_entry(c.entry, clip.cyclic, clip.name, name=f"schedule[{i}].entry")
         if arr["start"][k, slot]:
             host_dropped[i] = "slot busy"
             continue
@@ -394,7 +401,7 @@ def _command_arrays(library, cmds, a, fps, duration, n_frames):
         arr["priority"][k, slot] = pr
         arr["fade_in"][k, slot] = fi
         arr["fade_out"][k, slot] = fo
-        arr["best"][k, slot] = best
+        arr["entry"][k, slot] = entry
     return arr, host_dropped, effect
 
 
