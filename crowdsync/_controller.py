@@ -157,7 +157,8 @@ class LocomotionController:
         (the smoothed speed's trend; default ``fade_in``, when a new clip has its weight).
       fade_in, fade_out: the locomotion clips' fades in seconds (default 0.15).
       priority: their priority (default 1).
-      entry: ``"first"`` or ``"best"`` (cyclic clips only).
+      entry: ``"same"`` (default: enter the cycle at the element matching the current
+        support), ``"best"`` or ``"first"`` (the paper's).
       scale: the characters' leg lengths in metres (float or ``float[N]``; default the
         walk clip's own, i.e. the captured size).
       slots: the crowd's action slots ``A`` (default 4, as :class:`crowdsync.Crowd`).
@@ -188,7 +189,7 @@ class LocomotionController:
                  turn_in_place_rate: float = 2.0, step_turn: float = 0.6,
                  anticipate: float | None = None,
                  fade_in: float = 0.15, fade_out: float = 0.15, priority: float = 1.0,
-                 entry: str = "first", scale=None, slots: int = 4, locomotion_slots=None,
+                 entry: str = "same", scale=None, slots: int = 4, locomotion_slots=None,
                  rate_band=(0.8, 1.25), rate_range=(0.5, 2.0)):
         if not isinstance(library, ClipLibrary):
             raise TypeError(f"library: expected a crowdsync.ClipLibrary, got {type(library).__name__}")
