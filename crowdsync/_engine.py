@@ -421,7 +421,8 @@ def _join(s: CharState, lib: LibraryArrays, i, e0, f, uj, do):
         status=upd(s.status, jnp.int8(ACTIVE)),
         elem=upd(s.elem, rows.astype(_ELEM)), present=upd(s.present, ones), adv=upd(s.adv, ones),
         released=upd(s.released, ~ones),
-        planned=None if s.planned is None else upd(s.planned, ~ones),
+        # (``planned`` is kept: it records which slots took part in planning each row,
+        # and the candidates, rule and constraint recorded with it describe that planning.)
         ramp=upd(s.ramp, jnp.where(instant, 1.0, 0.0).astype(s.ramp.dtype)),
         slope=upd(s.slope, jnp.where(instant, 0.0, 1.0 / safe_fi).astype(s.slope.dtype)),
         tau0=upd(s.tau0, tau.astype(s.tau0.dtype)), seg0=upd(s.seg0, uj.astype(s.seg0.dtype)),

@@ -21,15 +21,6 @@ def clip_phase(clip, e):
     return int(p)
 
 
-def rule2_holds(phases_cand, prios, slots):
-    """The slots rule 2 holds, given candidate phases and priorities of planned slots."""
-    foot = [i for i in slots if phases_cand[i] in (Phase.RS, Phase.LS)]
-    best = max(foot, key=lambda i: (prios[i], -i))
-    x = phases_cand[best]
-    opp = Phase.LS if x == Phase.RS else Phase.RS
-    return {i for i in slots if phases_cand[i] == opp}
-
-
 def check_timeline(lib, tl, schedule, *, idle_step=0.25, min_step=0.02, tol=2e-4):
     clips = lib.clips
     # Which priority each slot's action had: from the schedule, by the join order.
@@ -60,12 +51,15 @@ def check_timeline(lib, tl, schedule, *, idle_step=0.25, min_step=0.02, tol=2e-4
                     diff = got - want
                 assert abs(diff) < tol, (s, i, got, want)
     # 3. Holds only when advancing all planned slots gives ERR; rule 2 exactly when it
-    # suffices. (The engine records the planning snapshot: a slot planned into a step may
-    # have left it since; its candidate is still there.)
+    # suffices. The engine records the planning snapshot: a slot planned into a step may
+    # have left it since (its candidate is still there), and a new action may have joined
+    # that slot after the step was planned. Rows 0 and 1 are never re-planned, so an
+    # action that joined during step s - 1 or s took no part in planning step s.
     for s in range(1, S):
         planned = [i for i in range(A) if tl.step_planned[s, i]]
         rule = int(tl.step_rule[s])
-        here = {i for i in planned if tl.step_clip[s, i] >= 0 and not tl.step_fresh[s, i]}
+        here = {i for i in planned if tl.step_clip[s, i] >= 0
+                and not tl.step_fresh[s, i] and not tl.step_fresh[s - 1, i]}
         held = {i for i in here if tl.step_held[s, i]}
         released = {i for i in here if tl.step_released[s, i]}
         if not planned:

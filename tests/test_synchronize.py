@@ -160,17 +160,46 @@ def test_random_schedules_keep_the_invariants(data):
             assert r.join_time >= r.command.t - 1e-9 and r.delay_steps >= 0 and not r.dropped
 
 
+def test_rule_record_survives_a_join_into_a_slot_that_left():
+    """A step planned by rule 3 with an action that then left, and whose slot a new action
+    joined, still records that action as planned (its candidate explains the rule).
+
+    Found by hypothesis: slot 2's non-cyclic clip ends on LS while slot 0 advances to RS,
+    so step 20 is planned by rule 3 (slot 2 released); slot 2 leaves at step 19, and a
+    new non-cyclic clip joins slot 2 at step 20. The join used to clear the planned flag.
+    """
+    clips = [cs.make_clip("idle", ["DS"], [1.0], cyclic=True),
+             cs.make_clip("c0", ["DS"], [0.05], cyclic=False),
+             cs.make_clip("c1", "LS DS RS DS RS DS RS DS RS".split(),
+                          [0.05781, 0.05781, 0.1578, 0.2078, 0.2078, 0.2, 0.3, 0.3, 0.2004], cyclic=True),
+             cs.make_clip("c2", "DS LS DS RS DS RS DS RS DS RS LS".split(),
+                          [0.05, 0.05, 0.05, 0.05, 0.15, 0.2, 0.2, 0.2, 0.2, 0.3, 0.3], cyclic=False),
+             cs.make_clip("c3", ["DS"], [0.05], cyclic=False)]
+    lib = cs.ClipLibrary(clips, capacity=6, max_length=12, neutral="idle")
+
+    def start(t, slot, clip):
+        return cs.Start(t=t, slot=slot, clip=clip, priority=0.0, fade_in=0.0, fade_out=0.0, entry="first")
+
+    sched = [cs.Stop(t=0.0, slot=0, fade_out=None), cs.Stop(t=0.0, slot=0, fade_out=None),
+             start(0.0, 0, 2), start(1.0, 0, 1), start(1.0, 2, 3), start(1.0, 0, 1), start(3.4375, 2, 1)]
+    tl = cs.synchronize(lib, sched, duration=5.0, fps=30, window=2)
+    check_timeline(lib, tl, sched)
+    s = 20
+    assert int(tl.step_rule[s]) == 3 and tl.step_fresh[s, 2] and tl.step_clip[s, 2] == 1
+    assert tl.step_planned[s].tolist() == [True, False, True, False]
+    assert tl.step_candidate[s].tolist() == [RS, DS, LS, DS]
+
+
 def test_new_values_compile_nothing():
     lib = _fig8_library()
     sched = [cs.Start(0.0, 0, "walk"), cs.Start(0.5, 1, "hop", priority=3.0)]
     cs.synchronize(lib, sched, duration=1.0, fps=60)
-    before = _crowd._crowd_run._cache_size()
     sched2 = [cs.Start(0.1, 1, "walk", priority=7.0, fade_in=0.5), cs.Start(0.3, 0, "hop", entry="best")]
-    cs.synchronize(lib, sched2, duration=3.0, fps=60, tension=0.4, idle_step=0.3, min_step=0.05,
-                   max_start_delay=None)
     bigger = lib.add(cs.make_clip("x", ["RS", "LS"], [0.2, 0.2], cyclic=True))
-    cs.synchronize(bigger, [cs.Start(0.0, 2, "x")], duration=0.5, fps=60)
-    assert _crowd._crowd_run._cache_size() == before
+    with no_compiles():
+        cs.synchronize(lib, sched2, duration=3.0, fps=60, tension=0.4, idle_step=0.3, min_step=0.05,
+                       max_start_delay=None)
+        cs.synchronize(bigger, [cs.Start(0.0, 2, "x")], duration=0.5, fps=60)
 
 
 def test_library_add_keeps_shapes():
