@@ -1,6 +1,6 @@
 """Frame budget of the crowd engine beside three baselines, on the same command traffic.
 
-What it measures (SPEC §8; research/performance.md §2.8 for the method):
+What it measures (SPEC §8):
 
 * ``jax``: ``cs.Crowd.step`` (one jitted call per frame for the whole crowd) for
   N = 1 000 .. 1 000 000 characters and A = 2, 4, 8 action slots, window 5, 60 Hz, on
@@ -48,7 +48,6 @@ import json
 import math
 import os
 import pathlib
-import platform
 import sys
 import time
 
@@ -60,6 +59,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import crowdsync as cs  # noqa: E402
+from crowdsync._xla import machine_line  # noqa: E402
 
 FPS = 60.0
 DT = 1.0 / FPS
@@ -468,17 +468,8 @@ def check(n=24, slots=4, n_frames=900, seed=3) -> bool:
 # --- reporting ----------------------------------------------------------------------------------------
 
 def machine() -> str:
-    cpu = platform.processor() or "cpu"
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, jax {jax.__version__}, "
-            f"numpy {np.__version__}, load average {os.getloadavg()[0]:.2f}")
+    """The machine (crowdsync's one description of it), numpy, and the load when printed."""
+    return f"{machine_line()}, numpy {np.__version__}, load average {os.getloadavg()[0]:.2f}"
 
 
 def print_table(rows):

@@ -94,7 +94,7 @@ sys.path.insert(0, str(HERE))
 
 import crowdsync as cs  # noqa: E402
 import baselines as B  # noqa: E402
-from _machine import machine  # noqa: E402
+from crowdsync._xla import machine  # noqa: E402
 
 DEFAULT_MOCAP = pathlib.Path(os.environ.get("CROWDSYNC_MOCAP", HERE.parents[1] / "shared" / "mocap"))
 FPS = 60.0

@@ -51,8 +51,7 @@ import crowdsync as cs  # noqa: F401  (applies the XLA:CPU flags before JAX star
 import jax
 import jax.numpy as jnp
 import numpy as np
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # benchmarks/, for _machine
-from _machine import machine  # noqa: E402
+from crowdsync._xla import machine  # noqa: E402
 
 HERE = pathlib.Path(__file__).resolve().parent
 ERR = int(cs.Phase.ERR)

@@ -7,7 +7,7 @@ Two measurements (SPEC §6):
    times, motion times, tension and time), for ``N`` characters × ``A`` slots, in the
    characters-first layout ``[N, A, 4]`` and the characters-minor one ``[4, N, A]``
    (``knot_axis=0``), beside the baseline measured in the same run: the engines' usual
-   piecewise-linear warp (UE/EMotionFX "fraction between markers", research/peers.md),
+   piecewise-linear warp (UE/EMotionFX "fraction between markers"),
    which has no smoothing and whose speed jumps at every knot.
 2. ``refine_warp`` on a batch of synthetic timelines (walk→run and run→walk transitions:
    the blend moves step durations from one gait's element durations to the other's while
@@ -41,8 +41,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from crowdsync._warp import refine_warp, step_warp
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # benchmarks/, for _machine
-from _machine import machine  # noqa: E402
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))  # the float64 reference
+from crowdsync._xla import machine  # noqa: E402
+from reference import ref_optimum  # noqa: E402
 
 HERE = pathlib.Path(__file__).resolve().parent
 
@@ -88,23 +89,6 @@ def transitions(b: int, k: int, seed: int = 0):
         T[i] = np.r_[0.0, np.cumsum(D)] + rng.uniform(0, 10)
         Y[i] = np.r_[0.0, np.cumsum(own_d)]
     return T.astype(np.float32), Y.astype(np.float32), np.ones((b, k), bool)
-
-
-def exact_optimum(T, Y, sweeps=500):
-    """min ∫τ''² over the interior tangents in the monotone box (convex QP), float64."""
-    T, Y = np.asarray(T, np.float64), np.asarray(Y, np.float64)
-    h = np.diff(T)
-    d = np.diff(Y) / h
-    card = (Y[2:] - Y[:-2]) / (T[2:] - T[:-2])
-    up = 3 * np.minimum(d[:-1], d[1:])
-    m = np.r_[d[0], np.clip(card, 0, up), d[-1]]
-    for _ in range(sweeps):
-        for j in range(1, len(T) - 1):
-            c2 = 8 / h[j - 1] + 8 / h[j]
-            c1 = 4 * (m[j - 1] - 3 * d[j - 1]) / h[j - 1] + 4 * (m[j + 1] - 3 * d[j]) / h[j]
-            m[j] = np.clip(-c1 / c2, 0.0, up[j - 1])
-    a, bb = m[:-1] - d, m[1:] - d
-    return float(np.sum(4 * (a * a + a * bb + bb * bb) / h))
 
 
 # ----------------------------------------------------------------------------------------
@@ -221,7 +205,7 @@ def bench_refine(b, k, subset, repeats, seed, path=None):
     it = np.asarray(out.iterations)
     # The exact reference handles full rows only (every knot valid, no zero-length step).
     full = [i for i in range(b) if V[i].all() and np.all(np.diff(T[i]) > 0)][:subset]
-    ex = np.array([exact_optimum(T[i], Y[i]) for i in full])
+    ex = np.array([ref_optimum(T[i], Y[i], sweeps=500)[0] for i in full])
     ok = ex > 0
     gap = (obj[full][ok] - ex[ok]) / ex[ok] if ok.any() else np.zeros(1)
     return dict(

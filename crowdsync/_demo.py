@@ -31,9 +31,7 @@ import dataclasses
 import html
 import json
 import math
-import os
 import pathlib
-import platform
 import sys
 import time
 from typing import Sequence
@@ -43,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _engine as E
+from . import _xla
 from .motion import _pose as P
 from .motion._bvh import read_bvh
 from .motion._contacts import detect_phases, extract_cycle
@@ -517,10 +516,7 @@ def _finite(obj):
     return obj
 
 
-def machine() -> str:
-    """A short description of this machine."""
-    return (f"{platform.machine()} {platform.system()}, {os.cpu_count()} CPUs, "
-            f"Python {platform.python_version()}, jax {jax.__version__} ({jax.default_backend()})")
+machine = _xla.machine_line  # a short description of this machine
 
 
 # --- the demo -----------------------------------------------------------------------------

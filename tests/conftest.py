@@ -1,10 +1,25 @@
-"""Strict numerics for every test (as equinox and diffrax do)."""
+"""Strict numerics for every test (as equinox and diffrax do), and the hypothesis profiles.
+
+Profiles (property tests set no ``max_examples`` or ``derandomize`` of their own):
+
+- ``ci`` (the default, also under ``CI=true``): derandomized, so a run cannot fail on a
+  new random draw; every run tries the same examples.
+- ``explore``: random and long, to search for new failures before a change lands
+  (``pytest tests/test_oracle.py --hypothesis-profile explore``). Keep every failure it
+  finds as an ``@example`` or an explicit test.
+"""
 
 import os
 import pathlib
 
 import jax
 import pytest
+from hypothesis import settings
+
+settings.register_profile("ci", derandomize=True, max_examples=100, print_blob=True)
+settings.register_profile("explore", derandomize=False, max_examples=1000, print_blob=True)
+# ``--hypothesis-profile NAME`` (hypothesis' pytest plugin) overrides this default.
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_numpy_dtype_promotion", "strict")

@@ -140,6 +140,34 @@ def hermite_segment(x, t0, tau0, t1, tau1, prev=None, nxt=None, tension=0.0):
     return h00 * tau0 + h10 * h * m0 + h01 * tau1 + h11 * h * m1
 
 
+def ref_optimum(T, Y, sweeps: int = 2000):
+    """The exact minimum of the warp's acceleration integral over one row of knots.
+
+    ``min ∫ τ''(t)² dt`` of the cubic Hermite through every knot ``(T[k], Y[k])`` (all
+    valid, ``T`` increasing), over the interior tangents in the monotone box
+    ``[0, 3 min(δ_{k-1}, δ_k)]``, the two ends keeping their secants: a convex tridiagonal
+    quadratic, solved by projected Gauss-Seidel in float64 from the limited cardinal
+    tangents. The oracle of ``refine_warp`` (tests and benchmarks/warp.py).
+
+    Returns:
+      ``(value, tangents)``: the minimum and the tangents ``float64[K]`` that reach it.
+    """
+    T, Y = np.asarray(T, np.float64), np.asarray(Y, np.float64)
+    h = np.diff(T)
+    d = np.diff(Y) / h
+    up = 3 * np.minimum(d[:-1], d[1:])
+    card = (Y[2:] - Y[:-2]) / (T[2:] - T[:-2])
+    m = np.r_[d[0], np.clip(card, 0.0, up), d[-1]]
+    for _ in range(sweeps):
+        for k in range(1, len(T) - 1):
+            # d/dm_k of 4(a² + ab + b²)/h over the two segments beside knot k, set to 0.
+            c2 = 8 / h[k - 1] + 8 / h[k]
+            c1 = 4 * (m[k - 1] - 3 * d[k - 1]) / h[k - 1] + 4 * (m[k + 1] - 3 * d[k]) / h[k]
+            m[k] = np.clip(-c1 / c2, 0.0, up[k - 1])
+    a, b = m[:-1] - d, m[1:] - d
+    return float(np.sum(4 * (a * a + a * b + b * b) / h)), m
+
+
 class _ClipInfo:
     """Extended indexing of one clip's sequence (SPEC §3), unbounded element indices."""
 

@@ -185,7 +185,7 @@ def test_cyclic_merge_across_the_wrap():
     assert p.tolist() == [DS] and d.tolist() == [pytest.approx(0.3)] and t0 == 0.0
 
 
-@settings(max_examples=40, deadline=None)
+@settings(deadline=None)
 @given(codes=st.lists(st.integers(0, 3), min_size=2, max_size=60),
        fps=st.sampled_from([20.0, 60.0, 120.0]), min_frames=st.integers(0, 4), cyclic=st.booleans())
 def test_phase_sequences_are_always_valid(codes, fps, min_frames, cyclic):

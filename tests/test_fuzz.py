@@ -216,7 +216,7 @@ def test_unmutated_inputs_parse(bvh_texts, asf_amc_texts, tmp_path):
         _check_motion(cs.read_asf_amc(tmp_path / "a.asf", tmp_path / "a.amc"))
 
 
-@settings(max_examples=100, **SETTINGS)
+@settings(**SETTINGS)
 @given(data=st.data())
 def test_bvh_reader_raises_only_motion_file_errors(bvh_texts, data):
     text = data.draw(st.sampled_from(bvh_texts))
@@ -229,7 +229,7 @@ def test_bvh_reader_raises_only_motion_file_errors(bvh_texts, data):
     _check_motion(m)
 
 
-@settings(max_examples=60, **SETTINGS)
+@settings(**SETTINGS)
 @given(data=st.data())
 def test_asf_amc_reader_raises_only_motion_file_errors(asf_amc_texts, data):
     asf, amc = data.draw(st.sampled_from(asf_amc_texts))
@@ -296,7 +296,7 @@ def field_values(draw):
 FIELDS = ("start", "clip", "priority", "fade_in", "fade_out", "entry", "stop", "stop_fade", "reset")
 
 
-@settings(max_examples=150, **SETTINGS)
+@settings(**SETTINGS)
 @given(data=st.data())
 def test_commands_fuzz_raises_only_value_or_type_errors(data):
     names = data.draw(st.lists(st.sampled_from(FIELDS), unique=True, max_size=5))
@@ -368,7 +368,7 @@ def _random_batch(crowd: cs.Crowd, lib: cs.ClipLibrary, rng: np.random.Generator
     return jax.tree_util.tree_map(lambda x: x.reshape((f, n) + x.shape[1:]), cmds)
 
 
-@settings(max_examples=12, **SETTINGS)
+@settings(**SETTINGS)
 @given(lib=libraries(), seed=st.integers(0, 2**31 - 1), density=st.sampled_from([0.02, 0.1, 0.4]),
        priorities=st.sampled_from([(0.0, 1.0, 2.0), (1.0,), (-1e30, 0.0, 1e30), (3e38, -3e38)]),
        fades=st.sampled_from([(0.0,), (0.0, 0.1, 0.3), (1e-30, 1e30), (1e-3, 5.0)]),

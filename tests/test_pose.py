@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from crowdsync.motion._bvh import read_bvh
-from crowdsync.motion._pose import (COMMON_JOINTS, _animate, animate, animate_library, blend_poses, blend_root,
+from compiles import no_compiles
+from crowdsync.motion._pose import (COMMON_JOINTS, animate, animate_library, blend_poses, blend_root,
                              common_joints, integrate_root, make_pose_library, root_path,
                              sample_library, sample_pose, to_world)
 from crowdsync.motion._skeleton import NormalizedMotion, find_feet, heading_of, normalize
@@ -150,9 +151,8 @@ def test_animate_jit_vmap_and_library(walks):
         one = animate_library(lib, ids[i], taus[i], weights[i], 1 / 120, scale[i])
         np.testing.assert_allclose(batched[i], one, atol=1e-5)
     # New values, same shapes: nothing recompiles.
-    before = _animate._cache_size()
-    animate_library(lib, ids[0], taus[0] + 1.0, weights[0] * 0.5, 1 / 60, 1.7, heading0=2.0)
-    assert _animate._cache_size() == before
+    with no_compiles():
+        jax.block_until_ready(animate_library(lib, ids[0], taus[0] + 1.0, weights[0] * 0.5, 1 / 60, 1.7, heading0=2.0))
     # The library samples like the clip itself (per-clip cyclic flags).
     pose = sample_library(lib, jnp.asarray([1, 0]), jnp.asarray([5.0, 0.1]))
     np.testing.assert_allclose(pose.local[0], _sample(walks[1], jnp.float32(5.0), True).local, atol=1e-5)

@@ -633,7 +633,7 @@ def check_timeline(tl, clips, params):
             assert c["delay_steps"] == msd + 1
 
 
-@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.one_of(scenarios(), conflict_scenarios(), conflict_scenarios()))
 def test_properties_random_schedules(scenario):
     clips, sched, duration, fps, params = scenario

@@ -13,6 +13,8 @@ import pytest
 import crowdsync as cs
 from crowdsync._warp import acceleration_integral, hermite_warp, refine_warp, warp_tangents
 
+from reference import ref_optimum
+
 KNOT_TOL = 1e-6
 SAMPLES = 48  # per segment, for the monotonicity check
 REQUESTS = (1.3, 1.42, 1.55)  # seconds: different phases of the outgoing gait
@@ -23,22 +25,6 @@ def _secants(T, Y, V):
     dt = np.diff(T, axis=1).astype(np.float64)
     seg = V[:, 1:] & V[:, :-1] & (dt > 0)
     return np.where(seg, np.diff(Y, axis=1).astype(np.float64) / np.where(seg, dt, 1.0), 0.0)
-
-
-def _exact_optimum(t, y, sweeps=400):
-    """min ∫τ''² over the interior tangents of one row in the monotone box (float64 projected
-    Gauss-Seidel on the convex quadratic; the ends keep their secants)."""
-    h = np.diff(t)
-    d = np.diff(y) / h
-    m = np.r_[d[0], np.zeros(len(t) - 2), d[-1]]
-    up = 3 * np.minimum(d[:-1], d[1:])
-    for _ in range(sweeps):
-        for j in range(1, len(t) - 1):
-            c2 = 8 / h[j - 1] + 8 / h[j]
-            c1 = 4 * (m[j - 1] - 3 * d[j - 1]) / h[j - 1] + 4 * (m[j + 1] - 3 * d[j]) / h[j]
-            m[j] = np.clip(-c1 / c2, 0.0, up[j - 1])
-    a, b = m[:-1] - d, m[1:] - d
-    return float(np.sum(4 * (a * a + a * b + b * b) / h))
 
 
 def _switch(lib, a, b, t, stop):
@@ -140,7 +126,7 @@ def test_refine_lowers_the_acceleration_integral(knots, refined):
     # Two run→walk rows keep most of their integral whatever the tangents: a walk's single
     # support joined against the run's flight plays at 4.3 times its speed for 0.1 s, between
     # steps at 0.47 and 0.8; the knots themselves force that acceleration.
-    exact = np.array([_exact_optimum(T[r, V[r]].astype(np.float64), Y[r, V[r]].astype(np.float64))
+    exact = np.array([ref_optimum(T[r, V[r]], Y[r, V[r]], sweeps=400)[0]
                       for r in range(T.shape[0])])
     np.testing.assert_allclose(obj[moving], exact[moving], rtol=1e-4)
     assert obj.sum() <= exact.sum() * (1 + 1e-5)

@@ -8,9 +8,9 @@ from hypothesis import strategies as st
 
 import crowdsync as cs
 from crowdsync import Phase
-from crowdsync import _crowd
 
 from checks import check_timeline
+from compiles import no_compiles
 from strategies import libraries, schedules
 
 DS, RS, LS, FL, ERR = (int(p) for p in Phase)
@@ -147,7 +147,7 @@ def test_blend_layers_share_by_priority():
     assert w[3] == 0.0 and float(neutral) == pytest.approx(0.0, abs=1e-7)
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(data=st.data())
 def test_random_schedules_keep_the_invariants(data):
     lib = data.draw(libraries())

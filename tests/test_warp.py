@@ -1,7 +1,5 @@
 """Tests of the time warp (crowdsync/_warp.py, SPEC §6)."""
 
-import contextlib
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,11 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from jax.test_util import check_grads
 
+from compiles import no_compiles
+from reference import ref_optimum
 from crowdsync._warp import (
-    _hermite_warp,
-    _refine_warp,
-    _smooth_warp,
-    _step_warp,
     acceleration_integral,
     hermite_warp,
     refine_warp,
@@ -24,8 +20,7 @@ from crowdsync._warp import (
 )
 
 K = 12  # every hypothesis row is padded to 12 knots, so each jitted kernel compiles once
-HYP = settings(max_examples=30, deadline=None)
-HYP_REFINE = settings(max_examples=12, deadline=None)
+HYP = settings(deadline=None)
 REL32 = 1e-6  # float32 knot exactness, relative to the row's motion-time scale
 
 
@@ -74,24 +69,6 @@ def ref_eval(T, Y, valid, m, t):
              + (-6 * s**2 + 6 * s) * Y[i + 1] / h + (3 * s**2 - 2 * s) * m[i + 1])
         out_y.append(y), out_v.append(v)
     return np.array(out_y), np.array(out_v)
-
-
-def ref_optimum(T, Y, sweeps=2000):
-    """Exact box-constrained minimum of ∫τ''² over the interior tangents of one full row
-    (projected Gauss-Seidel on the convex tridiagonal quadratic)."""
-    T, Y = np.asarray(T, float), np.asarray(Y, float)
-    h = np.diff(T)
-    d = np.diff(Y) / h
-    m = ref_tangents(T, Y, np.ones(len(T), bool), 0.0)
-    up = 3 * np.minimum(d[:-1], d[1:])
-    for _ in range(sweeps):
-        for k in range(1, len(T) - 1):
-            # ∂/∂m_k of 4(a²+ab+b²)/h on the two segments beside knot k, set to 0.
-            c2 = 8 / h[k - 1] + 8 / h[k]
-            c1 = 4 * (m[k - 1] - 3 * d[k - 1]) / h[k - 1] + 4 * (m[k + 1] - 3 * d[k]) / h[k]
-            m[k] = np.clip(-c1 / c2, 0.0, up[k - 1])
-    a, b = m[:-1] - d, m[1:] - d
-    return np.sum(4 * (a * a + a * b + b * b) / h), m
 
 
 # ----------------------------------------------------------------------------------------
@@ -543,7 +520,7 @@ def walk_rows(seeds=(0, 1, 2)):
     return [(*walk_to_run(seed=s, start=2 + s), np.ones(K, bool)) for s in seeds]
 
 
-@HYP_REFINE
+@HYP
 @given(knot_rows())
 def test_refine_keeps_knots_and_monotonicity(r):
     T, Y, V, kappa = f32(r["T"]), f32(r["Y"]), r["valid"], r["tension"]
@@ -603,22 +580,6 @@ def test_refine_rows_are_independent():
 # Compilation.
 
 
-@contextlib.contextmanager
-def count_compiles():
-    """Counts XLA backend compilations inside the block (jax.monitoring events)."""
-    events = []
-
-    def listener(name, _secs, **_kw):
-        if name == "/jax/core/compile/backend_compile_duration":
-            events.append(name)
-
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    try:
-        yield events
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listener)
-
-
 def test_new_values_compile_nothing():
     rng = np.random.default_rng(7)
 
@@ -643,29 +604,24 @@ def test_new_values_compile_nothing():
         jax.block_until_ready(out)
 
     run(*data(), 30, 1e-6)
-    sizes = [f._cache_size() for f in (_smooth_warp, _step_warp, _hermite_warp, _refine_warp)]
-    with count_compiles() as events:
+    with no_compiles():
         run(*data(), 40, 1e-5)
         run(*data(), 10, 0.0)
-    assert events == []
-    assert [f._cache_size() for f in (_smooth_warp, _step_warp, _hermite_warp, _refine_warp)] == sizes
 
     # The engine's case: step_warp inside the caller's jit with traced flags and tension.
     engine = jax.jit(jax.vmap(lambda *a: step_warp(*a)))
     T, Y, V, t, kappa, hp, hn, u = data()
     jax.block_until_ready(engine(T[:, :4], Y[:, :4], hp, hn, kappa, u))
-    with count_compiles() as events:
+    with no_compiles():
         T, Y, V, t, kappa, hp, hn, u = data()
         jax.block_until_ready(engine(T[:, :4], Y[:, :4], hp, hn, kappa, u))
-    assert events == []
 
 
 def test_compile_counter_sees_compiles():
     """The guard above would notice a recompilation (a new shape compiles)."""
-    with count_compiles() as events:
+    with pytest.raises(AssertionError, match="compilation"), no_compiles():
         smooth_warp(np.arange(13, dtype=np.float32), np.arange(13, dtype=np.float32), np.ones(13, bool), 0.0,
                     np.zeros(3, np.float32))
-    assert len(events) >= 1
 
 
 # ----------------------------------------------------------------------------------------
