@@ -1227,3 +1227,99 @@ def ref_synchronize(clips: Sequence[Clip], schedule: Sequence[dict], *, duration
         commands.append(rec)
     return RefTimeline(steps=steps, commands=commands, stops=ch.stops, frames=ch.frames,
                        slots=ch.A, window=ch.nk)
+
+
+# ------------------------------------------------------------------------------------
+# Pure stage functions: one stage of the character above from explicit inputs (for the
+# planner's unit tests). Each builds a RefCharacter in the given situation and runs the
+# method that does the work, so the stage is exactly the one ``ref_synchronize`` runs.
+# ------------------------------------------------------------------------------------
+
+
+def _stage(clips, clip, priority, status, rows, window: int, *, idle_step: float = 0.25,
+           min_step: float = 0.02, rem=None) -> RefCharacter:
+    """A character whose slot ``i`` plays ``clip[i]`` (-1: free) with ``priority[i]`` and
+    ``status[i]``, and whose window rows are ``rows`` (dicts of per-slot lists
+    ``present``, ``e`` (unbounded), ``adv``, ``released``; missing rows stay empty)."""
+    a = len(clip)
+    ch = RefCharacter(clips, window=window, slots=a, idle_step=idle_step, min_step=min_step,
+                      max_start_delay=None)
+    for i, c in enumerate(clip):
+        if c >= 0:
+            ch.slots[i].status = int(status[i])
+            ch.slots[i].req = _Request(rid=-1, slot=i, clip=int(c), priority=float(priority[i]),
+                                       fade_in=0.0, fade_out=0.0, entry="first", frame=0)
+            ch.slots[i].rem = 0.0 if rem is None else float(rem[i])
+    for r, row in enumerate(rows):
+        for key in ("present", "e", "adv", "released"):
+            if key in row:
+                setattr(ch.rows[r], key, [type(getattr(ch.rows[r], key)[0])(x) for x in row[key]])
+    return ch
+
+
+def ref_plan_row(clips, clip, priority, prev_e, participants, window: int = 2) -> dict:
+    """Plans one step from the step before it (rules 1–3), for the ``participants``.
+
+    Returns:
+      ``dict(e, adv, released, rule)``: per-slot unbounded elements of the new step (-1 for
+      non-participants), whether each advanced, whether it was released, the rule used.
+    """
+    a = len(clip)
+    status = [ACTIVE if p else LEAVING for p in participants]
+    prev = dict(present=[bool(c >= 0) for c in clip], e=[int(x) for x in prev_e])
+    ch = _stage(clips, clip, priority, status, [{}, prev], window)
+    ch._plan(2)
+    row = ch.rows[2]
+    return dict(e=[row.e[i] if row.present[i] else -1 for i in range(a)], adv=list(row.adv),
+                released=list(row.released), rule=row.rule)
+
+
+def ref_try_start(clips, clip, rows, new_clip: int, entry: str, window: int) -> int | None:
+    """The entry element at which a start of ``new_clip`` joins the window, or None.
+
+    ``rows``: the window's ``window + 1`` rows (``present``, ``e``, ``released``) of the
+    slots already playing ``clip``; the start goes into a free extra slot.
+    """
+    a = len(clip) + 1
+    full = [dict(present=list(r["present"]) + [False], e=list(r["e"]) + [-1],
+                 released=list(r["released"]) + [False]) for r in rows]
+    ch = _stage(clips, list(clip) + [-1], [0.0] * a, [ACTIVE] * a, full, window)
+    got = []
+    ch._join = lambda req, e0, f, t, boundary: got.append(e0)  # the join itself is not this stage
+    req = _Request(rid=-1, slot=a - 1, clip=int(new_clip), priority=0.0, fade_in=0.0, fade_out=0.0,
+                   entry=entry, frame=0)
+    ch.commands = {-1: {}}
+    ch._try(req, 0.0, 0.0, boundary=True)
+    return got[0] if got else None
+
+
+def ref_leave_pass(clips, clip, rows, leaving) -> list[bool]:
+    """Which leavers leave the two frozen steps (one pass in slot order, each seeing the
+    removals before it), as the boundary does; ``rows``: rows 0 and 1."""
+    a = len(clip)
+    ch = _stage(clips, clip, [0.0] * a, [LEAVING if lv else ACTIVE for lv in leaving], rows, 2)
+    removed: set[int] = set()
+    for i in range(a):
+        if leaving[i] and all(ch._row_support(ch.rows[r], removed | {i}) != ERR for r in (0, 1)):
+            removed.add(i)
+    return [i in removed for i in range(a)]
+
+
+def ref_freeze_row1(clips, clip, priority, status, rows, rem, vote_act, window: int, *,
+                    idle_step: float = 0.25, min_step: float = 0.02) -> dict:
+    """Freezes step ``c + 1``: shares, votes and duration (the vote-weighted mean).
+
+    ``rows``: the window rows 0 .. window (``present``, ``e``, ``adv``); ``rem``: each
+    slot's motion time of its row-1 element not yet allotted; ``vote_act``: the activation
+    each voter is heading for.
+
+    Returns:
+      ``dict(d, v, D, voted, clamped, rem)``.
+    """
+    ch = _stage(clips, clip, priority, status, rows, window, idle_step=idle_step,
+                min_step=min_step, rem=rem)
+    ch._vote_act = lambda i, t: float(vote_act[i])
+    ch._freeze_row1(0.0)
+    row = ch.rows[1]
+    return dict(d=list(row.d), v=list(row.v), D=row.D, voted=row.voted, clamped=row.clamped,
+                rem=[s.rem if s.req is not None else 0.0 for s in ch.slots])
