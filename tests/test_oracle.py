@@ -2,13 +2,17 @@
 
 `synchronize` (the crowd engine's frame step for one character, float32) and
 `ref_synchronize` (scalar, event-driven, float64, written separately from the spec) must
-give identical element tables, supports, holds and joins on random schedules. Float32
-and float64 can put an event that lands within ~1e-6 s of a step boundary on different
-sides of it; such schedules are detected (the two disagree on a step duration by more
-than float32 noise before any discrete difference) and counted, and must stay rare.
-"""
+give identical element tables, supports, holds, releases, step durations and joins on
+random schedules, and the same frames to float32 noise.
 
-import dataclasses
+One difference is allowed, and only where it can be named: float32 and float64 can put a
+step boundary that lies within ``TIE`` of a frame's end on different sides of it, so that
+one frame shows the step before the boundary in one and the step after it in the other.
+Such a frame (a *tie frame*: a reference boundary within ``TIE`` of its end) is forgiven
+alone, and every other frame is still compared. Steps that open at or after
+the last frame's end (less 1e-6 s) are not compared (whether a step opens at the very end
+of the run is such a tie, with no frame to show it). Everything discrete is compared exactly.
+"""
 
 import numpy as np
 import pytest
@@ -20,8 +24,16 @@ import crowdsync as cs
 from reference import ref_synchronize
 from strategies import libraries, schedules
 
-FPS = 31.0  # not a divisor of the strategies' round durations: fewer exact frame/boundary ties
+# Frame ends k / FPS never fall on the strategies' round times: the nearest multiple of
+# 0.05 s (the durations' grid, and 0.25 s idle steps) is 1.6e-4 s away within 10 s (31 fps
+# put frame ends on every whole second, where 20 steps of 0.05 s end).
+FPS = 30.7
 DURATION = 5.0
+N_FRAMES = int(np.ceil(DURATION * FPS - 1e-9))
+TIE = 1e-5  # s: how near a frame's end a boundary must be for float32/float64 to straddle it
+STEP_END = N_FRAMES / FPS - 1e-6  # steps opening at or after the last frame's end are not compared
+TIME_TOL = 1e-4  # s: float32 noise on step starts, durations and join times
+FRAME_TOL = 2e-4  # float32 noise on motion times (s) and weights
 
 
 def _as_dicts(sched):
@@ -37,57 +49,71 @@ def _as_dicts(sched):
     return out
 
 
+def tie_frames(boundaries, n_frames):
+    """Frames (reported at their end ``(f + 1) / FPS``) with a boundary within ``TIE`` of their end."""
+    ends = np.arange(1, n_frames + 1) / FPS
+    b = np.asarray(boundaries, np.float64)
+    if b.size == 0:
+        return set()
+    near = np.abs(ends[:, None] - b[None, :]).min(1)
+    return {int(f) for f in np.flatnonzero(near < TIE)}
+
+
 def compare(lib, sched, window):
+    """``(problems, forgiven)``: every mismatch that is not a tie, and the tie frames forgiven."""
     tl = cs.synchronize(lib, sched, duration=DURATION, fps=FPS, window=window)
     ref = ref_synchronize(list(lib.clips), _as_dicts(sched), duration=DURATION, fps=FPS, window=window)
     ra = ref.arrays()
-    s_ref = ra["steps.element"].shape[0]
-    s_eng = tl.num_steps
-    n = min(s_ref, s_eng)
-    # Step starts agree while the timelines agree (float32 noise only).
+    problems = []
     start_ref = np.asarray([r["t_real"] for r in ref.steps])
-    for s in range(n):
-        if abs(start_ref[s] - tl.step_start[s]) > 1e-4:
-            return f"step {s} start {tl.step_start[s]} vs {start_ref[s]}"
-        el_ref = ra["steps.element"][s]
-        el_eng = tl.step_element[s]
-        if not np.array_equal(el_ref, el_eng):
-            near = np.min(np.abs(start_ref[s] - np.arange(int(DURATION * FPS) + 1) / FPS))
-            return f"step {s}: elements {el_eng} vs reference {el_ref} (nearest frame {near:.2e} s)"
-        if int(ra["steps.support"][s]) != int(tl.step_support[s]):
-            return f"step {s}: support differs"
-        if not np.array_equal(np.asarray(ra["steps.held"][s], bool), tl.step_held[s]):
-            return f"step {s}: holds differ"
-        if not np.array_equal(np.asarray(ra["steps.released"][s], bool), tl.step_released[s]):
-            return f"step {s}: releases differ"
+    dur_ref = np.asarray([r["D"] for r in ref.steps])
+    fin_ref = np.asarray([r["finished"] for r in ref.steps])
+    s_ref = int((start_ref < STEP_END).sum())
+    s_eng = int((tl.step_start < STEP_END).sum())
     if s_ref != s_eng:
-        extra = tl.step_start[n] if s_eng > s_ref else start_ref[n]
-        near = np.min(np.abs(extra - np.arange(int(DURATION * FPS) + 1) / FPS))
-        return f"{s_eng} steps vs reference {s_ref} (nearest frame {near:.2e} s)"
-    # Frames: support, phases, clips exactly; motion times and weights to float32 noise.
-    bounds = start_ref[1:]
-    for name, a, b in (("support", ra["frames.support"], tl.support), ("clip", ra["frames.clip"], tl.clip)):
-        bad = np.flatnonzero((a != b).reshape(a.shape[0], -1).any(1))
-        if bad.size:
-            f = int(bad[0])
-            near = np.min(np.abs(bounds - (f + 1) / FPS), initial=np.inf)
-            return f"frame {f}: {name} differs (nearest frame {near:.2e} s)"
+        problems.append(f"{s_eng} steps open before {STEP_END} vs reference {s_ref}")
+    for s in range(min(s_ref, s_eng)):
+        checks = (
+            ("start", abs(start_ref[s] - tl.step_start[s]) <= TIME_TOL),
+            ("elements", np.array_equal(ra["steps.element"][s], tl.step_element[s])),
+            ("clips", np.array_equal(ra["steps.clip"][s], tl.step_clip[s])),
+            ("support", int(ra["steps.support"][s]) == int(tl.step_support[s])),
+            ("holds", np.array_equal(np.asarray(ra["steps.held"][s], bool), tl.step_held[s])),
+            ("releases", np.array_equal(np.asarray(ra["steps.released"][s], bool), tl.step_released[s])),
+            # (whether the last step compared ended before the run's end is the end's tie)
+            ("finished", bool(fin_ref[s]) == bool(tl.step_finished[s]) or s == min(s_ref, s_eng) - 1),
+            ("duration", not (fin_ref[s] and tl.step_finished[s])
+             or abs(dur_ref[s] - tl.step_duration[s]) <= TIME_TOL))
+        bad = [name for name, ok in checks if not ok]
+        if bad:  # discrete from here on: the rest of the timeline follows from this step
+            problems.append(f"step {s}: {', '.join(bad)} differ: elements {tl.step_element[s]} vs "
+                            f"reference {ra['steps.element'][s]}, start {tl.step_start[s]:.7f} vs {start_ref[s]:.7f}")
+            break
+    # Frames: support and clips exactly, motion times and weights to float32 noise; a tie
+    # frame is forgiven alone.
+    n_frames = tl.support.shape[0]
+    ties = tie_frames(start_ref[1:], n_frames)
+    forgiven = set()
     tau_ref = np.nan_to_num(ra["frames.tau"], nan=0.0)
-    played = tl.clip >= 0
-    err = np.abs(np.where(played, tl.motion_time - tau_ref, 0.0))
-    for i in range(err.shape[1]):  # modulo the cycle for cyclic clips
-        for f in np.flatnonzero(err[:, i] > 1e-4):
-            c = lib.clips[tl.clip[f, i]]
-            if c.cyclic:
-                err[f, i] = abs((tl.motion_time[f, i] - tau_ref[f, i] + c.total / 2) % c.total - c.total / 2)
-    if err.max(initial=0) > 2e-4:
-        f, i = np.unravel_index(np.argmax(err), err.shape)
-        return f"motion time differs by {err.max():.2e} at frame {f} slot {i}"
-    werr = np.abs(ra["frames.weight"] - tl.weight).max(1)
-    if werr.max(initial=0) > 2e-4:
-        f = int(np.argmax(werr))
-        near = np.min(np.abs(bounds - (f + 1) / FPS), initial=np.inf)
-        return f"frame {f}: weights differ by {werr[f]:.2e} (nearest frame {near:.2e} s)"
+    err = np.abs(np.where(tl.clip >= 0, tl.motion_time - tau_ref, 0.0))
+    for f, i in zip(*np.nonzero(err > FRAME_TOL)):  # modulo the cycle for cyclic clips
+        c = lib.clips[tl.clip[f, i]]
+        if c.cyclic:
+            err[f, i] = abs((tl.motion_time[f, i] - tau_ref[f, i] + c.total / 2) % c.total - c.total / 2)
+    frame_bad = {
+        "support": ra["frames.support"] != tl.support,
+        "clip": (ra["frames.clip"] != tl.clip).any(1),
+        "motion time": (err > FRAME_TOL).any(1),
+        "weights": (np.abs(ra["frames.weight"] - tl.weight) > FRAME_TOL).any(1),
+    }
+    for f in range(n_frames):
+        bad = [name for name, m in frame_bad.items() if m[f]]
+        if not bad:
+            continue
+        if f in ties:
+            forgiven.add(f)
+        else:
+            problems.append(f"frame {f}: {', '.join(bad)} differ")
     # Commands: joins and drops.
     ref_cmds = {r["index"]: r for r in ref.commands}
     for r in tl.commands:
@@ -95,38 +121,38 @@ def compare(lib, sched, window):
             continue
         rr = ref_cmds[r.index]
         if (rr["join_time"] is None) != (r.join_time is None):
-            return f"command {r.index}: joined {r.join_time} vs reference {rr['join_time']}"
-        if r.join_time is not None and abs(rr["join_time"] - r.join_time) > 1e-4:
-            return f"command {r.index}: join time {r.join_time} vs {rr['join_time']}"
-    return None
+            problems.append(f"command {r.index}: joined {r.join_time} vs reference {rr['join_time']}")
+        elif r.join_time is not None and abs(rr["join_time"] - r.join_time) > TIME_TOL:
+            problems.append(f"command {r.index}: join time {r.join_time} vs {rr['join_time']}")
+        if bool(rr["dropped"]) != bool(r.dropped):
+            problems.append(f"command {r.index}: dropped {r.dropped} vs reference {rr['dropped']}")
+    return problems, sorted(forgiven)
 
 
-def _near_tie(msg):
-    return msg is not None and "nearest frame" in msg and float(msg.split("nearest frame ")[1].split()[0]) < 1e-5
+TIES = {"examples": 0, "forgiven_examples": 0, "forgiven_frames": 0, "frames": 0}
 
 
-TIES = {"ties": 0, "runs": 0}
-
-
-@settings(max_examples=250, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(data=st.data())
 def test_engine_matches_reference(data):
     lib = data.draw(libraries())
     sched = data.draw(schedules(lib))
     window = data.draw(st.sampled_from([2, 5]))
-    msg = compare(lib, sched, window)
-    TIES["runs"] += 1
-    if _near_tie(msg):
-        TIES["ties"] += 1
-        return  # float32 vs float64 on a boundary tie: not a disagreement of the algorithm
-    assert msg is None, f"{msg}\n{lib!r}\n{sched}"
+    problems, forgiven = compare(lib, sched, window)
+    assert not problems, f"{problems}\n{lib!r}\n{sched}\nwindow={window}"
+    TIES["examples"] += 1
+    TIES["frames"] += N_FRAMES
+    TIES["forgiven_frames"] += len(forgiven)
+    TIES["forgiven_examples"] += bool(forgiven)
 
 
 def test_boundary_ties_are_rare():
-    if TIES["runs"] == 0:
-        pytest.skip("runs after test_engine_matches_reference")
-    assert TIES["ties"] <= 0.05 * TIES["runs"], TIES
+    """At most 5 % of the examples have a forgiven tie frame (runs the sample if not run yet)."""
+    if TIES["examples"] == 0:
+        test_engine_matches_reference()
+    assert TIES["examples"] > 0
+    print(f"boundary ties: {TIES}")  # (shown with -rA or -s)
+    assert TIES["forgiven_examples"] <= 0.05 * TIES["examples"], TIES
 
 
 def test_engine_matches_reference_on_busy_walk_run_schedule():
@@ -140,4 +166,4 @@ def test_engine_matches_reference_on_busy_walk_run_schedule():
              cs.Start(1.3, 2, 4, priority=3.0, fade_in=0.1, fade_out=0.2), cs.Stop(1.9, 2),
              cs.Start(2.2, 3, 3, priority=4.0, fade_out=0.1), cs.Stop(3.0, 1, fade_out=0.5),
              cs.Start(3.3, 2, 2, priority=1.5, entry="best"), cs.Stop(4.2, 0)]
-    assert compare(lib, sched, 5) is None
+    assert compare(lib, sched, 5) == ([], [])
