@@ -1,7 +1,7 @@
 """Plain-Python reference of one character's support-phase synchronization (test oracle).
 
-This is an independent, scalar, event-driven float64 transcription of SPEC §3–§5 and §8
-as refined by ``notes/semantics.md``: one character, no JAX, no vectorization. It is the
+This is an independent, scalar, event-driven float64 transcription of SPEC §3–§5 and §8:
+one character, no JAX, no vectorization. It is the
 oracle the JAX crowd engine is tested against, and the "straightforward per-character
 Python implementation" baseline of the benchmarks.
 
@@ -9,8 +9,8 @@ It imports nothing from crowdsync but the phase algebra and :class:`Clip`. Eleme
 indices are unbounded (the entry element ``e0``, then ``e0 + 1``, ...), and time is kept as
 the current step's start ``T`` (character time) plus ``u``, the character time since it.
 
-Places where the spec leaves room, or where ``semantics.md`` and ``SPEC.md`` seem to differ,
-are marked ``# READING:``; the lead checks that the engine reads them the same way.
+Places where the spec leaves room for more than one reading are marked ``# READING:``;
+the tests check that the engine reads them the same way.
 
 Public names:
   * :class:`RefCharacter`: ``step(commands, dt, rate=1.0) -> dict`` runs one frame.
@@ -317,7 +317,7 @@ class RefCharacter:
       tension: ``κ`` of the cardinal warp, in ``[0, 1)``.
       virtual_join_knot: the knot before ``T_{c+1}`` of an action that joined during step
         ``c``. False (default, SPEC §6: "a first knot at its join"): its join knot
-        ``(t_join, τ_join)``. True (the literal formula of semantics.md): the virtual
+        ``(t_join, τ_join)``. True (another reading): the virtual
         knot ``(T_c, τ(T_{c+1}) - d(c))``, collinear with it but not the same tangent.
       check: assert the window invariants after every change (slow; for tests).
 
@@ -464,8 +464,8 @@ class RefCharacter:
         """The activation a voter is heading for: 1 if active (uncapped), else current."""
         if self.slots[i].status == ACTIVE:
             # READING: an ACTIVE action heads for 1 (even while fading in); one capped by
-            # its clip's end heads for min(1, cap). semantics.md says "the current
-            # effective activation" for capped ones: the same once faded in, but 0 for a
+            # its clip's end heads for min(1, cap). Another reading, "the current
+            # effective activation" for capped ones, is the same once faded in, but 0 for a
             # capped action at its join (a short non-cyclic clip with a fade-in), which
             # would make a step that has a voter have no vote at all.
             return min(1.0, self._cap(i))
@@ -585,7 +585,7 @@ class RefCharacter:
             clip = self._clip(i)
             m = clip.length(row.e[i]) if row.adv[i] else s.rem
             # READING: the share divides by the *consecutive* rows showing the element
-            # (SPEC: "consecutive planned steps"); semantics.md's "number of rows j+1..nk
+            # (SPEC: "consecutive planned steps"); another reading, "number of rows j+1..nk
             # where present with adv False" would also count holds of a later element.
             count = 1
             for r in range(2, self.nk + 1):
@@ -728,7 +728,7 @@ class RefCharacter:
                 ends[i] = s.seg_tau0 + s.seg_len
                 # READING: the knot before T_{c+1} of an action that joined during step c
                 # is its join knot (SPEC §6: "a first knot at its join"), which keeps the
-                # warp C1 at T_{c+1}; semantics.md's formula (T_c - D_prev, tau0 - d_prev)
+                # warp C1 at T_{c+1}; another reading's formula (T_c - D_prev, tau0 - d_prev)
                 # is a virtual knot on the same line but gives another tangent there.
                 if self.virtual_join_knot:
                     s.prev_span_t, s.prev_span_tau = d_actual, old0.d[i]
@@ -960,7 +960,7 @@ class RefCharacter:
                 if not self.rows[0].voted:
                     # READING: SPEC's rule ("actions that join at f = 0 on a step whose
                     # frozen duration had no vote re-freeze that step and the next") also
-                    # applies to a mid-step try that lands at u = 0 (semantics.md names
+                    # applies to a mid-step try that lands at u = 0 (another reading names
                     # it only for boundary work).
                     self._votes(0, tk)
                     self._votes(1, tk)

@@ -359,7 +359,7 @@ def test_warp_is_c1_at_knots_with_neighbours_including_after_a_mid_step_join(ten
         jumps[virtual] = ch.jumps
     assert any(j[3] for j in jumps[False])  # the run joined mid-step and was probed
     assert max(j[0] for j in jumps[False]) < 1e-4
-    # The literal reading of semantics.md (a virtual previous knot at T_c for a mid-step
+    # The other reading (a virtual previous knot at T_c for a mid-step
     # joiner) breaks C1 at the joiner's first interior knot.
     assert max(j[0] for j in jumps[True] if j[3]) > 1e-2
 
