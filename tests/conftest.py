@@ -4,9 +4,10 @@ Profiles (property tests set no ``max_examples`` or ``derandomize`` of their own
 
 - ``ci`` (the default, also under ``CI=true``): derandomized, so a run cannot fail on a
   new random draw; every run tries the same examples.
-- ``explore``: random and long, to search for new failures before a change lands
-  (``pytest tests/test_oracle.py --hypothesis-profile explore``). Keep every failure it
-  finds as an ``@example`` or an explicit test.
+- ``explore``: random and long (1000 examples per test, or ``CROWDSYNC_EXPLORE_EXAMPLES``),
+  to search for new failures before a change lands
+  (``pytest tests/test_oracle.py --hypothesis-profile explore --hypothesis-show-statistics``).
+  Keep every failure it finds as an ``@example`` or an explicit test.
 """
 
 import os
@@ -17,7 +18,8 @@ import pytest
 from hypothesis import settings
 
 settings.register_profile("ci", derandomize=True, max_examples=100, print_blob=True)
-settings.register_profile("explore", derandomize=False, max_examples=1000, print_blob=True)
+settings.register_profile("explore", derandomize=False, print_blob=True,
+                          max_examples=int(os.environ.get("CROWDSYNC_EXPLORE_EXAMPLES", "1000")))
 # ``--hypothesis-profile NAME`` (hypothesis' pytest plugin) overrides this default.
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
