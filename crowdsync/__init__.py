@@ -53,6 +53,10 @@ from .motion._skeleton import find_feet as find_feet
 from .motion._skeleton import leg_length as leg_length
 from .motion._skeleton import mirror_motion as mirror_motion
 from .motion._skeleton import normalize as normalize
+from ._codes import Anomaly as Anomaly
+from ._codes import Footstep as Footstep
+from ._codes import SlotStatus as SlotStatus
+from ._codes import anomaly_flags as anomaly_flags
 from ._controller import LocomotionController as LocomotionController
 from ._crowd import Crowd as Crowd
 from ._crowd import CrowdConfig as CrowdConfig

@@ -7,7 +7,7 @@ that the feet carry the character exactly as fast as the agent moves.
 runs once per frame and costs microseconds per agent):
 
 1. **Smoothing.** Simulator speeds jitter from frame to frame (first-order models have no
-   inertia; research/jupedsim.md measured |Δspeed| up to 2.4 m/s per 1/30 s frame). Each
+   inertia; JuPedSim tracks jump by up to 2.4 m/s from one 1/30 s frame to the next). Each
    agent's speed first goes through a median of its last three readings (``despike``:
    a one-frame spike is dropped entirely, a step passes one frame late), then is smoothed
    exponentially with time constant ``smoothing`` (default 0.25 s):
@@ -44,7 +44,7 @@ import math
 
 import numpy as np
 
-from . import _engine as E
+from ._codes import SlotStatus
 from . import _validate as V
 from ._crowd import Crowd
 from ._sequence import ClipLibrary
@@ -288,16 +288,17 @@ class LocomotionController:
             cur = np.maximum(self.slot, 0)
             # A switch resolves once the new clip is no longer pending.
             waiting = self.old_slot >= 0
-            joined = waiting & (self.slot >= 0) & (status[rows, cur] != E.PENDING) & (status[rows, cur] != E.FREE)
+            now = status[rows, cur]
+            joined = waiting & (self.slot >= 0) & (now != SlotStatus.PENDING) & (now != SlotStatus.FREE)
             stop[rows[joined], self.old_slot[joined]] = True
             self.old_slot[joined] = -1
             # A start that was dropped: back to the old clip if it still plays, else stand.
-            lost = (self.slot >= 0) & (status[rows, cur] == E.FREE)
+            lost = (self.slot >= 0) & (status[rows, cur] == SlotStatus.FREE)
             back = lost & (self.old_slot >= 0)
             self.slot[lost] = np.where(back[lost], self.old_slot[lost], -1)
             self.state[lost] = np.where(back[lost], self.old_state[lost], IDLE)
             self.old_slot[lost] = -1
-            free = status == E.FREE
+            free = status == SlotStatus.FREE
         else:
             free = self.busy_until <= self.time
         loco = np.zeros(A, bool)

@@ -20,13 +20,15 @@ import jax.numpy as jnp
 
 from . import _planner as pl
 from ._algebra import Phase
-from ._sequence import LibraryArrays
+from ._sequence import ELEMENT_DTYPE, LibraryArrays
 from . import _warp
 from ._weights import activation_cap, layered_weights, ramp_advance, weighted_duration
 
-FREE, PENDING, ACTIVE, STOPPING, LEAVING = 0, 1, 2, 3, 4
+from ._codes import Footstep, SlotStatus
+
+FREE, PENDING, ACTIVE, STOPPING, LEAVING = (int(x) for x in SlotStatus)
 MAX_CROSSINGS = 8  # step boundaries crossed in one frame at most (SPEC §8)
-_ELEM = jnp.int16  # bounded element indices (< the library's max_length)
+_ELEM = ELEMENT_DTYPE  # bounded element indices (<= the library's max_length, checked there)
 _AGE_MAX = 2**30
 
 
@@ -189,12 +191,15 @@ class Frame(NamedTuple):
 
     Per slot (``[A]``): ``clip`` int32 (-1 where nothing plays), ``motion_time`` float
     (warped, seconds of clip time including the clip's tau0), ``weight`` float,
-    ``activation`` float, ``phase`` int8 (DS where nothing plays), ``status`` int8,
+    ``activation`` float, ``phase`` int8 (DS where nothing plays), ``status`` int8
+    (:class:`crowdsync.SlotStatus`),
     ``joined`` bool (joined this frame), ``dropped`` bool (a start dropped this frame).
     Per character: ``neutral`` float (the neutral clip's weight), ``support`` int8
     (released slots as DS), ``rate`` float (in use), ``footsteps`` int8 bit set
-    (1 left landed, 2 left lifted, 4 right landed, 8 right lifted), ``pending`` bool,
-    ``released``/``clamped``/``overflow``/``cut``/``stop_ignored``/``rate_clamped`` bool,
+    (:class:`crowdsync.Footstep`: 1 left landed, 2 left lifted, 4 right landed, 8 right
+    lifted), ``pending`` bool,
+    ``released``/``clamped``/``overflow``/``cut``/``stop_ignored``/``rate_clamped`` bool
+    (:func:`crowdsync.anomaly_flags` packs them, with ``dropped``, into :class:`crowdsync.Anomaly`),
     ``boundaries`` int32 (steps entered this frame). ``records`` holds the steps that
     ended this frame when recording (``MAX_CROSSINGS + 1`` rows), else None.
     """
@@ -758,8 +763,9 @@ def _footsteps(prev, now):
         return left, right
     pl_, pr = on(prev)
     nl, nr = on(now)
-    bits = ((nl & ~pl_).astype(jnp.int8) * 1 + (pl_ & ~nl).astype(jnp.int8) * 2
-            + (nr & ~pr).astype(jnp.int8) * 4 + (pr & ~nr).astype(jnp.int8) * 8)
+    bit = lambda x, f: x.astype(jnp.int8) * jnp.int8(f)  # noqa: E731
+    bits = (bit(nl & ~pl_, Footstep.LEFT_LANDED) + bit(pl_ & ~nl, Footstep.LEFT_LIFTED)
+            + bit(nr & ~pr, Footstep.RIGHT_LANDED) + bit(pr & ~nr, Footstep.RIGHT_LIFTED))
     return bits.astype(jnp.int8)
 
 
