@@ -102,14 +102,46 @@ def _crowd_step(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer
 def _crowd_run(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=None):
     """Runs ``F`` frames (commands and ``dt`` with a leading ``F`` axis) in one ``lax.scan``.
 
-    A frame with ``dt = 0`` changes nothing but the pending requests' ages (padding).
+    A frame with ``dt = 0`` is padding: it leaves the state exactly as it is (its frame
+    output is zeros).
     """
 
     def body(s, x):
         c, d = x
-        return _frame(lib, prm, clip_tau0, s, c, d, rate, record, buffer)
+        play = lambda s: _frame(lib, prm, clip_tau0, s, c, d, rate, record, buffer)  # noqa: E731
+        shapes = jax.eval_shape(play, s)[1]
+        skip = lambda s: (s, jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes))  # noqa: E731
+        return jax.lax.cond(d > 0, play, skip, s)
 
     return jax.lax.scan(body, state, (cmds, dt))
+
+
+RUN_CHUNK = 240  # frames per compiled scan of Crowd.run (shorter runs: the next power of 2)
+
+
+def _run_chunks(n_frames: int) -> list[tuple[int, int]]:
+    """``(start, length)`` of the compiled scans covering ``n_frames`` frames.
+
+    Full chunks of ``RUN_CHUNK`` frames; a shorter run, or the rest of a longer one, is
+    padded to ``RUN_CHUNK`` (after full chunks) or to the next power of two (alone), so a
+    crowd compiles at most 9 scan lengths whatever frame counts it is given.
+    """
+    if n_frames <= RUN_CHUNK // 2:
+        return [(0, 1 << max(0, (n_frames - 1).bit_length()))]
+    return [(k, RUN_CHUNK) for k in range(0, n_frames, RUN_CHUNK)]
+
+
+@functools.partial(jax.jit, static_argnames=("real", "length"))
+def _frames_window(x, start, real, length):
+    """Frames ``start .. start + real`` of ``x``, padded with zeros to ``length`` frames."""
+    piece = jax.lax.dynamic_slice_in_dim(x, start, real, axis=0)
+    return jnp.concatenate([piece, jnp.zeros((length - real,) + x.shape[1:], x.dtype)])
+
+
+@functools.partial(jax.jit, static_argnames=("n_frames",))
+def _concat_frames(pieces, n_frames):
+    """The chunks' frames end to end, cut to the frames asked for."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:n_frames], *pieces)
 
 
 class Crowd:
@@ -147,6 +179,7 @@ class Crowd:
         self.config = CrowdConfig(slots, window, idle_step, min_step, max_start_delay, tension)
         self._library = library
         self._clip_tau0 = None
+        self._cache: dict = {}  # per-frame arguments built once: params, no commands, unit rates
         if buffer is None:
             buffer = max(64, self.num_characters // 8)
         buffer = V.check_int("buffer", buffer, minimum=0)
@@ -171,6 +204,15 @@ class Crowd:
         """Changes ``idle_step``, ``min_step``, ``max_start_delay`` or ``tension`` (traced:
         nothing recompiles)."""
         self.config = dataclasses.replace(self.config, **kw)
+        self._cache.pop("params", None)
+
+    def _cached(self, key, build):
+        if key not in self._cache:
+            self._cache[key] = build()
+        return self._cache[key]
+
+    def _params(self) -> E.Params:
+        return self._cached("params", self.config.params)
 
     @property
     def clip_tau0(self):
@@ -189,8 +231,8 @@ class Crowd:
         return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape).copy(), one)
 
     def no_commands(self) -> E.Commands:
-        """A command batch that does nothing."""
-        return self.commands()
+        """A command batch that does nothing (built and validated once)."""
+        return self._cached("no_commands", self.commands)
 
     def commands(self, *, start=None, clip=None, priority=1.0, fade_in=0.2, fade_out=0.2,
                  entry="first", stop=None, stop_fade=None, reset=None) -> E.Commands:
@@ -245,22 +287,22 @@ class Crowd:
         stop = np.zeros((n, a), bool) if stop is None else V.check_array("stop", stop, (n, a), "bool")
         sf = V.check_stop_fade(stop_fade, (n, a))
         reset = np.zeros((n,), bool) if reset is None else V.check_array("reset", reset, (n,), "bool")
+        f32 = lambda x: jax.device_put(np.asarray(x, np.float32))  # noqa: E731  (cast on the host)
         return E.Commands(
-            reset=jnp.asarray(reset), stop=jnp.asarray(stop), stop_fade=jnp.asarray(sf, jnp.float32),
-            start=jnp.asarray(start), clip=jnp.asarray(clip, jnp.int32),
-            priority=jnp.asarray(priority, jnp.float32), fade_in=jnp.asarray(fade_in, jnp.float32),
-            fade_out=jnp.asarray(fade_out, jnp.float32), best=jnp.asarray(best))
+            reset=jnp.asarray(reset), stop=jnp.asarray(stop), stop_fade=f32(sf),
+            start=jnp.asarray(start), clip=jnp.asarray(np.asarray(clip, np.int32)),
+            priority=f32(priority), fade_in=f32(fade_in), fade_out=f32(fade_out), best=jnp.asarray(best))
 
     # --- stepping --------------------------------------------------------------------------
     def _rate(self, rate):
         n = self.num_characters
         if rate is None:
-            return jnp.ones((n,), jnp.float32)
+            return self._cached("unit_rate", lambda: jnp.ones((n,), jnp.float32))
         if isinstance(rate, jax.Array):
             if rate.shape not in ((), (n,)):
                 raise ValueError(f"rate: shape {rate.shape} must be () or ({n},)")
             return jnp.broadcast_to(rate.astype(jnp.float32), (n,))
-        return jnp.asarray(V.check_rate(rate, n), jnp.float32)
+        return jax.device_put(V.check_rate(rate, n).astype(np.float32))  # cast on the host: nothing compiles
 
     def step(self, state: E.CharState, commands: E.Commands | None = None, dt: float = 1 / 60,
              rate=None, *, record: bool = False):
@@ -285,18 +327,35 @@ class Crowd:
         dt = V.check_float("dt", dt, positive=True)
         V.check_state(state, self.num_characters, self.config.slots)
         if commands is None:
-            commands = self.no_commands()
-        V.check_commands(commands, self.num_characters, self.config.slots)
-        return _crowd_step(self._library.arrays, self.config.params(), self.clip_tau0, state,
+            commands = self.no_commands()  # validated when built
+        else:
+            V.check_commands(commands, self.num_characters, self.config.slots)
+        return _crowd_step(self._library.arrays, self._params(), self.clip_tau0, state,
                            commands, jnp.float32(dt), self._rate(rate), record=record,
                            buffer=self.buffer)
 
     def run(self, state: E.CharState, commands: E.Commands, dt: float = 1 / 60, rate=None,
             *, record: bool = False):
-        """Runs ``F`` frames in one jitted ``lax.scan`` (commands with a leading ``F`` axis)."""
+        """Runs ``F`` frames in jitted ``lax.scan`` calls (commands with a leading ``F`` axis).
+
+        The frames run in chunks of :data:`RUN_CHUNK` (a shorter run: padded to the next
+        power of two) with padding frames that change nothing, so new frame counts reuse
+        the compiled scans. Returns ``(state, Frame)`` with leading ``F, N`` axes.
+        """
         dt = V.check_float("dt", dt, positive=True)
         V.check_state(state, self.num_characters, self.config.slots)
         n_frames = V.check_commands(commands, self.num_characters, self.config.slots, frames=True)
-        return _crowd_run(self._library.arrays, self.config.params(), self.clip_tau0, state,
-                          commands, jnp.full((n_frames,), dt, jnp.float32), self._rate(rate),
-                          record=record, buffer=self.buffer)
+        rate = self._rate(rate)
+        chunks = _run_chunks(n_frames)
+        pieces = []
+        for start, length in chunks:
+            real = min(length, n_frames - start)
+            cmds = commands if (start, real, length) == (0, n_frames, n_frames) else \
+                jax.tree_util.tree_map(lambda x: _frames_window(x, jnp.int32(start), real, length), commands)
+            dts = jnp.asarray(np.where(np.arange(length) < real, dt, 0.0).astype(np.float32))
+            state, fr = _crowd_run(self._library.arrays, self._params(), self.clip_tau0, state, cmds, dts,
+                                   rate, record=record, buffer=self.buffer)
+            pieces.append(fr)
+        if len(pieces) == 1 and chunks[0][1] == n_frames:
+            return state, pieces[0]
+        return state, _concat_frames(pieces, n_frames)

@@ -2,7 +2,9 @@
 
 Kernels for one character: slots on axis ``A``, window rows on axis ``K = nk + 1``
 (row 0 is the current step). Fixed shapes, no Python control flow on traced values; the
-slot loops of rule 3 and of the leave pass are unrolled over the static ``A``.
+slot loops of rule 3 and of the leave pass are ``jax.lax.fori_loop`` over the static ``A``
+(compiled once, not unrolled); only the small reductions of :func:`combine_slots` are
+written out over the slot axis.
 """
 
 from __future__ import annotations
@@ -71,8 +73,8 @@ def past_end(e, n, cyclic):
 def _unrolled(op, x, axis):
     """``op``-reduction over a small static ``axis`` written as elementwise ops.
 
-    XLA:CPU turns small-axis reductions into slow loops or YNNPACK fusions
-    (research/performance.md §2.3, §4.3); explicit ops on slices fuse into one loop.
+    XLA:CPU turns small-axis reductions into slow loops or YNNPACK fusions; explicit ops
+    on slices fuse into one loop.
     """
     parts = [jax.lax.index_in_dim(x, i, axis, keepdims=False) for i in range(x.shape[axis])]
     out = parts[0]

@@ -20,6 +20,9 @@ import numpy as np
 
 from ._algebra import NUM_PHASES, Phase
 
+ELEMENT_DTYPE = np.int16  # the crowd engine's bounded element indices (0 .. max_length)
+MAX_LENGTH = int(np.iinfo(ELEMENT_DTYPE).max)  # the longest sequence a library may hold
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Clip:
@@ -74,8 +77,8 @@ class Clip:
                 "successive phases must differ (merge the runs)")
         if self.cyclic and p.size >= 2 and p[-1] == p[0]:
             raise ValueError(
-                f"Clip {name!r}: cyclic clip's last phase equals its first "
-                f"({Phase(int(p[0])).name}); merge them")
+                f"Clip {name!r}: phases[{p.size - 1}] and phases[0] are both {Phase(int(p[0])).name}; "
+                "a cyclic clip's last phase must differ from its first (merge them)")
         d = np.asarray(self.durations)
         if not (np.issubdtype(d.dtype, np.floating) or np.issubdtype(d.dtype, np.integer)) or d.dtype == np.bool_:
             raise TypeError(
@@ -227,6 +230,9 @@ class ClipLibrary:
             max_length = longest
         if isinstance(max_length, bool) or not isinstance(max_length, (int, np.integer)) or max_length < longest:
             raise ValueError(f"max_length: {max_length!r} must be an integer >= the longest clip ({longest})")
+        if max_length > MAX_LENGTH:
+            raise ValueError(f"max_length: {max_length!r} exceeds {MAX_LENGTH}, the most that the engine's "
+                             f"{np.dtype(ELEMENT_DTYPE).name} element indices hold")
         if neutral is not None and not isinstance(neutral, str):
             raise TypeError(f"neutral: expected a clip name or None, got {neutral!r}")
         if neutral is not None and neutral not in seen:

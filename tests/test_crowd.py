@@ -2,8 +2,8 @@
 loop of single characters, jit against eager, no recompiles, the invariant over long
 random traffic, and anomalies reported in the frame flags.
 
-Only the public API (``Crowd.init``, ``commands``, ``step``, ``run``) is used, plus the
-jit cache size of ``crowdsync._crowd._crowd_step``.
+Only the public API (``Crowd.init``, ``commands``, ``step``, ``run``) is used; the
+no-recompile guard counts every XLA compile (tests/compiles.py).
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ import pytest
 
 import crowdsync as cs
 from crowdsync import Phase
-from crowdsync import _crowd
+
+from compiles import compiles, no_compiles
 
 DS, RS, LS, FL, ERR = (int(p) for p in Phase)
 FPS = 60.0
@@ -225,19 +226,44 @@ def test_new_command_values_compile_nothing(crowd64):
     crowd = cs.Crowd(LIB, N64, slots=SLOTS, window=WINDOW)  # same shapes, its own params
     state = crowd.init()
     state, _ = crowd.step(state, frame_commands(crowd, arr, 0))  # warm: the shapes exist already
-    before = _crowd._crowd_step._cache_size()
     rng = np.random.default_rng(7)
+    cyclic = np.array([c.cyclic for c in LIB.clips])
+    batches = []
     for k in range(3):
-        start = rng.uniform(size=(N64, SLOTS)) < 0.3
-        cmds = crowd.commands(start=start, clip=rng.integers(len(LIB), size=(N64, SLOTS)) * 0 + 1,
-                              priority=rng.uniform(0, 5, (N64, SLOTS)), fade_in=rng.uniform(0, 1, (N64, SLOTS)),
-                              fade_out=rng.uniform(0, 1, (N64, SLOTS)), entry="best",
-                              stop=rng.uniform(size=(N64, SLOTS)) < 0.2, stop_fade=0.3,
-                              reset=rng.uniform(size=N64) < 0.05)
-        state, fr = crowd.step(state, cmds, dt=1 / 30 + k * 0.01, rate=rng.uniform(0.5, 2.0, N64))
-        crowd.set_params(tension=0.1 * k, idle_step=0.2 + 0.05 * k, max_start_delay=k)
-    jax.block_until_ready(fr)
-    assert _crowd._crowd_step._cache_size() == before
+        clip = rng.integers(len(LIB), size=(N64, SLOTS))  # any clip; "best" where it is cyclic
+        batches.append(crowd.commands(
+            start=rng.uniform(size=(N64, SLOTS)) < 0.3, clip=clip,
+            priority=rng.uniform(0, 5, (N64, SLOTS)), fade_in=rng.uniform(0, 1, (N64, SLOTS)),
+            fade_out=rng.uniform(0, 1, (N64, SLOTS)), entry=cyclic[clip],
+            stop=rng.uniform(size=(N64, SLOTS)) < 0.2, stop_fade=0.3, reset=rng.uniform(size=N64) < 0.05))
+    assert len({int(c) for b in batches for c in np.asarray(b.clip)[np.asarray(b.start)]}) > 3
+    with no_compiles():
+        for k, cmds in enumerate(batches):
+            state, fr = crowd.step(state, cmds, dt=1 / 30 + k * 0.01, rate=rng.uniform(0.5, 2.0, N64))
+            crowd.set_params(tension=0.1 * k, idle_step=0.2 + 0.05 * k, max_start_delay=k)
+        jax.block_until_ready(fr)
+
+
+def test_run_equals_step_and_new_frame_counts_reuse_the_compiled_scan(crowd64):
+    """``Crowd.run`` over 5 frames (padded to 8 with frames that change nothing) gives the
+    frames and the state of 5 steps; 7 frames (also padded to 8) compile no new scan."""
+    _, arr, crowd, frames = crowd64
+    cmds = lambda lo, hi: jax.tree_util.tree_map(  # noqa: E731
+        lambda *xs: np.stack(xs), *[frame_commands(crowd, arr, k) for k in range(lo, hi)])
+    state, fr = crowd.run(crowd.init(), cmds(0, 5), dt=1 / FPS)
+    for name in INT_FIELDS + BOOL_FIELDS:
+        np.testing.assert_array_equal(np.asarray(getattr(fr, name)), frames[name][:5], err_msg=name)
+    for name in FLOAT_FIELDS:
+        np.testing.assert_allclose(np.asarray(getattr(fr, name)), frames[name][:5], atol=TOL_VMAP, err_msg=name)
+    stepped = crowd.init()
+    for k in range(5):
+        stepped, _ = crowd.step(stepped, frame_commands(crowd, arr, k), dt=1 / FPS)
+    for a, b in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(stepped)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=TOL_VMAP)
+    with compiles() as compiled:  # (the small padding and concatenation kernels may compile)
+        state, fr = crowd.run(state, cmds(5, 12), dt=1 / FPS)
+    assert not [name for name in compiled if "_crowd_run" in name], compiled
+    assert np.asarray(fr.clip).shape[0] == 7
 
 
 # --- jit against eager -------------------------------------------------------------------
@@ -305,8 +331,9 @@ def test_no_frame_ever_combines_to_err_under_random_traffic():
     crowd = cs.Crowd(LIB, n, slots=slots, window=WINDOW)
     rng = np.random.default_rng(99)
     state = crowd.init()
-    totals = dict(boundaries=0, joined=0, dropped=0, released=0, multi=0)
-    last_release = np.full(n, -10 ** 9)  # frame of each character's last release flag
+    totals = dict(boundaries=0, joined=0, dropped=0, released=0, multi=0, excused=0)
+    steps_done = np.zeros(n, np.int64)  # boundaries crossed so far, per character
+    last_release = np.full(n, -10 ** 9)  # steps_done at each character's last release flag
     for c in range(n_chunks):
         arr = traffic_arrays(rng, chunk, n, slots, p_event=1 / 60)
         per = [crowd.commands(**{k: v[f] for k, v in arr.items()}) for f in range(chunk)]
@@ -321,13 +348,17 @@ def test_no_frame_ever_combines_to_err_under_random_traffic():
         assert (phase != ERR).all()
         # The support is the combination of the shown phases, except where a released slot
         # counts as DS: then a release was reported for that character, in this frame or
-        # when the shown step was planned (at most a window of steps before).
-        frame_no = c * chunk + np.arange(chunk)[:, None]
-        seen = np.maximum.accumulate(np.where(released, frame_no, -10 ** 9), axis=0)
+        # when the shown step was planned. A step is planned at the latest WINDOW boundaries
+        # before it is shown (at the boundary that made it the frontier, or a re-plan after),
+        # so the flag is at most WINDOW boundaries old.
+        steps_now = steps_done[None, :] + np.cumsum(np.asarray(fr.boundaries), axis=0)
+        seen = np.maximum.accumulate(np.where(released, steps_now, -10 ** 9), axis=0)
         seen = np.maximum(seen, last_release[None, :])
-        last_release = seen[-1]
+        last_release, steps_done = seen[-1], steps_now[-1]
         differs = fold(phase, clip >= 0) != support
-        assert (frame_no - seen)[differs].max(initial=0) <= 1500, f"chunk {c}: support != combination, no release"
+        age = (steps_now - seen)[differs]
+        assert age.max(initial=0) <= WINDOW, f"chunk {c}: support != combination, no release within the window"
+        totals["excused"] += int(differs.sum())
         w = np.asarray(fr.weight)
         assert np.isfinite(w).all() and np.isfinite(np.asarray(fr.motion_time)).all()
         np.testing.assert_allclose(w.sum(-1) + np.asarray(fr.neutral), 1.0, atol=1e-5)
@@ -340,6 +371,7 @@ def test_no_frame_ever_combines_to_err_under_random_traffic():
     # The traffic exercised joins, drops and several actions at once.
     assert totals["joined"] > 20_000 and totals["dropped"] > 1000 and totals["released"] > 100, totals
     assert totals["multi"] > 10 ** 5, totals
+    assert totals["excused"] > 0, totals  # the excuse above was exercised
 
 
 # --- anomalies are reported, never silent -----------------------------------------------------
@@ -358,6 +390,7 @@ def test_overflow_is_flagged_and_time_is_carried():
     # The run's elements last 0.1-0.25 s: 2 s of character time is ~11 boundaries.
     state, fr = crowd.step(state, None, dt=1 / FPS, rate=120.0)
     assert bool(fr.overflow[0]) and int(fr.boundaries[0]) == 8
+    assert int(cs.anomaly_flags(fr)[0]) & cs.Anomaly.OVERFLOW
     # The leftover is carried: the next frames at rate 1 keep crossing boundaries.
     state, fr = crowd.step(state, None, dt=1 / FPS)
     assert int(fr.boundaries[0]) >= 1
@@ -398,6 +431,8 @@ def test_busy_slot_and_max_start_delay_drops_are_flagged():
     assert bool(fr.pending[0])
     state, fr = crowd.step(state, _one(crowd, stop=[False, True, True, False]))
     assert np.asarray(fr.dropped)[0, 1] and bool(fr.stop_ignored[0]) and not bool(fr.pending[0])
+    assert int(cs.anomaly_flags(fr)[0]) == cs.Anomaly.DROPPED | cs.Anomaly.STOP_IGNORED
+    assert int(fr.status[0, 1]) == cs.SlotStatus.FREE and int(fr.status[0, 0]) == cs.SlotStatus.ACTIVE
     # A reset drops a pending start too.
     state, fr = crowd.step(state, _one(crowd, start=[False, True, False, False], clip=[sr] * 4))
     state, fr = crowd.step(state, crowd.commands(reset=np.array([True])))
@@ -426,3 +461,29 @@ def test_rule_3_release_is_flagged():
     # Once the late left support is shown, the released stand adds no constraint.
     assert LS in supports[k:]
     assert not any(released[:2])
+
+
+def test_codes_name_every_bit_once():
+    """The public codes: the engine's slot statuses, footstep bits and anomaly bits."""
+    assert [int(x) for x in cs.SlotStatus] == [0, 1, 2, 3, 4]
+    assert [int(x) for x in cs.Footstep] == [1, 2, 4, 8]
+    bits = [int(x) for x in cs.Anomaly]
+    assert len(set(bits)) == len(bits) and all(b & (b - 1) == 0 for b in bits)
+    # The footstep bits from a support sequence: DS -> RS lifts the left foot, RS -> FL
+    # lifts the right one, FL -> LS lands the left one, LS -> DS lands the right one.
+    crowd = cs.Crowd(LIB, 1, slots=SLOTS, window=WINDOW)
+    state = crowd.init()
+    walk = LIB.index("walk")
+    state, fr = crowd.step(state, _one(crowd, start=[True, False, False, False], clip=[walk] * 4, fade_in=[0.0] * 4))
+    prev, seen = int(fr.support[0]), set()
+    for _ in range(120):
+        state, fr = crowd.step(state, None)
+        now, bits = int(fr.support[0]), cs.Footstep(int(fr.footsteps[0]))
+        on = lambda s: ((s in (DS, LS)), (s in (DS, RS)))  # noqa: E731
+        (pl, pr), (nl, nr) = on(prev), on(now)
+        want = ((cs.Footstep.LEFT_LANDED if nl and not pl else 0) | (cs.Footstep.LEFT_LIFTED if pl and not nl else 0)
+                | (cs.Footstep.RIGHT_LANDED if nr and not pr else 0) | (cs.Footstep.RIGHT_LIFTED if pr and not nr else 0))
+        assert bits == want, (prev, now, bits)
+        seen |= {b for b in cs.Footstep if b & bits}
+        prev = now
+    assert seen == set(cs.Footstep)
