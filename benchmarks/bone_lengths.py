@@ -47,7 +47,7 @@ sys.path.insert(0, str(HERE))
 import crowdsync as cs  # noqa: E402
 import baselines as B  # noqa: E402
 import foot_skating as FS  # noqa: E402
-from _machine import machine  # noqa: E402
+from crowdsync._xla import machine  # noqa: E402
 
 
 def bone_table(parents):

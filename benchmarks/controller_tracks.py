@@ -174,7 +174,7 @@ def main(argv=None) -> int:
     import crowdsync as cs
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    from _machine import machine
+    from crowdsync._xla import machine
 
     sim = _example().simulate(args.agents, args.seconds, args.fps, args.seed, progress=False)
     ground, _ = cs.from_simulator(sim["pos"])

@@ -66,6 +66,10 @@ from .motion._skeleton import find_feet as find_feet
 from .motion._skeleton import leg_length as leg_length
 from .motion._skeleton import mirror_motion as mirror_motion
 from .motion._skeleton import normalize as normalize
+from ._codes import Anomaly as Anomaly
+from ._codes import Footstep as Footstep
+from ._codes import SlotStatus as SlotStatus
+from ._codes import anomaly_flags as anomaly_flags
 from ._controller import LocomotionController as LocomotionController
 from ._table import read_play_table as read_play_table
 from ._table import write_play_table as write_play_table

@@ -74,7 +74,7 @@ import math
 
 import numpy as np
 
-from . import _engine as E
+from ._codes import SlotStatus
 from . import _validate as V
 from ._crowd import Crowd
 from ._sequence import ClipLibrary
@@ -517,10 +517,10 @@ class LocomotionController:
             status = np.asarray(frame.status)
             if status.shape != (n, A):
                 raise ValueError(f"frame: status shape {status.shape} must be ({n}, {A})")
-            status = np.where(reset[:, None], E.FREE, status)
-            gone = (book >= 0) & (status == E.FREE)
-            pending = (book >= 0) & (status == E.PENDING)
-            free_now = status == E.FREE
+            status = np.where(reset[:, None], SlotStatus.FREE, status)
+            gone = (book >= 0) & (status == SlotStatus.FREE)
+            pending = (book >= 0) & (status == SlotStatus.PENDING)
+            free_now = status == SlotStatus.FREE
         else:
             gone = (book >= 0) & self.stopping & (self.busy_until <= self.time)
             pending = np.zeros((n, A), bool)

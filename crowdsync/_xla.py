@@ -117,3 +117,32 @@ def apply() -> str | None:
 
 CACHE_DIR = apply()
 """The compile-cache folder in use after ``import crowdsync`` (None: off)."""
+
+
+def machine() -> dict:
+    """What this machine is: CPU model, core count, Python, JAX version and backend, XLA flags.
+
+    The one description of the machine that the demo and the benchmark scripts print.
+    """
+    import platform
+
+    import jax
+
+    cpu = platform.processor() or platform.machine() or "?"
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return dict(cpu=cpu, cores=os.cpu_count(), system=platform.system(), python=platform.python_version(),
+                jax=jax.__version__, backend=jax.default_backend(), xla_flags=os.environ.get("XLA_FLAGS", ""))
+
+
+def machine_line(m: dict | None = None) -> str:
+    """:func:`machine` on one line."""
+    m = machine() if m is None else m
+    return (f"{m['cpu']}, {m['cores']} cores, {m['system']}, Python {m['python']}, "
+            f"jax {m['jax']} ({m['backend']}), XLA_FLAGS={m['xla_flags']!r}")

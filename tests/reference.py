@@ -1,7 +1,7 @@
 """Plain-Python reference of one character's support-phase synchronization (test oracle).
 
-This is an independent, scalar, event-driven float64 transcription of SPEC §3–§5 and §8
-as refined by ``notes/semantics.md``: one character, no JAX, no vectorization. It is the
+This is an independent, scalar, event-driven float64 transcription of SPEC §3–§5 and §8:
+one character, no JAX, no vectorization. It is the
 oracle the JAX crowd engine is tested against, and the "straightforward per-character
 Python implementation" baseline of the benchmarks.
 
@@ -9,8 +9,8 @@ It imports nothing from crowdsync but the phase algebra and :class:`Clip`. Eleme
 indices are unbounded (the entry element ``e0``, then ``e0 + 1``, ...), and time is kept as
 the current step's start ``T`` (character time) plus ``u``, the character time since it.
 
-Places where the spec leaves room, or where ``semantics.md`` and ``SPEC.md`` seem to differ,
-are marked ``# READING:``; the lead checks that the engine reads them the same way.
+Places where the spec leaves room for more than one reading are marked ``# READING:``;
+the tests check that the engine reads them the same way.
 
 Public names:
   * :class:`RefCharacter`: ``step(commands, dt, rate=1.0) -> dict`` runs one frame.
@@ -138,6 +138,34 @@ def hermite_segment(x, t0, tau0, t1, tau1, prev=None, nxt=None, tension=0.0):
     h01 = -2.0 * s3 + 3.0 * s2
     h11 = s3 - s2
     return h00 * tau0 + h10 * h * m0 + h01 * tau1 + h11 * h * m1
+
+
+def ref_optimum(T, Y, sweeps: int = 2000):
+    """The exact minimum of the warp's acceleration integral over one row of knots.
+
+    ``min ∫ τ''(t)² dt`` of the cubic Hermite through every knot ``(T[k], Y[k])`` (all
+    valid, ``T`` increasing), over the interior tangents in the monotone box
+    ``[0, 3 min(δ_{k-1}, δ_k)]``, the two ends keeping their secants: a convex tridiagonal
+    quadratic, solved by projected Gauss-Seidel in float64 from the limited cardinal
+    tangents. The oracle of ``refine_warp`` (tests and benchmarks/warp.py).
+
+    Returns:
+      ``(value, tangents)``: the minimum and the tangents ``float64[K]`` that reach it.
+    """
+    T, Y = np.asarray(T, np.float64), np.asarray(Y, np.float64)
+    h = np.diff(T)
+    d = np.diff(Y) / h
+    up = 3 * np.minimum(d[:-1], d[1:])
+    card = (Y[2:] - Y[:-2]) / (T[2:] - T[:-2])
+    m = np.r_[d[0], np.clip(card, 0.0, up), d[-1]]
+    for _ in range(sweeps):
+        for k in range(1, len(T) - 1):
+            # d/dm_k of 4(a² + ab + b²)/h over the two segments beside knot k, set to 0.
+            c2 = 8 / h[k - 1] + 8 / h[k]
+            c1 = 4 * (m[k - 1] - 3 * d[k - 1]) / h[k - 1] + 4 * (m[k + 1] - 3 * d[k]) / h[k]
+            m[k] = np.clip(-c1 / c2, 0.0, up[k - 1])
+    a, b = m[:-1] - d, m[1:] - d
+    return float(np.sum(4 * (a * a + a * b + b * b) / h)), m
 
 
 class _ClipInfo:
@@ -289,7 +317,7 @@ class RefCharacter:
       tension: ``κ`` of the cardinal warp, in ``[0, 1)``.
       virtual_join_knot: the knot before ``T_{c+1}`` of an action that joined during step
         ``c``. False (default, SPEC §6: "a first knot at its join"): its join knot
-        ``(t_join, τ_join)``. True (the literal formula of semantics.md): the virtual
+        ``(t_join, τ_join)``. True (another reading): the virtual
         knot ``(T_c, τ(T_{c+1}) - d(c))``, collinear with it but not the same tangent.
       check: assert the window invariants after every change (slow; for tests).
       join_vote: an action that joins at a step's start votes on that step (re-frozen);
@@ -441,8 +469,8 @@ class RefCharacter:
         """The activation a voter is heading for: 1 if active (uncapped), else current."""
         if self.slots[i].status == ACTIVE:
             # READING: an ACTIVE action heads for 1 (even while fading in); one capped by
-            # its clip's end heads for min(1, cap). semantics.md says "the current
-            # effective activation" for capped ones: the same once faded in, but 0 for a
+            # its clip's end heads for min(1, cap). Another reading, "the current
+            # effective activation" for capped ones, is the same once faded in, but 0 for a
             # capped action at its join (a short non-cyclic clip with a fade-in), which
             # would make a step that has a voter have no vote at all.
             return min(1.0, self._cap(i))
@@ -562,7 +590,7 @@ class RefCharacter:
             clip = self._clip(i)
             m = clip.length(row.e[i]) if row.adv[i] else s.rem
             # READING: the share divides by the *consecutive* rows showing the element
-            # (SPEC: "consecutive planned steps"); semantics.md's "number of rows j+1..nk
+            # (SPEC: "consecutive planned steps"); another reading, "number of rows j+1..nk
             # where present with adv False" would also count holds of a later element.
             count = 1
             for r in range(2, self.nk + 1):
@@ -715,7 +743,7 @@ class RefCharacter:
                 ends[i] = s.seg_tau0 + s.seg_len
                 # READING: the knot before T_{c+1} of an action that joined during step c
                 # is its join knot (SPEC §6: "a first knot at its join"), which keeps the
-                # warp C1 at T_{c+1}; semantics.md's formula (T_c - D_prev, tau0 - d_prev)
+                # warp C1 at T_{c+1}; another reading's formula (T_c - D_prev, tau0 - d_prev)
                 # is a virtual knot on the same line but gives another tangent there.
                 if self.virtual_join_knot:
                     s.prev_span_t, s.prev_span_tau = d_actual, old0.d[i]
@@ -948,7 +976,7 @@ class RefCharacter:
                 if not self.rows[0].voted or self.join_vote:
                     # READING: SPEC's rule ("actions that join at f = 0 on a step whose
                     # frozen duration had no vote re-freeze that step and the next") also
-                    # applies to a mid-step try that lands at u = 0 (semantics.md names
+                    # applies to a mid-step try that lands at u = 0 (another reading names
                     # it only for boundary work); with join_vote, always.
                     self._votes(0, tk)
                     self._votes(1, tk)
@@ -1215,3 +1243,99 @@ def ref_synchronize(clips: Sequence[Clip], schedule: Sequence[dict], *, duration
         commands.append(rec)
     return RefTimeline(steps=steps, commands=commands, stops=ch.stops, frames=ch.frames,
                        slots=ch.A, window=ch.nk)
+
+
+# ------------------------------------------------------------------------------------
+# Pure stage functions: one stage of the character above from explicit inputs (for the
+# planner's unit tests). Each builds a RefCharacter in the given situation and runs the
+# method that does the work, so the stage is exactly the one ``ref_synchronize`` runs.
+# ------------------------------------------------------------------------------------
+
+
+def _stage(clips, clip, priority, status, rows, window: int, *, idle_step: float = 0.25,
+           min_step: float = 0.02, rem=None) -> RefCharacter:
+    """A character whose slot ``i`` plays ``clip[i]`` (-1: free) with ``priority[i]`` and
+    ``status[i]``, and whose window rows are ``rows`` (dicts of per-slot lists
+    ``present``, ``e`` (unbounded), ``adv``, ``released``; missing rows stay empty)."""
+    a = len(clip)
+    ch = RefCharacter(clips, window=window, slots=a, idle_step=idle_step, min_step=min_step,
+                      max_start_delay=None)
+    for i, c in enumerate(clip):
+        if c >= 0:
+            ch.slots[i].status = int(status[i])
+            ch.slots[i].req = _Request(rid=-1, slot=i, clip=int(c), priority=float(priority[i]),
+                                       fade_in=0.0, fade_out=0.0, entry="first", frame=0)
+            ch.slots[i].rem = 0.0 if rem is None else float(rem[i])
+    for r, row in enumerate(rows):
+        for key in ("present", "e", "adv", "released"):
+            if key in row:
+                setattr(ch.rows[r], key, [type(getattr(ch.rows[r], key)[0])(x) for x in row[key]])
+    return ch
+
+
+def ref_plan_row(clips, clip, priority, prev_e, participants, window: int = 2) -> dict:
+    """Plans one step from the step before it (rules 1–3), for the ``participants``.
+
+    Returns:
+      ``dict(e, adv, released, rule)``: per-slot unbounded elements of the new step (-1 for
+      non-participants), whether each advanced, whether it was released, the rule used.
+    """
+    a = len(clip)
+    status = [ACTIVE if p else LEAVING for p in participants]
+    prev = dict(present=[bool(c >= 0) for c in clip], e=[int(x) for x in prev_e])
+    ch = _stage(clips, clip, priority, status, [{}, prev], window)
+    ch._plan(2)
+    row = ch.rows[2]
+    return dict(e=[row.e[i] if row.present[i] else -1 for i in range(a)], adv=list(row.adv),
+                released=list(row.released), rule=row.rule)
+
+
+def ref_try_start(clips, clip, rows, new_clip: int, entry: str, window: int) -> int | None:
+    """The entry element at which a start of ``new_clip`` joins the window, or None.
+
+    ``rows``: the window's ``window + 1`` rows (``present``, ``e``, ``released``) of the
+    slots already playing ``clip``; the start goes into a free extra slot.
+    """
+    a = len(clip) + 1
+    full = [dict(present=list(r["present"]) + [False], e=list(r["e"]) + [-1],
+                 released=list(r["released"]) + [False]) for r in rows]
+    ch = _stage(clips, list(clip) + [-1], [0.0] * a, [ACTIVE] * a, full, window)
+    got = []
+    ch._join = lambda req, e0, f, t, boundary: got.append(e0)  # the join itself is not this stage
+    req = _Request(rid=-1, slot=a - 1, clip=int(new_clip), priority=0.0, fade_in=0.0, fade_out=0.0,
+                   entry=entry, frame=0)
+    ch.commands = {-1: {}}
+    ch._try(req, 0.0, 0.0, boundary=True)
+    return got[0] if got else None
+
+
+def ref_leave_pass(clips, clip, rows, leaving) -> list[bool]:
+    """Which leavers leave the two frozen steps (one pass in slot order, each seeing the
+    removals before it), as the boundary does; ``rows``: rows 0 and 1."""
+    a = len(clip)
+    ch = _stage(clips, clip, [0.0] * a, [LEAVING if lv else ACTIVE for lv in leaving], rows, 2)
+    removed: set[int] = set()
+    for i in range(a):
+        if leaving[i] and all(ch._row_support(ch.rows[r], removed | {i}) != ERR for r in (0, 1)):
+            removed.add(i)
+    return [i in removed for i in range(a)]
+
+
+def ref_freeze_row1(clips, clip, priority, status, rows, rem, vote_act, window: int, *,
+                    idle_step: float = 0.25, min_step: float = 0.02) -> dict:
+    """Freezes step ``c + 1``: shares, votes and duration (the vote-weighted mean).
+
+    ``rows``: the window rows 0 .. window (``present``, ``e``, ``adv``); ``rem``: each
+    slot's motion time of its row-1 element not yet allotted; ``vote_act``: the activation
+    each voter is heading for.
+
+    Returns:
+      ``dict(d, v, D, voted, clamped, rem)``.
+    """
+    ch = _stage(clips, clip, priority, status, rows, window, idle_step=idle_step,
+                min_step=min_step, rem=rem)
+    ch._vote_act = lambda i, t: float(vote_act[i])
+    ch._freeze_row1(0.0)
+    row = ch.rows[1]
+    return dict(d=list(row.d), v=list(row.v), D=row.D, voted=row.voted, clamped=row.clamped,
+                rem=[s.rem if s.req is not None else 0.0 for s in ch.slots])
