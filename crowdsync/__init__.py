@@ -13,6 +13,16 @@ from .motion._asfamc import read_asf_amc as read_asf_amc
 from .motion._bvh import MotionFileError as MotionFileError
 from .motion._bvh import parse_bvh as parse_bvh
 from .motion._bvh import read_bvh as read_bvh
+from .motion._constraints import ConstraintParams as ConstraintParams
+from .motion._constraints import ConstraintReport as ConstraintReport
+from .motion._constraints import ConstraintState as ConstraintState
+from .motion._constraints import LegJoints as LegJoints
+from .motion._constraints import apply_support_constraints as apply_support_constraints
+from .motion._constraints import constrain_clip as constrain_clip
+from .motion._constraints import constraint_metrics as constraint_metrics
+from .motion._constraints import contact_support as contact_support
+from .motion._constraints import init_constraints as init_constraints
+from .motion._constraints import make_leg_joints as make_leg_joints
 from .motion._contacts import ContactCalibration as ContactCalibration
 from .motion._contacts import calibrate_contacts as calibrate_contacts
 from .motion._contacts import contact_agreement as contact_agreement
@@ -29,6 +39,8 @@ from .motion._generate import builtin_clips as builtin_clips
 from .motion._generate import builtin_contacts as builtin_contacts
 from .motion._generate import builtin_library as builtin_library
 from .motion._generate import builtin_motions as builtin_motions
+from .motion._ik import LegSolution as LegSolution
+from .motion._ik import two_bone_ik as two_bone_ik
 from .motion._metrics import SkatingRatio as SkatingRatio
 from .motion._metrics import SlidingSpeed as SlidingSpeed
 from .motion._metrics import skating_ratio as skating_ratio

@@ -1,0 +1,585 @@
+"""Support constraints after blending: planted feet stay put, the root follows the support.
+
+Blending two motions that both plant the right foot still slides it: each clip holds the
+foot at its own place relative to the root, and the changing weights drag the blended foot
+from one place to the other. The synchronization makes the clips agree on *which* foot is
+planted (a sequence of unique constraints); this stage, run on the blended pose's world
+joint positions, makes the foot stay where it landed. It works frame by frame (a crowd
+cannot look ahead) and needs nothing but the positions and, per frame, which feet the
+support plants:
+
+* **Locks.** When a foot lands (``Frame.footsteps`` bit 1 left, 4 right), its current
+  position becomes its lock: the ankle's ground position, the toe's, and the foot's heading.
+  While the support plants it (``Frame.support``: ``DS`` both, ``LS`` left, ``RS`` right,
+  ``FL`` none), the foot is carried rigidly (every distance inside it kept) so that its
+  *pivot* stays on the lock in the ground plane and its heading stays the locked one; its
+  height and pitch stay the blended pose's, so a heel that lands high settles and a heel
+  that lifts rolls the foot. The pivot is the ankle until the blended heel rises
+  ``heel_rise`` above its lowest point since the landing; from then on the toe is (heel
+  off: the foot turns about the ball). The lock's weight eases in over ``ease_in`` seconds
+  at the landing and out over ``ease_out`` at the lift (a smoothstep), so the foot joins
+  its blended motion again without a jump; how far it had to travel is reported (the
+  release gap), so a lock that pins a foot far from the pose and lets go cannot hide it.
+* **The root follows the support.** While a foot stays planted, the whole body is moved
+  (horizontally) by the opposite of that foot's blended slide, so the planted foot stays
+  on its lock with the leg exactly as blended (a support-anchored root). In double support
+  the foot that has been planted longer anchors; the other is held by the two-bone leg IK
+  (:mod:`crowdsync.motion._ik`: knee direction from the blended pose, reach clamped, a
+  small stretch allowed). The offset from the intended (blended) root trajectory is the
+  root drift; while no foot anchors (flight, or nothing planted) it decays back to zero
+  with the time constant ``restore_time`` (at most ``restore_speed``), and slowly while a
+  foot anchors (at most ``restore_speed_held``: the planted legs' IK takes up the
+  difference), so that a long walk does not wander off; it never exceeds ``max_drift``.
+* **A driver without synchronization.** An engine that does not synchronize support
+  phases has no support to trust; it can only detect contacts on the blended pose.
+  :func:`contact_support` applies the project's contact rule causally (the lowest foot
+  joint within ``contact_height`` of the floor and slower than ``contact_speed``, by a
+  backward difference) and gives the support and footsteps that drive the same stage:
+  the baseline that synchronized blends must beat.
+
+Lengths are relative to the character's leg length ``scale`` (metres), like the contact
+rule's. Pure JAX; one character per call, or a leading ``N`` axis (``vmap``) for a crowd.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._algebra import Phase
+from ._ik import DEFAULT_MAX_STRETCH, turn_foot, two_bone_ik, yaw_of
+from ._motion import FootJoints
+
+LEFT_LANDED, LEFT_LIFTED, RIGHT_LANDED, RIGHT_LIFTED = 1, 2, 4, 8
+"""Bits of ``Frame.footsteps``."""
+
+
+# --- configuration --------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class LegJoints:
+    """Static joint indices of the legs (hashable: a jit static argument).
+
+    Attributes:
+      root: the root joint.
+      hip, knee, ankle, toe: ``(left, right)`` joints (the toe is the ankle where a foot has
+        no toe).
+      foot: per side, the joints the ankle carries rigidly (the ankle first, then the toe,
+        then its other descendants), both sides padded to one length by repeating the last.
+    """
+
+    root: int
+    hip: tuple[int, int]
+    knee: tuple[int, int]
+    ankle: tuple[int, int]
+    toe: tuple[int, int]
+    foot: tuple[tuple[int, ...], tuple[int, ...]]
+
+
+def make_leg_joints(feet: FootJoints, parents: Sequence[int] | None = None, root: int = 0) -> LegJoints:
+    """The :class:`LegJoints` of a skeleton (host-side).
+
+    Args:
+      feet: the skeleton's :class:`~crowdsync.FootJoints` (hip, knee and ankle required).
+      parents: parent of each joint (-1 for the root); with it, every descendant of an
+        ankle moves with its foot. Without it, only the ankle and toe do.
+      root: the root joint.
+
+    Raises:
+      ValueError: a missing hip, knee or ankle, or a toe that is not below its ankle.
+    """
+    if not isinstance(feet, FootJoints):
+        raise TypeError(f"feet: expected a crowdsync.FootJoints, got {type(feet).__name__}")
+    sides = []
+    for side in ("left", "right"):
+        hip, knee, ankle, toe = (getattr(feet, f"{side}_{p}") for p in ("hip", "knee", "ankle", "toe"))
+        for nm, j in (("hip", hip), ("knee", knee), ("ankle", ankle)):
+            if j < 0:
+                raise ValueError(f"feet.{side}_{nm}: the leg IK needs this joint, got {j}")
+        toe = ankle if toe < 0 else toe
+        foot = [ankle] + ([toe] if toe != ankle else [])
+        if parents is not None:
+            par = [int(p) for p in parents]
+            below = [j for j in range(len(par)) if j not in foot and _descends(par, j, ankle)]
+            if toe != ankle and not _descends(par, toe, ankle):
+                raise ValueError(f"feet.{side}_toe: joint {toe} is not below the ankle {ankle}")
+            foot += below
+        sides.append((hip, knee, ankle, toe, foot))
+    n = max(len(s[4]) for s in sides)
+    pad = [tuple(s[4] + [s[4][-1]] * (n - len(s[4]))) for s in sides]
+    return LegJoints(root=int(root), hip=(sides[0][0], sides[1][0]), knee=(sides[0][1], sides[1][1]),
+                     ankle=(sides[0][2], sides[1][2]), toe=(sides[0][3], sides[1][3]),
+                     foot=(pad[0], pad[1]))
+
+
+def _descends(parents, j, ancestor):
+    while j >= 0:
+        j = parents[j]
+        if j == ancestor:
+            return True
+    return False
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ConstraintParams:
+    """Parameters of the constraint stage (all traced: new values compile nothing).
+
+    Attributes:
+      ease_in: seconds over which a lock takes hold after a landing.
+      ease_out: seconds over which it lets go after a lift.
+      max_stretch: largest lengthening of the leg bones by the IK (fraction).
+      heel_rise: heel lift (leg lengths above its lowest point in the plant) at which the
+        foot's pivot moves from the ankle to the toe.
+      restore_time: time constant (s) of the root's return to its intended trajectory while
+        no foot anchors it.
+      restore_speed: fastest return while no foot anchors the root, leg lengths per second.
+      restore_speed_held: fastest return while one does (its leg's IK absorbs it).
+      max_drift: largest distance of the root from its intended trajectory, leg lengths.
+      contact_height: :func:`contact_support`'s height threshold, leg lengths above ``floor``.
+      contact_speed: its speed threshold, leg lengths per second.
+      floor: the floor height in metres.
+    """
+
+    ease_in: float = 0.03
+    ease_out: float = 0.2
+    max_stretch: float = DEFAULT_MAX_STRETCH
+    heel_rise: float = 0.03
+    restore_time: float = 0.4
+    restore_speed: float = 0.5
+    restore_speed_held: float = 0.1
+    max_drift: float = 0.5
+    contact_height: float = 0.2
+    contact_speed: float = 1.3
+    floor: float = 0.0
+
+
+class ConstraintState(NamedTuple):
+    """One character's constraint state (a crowd adds a leading ``N`` axis to every field).
+
+    Feet are ordered (left, right); ``xz`` are ground-plane world coordinates in metres.
+    """
+
+    offset: jax.Array  # float32[3] root offset from the intended trajectory (y stays 0)
+    weight: jax.Array  # float32[2] lock ease progress in [0, 1] (before the smoothstep)
+    planted: jax.Array  # bool[2] the support planted the foot last frame
+    age: jax.Array  # float32[2] seconds since the foot landed (0 while lifted)
+    held: jax.Array  # float32[2, 2, 2] (ankle, toe) ground positions (xz) of the fully locked foot
+    lock_yaw: jax.Array  # float32[2] the foot's locked heading (radians about +Y)
+    roll: jax.Array  # float32[2] the foot's pivot, 0 at the ankle to 1 at the toe (heel off)
+    heel_min: jax.Array  # float32[2] lowest blended ankle height since the landing (m)
+    prev_feet: jax.Array  # float32[2, 2, 3] last frame's blended ankle and toe (world)
+    prev_support: jax.Array  # int8[] last frame's support (for contact_support's footsteps)
+
+
+class ConstraintReport(NamedTuple):
+    """What the stage did on one frame (leading axes as the positions').
+
+    Attributes:
+      weight: ``float32[2]`` the lock weights applied (after the smoothstep).
+      planted: ``bool[2]`` the support planted the foot.
+      roll: ``float32[2]`` the pivot (0 ankle, 1 toe).
+      target: ``float32[2, 3]`` the ankle target given to the IK.
+      miss: ``float32[2]`` distance the IK ankle stopped short of its target (m; 0 where
+        the leg is not constrained).
+      stretch: ``float32[2]`` factor the leg bones were lengthened by (1: none).
+      released: ``bool[2]`` the foot lifted this frame while locked.
+      release_gap: ``float32[2]`` at a release, the largest distance (ankle or toe, m)
+        between the constrained foot and the blended one (at the moved root): what the
+        ease-out has to absorb. 0 elsewhere.
+      offset: ``float32[3]`` the root's offset from its intended trajectory (m).
+      support: ``int8[]`` the support that drove the frame.
+    """
+
+    weight: jax.Array
+    planted: jax.Array
+    roll: jax.Array
+    target: jax.Array
+    miss: jax.Array
+    stretch: jax.Array
+    released: jax.Array
+    release_gap: jax.Array
+    offset: jax.Array
+    support: jax.Array
+
+
+# --- the stage ------------------------------------------------------------------------------
+
+def _feet_of(p, legs: LegJoints):
+    """``float32[2, 2, 3]``: (left, right) x (ankle, toe) of positions ``float32[J, 3]``."""
+    idx = jnp.asarray([[legs.ankle[0], legs.toe[0]], [legs.ankle[1], legs.toe[1]]], jnp.int32)
+    return jnp.take(p, idx, axis=0, mode="clip")
+
+
+def init_constraints(positions, legs: LegJoints, support=Phase.DS) -> ConstraintState:
+    """The state before the first frame: nothing locked, the root on its trajectory.
+
+    Args:
+      positions: ``float32[J, 3]`` (or ``[N, J, 3]``) the first frame's blended pose, world
+        metres (its feet are the contact rule's "previous frame").
+      legs: :func:`make_leg_joints` of the skeleton.
+      support: ``int8[]`` (or ``[N]``) the support before the first frame, for the
+        footsteps :func:`contact_support` derives. ``DS`` reports no landing for a foot
+        that starts down; ``Phase.FL`` (what :func:`constrain_clip` uses) reports one.
+
+    Returns:
+      :class:`ConstraintState`.
+    """
+    p = jnp.asarray(positions, jnp.float32)
+    if p.ndim == 3:
+        sup = jnp.broadcast_to(jnp.asarray(support, jnp.int8), p.shape[:1])
+        return jax.vmap(lambda q, s: init_constraints(q, legs, s))(p, sup)
+    if p.ndim != 2 or p.shape[-1] != 3:
+        raise ValueError(f"positions: expected shape [J, 3] or [N, J, 3], got {p.shape}")
+    feet = _feet_of(p, legs)
+    z2 = jnp.zeros((2,), jnp.float32)
+    return ConstraintState(
+        offset=jnp.zeros((3,), jnp.float32), weight=z2, planted=jnp.zeros((2,), bool), age=z2,
+        held=_xz(feet), lock_yaw=yaw_of(feet[:, 1] - feet[:, 0]), roll=z2, heel_min=feet[:, 0, 1],
+        prev_feet=feet, prev_support=jnp.asarray(support, jnp.int8))
+
+
+def _planted(support):
+    s = jnp.asarray(support, jnp.int8)
+    left = (s == Phase.DS) | (s == Phase.LS)
+    right = (s == Phase.DS) | (s == Phase.RS)
+    return jnp.stack([left, right])
+
+
+def _smooth(w):
+    return w * w * (3.0 - 2.0 * w)
+
+
+def _wrap(a):
+    return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
+
+
+def _xz(v):
+    return v[..., jnp.asarray([0, 2])]
+
+
+def _with_xz(v, xz):
+    return jnp.stack([xz[..., 0], v[..., 1], xz[..., 1]], axis=-1)
+
+
+def _lerp(a, b, t):
+    return a + t * (b - a)
+
+
+def _norm(x):
+    return jnp.sqrt(jnp.sum(x * x, axis=-1))
+
+
+def _step(state: ConstraintState, p, support, footsteps, legs: LegJoints, prm: ConstraintParams, dt, scale):
+    f32 = jnp.float32
+    p = jnp.asarray(p, f32)
+    dt = jnp.asarray(dt, f32)
+    scale = jnp.asarray(scale, f32)
+    support = jnp.asarray(support, jnp.int8)
+    bits = jnp.asarray(footsteps, jnp.int8)
+    planted = _planted(support)
+    landed = jnp.stack([(bits & LEFT_LANDED) != 0, (bits & RIGHT_LANDED) != 0]) & planted
+    lifted = jnp.stack([(bits & LEFT_LIFTED) != 0, (bits & RIGHT_LIFTED) != 0]) | ~planted
+    feet = _feet_of(p, legs)  # blended, at the intended root
+
+    # The pivot rolls from the ankle to the toe as the blended heel rises (frozen once lifted).
+    ank_y = feet[:, 0, 1]
+    heel_min = jnp.where(landed, ank_y, jnp.minimum(state.heel_min, ank_y))
+    rise = (ank_y - heel_min) / jnp.maximum(jnp.asarray(prm.heel_rise, f32) * scale, 1e-6)
+    roll = jnp.where(landed, 0.0, jnp.where(planted, jnp.maximum(state.roll, jnp.clip(rise, 0.0, 1.0)),
+                                            state.roll))
+    r = roll[:, None]
+
+    # The support-anchored root: the longest-planted foot that stays planted cancels its slide.
+    held_now = planted & state.planted & ~landed
+    older_left = state.age[0] >= state.age[1]
+    anchor = jnp.stack([held_now[0] & (older_left | ~held_now[1]), held_now[1] & (~older_left | ~held_now[0])])
+    slide = _xz(_lerp(feet[:, 0], feet[:, 1], r) - _lerp(state.prev_feet[:, 0], state.prev_feet[:, 1], r))
+    off = state.offset[jnp.asarray([0, 2])] - jnp.sum(jnp.where(anchor[:, None], slide, 0.0), axis=0)
+    # The intended trajectory comes back: quickly while no foot anchors, slowly while one
+    # does (the planted legs' IK absorbs it), so the drift of a long walk stays bounded.
+    free = ~jnp.any(anchor)
+    back = off * (1.0 - jnp.exp(-dt / jnp.maximum(jnp.asarray(prm.restore_time, f32), 1e-6)))
+    cap = jnp.where(free, jnp.asarray(prm.restore_speed, f32), jnp.asarray(prm.restore_speed_held, f32)) * scale * dt
+    back = back * jnp.minimum(1.0, cap / jnp.maximum(_norm(back), 1e-12))
+    off = off - back
+    lim = jnp.asarray(prm.max_drift, f32) * scale
+    off = off * jnp.minimum(1.0, lim / jnp.maximum(_norm(off), 1e-12))
+    offset = jnp.stack([off[0], jnp.zeros((), f32), off[1]])
+    q = p + offset  # the pose at the moved root
+
+    fidx = jnp.asarray(legs.foot, jnp.int32)  # [2, P]: ankle, toe, the rest of the foot
+    foot = jnp.take(q, fidx, axis=0, mode="clip")  # [2, P, 3]
+    pivot = _lerp(foot[:, 0], foot[:, 1], r)  # the material point that stays put
+    raw_yaw = yaw_of(foot[:, 1] - foot[:, 0])
+
+    def place(held, lock_yaw, s):
+        at = _lerp(_xz(pivot), _lerp(held[:, 0], held[:, 1], r), s[:, None])
+        return turn_foot(foot, pivot, _with_xz(pivot, at), s * _wrap(lock_yaw - raw_yaw))
+
+    # A landing locks the foot where it is now (under whatever lock is still easing out).
+    now = place(state.held, state.lock_yaw, _smooth(state.weight))
+    release_gap = jnp.max(_norm(now[:, :2] - foot[:, :2]), axis=-1)
+    released = lifted & state.planted & (state.weight > 0)
+    held = jnp.where(landed[:, None, None], _xz(now[:, :2]), state.held)
+    lock_yaw = jnp.where(landed, yaw_of(now[:, 1] - now[:, 0]), state.lock_yaw)
+    up = jnp.where(planted, dt / jnp.maximum(jnp.asarray(prm.ease_in, f32), 1e-6),
+                   -dt / jnp.maximum(jnp.asarray(prm.ease_out, f32), 1e-6))
+    weight = jnp.clip(state.weight + up, 0.0, 1.0)
+    s = _smooth(weight)
+    locked = place(held, lock_yaw, jnp.ones_like(s))  # the fully locked foot: next frame's hold
+    placed = place(held, lock_yaw, s)
+
+    # The legs: IK where a lock has weight; a free leg keeps its blended pose exactly.
+    hip = jnp.take(q, jnp.asarray(legs.hip), axis=0)
+    knee = jnp.take(q, jnp.asarray(legs.knee), axis=0)
+    target = placed[:, 0]
+    sol = two_bone_ik(hip, knee, foot[:, 0], target, hint=foot[:, 1] - foot[:, 0], max_stretch=prm.max_stretch)
+    active = s > 0
+    new_knee = jnp.where(active[:, None], sol.knee, knee)
+    new_foot = jnp.where(active[:, None, None], placed + (sol.ankle - target)[:, None, :], foot)
+    out = q.at[jnp.asarray(legs.knee)].set(new_knee)
+    out = out.at[fidx.reshape(-1)].set(new_foot.reshape(-1, 3))
+    new_state = ConstraintState(
+        offset=offset, weight=weight, planted=planted,
+        age=jnp.where(planted, jnp.where(landed, 0.0, state.age + dt), 0.0),
+        held=_xz(locked[:, :2]), lock_yaw=lock_yaw, roll=roll, heel_min=heel_min, prev_feet=feet,
+        prev_support=support)
+    report = ConstraintReport(
+        weight=s, planted=planted, roll=roll, target=target,
+        miss=jnp.where(active, sol.miss, 0.0), stretch=jnp.where(active, sol.stretch, 1.0),
+        released=released, release_gap=jnp.where(released, release_gap, 0.0), offset=offset, support=support)
+    return new_state, out, report
+
+
+def _contact_support(state: ConstraintState, p, legs: LegJoints, prm: ConstraintParams, dt, scale):
+    from .._engine import _footsteps
+
+    f32 = jnp.float32
+    feet = _feet_of(jnp.asarray(p, f32), legs)
+    h = feet[..., 1] - jnp.asarray(prm.floor, f32)  # [2, 2]
+    speed = jnp.sqrt(jnp.sum((feet - state.prev_feet) ** 2, axis=-1)) / jnp.asarray(dt, f32)
+    low = jnp.argmin(h, axis=-1)[:, None]
+    hl = jnp.take_along_axis(h, low, axis=-1)[:, 0]
+    sl = jnp.take_along_axis(speed, low, axis=-1)[:, 0]
+    scale = jnp.asarray(scale, f32)
+    c = (hl < jnp.asarray(prm.contact_height, f32) * scale) & (sl < jnp.asarray(prm.contact_speed, f32) * scale)
+    support = jnp.where(c[0] & c[1], jnp.int8(Phase.DS), jnp.where(c[1], jnp.int8(Phase.RS),
+                        jnp.where(c[0], jnp.int8(Phase.LS), jnp.int8(Phase.FL))))
+    return support, _footsteps(state.prev_support, support)
+
+
+@functools.partial(jax.jit, static_argnames=("legs",))
+def _step_jit(state, p, support, footsteps, legs, prm, dt, scale):
+    return _step(state, p, support, footsteps, legs, prm, dt, scale)
+
+
+@functools.partial(jax.jit, static_argnames=("legs",))
+def _crowd_step(state, p, support, footsteps, legs, prm, dt, scale):
+    return jax.vmap(_step, in_axes=(0, 0, 0, 0, None, None, None, 0))(state, p, support, footsteps, legs, prm,
+                                                                        dt, scale)
+
+
+@functools.partial(jax.jit, static_argnames=("legs",))
+def _contact_jit(state, p, legs, prm, dt, scale):
+    if p.ndim == 3:
+        return jax.vmap(_contact_support, in_axes=(0, 0, None, None, None, 0))(state, p, legs, prm, dt, scale)
+    return _contact_support(state, p, legs, prm, dt, scale)
+
+
+def _check(positions, legs):
+    if not isinstance(legs, LegJoints):
+        raise TypeError(f"legs: expected a LegJoints (make_leg_joints), got {type(legs).__name__}")
+    p = jnp.asarray(positions, jnp.float32)
+    if p.ndim not in (2, 3) or p.shape[-1] != 3:
+        raise ValueError(f"positions: expected shape [J, 3] or [N, J, 3], got {p.shape}")
+    return p
+
+
+def apply_support_constraints(state: ConstraintState, positions, support, footsteps, legs: LegJoints, *,
+                              dt, scale, params: ConstraintParams | None = None):
+    """One frame of the support constraints (module docstring).
+
+    Args:
+      state: :func:`init_constraints`, then the previous call's state.
+      positions: ``float32[J, 3]`` (one character) or ``float32[N, J, 3]`` (a crowd) the
+        blended pose in world metres, Y up, its root on the intended trajectory.
+      support: ``int8[]`` or ``int8[N]`` the phase that plants the feet (``Frame.support``,
+        or :func:`contact_support`).
+      footsteps: ``int8[]`` or ``int8[N]`` the footstep bits (``Frame.footsteps``: 1 left
+        landed, 2 left lifted, 4 right landed, 8 right lifted).
+      legs: :func:`make_leg_joints` of the skeleton (static).
+      dt: seconds since the previous frame.
+      scale: ``float32[]`` or ``float32[N]`` leg length in metres.
+      params: :class:`ConstraintParams` (default: its defaults).
+
+    Returns:
+      ``(state, positions float32[..., J, 3], report ConstraintReport)``.
+    """
+    p = _check(positions, legs)
+    prm = ConstraintParams() if params is None else params
+    sup = jnp.asarray(support, jnp.int8)
+    fs = jnp.asarray(footsteps, jnp.int8)
+    if p.ndim == 3:
+        n = p.shape[0]
+        sc = jnp.broadcast_to(jnp.asarray(scale, jnp.float32), (n,))
+        return _crowd_step(state, p, jnp.broadcast_to(sup, (n,)), jnp.broadcast_to(fs, (n,)), legs, prm,
+                           jnp.float32(dt), sc)
+    return _step_jit(state, p, sup, fs, legs, prm, jnp.float32(dt), jnp.asarray(scale, jnp.float32))
+
+
+def contact_support(state: ConstraintState, positions, legs: LegJoints, *, dt, scale,
+                    params: ConstraintParams | None = None):
+    """Support and footsteps from contacts detected on the blended pose (causally).
+
+    The project's contact rule on this frame: a foot is down when its lowest joint (ankle
+    or toe) is within ``contact_height`` leg lengths of ``floor`` and moved slower than
+    ``contact_speed`` leg lengths per second since the previous frame (``state.prev_feet``).
+
+    Args:
+      state, positions, legs, dt, scale, params: as for :func:`apply_support_constraints`.
+
+    Returns:
+      ``(support int8[...], footsteps int8[...])`` to pass to it.
+    """
+    p = _check(positions, legs)
+    prm = ConstraintParams() if params is None else params
+    sc = jnp.asarray(scale, jnp.float32)
+    if p.ndim == 3:
+        sc = jnp.broadcast_to(sc, p.shape[:1])
+    return _contact_jit(state, p, legs, prm, jnp.float32(dt), sc)
+
+
+@functools.partial(jax.jit, static_argnames=("legs", "contacts"))
+def _clip(positions, support, footsteps, legs, prm, dt, scale, contacts):
+    init = init_constraints(positions[0], legs, jnp.int8(Phase.FL) if contacts else jnp.int8(Phase.DS))
+
+    def body(state, x):
+        p, sup, fs = x
+        if contacts:
+            sup, fs = _contact_support(state, p, legs, prm, dt, scale)
+        state, out, rep = _step(state, p, sup, fs, legs, prm, dt, scale)
+        return state, (out, rep)
+
+    _, (out, rep) = jax.lax.scan(body, init, (positions, support, footsteps))
+    return out, rep
+
+
+def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, footsteps=None,
+                   params: ConstraintParams | None = None):
+    """The stage over a whole clip, frame after frame (offline; the same as calling
+    :func:`apply_support_constraints` on every frame).
+
+    Args:
+      positions: ``float32[F, J, 3]`` the blended poses, world metres.
+      legs: :func:`make_leg_joints` of the skeleton.
+      dt: seconds per frame.
+      scale: leg length in metres.
+      support: ``int8[F]`` the synchronized support, or None to drive the locks from
+        contacts detected on ``positions`` (:func:`contact_support`).
+      footsteps: ``int8[F]`` the footstep bits (default: from ``support``'s changes, the
+        first frame's planted feet landing).
+      params: :class:`ConstraintParams`.
+
+    Returns:
+      ``(positions float32[F, J, 3], report ConstraintReport with a leading F axis)``.
+    """
+    if not isinstance(legs, LegJoints):
+        raise TypeError(f"legs: expected a LegJoints (make_leg_joints), got {type(legs).__name__}")
+    p = jnp.asarray(positions, jnp.float32)
+    if p.ndim != 3 or p.shape[-1] != 3 or p.shape[0] < 1:
+        raise ValueError(f"positions: expected shape [F, J, 3] with F >= 1, got {p.shape}")
+    f = p.shape[0]
+    prm = ConstraintParams() if params is None else params
+    contacts = support is None
+    if contacts:
+        sup = jnp.zeros((f,), jnp.int8)
+        fs = jnp.zeros((f,), jnp.int8)
+    else:
+        sup = np.asarray(support)
+        if sup.shape != (f,):
+            raise ValueError(f"support: expected shape ({f},), got {sup.shape}")
+        if sup.size and (sup.min() < 0 or sup.max() > int(Phase.ERR)):
+            raise ValueError(f"support: phase codes must be in [0, 5), got {int(sup.min())}..{int(sup.max())}")
+        if footsteps is None:
+            fs = footsteps_of(sup)
+        else:
+            fs = np.asarray(footsteps)
+            if fs.shape != (f,):
+                raise ValueError(f"footsteps: expected shape ({f},), got {fs.shape}")
+        sup, fs = jnp.asarray(sup, jnp.int8), jnp.asarray(fs, jnp.int8)
+    return _clip(p, sup, fs, legs, prm, jnp.float32(dt), jnp.asarray(scale, jnp.float32), contacts)
+
+
+def footsteps_of(support, before=Phase.FL) -> np.ndarray:
+    """``int8[F]``: footstep bits from a support sequence ``int[F]`` (host-side), as the
+    engine reports them (``before``: the support before the first frame)."""
+    s = np.asarray(support).astype(np.int64)
+    prev = np.concatenate([[int(before)], s[:-1]])
+    on = lambda x: (np.isin(x, (Phase.DS, Phase.LS)), np.isin(x, (Phase.DS, Phase.RS)))  # noqa: E731
+    pl, pr = on(prev)
+    nl, nr = on(s)
+    return ((nl & ~pl) * LEFT_LANDED + (pl & ~nl) * LEFT_LIFTED + (nr & ~pr) * RIGHT_LANDED
+            + (pr & ~nr) * RIGHT_LIFTED).astype(np.int8)
+
+
+# --- measuring the stage (host-side) ----------------------------------------------------------
+
+POP_LIMIT = 0.05
+"""A release gap above this (metres) counts as a foot pop."""
+MISS_LIMIT = 0.02
+"""An IK ankle more than this (metres) short of its target counts as a miss."""
+
+
+def constraint_metrics(raw, constrained, report: ConstraintReport, fps: float, legs: LegJoints,
+                       frames: slice | None = None) -> dict:
+    """How well a constrained clip keeps its planted feet, and at what cost (NumPy).
+
+    Measured on ``frames`` over the (foot, frame) pairs the lock holds at full weight:
+
+    * ``slide_raw_cm_s`` / ``slide_cm_s``: mean horizontal toe speed there before and after
+      the stage (cm/s; the slide a planted foot shows);
+    * ``gaps_m``: the release gap of every release (what the ease-out absorbs; a lock that
+      pins a foot far from its pose shows here however gently it lets go), with ``pops``,
+      how many exceed :data:`POP_LIMIT`;
+    * ``locked``, ``misses``: locked pairs and how many the IK left more than
+      :data:`MISS_LIMIT` short; ``stretched`` (bones lengthened) and ``max_stretch``;
+    * ``drift_mean_m`` / ``drift_max_m``: the root's distance from its intended trajectory.
+
+    Args:
+      raw: ``float[F, J, 3]`` the blended poses.
+      constrained: ``float[F, J, 3]`` the stage's output.
+      report: the stage's :class:`ConstraintReport` (leading ``F``).
+      fps: frames per second.
+      legs: the skeleton's :class:`LegJoints`.
+      frames: the frames to measure (default all).
+    """
+    fr = slice(None) if frames is None else frames
+    rep = jax.tree_util.tree_map(lambda x: np.asarray(x)[fr], report)
+    toe = list(legs.toe)
+
+    def speed(p):
+        q = np.asarray(p, np.float64)[:, toe][:, :, [0, 2]]
+        v = np.zeros(q.shape[:2])
+        v[1:] = np.linalg.norm(np.diff(q, axis=0), axis=-1) * fps
+        return v[fr]
+
+    locked = rep.planted & (rep.weight >= 1.0 - 1e-6)
+    locked[:1] = False  # the first frame's speed is not measured
+    gaps = rep.release_gap[rep.released]
+    n = int(locked.sum())
+    drift = np.linalg.norm(rep.offset, axis=-1)
+    return dict(
+        locked=n, misses=int((rep.miss[locked] > MISS_LIMIT).sum()),
+        stretched=int((rep.stretch[locked] > 1.0 + 1e-4).sum()),
+        max_stretch=float(rep.stretch[locked].max()) if n else 1.0,
+        slide_raw_cm_s=float(100 * speed(raw)[locked].mean()) if n else float("nan"),
+        slide_cm_s=float(100 * speed(constrained)[locked].mean()) if n else float("nan"),
+        gaps_m=[float(g) for g in gaps], pops=int((gaps > POP_LIMIT).sum()),
+        drift_mean_m=float(drift.mean()) if drift.size else 0.0,
+        drift_max_m=float(drift.max()) if drift.size else 0.0)
