@@ -579,6 +579,8 @@ def measure(positions: np.ndarray, fps: float, *, frames: slice | None = None, f
             feet=COMMON_FEET) -> dict:
     """Skating ratio and sliding speed of a character over ``frames``.
 
+    ``floor`` is the height datum in metres, or None for the lowest toe height in ``frames``.
+
     Returns:
       ``dict(ratio, skating, intervals, speed (cm/s), contact, fps (the metric's), floor,
       datum)``: ``skating`` of ``intervals`` 20 fps intervals skate; ``contact``
@@ -588,7 +590,7 @@ def measure(positions: np.ndarray, fps: float, *, frames: slice | None = None, f
     r = cs.skating_ratio(p, fps, feet, floor=floor)
     s = cs.sliding_speed(p, fps, feet, floor=floor)
     return dict(ratio=float(r.ratio), skating=int(r.skating.sum()), intervals=int(r.skating.size),
-                speed=float(s.speed), contact=int(s.contact), fps=r.fps, floor=float(floor),
+                speed=float(s.speed), contact=int(s.contact), fps=r.fps, floor=float(r.floor),
                 datum=r.datum)
 
 

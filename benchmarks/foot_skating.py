@@ -94,6 +94,7 @@ sys.path.insert(0, str(HERE))
 
 import crowdsync as cs  # noqa: E402
 import baselines as B  # noqa: E402
+from crowdsync.motion._pose import COMMON_PARENTS  # noqa: E402
 from _machine import machine  # noqa: E402
 
 DEFAULT_MOCAP = pathlib.Path(os.environ.get("CROWDSYNC_MOCAP", HERE.parents[1] / "shared" / "mocap"))
@@ -410,6 +411,24 @@ def skating_by_frame(pb: B.Playback, library, positions, frames: slice, eps: flo
     return out
 
 
+LEGS = cs.make_leg_joints(B.COMMON_FEET, COMMON_PARENTS)
+"""The common joint set's legs, for the constraint stage."""
+
+
+def locked(pb: B.Playback, positions, frames: slice, scale: float, params=None) -> dict:
+    """The constraint stage on one playback: crowdsync's locks driven by its synchronized
+    support (``Timeline.support`` and ``footsteps``), a baseline's by contacts detected on its
+    blended pose (:func:`crowdsync.contact_support`). Measured on ``frames``: GMD at both
+    datums and :func:`crowdsync.constraint_metrics`."""
+    tl = pb.timeline
+    kw = dict(support=np.asarray(tl.support), footsteps=np.asarray(tl.footsteps)) if tl is not None else {}
+    out, rep = cs.constrain_clip(positions, LEGS, dt=1.0 / FPS, scale=scale, params=params, **kw)
+    out = np.asarray(out)
+    return dict(B.measure(out, FPS, frames=frames), window=B.measure(out, FPS, frames=frames, floor=None),
+                driver="support" if tl is not None else "contacts",
+                **cs.constraint_metrics(positions, out, rep, FPS, LEGS, frames))
+
+
 def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: str = "first",
                    primary: str = "stop_on_join"):
     """Every method and crowdsync variant on one transition at ``offsets`` request times."""
@@ -433,6 +452,8 @@ def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: s
         def measured(pb):
             pos = B.pose(pb, poses, library, scale=scale)
             out = B.measure(pos, FPS, frames=frames)
+            out["window"] = B.measure(pos, FPS, frames=frames, floor=None)
+            out["lock"] = locked(pb, pos, frames, scale)
             out["by_frame"] = skating_by_frame(pb, library, pos, frames)
             out["clip_speed_root"] = B.measure(B.pose(pb, poses, library, scale=scale, warp_root=False), FPS,
                                                frames=frames)
@@ -472,6 +493,106 @@ def pool(rows):
 def pool_frames(rows):
     """Skating intervals and intervals per frame category, summed over runs."""
     return {c: [sum(r["by_frame"][c][0] for r in rows), sum(r["by_frame"][c][1] for r in rows)] for c in CATEGORIES}
+
+
+# --- the constraint stage: pooling and targets -------------------------------------------------
+
+GROUPS = ("gait switches", "one-shots", "stand transitions")
+
+
+def group_of(result) -> str:
+    """The transition's group: a stand transition (stop, start), a one-shot (layered, or a
+    switch to a non-cyclic clip) or a gait switch (cycle to cycle)."""
+    if result["kind"] in ("stop", "start"):
+        return "stand transitions"
+    if result["kind"] == "layered" or (result["b"] not in CYCLES and result["b"] not in MIRRORS):
+        return "one-shots"
+    return "gait switches"
+
+
+def pool_stage(rows, lock: bool) -> dict:
+    """GMD at both datums and the lock's costs, pooled over runs (``rows``: measured dicts).
+
+    ``lock`` False: the raw blend (its slide over the frames its lock driver plants)."""
+    def gmd(key):
+        cells = [(r["lock"] if lock else r) if key is None else (r["lock"] if lock else r)[key] for r in rows]
+        sk, n = sum(c["skating"] for c in cells), sum(c["intervals"] for c in cells)
+        return sk / n if n else float("nan")
+
+    lk = [r["lock"] for r in rows]
+    n = sum(x["locked"] for x in lk)
+    slide_key = "slide_cm_s" if lock else "slide_raw_cm_s"
+    slide = sum(x[slide_key] * x["locked"] for x in lk if x["locked"]) / n if n else float("nan")
+    out = dict(y0=gmd(None), window=gmd("window"), slide_cm_s=slide, runs=len(rows))
+    if lock:
+        gaps = np.asarray([g for x in lk for g in x["gaps_m"]])
+        out.update(
+            releases=int(gaps.size), pop_mean_cm=float(100 * gaps.mean()) if gaps.size else 0.0,
+            pop_p95_cm=float(100 * np.percentile(gaps, 95)) if gaps.size else 0.0,
+            pops=int(sum(x["pops"] for x in lk)), locked=n,
+            miss_share=sum(x["misses"] for x in lk) / n if n else 0.0,
+            stretch_share=sum(x["stretched"] for x in lk) / n if n else 0.0,
+            max_stretch=max(x["max_stretch"] for x in lk),
+            drift_mean_cm=float(100 * np.mean([x["drift_mean_m"] for x in lk])),
+            drift_max_cm=float(100 * max(x["drift_max_m"] for x in lk)))
+    return out
+
+
+def stage_summary(results, primary):
+    """``{method: {raw|lock: {group|overall: pooled}}}`` for the baselines and crowdsync."""
+    out = {}
+    for m in list(BASELINES) + ["crowdsync"]:
+        out[m] = {}
+        for lock in (False, True):
+            cells = {}
+            for g in GROUPS + ("overall",):
+                rows = [run[m] for r in results if g == "overall" or group_of(r) == g for run in r["runs"]]
+                if rows:
+                    cells[g] = pool_stage(rows, lock)
+            out[m]["lock" if lock else "raw"] = cells
+    return out
+
+
+def stage_targets(summary) -> dict:
+    """The issue's targets for crowdsync + constraints against the best baseline + lock."""
+    cs_ = summary["crowdsync"]["lock"]
+    best = {g: {d: min(summary[m]["lock"][g][d] for m in BASELINES) for d in ("y0", "window")}
+            for g in cs_}
+    t = {}
+    if "gait switches" in cs_:
+        g = cs_["gait switches"]
+        t["gait switches y0 <= 0.015"] = bool(g["y0"] <= 0.015)
+        t["gait switches window <= 0.065"] = bool(g["window"] <= 0.065)
+        t["gait switches: no pop above 5 cm"] = bool(g["pops"] == 0)
+    o = cs_["overall"]
+    t["overall y0 <= 0.8 x best baseline + lock"] = bool(o["y0"] <= 0.8 * best["overall"]["y0"])
+    t["overall window <= 0.8 x best baseline + lock"] = bool(o["window"] <= 0.8 * best["overall"]["window"])
+    t["pops above 5 cm <= 25"] = bool(o["pops"] <= 25)
+    t["IK misses above 2 cm <= 3 % of locked frames"] = bool(o["miss_share"] <= 0.03)
+    if "one-shots" in cs_:
+        g = cs_["one-shots"]
+        t["one-shots no worse than the best baseline + lock (both datums)"] = bool(
+            g["y0"] <= best["one-shots"]["y0"] and g["window"] <= best["one-shots"]["window"])
+    return dict(targets=t, best_baseline_lock=best)
+
+
+def stage_table(summary) -> str:
+    head = (f"{'method':<19}{'group':<19}{'GMD y=0':>8}{'window':>8}{'slide':>7}{'rel.':>5}{'pop':>6}{'p95':>6}"
+            f"{'>5cm':>5}{'IK miss':>8}{'stretch':>8}{'drift':>6}{'max':>6}")
+    lines = [head, f"{'':<38}{'(ratio)':>8}{'(ratio)':>8}{'cm/s':>7}{'':>5}{'cm':>6}{'cm':>6}{'':>5}"
+             f"{'%':>8}{'%':>8}{'cm':>6}{'cm':>6}"]
+    for m, d in summary.items():
+        for kind in ("raw", "lock"):
+            label = f"{m}{' + lock' if kind == 'lock' else ' raw'}"
+            for g, c in d[kind].items():
+                row = f"{label:<19}{g:<19}{c['y0']:>8.3f}{c['window']:>8.3f}{c['slide_cm_s']:>7.1f}"
+                if kind == "lock":
+                    row += (f"{c['releases']:>5}{c['pop_mean_cm']:>6.1f}{c['pop_p95_cm']:>6.1f}{c['pops']:>5}"
+                            f"{100 * c['miss_share']:>8.2f}{100 * c['stretch_share']:>8.2f}"
+                            f"{c['drift_mean_cm']:>6.1f}{c['drift_max_cm']:>6.1f}")
+                lines.append(row)
+                label = ""
+    return "\n".join(lines)
 
 
 # --- reporting --------------------------------------------------------------------------------
@@ -644,6 +765,18 @@ def main(argv=None):
         t = targets_modes[v]
         print(f"  targets: ratio <= half of naive: {t['half_of_naive']}; below normalized: "
               f"{t['below_normalized']}; below marker: {t['below_marker']}")
+    stage = stage_summary(results, primary)
+    stage_t = stage_targets(stage)
+    print(f"\nconstraint stage (every method the same stage; baselines' locks from contacts detected on "
+          f"their blended pose, crowdsync's ({LABEL[primary]}) from its synchronized support). GMD at y = 0 "
+          f"and at the window datum (lowest toe in the window); slide: toe speed on locked frames (raw: the "
+          f"same frames before the stage); rel.: releases; pop: release gap (mean, p95, count above 5 cm); "
+          f"IK miss: locked foot-frames more than 2 cm short; stretch: locked foot-frames with lengthened "
+          f"bones; drift: root from its intended trajectory (mean, max):")
+    print(stage_table(stage))
+    print("targets (crowdsync + constraints):")
+    for k, v in stage_t["targets"].items():
+        print(f"  {k}: {v}")
     print(f"run time {elapsed:.1f} s (clips {t_load:.1f} s)")
 
     args.out.mkdir(parents=True, exist_ok=True)
@@ -663,6 +796,8 @@ def main(argv=None):
         skating_by_frame=by_frame, targets=targets, targets_modes=targets_modes,
         by_crowdsync_join=by_join_modes[primary], by_crowdsync_join_modes=by_join_modes,
         crowdsync_delays=delays_modes[primary], crowdsync_delays_modes=delays_modes,
+        constraint_stage=stage, constraint_targets=stage_t,
+        constraint_params=dataclasses.asdict(cs.ConstraintParams()),
         run_time_s=elapsed, load_time_s=t_load, machine=machine())
     (args.out / "foot_skating.json").write_text(json.dumps(doc, indent=1, default=float))
     plot(results, overall, overall_modes, primary, args.out / "foot_skating.png")
