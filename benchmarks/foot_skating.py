@@ -415,13 +415,21 @@ LEGS = cs.make_leg_joints(B.COMMON_FEET, COMMON_PARENTS)
 """The common joint set's legs, for the constraint stage."""
 
 
-def locked(pb: B.Playback, positions, frames: slice, scale: float, params=None) -> dict:
+SUPPORT_CONTACTS = "flight"
+"""crowdsync's lock: its synchronized support, with contacts detected on the pose only where
+the support is ``FL`` (which plants nothing: the algebra makes a blend ``FL`` as soon as one
+motion is in flight). ``"union"`` (any foot the support or the contacts plant) is reported
+beside it."""
+
+
+def locked(pb: B.Playback, positions, frames: slice, scale: float, params=None,
+           contacts: str = SUPPORT_CONTACTS) -> dict:
     """The constraint stage on one playback: crowdsync's locks driven by its synchronized
-    support (``Timeline.support`` and ``footsteps``), a baseline's by contacts detected on its
-    blended pose (:func:`crowdsync.contact_support`). Measured on ``frames``: GMD at both
-    datums and :func:`crowdsync.constraint_metrics`."""
+    support (``Timeline.support``; ``contacts`` says where detected contacts add to it), a
+    baseline's by contacts detected on its blended pose (:func:`crowdsync.contact_support`).
+    Measured on ``frames``: GMD at both datums and :func:`crowdsync.constraint_metrics`."""
     tl = pb.timeline
-    kw = dict(support=np.asarray(tl.support), footsteps=np.asarray(tl.footsteps)) if tl is not None else {}
+    kw = dict(support=np.asarray(tl.support), contacts=contacts) if tl is not None else {}
     out, rep = cs.constrain_clip(positions, LEGS, dt=1.0 / FPS, scale=scale, params=params, **kw)
     out = np.asarray(out)
     return dict(B.measure(out, FPS, frames=frames), window=B.measure(out, FPS, frames=frames, floor=None),
@@ -454,6 +462,8 @@ def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: s
             out = B.measure(pos, FPS, frames=frames)
             out["window"] = B.measure(pos, FPS, frames=frames, floor=None)
             out["lock"] = locked(pb, pos, frames, scale)
+            if pb.timeline is not None:
+                out["lock_union"] = locked(pb, pos, frames, scale, contacts="union")
             out["by_frame"] = skating_by_frame(pb, library, pos, frames)
             out["clip_speed_root"] = B.measure(B.pose(pb, poses, library, scale=scale, warp_root=False), FPS,
                                                frames=frames)
@@ -541,12 +551,15 @@ def pool_stage(rows, lock: bool) -> dict:
 def stage_summary(results, primary):
     """``{method: {raw|lock: {group|overall: pooled}}}`` for the baselines and crowdsync."""
     out = {}
-    for m in list(BASELINES) + ["crowdsync"]:
+    for m in list(BASELINES) + ["crowdsync", "crowdsync_union"]:
         out[m] = {}
-        for lock in (False, True):
+        for lock in (False, True) if m != "crowdsync_union" else (True,):
             cells = {}
             for g in GROUPS + ("overall",):
-                rows = [run[m] for r in results if g == "overall" or group_of(r) == g for run in r["runs"]]
+                rows = [run[m.replace("_union", "")] for r in results if g == "overall" or group_of(r) == g
+                        for run in r["runs"]]
+                if m == "crowdsync_union":
+                    rows = [dict(row, lock=row["lock_union"]) for row in rows]
                 if rows:
                     cells[g] = pool_stage(rows, lock)
             out[m]["lock" if lock else "raw"] = cells
@@ -583,7 +596,9 @@ def stage_table(summary) -> str:
              f"{'%':>8}{'%':>8}{'cm':>6}{'cm':>6}"]
     for m, d in summary.items():
         for kind in ("raw", "lock"):
-            label = f"{m}{' + lock' if kind == 'lock' else ' raw'}"
+            if kind not in d:
+                continue
+            label = f"{m.replace('_union', ' U')}{' + lock' if kind == 'lock' else ' raw'}"
             for g, c in d[kind].items():
                 row = f"{label:<19}{g:<19}{c['y0']:>8.3f}{c['window']:>8.3f}{c['slide_cm_s']:>7.1f}"
                 if kind == "lock":
@@ -768,7 +783,8 @@ def main(argv=None):
     stage = stage_summary(results, primary)
     stage_t = stage_targets(stage)
     print(f"\nconstraint stage (every method the same stage; baselines' locks from contacts detected on "
-          f"their blended pose, crowdsync's ({LABEL[primary]}) from its synchronized support). GMD at y = 0 "
+          f"their blended pose, crowdsync's ({LABEL[primary]}) from its synchronized support, contacts filling in "
+          f"only where it is FL; crowdsync U: support or contacts). GMD at y = 0 "
           f"and at the window datum (lowest toe in the window); slide: toe speed on locked frames (raw: the "
           f"same frames before the stage); rel.: releases; pop: release gap (mean, p95, count above 5 cm); "
           f"IK miss: locked foot-frames more than 2 cm short; stretch: locked foot-frames with lengthened "

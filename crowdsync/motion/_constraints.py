@@ -8,13 +8,16 @@ joint positions, makes the foot stay where it landed. It works frame by frame (a
 cannot look ahead) and needs nothing but the positions and, per frame, which feet the
 support plants:
 
-* **Locks.** When a foot lands (``Frame.footsteps`` bit 1 left, 4 right), its current
-  position becomes its lock: the ankle's ground position, the toe's, and the foot's heading.
+* **Locks.** When a foot lands (the support starts planting it: the landing that
+  ``Frame.footsteps`` reports), its current position becomes its lock: the ankle's ground
+  position, the toe's, and the foot's heading.
   While the support plants it (``Frame.support``: ``DS`` both, ``LS`` left, ``RS`` right,
   ``FL`` none), the foot is carried rigidly (every distance inside it kept) so that its
   *pivot* stays on the lock in the ground plane and its heading stays the locked one; its
   height and pitch stay the blended pose's, so a heel that lands high settles and a heel
-  that lifts rolls the foot. The pivot is the ankle until the blended heel rises
+  that lifts rolls the foot. After the support lifts it, the lock still holds until the
+  blended foot has risen ``lift_height`` above its lowest point of the plant (a foot the
+  support lifts while the blend keeps it down, as when a stand takes over, stays put). The pivot is the ankle until the blended heel rises
   ``heel_rise`` above its lowest point since the landing; from then on the toe is (heel
   off: the foot turns about the ball). The lock's weight eases in over ``ease_in`` seconds
   at the landing and out over ``ease_out`` at the lift (a smoothstep), so the foot joins
@@ -23,9 +26,12 @@ support plants:
 * **The root follows the support.** While a foot stays planted, the whole body is moved
   (horizontally) by the opposite of that foot's blended slide, so the planted foot stays
   on its lock with the leg exactly as blended (a support-anchored root). In double support
-  the foot that has been planted longer anchors; the other is held by the two-bone leg IK
-  (:mod:`crowdsync.motion._ik`: knee direction from the blended pose, reach clamped, a
-  small stretch allowed). The offset from the intended (blended) root trajectory is the
+  the body follows the mean slide of both feet (it stays between them, where both legs
+  reach best) and the two-bone leg IK (:mod:`crowdsync.motion._ik`: knee direction from
+  the blended pose, small stretch allowed) holds each foot on its lock. The reach is
+  clamped: a lock the leg cannot reach is dragged to where the ankle got, so the foot
+  slides as little as the leg needs (and the slide is measured) instead of being left
+  behind. The offset from the intended (blended) root trajectory is the
   root drift; while no foot anchors (flight, or nothing planted) it decays back to zero
   with the time constant ``restore_time`` (at most ``restore_speed``), and slowly while a
   foot anchors (at most ``restore_speed_held``: the planted legs' IK takes up the
@@ -34,7 +40,7 @@ support plants:
   phases has no support to trust; it can only detect contacts on the blended pose.
   :func:`contact_support` applies the project's contact rule causally (the lowest foot
   joint within ``contact_height`` of the floor and slower than ``contact_speed``, by a
-  backward difference) and gives the support and footsteps that drive the same stage:
+  backward difference) and gives the support that drives the same stage:
   the baseline that synchronized blends must beat.
 
 Lengths are relative to the character's leg length ``scale`` (metres), like the contact
@@ -54,10 +60,6 @@ import numpy as np
 from .._algebra import Phase
 from ._ik import DEFAULT_MAX_STRETCH, turn_foot, two_bone_ik, yaw_of
 from ._motion import FootJoints
-
-LEFT_LANDED, LEFT_LIFTED, RIGHT_LANDED, RIGHT_LIFTED = 1, 2, 4, 8
-"""Bits of ``Frame.footsteps``."""
-
 
 # --- configuration --------------------------------------------------------------------------
 
@@ -136,6 +138,8 @@ class ConstraintParams:
       max_stretch: largest lengthening of the leg bones by the IK (fraction).
       heel_rise: heel lift (leg lengths above its lowest point in the plant) at which the
         foot's pivot moves from the ankle to the toe.
+      lift_height: how far (leg lengths) the blended foot must rise above its lowest point in
+        the plant before a lock the support no longer asks for lets go.
       restore_time: time constant (s) of the root's return to its intended trajectory while
         no foot anchors it.
       restore_speed: fastest return while no foot anchors the root, leg lengths per second.
@@ -150,6 +154,7 @@ class ConstraintParams:
     ease_out: float = 0.2
     max_stretch: float = DEFAULT_MAX_STRETCH
     heel_rise: float = 0.03
+    lift_height: float = 0.03
     restore_time: float = 0.4
     restore_speed: float = 0.5
     restore_speed_held: float = 0.1
@@ -167,14 +172,13 @@ class ConstraintState(NamedTuple):
 
     offset: jax.Array  # float32[3] root offset from the intended trajectory (y stays 0)
     weight: jax.Array  # float32[2] lock ease progress in [0, 1] (before the smoothstep)
-    planted: jax.Array  # bool[2] the support planted the foot last frame
-    age: jax.Array  # float32[2] seconds since the foot landed (0 while lifted)
+    planted: jax.Array  # bool[2] the lock held the foot last frame
     held: jax.Array  # float32[2, 2, 2] (ankle, toe) ground positions (xz) of the fully locked foot
     lock_yaw: jax.Array  # float32[2] the foot's locked heading (radians about +Y)
     roll: jax.Array  # float32[2] the foot's pivot, 0 at the ankle to 1 at the toe (heel off)
     heel_min: jax.Array  # float32[2] lowest blended ankle height since the landing (m)
+    low_min: jax.Array  # float32[2] lowest blended foot height (ankle or toe) since the landing (m)
     prev_feet: jax.Array  # float32[2, 2, 3] last frame's blended ankle and toe (world)
-    prev_support: jax.Array  # int8[] last frame's support (for contact_support's footsteps)
 
 
 class ConstraintReport(NamedTuple):
@@ -183,12 +187,14 @@ class ConstraintReport(NamedTuple):
     Attributes:
       weight: ``float32[2]`` the lock weights applied (after the smoothstep).
       planted: ``bool[2]`` the support planted the foot.
+      holding: ``bool[2]`` the lock held it (the support planted it, or lifted it while the
+        blended foot had not left the floor yet).
       roll: ``float32[2]`` the pivot (0 ankle, 1 toe).
       target: ``float32[2, 3]`` the ankle target given to the IK.
       miss: ``float32[2]`` distance the IK ankle stopped short of its target (m; 0 where
         the leg is not constrained).
       stretch: ``float32[2]`` factor the leg bones were lengthened by (1: none).
-      released: ``bool[2]`` the foot lifted this frame while locked.
+      released: ``bool[2]`` the lock let go this frame.
       release_gap: ``float32[2]`` at a release, the largest distance (ankle or toe, m)
         between the constrained foot and the blended one (at the moved root): what the
         ease-out has to absorb. 0 elsewhere.
@@ -198,6 +204,7 @@ class ConstraintReport(NamedTuple):
 
     weight: jax.Array
     planted: jax.Array
+    holding: jax.Array
     roll: jax.Array
     target: jax.Array
     miss: jax.Array
@@ -216,32 +223,28 @@ def _feet_of(p, legs: LegJoints):
     return jnp.take(p, idx, axis=0, mode="clip")
 
 
-def init_constraints(positions, legs: LegJoints, support=Phase.DS) -> ConstraintState:
+def init_constraints(positions, legs: LegJoints) -> ConstraintState:
     """The state before the first frame: nothing locked, the root on its trajectory.
 
     Args:
       positions: ``float32[J, 3]`` (or ``[N, J, 3]``) the first frame's blended pose, world
         metres (its feet are the contact rule's "previous frame").
       legs: :func:`make_leg_joints` of the skeleton.
-      support: ``int8[]`` (or ``[N]``) the support before the first frame, for the
-        footsteps :func:`contact_support` derives. ``DS`` reports no landing for a foot
-        that starts down; ``Phase.FL`` (what :func:`constrain_clip` uses) reports one.
 
     Returns:
-      :class:`ConstraintState`.
+      :class:`ConstraintState` (with a leading ``N`` for a crowd).
     """
     p = jnp.asarray(positions, jnp.float32)
     if p.ndim == 3:
-        sup = jnp.broadcast_to(jnp.asarray(support, jnp.int8), p.shape[:1])
-        return jax.vmap(lambda q, s: init_constraints(q, legs, s))(p, sup)
+        return jax.vmap(lambda q: init_constraints(q, legs))(p)
     if p.ndim != 2 or p.shape[-1] != 3:
         raise ValueError(f"positions: expected shape [J, 3] or [N, J, 3], got {p.shape}")
     feet = _feet_of(p, legs)
     z2 = jnp.zeros((2,), jnp.float32)
     return ConstraintState(
-        offset=jnp.zeros((3,), jnp.float32), weight=z2, planted=jnp.zeros((2,), bool), age=z2,
+        offset=jnp.zeros((3,), jnp.float32), weight=z2, planted=jnp.zeros((2,), bool),
         held=_xz(feet), lock_yaw=yaw_of(feet[:, 1] - feet[:, 0]), roll=z2, heel_min=feet[:, 0, 1],
-        prev_feet=feet, prev_support=jnp.asarray(support, jnp.int8))
+        low_min=jnp.min(feet[..., 1], axis=-1), prev_feet=feet)
 
 
 def _planted(support):
@@ -275,32 +278,38 @@ def _norm(x):
     return jnp.sqrt(jnp.sum(x * x, axis=-1))
 
 
-def _step(state: ConstraintState, p, support, footsteps, legs: LegJoints, prm: ConstraintParams, dt, scale):
+def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintParams, dt, scale):
     f32 = jnp.float32
     p = jnp.asarray(p, f32)
     dt = jnp.asarray(dt, f32)
     scale = jnp.asarray(scale, f32)
     support = jnp.asarray(support, jnp.int8)
-    bits = jnp.asarray(footsteps, jnp.int8)
     planted = _planted(support)
-    landed = jnp.stack([(bits & LEFT_LANDED) != 0, (bits & RIGHT_LANDED) != 0]) & planted
-    lifted = jnp.stack([(bits & LEFT_LIFTED) != 0, (bits & RIGHT_LIFTED) != 0]) | ~planted
     feet = _feet_of(p, legs)  # blended, at the intended root
+    # A lock holds while the support plants the foot, and after the support lifts it until the
+    # blended foot leaves the floor (a foot the support lifts while the blend still keeps it
+    # down, under a stand taking over, stays put); a foot the lock does not hold lands.
+    low = jnp.min(feet[..., 1], axis=-1)
+    rose = low > state.low_min + jnp.asarray(prm.lift_height, f32) * scale
+    holding = planted | (state.planted & ~rose)
+    landed = holding & ~state.planted
+    low_min = jnp.where(landed, low, jnp.minimum(state.low_min, low))
 
     # The pivot rolls from the ankle to the toe as the blended heel rises (frozen once lifted).
     ank_y = feet[:, 0, 1]
     heel_min = jnp.where(landed, ank_y, jnp.minimum(state.heel_min, ank_y))
     rise = (ank_y - heel_min) / jnp.maximum(jnp.asarray(prm.heel_rise, f32) * scale, 1e-6)
-    roll = jnp.where(landed, 0.0, jnp.where(planted, jnp.maximum(state.roll, jnp.clip(rise, 0.0, 1.0)),
+    roll = jnp.where(landed, 0.0, jnp.where(holding, jnp.maximum(state.roll, jnp.clip(rise, 0.0, 1.0)),
                                             state.roll))
     r = roll[:, None]
 
-    # The support-anchored root: the longest-planted foot that stays planted cancels its slide.
-    held_now = planted & state.planted & ~landed
-    older_left = state.age[0] >= state.age[1]
-    anchor = jnp.stack([held_now[0] & (older_left | ~held_now[1]), held_now[1] & (~older_left | ~held_now[0])])
+    # The support-anchored root: the feet the support keeps planted cancel their mean slide
+    # (in double support the body stays between them, where both legs reach best); a foot the
+    # lock holds after the support lifted it is leaving and anchors nothing.
+    anchor = planted & state.planted & ~landed
     slide = _xz(_lerp(feet[:, 0], feet[:, 1], r) - _lerp(state.prev_feet[:, 0], state.prev_feet[:, 1], r))
-    off = state.offset[jnp.asarray([0, 2])] - jnp.sum(jnp.where(anchor[:, None], slide, 0.0), axis=0)
+    share = anchor.astype(f32) / jnp.maximum(jnp.sum(anchor.astype(f32)), 1.0)
+    off = state.offset[jnp.asarray([0, 2])] - jnp.sum(share[:, None] * slide, axis=0)
     # The intended trajectory comes back: quickly while no foot anchors, slowly while one
     # does (the planted legs' IK absorbs it), so the drift of a long walk stays bounded.
     free = ~jnp.any(anchor)
@@ -325,10 +334,10 @@ def _step(state: ConstraintState, p, support, footsteps, legs: LegJoints, prm: C
     # A landing locks the foot where it is now (under whatever lock is still easing out).
     now = place(state.held, state.lock_yaw, _smooth(state.weight))
     release_gap = jnp.max(_norm(now[:, :2] - foot[:, :2]), axis=-1)
-    released = lifted & state.planted & (state.weight > 0)
+    released = ~holding & state.planted & (state.weight > 0)
     held = jnp.where(landed[:, None, None], _xz(now[:, :2]), state.held)
     lock_yaw = jnp.where(landed, yaw_of(now[:, 1] - now[:, 0]), state.lock_yaw)
-    up = jnp.where(planted, dt / jnp.maximum(jnp.asarray(prm.ease_in, f32), 1e-6),
+    up = jnp.where(holding, dt / jnp.maximum(jnp.asarray(prm.ease_in, f32), 1e-6),
                    -dt / jnp.maximum(jnp.asarray(prm.ease_out, f32), 1e-6))
     weight = jnp.clip(state.weight + up, 0.0, 1.0)
     s = _smooth(weight)
@@ -345,21 +354,21 @@ def _step(state: ConstraintState, p, support, footsteps, legs: LegJoints, prm: C
     new_foot = jnp.where(active[:, None, None], placed + (sol.ankle - target)[:, None, :], foot)
     out = q.at[jnp.asarray(legs.knee)].set(new_knee)
     out = out.at[fidx.reshape(-1)].set(new_foot.reshape(-1, 3))
+    # Reach clamped: a lock the leg cannot reach is dragged to where the ankle got (the foot
+    # slides as little as the leg needs, and the slide is measured), never left behind.
+    drag = jnp.where((s >= 1.0)[:, None], _xz(sol.ankle - target), 0.0)
     new_state = ConstraintState(
-        offset=offset, weight=weight, planted=planted,
-        age=jnp.where(planted, jnp.where(landed, 0.0, state.age + dt), 0.0),
-        held=_xz(locked[:, :2]), lock_yaw=lock_yaw, roll=roll, heel_min=heel_min, prev_feet=feet,
-        prev_support=support)
+        offset=offset, weight=weight, planted=holding,
+        held=_xz(locked[:, :2]) + drag[:, None, :], lock_yaw=lock_yaw, roll=roll, heel_min=heel_min, low_min=low_min,
+        prev_feet=feet)
     report = ConstraintReport(
-        weight=s, planted=planted, roll=roll, target=target,
+        weight=s, planted=planted, holding=holding, roll=roll, target=target,
         miss=jnp.where(active, sol.miss, 0.0), stretch=jnp.where(active, sol.stretch, 1.0),
         released=released, release_gap=jnp.where(released, release_gap, 0.0), offset=offset, support=support)
     return new_state, out, report
 
 
 def _contact_support(state: ConstraintState, p, legs: LegJoints, prm: ConstraintParams, dt, scale):
-    from .._engine import _footsteps
-
     f32 = jnp.float32
     feet = _feet_of(jnp.asarray(p, f32), legs)
     h = feet[..., 1] - jnp.asarray(prm.floor, f32)  # [2, 2]
@@ -369,20 +378,25 @@ def _contact_support(state: ConstraintState, p, legs: LegJoints, prm: Constraint
     sl = jnp.take_along_axis(speed, low, axis=-1)[:, 0]
     scale = jnp.asarray(scale, f32)
     c = (hl < jnp.asarray(prm.contact_height, f32) * scale) & (sl < jnp.asarray(prm.contact_speed, f32) * scale)
-    support = jnp.where(c[0] & c[1], jnp.int8(Phase.DS), jnp.where(c[1], jnp.int8(Phase.RS),
-                        jnp.where(c[0], jnp.int8(Phase.LS), jnp.int8(Phase.FL))))
-    return support, _footsteps(state.prev_support, support)
+    return jnp.where(c[0] & c[1], jnp.int8(Phase.DS), jnp.where(c[1], jnp.int8(Phase.RS),
+                     jnp.where(c[0], jnp.int8(Phase.LS), jnp.int8(Phase.FL))))
 
 
-@functools.partial(jax.jit, static_argnames=("legs",))
-def _step_jit(state, p, support, footsteps, legs, prm, dt, scale):
-    return _step(state, p, support, footsteps, legs, prm, dt, scale)
+def _frame(state, p, support, legs, prm, dt, scale, contacts):
+    if contacts != "none":
+        support = _fill(support, _contact_support(state, p, legs, prm, dt, scale), contacts)
+    return _step(state, p, support, legs, prm, dt, scale)
 
 
-@functools.partial(jax.jit, static_argnames=("legs",))
-def _crowd_step(state, p, support, footsteps, legs, prm, dt, scale):
-    return jax.vmap(_step, in_axes=(0, 0, 0, 0, None, None, None, 0))(state, p, support, footsteps, legs, prm,
-                                                                        dt, scale)
+@functools.partial(jax.jit, static_argnames=("legs", "contacts"))
+def _step_jit(state, p, support, legs, prm, dt, scale, contacts):
+    return _frame(state, p, support, legs, prm, dt, scale, contacts)
+
+
+@functools.partial(jax.jit, static_argnames=("legs", "contacts"))
+def _crowd_step(state, p, support, legs, prm, dt, scale, contacts):
+    return jax.vmap(_frame, in_axes=(0, 0, 0, None, None, None, 0, None))(
+        state, p, support, legs, prm, dt, scale, contacts)
 
 
 @functools.partial(jax.jit, static_argnames=("legs",))
@@ -401,22 +415,28 @@ def _check(positions, legs):
     return p
 
 
-def apply_support_constraints(state: ConstraintState, positions, support, footsteps, legs: LegJoints, *,
-                              dt, scale, params: ConstraintParams | None = None):
+def apply_support_constraints(state: ConstraintState, positions, support, legs: LegJoints, *,
+                              dt, scale, params: ConstraintParams | None = None, contacts: str = "none"):
     """One frame of the support constraints (module docstring).
+
+    The footstep events are the changes of the support (``Frame.footsteps`` reports the
+    same edges): the stage follows them from its own state, so it needs only
+    ``Frame.support``; it lets a lock go only once the blended foot has left the floor.
 
     Args:
       state: :func:`init_constraints`, then the previous call's state.
       positions: ``float32[J, 3]`` (one character) or ``float32[N, J, 3]`` (a crowd) the
         blended pose in world metres, Y up, its root on the intended trajectory.
-      support: ``int8[]`` or ``int8[N]`` the phase that plants the feet (``Frame.support``,
-        or :func:`contact_support`).
-      footsteps: ``int8[]`` or ``int8[N]`` the footstep bits (``Frame.footsteps``: 1 left
-        landed, 2 left lifted, 4 right landed, 8 right lifted).
+      support: ``int8[]`` or ``int8[N]`` the phase that plants the feet (``Frame.support``;
+        or :func:`contact_support` for an engine without synchronization).
       legs: :func:`make_leg_joints` of the skeleton (static).
       dt: seconds since the previous frame.
       scale: ``float32[]`` or ``float32[N]`` leg length in metres.
       params: :class:`ConstraintParams` (default: its defaults).
+      contacts: (static) how the contacts :func:`contact_support` detects on the pose add
+        to ``support``: ``"none"``; ``"flight"``, where the support is ``FL`` (the algebra
+        makes a blend ``FL`` as soon as one of its motions is in flight, which says
+        nothing about the feet the others plant); ``"union"``, every foot either plants.
 
     Returns:
       ``(state, positions float32[..., J, 3], report ConstraintReport)``.
@@ -424,18 +444,18 @@ def apply_support_constraints(state: ConstraintState, positions, support, footst
     p = _check(positions, legs)
     prm = ConstraintParams() if params is None else params
     sup = jnp.asarray(support, jnp.int8)
-    fs = jnp.asarray(footsteps, jnp.int8)
     if p.ndim == 3:
         n = p.shape[0]
         sc = jnp.broadcast_to(jnp.asarray(scale, jnp.float32), (n,))
-        return _crowd_step(state, p, jnp.broadcast_to(sup, (n,)), jnp.broadcast_to(fs, (n,)), legs, prm,
-                           jnp.float32(dt), sc)
-    return _step_jit(state, p, sup, fs, legs, prm, jnp.float32(dt), jnp.asarray(scale, jnp.float32))
+        return _crowd_step(state, p, jnp.broadcast_to(sup, (n,)), legs, prm, jnp.float32(dt), sc,
+                           _check_mode(contacts))
+    return _step_jit(state, p, sup, legs, prm, jnp.float32(dt), jnp.asarray(scale, jnp.float32),
+                     _check_mode(contacts))
 
 
 def contact_support(state: ConstraintState, positions, legs: LegJoints, *, dt, scale,
                     params: ConstraintParams | None = None):
-    """Support and footsteps from contacts detected on the blended pose (causally).
+    """The support from contacts detected on the blended pose (causally).
 
     The project's contact rule on this frame: a foot is down when its lowest joint (ankle
     or toe) is within ``contact_height`` leg lengths of ``floor`` and moved slower than
@@ -445,7 +465,7 @@ def contact_support(state: ConstraintState, positions, legs: LegJoints, *, dt, s
       state, positions, legs, dt, scale, params: as for :func:`apply_support_constraints`.
 
     Returns:
-      ``(support int8[...], footsteps int8[...])`` to pass to it.
+      ``int8[...]`` phase codes (``DS``, ``LS``, ``RS``, ``FL``) to pass to it.
     """
     p = _check(positions, legs)
     prm = ConstraintParams() if params is None else params
@@ -455,22 +475,43 @@ def contact_support(state: ConstraintState, positions, legs: LegJoints, *, dt, s
     return _contact_jit(state, p, legs, prm, jnp.float32(dt), sc)
 
 
-@functools.partial(jax.jit, static_argnames=("legs", "contacts"))
-def _clip(positions, support, footsteps, legs, prm, dt, scale, contacts):
-    init = init_constraints(positions[0], legs, jnp.int8(Phase.FL) if contacts else jnp.int8(Phase.DS))
+CONTACT_MODES = ("none", "flight", "union")
+"""How detected contacts may add to the support: never; where it is ``FL``; everywhere."""
 
+
+def _fill(support, detected, mode: str):
+    """The support with the contacts detected on the pose added as ``mode`` says."""
+    if mode == "none":
+        return support
+    if mode == "flight":
+        return jnp.where(support == Phase.FL, detected, support)
+    p = _planted(support) | _planted(detected)
+    return jnp.where(p[0] & p[1], jnp.int8(Phase.DS), jnp.where(p[1], jnp.int8(Phase.RS),
+                     jnp.where(p[0], jnp.int8(Phase.LS), jnp.int8(Phase.FL))))
+
+
+def _check_mode(contacts):
+    if contacts not in CONTACT_MODES:
+        raise ValueError(f"contacts: expected one of {CONTACT_MODES}, got {contacts!r}")
+    return contacts
+
+
+@functools.partial(jax.jit, static_argnames=("legs", "contacts"))
+def _clip(positions, support, legs, prm, dt, scale, contacts):
     def body(state, x):
-        p, sup, fs = x
-        if contacts:
-            sup, fs = _contact_support(state, p, legs, prm, dt, scale)
-        state, out, rep = _step(state, p, sup, fs, legs, prm, dt, scale)
+        p, sup = x
+        if contacts == "all":
+            sup = _contact_support(state, p, legs, prm, dt, scale)
+        elif contacts != "none":
+            sup = _fill(sup, _contact_support(state, p, legs, prm, dt, scale), contacts)
+        state, out, rep = _step(state, p, sup, legs, prm, dt, scale)
         return state, (out, rep)
 
-    _, (out, rep) = jax.lax.scan(body, init, (positions, support, footsteps))
+    _, (out, rep) = jax.lax.scan(body, init_constraints(positions[0], legs), (positions, support))
     return out, rep
 
 
-def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, footsteps=None,
+def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, contacts: str = "none",
                    params: ConstraintParams | None = None):
     """The stage over a whole clip, frame after frame (offline; the same as calling
     :func:`apply_support_constraints` on every frame).
@@ -480,14 +521,17 @@ def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, foots
       legs: :func:`make_leg_joints` of the skeleton.
       dt: seconds per frame.
       scale: leg length in metres.
-      support: ``int8[F]`` the synchronized support, or None to drive the locks from
-        contacts detected on ``positions`` (:func:`contact_support`).
-      footsteps: ``int8[F]`` the footstep bits (default: from ``support``'s changes, the
-        first frame's planted feet landing).
+      support: ``int[F]`` the synchronized support (``Timeline.support``), or None to drive
+        the locks from contacts detected on ``positions`` (:func:`contact_support`).
+      contacts: how contacts detected on the pose add to ``support``
+        (:func:`apply_support_constraints`; ignored without a support).
       params: :class:`ConstraintParams`.
 
     Returns:
       ``(positions float32[F, J, 3], report ConstraintReport with a leading F axis)``.
+
+    Raises:
+      ValueError: bad shapes or phase codes.
     """
     if not isinstance(legs, LegJoints):
         raise TypeError(f"legs: expected a LegJoints (make_leg_joints), got {type(legs).__name__}")
@@ -496,36 +540,20 @@ def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, foots
         raise ValueError(f"positions: expected shape [F, J, 3] with F >= 1, got {p.shape}")
     f = p.shape[0]
     prm = ConstraintParams() if params is None else params
-    contacts = support is None
-    if contacts:
-        sup = jnp.zeros((f,), jnp.int8)
-        fs = jnp.zeros((f,), jnp.int8)
+    contacts = "all" if support is None else _check_mode(contacts)
+    if support is None:
+        sup = np.zeros((f,), np.int8)
     else:
         sup = np.asarray(support)
         if sup.shape != (f,):
             raise ValueError(f"support: expected shape ({f},), got {sup.shape}")
+        if not np.issubdtype(sup.dtype, np.integer):
+            raise TypeError(f"support: phase codes must be integers, got dtype {sup.dtype}")
         if sup.size and (sup.min() < 0 or sup.max() > int(Phase.ERR)):
-            raise ValueError(f"support: phase codes must be in [0, 5), got {int(sup.min())}..{int(sup.max())}")
-        if footsteps is None:
-            fs = footsteps_of(sup)
-        else:
-            fs = np.asarray(footsteps)
-            if fs.shape != (f,):
-                raise ValueError(f"footsteps: expected shape ({f},), got {fs.shape}")
-        sup, fs = jnp.asarray(sup, jnp.int8), jnp.asarray(fs, jnp.int8)
-    return _clip(p, sup, fs, legs, prm, jnp.float32(dt), jnp.asarray(scale, jnp.float32), contacts)
-
-
-def footsteps_of(support, before=Phase.FL) -> np.ndarray:
-    """``int8[F]``: footstep bits from a support sequence ``int[F]`` (host-side), as the
-    engine reports them (``before``: the support before the first frame)."""
-    s = np.asarray(support).astype(np.int64)
-    prev = np.concatenate([[int(before)], s[:-1]])
-    on = lambda x: (np.isin(x, (Phase.DS, Phase.LS)), np.isin(x, (Phase.DS, Phase.RS)))  # noqa: E731
-    pl, pr = on(prev)
-    nl, nr = on(s)
-    return ((nl & ~pl) * LEFT_LANDED + (pl & ~nl) * LEFT_LIFTED + (nr & ~pr) * RIGHT_LANDED
-            + (pr & ~nr) * RIGHT_LIFTED).astype(np.int8)
+            bad = sup[(sup < 0) | (sup > int(Phase.ERR))][0]
+            raise ValueError(f"support: phase code {int(bad)} out of range [0, 5)")
+    return _clip(p, jnp.asarray(sup, jnp.int8), legs, prm, jnp.float32(dt), jnp.asarray(scale, jnp.float32),
+                 contacts)
 
 
 # --- measuring the stage (host-side) ----------------------------------------------------------
@@ -569,7 +597,7 @@ def constraint_metrics(raw, constrained, report: ConstraintReport, fps: float, l
         v[1:] = np.linalg.norm(np.diff(q, axis=0), axis=-1) * fps
         return v[fr]
 
-    locked = rep.planted & (rep.weight >= 1.0 - 1e-6)
+    locked = rep.holding & (rep.weight >= 1.0 - 1e-6)
     locked[:1] = False  # the first frame's speed is not measured
     gaps = rep.release_gap[rep.released]
     n = int(locked.sum())
