@@ -249,8 +249,8 @@ def init_constraints(positions, legs: LegJoints) -> ConstraintState:
 
 def _planted(support):
     s = jnp.asarray(support, jnp.int8)
-    left = (s == Phase.DS) | (s == Phase.LS)
-    right = (s == Phase.DS) | (s == Phase.RS)
+    left = (s == int(Phase.DS)) | (s == int(Phase.LS))
+    right = (s == int(Phase.DS)) | (s == int(Phase.RS))
     return jnp.stack([left, right])
 
 
@@ -320,7 +320,7 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     lim = jnp.asarray(prm.max_drift, f32) * scale
     off = off * jnp.minimum(1.0, lim / jnp.maximum(_norm(off), 1e-12))
     offset = jnp.stack([off[0], jnp.zeros((), f32), off[1]])
-    q = p + offset  # the pose at the moved root
+    q = p + offset[None, :]  # the pose at the moved root
 
     fidx = jnp.asarray(legs.foot, jnp.int32)  # [2, P]: ankle, toe, the rest of the foot
     foot = jnp.take(q, fidx, axis=0, mode="clip")  # [2, P, 3]
@@ -484,7 +484,7 @@ def _fill(support, detected, mode: str):
     if mode == "none":
         return support
     if mode == "flight":
-        return jnp.where(support == Phase.FL, detected, support)
+        return jnp.where(support == int(Phase.FL), detected, support)
     p = _planted(support) | _planted(detected)
     return jnp.where(p[0] & p[1], jnp.int8(Phase.DS), jnp.where(p[1], jnp.int8(Phase.RS),
                      jnp.where(p[0], jnp.int8(Phase.LS), jnp.int8(Phase.FL))))

@@ -72,8 +72,9 @@ def _reject(v, u):
 
 def _any_perpendicular(u):
     """A unit vector perpendicular to the unit vector ``u``."""
-    ref = jnp.where((jnp.abs(u[..., 0]) < 0.9)[..., None], jnp.asarray([1.0, 0.0, 0.0], u.dtype),
-                    jnp.asarray([0.0, 0.0, 1.0], u.dtype))
+    ref = jnp.where((jnp.abs(u[..., 0]) < 0.9)[..., None],
+                    jnp.broadcast_to(jnp.asarray([1.0, 0.0, 0.0], u.dtype), u.shape),
+                    jnp.broadcast_to(jnp.asarray([0.0, 0.0, 1.0], u.dtype), u.shape))
     return _unit(_reject(ref, u))[0]
 
 

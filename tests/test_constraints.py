@@ -1,0 +1,242 @@
+"""The support constraints after blending, on the built-in clips' blended walk -> run."""
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import crowdsync as cs
+from crowdsync.motion import _constraints as C
+
+FPS = 60.0
+DT = 1.0 / FPS
+HOLD = 1e-3  # m: a planted foot stays within 1 mm of its lock
+EXACT = 2e-5  # relative bone lengths (float32)
+SAME = 1e-5  # m: two evaluations of the same float32 computation
+
+
+@functools.lru_cache(maxsize=None)
+def walk_run():
+    """World positions of a character synchronized from walk to run (built-in clips, neutral
+    clip as one more slot), its support, and its skeleton's legs."""
+    lib = cs.builtin_library()
+    poses = cs.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
+    tl = cs.synchronize(lib, [cs.Start(0.0, 0, "walk", fade_in=0.0, fade_out=0.3), cs.Stop(1.5, 0),
+                              cs.Start(1.5, 1, "run", fade_in=0.3, fade_out=0.3)],
+                        duration=4.0, fps=FPS, max_actions=2)
+    clip = np.asarray(tl.clip)
+    ids = np.concatenate([np.maximum(clip, 0), np.full((clip.shape[0], 1), lib.neutral)], 1).astype(np.int32)
+    taus = np.concatenate([np.where(clip >= 0, tl.motion_time, 0.0),
+                           np.mod(tl.frame_time, lib.clips[lib.neutral].total)[:, None]], 1)
+    w = np.concatenate([np.where(clip >= 0, tl.weight, 0.0), np.asarray(tl.neutral)[:, None]], 1)
+    norm = lib.clips[0].poses
+    scale = 0.9
+    pos = np.asarray(cs.animate_library(poses, ids, jnp.asarray(taus, jnp.float32), jnp.asarray(w, jnp.float32),
+                                        DT, scale))
+    legs = cs.make_leg_joints(norm.feet, norm.parents, root=0)
+    return pos, np.asarray(tl.support), legs, scale
+
+
+def run(params=None, contacts="none"):
+    pos, sup, legs, scale = walk_run()
+    out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=params, contacts=contacts)
+    return pos, np.asarray(out), jax.tree_util.tree_map(np.asarray, rep), legs
+
+
+def test_legs_of_the_builtin_skeleton():
+    _, _, legs, _ = walk_run()
+    norm = cs.builtin_library().clips[0].poses
+    f = norm.feet
+    assert legs.hip == (f.left_hip, f.right_hip)
+    assert legs.ankle == (f.left_ankle, f.right_ankle)
+    assert legs.foot[0][:2] == (f.left_ankle, f.left_toe)
+    assert legs.foot[1][:2] == (f.right_ankle, f.right_toe)
+
+
+def test_planted_foot_held_within_a_millimetre():
+    pos, out, rep, legs = run()
+    held = rep.holding & (rep.weight >= 1.0) & (rep.miss < 1e-4)
+    assert held.sum() > 100
+    checked = 0
+    for side in (0, 1):
+        pts = np.stack([out[:, legs.ankle[side]], out[:, legs.toe[side]]], 1)  # [F, 2, 3]
+        k = 1
+        while k < len(out):
+            # One plant at a fixed pivot: the ankle (roll 0) or the toe (roll 1).
+            if held[k, side] and rep.roll[k, side] in (0.0, 1.0):
+                r = rep.roll[k, side]
+                j = k
+                while j + 1 < len(out) and held[j + 1, side] and rep.roll[j + 1, side] == r:
+                    j += 1
+                p = pts[k:j + 1, int(r)][:, [0, 2]]
+                assert np.max(np.linalg.norm(p - p[0], axis=-1)) < HOLD, (side, k, j)
+                checked += j - k + 1
+                k = j + 1
+            else:
+                k += 1
+    assert checked > 50
+
+
+def test_bone_lengths_kept():
+    pos, out, rep, legs = run()
+    f = cs.builtin_library().clips[0].poses.feet
+    bones = [(f.left_hip, f.left_knee, 0), (f.left_knee, f.left_ankle, 0), (f.left_ankle, f.left_toe, 0),
+             (f.right_hip, f.right_knee, 1), (f.right_knee, f.right_ankle, 1), (f.right_ankle, f.right_toe, 1)]
+    for a, b, side in bones:
+        before = np.linalg.norm(pos[:, a] - pos[:, b], axis=-1)
+        after = np.linalg.norm(out[:, a] - out[:, b], axis=-1)
+        ok = rep.stretch[:, side] == 1.0
+        np.testing.assert_allclose(after[ok], before[ok], rtol=EXACT, atol=1e-6)
+        if not ok.all():
+            assert np.all(after[~ok] <= before[~ok] * (1 + cs.ConstraintParams().max_stretch) + 1e-5)
+
+
+def test_upper_body_moves_rigidly_with_the_root():
+    pos, out, rep, legs = run()
+    moved = {j for s in (0, 1) for j in legs.foot[s]} | set(legs.knee)
+    rest = [j for j in range(pos.shape[1]) if j not in moved]
+    np.testing.assert_allclose(out[:, rest] - pos[:, rest], np.broadcast_to(rep.offset[:, None], out[:, rest].shape),
+                               atol=SAME)
+    assert np.all(rep.offset[:, 1] == 0)
+    assert np.max(np.linalg.norm(rep.offset, axis=-1)) <= cs.ConstraintParams().max_drift * walk_run()[3] + 1e-6
+
+
+def synthetic(f=60, lift=30):
+    """A standing character whose left foot is planted for ``lift`` frames, then swings
+    forward and up at 1 m/s while the blended root stays (a foot the lock pinned elsewhere)."""
+    base = np.array([[0, 0.9, 0], [-0.1, 0.9, 0], [-0.1, 0.5, 0.05], [-0.1, 0.08, 0], [-0.1, 0.02, 0.12],
+                     [0.1, 0.9, 0], [0.1, 0.5, 0.05], [0.1, 0.08, 0], [0.1, 0.02, 0.12]], np.float32)
+    pos = np.repeat(base[None], f, 0)
+    t = np.maximum(np.arange(f) - lift, 0) * DT
+    for j in (3, 4):
+        pos[:, j, 2] += 1.0 * t
+        pos[:, j, 1] += 0.5 * t
+    # Before the lift the blended foot slides backwards: the lock holds it where it landed.
+    pos[:lift, 3:5, 2] -= 0.3 * (lift - np.arange(lift))[:, None] * DT
+    sup = np.where(np.arange(f) < lift, cs.Phase.DS, cs.Phase.RS).astype(np.int8)
+    legs = cs.make_leg_joints(cs.FootJoints(1, 2, 3, 4, 5, 6, 7, 8))
+    return pos, sup, legs
+
+
+def test_no_pop_at_release_beyond_the_ease():
+    pos, sup, legs = synthetic()
+    prm = cs.ConstraintParams(restore_speed_held=0.0)
+    out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=0.9, support=sup, params=prm)
+    out, rep = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
+    k = int(np.flatnonzero(rep.released[:, 0])[0])
+    gap = float(rep.release_gap[k, 0])
+    assert gap > 0.05  # the lock had a real distance to give back
+    foot = out[:, 3:5]
+    raw = pos[:, 3:5] + rep.offset[:, None]
+    # Per frame, the constrained foot moves by at most its blended motion plus the ease's
+    # share of the distance left to give back: the smoothstep's steepest slope (1.5) times
+    # the ease step, times that distance. A pop (the whole gap at once) would be far above.
+    corr = foot - raw
+    s = rep.weight[:, 0]
+    left = np.where(s[:, None] > 0.05, np.linalg.norm(corr, axis=-1) / np.maximum(s, 0.05)[:, None], 0.0)
+    step = np.linalg.norm(np.diff(foot, axis=0), axis=-1)[k - 1:]
+    blended = np.linalg.norm(np.diff(raw, axis=0), axis=-1)[k - 1:]
+    bound = blended + 1.5 * DT / prm.ease_out * left.max() + 1e-4
+    assert np.all(step <= bound)
+    assert step.max() < 0.5 * gap
+    # ... and is gone once the ease is over.
+    done = np.flatnonzero(s > 0)[-1] + 1
+    assert done <= k + int(np.ceil((prm.ease_out + 0.2) * FPS))
+    np.testing.assert_allclose(foot[done:], raw[done:], atol=SAME)
+
+
+def test_jit_equals_eager():
+    pos, sup, legs, scale = walk_run()
+    f = 40
+    fast = cs.constrain_clip(pos[:f], legs, dt=DT, scale=scale, support=sup[:f], contacts="flight")
+    with jax.disable_jit():
+        slow = cs.constrain_clip(pos[:f], legs, dt=DT, scale=scale, support=sup[:f], contacts="flight")
+    for a, b in zip(jax.tree_util.tree_leaves(fast), jax.tree_util.tree_leaves(slow)):
+        np.testing.assert_allclose(np.asarray(a, np.float64), np.asarray(b, np.float64), atol=SAME)
+
+
+def test_per_frame_calls_equal_the_clip_version():
+    pos, sup, legs, scale = walk_run()
+    f = 60
+    out, rep = cs.constrain_clip(pos[:f], legs, dt=DT, scale=scale, support=sup[:f])
+    state = cs.init_constraints(pos[0], legs)
+    for k in range(f):
+        state, o, r = cs.apply_support_constraints(state, pos[k], sup[k], legs, dt=DT, scale=scale)
+        np.testing.assert_allclose(np.asarray(o), np.asarray(out)[k], atol=SAME)
+
+
+@pytest.mark.parametrize("contacts", ["none", "flight"])
+def test_crowd_equals_single_characters(contacts):
+    pos, sup, legs, scale = walk_run()
+    f, n = 50, 3
+    shift = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, -2.0], [-3.0, 0.0, 0.5]], np.float32)
+    crowd_pos = np.stack([pos[k:k + f] + shift[i] for i, k in enumerate((0, 20, 45))], 1)  # [F, N, J, 3]
+    crowd_sup = np.stack([sup[k:k + f] for k in (0, 20, 45)], 1)
+    scales = np.array([scale, scale * 1.1, scale * 0.9], np.float32)
+    state = cs.init_constraints(crowd_pos[0], legs)
+    singles = [cs.init_constraints(crowd_pos[0, i], legs) for i in range(n)]
+    for k in range(f):
+        state, out, rep = cs.apply_support_constraints(state, crowd_pos[k], crowd_sup[k], legs, dt=DT,
+                                                       scale=scales, contacts=contacts)
+        for i in range(n):
+            singles[i], o, r = cs.apply_support_constraints(singles[i], crowd_pos[k, i], crowd_sup[k, i], legs,
+                                                            dt=DT, scale=scales[i], contacts=contacts)
+            np.testing.assert_allclose(np.asarray(out)[i], np.asarray(o), atol=SAME)
+            np.testing.assert_array_equal(np.asarray(rep.holding)[i], np.asarray(r.holding))
+
+
+def test_new_params_compile_nothing():
+    pos, sup, legs, scale = walk_run()
+    state = cs.init_constraints(pos[0], legs)
+    cs.apply_support_constraints(state, pos[1], sup[1], legs, dt=DT, scale=scale)
+    before = C._step_jit._cache_size()
+    cs.apply_support_constraints(state, pos[1], sup[1], legs, dt=DT, scale=scale * 1.2,
+                                 params=cs.ConstraintParams(ease_out=0.35, max_stretch=0.01, restore_time=1.0))
+    assert C._step_jit._cache_size() == before
+
+
+def test_contact_support_hand_made_frame():
+    pos, _, legs = synthetic()
+    p = pos[0].copy()
+    p[[7, 8], 1] += 0.4  # the right foot held up
+    state = cs.init_constraints(p, legs)
+    assert int(cs.contact_support(state, p, legs, dt=DT, scale=0.9)) == cs.Phase.LS
+    moved = p.copy()
+    moved[[3, 4], 2] += 0.05  # the left foot moved 5 cm in one frame: 3 m/s, not in contact
+    assert int(cs.contact_support(state, moved, legs, dt=DT, scale=0.9)) == cs.Phase.FL
+
+
+def test_contact_lock_holds_detected_plants():
+    pos, out, rep, legs = run()
+    out2, rep2 = cs.constrain_clip(walk_run()[0], legs, dt=DT, scale=walk_run()[3])
+    rep2 = jax.tree_util.tree_map(np.asarray, rep2)
+    assert rep2.holding.sum() > 100
+    m = cs.constraint_metrics(walk_run()[0], np.asarray(out2), rep2, FPS, legs)
+    assert m["slide_cm_s"] < m["slide_raw_cm_s"]
+
+
+def test_metrics_count_pops_and_misses():
+    pos, sup, legs = synthetic()
+    out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=0.9, support=sup)
+    m = cs.constraint_metrics(pos, np.asarray(out), rep, FPS, legs)
+    assert len(m["gaps_m"]) == 1 and m["pops"] == int(m["gaps_m"][0] > C.POP_LIMIT)
+    assert m["locked"] > 0 and 0 <= m["misses"] <= m["locked"]
+
+
+def test_bad_inputs_name_the_field():
+    pos, sup, legs, scale = walk_run()
+    with pytest.raises(ValueError, match="positions"):
+        cs.constrain_clip(pos[0], legs, dt=DT, scale=scale)
+    with pytest.raises(ValueError, match="support"):
+        cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup[:-1])
+    with pytest.raises(ValueError, match="support: phase code 7"):
+        cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=np.full(len(pos), 7, np.int8))
+    with pytest.raises(ValueError, match="contacts"):
+        cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="always")
+    with pytest.raises(TypeError, match="legs"):
+        cs.constrain_clip(pos, "legs", dt=DT, scale=scale)
+    with pytest.raises(ValueError, match="feet.left_knee"):
+        cs.make_leg_joints(cs.FootJoints(1, -1, 3, 4, 5, 6, 7, 8))
