@@ -217,10 +217,17 @@ class ConstraintReport(NamedTuple):
 
 # --- the stage ------------------------------------------------------------------------------
 
+def _rows(p, idx):
+    """``p[idx]`` for static nested index tuples, by slices (under ``vmap`` a constant-index
+    gather costs far more on the CPU than slices and a concatenation)."""
+    if isinstance(idx, int):
+        return p[idx]
+    return jnp.stack([_rows(p, i) for i in idx])
+
+
 def _feet_of(p, legs: LegJoints):
     """``float32[2, 2, 3]``: (left, right) x (ankle, toe) of positions ``float32[J, 3]``."""
-    idx = jnp.asarray([[legs.ankle[0], legs.toe[0]], [legs.ankle[1], legs.toe[1]]], jnp.int32)
-    return jnp.take(p, idx, axis=0, mode="clip")
+    return _rows(p, ((legs.ankle[0], legs.toe[0]), (legs.ankle[1], legs.toe[1])))
 
 
 def init_constraints(positions, legs: LegJoints) -> ConstraintState:
@@ -263,7 +270,7 @@ def _wrap(a):
 
 
 def _xz(v):
-    return v[..., jnp.asarray([0, 2])]
+    return jnp.stack([v[..., 0], v[..., 2]], axis=-1)
 
 
 def _with_xz(v, xz):
@@ -309,7 +316,7 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     anchor = planted & state.planted & ~landed
     slide = _xz(_lerp(feet[:, 0], feet[:, 1], r) - _lerp(state.prev_feet[:, 0], state.prev_feet[:, 1], r))
     share = anchor.astype(f32) / jnp.maximum(jnp.sum(anchor.astype(f32)), 1.0)
-    off = state.offset[jnp.asarray([0, 2])] - jnp.sum(share[:, None] * slide, axis=0)
+    off = _xz(state.offset) - jnp.sum(share[:, None] * slide, axis=0)
     # The intended trajectory comes back: quickly while no foot anchors, slowly while one
     # does (the planted legs' IK absorbs it), so the drift of a long walk stays bounded.
     free = ~jnp.any(anchor)
@@ -322,8 +329,7 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     offset = jnp.stack([off[0], jnp.zeros((), f32), off[1]])
     q = p + offset[None, :]  # the pose at the moved root
 
-    fidx = jnp.asarray(legs.foot, jnp.int32)  # [2, P]: ankle, toe, the rest of the foot
-    foot = jnp.take(q, fidx, axis=0, mode="clip")  # [2, P, 3]
+    foot = _rows(q, legs.foot)  # [2, P, 3]: ankle, toe, the rest of the foot
     pivot = _lerp(foot[:, 0], foot[:, 1], r)  # the material point that stays put
     raw_yaw = yaw_of(foot[:, 1] - foot[:, 0])
 
@@ -345,15 +351,16 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     placed = place(held, lock_yaw, s)
 
     # The legs: IK where a lock has weight; a free leg keeps its blended pose exactly.
-    hip = jnp.take(q, jnp.asarray(legs.hip), axis=0)
-    knee = jnp.take(q, jnp.asarray(legs.knee), axis=0)
+    hip = _rows(q, legs.hip)
+    knee = _rows(q, legs.knee)
     target = placed[:, 0]
     sol = two_bone_ik(hip, knee, foot[:, 0], target, hint=foot[:, 1] - foot[:, 0], max_stretch=prm.max_stretch)
     active = s > 0
     new_knee = jnp.where(active[:, None], sol.knee, knee)
     new_foot = jnp.where(active[:, None, None], placed + (sol.ankle - target)[:, None, :], foot)
-    out = q.at[jnp.asarray(legs.knee)].set(new_knee)
-    out = out.at[fidx.reshape(-1)].set(new_foot.reshape(-1, 3))
+    new = {j: new_knee[s] for s, j in enumerate(legs.knee)}
+    new.update({j: new_foot[s, i] for s in (0, 1) for i, j in enumerate(legs.foot[s])})
+    out = jnp.stack([new[j] if j in new else q[j] for j in range(q.shape[0])])
     # Reach clamped: a lock the leg cannot reach is dragged to where the ankle got (the foot
     # slides as little as the leg needs, and the slide is measured), never left behind.
     drag = jnp.where((s >= 1.0)[:, None], _xz(sol.ankle - target), 0.0)
@@ -373,9 +380,9 @@ def _contact_support(state: ConstraintState, p, legs: LegJoints, prm: Constraint
     feet = _feet_of(jnp.asarray(p, f32), legs)
     h = feet[..., 1] - jnp.asarray(prm.floor, f32)  # [2, 2]
     speed = jnp.sqrt(jnp.sum((feet - state.prev_feet) ** 2, axis=-1)) / jnp.asarray(dt, f32)
-    low = jnp.argmin(h, axis=-1)[:, None]
-    hl = jnp.take_along_axis(h, low, axis=-1)[:, 0]
-    sl = jnp.take_along_axis(speed, low, axis=-1)[:, 0]
+    toe_low = h[:, 1] < h[:, 0]  # the lowest joint: the toe, else the ankle
+    hl = jnp.where(toe_low, h[:, 1], h[:, 0])
+    sl = jnp.where(toe_low, speed[:, 1], speed[:, 0])
     scale = jnp.asarray(scale, f32)
     c = (hl < jnp.asarray(prm.contact_height, f32) * scale) & (sl < jnp.asarray(prm.contact_speed, f32) * scale)
     return jnp.where(c[0] & c[1], jnp.int8(Phase.DS), jnp.where(c[1], jnp.int8(Phase.RS),
