@@ -18,6 +18,7 @@ from .motion._constraints import ConstraintReport as ConstraintReport
 from .motion._constraints import ConstraintState as ConstraintState
 from .motion._constraints import LegJoints as LegJoints
 from .motion._constraints import apply_support_constraints as apply_support_constraints
+from .motion._constraints import compare_locks as compare_locks
 from .motion._constraints import constrain_clip as constrain_clip
 from .motion._constraints import constraint_metrics as constraint_metrics
 from .motion._constraints import contact_support as contact_support

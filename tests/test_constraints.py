@@ -240,3 +240,17 @@ def test_bad_inputs_name_the_field():
         cs.constrain_clip(pos, "legs", dt=DT, scale=scale)
     with pytest.raises(ValueError, match="feet.left_knee"):
         cs.make_leg_joints(cs.FootJoints(1, -1, 3, 4, 5, 6, 7, 8))
+
+
+def test_compare_locks_on_a_small_crowd():
+    pos, sup, legs, scale = walk_run()
+    feet = cs.builtin_library().clips[0].poses.feet
+    crowd = np.stack([pos, pos + np.float32(1.0)])
+    naive = crowd[:, ::-1].copy()  # any other crowd of the same shape
+    res = cs.compare_locks(crowd, np.stack([sup, sup]), naive, legs, dt=DT, scale=[scale, scale], feet=feet)
+    assert set(res) == {"synchronized", "naive"}
+    assert res["synchronized"]["lock"]["positions"].shape == crowd.shape
+    assert res["synchronized"]["lock"]["locked"] > 0
+    assert res["synchronized"]["lock"]["slide_cm_s"] >= 0.0
+    with pytest.raises(ValueError, match="synchronized, naive, support"):
+        cs.compare_locks(crowd, sup, naive, legs, dt=DT, scale=scale, feet=feet)

@@ -157,7 +157,7 @@ class ConstraintParams:
     lift_height: float = 0.03
     restore_time: float = 0.4
     restore_speed: float = 0.5
-    restore_speed_held: float = 0.1
+    restore_speed_held: float = 0.05
     max_drift: float = 0.5
     contact_height: float = 0.2
     contact_speed: float = 1.3
@@ -618,3 +618,64 @@ def constraint_metrics(raw, constrained, report: ConstraintReport, fps: float, l
         gaps_m=[float(g) for g in gaps], pops=int((gaps > POP_LIMIT).sum()),
         drift_mean_m=float(drift.mean()) if drift.size else 0.0,
         drift_max_m=float(drift.max()) if drift.size else 0.0)
+
+
+def compare_locks(synchronized, support, naive, legs: LegJoints, *, dt: float, scale, feet: FootJoints,
+                  params: ConstraintParams | None = None, contacts: str = "flight") -> dict:
+    """Synchronized blends with the support lock against naive ones with the contact lock.
+
+    For ``S`` characters (a demo's crowd): the synchronized poses go through the stage driven
+    by their support (``contacts`` as for :func:`apply_support_constraints`), the naive ones
+    through the same stage driven by contacts detected on their pose, and all four (each
+    raw, each constrained) are measured with the GMD skating ratio at ``y = 0`` and at
+    each character's lowest toe, and with :func:`constraint_metrics` (pooled over the crowd).
+
+    Args:
+      synchronized: ``float[S, F, J, 3]`` the synchronized crowd's world poses.
+      support: ``int[S, F]`` its ``Frame.support``.
+      naive: ``float[S, F, J, 3]`` the same crowd blended without synchronization.
+      legs: :func:`make_leg_joints` of the skeleton.
+      dt: seconds per frame.
+      scale: ``float[S]`` leg lengths in metres.
+      feet: the skeleton's :class:`~crowdsync.FootJoints` (the toes are measured).
+      params: :class:`ConstraintParams`.
+
+    Returns:
+      ``{"synchronized" | "naive": {"raw" | "lock": dict(ratio_y0, ratio_window, ...)}}``,
+      ``"lock"`` with the pooled :func:`constraint_metrics` (``slide_cm_s``, ``pops``,
+      ``gaps_m``, ``misses``, ``locked``, ``drift_max_m``) and the constrained positions
+      under ``"positions"`` (``float32[S, F, J, 3]``).
+    """
+    from ._metrics import skating_ratio
+
+    sync = np.asarray(synchronized, np.float32)
+    nai = np.asarray(naive, np.float32)
+    sup = np.asarray(support)
+    if sync.ndim != 4 or nai.shape != sync.shape or sup.shape != sync.shape[:2]:
+        raise ValueError(f"synchronized, naive, support: expected [S, F, J, 3] twice and [S, F], got "
+                         f"{sync.shape}, {nai.shape}, {sup.shape}")
+    sc = np.broadcast_to(np.asarray(scale, np.float32), sync.shape[:1])
+    fps = 1.0 / float(dt)
+
+    def ratios(p):
+        return dict(ratio_y0=float(np.mean(skating_ratio(p, fps, feet, floor=0.0).ratio)),
+                    ratio_window=float(np.mean(skating_ratio(p, fps, feet).ratio)))
+
+    out = {}
+    for name, pos, drive in (("synchronized", sync, sup), ("naive", nai, None)):
+        done, mets = [], []
+        for i in range(pos.shape[0]):
+            o, rep = constrain_clip(pos[i], legs, dt=dt, scale=float(sc[i]), params=params,
+                                    support=None if drive is None else drive[i], contacts=contacts)
+            o = np.asarray(o)
+            done.append(o)
+            mets.append(constraint_metrics(pos[i], o, rep, fps, legs))
+        done = np.stack(done)
+        n = sum(m["locked"] for m in mets)
+        gaps = [g for m in mets for g in m["gaps_m"]]
+        lock = dict(ratios(done), locked=n, misses=sum(m["misses"] for m in mets),
+                    slide_cm_s=sum(m["slide_cm_s"] * m["locked"] for m in mets if m["locked"]) / max(n, 1),
+                    gaps_m=gaps, pops=sum(m["pops"] for m in mets),
+                    drift_max_m=max(m["drift_max_m"] for m in mets), positions=done)
+        out[name] = dict(raw=ratios(pos), lock=lock)
+    return out
