@@ -549,15 +549,19 @@ def pool_stage(rows, lock: bool) -> dict:
 
 
 def stage_summary(results, primary):
-    """``{method: {raw|lock: {group|overall: pooled}}}`` for the baselines and crowdsync."""
+    """``{method: {raw|lock: {group|overall: pooled}}}`` for the baselines and crowdsync (its
+    primary mode; ``crowdsync_union``: its lock from the support or detected contacts;
+    ``cs_same``: the same-support-entry counterfactual, not a library method)."""
     out = {}
-    for m in list(BASELINES) + ["crowdsync", "crowdsync_union"]:
+    def cell(run, m):
+        return run["crowdsync_modes"][SAME] if m == "cs_same" else run[m.replace("_union", "")]
+
+    for m in list(BASELINES) + ["crowdsync", "crowdsync_union", "cs_same"]:
         out[m] = {}
         for lock in (False, True) if m != "crowdsync_union" else (True,):
             cells = {}
             for g in GROUPS + ("overall",):
-                rows = [run[m.replace("_union", "")] for r in results if g == "overall" or group_of(r) == g
-                        for run in r["runs"]]
+                rows = [cell(run, m) for r in results if g == "overall" or group_of(r) == g for run in r["runs"]]
                 if m == "crowdsync_union":
                     rows = [dict(row, lock=row["lock_union"]) for row in rows]
                 if rows:
@@ -598,7 +602,7 @@ def stage_table(summary) -> str:
         for kind in ("raw", "lock"):
             if kind not in d:
                 continue
-            label = f"{m.replace('_union', ' U')}{' + lock' if kind == 'lock' else ' raw'}"
+            label = f"{m.replace('_union', ' U').replace('cs_same', 'cs:same')}{' + lock' if kind == 'lock' else ' raw'}"
             for g, c in d[kind].items():
                 row = f"{label:<19}{g:<19}{c['y0']:>8.3f}{c['window']:>8.3f}{c['slide_cm_s']:>7.1f}"
                 if kind == "lock":
@@ -784,7 +788,8 @@ def main(argv=None):
     stage_t = stage_targets(stage)
     print(f"\nconstraint stage (every method the same stage; baselines' locks from contacts detected on "
           f"their blended pose, crowdsync's ({LABEL[primary]}) from its synchronized support, contacts filling in "
-          f"only where it is FL; crowdsync U: support or contacts). GMD at y = 0 "
+          f"only where it is FL; crowdsync U: support or contacts; cs:same: the same-support-entry counterfactual "
+          f"with the support lock). GMD at y = 0 "
           f"and at the window datum (lowest toe in the window); slide: toe speed on locked frames (raw: the "
           f"same frames before the stage); rel.: releases; pop: release gap (mean, p95, count above 5 cm); "
           f"IK miss: locked foot-frames more than 2 cm short; stretch: locked foot-frames with lengthened "
