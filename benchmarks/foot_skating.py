@@ -69,6 +69,20 @@ Every 20 fps interval is also put in one frame category by what its frames blend
 same phase``; ``with the stand``; ``one motion``), per method, so the skating can be
 traced to shifted steps.
 
+**The constraint stage** (:func:`crowdsync.constrain_clip`, the same parameters for every
+method): each method's posed character also goes through the support constraints after
+blending. The baselines' locks come from contacts detected on their own blended pose
+(:func:`crowdsync.contact_support`: what an engine without phase synchronization can do);
+crowdsync's from its synchronized support (``Timeline.support``), contacts filling in only
+where the support is ``FL`` (``crowdsync U``: any foot the support or the contacts plant;
+``cs:same``: the counterfactual timing with the support lock). Reported per method and per
+group (gait switches: cycle to cycle; one-shots: layered, or a switch to a non-cyclic clip;
+stand transitions), raw and with the stage: GMD at y = 0 and at the window datum (the
+lowest toe in the window), the locked toe's slide (cm/s; raw: the same frames before the
+stage), every release's gap (what the ease-out gives back: mean, p95, count above 5 cm, so a
+lock that pins a foot far from its pose cannot hide), IK misses (locked foot-frames more
+than 2 cm short), lengthened legs, and the root's drift from its intended trajectory.
+
     python benchmarks/foot_skating.py [--quick] [--offsets K] [--entry first|best]
         [--stop-on-join | --stop-at-request] [--only NAME ...] [--out DIR] [--mocap DIR]
 

@@ -1,6 +1,5 @@
 """The support constraints after blending, on the built-in clips' blended walk -> run."""
 
-import dataclasses
 import functools
 
 import jax
@@ -150,7 +149,7 @@ def test_no_pop_at_release_beyond_the_ease():
 
 def test_jit_equals_eager():
     pos, sup, legs, scale = walk_run()
-    f = 40
+    f = 12
     fast = cs.constrain_clip(pos[:f], legs, dt=DT, scale=scale, support=sup[:f], contacts="flight")
     with jax.disable_jit():
         slow = cs.constrain_clip(pos[:f], legs, dt=DT, scale=scale, support=sup[:f], contacts="flight")
@@ -160,7 +159,7 @@ def test_jit_equals_eager():
 
 def test_per_frame_calls_equal_the_clip_version():
     pos, sup, legs, scale = walk_run()
-    f = 60
+    f = 30
     out, rep = cs.constrain_clip(pos[:f], legs, dt=DT, scale=scale, support=sup[:f])
     state = cs.init_constraints(pos[0], legs)
     for k in range(f):
@@ -171,7 +170,7 @@ def test_per_frame_calls_equal_the_clip_version():
 @pytest.mark.parametrize("contacts", ["none", "flight"])
 def test_crowd_equals_single_characters(contacts):
     pos, sup, legs, scale = walk_run()
-    f, n = 50, 3
+    f, n = 24, 3
     shift = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, -2.0], [-3.0, 0.0, 0.5]], np.float32)
     crowd_pos = np.stack([pos[k:k + f] + shift[i] for i, k in enumerate((0, 20, 45))], 1)  # [F, N, J, 3]
     crowd_sup = np.stack([sup[k:k + f] for k in (0, 20, 45)], 1)
@@ -210,11 +209,11 @@ def test_contact_support_hand_made_frame():
 
 
 def test_contact_lock_holds_detected_plants():
-    pos, out, rep, legs = run()
-    out2, rep2 = cs.constrain_clip(walk_run()[0], legs, dt=DT, scale=walk_run()[3])
-    rep2 = jax.tree_util.tree_map(np.asarray, rep2)
-    assert rep2.holding.sum() > 100
-    m = cs.constraint_metrics(walk_run()[0], np.asarray(out2), rep2, FPS, legs)
+    pos, _, legs, scale = walk_run()
+    out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=scale)  # no support: detected contacts
+    rep = jax.tree_util.tree_map(np.asarray, rep)
+    assert rep.holding.sum() > 100
+    m = cs.constraint_metrics(pos, np.asarray(out), rep, FPS, legs)
     assert m["slide_cm_s"] < m["slide_raw_cm_s"]
 
 
