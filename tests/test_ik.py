@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import crowdsync as cs
@@ -87,8 +87,10 @@ def test_batched_equals_single_and_jit_equals_eager():
 
 
 unit = st.floats(-1.0, 1.0, allow_nan=False)
+ik = jax.jit(cs.two_bone_ik)
 
 
+@settings(deadline=None)  # the first example compiles
 @given(st.tuples(unit, unit, unit), st.tuples(unit, unit, unit), st.tuples(unit, unit, unit),
        st.floats(0.2, 1.0), st.floats(0.2, 1.0), st.floats(0.02, 0.98))
 def test_random_reachable_targets(d_knee, d_ankle, d_target, l1, l2, frac):
@@ -101,7 +103,7 @@ def test_random_reachable_targets(d_knee, d_ankle, d_target, l1, l2, frac):
     lo, hi = abs(l1 - l2), l1 + l2
     d = lo + 0.02 + frac * (hi - lo - 0.04)
     target = hip + d * dt_ / np.linalg.norm(dt_)
-    sol = cs.two_bone_ik(*(jnp.asarray(x, jnp.float32) for x in (hip, knee, ankle, target)))
+    sol = ik(*(jnp.asarray(x, jnp.float32) for x in (hip, knee, ankle, target)))
     k, a = np.asarray(sol.knee, np.float64), np.asarray(sol.ankle, np.float64)
     np.testing.assert_allclose(a, target, atol=1e-5)
     np.testing.assert_allclose(np.linalg.norm(k - hip), l1, rtol=LENGTH, atol=1e-6)

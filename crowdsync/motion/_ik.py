@@ -114,7 +114,10 @@ def two_bone_ik(hip, knee, ankle, target, *, hint=None, max_stretch=DEFAULT_MAX_
     else:
         alt, an = _unit(_reject(jnp.asarray(hint, jnp.float32), u))
         alt = jnp.where((an > 1e-6)[..., None], alt, _any_perpendicular(u))
-    pole = jnp.where((pn > 1e-6 * jnp.maximum(l1, _EPS))[..., None], pole, alt)
+    # A knee (nearly) on the axis gives no direction; below 1e-3 of the thigh its rounding
+    # would tilt the pole off the axis' normal plane (and the bones off their lengths).
+    pole = jnp.where((pn > 1e-3 * jnp.maximum(l1, _EPS))[..., None], pole, alt)
+    pole = _unit(_reject(pole, u))[0]  # exactly normal to the axis, to float rounding
     new_ankle = hip + dc[..., None] * u
     new_knee = hip + x[..., None] * u + h[..., None] * pole
     return LegSolution(knee=new_knee, ankle=new_ankle, reach=d, stretch=stretch,
