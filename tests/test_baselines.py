@@ -386,3 +386,20 @@ def test_foot_skating_quick_writes_finite_figures(mocap_dir, tmp_path):
                 cats = cell["by_frame"]
                 assert sum(c[1] for c in cats.values()) == cell["intervals"]
                 assert sum(c[0] for c in cats.values()) == cell["skating"]
+    # The constraint stage: every method raw and locked, per group; the lock's bookkeeping adds up.
+    stage = doc["constraint_stage"]
+    assert set(stage) == {"naive", "normalized", "marker", "crowdsync", "crowdsync_union", "cs_same"}
+    for m, cells in stage.items():
+        for kind, groups in cells.items():
+            assert set(groups) == {"gait switches", "stand transitions", "overall"}
+            for c in groups.values():
+                assert 0.0 <= c["y0"] <= 1.0 and 0.0 <= c["window"] <= 1.0
+                if kind == "lock":
+                    assert 0 <= c["pops"] <= c["releases"] and 0.0 <= c["miss_share"] <= 1.0
+    for tr in doc["transitions"]:
+        for run in tr["runs"]:
+            assert run["naive"]["lock"]["driver"] == "contacts" and run["crowdsync"]["lock"]["driver"] == "support"
+            lk = run["crowdsync"]["lock"]
+            assert lk["pops"] == sum(g > 0.05 for g in lk["gaps_m"]) and lk["misses"] <= lk["locked"]
+    assert set(doc["constraint_targets"]["targets"]) >= {"pops above 5 cm <= 25"}
+    assert "constraint stage" in proc.stdout
