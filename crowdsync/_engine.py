@@ -40,12 +40,18 @@ class Params:
       min_step: ``float[]`` shortest step duration (s).
       max_start_delay: ``int32[]`` retries of a pending start; ``-1`` waits forever.
       tension: ``float[]`` cardinal spline tension in ``[0, 1)``.
+      join_vote: ``bool[]`` an action that joins at a step's start (a boundary, or
+        ``u = 0``) votes on that step, re-frozen with its vote (so a one-shot plays its
+        own element durations); False (the paper's): the step keeps the duration frozen
+        before the join (unless it had no vote or all its voters are leaving), and the
+        joiner's vote first counts in the next one.
     """
 
     idle_step: jax.Array
     min_step: jax.Array
     max_start_delay: jax.Array
     tension: jax.Array
+    join_vote: jax.Array
 
 
 @jax.tree_util.register_dataclass
@@ -54,7 +60,8 @@ class CharState:
     """One character (a leading ``N`` axis on every leaf in a crowd).
 
     Per slot (``[A]``): ``status`` int8 (FREE, PENDING, ACTIVE, STOPPING, LEAVING),
-    ``clip`` int32, ``priority``/``fade_in``/``fade_out`` float, ``best`` bool (entry),
+    ``clip`` int32, ``priority``/``fade_in``/``fade_out`` float, ``entry`` int8 (the entry
+    rule's code, ``_planner.ENTRY_*``),
     ``ramp``/``slope`` float (activation ramp and its slope per real second),
     ``tried`` bool and ``retries`` int32 (pending tries), ``age`` int32 (frames since the
     request took effect, for queue order), ``t_prev``/``share_prev`` float and
@@ -68,8 +75,10 @@ class CharState:
     Frozen durations: ``dur`` float[2] (D_c, D_{c+1}), ``voted`` bool[2], ``clamped``
     bool[2], ``share`` float[A, 2].
 
-    Time: ``u`` float[] character time since the start of step c. ``support_prev``
-    int8[] the last frame's support (footstep events). Only when recording (else None):
+    Time: ``u`` float[] character time since the start of step c. ``neutral_tau``
+    float[] the neutral clip's sequence time (character time since the character was
+    created or reset, wrapped to the neutral's cycle; 0 without a neutral clip).
+    ``support_prev`` int8[] the last frame's support (footstep events). Only when recording (else None):
     ``planned`` bool[A, K] (slots that took part in planning each row), ``vote``
     float[A, 2] (the frozen votes),
     ``w_start``/``a_start`` float[A] blend weights and activations at the step start,
@@ -85,7 +94,7 @@ class CharState:
     priority: jax.Array
     fade_in: jax.Array
     fade_out: jax.Array
-    best: jax.Array
+    entry: jax.Array
     ramp: jax.Array
     slope: jax.Array
     tried: jax.Array
@@ -107,6 +116,7 @@ class CharState:
     seg0: jax.Array
     u: jax.Array
     u_err: jax.Array
+    neutral_tau: jax.Array
     support_prev: jax.Array
     planned: jax.Array | None = None
     vote: jax.Array | None = None
@@ -130,7 +140,8 @@ class Commands:
       stop: ``bool[A]``; ``stop_fade`` ``float[A]`` the stop's fade-out, ``< 0`` for the
         action's own.
       start: ``bool[A]`` with ``clip`` int32[A], ``priority``, ``fade_in``, ``fade_out``
-        float[A] and ``best`` bool[A] (``entry="best"``).
+        float[A] and ``entry`` int8[A] (the entry rule: 0 ``"first"``, 1 ``"best"``,
+        2 ``"same"``).
     """
 
     reset: jax.Array
@@ -141,7 +152,7 @@ class Commands:
     priority: jax.Array
     fade_in: jax.Array
     fade_out: jax.Array
-    best: jax.Array
+    entry: jax.Array
 
 
 class StepRecord(NamedTuple):
@@ -191,7 +202,11 @@ class Frame(NamedTuple):
     (warped, seconds of clip time including the clip's tau0), ``weight`` float,
     ``activation`` float, ``phase`` int8 (DS where nothing plays), ``status`` int8,
     ``joined`` bool (joined this frame), ``dropped`` bool (a start dropped this frame).
-    Per character: ``neutral`` float (the neutral clip's weight), ``support`` int8
+    Per character: ``neutral`` float (the neutral clip's weight), ``neutral_time``
+    float (the neutral clip's motion time in seconds of clip time, including its tau0:
+    it advances with the character's clock, ``rate * dt`` per frame, from 0 when the
+    character is created or reset, wrapped to the neutral's cycle (held at its end if
+    it is not cyclic); 0 when the library has no neutral clip), ``support`` int8
     (released slots as DS), ``rate`` float (in use), ``footsteps`` int8 bit set
     (1 left landed, 2 left lifted, 4 right landed, 8 right lifted), ``pending`` bool,
     ``released``/``clamped``/``overflow``/``cut``/``stop_ignored``/``rate_clamped`` bool,
@@ -208,6 +223,7 @@ class Frame(NamedTuple):
     joined: jax.Array
     dropped: jax.Array
     neutral: jax.Array
+    neutral_time: jax.Array
     support: jax.Array
     rate: jax.Array
     footsteps: jax.Array
@@ -252,13 +268,13 @@ def init_state(slots: int, window: int, params: Params, dtype=jnp.float32,
     idle = jnp.asarray(params.idle_step, dtype)
     return CharState(
         status=jnp.zeros((a,), jnp.int8), clip=jnp.zeros((a,), jnp.int32),
-        priority=z(a), fade_in=z(a), fade_out=z(a), best=b(a), ramp=z(a), slope=z(a),
+        priority=z(a), fade_in=z(a), fade_out=z(a), entry=jnp.zeros((a,), jnp.int8), ramp=z(a), slope=z(a),
         tried=b(a), retries=jnp.zeros((a,), jnp.int32), age=jnp.zeros((a,), jnp.int32),
         elem=jnp.zeros((a, k), _ELEM), present=b(a, k), adv=b(a, k), released=b(a, k),
         dur=jnp.stack([idle, idle]), voted=b(2), clamped=b(2),
         share=z(a, 2), t_prev=z(a), share_prev=z(a), has_prev=b(a),
         planned=b(a, k) if record else None, vote=z(a, 2) if record else None,
-        rem=z(a), tau0=z(a), seg0=z(a), u=z(), u_err=z(), support_prev=jnp.zeros((), jnp.int8),
+        rem=z(a), tau0=z(a), seg0=z(a), u=z(), u_err=z(), neutral_tau=z(), support_prev=jnp.zeros((), jnp.int8),
         w_start=z(a) if record else None, a_start=z(a) if record else None,
         fresh=b(a) if record else None, join_offset=z(a) if record else None,
         join_failed=jnp.zeros((a,), jnp.int32) if record else None,
@@ -273,7 +289,7 @@ def no_commands(slots: int, dtype=jnp.float32) -> Commands:
                     stop_fade=-jnp.ones((a,), dtype), start=jnp.zeros((a,), bool),
                     clip=jnp.zeros((a,), jnp.int32), priority=jnp.zeros((a,), dtype),
                     fade_in=jnp.zeros((a,), dtype), fade_out=jnp.zeros((a,), dtype),
-                    best=jnp.zeros((a,), bool))
+                    entry=jnp.zeros((a,), jnp.int8))
 
 
 # --- derived quantities ------------------------------------------------------------------
@@ -292,7 +308,10 @@ def _warp_now(s: CharState, lib: LibraryArrays, prm: Params, u):
     dc = s.dur[0]
     played = _played(s)
     has_prev = s.has_prev & (s.seg0 <= 0)
-    has_next = s.present[:, 1]
+    # A next step that plays nothing of the slot (past the end of a non-cyclic clip) is
+    # no neighbour: the last knot takes the one-sided secant, so a one-shot plays to its
+    # end at its own pace instead of slowing to a stop while it fades out.
+    has_next = s.present[:, 1] & (s.share[:, 1] > 0)
     bc = lambda x: jnp.broadcast_to(x, s.seg0.shape)  # noqa: E731
     # The 4-knot Hermite segment of _warp, elementwise (no stacked [A, 4] knot arrays).
     rel, _ = _warp._step_kernel(
@@ -380,7 +399,7 @@ def _try_pending(s: CharState, lib: LibraryArrays, prm: Params, eligible, f, uj)
         i = order[q]
         go = eligible[i] & (s.status[i] == PENDING)
         comb = pl.row_combination(_phases(s, lib), s.present, s.released)
-        e0, ok = pl.choose_entry(lib, s.clip[i], s.best[i], comb)
+        e0, ok = pl.choose_entry(lib, s.clip[i], s.entry[i], comb)
         join = go & ok
         fail = go & ~ok
         rd = jnp.where(s.tried[i], s.retries[i] + 1, 0)
@@ -552,13 +571,15 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
     idle = ~jnp.any(s.present[:, 0] & (s.status != LEAVING) & _joined(s))
     s, joined, dropped = _try_pending(s, lib, prm, pending, jnp.zeros((), dtype), jnp.zeros((), dtype))
     eff, cap = _effective(s, lib, s.tau0)
-    s = jax.tree_util.tree_map(
-        # Beyond SPEC (which names only a step without votes): a step whose voters are
-        # all leaving is re-frozen too, so a joiner is not squeezed into their pace.
-        lambda new, old: jnp.where((~s.voted[0] | idle) & jnp.any(joined), new, old),
-        _refreeze(s, lib, prm, (0,), eff, cap), s)
+    # Beyond SPEC (which names only a step without votes): a step whose voters are all
+    # leaving is re-frozen too, so a joiner is not squeezed into their pace; with
+    # ``join_vote`` every step an action joins at its start is (nothing of it has been
+    # played yet), so a one-shot is not squeezed into the others' element durations.
+    redo = (~s.voted[0] | idle | prm.join_vote) & jnp.any(joined)
+    s = jax.tree_util.tree_map(lambda new, old: jnp.where(redo, new, old),
+                               _refreeze(s, lib, prm, (0,), eff, cap), s)
     d, v, dur, voted, clamped, rem = _freeze_row(s, lib, prm, 1, eff, cap, s.rem)
-    clamped_now = clamped | (s.clamped[0] & (~s.voted[0] | idle) & jnp.any(joined))
+    clamped_now = clamped | (s.clamped[0] & redo)
     s = dataclasses.replace(
         s, share=_set_col(s.share, 1, d), vote=None if s.vote is None else _set_col(s.vote, 1, v), rem=rem,
         dur=s.dur.at[1].set(dur), voted=s.voted.at[1].set(voted),
@@ -624,7 +645,7 @@ def apply_commands(s: CharState, cmd: Commands, lib: LibraryArrays, prm: Params,
     s = dataclasses.replace(
         s, status=upd(s.status, jnp.int8(PENDING)), clip=upd(s.clip, cmd.clip),
         priority=upd(s.priority, cmd.priority), fade_in=upd(s.fade_in, cmd.fade_in),
-        fade_out=upd(s.fade_out, cmd.fade_out), best=upd(s.best, cmd.best),
+        fade_out=upd(s.fade_out, cmd.fade_out), entry=upd(s.entry, cmd.entry),
         tried=upd(s.tried, False), retries=upd(s.retries, 0), age=upd(s.age, 0))
     dropped = dropped | busy
 
@@ -641,7 +662,9 @@ def apply_commands(s: CharState, cmd: Commands, lib: LibraryArrays, prm: Params,
     f = jnp.where(at_start, 0.0, jnp.clip(s.u / jnp.where(dc > 0, dc, 1.0), 0.0, 1.0)).astype(dtype)
     s2, joined, dropped_t = _try_pending(s, lib, prm, eligible, f, jnp.where(at_start, 0.0, s.u).astype(dtype))
     eff2, cap2 = _effective(s2, lib, s2.tau0)
-    refreeze = (at_start | ((s.u <= 0) & ~s2.voted[0])) & jnp.any(joined)
+    # A join at u = 0 re-freezes the step and the next with its vote if the step had
+    # none (or with ``join_vote``).
+    refreeze = (at_start | ((s.u <= 0) & (~s2.voted[0] | prm.join_vote))) & jnp.any(joined)
     s3 = _refreeze(s2, lib, prm, (0, 1), eff2, cap2)
     s3 = dataclasses.replace(s3, rem=jnp.where(joined, 0.0, s3.rem).astype(dtype))
     s = jax.tree_util.tree_map(lambda x, y: jnp.where(refreeze, x, y), s3, s2)
@@ -686,6 +709,15 @@ def evaluate(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0):
                 support=support)
 
 
+def _advance_neutral(s: CharState, lib: LibraryArrays, h_char):
+    """The neutral clip's sequence time ``h_char`` of character time later (wrapped)."""
+    _, cyclic, total = pl.clip_info(lib, lib.neutral)
+    t = s.neutral_tau + h_char
+    safe = jnp.where(total > 0, total, 1.0)
+    t = jnp.where(cyclic, jnp.mod(t, safe), jnp.minimum(t, total))
+    return dataclasses.replace(s, neutral_tau=jnp.where(lib.neutral >= 0, t, 0.0).astype(s.neutral_tau.dtype))
+
+
 def _advance_time(s: CharState, h_char, h_real):
     # Compensated (TwoSum) accumulation: the low bits that u + h loses to rounding are
     # carried in u_err and added back next time, so the step clock does not drift.
@@ -710,6 +742,7 @@ def advance(s: CharState, lib: LibraryArrays, prm: Params, dt, rate, cut, record
     a = s.elem.shape[0]
     dtype = s.u.dtype
     left = (rate * dt).astype(dtype)
+    s = _advance_neutral(s, lib, left)
     recs0 = None
     if record:
         proto = _empty_record(s, lib)
@@ -752,8 +785,9 @@ def sanitize_rate(rate, dtype):
 
 def _footsteps(prev, now):
     def on(s):
-        left = (s == Phase.DS) | (s == Phase.LS)
-        right = (s == Phase.DS) | (s == Phase.RS)
+        ds, ls, rs = (jnp.int8(p) for p in (Phase.DS, Phase.LS, Phase.RS))
+        left = (s == ds) | (s == ls)
+        right = (s == ds) | (s == rs)
         return left, right
     pl_, pr = on(prev)
     nl, nr = on(now)
@@ -810,6 +844,7 @@ def quiet_step(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0, dt, rat
     dtype = s.u.dtype
     rate, rate_bad = sanitize_rate(rate, dtype)
     left = (rate * jnp.asarray(dt, dtype)).astype(dtype)
+    s = _advance_neutral(s, lib, left)
     s = _advance_time(s, left, left / rate)
     s = dataclasses.replace(s, age=jnp.minimum(s.age + 1, _AGE_MAX))
     a = s.elem.shape[0]
@@ -830,11 +865,13 @@ def _finish(s, lib, prm, clip_tau0, rate, rate_bad, flags, count, overflow, reco
     out = evaluate(s, lib, prm, clip_tau0)
     footsteps = _footsteps(s.support_prev, out["support"])
     s = dataclasses.replace(s, support_prev=out["support"])
+    nid = jnp.clip(lib.neutral, 0, clip_tau0.shape[0] - 1)
+    neutral_time = jnp.where(lib.neutral >= 0, s.neutral_tau + jnp.take(clip_tau0, nid, mode="clip"), 0.0)
     frame = Frame(
         clip=out["clip"], motion_time=out["motion_time"], weight=out["weight"],
         activation=out["activation"], phase=out["phase"], status=s.status,
         joined=flags.joined, dropped=flags.dropped, neutral=out["neutral"],
-        support=out["support"], rate=rate, footsteps=footsteps,
+        neutral_time=neutral_time.astype(s.u.dtype), support=out["support"], rate=rate, footsteps=footsteps,
         pending=pl._unrolled(jnp.logical_or, s.status == PENDING, 0), released=flags.released,
         clamped=flags.clamped, overflow=overflow, cut=flags.cut, stop_ignored=flags.stop_ignored,
         rate_clamped=rate_bad, boundaries=count + flags.cut.astype(jnp.int32), records=records,
