@@ -427,6 +427,10 @@ def skating_by_frame(pb: B.Playback, library, positions, frames: slice, eps: flo
     return out
 
 
+LOCK_PARAMS = None
+"""The constraint stage's parameters, the same for every method (None: the library's
+defaults; ``--lock NAME=VALUE`` changes them)."""
+
 LEGS = cs.make_leg_joints(B.COMMON_FEET, COMMON_PARENTS)
 """The common joint set's legs, for the constraint stage."""
 
@@ -437,6 +441,11 @@ the support is ``FL`` (which plants nothing: the algebra makes a blend ``FL`` as
 motion is in flight). ``"union"`` (any foot the support or the contacts plant) is reported
 beside it."""
 
+STAND_CONTACTS = True
+"""crowdsync's lock also takes the contacts detected on the pose (as ``"union"``) on frames
+where the neutral stand is blended in: the stand stands in double support but is not part
+of the synchronized support (``--no-stand-contacts``: the support alone there)."""
+
 
 def locked(pb: B.Playback, positions, frames: slice, scale: float, params=None,
            contacts: str = SUPPORT_CONTACTS) -> dict:
@@ -446,6 +455,9 @@ def locked(pb: B.Playback, positions, frames: slice, scale: float, params=None,
     Measured on ``frames``: GMD at both datums and :func:`crowdsync.constraint_metrics`."""
     tl = pb.timeline
     kw = dict(support=np.asarray(tl.support), contacts=contacts) if tl is not None else {}
+    if tl is not None and STAND_CONTACTS:
+        kw["union"] = np.asarray(pb.neutral) > 1e-3
+    params = LOCK_PARAMS if params is None else params
     out, rep = cs.constrain_clip(positions, LEGS, dt=1.0 / FPS, scale=scale, params=params, **kw)
     out = np.asarray(out)
     return dict(B.measure(out, FPS, frames=frames), window=B.measure(out, FPS, frames=frames, floor=None),
@@ -454,8 +466,9 @@ def locked(pb: B.Playback, positions, frames: slice, scale: float, params=None,
 
 
 def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: str = "first",
-                   primary: str = "stop_on_join"):
-    """Every method and crowdsync variant on one transition at ``offsets`` request times."""
+                   primary: str = "stop_on_join", sync_kw: dict | None = None):
+    """Every method and crowdsync variant on one transition at ``offsets`` request times
+    (``sync_kw`` go to :func:`crowdsync.synchronize`, e.g. ``join_vote``)."""
     period = clips[tr.a].total if tr.a else clips["stand"].total
     scale = clips[tr.a or tr.b].poses.leg_length
     periods = [c.total if c.cyclic else np.inf for c in library.clips]
@@ -463,7 +476,7 @@ def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: s
     for j in range(offsets):
         t = round(LEAD + j * period / offsets, 4)
         pbs = B.play_all(library, tr.schedule(t, entry), duration=DURATION, fps=FPS, slots=SLOTS, methods=BASELINES)
-        cs_runs = {v: crowdsync_playback(library, tr, t, entry, v) for v in VARIANTS}
+        cs_runs = {v: crowdsync_playback(library, tr, t, entry, v, **(sync_kw or {})) for v in VARIANTS}
         k0 = int(math.ceil(t * FPS - 1e-6))
         # One window for every method and variant, so the baselines have one figure.
         every = list(pbs.values()) + [pb for pb, _, _ in cs_runs.values()]
@@ -714,6 +727,12 @@ def parser() -> argparse.ArgumentParser:
     mode.add_argument("--stop-at-request", dest="mode", action="store_const", const="stop_at_request",
                       help="primary mode: the outgoing clip stops at the request (the stand fills a delayed join)")
     ap.set_defaults(mode="stop_on_join")
+    ap.add_argument("--join-vote", action="store_true",
+                    help="crowdsync's join_vote option: a one-shot joining at a step's start plays its own durations")
+    ap.add_argument("--lock", nargs="+", default=[], metavar="NAME=VALUE",
+                    help="constraint-stage parameters (crowdsync.ConstraintParams), the same for every method")
+    ap.add_argument("--no-stand-contacts", dest="stand_contacts", action="store_false",
+                    help="crowdsync's lock: no detected contacts where the neutral stand is blended in")
     ap.add_argument("--datum", choices=("floor", "window"), default="floor",
                     help="height datum: y = 0 (default) or the lowest toe in the window (the metric's default)")
     ap.add_argument("--mocap", type=pathlib.Path, default=DEFAULT_MOCAP, help="shared mocap folder")
@@ -729,7 +748,13 @@ def main(argv=None):
         ap.error(f"--offsets: {offsets} must be >= 1")
     suite = select(ap, args)
     primary = args.mode
-    global FLOOR
+    global FLOOR, LOCK_PARAMS, STAND_CONTACTS
+    STAND_CONTACTS = args.stand_contacts
+    try:
+        lock = {k: float(v) for k, v in (a.split("=", 1) for a in args.lock)}
+        LOCK_PARAMS = cs.ConstraintParams(**lock) if lock else None
+    except (ValueError, TypeError) as e:
+        ap.error(f"--lock: {args.lock}: {e}")
     FLOOR = None if args.datum == "window" else 0.0
 
     t_start = time.perf_counter()
@@ -740,7 +765,8 @@ def main(argv=None):
     results = []
     for tr in suite:
         t0 = time.perf_counter()
-        results.append(run_transition(tr, library, poses, clips, offsets, args.entry, primary))
+        results.append(run_transition(tr, library, poses, clips, offsets, args.entry, primary,
+                                      dict(join_vote=args.join_vote)))
         print(f"  {tr.name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     every_run = [run for r in results for run in r["runs"]]
     overall = {m: pool([run[m] for run in every_run]) for m in B.METHODS}
@@ -784,7 +810,7 @@ def main(argv=None):
 
     print(f"Foot skating, {len(suite)} transitions x {offsets} request times; timelines {FPS:g} fps, "
           f"metric at 20 fps (GMD), height datum y = 0 (each clip's floor), toes measured; crowdsync entry "
-          f"{args.entry!r}. cs:join: the outgoing clip stops when the incoming one joins (default); cs:request: "
+          f"{args.entry!r}, join_vote {args.join_vote}. cs:join: the outgoing clip stops when the incoming one joins (default); cs:request: "
           f"at the request; cs:same: counterfactual, stop on join and a same-support entry (rotated cycles). "
           f"The baselines join at once: their stop is at the request in every mode.")
     print(table(results, overall, overall_modes, primary))
@@ -830,7 +856,8 @@ def main(argv=None):
                     "estimate of its whole take) moved to 0 before normalization; same for all methods",
                     measured_joints="toes (common joint set)", root="warp-aware (velocity x dtau/dt)",
                     window="request to 0.5 s after the last frame where any method or variant blends",
-                    crowdsync=dict(entry=args.entry, window=5, max_start_delay=16, mode=primary),
+                    lock=dict((a.split('=', 1) for a in args.lock)), stand_contacts=args.stand_contacts,
+                    crowdsync=dict(entry=args.entry, join_vote=args.join_vote, window=5, max_start_delay=16, mode=primary),
                     same_support_entry="counterfactual: stop on join, incoming cycle rotated to the element whose "
                     "next 4 phases equal the outgoing clip's most often (not a library method)"),
         clips=info, transitions=results, overall=overall, overall_modes=overall_modes,

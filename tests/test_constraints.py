@@ -147,6 +147,31 @@ def test_no_pop_at_release_beyond_the_ease():
     np.testing.assert_allclose(foot[done:], raw[done:], atol=SAME)
 
 
+def test_leaving_foot_follows_the_blend_no_faster_than_follow_speed():
+    pos, sup, legs = synthetic()
+    scale, v = 0.9, 0.5
+    runs = {}
+    for speed in (0.0, v):
+        prm = cs.ConstraintParams(restore_speed_held=0.0, follow_speed=speed)
+        out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=prm)
+        runs[speed] = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
+    (out0, rep0), (out1, rep1) = runs[0.0], runs[v]
+    np.testing.assert_array_equal(rep0.holding, rep1.holding)
+    k = int(np.flatnonzero(rep1.released[:, 0])[0])
+    # Held after the support lifted it (frame 30 on), with the right foot anchored: the left
+    # foot follows its blend, at most follow_speed leg lengths per second in the ground plane.
+    follow = np.flatnonzero(rep1.holding[:, 0] & (sup != cs.Phase.DS) & (rep1.weight[:, 0] >= 1.0))
+    assert follow.size >= 2
+    toe = out1[:, 4][:, [0, 2]]
+    moved = np.linalg.norm(np.diff(toe, axis=0), axis=-1)[follow[1:] - 1]
+    assert np.all(moved <= v * scale * DT + 1e-5)
+    # While both feet were planted nothing followed: the same output as without it.
+    np.testing.assert_allclose(out1[:30], out0[:30], atol=SAME)
+    # The release gap is smaller by what the foot followed, never more.
+    g0, g1 = float(rep0.release_gap[k, 0]), float(rep1.release_gap[k, 0])
+    assert 0.0 < g0 - g1 <= follow.size * v * scale * DT + 1e-5
+
+
 def test_jit_equals_eager():
     pos, sup, legs, scale = walk_run()
     f = 12
@@ -185,6 +210,22 @@ def test_crowd_equals_single_characters(contacts):
                                                             dt=DT, scale=scales[i], contacts=contacts)
             np.testing.assert_allclose(np.asarray(out)[i], np.asarray(o), atol=SAME)
             np.testing.assert_array_equal(np.asarray(rep.holding)[i], np.asarray(r.holding))
+
+
+def test_union_frames_equal_per_frame_union_calls():
+    pos, sup, legs, scale = walk_run()
+    f = 90
+    pos, sup = pos[:f], sup[:f]
+    union = (np.arange(f) >= 30) & (np.arange(f) < 70)
+    out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="flight", union=union)
+    state = cs.init_constraints(pos[0], legs)
+    for k in range(f):
+        state, o, r = cs.apply_support_constraints(state, pos[k], sup[k], legs, dt=DT, scale=scale,
+                                                   contacts="union" if union[k] else "flight")
+        np.testing.assert_allclose(np.asarray(out)[k], np.asarray(o), atol=SAME)
+        assert int(np.asarray(rep.support)[k]) == int(r.support)
+    plain = cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="flight")[1]
+    np.testing.assert_array_equal(np.asarray(plain.support)[:30], np.asarray(rep.support)[:30])
 
 
 def test_new_params_compile_nothing():
@@ -231,6 +272,8 @@ def test_bad_inputs_name_the_field():
         cs.constrain_clip(pos[0], legs, dt=DT, scale=scale)
     with pytest.raises(ValueError, match="support"):
         cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup[:-1])
+    with pytest.raises(ValueError, match="union"):
+        cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, union=np.ones(len(pos) - 1, bool))
     with pytest.raises(ValueError, match="support: phase code 7"):
         cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=np.full(len(pos), 7, np.int8))
     with pytest.raises(ValueError, match="contacts"):

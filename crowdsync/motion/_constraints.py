@@ -145,6 +145,9 @@ class ConstraintParams:
       restore_speed: fastest return while no foot anchors the root, leg lengths per second.
       restore_speed_held: fastest return while one does (its leg's IK absorbs it).
       max_drift: largest distance of the root from its intended trajectory, leg lengths.
+      follow_speed: fastest a leaving held foot (heel off, or lifted by the support) follows
+        the blended one, leg lengths per second, while the other foot is anchored and
+        carries the weight: the release gap shrinks by a slide this slow (0: never).
       contact_height: :func:`contact_support`'s height threshold, leg lengths above ``floor``.
       contact_speed: its speed threshold, leg lengths per second.
       floor: the floor height in metres.
@@ -159,6 +162,7 @@ class ConstraintParams:
     restore_speed: float = 0.5
     restore_speed_held: float = 0.05
     max_drift: float = 0.5
+    follow_speed: float = 0.0
     contact_height: float = 0.2
     contact_speed: float = 1.3
     floor: float = 0.0
@@ -364,6 +368,14 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     # Reach clamped: a lock the leg cannot reach is dragged to where the ankle got (the foot
     # slides as little as the leg needs, and the slide is measured), never left behind.
     drag = jnp.where((s >= 1.0)[:, None], _xz(sol.ankle - target), 0.0)
+    # A leaving foot (heel off, or lifted by the support and held until the blend lifts it)
+    # follows the blended one slowly while the other foot anchors the root and carries the
+    # weight, so a blend walking away from a lock leaves a smaller gap at its release.
+    follow = holding & ~landed & (s >= 1.0) & anchor[::-1] & (~planted | (roll > 0.0))
+    toward = _xz(_lerp(foot[:, 0], foot[:, 1], r) - _lerp(locked[:, 0], locked[:, 1], r)) - drag
+    step = jnp.asarray(prm.follow_speed, f32) * scale * dt
+    toward = toward * jnp.minimum(1.0, step / jnp.maximum(_norm(toward), 1e-12))[:, None]
+    drag = drag + jnp.where(follow[:, None], toward, 0.0)
     new_state = ConstraintState(
         offset=offset, weight=weight, planted=holding,
         held=_xz(locked[:, :2]) + drag[:, None, :], lock_yaw=lock_yaw, roll=roll, heel_min=heel_min, low_min=low_min,
@@ -504,22 +516,23 @@ def _check_mode(contacts):
 
 
 @functools.partial(jax.jit, static_argnames=("legs", "contacts"))
-def _clip(positions, support, legs, prm, dt, scale, contacts):
+def _clip(positions, support, union, legs, prm, dt, scale, contacts):
     def body(state, x):
-        p, sup = x
+        p, sup, uni = x
         if contacts == "all":
             sup = _contact_support(state, p, legs, prm, dt, scale)
-        elif contacts != "none":
-            sup = _fill(sup, _contact_support(state, p, legs, prm, dt, scale), contacts)
+        else:
+            detected = _contact_support(state, p, legs, prm, dt, scale)
+            sup = jnp.where(uni, _fill(sup, detected, "union"), _fill(sup, detected, contacts))
         state, out, rep = _step(state, p, sup, legs, prm, dt, scale)
         return state, (out, rep)
 
-    _, (out, rep) = jax.lax.scan(body, init_constraints(positions[0], legs), (positions, support))
+    _, (out, rep) = jax.lax.scan(body, init_constraints(positions[0], legs), (positions, support, union))
     return out, rep
 
 
 def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, contacts: str = "none",
-                   params: ConstraintParams | None = None):
+                   params: ConstraintParams | None = None, union=None):
     """The stage over a whole clip, frame after frame (offline; the same as calling
     :func:`apply_support_constraints` on every frame).
 
@@ -533,6 +546,9 @@ def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, conta
       contacts: how contacts detected on the pose add to ``support``
         (:func:`apply_support_constraints`; ignored without a support).
       params: :class:`ConstraintParams`.
+      union: ``bool[F]`` or None: frames where the detected contacts add to ``support`` as
+        ``contacts="union"`` does whatever ``contacts`` says (e.g. where the neutral stand is
+        blended in: it stands in double support but is not part of the synchronized support).
 
     Returns:
       ``(positions float32[F, J, 3], report ConstraintReport with a leading F axis)``.
@@ -559,7 +575,11 @@ def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, conta
         if sup.size and (sup.min() < 0 or sup.max() > int(Phase.ERR)):
             bad = sup[(sup < 0) | (sup > int(Phase.ERR))][0]
             raise ValueError(f"support: phase code {int(bad)} out of range [0, 5)")
-    return _clip(p, jnp.asarray(sup, jnp.int8), legs, prm, jnp.float32(dt), jnp.asarray(scale, jnp.float32),
+    uni = np.zeros((f,), bool) if union is None else np.asarray(union)
+    if uni.shape != (f,) or uni.dtype != bool:
+        raise ValueError(f"union: expected bool[{f}], got {uni.dtype}{list(uni.shape)}")
+    return _clip(p, jnp.asarray(sup, jnp.int8), jnp.asarray(uni), legs, prm, jnp.float32(dt),
+                 jnp.asarray(scale, jnp.float32),
                  contacts)
 
 
