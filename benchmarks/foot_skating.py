@@ -26,7 +26,8 @@ outgoing clip and starts the incoming one at equal priority; a *layered* one-sho
 kick) starts at priority 2 over the walk, which keeps playing, and stops itself at its
 clip's end. Each transition is run at ``--offsets`` request times spread over the
 outgoing clip's cycle, ``t = 2 s + j·C/K``, so the phase at which it is requested varies.
-Timelines run 8 s at 60 fps; crowdsync uses its defaults (``entry="first"``, window 5).
+Timelines run 8 s at 60 fps; crowdsync uses its defaults (``entry="same"``, window 5;
+``--entry first|best``; ``--join-vote``: its ``join_vote`` option).
 
 **When a switch stops the outgoing clip.** The baselines join every start at once, so
 their stop is at the request, which is also the join. crowdsync may delay a join until it
@@ -73,8 +74,11 @@ traced to shifted steps.
 method): each method's posed character also goes through the support constraints after
 blending. The baselines' locks come from contacts detected on their own blended pose
 (:func:`crowdsync.contact_support`: what an engine without phase synchronization can do);
-crowdsync's from its synchronized support (``Timeline.support``), contacts filling in only
-where the support is ``FL`` (``crowdsync U``: any foot the support or the contacts plant;
+crowdsync's from its synchronized support (``Timeline.support``), contacts filling in
+where the support is ``FL`` and (as ``"union"``) on frames where the neutral stand is blended
+in, since the stand is not part of the synchronized support (``--no-stand-contacts``: only
+where it is ``FL``; ``--lock NAME=VALUE``: other ``ConstraintParams``, for every method)
+(``crowdsync U``: any foot the support or the contacts plant;
 ``cs:same``: the counterfactual timing with the support lock). Reported per method and per
 group (gait switches: cycle to cycle; one-shots: layered, or a switch to a non-cyclic clip;
 stand transitions), raw and with the stage: GMD at y = 0 and at the window datum (the
@@ -83,7 +87,28 @@ stage), every release's gap (what the ease-out gives back: mean, p95, count abov
 lock that pins a foot far from its pose cannot hide), IK misses (locked foot-frames more
 than 2 cm short), lengthened legs, and the root's drift from its intended trajectory.
 
-    python benchmarks/foot_skating.py [--quick] [--offsets K] [--entry first|best]
+**Measured** (``--join-vote``, 64 runs, 2-core shared machine, 316 s; GMD at y = 0 / window
+datum; pops: release gaps above 5 cm; IK misses; drift mean / max):
+
+================== ============= ============= ============= ============= ==== ====== =============
+method             gait switches one-shots     stand         overall       pops IK     drift (cm)
+================== ============= ============= ============= ============= ==== ====== =============
+naive + lock       0.039 / 0.157 0.009 / 0.050 0.025 / 0.025 0.021 / 0.085 80   5.84 % 10.0 / 32.1
+normalized + lock  0.019 / 0.113 0.009 / 0.050 0.025 / 0.025 0.014 / 0.070 79   4.28 % 10.9 / 28.4
+marker + lock      0.022 / 0.080 0.009 / 0.050 0.025 / 0.025 0.015 / 0.058 71   2.79 % 11.3 / 28.7
+crowdsync + lock   0.011 / 0.065 0.008 / 0.029 0.025 / 0.025 0.010 / 0.041 55   2.43 % 14.1 / 41.9
+crowdsync raw      0.031 / 0.115 0.115 / 0.185 0.117 / 0.117 0.086 / 0.155
+================== ============= ============= ============= ============= ==== ====== =============
+
+Met: gait switches <= 0.015 / 0.065, overall <= 0.8x the best baseline + lock at both
+datums, one-shots no worse, IK misses <= 3 %. Not met: pops <= 25 (55; 15 in gait
+switches), raw crowdsync <= 0.060 (0.086; 0.072 without ``join_vote``). The gaps come from
+locks the blend walks away from (different strides, the mirror walk, the jump, the kick);
+``--lock follow_speed=0.1`` cuts crowdsync's pops to 45 (marker 71 -> 57) for a locked-toe
+slide of 7.9 instead of 5.6 cm/s.
+
+    python benchmarks/foot_skating.py [--quick] [--offsets K] [--entry first|best|same] [--join-vote]
+        [--lock NAME=VALUE ...] [--no-stand-contacts] [--datum floor|window]
         [--stop-on-join | --stop-at-request] [--only NAME ...] [--out DIR] [--mocap DIR]
 
 Writes ``DIR/foot_skating.json`` and ``DIR/foot_skating.png`` (default ``benchmarks/out``).
