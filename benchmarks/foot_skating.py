@@ -26,7 +26,8 @@ outgoing clip and starts the incoming one at equal priority; a *layered* one-sho
 kick) starts at priority 2 over the walk, which keeps playing, and stops itself at its
 clip's end. Each transition is run at ``--offsets`` request times spread over the
 outgoing clip's cycle, ``t = 2 s + j·C/K``, so the phase at which it is requested varies.
-Timelines run 8 s at 60 fps; crowdsync uses its defaults (``entry="first"``, window 5).
+Timelines run 8 s at 60 fps; crowdsync uses its defaults (``entry="same"``, window 5;
+``--entry first|best``; ``--join-vote``: its ``join_vote`` option).
 
 **When a switch stops the outgoing clip.** The baselines join every start at once, so
 their stop is at the request, which is also the join. crowdsync may delay a join until it
@@ -69,7 +70,45 @@ Every 20 fps interval is also put in one frame category by what its frames blend
 same phase``; ``with the stand``; ``one motion``), per method, so the skating can be
 traced to shifted steps.
 
-    python benchmarks/foot_skating.py [--quick] [--offsets K] [--entry first|best]
+**The constraint stage** (:func:`crowdsync.constrain_clip`, the same parameters for every
+method): each method's posed character also goes through the support constraints after
+blending. The baselines' locks come from contacts detected on their own blended pose
+(:func:`crowdsync.contact_support`: what an engine without phase synchronization can do);
+crowdsync's from its synchronized support (``Timeline.support``), contacts filling in
+where the support is ``FL`` and (as ``"union"``) on frames where the neutral stand is blended
+in, since the stand is not part of the synchronized support (``--no-stand-contacts``: only
+where it is ``FL``; ``--lock NAME=VALUE``: other ``ConstraintParams``, for every method)
+(``crowdsync U``: any foot the support or the contacts plant;
+``cs:same``: the counterfactual timing with the support lock). Reported per method and per
+group (gait switches: cycle to cycle; one-shots: layered, or a switch to a non-cyclic clip;
+stand transitions), raw and with the stage: GMD at y = 0 and at the window datum (the
+lowest toe in the window), the locked toe's slide (cm/s; raw: the same frames before the
+stage), every release's gap (what the ease-out gives back: mean, p95, count above 5 cm, so a
+lock that pins a foot far from its pose cannot hide), IK misses (locked foot-frames more
+than 2 cm short), lengthened legs, and the root's drift from its intended trajectory.
+
+**Measured** (``--join-vote``, 64 runs, 2-core shared machine, 316 s; GMD at y = 0 / window
+datum; pops: release gaps above 5 cm; IK misses; drift mean / max):
+
+================== ============= ============= ============= ============= ==== ====== =============
+method             gait switches one-shots     stand         overall       pops IK     drift (cm)
+================== ============= ============= ============= ============= ==== ====== =============
+naive + lock       0.039 / 0.157 0.009 / 0.050 0.025 / 0.025 0.021 / 0.085 80   5.84 % 10.0 / 32.1
+normalized + lock  0.019 / 0.113 0.009 / 0.050 0.025 / 0.025 0.014 / 0.070 79   4.28 % 10.9 / 28.4
+marker + lock      0.022 / 0.080 0.009 / 0.050 0.025 / 0.025 0.015 / 0.058 71   2.79 % 11.3 / 28.7
+crowdsync + lock   0.011 / 0.065 0.008 / 0.029 0.025 / 0.025 0.010 / 0.041 55   2.43 % 14.1 / 41.9
+crowdsync raw      0.031 / 0.115 0.115 / 0.185 0.117 / 0.117 0.086 / 0.155
+================== ============= ============= ============= ============= ==== ====== =============
+
+Met: gait switches <= 0.015 / 0.065, overall <= 0.8x the best baseline + lock at both
+datums, one-shots no worse, IK misses <= 3 %. Not met: pops <= 25 (55; 15 in gait
+switches), raw crowdsync <= 0.060 (0.086; 0.072 without ``join_vote``). The gaps come from
+locks the blend walks away from (different strides, the mirror walk, the jump, the kick);
+``--lock follow_speed=0.1`` cuts crowdsync's pops to 45 (marker 71 -> 57) for a locked-toe
+slide of 7.9 instead of 5.6 cm/s.
+
+    python benchmarks/foot_skating.py [--quick] [--offsets K] [--entry first|best|same] [--join-vote]
+        [--lock NAME=VALUE ...] [--no-stand-contacts] [--datum floor|window]
         [--stop-on-join | --stop-at-request] [--only NAME ...] [--out DIR] [--mocap DIR]
 
 Writes ``DIR/foot_skating.json`` and ``DIR/foot_skating.png`` (default ``benchmarks/out``).
@@ -94,6 +133,7 @@ sys.path.insert(0, str(HERE))
 
 import crowdsync as cs  # noqa: E402
 import baselines as B  # noqa: E402
+from crowdsync.motion._pose import COMMON_PARENTS  # noqa: E402
 from _data import missing_clip  # noqa: E402
 from crowdsync._xla import machine  # noqa: E402
 
@@ -412,9 +452,48 @@ def skating_by_frame(pb: B.Playback, library, positions, frames: slice, eps: flo
     return out
 
 
+LOCK_PARAMS = None
+"""The constraint stage's parameters, the same for every method (None: the library's
+defaults; ``--lock NAME=VALUE`` changes them)."""
+
+LEGS = cs.make_leg_joints(B.COMMON_FEET, COMMON_PARENTS)
+"""The common joint set's legs, for the constraint stage."""
+
+
+SUPPORT_CONTACTS = "flight"
+"""crowdsync's lock: its synchronized support, with contacts detected on the pose only where
+the support is ``FL`` (which plants nothing: the algebra makes a blend ``FL`` as soon as one
+motion is in flight). ``"union"`` (any foot the support or the contacts plant) is reported
+beside it."""
+
+STAND_CONTACTS = True
+"""crowdsync's lock also takes the contacts detected on the pose (as ``"union"``) on frames
+where the neutral stand is blended in: the stand stands in double support but is not part
+of the synchronized support (``--no-stand-contacts``: the support alone there)."""
+
+
+def locked(pb: B.Playback, positions, frames: slice, scale: float, params=None,
+           contacts: str = SUPPORT_CONTACTS) -> dict:
+    """The constraint stage on one playback: crowdsync's locks driven by its synchronized
+    support (``Timeline.support``; ``contacts`` says where detected contacts add to it), a
+    baseline's by contacts detected on its blended pose (:func:`crowdsync.contact_support`).
+    Measured on ``frames``: GMD at both datums and :func:`crowdsync.constraint_metrics`."""
+    tl = pb.timeline
+    kw = dict(support=np.asarray(tl.support), contacts=contacts) if tl is not None else {}
+    if tl is not None and STAND_CONTACTS:
+        kw["union"] = np.asarray(pb.neutral) > 1e-3
+    params = LOCK_PARAMS if params is None else params
+    out, rep = cs.constrain_clip(positions, LEGS, dt=1.0 / FPS, scale=scale, params=params, **kw)
+    out = np.asarray(out)
+    return dict(B.measure(out, FPS, frames=frames), window=B.measure(out, FPS, frames=frames, floor=None),
+                driver="support" if tl is not None else "contacts",
+                **cs.constraint_metrics(positions, out, rep, FPS, LEGS, frames))
+
+
 def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: str = "first",
-                   primary: str = "stop_on_join"):
-    """Every method and crowdsync variant on one transition at ``offsets`` request times."""
+                   primary: str = "stop_on_join", sync_kw: dict | None = None):
+    """Every method and crowdsync variant on one transition at ``offsets`` request times
+    (``sync_kw`` go to :func:`crowdsync.synchronize`, e.g. ``join_vote``)."""
     period = clips[tr.a].total if tr.a else clips["stand"].total
     scale = clips[tr.a or tr.b].poses.leg_length
     periods = [c.total if c.cyclic else np.inf for c in library.clips]
@@ -422,7 +501,7 @@ def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: s
     for j in range(offsets):
         t = round(LEAD + j * period / offsets, 4)
         pbs = B.play_all(library, tr.schedule(t, entry), duration=DURATION, fps=FPS, slots=SLOTS, methods=BASELINES)
-        cs_runs = {v: crowdsync_playback(library, tr, t, entry, v) for v in VARIANTS}
+        cs_runs = {v: crowdsync_playback(library, tr, t, entry, v, **(sync_kw or {})) for v in VARIANTS}
         k0 = int(math.ceil(t * FPS - 1e-6))
         # One window for every method and variant, so the baselines have one figure.
         every = list(pbs.values()) + [pb for pb, _, _ in cs_runs.values()]
@@ -435,6 +514,10 @@ def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: s
         def measured(pb):
             pos = B.pose(pb, poses, library, scale=scale)
             out = B.measure(pos, FPS, frames=frames, floor=FLOOR)
+            out["window"] = B.measure(pos, FPS, frames=frames, floor=None)
+            out["lock"] = locked(pb, pos, frames, scale)
+            if pb.timeline is not None:
+                out["lock_union"] = locked(pb, pos, frames, scale, contacts="union")
             out["by_frame"] = skating_by_frame(pb, library, pos, frames)
             out["clip_speed_root"] = B.measure(B.pose(pb, poses, library, scale=scale, warp_root=False), FPS,
                                                frames=frames, floor=FLOOR)
@@ -474,6 +557,115 @@ def pool(rows):
 def pool_frames(rows):
     """Skating intervals and intervals per frame category, summed over runs."""
     return {c: [sum(r["by_frame"][c][0] for r in rows), sum(r["by_frame"][c][1] for r in rows)] for c in CATEGORIES}
+
+
+# --- the constraint stage: pooling and targets -------------------------------------------------
+
+GROUPS = ("gait switches", "one-shots", "stand transitions")
+
+
+def group_of(result) -> str:
+    """The transition's group: a stand transition (stop, start), a one-shot (layered, or a
+    switch to a non-cyclic clip) or a gait switch (cycle to cycle)."""
+    if result["kind"] in ("stop", "start"):
+        return "stand transitions"
+    if result["kind"] == "layered" or (result["b"] not in CYCLES and result["b"] not in MIRRORS):
+        return "one-shots"
+    return "gait switches"
+
+
+def pool_stage(rows, lock: bool) -> dict:
+    """GMD at both datums and the lock's costs, pooled over runs (``rows``: measured dicts).
+
+    ``lock`` False: the raw blend (its slide over the frames its lock driver plants)."""
+    def gmd(key):
+        cells = [(r["lock"] if lock else r) if key is None else (r["lock"] if lock else r)[key] for r in rows]
+        sk, n = sum(c["skating"] for c in cells), sum(c["intervals"] for c in cells)
+        return sk / n if n else float("nan")
+
+    lk = [r["lock"] for r in rows]
+    n = sum(x["locked"] for x in lk)
+    slide_key = "slide_cm_s" if lock else "slide_raw_cm_s"
+    slide = sum(x[slide_key] * x["locked"] for x in lk if x["locked"]) / n if n else float("nan")
+    out = dict(y0=gmd(None), window=gmd("window"), slide_cm_s=slide, runs=len(rows))
+    if lock:
+        gaps = np.asarray([g for x in lk for g in x["gaps_m"]])
+        out.update(
+            releases=int(gaps.size), pop_mean_cm=float(100 * gaps.mean()) if gaps.size else 0.0,
+            pop_p95_cm=float(100 * np.percentile(gaps, 95)) if gaps.size else 0.0,
+            pops=int(sum(x["pops"] for x in lk)), locked=n,
+            miss_share=sum(x["misses"] for x in lk) / n if n else 0.0,
+            stretch_share=sum(x["stretched"] for x in lk) / n if n else 0.0,
+            max_stretch=max(x["max_stretch"] for x in lk),
+            drift_mean_cm=float(100 * np.mean([x["drift_mean_m"] for x in lk])),
+            drift_max_cm=float(100 * max(x["drift_max_m"] for x in lk)))
+    return out
+
+
+def stage_summary(results, primary):
+    """``{method: {raw|lock: {group|overall: pooled}}}`` for the baselines and crowdsync (its
+    primary mode; ``crowdsync_union``: its lock from the support or detected contacts;
+    ``cs_same``: the same-support-entry counterfactual, not a library method)."""
+    out = {}
+    def cell(run, m):
+        return run["crowdsync_modes"][SAME] if m == "cs_same" else run[m.replace("_union", "")]
+
+    for m in list(BASELINES) + ["crowdsync", "crowdsync_union", "cs_same"]:
+        out[m] = {}
+        for lock in (False, True) if m != "crowdsync_union" else (True,):
+            cells = {}
+            for g in GROUPS + ("overall",):
+                rows = [cell(run, m) for r in results if g == "overall" or group_of(r) == g for run in r["runs"]]
+                if m == "crowdsync_union":
+                    rows = [dict(row, lock=row["lock_union"]) for row in rows]
+                if rows:
+                    cells[g] = pool_stage(rows, lock)
+            out[m]["lock" if lock else "raw"] = cells
+    return out
+
+
+def stage_targets(summary) -> dict:
+    """The issue's targets for crowdsync + constraints against the best baseline + lock."""
+    cs_ = summary["crowdsync"]["lock"]
+    best = {g: {d: min(summary[m]["lock"][g][d] for m in BASELINES) for d in ("y0", "window")}
+            for g in cs_}
+    t = {}
+    if "gait switches" in cs_:
+        g = cs_["gait switches"]
+        t["gait switches y0 <= 0.015"] = bool(g["y0"] <= 0.015)
+        t["gait switches window <= 0.065"] = bool(g["window"] <= 0.065)
+        t["gait switches: no pop above 5 cm"] = bool(g["pops"] == 0)
+    o = cs_["overall"]
+    t["overall y0 <= 0.8 x best baseline + lock"] = bool(o["y0"] <= 0.8 * best["overall"]["y0"])
+    t["overall window <= 0.8 x best baseline + lock"] = bool(o["window"] <= 0.8 * best["overall"]["window"])
+    t["pops above 5 cm <= 25"] = bool(o["pops"] <= 25)
+    t["IK misses above 2 cm <= 3 % of locked frames"] = bool(o["miss_share"] <= 0.03)
+    if "one-shots" in cs_:
+        g = cs_["one-shots"]
+        t["one-shots no worse than the best baseline + lock (both datums)"] = bool(
+            g["y0"] <= best["one-shots"]["y0"] and g["window"] <= best["one-shots"]["window"])
+    return dict(targets=t, best_baseline_lock=best)
+
+
+def stage_table(summary) -> str:
+    head = (f"{'method':<19}{'group':<19}{'GMD y=0':>8}{'window':>8}{'slide':>7}{'rel.':>5}{'pop':>6}{'p95':>6}"
+            f"{'>5cm':>5}{'IK miss':>8}{'stretch':>8}{'drift':>6}{'max':>6}")
+    lines = [head, f"{'':<38}{'(ratio)':>8}{'(ratio)':>8}{'cm/s':>7}{'':>5}{'cm':>6}{'cm':>6}{'':>5}"
+             f"{'%':>8}{'%':>8}{'cm':>6}{'cm':>6}"]
+    for m, d in summary.items():
+        for kind in ("raw", "lock"):
+            if kind not in d:
+                continue
+            label = f"{m.replace('_union', ' U').replace('cs_same', 'cs:same')}{' + lock' if kind == 'lock' else ' raw'}"
+            for g, c in d[kind].items():
+                row = f"{label:<19}{g:<19}{c['y0']:>8.3f}{c['window']:>8.3f}{c['slide_cm_s']:>7.1f}"
+                if kind == "lock":
+                    row += (f"{c['releases']:>5}{c['pop_mean_cm']:>6.1f}{c['pop_p95_cm']:>6.1f}{c['pops']:>5}"
+                            f"{100 * c['miss_share']:>8.2f}{100 * c['stretch_share']:>8.2f}"
+                            f"{c['drift_mean_cm']:>6.1f}{c['drift_max_cm']:>6.1f}")
+                lines.append(row)
+                label = ""
+    return "\n".join(lines)
 
 
 # --- reporting --------------------------------------------------------------------------------
@@ -560,6 +752,12 @@ def parser() -> argparse.ArgumentParser:
     mode.add_argument("--stop-at-request", dest="mode", action="store_const", const="stop_at_request",
                       help="primary mode: the outgoing clip stops at the request (the stand fills a delayed join)")
     ap.set_defaults(mode="stop_on_join")
+    ap.add_argument("--join-vote", action="store_true",
+                    help="crowdsync's join_vote option: a one-shot joining at a step's start plays its own durations")
+    ap.add_argument("--lock", nargs="+", default=[], metavar="NAME=VALUE",
+                    help="constraint-stage parameters (crowdsync.ConstraintParams), the same for every method")
+    ap.add_argument("--no-stand-contacts", dest="stand_contacts", action="store_false",
+                    help="crowdsync's lock: no detected contacts where the neutral stand is blended in")
     ap.add_argument("--datum", choices=("floor", "window"), default="floor",
                     help="height datum: y = 0 (default) or the lowest toe in the window (the metric's default)")
     ap.add_argument("--mocap", type=pathlib.Path, default=DEFAULT_MOCAP, help="shared mocap folder")
@@ -575,7 +773,13 @@ def main(argv=None):
         ap.error(f"--offsets: {offsets} must be >= 1")
     suite = select(ap, args)
     primary = args.mode
-    global FLOOR
+    global FLOOR, LOCK_PARAMS, STAND_CONTACTS
+    STAND_CONTACTS = args.stand_contacts
+    try:
+        lock = {k: float(v) for k, v in (a.split("=", 1) for a in args.lock)}
+        LOCK_PARAMS = cs.ConstraintParams(**lock) if lock else None
+    except (ValueError, TypeError) as e:
+        ap.error(f"--lock: {args.lock}: {e}")
     FLOOR = None if args.datum == "window" else 0.0
 
     t_start = time.perf_counter()
@@ -586,7 +790,8 @@ def main(argv=None):
     results = []
     for tr in suite:
         t0 = time.perf_counter()
-        results.append(run_transition(tr, library, poses, clips, offsets, args.entry, primary))
+        results.append(run_transition(tr, library, poses, clips, offsets, args.entry, primary,
+                                      dict(join_vote=args.join_vote)))
         print(f"  {tr.name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     every_run = [run for r in results for run in r["runs"]]
     overall = {m: pool([run[m] for run in every_run]) for m in B.METHODS}
@@ -630,7 +835,7 @@ def main(argv=None):
 
     print(f"Foot skating, {len(suite)} transitions x {offsets} request times; timelines {FPS:g} fps, "
           f"metric at 20 fps (GMD), height datum y = 0 (each clip's floor), toes measured; crowdsync entry "
-          f"{args.entry!r}. cs:join: the outgoing clip stops when the incoming one joins (default); cs:request: "
+          f"{args.entry!r}, join_vote {args.join_vote}. cs:join: the outgoing clip stops when the incoming one joins (default); cs:request: "
           f"at the request; cs:same: counterfactual, stop on join and a same-support entry (rotated cycles). "
           f"The baselines join at once: their stop is at the request in every mode.")
     print(table(results, overall, overall_modes, primary))
@@ -651,6 +856,20 @@ def main(argv=None):
         t = targets_modes[v]
         print(f"  targets: ratio <= half of naive: {t['half_of_naive']}; below normalized: "
               f"{t['below_normalized']}; below marker: {t['below_marker']}")
+    stage = stage_summary(results, primary)
+    stage_t = stage_targets(stage)
+    print(f"\nconstraint stage (every method the same stage; baselines' locks from contacts detected on "
+          f"their blended pose, crowdsync's ({LABEL[primary]}) from its synchronized support, contacts filling in "
+          f"only where it is FL; crowdsync U: support or contacts; cs:same: the same-support-entry counterfactual "
+          f"with the support lock). GMD at y = 0 "
+          f"and at the window datum (lowest toe in the window); slide: toe speed on locked frames (raw: the "
+          f"same frames before the stage); rel.: releases; pop: release gap (mean, p95, count above 5 cm); "
+          f"IK miss: locked foot-frames more than 2 cm short; stretch: locked foot-frames with lengthened "
+          f"bones; drift: root from its intended trajectory (mean, max):")
+    print(stage_table(stage))
+    print("targets (crowdsync + constraints):")
+    for k, v in stage_t["targets"].items():
+        print(f"  {k}: {v}")
     print(f"run time {elapsed:.1f} s (clips {t_load:.1f} s)")
 
     args.out.mkdir(parents=True, exist_ok=True)
@@ -662,7 +881,8 @@ def main(argv=None):
                     "estimate of its whole take) moved to 0 before normalization; same for all methods",
                     measured_joints="toes (common joint set)", root="warp-aware (velocity x dtau/dt)",
                     window="request to 0.5 s after the last frame where any method or variant blends",
-                    crowdsync=dict(entry=args.entry, window=5, max_start_delay=16, mode=primary),
+                    lock=dict((a.split('=', 1) for a in args.lock)), stand_contacts=args.stand_contacts,
+                    crowdsync=dict(entry=args.entry, join_vote=args.join_vote, window=5, max_start_delay=16, mode=primary),
                     same_support_entry="counterfactual: stop on join, incoming cycle rotated to the element whose "
                     "next 4 phases equal the outgoing clip's most often (not a library method)"),
         clips=info, transitions=results, overall=overall, overall_modes=overall_modes,
@@ -670,6 +890,8 @@ def main(argv=None):
         skating_by_frame=by_frame, targets=targets, targets_modes=targets_modes,
         by_crowdsync_join=by_join_modes[primary], by_crowdsync_join_modes=by_join_modes,
         crowdsync_delays=delays_modes[primary], crowdsync_delays_modes=delays_modes,
+        constraint_stage=stage, constraint_targets=stage_t,
+        constraint_params=dataclasses.asdict(cs.ConstraintParams()),
         run_time_s=elapsed, load_time_s=t_load, machine=machine())
     (args.out / "foot_skating.json").write_text(json.dumps(doc, indent=1, default=float))
     plot(results, overall, overall_modes, primary, args.out / "foot_skating.png")
