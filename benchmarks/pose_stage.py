@@ -6,12 +6,16 @@ for both), in one jitted call each:
 
 * ``rotations``: :func:`crowdsync.pose_frame` (sample two frames per slot, blend the
   local rotations with ``refine`` Markley steps, root integration, FK);
+* ``pose_frame``: the same through :func:`crowdsync.pose_frame` from host arrays (its
+  argument checks and conversions included; ``rotations`` is its jitted core on device
+  arrays);
 * ``positions``: the position stage per frame (``sample_library``, ``blend_poses``,
   ``blend_root``, ``integrate_root``, ``to_world``), what :func:`crowdsync.animate_library`
   does per frame.
 
 Compile time apart; run time the median of ``--repeats`` calls after a warm-up, with
-``block_until_ready``. Reports ms per frame and characters·frames per second.
+``block_until_ready``, the stages taking turns call by call (a shared machine's load
+changes by 2x within a minute). Reports ms per frame and characters·frames per second.
 
     python benchmarks/pose_stage.py [--n 1000 10000] [--repeats 30] [--refine 1]
 """
@@ -32,6 +36,7 @@ sys.path.insert(0, str(HERE))
 
 import crowdsync as cs  # noqa: E402
 from crowdsync.motion import _pose as P  # noqa: E402
+from crowdsync.motion import _rigpose as RP  # noqa: E402
 from _machine import machine  # noqa: E402
 
 
@@ -59,14 +64,20 @@ def position_stage(plib, ids, taus, weights, root_xz, heading, dt, scale):
 
 
 def timed(fn, repeats):
-    out = fn()
-    jax.block_until_ready(out)
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
+    return timed_together([fn], repeats)[0]
+
+
+def timed_together(fns, repeats):
+    """Median seconds of each of ``fns``, called in turn ``repeats`` times after a warm-up."""
+    for fn in fns:
         jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
+    ts = [[] for _ in fns]
+    for _ in range(repeats):
+        for fn, t_fn in zip(fns, ts):
+            t = time.perf_counter()
+            jax.block_until_ready(fn())
+            t_fn.append(time.perf_counter() - t)
+    return [float(np.median(t)) for t in ts]
 
 
 def main(argv=None):
@@ -88,7 +99,6 @@ def main(argv=None):
         t = time.perf_counter()
         jax.block_until_ready(cs.pose_frame(rig, state, fr, 1 / 60, refine=args.refine))
         c_rot = time.perf_counter() - t
-        rot = timed(lambda: cs.pose_frame(rig, state, fr, 1 / 60, refine=args.refine), args.repeats)
         ids = jnp.asarray(np.concatenate([np.maximum(fr.clip, 0), np.full((n, 1), lib.neutral)], 1), jnp.int32)
         taus = jnp.asarray(np.concatenate([fr.motion_time, fr.neutral_time[:, None]], 1))
         w = jnp.asarray(np.concatenate([np.where(fr.clip >= 0, fr.weight, 0), fr.neutral[:, None]], 1), jnp.float32)
@@ -96,8 +106,16 @@ def main(argv=None):
         t = time.perf_counter()
         jax.block_until_ready(position_stage(plib, ids, taus, w, xz, th, jnp.float32(1 / 60), sc))
         c_pos = time.perf_counter() - t
-        pos = timed(lambda: position_stage(plib, ids, taus, w, xz, th, jnp.float32(1 / 60), sc), args.repeats)
-        for name, c, r in (("rotations", c_rot, rot), ("positions", c_pos, pos)):
+        # The jitted stage on device arrays (pose_frame's argument checks and conversions apart).
+        fa = [jnp.asarray(getattr(fr, k)) for k in ("clip", "motion_time", "weight", "neutral", "neutral_time", "rate")]
+        fns = [lambda: RP._pose_crowd(rig, state, *fa, jnp.float32(1 / 60), sc, xz, th, given=False, slerp=False,
+                                      refine=args.refine),
+               lambda: position_stage(plib, ids, taus, w, xz, th, jnp.float32(1 / 60), sc)]
+        rows = [("rotations", c_rot), ("positions", c_pos), ("pose_frame", c_rot)]
+        fns.append(lambda: cs.pose_frame(rig, state, fr, 1 / 60, refine=args.refine))
+        med = timed_together(fns, args.repeats)
+        pos = med[1]
+        for (name, c), r in zip(rows, med):
             print(f"{n:7d} {name:>10} {c:10.2f} {r * 1e3:10.2f} {n / r:15.3g} {r / pos:7.2f}")
 
 

@@ -1,22 +1,15 @@
 """The rotation pose stage: crowd frames to poses with exact bone lengths."""
 
 import dataclasses
-import functools
 import types
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import crowdsync as cs
-from crowdsync.motion import _fk as FK
-from crowdsync.motion import _pose as PO
-from crowdsync.motion import _quat as Q
-from crowdsync.motion import _rig as RG
-from crowdsync.motion import _rigpose as RP
 from crowdsync.motion import _skeleton as SK
 
 FK_TOL = 1e-4      # metres: a clip played alone reproduces its positions
@@ -245,96 +238,3 @@ def test_crowd_frame_from_the_engine(rig, lib):
         assert pose.positions.shape == (3, 18, 3)
         assert bone_errors(rig, np.asarray(pose.positions), rig.leg_length).max() <= BONE_TOL
     assert seen_neutral  # the fade-in blended the neutral clip in
-
-
-# The pose stage as first written: one character's blend, vmapped (stacked samples, one
-# quat_blend per joint), the straightforward reference of the batch-first hot path.
-def _reference_one(rig, state, clip, tau, weight, neutral, neutral_time, rate,
-              dt, scale, given_xz, given_heading, *, given: bool, slerp: bool, refine: int):
-    """One character's blend: ``clip``/``tau``/``weight`` ``[A]``, the rest scalars (``given_xz`` ``[2]``).
-
-    Returns the next state, the local rotations ``[J, 4]`` (the root's in the world), the
-    local translations ``[J, 3]`` (the root's: its world position) and the root used.
-    """
-    a = clip.shape[0]
-    nid = jnp.maximum(rig.neutral, 0)
-    has_neutral = rig.neutral >= 0
-    ids = jnp.concatenate([jnp.maximum(clip, 0), nid[None]]).astype(jnp.int32)            # [A+1]
-    taus = jnp.concatenate([tau, neutral_time[None]]).astype(jnp.float32)
-    w = jnp.concatenate([jnp.where(clip >= 0, weight, 0.0),
-                         jnp.where(has_neutral, neutral, 0.0)[None]]).astype(jnp.float32)
-    w = jnp.maximum(w, 0.0)
-    total = jnp.sum(w)
-    fallback = jnp.zeros((a + 1,), jnp.float32).at[a].set(jnp.where(has_neutral, 1.0, 0.0))
-    w = jnp.where(total > 0, w / jnp.where(total > 0, total, 1.0), fallback)
-
-    prev_ids = jnp.concatenate([state.clip, nid[None]])
-    prev_taus = jnp.concatenate([state.motion_time, state.neutral_time[None]])
-    same = state.started & jnp.concatenate([state.clip >= 0, has_neutral[None]])
-    speed = RP._speeds(rig, ids, taus, prev_ids, prev_taus, same, dt, rate)
-
-    take = lambda x: jnp.take(x, ids, mode="clip")  # noqa: E731
-    i0, i1, f = PO._frame_weights(taus, take(rig.num_frames), take(rig.fps), take(rig.cyclic))
-    fmax = rig.rotations.shape[1]
-    flat0, flat1 = ids * fmax + i0, ids * fmax + i1
-
-    def gather(x, flat):
-        return jnp.take(x.reshape((-1,) + x.shape[2:]), flat, axis=0, mode="clip")
-
-    q0, q1 = gather(rig.rotations, flat0), gather(rig.rotations, flat1)                 # [A+1, J, 4]
-    if slerp:
-        qs = Q.quat_slerp(q0, q1, jnp.broadcast_to(f[:, None], q0.shape[:2]))
-        ws = w
-    else:
-        qs = jnp.concatenate([q0, q1], 0)
-        ws = jnp.concatenate([w * (1.0 - f), w * f])
-    q = Q.quat_blend(jnp.swapaxes(qs, 0, 1), ws, refine=refine)                           # [J, 4]
-
-    height = jnp.sum(w * PO._lerp(gather(rig.root_height, flat0), gather(rig.root_height, flat1), f))
-    vel = jnp.sum((w * speed)[:, None] * PO._lerp(gather(rig.root_velocity, flat0),
-                                                gather(rig.root_velocity, flat1), f[:, None]), 0)
-    turn = jnp.sum(w * speed * PO._lerp(gather(rig.heading_rate, flat0), gather(rig.heading_rate, flat1), f))
-
-    xz, th = (given_xz, given_heading) if given else (state.root_xz, state.heading)
-    r = rig.root
-    q = q.at[r].set(Q.quat_multiply(RG.yaw_quat(th), q[r]))
-    trans = rig.offsets * scale
-    trans = trans.at[r].set(jnp.stack([xz[0], height * scale, xz[1]]))
-    nxt_xz, nxt_th = PO.integrate_root(xz, th, vel, turn, dt, scale)
-    new = RP.PoseState(root_xz=nxt_xz, heading=nxt_th, clip=clip.astype(jnp.int32), motion_time=tau.astype(jnp.float32),
-                    neutral_time=neutral_time.astype(jnp.float32), started=jnp.ones((), bool))
-    return new, q, trans, xz, th
-
-
-
-def _reference_crowd(rig, state, fr, dt, scale, refine, slerp):
-    n = fr.clip.shape[0]
-    one = functools.partial(_reference_one, given=False, slerp=slerp, refine=refine)
-    arrs = [jnp.asarray(getattr(fr, f)) for f in ("clip", "motion_time", "weight", "neutral", "neutral_time", "rate")]
-    z2, z = jnp.zeros((n, 2)), jnp.zeros((n,))
-    _, q, trans, _, _ = jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0, 0, None, 0, 0, 0))(
-        rig, state, *arrs, jnp.float32(dt), jnp.asarray(scale, jnp.float32), z2, z)
-    pos, ori = FK.fk_unrolled(Q.quat_to_matrix(q), trans, rig.parents)
-    return np.asarray(pos), np.asarray(ori)
-
-
-@pytest.mark.parametrize("refine, slerp", [(0, False), (1, False), (2, False), (1, True)])
-def test_batch_first_equals_the_per_character_reference(rig, lib, refine, slerp):
-    rng = np.random.default_rng(3)
-    n, a = 64, 4
-    clip = rng.integers(0, len(lib), (n, a))
-    clip[rng.uniform(size=(n, a)) < 0.3] = -1
-    clip[0] = -1                                     # no slot: the neutral alone
-    fr = frames(clip, rng.uniform(0, 3, (n, a)), rng.uniform(0, 1, (n, a)), rng.uniform(0, 0.3, n),
-                rng.uniform(0, 3, n), rng.uniform(0.5, 1.5, n))
-    fr.weight[1] = 0.0
-    fr.neutral[1] = 0.0                              # all weights zero: the fallback
-    scale = rng.uniform(0.7, 1.1, n).astype(np.float32)
-    st = cs.init_pose_state(a, n)
-    for step in range(2):                            # the first frame, then speeds from the state
-        want_pos, want_ori = _reference_crowd(rig, st, fr, 1.0 / FPS, scale, refine, slerp)
-        st, got = cs.pose_frame(rig, st, fr, 1.0 / FPS, scale=scale, refine=refine, slerp=slerp)
-        np.testing.assert_allclose(np.asarray(got.positions), want_pos, atol=F32)
-        np.testing.assert_allclose(np.asarray(got.orientations), want_ori, atol=F32)
-        fr.motion_time += 1.0 / FPS
-        fr.neutral_time += 1.0 / FPS

@@ -316,34 +316,3 @@ def quat_blend(q, weights, refine: int = 1, axis: int = -2):
         d = xp.sum(aligned * m[..., None, :], axis=-1, keepdims=True)
         m = quat_normalize(xp.sum(w * d * aligned, axis=-2))
     return m
-
-
-def quat_blend_gathered(qs, weights, ref, refine: int = 1):
-    """:func:`quat_blend` with the ``K`` rotations given apart and the reference given (a crowd's hot path).
-
-    The same result as :func:`quat_blend` (hemisphere alignment against ``ref``, normalized
-    sum, ``refine`` power steps), written without a ``K`` axis: each ``qs[k]`` is its own
-    array (one gather per blended sample) and the alignment is folded into a signed weight,
-    so nothing of size ``K x`` the output is ever stored. For 10 000 characters x 18 joints x
-    10 samples this ran 1.7x faster than :func:`quat_blend` on the stacked samples
-    (``benchmarks/pose_stage.py``).
-
-    Args:
-      qs: ``K`` arrays ``float[..., 4]`` of unit quaternions (any signs).
-      weights: ``K`` arrays ``float[...]`` broadcast against ``qs[k][..., 0]`` (non-negative).
-      ref: ``float[..., 4]`` the hemisphere reference (:func:`quat_blend` takes the
-        rotation of the largest weight).
-      refine: static number of power steps.
-
-    Returns:
-      ``float[..., 4]`` unit quaternions (the identity where all weights are zero).
-    """
-    xp = _xp(ref)
-    dots = lambda q, m: xp.sum(q * m, axis=-1)  # noqa: E731
-    signed = [xp.where(dots(q, ref) < 0, -w, w) for q, w in zip(qs, weights)]
-    m = quat_normalize(sum(s[..., None] * q for s, q in zip(signed, qs)))
-    for _ in range(int(refine)):
-        # M m = Σ wᵢ (qᵢ·m) qᵢ: the signs cancel.
-        m = quat_normalize(sum((w * dots(q, m))[..., None] * q for w, q in zip(weights, qs)))
-    return m
-

@@ -237,81 +237,72 @@ def _speeds(rig, ids, taus, prev_ids, prev_taus, same, dt, rate):
     return jnp.clip(jnp.where(same, d / dt, rate), 0.0, 10.0)
 
 
-def _pose_crowd_impl(rig: RigLibrary, state: PoseState, clip, tau, weight, neutral, neutral_time, rate,
-                     dt, scale, given_xz, given_heading, *, given: bool, slerp: bool, refine: int):
-    """A crowd's blend, batch-first (``clip``/``tau``/``weight`` ``[N, A]``, the rest ``[N]``, ``given_xz`` ``[N, 2]``).
+def _pose_one(rig: RigLibrary, state: PoseState, clip, tau, weight, neutral, neutral_time, rate,
+              dt, scale, given_xz, given_heading, *, given: bool, slerp: bool, refine: int):
+    """One character's blend: ``clip``/``tau``/``weight`` ``[A]``, the rest scalars (``given_xz`` ``[2]``).
 
-    Written over the whole crowd rather than ``vmap``-ped per character: each of the
-    ``A + 1`` samples' two frames is one row gather of ``[N, J, 4]``, the blend works on
-    those rows apart (:func:`~crowdsync.motion._quat.quat_blend_gathered`), and the root
-    channels come from one gather of a ``[C * Fmax, 4]`` table; then FK batch-first.
-    Returns the next state and the :class:`RigPose`.
+    Returns the next state, the local rotations ``[J, 4]`` (the root's in the world), the
+    local translations ``[J, 3]`` (the root's: its world position) and the root used.
     """
-    n, a = clip.shape
-    nid = jnp.broadcast_to(jnp.maximum(rig.neutral, 0), (n, 1))
+    a = clip.shape[0]
+    nid = jnp.maximum(rig.neutral, 0)
     has_neutral = rig.neutral >= 0
-    ids = jnp.concatenate([jnp.maximum(clip, 0), nid], 1).astype(jnp.int32)                 # [N, K]
-    taus = jnp.concatenate([tau, neutral_time[:, None]], 1).astype(jnp.float32)
+    ids = jnp.concatenate([jnp.maximum(clip, 0), nid[None]]).astype(jnp.int32)            # [A+1]
+    taus = jnp.concatenate([tau, neutral_time[None]]).astype(jnp.float32)
     w = jnp.concatenate([jnp.where(clip >= 0, weight, 0.0),
-                         jnp.where(has_neutral, neutral, 0.0)[:, None]], 1).astype(jnp.float32)
+                         jnp.where(has_neutral, neutral, 0.0)[None]]).astype(jnp.float32)
     w = jnp.maximum(w, 0.0)
-    total = jnp.sum(w, 1, keepdims=True)
+    total = jnp.sum(w)
     fallback = jnp.zeros((a + 1,), jnp.float32).at[a].set(jnp.where(has_neutral, 1.0, 0.0))
-    w = jnp.where(total > 0, w / jnp.where(total > 0, total, 1.0), fallback[None])
+    w = jnp.where(total > 0, w / jnp.where(total > 0, total, 1.0), fallback)
 
-    prev_ids = jnp.concatenate([state.clip, nid], 1)
-    prev_taus = jnp.concatenate([state.motion_time, state.neutral_time[:, None]], 1)
-    same = state.started[:, None] & jnp.concatenate(
-        [state.clip >= 0, jnp.broadcast_to(has_neutral, (n, 1))], 1)
-    speed = _speeds(rig, ids, taus, prev_ids, prev_taus, same, dt, rate[:, None])
+    prev_ids = jnp.concatenate([state.clip, nid[None]])
+    prev_taus = jnp.concatenate([state.motion_time, state.neutral_time[None]])
+    same = state.started & jnp.concatenate([state.clip >= 0, has_neutral[None]])
+    speed = _speeds(rig, ids, taus, prev_ids, prev_taus, same, dt, rate)
 
     take = lambda x: jnp.take(x, ids, mode="clip")  # noqa: E731
     i0, i1, f = _frame_weights(taus, take(rig.num_frames), take(rig.fps), take(rig.cyclic))
-    c, fmax, j = rig.rotations.shape[:3]
-    flat = jnp.concatenate([ids * fmax + i0, ids * fmax + i1], 1)                             # [N, 2K]
-    ws = jnp.concatenate([w * (1.0 - f), w * f], 1)                                           # [N, 2K]
-    table = rig.rotations.reshape(c * fmax, j, 4)
-    rows = lambda idx: jnp.take(table, idx, axis=0, mode="clip")  # noqa: E731
-    k2 = flat.shape[1]
-    qs = [rows(flat[:, i]) for i in range(k2)]                                                # [N, J, 4] each
+    fmax = rig.rotations.shape[1]
+    flat0, flat1 = ids * fmax + i0, ids * fmax + i1
+
+    def gather(x, flat):
+        return jnp.take(x.reshape((-1,) + x.shape[2:]), flat, axis=0, mode="clip")
+
+    q0, q1 = gather(rig.rotations, flat0), gather(rig.rotations, flat1)                 # [A+1, J, 4]
     if slerp:
-        k = k2 // 2
-        qs = [Q.quat_slerp(qs[i], qs[i + k], jnp.broadcast_to(f[:, i, None], (n, j))) for i in range(k)]
-        big = jnp.argmax(w, 1)[:, None, None]
-        ref = sum(jnp.where(big == i, qi, 0.0) for i, qi in enumerate(qs))
+        qs = Q.quat_slerp(q0, q1, jnp.broadcast_to(f[:, None], q0.shape[:2]))
         ws = w
     else:
-        # quat_blend's reference: the sample of the largest weight (first of ties), gathered.
-        ref = rows(jnp.take_along_axis(flat, jnp.argmax(ws, 1)[:, None], 1)[:, 0])
-    q = Q.quat_blend_gathered(qs, [ws[:, i, None] for i in range(ws.shape[1])], ref, refine=refine)
+        qs = jnp.concatenate([q0, q1], 0)
+        ws = jnp.concatenate([w * (1.0 - f), w * f])
+    q = Q.quat_blend(jnp.swapaxes(qs, 0, 1), ws, refine=refine)                           # [J, 4]
 
-    roots = jnp.stack([rig.root_height, rig.root_velocity[..., 0], rig.root_velocity[..., 1],
-                       rig.heading_rate], -1).reshape(c * fmax, 4)
-    r0 = jnp.take(roots, ids * fmax + i0, axis=0, mode="clip")                               # [N, K, 4]
-    r1 = jnp.take(roots, ids * fmax + i1, axis=0, mode="clip")
-    root = _lerp(r0, r1, f[..., None])
-    height = jnp.sum(w * root[..., 0], 1)
-    vel = jnp.sum((w * speed)[..., None] * root[..., 1:3], 1)
-    turn = jnp.sum(w * speed * root[..., 3], 1)
+    height = jnp.sum(w * _lerp(gather(rig.root_height, flat0), gather(rig.root_height, flat1), f))
+    vel = jnp.sum((w * speed)[:, None] * _lerp(gather(rig.root_velocity, flat0),
+                                                gather(rig.root_velocity, flat1), f[:, None]), 0)
+    turn = jnp.sum(w * speed * _lerp(gather(rig.heading_rate, flat0), gather(rig.heading_rate, flat1), f))
 
     xz, th = (given_xz, given_heading) if given else (state.root_xz, state.heading)
     r = rig.root
-    q = q.at[:, r].set(Q.quat_multiply(yaw_quat(th), q[:, r]))
-    trans = rig.offsets[None] * scale[:, None, None]
-    trans = trans.at[:, r].set(jnp.stack([xz[:, 0], height * scale, xz[:, 1]], -1))
+    q = q.at[r].set(Q.quat_multiply(yaw_quat(th), q[r]))
+    trans = rig.offsets * scale
+    trans = trans.at[r].set(jnp.stack([xz[0], height * scale, xz[1]]))
     nxt_xz, nxt_th = integrate_root(xz, th, vel, turn, dt, scale)
     new = PoseState(root_xz=nxt_xz, heading=nxt_th, clip=clip.astype(jnp.int32), motion_time=tau.astype(jnp.float32),
-                    neutral_time=neutral_time.astype(jnp.float32), started=jnp.ones((n,), bool))
-    # FK batch-first over the crowd, joint by joint (see fk_unrolled for the figures).
-    pos, ori = _fk.fk_unrolled(Q.quat_to_matrix(q), trans, rig.parents)
-    return new, RigPose(positions=pos, rotations=q, orientations=ori, root_xz=xz, heading=th)
+                    neutral_time=neutral_time.astype(jnp.float32), started=jnp.ones((), bool))
+    return new, q, trans, xz, th
 
 
 @functools.partial(jax.jit, static_argnames=("given", "slerp", "refine"))
 def _pose_crowd(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
                 given_heading, *, given, slerp, refine):
-    return _pose_crowd_impl(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
-                            given_heading, given=given, slerp=slerp, refine=refine)
+    one = functools.partial(_pose_one, given=given, slerp=slerp, refine=refine)
+    new, q, trans, xz, th = jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0, 0, None, 0, 0, 0))(
+        rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz, given_heading)
+    # FK batch-first over the crowd, joint by joint (see fk_unrolled for the figures).
+    pos, ori = _fk.fk_unrolled(Q.quat_to_matrix(q), trans, rig.parents)
+    return new, RigPose(positions=pos, rotations=q, orientations=ori, root_xz=xz, heading=th)
 
 
 def _frame_arrays(frame: Any, lead: int):
