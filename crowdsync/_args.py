@@ -57,7 +57,7 @@ def _positive_float(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``crowdsync`` argument parser (``demo``, ``phases``, ``bench``)."""
+    """The ``crowdsync`` argument parser (``demo``, ``phases``, ``bench``, ``export``)."""
     p = _Parser(prog="crowdsync",
                 description="Support-phase synchronization of blended motions for crowds "
                             "(Ménardais et al., SCA 2004), on JAX.",
@@ -140,6 +140,27 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--plot", type=pathlib.Path, default=None, metavar="OUT.png",
                    help="plot ms per frame against N with the 16.7 ms line into this PNG")
     b.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+
+    x = sub.add_parser(
+        "export", help="write characters of the demo's crowd as BVH and glTF animation files",
+        description="Run the demo's crowd (the same random traffic and sizes as 'crowdsync demo' "
+                    "with the same --crowd, --fps and --seed), pose the chosen characters with "
+                    "bones at their rest lengths, and write them in metres, y up, facing +z: "
+                    "character_I.bvh each (centimetres in the file) and crowd.glb (glTF 2.0, one "
+                    "skinned and animated skeleton per character; needs pygltflib).")
+    x.add_argument("--characters", type=_nonnegative_int, nargs="+", default=[0, 1, 2], metavar="I",
+                   help="indices of the characters to write, in [0, --crowd) (default 0 1 2)")
+    x.add_argument("--format", nargs="+", choices=("bvh", "gltf"), default=["bvh", "gltf"],
+                   help="file formats (default both)")
+    x.add_argument("--out", type=pathlib.Path, default=pathlib.Path("crowdsync-export"), metavar="DIR",
+                   help="output folder, created if needed (default ./crowdsync-export)")
+    x.add_argument("--crowd", type=_positive_int, default=1000, metavar="N",
+                   help="characters in the crowd (default 1000, as the demo)")
+    x.add_argument("--seconds", type=_positive_float, default=10.0, metavar="S",
+                   help="simulated seconds (default 10)")
+    x.add_argument("--fps", type=_positive_float, default=60.0, help="frames per second (default 60)")
+    x.add_argument("--seed", type=_int, default=0, help="random seed of the traffic (default 0)")
+    x.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return p
 
 
@@ -171,7 +192,17 @@ def _check_bench(args) -> str | None:
     return _output_file_problem("--json", args.json) or _output_file_problem("--plot", args.plot)
 
 
-EARLY_CHECKS = {"demo": _check_demo, "phases": _check_phases, "bench": _check_bench}
+def _check_export(args) -> str | None:
+    if args.out.exists() and not args.out.is_dir():
+        return f"--out: {str(args.out)!r} exists and is not a folder; give a folder (created if needed)"
+    bad = [c for c in args.characters if c >= args.crowd]
+    if bad:
+        return f"--characters: expected indices in [0, {args.crowd}) (--crowd {args.crowd}), got {bad[0]}"
+    return None
+
+
+EARLY_CHECKS = {"demo": _check_demo, "phases": _check_phases, "bench": _check_bench,
+                "export": _check_export}
 """Checks of the arguments that need no JAX: run before the command starts (one line, exit 1)."""
 
 

@@ -1,4 +1,4 @@
-"""The ``crowdsync`` command line: ``demo``, ``phases`` and ``bench``.
+"""The ``crowdsync`` command line: ``demo``, ``phases``, ``bench`` and ``export``.
 
 Every error a user can cause (a bad option, a missing or malformed file) is reported as
 one line on stderr with a non-zero exit status, never a traceback; help, usage errors and
@@ -9,6 +9,7 @@ between runs (``crowdsync._xla``; ``CROWDSYNC_NO_CACHE=1`` turns that off)::
     crowdsync demo                       # 1000 characters, report in ./crowdsync-report
     crowdsync phases walk.bvh --cycle    # support phases of a clip
     crowdsync bench --sizes 1000 10000   # crowd step cost per frame
+    crowdsync export --characters 0 5 9  # BVH and glTF files of demo characters
 """
 
 from __future__ import annotations
@@ -192,7 +193,17 @@ def _cmd_bench(args) -> int:
     return 0
 
 
-_COMMANDS = {"demo": _cmd_demo, "phases": _cmd_phases, "bench": _cmd_bench}
+def _cmd_export(args) -> int:
+    from . import _demo
+
+    for path in _demo.export_demo_crowd(args.characters, crowd=args.crowd, seconds=args.seconds,
+                                        fps=args.fps, seed=args.seed, formats=args.format, out=args.out,
+                                        progress=not args.quiet):
+        print(path)
+    return 0
+
+
+_COMMANDS = {"demo": _cmd_demo, "phases": _cmd_phases, "bench": _cmd_bench, "export": _cmd_export}
 
 
 def main(argv=None) -> int:

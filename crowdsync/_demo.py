@@ -1317,3 +1317,97 @@ def bench_table(results: list[dict]) -> str:
     if results:
         lines.append(f"machine: {results[0]['machine']}")
     return "\n".join(lines)
+
+
+# --- export (crowdsync export) ---------------------------------------------------------------
+
+EXPORT_FORMATS = ("bvh", "gltf")
+
+
+def export_demo_crowd(picks, *, crowd: int = 1000, seconds: float = 10.0, fps: float = 60.0,
+                      seed: int = 0, formats=EXPORT_FORMATS, out="crowdsync-export",
+                      progress: bool = True) -> list[pathlib.Path]:
+    """Runs the demo's crowd and writes the chosen characters as BVH and/or glTF files.
+
+    The crowd, its random traffic and its characters' sizes are the demo's for the same
+    ``crowd``, ``fps`` and ``seed``. The chosen characters are posed by the rotation pose
+    stage (:func:`crowdsync.pose_frames`: the synchronized blend, bones at their rest
+    lengths; the root integrated from the blend, starting at the origin facing +z) and
+    written in metres, y up: ``character_<i>.bvh`` each (centimetres in the file, as
+    Blender reads by default) and one ``crowd.glb`` with a skeleton per character.
+
+    Args:
+      picks: character indices in ``[0, crowd)``.
+      crowd: ``N``, the demo crowd's size.
+      seconds, fps, seed: as for the demo.
+      formats: a subset of ``("bvh", "gltf")``.
+      out: the folder (created).
+      progress: progress lines on stderr.
+
+    Returns:
+      The files written.
+    """
+    from . import _validate as V
+    from .motion._export import write_bvh
+    from .motion._gltf import write_gltf
+    from .motion._rigpose import init_pose_state, make_rig_library, pose_frames
+
+    n = V.check_int("--crowd", crowd, minimum=1)
+    seconds = V.check_float("--seconds", seconds, positive=True)
+    fps = V.check_float("--fps", fps, positive=True)
+    seed = V.check_int("--seed", seed)
+    picks = [V.check_int("--characters", c, minimum=0) for c in picks]
+    if not picks:
+        raise ValueError("--characters: expected at least one index, got none")
+    bad = [c for c in picks if c >= n]
+    if bad:
+        raise ValueError(f"--characters: expected indices in [0, {n}) (--crowd {n}), got {bad[0]}")
+    picks = sorted(set(picks))
+    formats = tuple(formats)
+    for f in formats:
+        if f not in EXPORT_FORMATS:
+            raise ValueError(f"--format: expected bvh or gltf, got {f!r}")
+    clips = builtin_demo_clips()
+    lib = clips.library
+    rng = np.random.default_rng(seed)
+    frames = max(1, int(round(seconds * fps)))
+    dt = 1.0 / fps
+    slots = 4
+    crowd_ = Crowd(lib, n, slots=slots)
+    rng.choice(n, size=min(32, n), replace=False)     # the demo's sample (kept: same sizes)
+    scale = clips.leg_length * rng.uniform(0.9, 1.1, n)
+    traffic = Traffic(clips, n, slots, fps, rng)
+    say(f"running the demo crowd ({n:,} characters, {frames} frames; the first run compiles "
+        f"for about {FIRST_COMPILE_S['crowd']} s)", progress)
+    keep = ("clip", "motion_time", "weight", "neutral", "neutral_time", "rate")
+    rec = {k: [] for k in keep}
+    state = crowd_.init()
+    status = np.zeros((n, slots), np.int8)
+    joined = None
+    bar = Progress(frames, "crowd", enabled=progress)
+    for k in range(frames):
+        kw = traffic.frame(k, status, joined)
+        state, fr = crowd_.step(state, crowd_.commands(**kw) if kw is not None else None, dt)
+        got = jax.device_get({f: getattr(fr, f) for f in keep + ("status", "joined", "dropped")})
+        status, joined = got["status"], got["joined"]
+        traffic.issued[(joined & (traffic.issued >= 0)) | got["dropped"]] = -1
+        for f in keep:
+            rec[f].append(got[f][picks])
+        bar.update(k + 1)
+    bar.close()
+    frames_ = type("Frames", (), {f: np.stack(v) for f, v in rec.items()})()
+    rig = make_rig_library(lib)
+    sc = scale[picks].astype(np.float32)
+    say(f"posing {len(picks)} characters", progress)
+    _, pose = pose_frames(rig, init_pose_state(slots, len(picks)), frames_, dt, scale=sc)
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    if "bvh" in formats:
+        for k, c in enumerate(picks):
+            written.append(pathlib.Path(write_bvh(out / f"character_{c}.bvh", rig, pose, fps, character=k,
+                                                  scale=float(sc[k]))))
+    if "gltf" in formats:
+        written.append(pathlib.Path(write_gltf(out / "crowd.glb", rig, pose, fps, scale=sc,
+                                               names=[f"character_{c}" for c in picks])))
+    return written

@@ -201,7 +201,11 @@ def test_help_usage_and_argument_errors_answer_before_jax(tmp_path):
              (["demo", "--help"], 0, "--characters"), (["demo", "--bogus"], _cli.EXIT_USAGE, "--bogus"),
              (["demo", "--out", str(existing)], _cli.EXIT_ERROR, "exists and is not a folder"),
              (["phases", str(tmp_path / "gone.bvh")], _cli.EXIT_ERROR, "gone.bvh: no such file"),
-             (["bench", "--json", str(tmp_path)], _cli.EXIT_ERROR, "is a folder")]
+             (["bench", "--json", str(tmp_path)], _cli.EXIT_ERROR, "is a folder"),
+             (["export", "--help"], 0, "--characters"),
+             (["export", "--out", str(existing)], _cli.EXIT_ERROR, "exists and is not a folder"),
+             (["export", "--crowd", "5", "--characters", "0", "5"], _cli.EXIT_ERROR,
+              "--characters: expected indices in [0, 5) (--crowd 5), got 5")]
     for module in ("crowdsync._cli", "crowdsync"):
         for argv, code, expect in cases:
             r = subprocess.run([sys.executable, "-X", "importtime", "-m", module, *argv],
@@ -240,6 +244,8 @@ def test_bench_tiny(tmp_path_factory, tmp_path):
     (["demo", "--bogus"], "--bogus"),
     (["bench", "--sizes", "0"], "--sizes"),
     (["bench", "--methods", "fast"], "--methods"),
+    (["export", "--format", "fbx"], "--format"),
+    (["export", "--characters", "-1"], "--characters"),
     (["phases"], "FILE"),
     (["nothing"], "nothing"),
 ])
@@ -284,7 +290,7 @@ def test_malformed_file_in_a_subprocess_has_no_traceback(tmp_path, tmp_path_fact
     assert "truncated.bvh" in r.stderr
 
 
-@pytest.mark.parametrize("command", ["demo", "phases", "bench"])
+@pytest.mark.parametrize("command", ["demo", "phases", "bench", "export"])
 def test_help_explains_every_option(command, capsys):
     parser = _cli.build_parser()
     sub = next(a for a in parser._actions if a.dest == "command").choices[command]
@@ -304,7 +310,7 @@ def test_top_level_help_lists_commands(capsys):
     with pytest.raises(SystemExit):
         _cli.main(["--help"])
     text = capsys.readouterr().out
-    for command in ("demo", "phases", "bench"):
+    for command in ("demo", "phases", "bench", "export"):
         assert command in text
     assert _cli.main([]) == _cli.EXIT_USAGE
 

@@ -2,13 +2,13 @@
 
 The coordinate frame is glTF's and the project's: metres, +Y up, a character with heading
 0 faces +Z (right-handed, so its left is +X). Each chosen character is one scene node
-(``character_<i>``, identity transform) whose child is the root joint; the joints are
+(``character_<i>`` or a given name, identity transform) whose child is the root joint; the joints are
 nodes on the rig's skeleton (joint names of the clips), their rest pose a translation by
 the rest offset times the character's leg length and no rotation (the root's rest
 translation is 0). A skin lists those joint nodes with their inverse bind matrices (the
 inverse of each joint's rest world transform: a translation) and skins a simple mesh, a
 four-sided pyramid along every bone with its vertices bound to the bone's parent joint,
-so that a viewer shows the character. The mesh node (``character_<i>_mesh``) is a root
+so that a viewer shows the character. The mesh node (``<name>_mesh``) is a root
 node of the scene, as the glTF specification recommends for skinned meshes.
 
 One animation (``crowd``) holds, for every chosen character, a rotation channel per joint
@@ -131,7 +131,7 @@ def _crowd_arrays(rig, pose, characters, scale):
     return rot[:, ids], pos[:, ids, rig.root], ids, sc[ids]
 
 
-def gltf_document(rig, pose, fps: float, *, characters=None, scale=None):
+def gltf_document(rig, pose, fps: float, *, characters=None, scale=None, names=None):
     """The :class:`pygltflib.GLTF2` of :func:`write_gltf` (binary data in one buffer).
 
     Returns:
@@ -141,6 +141,9 @@ def gltf_document(rig, pose, fps: float, *, characters=None, scale=None):
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps: expected > 0, got {fps!r}")
     rot, root_pos, ids, sc = _crowd_arrays(rig, pose, characters, scale)
+    names = [f"character_{c}" for c in ids] if names is None else [str(x) for x in names]
+    if len(names) != len(ids):
+        raise ValueError(f"names: expected {len(ids)} names (one per character written), got {len(names)}")
     f = rot.shape[0]
     parents = list(rig.parents)
     jn = len(parents)
@@ -150,7 +153,7 @@ def gltf_document(rig, pose, fps: float, *, characters=None, scale=None):
     times = blob.add((np.arange(f) / float(fps)).astype(np.float32)[:, None], _FLOAT, minmax=True)
     anim = g.Animation(name="crowd")
     scene_nodes = []
-    for k, (c, s) in enumerate(zip(ids, sc)):
+    for k, (name, s) in enumerate(zip(names, sc)):
         first = len(doc.nodes)
         rest = offsets * s
         rest[rig.root] = 0.0
@@ -158,7 +161,7 @@ def gltf_document(rig, pose, fps: float, *, characters=None, scale=None):
         for j, p in enumerate(parents):                       # parents come before children
             world[j] = rest[j] + (world[p] if p >= 0 else 0.0)
         joint_nodes = [first + 1 + j for j in range(jn)]
-        doc.nodes.append(g.Node(name=f"character_{c}", children=[joint_nodes[rig.root]]))
+        doc.nodes.append(g.Node(name=name, children=[joint_nodes[rig.root]]))
         for j in range(jn):
             kids = [joint_nodes[i] for i, p in enumerate(parents) if p == j]
             node = g.Node(name=rig.joint_names[j], translation=rest[j].tolist(), rotation=[0.0, 0.0, 0.0, 1.0])
@@ -168,7 +171,7 @@ def gltf_document(rig, pose, fps: float, *, characters=None, scale=None):
         ibm = np.tile(np.eye(4), (jn, 1, 1))
         ibm[:, :3, 3] = -world
         ibm_acc = blob.add(np.transpose(ibm, (0, 2, 1)).astype(np.float32).reshape(jn, 16), _FLOAT)
-        doc.skins.append(g.Skin(name=f"character_{c}", joints=joint_nodes, inverseBindMatrices=ibm_acc,
+        doc.skins.append(g.Skin(name=name, joints=joint_nodes, inverseBindMatrices=ibm_acc,
                                 skeleton=first))
         vpos, vjoint, tri = bone_mesh(world, parents)
         joints4 = np.zeros((len(vjoint), 4), np.uint8 if jn < 256 else np.uint16)
@@ -181,8 +184,8 @@ def gltf_document(rig, pose, fps: float, *, characters=None, scale=None):
                 JOINTS_0=blob.add(joints4, _UBYTE if jn < 256 else _USHORT, target=_ARRAY_BUFFER),
                 WEIGHTS_0=blob.add(weights4, _FLOAT, target=_ARRAY_BUFFER)),
             indices=blob.add(tri.reshape(-1, 1), _UINT, target=_ELEMENT_ARRAY_BUFFER))
-        doc.meshes.append(g.Mesh(name=f"character_{c}", primitives=[prim]))
-        doc.nodes.append(g.Node(name=f"character_{c}_mesh", mesh=len(doc.meshes) - 1, skin=len(doc.skins) - 1))
+        doc.meshes.append(g.Mesh(name=name, primitives=[prim]))
+        doc.nodes.append(g.Node(name=f"{name}_mesh", mesh=len(doc.meshes) - 1, skin=len(doc.skins) - 1))
         scene_nodes += [first, len(doc.nodes) - 1]
         q = Q.quat_continuous(Q.quat_normalize(rot[:, k]), axis=0).astype(np.float32)   # [F, J, 4]
         for j in range(jn):
@@ -204,7 +207,7 @@ def gltf_document(rig, pose, fps: float, *, characters=None, scale=None):
     return doc, bytes(blob.data)
 
 
-def write_gltf(path, rig, pose, fps: float, *, characters=None, scale=None) -> str:
+def write_gltf(path, rig, pose, fps: float, *, characters=None, scale=None, names=None) -> str:
     """Writes posed characters as glTF 2.0: a skinned, animated skeleton each (module docstring).
 
     Args:
@@ -219,6 +222,8 @@ def write_gltf(path, rig, pose, fps: float, *, characters=None, scale=None) -> s
       characters: indices into ``N`` to write (default all), each its own skeleton.
       scale: ``float[N]`` or a float: each character's leg length in metres as posed
         (default the rig's), which sets the rest offsets.
+      names: one name per written character for its node, skin and mesh (default
+        ``character_<i>``, ``i`` its index into ``N``).
 
     Returns:
       ``path`` as a string.
@@ -232,7 +237,7 @@ def write_gltf(path, rig, pose, fps: float, *, characters=None, scale=None) -> s
     suffix = os.path.splitext(p)[1].lower()
     if suffix not in (".glb", ".gltf"):
         raise ValueError(f"path: expected a .glb or .gltf file, got {p!r}")
-    doc, data = gltf_document(rig, pose, fps, characters=characters, scale=scale)
+    doc, data = gltf_document(rig, pose, fps, characters=characters, scale=scale, names=names)
     doc.set_binary_blob(data)
     if suffix == ".glb":
         doc.save_binary(p)

@@ -1,0 +1,40 @@
+"""``crowdsync export``: the demo crowd's chosen characters as BVH and glTF files that agree."""
+
+import numpy as np
+import pytest
+
+import crowdsync as cs
+from crowdsync import _cli
+
+READ_BACK = 1e-3   # metres: the issue's bound for exported poses read back
+FPS = 30.0
+
+
+def test_export_writes_the_chosen_characters(tmp_path, capsys):
+    pytest.importorskip("pygltflib", reason='pygltflib missing: pip install -e ".[dev]"')
+    from test_export_gltf import world_joints
+
+    out = tmp_path / "out"
+    code = _cli.main(["export", "--crowd", "12", "--characters", "9", "0", "5", "--seconds", "1.5",
+                      "--fps", str(FPS), "--out", str(out), "--quiet"])
+    assert code == 0, capsys.readouterr().err
+    printed = capsys.readouterr().out.split()
+    names = ["character_0.bvh", "character_5.bvh", "character_9.bvh", "crowd.glb"]
+    assert printed == [str(out / n) for n in names]
+    _, _, gl = world_joints(out / "crowd.glb")
+    assert sorted(gl) == ["character_0", "character_5", "character_9"]
+    rig = cs.make_rig_library(cs.builtin_library())
+    for c in (0, 5, 9):
+        m = cs.read_bvh(out / f"character_{c}.bvh", scale=0.01, drop_tpose=False)
+        assert m.num_frames == 45 and m.fps == FPS
+        bvh = np.asarray(m.positions, np.float64)[:, [m.joint_names.index(n) for n in rig.joint_names]]
+        assert np.abs(bvh - gl[f"character_{c}"]).max() <= 2 * READ_BACK
+    # Different characters move differently (the crowd's random traffic and sizes).
+    assert np.abs(gl["character_0"] - gl["character_5"]).max() > 0.05
+
+
+def test_export_one_format(tmp_path, capsys):
+    out = tmp_path / "bvh"
+    assert _cli.main(["export", "--crowd", "3", "--characters", "2", "--seconds", "0.5", "--fps", str(FPS),
+                      "--format", "bvh", "--out", str(out), "--quiet"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["character_2.bvh"]
