@@ -52,17 +52,17 @@ json.dump(res, open(out, "w"))
 '''
 
 
-def blender(tmp_path, kind, path, frames, forward="-Z", up="Y", scale=1.0):
+def blender(tmp_path, kind, path, frames, forward="-Z", up="Y", scale=1.0, fps=FPS):
     """``{armature: {bone: float64[F, 3]}}`` from Blender (a ``blender`` subprocess)."""
     script = tmp_path / "dump_bones.py"
     script.write_text(BLENDER_SCRIPT)
     out = tmp_path / f"{kind}.json"
     run = subprocess.run(["blender", "--background", "--factory-startup", "--python", str(script), "--",
-                          kind, str(path), str(out), str(int(FPS)), str(frames), forward, up, str(scale)],
+                          kind, str(path), str(out), str(round(fps)), str(frames), forward, up, str(scale)],
                          capture_output=True, text=True, timeout=300)
     assert out.exists(), run.stdout[-3000:] + run.stderr[-3000:]
     res = json.loads(out.read_text())
-    assert res["fps"] == pytest.approx(FPS)
+    assert res["fps"] == pytest.approx(fps)
     return {a: {b: np.asarray(v, np.float64) for b, v in bones.items()} for a, bones in res["armatures"].items()}
 
 
@@ -124,3 +124,21 @@ def test_gltf_in_blender_matches_the_poses(tmp_path, crowd_pose):
         assert sorted(bones) == sorted(rig.joint_names)
         got = from_blender_z_up(np.stack([bones[n] for n in rig.joint_names], axis=1))
         assert np.abs(got - want[:, c]).max() <= READ_BACK
+
+
+@pytest.mark.mocap
+def test_capture_skeleton_bvh_in_blender(tmp_path, mocap_dir):
+    """A CMU capture's skeleton (End Sites written back as End Sites: bone tails, no bones)."""
+    walk = cs.read_bvh(mocap_dir / "cmu_mb2" / "02_01.bvh")
+    rig = cs.make_rig_library(cs.ClipLibrary([cs.detect_phases(walk, cyclic=False, name="walk")]))
+    n = 60
+    fr = type("F", (), dict(clip=np.zeros((n, 1), np.int32), motion_time=(np.arange(n) / walk.fps)[:, None],
+                            weight=np.ones((n, 1)), neutral=np.zeros(n), neutral_time=np.zeros(n)))()
+    _, pose = cs.pose_frames(rig, cs.init_pose_state(1, root_xz=[1.0, -2.0], heading=0.7), fr, 1.0 / walk.fps)
+    path = cs.write_bvh(tmp_path / "walk.bvh", rig, pose, walk.fps)
+    (bones,) = blender(tmp_path, "bvh", path, n, "-Z", "Y", scale=0.01, fps=walk.fps).values()
+    names = joint_bones(rig)
+    assert len(names) < rig.num_joints and sorted(bones) == sorted(names)
+    got = from_blender_z_up(np.stack([bones[nm] for nm in names], axis=1))
+    want = np.asarray(pose.positions, np.float64)[:, [rig.joint_names.index(nm) for nm in names]]
+    assert np.abs(got - want).max() <= READ_BACK
