@@ -568,6 +568,23 @@ class DemoResult:
     files: tuple[str, ...]
 
 
+DEMO_SLOTS = 4
+"""Action slots of the demo's crowd."""
+
+
+def demo_crowd(clips: DemoClips, n: int, fps: float, seed: int, sample: int):
+    """The demo's crowd, measured sample, character sizes and traffic for a seed.
+
+    Returns:
+      ``(crowd, sample_idx int[K], scale float64[N] leg lengths in metres, traffic)``.
+    """
+    rng = np.random.default_rng(seed)
+    crowd = Crowd(clips.library, n, slots=DEMO_SLOTS)
+    sample_idx = np.sort(rng.choice(n, size=min(sample, n), replace=False))
+    scale = clips.leg_length * rng.uniform(0.9, 1.1, n)
+    return crowd, sample_idx, scale, Traffic(clips, n, DEMO_SLOTS, fps, rng, log=sample_idx)
+
+
 def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0, seed: int = 0,
              clips_dir=None, out="crowdsync-report", sample: int = 32, preview: int = 3,
              preview_seconds: float = 6.0, progress: bool = True, report: bool = True) -> DemoResult:
@@ -602,14 +619,10 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     preview = V.check_int("--preview", preview, minimum=0)
     clips = builtin_demo_clips() if clips_dir is None else user_demo_clips(clips_dir)
     lib = clips.library
-    rng = np.random.default_rng(seed)
     frames = max(1, int(round(seconds * fps)))
     dt = 1.0 / fps
-    slots = 4
-    crowd = Crowd(lib, n, slots=slots)
-    sample_idx = np.sort(rng.choice(n, size=min(sample, n), replace=False))
-    scale = clips.leg_length * rng.uniform(0.9, 1.1, n)
-    traffic = Traffic(clips, n, slots, fps, rng, log=sample_idx)
+    slots = DEMO_SLOTS
+    crowd, sample_idx, scale, traffic = demo_crowd(clips, n, fps, seed, sample)
 
     say(f"compiling the crowd step for {n:,} characters (first run: about "
         f"{FIRST_COMPILE_S['crowd']} s on an idle 2-core machine, more when it is busy; "
@@ -1368,15 +1381,10 @@ def export_demo_crowd(picks, *, crowd: int = 1000, seconds: float = 10.0, fps: f
         if f not in EXPORT_FORMATS:
             raise ValueError(f"--format: expected bvh or gltf, got {f!r}")
     clips = builtin_demo_clips()
-    lib = clips.library
-    rng = np.random.default_rng(seed)
     frames = max(1, int(round(seconds * fps)))
     dt = 1.0 / fps
-    slots = 4
-    crowd_ = Crowd(lib, n, slots=slots)
-    rng.choice(n, size=min(32, n), replace=False)     # the demo's sample (kept: same sizes)
-    scale = clips.leg_length * rng.uniform(0.9, 1.1, n)
-    traffic = Traffic(clips, n, slots, fps, rng)
+    slots = DEMO_SLOTS
+    crowd_, _, scale, traffic = demo_crowd(clips, n, fps, seed, 32)   # the demo's default --sample
     say(f"running the demo crowd ({n:,} characters, {frames} frames; the first run compiles "
         f"for about {FIRST_COMPILE_S['crowd']} s)", progress)
     keep = ("clip", "motion_time", "weight", "neutral", "neutral_time", "rate")
@@ -1396,7 +1404,7 @@ def export_demo_crowd(picks, *, crowd: int = 1000, seconds: float = 10.0, fps: f
         bar.update(k + 1)
     bar.close()
     frames_ = type("Frames", (), {f: np.stack(v) for f, v in rec.items()})()
-    rig = make_rig_library(lib)
+    rig = make_rig_library(clips.library)
     sc = scale[picks].astype(np.float32)
     say(f"posing {len(picks)} characters", progress)
     _, pose = pose_frames(rig, init_pose_state(slots, len(picks)), frames_, dt, scale=sc)

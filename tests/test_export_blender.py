@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import crowdsync as cs
+from exports import walk_run_crowd
 
 READ_BACK = 1e-3   # metres: the issue's bound for exported poses read back
 FPS = 30.0
@@ -77,17 +78,7 @@ pytestmark = pytest.mark.skipif(shutil.which("blender") is None,
 
 @pytest.fixture(scope="module")
 def crowd_pose():
-    lib = cs.builtin_library()
-    rig = cs.make_rig_library(lib)
-    sched = [cs.Start(0.0, 0, "walk", fade_in=0.0, fade_out=0.3), cs.Stop(1.5, 0),
-             cs.Start(1.5, 1, "run", fade_in=0.3, fade_out=0.3)]
-    tl = cs.synchronize(lib, sched, duration=3.0, fps=FPS, max_actions=2)
-    stack = lambda f: np.stack([getattr(tl, f)] * 2, axis=1)  # noqa: E731
-    fr = type("F", (), {f: stack(f) for f in ("clip", "motion_time", "weight", "neutral", "neutral_time")})()
-    scale = np.array([0.86, 0.72], np.float32)
-    state = cs.init_pose_state(2, 2, root_xz=[[0, 0], [4, -1]], heading=[0.0, 2.2])
-    _, pose = cs.pose_frames(rig, state, fr, 1.0 / FPS, scale=scale)
-    return rig, pose, scale
+    return walk_run_crowd([0.86, 0.72], [[0, 0], [4, -1]], [0.0, 2.2])
 
 
 def joint_bones(rig):

@@ -12,7 +12,7 @@ FPS = 30.0
 
 def test_export_writes_the_chosen_characters(tmp_path, capsys):
     pytest.importorskip("pygltflib", reason='pygltflib missing: pip install -e ".[dev]"')
-    from test_export_gltf import world_joints
+    from exports import world_joints
 
     out = tmp_path / "out"
     code = _cli.main(["export", "--crowd", "12", "--characters", "9", "0", "5", "--seconds", "1.5",

@@ -13,81 +13,17 @@ import pytest
 
 import crowdsync as cs
 
-pygltflib = pytest.importorskip("pygltflib", reason='pygltflib missing: pip install -e ".[dev]"')
+pytest.importorskip("pygltflib", reason='pygltflib missing: pip install -e ".[dev]"')
+
+from exports import accessor, walk_run_crowd, world_joints  # noqa: E402
 
 READ_BACK = 1e-3   # metres: the issue's bound for exported poses read back
 FPS = 30.0
-COMPONENTS = {5126: np.float32, 5121: np.uint8, 5123: np.uint16, 5125: np.uint32}
-WIDTH = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}
-
-
-def accessor(g, blob, i):
-    a = g.accessors[i]
-    bv = g.bufferViews[a.bufferView]
-    dt = COMPONENTS[a.componentType]
-    n = a.count * WIDTH[a.type]
-    out = np.frombuffer(blob, dt, n, bv.byteOffset + (a.byteOffset or 0))
-    return out.reshape(a.count, WIDTH[a.type]).astype(np.float64)
-
-
-def trs(t, r):
-    x, y, z, w = r / np.linalg.norm(r)
-    m = np.eye(4)
-    m[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                 [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                 [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
-    m[:3, 3] = t
-    return m
-
-
-def world_joints(path):
-    """``{character node name: float64[F, J, 3]}`` world joint positions at the keyframe times."""
-    g = pygltflib.GLTF2().load(str(path))
-    blob = g.binary_blob() if str(path).endswith(".glb") else g.get_data_from_buffer_uri(g.buffers[0].uri)
-    anim = g.animations[0]
-    times = None
-    tracks = {}
-    for ch in anim.channels:
-        s = anim.samplers[ch.sampler]
-        t = accessor(g, blob, s.input)[:, 0]
-        times = t if times is None else times
-        assert np.array_equal(t, times)
-        tracks[(ch.target.node, ch.target.path)] = accessor(g, blob, s.output)
-    parent = {c: i for i, n in enumerate(g.nodes) for c in (n.children or [])}
-    out = {}
-    for skin in g.skins:
-        f = len(times)
-        world = np.zeros((f, len(skin.joints), 3))
-        for k in range(f):
-            cache = {}
-
-            def m(i):
-                if i not in cache:
-                    n = g.nodes[i]
-                    t = tracks.get((i, "translation"), [n.translation or [0, 0, 0]] * f)[k]
-                    r = tracks.get((i, "rotation"), [n.rotation or [0, 0, 0, 1]] * f)[k]
-                    local = trs(np.asarray(t), np.asarray(r))
-                    cache[i] = m(parent[i]) @ local if i in parent else local
-                return cache[i]
-
-            world[k] = [m(j)[:3, 3] for j in skin.joints]
-        out[skin.name] = world
-    return g, blob, out
 
 
 @pytest.fixture(scope="module")
 def crowd_pose():
-    lib = cs.builtin_library()
-    rig = cs.make_rig_library(lib)
-    sched = [cs.Start(0.0, 0, "walk", fade_in=0.0, fade_out=0.3), cs.Stop(1.5, 0),
-             cs.Start(1.5, 1, "run", fade_in=0.3, fade_out=0.3)]
-    tl = cs.synchronize(lib, sched, duration=3.0, fps=FPS, max_actions=2)
-    stack = lambda f: np.stack([getattr(tl, f)] * 3, axis=1)  # noqa: E731
-    fr = type("F", (), {f: stack(f) for f in ("clip", "motion_time", "weight", "neutral", "neutral_time")})()
-    scale = np.array([0.86, 0.7, 1.0], np.float32)
-    state = cs.init_pose_state(2, 3, root_xz=[[0, 0], [5, 1], [-2, 3]], heading=[0.0, 2.0, -2.5])
-    _, pose = cs.pose_frames(rig, state, fr, 1.0 / FPS, scale=scale)
-    return rig, pose, scale
+    return walk_run_crowd([0.86, 0.7, 1.0], [[0, 0], [5, 1], [-2, 3]], [0.0, 2.0, -2.5])
 
 
 @pytest.mark.parametrize("suffix", [".glb", ".gltf"])
