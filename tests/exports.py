@@ -79,3 +79,14 @@ def walk_run_crowd(scale, root_xz, heading, fps=FPS):
     state = cs.init_pose_state(2, len(scale), root_xz=root_xz, heading=heading)
     _, pose = cs.pose_frames(rig, state, fr, 1.0 / fps, scale=scale)
     return rig, pose, scale
+
+
+def capture_pose(mocap_dir, n):
+    """``(motion, rig, pose)``: CMU 02_01 (a walk, 31 joints) posed for its first ``n`` frames
+    on its own skeleton, starting at (1, -2) m with heading 0.7 rad."""
+    walk = cs.read_bvh(mocap_dir / "cmu_mb2" / "02_01.bvh")
+    rig = cs.make_rig_library(cs.ClipLibrary([cs.detect_phases(walk, cyclic=False, name="walk")]))
+    fr = type("F", (), dict(clip=np.zeros((n, 1), np.int32), motion_time=(np.arange(n) / walk.fps)[:, None],
+                            weight=np.ones((n, 1)), neutral=np.zeros(n), neutral_time=np.zeros(n)))()
+    _, pose = cs.pose_frames(rig, cs.init_pose_state(1, root_xz=[1.0, -2.0], heading=0.7), fr, 1.0 / walk.fps)
+    return walk, rig, pose

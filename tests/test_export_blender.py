@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import crowdsync as cs
-from exports import walk_run_crowd
+from exports import capture_pose, walk_run_crowd
 
 READ_BACK = 1e-3   # metres: the issue's bound for exported poses read back
 FPS = 30.0
@@ -120,12 +120,8 @@ def test_gltf_in_blender_matches_the_poses(tmp_path, crowd_pose):
 @pytest.mark.mocap
 def test_capture_skeleton_bvh_in_blender(tmp_path, mocap_dir):
     """A CMU capture's skeleton (End Sites written back as End Sites: bone tails, no bones)."""
-    walk = cs.read_bvh(mocap_dir / "cmu_mb2" / "02_01.bvh")
-    rig = cs.make_rig_library(cs.ClipLibrary([cs.detect_phases(walk, cyclic=False, name="walk")]))
     n = 60
-    fr = type("F", (), dict(clip=np.zeros((n, 1), np.int32), motion_time=(np.arange(n) / walk.fps)[:, None],
-                            weight=np.ones((n, 1)), neutral=np.zeros(n), neutral_time=np.zeros(n)))()
-    _, pose = cs.pose_frames(rig, cs.init_pose_state(1, root_xz=[1.0, -2.0], heading=0.7), fr, 1.0 / walk.fps)
+    walk, rig, pose = capture_pose(mocap_dir, n)
     path = cs.write_bvh(tmp_path / "walk.bvh", rig, pose, walk.fps)
     (bones,) = blender(tmp_path, "bvh", path, n, "-Z", "Y", scale=0.01, fps=walk.fps).values()
     names = joint_bones(rig)

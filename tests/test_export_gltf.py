@@ -15,7 +15,7 @@ import crowdsync as cs
 
 pytest.importorskip("pygltflib", reason='pygltflib missing: pip install -e ".[dev]"')
 
-from exports import accessor, walk_run_crowd, world_joints  # noqa: E402
+from exports import accessor, capture_pose, walk_run_crowd, world_joints  # noqa: E402
 
 READ_BACK = 1e-3   # metres: the issue's bound for exported poses read back
 FPS = 30.0
@@ -109,3 +109,20 @@ def test_khronos_validator_finds_no_issue(tmp_path, crowd_pose, suffix):
     assert issues["numInfos"] == 0 and issues["numHints"] == 0, issues["messages"]
     info = report["info"]
     assert info["animationCount"] == 1 and info["hasSkins"] and info["drawCallCount"] == 2
+
+
+@pytest.mark.mocap
+def test_capture_skeleton_reads_back_and_validates(tmp_path, mocap_dir):
+    """A CMU capture's skeleton (31 joints, End Sites as joints) through glTF."""
+    walk, rig, pose = capture_pose(mocap_dir, 60)
+    path = cs.write_gltf(tmp_path / "walk.glb", rig, pose, walk.fps)
+    _, _, got = world_joints(path)
+    assert np.abs(got["character_0"] - np.asarray(pose.positions, np.float64)).max() <= READ_BACK
+    pkg, why = validator_script()
+    if pkg is None:
+        pytest.skip(why)
+    js = tmp_path / "validate.js"
+    js.write_text(VALIDATE_JS)
+    run = subprocess.run(["node", str(js), str(pkg), str(path)], capture_output=True, text=True, timeout=120)
+    issues = json.loads(run.stdout)["issues"]
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
