@@ -35,6 +35,6 @@ def test_export_writes_the_chosen_characters(tmp_path, capsys):
 
 def test_export_one_format(tmp_path, capsys):
     out = tmp_path / "bvh"
-    assert _cli.main(["export", "--crowd", "3", "--characters", "2", "--seconds", "0.5", "--fps", str(FPS),
+    assert _cli.main(["export", "--crowd", "12", "--characters", "2", "--seconds", "1.5", "--fps", str(FPS),
                       "--format", "bvh", "--out", str(out), "--quiet"]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["character_2.bvh"]
