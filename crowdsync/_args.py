@@ -161,6 +161,9 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--fps", type=_positive_float, default=60.0, help="frames per second (default 60)")
     x.add_argument("--seed", type=_int, default=0, help="random seed of the traffic (default 0)")
     x.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+    from . import _cli_tracks
+    _cli_tracks.add_parser(sub, _positive_float)
     return p
 
 

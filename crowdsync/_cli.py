@@ -203,7 +203,13 @@ def _cmd_export(args) -> int:
     return 0
 
 
-_COMMANDS = {"demo": _cmd_demo, "phases": _cmd_phases, "bench": _cmd_bench, "export": _cmd_export}
+def _cmd_animate_tracks(args) -> int:
+    from . import _cli_tracks
+    return _cli_tracks.run(args)
+
+
+_COMMANDS = {"demo": _cmd_demo, "phases": _cmd_phases, "bench": _cmd_bench,
+             "animate-tracks": _cmd_animate_tracks, "export": _cmd_export}
 
 
 def main(argv=None) -> int:

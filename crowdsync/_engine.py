@@ -40,12 +40,18 @@ class Params:
       min_step: ``float[]`` shortest step duration (s).
       max_start_delay: ``int32[]`` retries of a pending start; ``-1`` waits forever.
       tension: ``float[]`` cardinal spline tension in ``[0, 1)``.
+      join_vote: ``bool[]`` an action that joins at a step's start (a boundary, or
+        ``u = 0``) votes on that step, re-frozen with its vote (so a one-shot plays its
+        own element durations); False (the paper's): the step keeps the duration frozen
+        before the join (unless it had no vote or all its voters are leaving), and the
+        joiner's vote first counts in the next one.
     """
 
     idle_step: jax.Array
     min_step: jax.Array
     max_start_delay: jax.Array
     tension: jax.Array
+    join_vote: jax.Array
 
 
 @jax.tree_util.register_dataclass
@@ -54,7 +60,8 @@ class CharState:
     """One character (a leading ``N`` axis on every leaf in a crowd).
 
     Per slot (``[A]``): ``status`` int8 (FREE, PENDING, ACTIVE, STOPPING, LEAVING),
-    ``clip`` int32, ``priority``/``fade_in``/``fade_out`` float, ``best`` bool (entry),
+    ``clip`` int32, ``priority``/``fade_in``/``fade_out`` float, ``entry`` int8 (the entry
+    rule's code, ``_planner.ENTRY_*``),
     ``ramp``/``slope`` float (activation ramp and its slope per real second),
     ``tried`` bool and ``retries`` int32 (pending tries), ``age`` int32 (frames since the
     request took effect, for queue order), ``t_prev``/``share_prev`` float and
@@ -87,7 +94,7 @@ class CharState:
     priority: jax.Array
     fade_in: jax.Array
     fade_out: jax.Array
-    best: jax.Array
+    entry: jax.Array
     ramp: jax.Array
     slope: jax.Array
     tried: jax.Array
@@ -133,7 +140,8 @@ class Commands:
       stop: ``bool[A]``; ``stop_fade`` ``float[A]`` the stop's fade-out, ``< 0`` for the
         action's own.
       start: ``bool[A]`` with ``clip`` int32[A], ``priority``, ``fade_in``, ``fade_out``
-        float[A] and ``best`` bool[A] (``entry="best"``).
+        float[A] and ``entry`` int8[A] (the entry rule: 0 ``"first"``, 1 ``"best"``,
+        2 ``"same"``).
     """
 
     reset: jax.Array
@@ -144,7 +152,7 @@ class Commands:
     priority: jax.Array
     fade_in: jax.Array
     fade_out: jax.Array
-    best: jax.Array
+    entry: jax.Array
 
 
 class StepRecord(NamedTuple):
@@ -260,7 +268,7 @@ def init_state(slots: int, window: int, params: Params, dtype=jnp.float32,
     idle = jnp.asarray(params.idle_step, dtype)
     return CharState(
         status=jnp.zeros((a,), jnp.int8), clip=jnp.zeros((a,), jnp.int32),
-        priority=z(a), fade_in=z(a), fade_out=z(a), best=b(a), ramp=z(a), slope=z(a),
+        priority=z(a), fade_in=z(a), fade_out=z(a), entry=jnp.zeros((a,), jnp.int8), ramp=z(a), slope=z(a),
         tried=b(a), retries=jnp.zeros((a,), jnp.int32), age=jnp.zeros((a,), jnp.int32),
         elem=jnp.zeros((a, k), _ELEM), present=b(a, k), adv=b(a, k), released=b(a, k),
         dur=jnp.stack([idle, idle]), voted=b(2), clamped=b(2),
@@ -281,7 +289,7 @@ def no_commands(slots: int, dtype=jnp.float32) -> Commands:
                     stop_fade=-jnp.ones((a,), dtype), start=jnp.zeros((a,), bool),
                     clip=jnp.zeros((a,), jnp.int32), priority=jnp.zeros((a,), dtype),
                     fade_in=jnp.zeros((a,), dtype), fade_out=jnp.zeros((a,), dtype),
-                    best=jnp.zeros((a,), bool))
+                    entry=jnp.zeros((a,), jnp.int8))
 
 
 # --- derived quantities ------------------------------------------------------------------
@@ -300,7 +308,10 @@ def _warp_now(s: CharState, lib: LibraryArrays, prm: Params, u):
     dc = s.dur[0]
     played = _played(s)
     has_prev = s.has_prev & (s.seg0 <= 0)
-    has_next = s.present[:, 1]
+    # A next step that plays nothing of the slot (past the end of a non-cyclic clip) is
+    # no neighbour: the last knot takes the one-sided secant, so a one-shot plays to its
+    # end at its own pace instead of slowing to a stop while it fades out.
+    has_next = s.present[:, 1] & (s.share[:, 1] > 0)
     bc = lambda x: jnp.broadcast_to(x, s.seg0.shape)  # noqa: E731
     # The 4-knot Hermite segment of _warp, elementwise (no stacked [A, 4] knot arrays).
     rel, _ = _warp._step_kernel(
@@ -388,7 +399,7 @@ def _try_pending(s: CharState, lib: LibraryArrays, prm: Params, eligible, f, uj)
         i = order[q]
         go = eligible[i] & (s.status[i] == PENDING)
         comb = pl.row_combination(_phases(s, lib), s.present, s.released)
-        e0, ok = pl.choose_entry(lib, s.clip[i], s.best[i], comb)
+        e0, ok = pl.choose_entry(lib, s.clip[i], s.entry[i], comb)
         join = go & ok
         fail = go & ~ok
         rd = jnp.where(s.tried[i], s.retries[i] + 1, 0)
@@ -560,13 +571,15 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
     idle = ~jnp.any(s.present[:, 0] & (s.status != LEAVING) & _joined(s))
     s, joined, dropped = _try_pending(s, lib, prm, pending, jnp.zeros((), dtype), jnp.zeros((), dtype))
     eff, cap = _effective(s, lib, s.tau0)
-    s = jax.tree_util.tree_map(
-        # Beyond SPEC (which names only a step without votes): a step whose voters are
-        # all leaving is re-frozen too, so a joiner is not squeezed into their pace.
-        lambda new, old: jnp.where((~s.voted[0] | idle) & jnp.any(joined), new, old),
-        _refreeze(s, lib, prm, (0,), eff, cap), s)
+    # Beyond SPEC (which names only a step without votes): a step whose voters are all
+    # leaving is re-frozen too, so a joiner is not squeezed into their pace; with
+    # ``join_vote`` every step an action joins at its start is (nothing of it has been
+    # played yet), so a one-shot is not squeezed into the others' element durations.
+    redo = (~s.voted[0] | idle | prm.join_vote) & jnp.any(joined)
+    s = jax.tree_util.tree_map(lambda new, old: jnp.where(redo, new, old),
+                               _refreeze(s, lib, prm, (0,), eff, cap), s)
     d, v, dur, voted, clamped, rem = _freeze_row(s, lib, prm, 1, eff, cap, s.rem)
-    clamped_now = clamped | (s.clamped[0] & (~s.voted[0] | idle) & jnp.any(joined))
+    clamped_now = clamped | (s.clamped[0] & redo)
     s = dataclasses.replace(
         s, share=_set_col(s.share, 1, d), vote=None if s.vote is None else _set_col(s.vote, 1, v), rem=rem,
         dur=s.dur.at[1].set(dur), voted=s.voted.at[1].set(voted),
@@ -632,7 +645,7 @@ def apply_commands(s: CharState, cmd: Commands, lib: LibraryArrays, prm: Params,
     s = dataclasses.replace(
         s, status=upd(s.status, jnp.int8(PENDING)), clip=upd(s.clip, cmd.clip),
         priority=upd(s.priority, cmd.priority), fade_in=upd(s.fade_in, cmd.fade_in),
-        fade_out=upd(s.fade_out, cmd.fade_out), best=upd(s.best, cmd.best),
+        fade_out=upd(s.fade_out, cmd.fade_out), entry=upd(s.entry, cmd.entry),
         tried=upd(s.tried, False), retries=upd(s.retries, 0), age=upd(s.age, 0))
     dropped = dropped | busy
 
@@ -649,7 +662,9 @@ def apply_commands(s: CharState, cmd: Commands, lib: LibraryArrays, prm: Params,
     f = jnp.where(at_start, 0.0, jnp.clip(s.u / jnp.where(dc > 0, dc, 1.0), 0.0, 1.0)).astype(dtype)
     s2, joined, dropped_t = _try_pending(s, lib, prm, eligible, f, jnp.where(at_start, 0.0, s.u).astype(dtype))
     eff2, cap2 = _effective(s2, lib, s2.tau0)
-    refreeze = (at_start | ((s.u <= 0) & ~s2.voted[0])) & jnp.any(joined)
+    # A join at u = 0 re-freezes the step and the next with its vote if the step had
+    # none (or with ``join_vote``).
+    refreeze = (at_start | ((s.u <= 0) & (~s2.voted[0] | prm.join_vote))) & jnp.any(joined)
     s3 = _refreeze(s2, lib, prm, (0, 1), eff2, cap2)
     s3 = dataclasses.replace(s3, rem=jnp.where(joined, 0.0, s3.rem).astype(dtype))
     s = jax.tree_util.tree_map(lambda x, y: jnp.where(refreeze, x, y), s3, s2)
@@ -770,8 +785,9 @@ def sanitize_rate(rate, dtype):
 
 def _footsteps(prev, now):
     def on(s):
-        left = (s == Phase.DS) | (s == Phase.LS)
-        right = (s == Phase.DS) | (s == Phase.RS)
+        ds, ls, rs = (jnp.int8(p) for p in (Phase.DS, Phase.LS, Phase.RS))
+        left = (s == ds) | (s == ls)
+        right = (s == ds) | (s == rs)
         return left, right
     pl_, pr = on(prev)
     nl, nr = on(now)
