@@ -15,7 +15,7 @@ from crowdsync import Phase
 from checks import check_timeline
 from compiles import no_compiles
 from strategies import libraries, schedules
-from test_oracle import _near_tie, compare
+from test_oracle import compare
 
 DS, RS, LS, FL, ERR = (int(p) for p in Phase)
 
@@ -372,9 +372,8 @@ def test_join_vote_jit_matches_eager():
 @given(data=st.data())
 def test_engine_matches_reference_with_join_vote(data):
     """``join_vote=True``: the engine and the float64 reference agree (as test_oracle checks
-    for the default), boundary ties between float32 and float64 aside."""
+    for the default); only frames with a float32/float64 boundary tie are forgiven."""
     lib = data.draw(libraries())
     sched = data.draw(schedules(lib))
-    msg = compare(lib, sched, data.draw(st.sampled_from([2, 5])), join_vote=True)
-    if not _near_tie(msg):
-        assert msg is None, f"{msg}\n{lib!r}\n{sched}"
+    problems, _ = compare(lib, sched, data.draw(st.sampled_from([2, 5])), join_vote=True)
+    assert not problems, f"{problems}\n{lib!r}\n{sched}"
