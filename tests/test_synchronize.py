@@ -346,7 +346,7 @@ def test_one_shot_plays_to_its_end_at_its_own_pace():
 def test_join_vote_jit_matches_eager():
     """The frame step with ``join_vote`` (boundary re-freeze, last-knot secant) gives the
     same state and outputs under jit as eagerly, frame by frame."""
-    from crowdsync import _engine as E
+    from crowdsync import _crowd, _engine as E
     lib = _walk_punch_library()
     crowd = _crowd.Crowd(lib, 1, slots=2, join_vote=True)
     prm = crowd.config.params()
