@@ -1,6 +1,6 @@
 """Frame budget of the crowd engine beside three baselines, on the same command traffic.
 
-What it measures (SPEC §8):
+What it measures:
 
 * ``jax``: ``cs.Crowd.step`` (one jitted call per frame for the whole crowd) for
   N = 1 000 .. 1 000 000 characters and A = 2, 4, 8 action slots, window 5, 60 Hz, on

@@ -1,7 +1,7 @@
 """Event-driven scalar baseline compiled with numba: what an engine would write in C++.
 
 The same discrete algorithm as crowdsync and as the plain-Python oracle
-``tests/reference.py`` (SPEC §3–§6, ``notes/semantics.md``), transcribed from the
+``tests/reference.py``, transcribed from the
 reference into fixed-shape per-character arrays (a struct of arrays, ``N`` first) and
 ``@numba.njit`` loops over characters. Float64, element indices bounded (``e mod n`` for a
 cyclic clip, ``min(e, n)`` otherwise, holds and advances kept per row), time relative to
@@ -196,7 +196,7 @@ def _act(S, L, n, i, t, tension):
 
 @numba.njit(cache=True, _nrt=False)
 def _layered(prio, act, mask, done, w):
-    """Layered blend weights over ``mask`` (SPEC §5), written into ``w``; returns the rest."""
+    """Layered blend weights over ``mask``, written into ``w``; returns the rest."""
     a = prio.shape[0]
     for i in range(a):
         w[i] = 0.0
@@ -277,7 +277,7 @@ def _clear_slot(S, n, i):
 
 @numba.njit(cache=True, _nrt=False)
 def _plan(S, L, T, n, j):
-    """Plans row ``j`` from row ``j - 1`` with rules 1–3 (SPEC §4)."""
+    """Plans row ``j`` from row ``j - 1`` with rules 1–3."""
     a = S.status.shape[1]
     comb = DS
     for i in range(a):
@@ -347,7 +347,7 @@ def _plan(S, L, T, n, j):
 
 @numba.njit(cache=True, _nrt=False)
 def _votes(S, L, P, n, j, t):
-    """Votes and duration of row ``j`` from its shares (SPEC §5, eq. 6)."""
+    """Votes and duration of row ``j`` from its shares."""
     a = S.status.shape[1]
     idle_step, min_step, tension = P[0], P[1], P[3]
     mask = S.s_mask[n]

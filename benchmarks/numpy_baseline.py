@@ -1,7 +1,7 @@
 """NumPy baseline: the same discrete algorithm vectorized over characters with NumPy.
 
 What a team without JAX would write first: the per-character algorithm of crowdsync and of
-the plain-Python oracle ``tests/reference.py`` (SPEC §3–§6, ``notes/semantics.md``), with
+the plain-Python oracle ``tests/reference.py``, with
 every scalar turned into an array over characters and Python loops over the few slots
 (``A``) and window rows (``K = nk + 1``). Float64; element indices bounded (``e mod n``
 for a cyclic clip, ``min(e, n)`` otherwise); time relative to the current step; the warp
@@ -209,7 +209,7 @@ class NumpyCrowd:
 
     @staticmethod
     def _layered(prio, act, mask):
-        """Layered blend weights ``[M, A]`` and the rest ``[M]`` (SPEC §5), level by level."""
+        """Layered blend weights ``[M, A]`` and the rest ``[M]``, level by level."""
         m, a = prio.shape
         w = np.zeros((m, a))
         rem = np.ones(m)

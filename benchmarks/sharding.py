@@ -1,4 +1,4 @@
-"""Does sharding the character axis over two devices beat one device? (SPEC §8)
+"""Does sharding the character axis over two devices beat one device?
 
 Runs the crowd of ``crowd_budget.py`` (same traffic: a start or stop every 1–3 s per
 character, A/2 starts in each character's first second) in two subprocesses:
@@ -11,7 +11,7 @@ character, A/2 starts in each character's first second) in two subprocesses:
 Both report compile time apart, median and p95 ms per frame (``block_until_ready``), and
 a checksum of the last frames so that one can see the two runs computed the same thing.
 On a machine with one CPU socket the two "devices" share the same cores as the intra-op
-thread pool, so a gain is not expected (research/performance.md §3); on several hosts
+thread pool, so a gain is not expected; on several hosts
 (``jax.distributed``) each device is a machine and the crowd scales like independent
 processes.
 

@@ -1,4 +1,4 @@
-"""Soak test: a crowd under random command traffic for a long simulated time (SPEC §8, §9).
+"""Soak test: a crowd under random command traffic for a long simulated time.
 
 ``N`` characters (default 1 000) are advanced for ``--seconds`` of simulated time (default
 one hour: 216 000 frames at 60 Hz) with :meth:`crowdsync.Crowd.run`, ``--chunk`` frames per

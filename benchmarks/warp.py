@@ -1,6 +1,6 @@
 """Cost of the time warp per frame, and what the offline refinement buys.
 
-Two measurements (SPEC §6):
+Two measurements:
 
 1. ``step_warp``, the per-frame evaluator the crowd engine calls for every character and
    slot: forward (motion time and speed) and forward+backward (gradients w.r.t. knot

@@ -1,4 +1,4 @@
-"""The support-phase algebra (SPEC §2): phase codes and their combination table.
+"""The support-phase algebra: phase codes and their combination table.
 
 The combination ``a ⊕ b`` tells which support constraint two blended motions impose
 together. It is commutative and associative, ``DS`` is neutral (so free slots, which hold
@@ -90,7 +90,7 @@ def _check_codes(x: np.ndarray, field: str) -> None:
 
 
 def _combine_jnp(a: jax.Array, b: jax.Array) -> jax.Array:
-    # A gather-free formulation (research/performance.md §4.3: gathers get duplicated into
+    # A gather-free formulation (gathers get duplicated into
     # every consumer fusion; arithmetic does not). With codes DS=0 RS=1 LS=2 FL=3 ERR=4:
     # FL if either is FL; else ERR if either is ERR or {a, b} = {RS, LS}; else max(a, b)
     # (DS is 0, and RS ⊕ RS = RS, LS ⊕ LS = LS).

@@ -1,4 +1,4 @@
-"""The crowd engine (SPEC §8): every character advanced by one jitted call per frame.
+"""The crowd engine: every character advanced by one jitted call per frame.
 
 The clip library is shared (passed unbatched, like MJX's ``Model``); the per-character
 state (:class:`crowdsync.CharState` with a leading ``N`` axis on every leaf) is updated in

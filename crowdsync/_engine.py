@@ -1,4 +1,4 @@
-"""The per-character frame step (SPEC §4, §5, §8): state, commands, boundaries, outputs.
+"""The per-character frame step: state, commands, boundaries, outputs.
 
 One character's state is a pytree of fixed-shape arrays (``A`` slots, ``K = nk + 1``
 window rows). :func:`frame_step` applies one frame's commands, evaluates the frame's
@@ -27,7 +27,7 @@ from ._weights import activation_cap, layered_weights, ramp_advance, weighted_du
 from ._codes import Footstep, SlotStatus
 
 FREE, PENDING, ACTIVE, STOPPING, LEAVING = (int(x) for x in SlotStatus)
-MAX_CROSSINGS = 8  # step boundaries crossed in one frame at most (SPEC §8)
+MAX_CROSSINGS = 8  # step boundaries crossed in one frame at most
 _ELEM = ELEMENT_DTYPE  # bounded element indices (<= the library's max_length, checked there)
 _AGE_MAX = 2**30
 
@@ -346,7 +346,7 @@ def _effective(s: CharState, lib: LibraryArrays, tau):
 
 
 def _vote_activation(s: CharState, eff, cap):
-    """Activations the voters are heading for (SPEC §5).
+    """Activations the voters are heading for.
 
     An active action heads for 1 (even while fading in), or for its cap if a non-cyclic
     clip is ending; a stopping one votes with its current value.
@@ -356,7 +356,7 @@ def _vote_activation(s: CharState, eff, cap):
 
 def _freeze_row(s: CharState, lib: LibraryArrays, prm: Params, j: int, eff, cap,
                 rem_in, recompute_shares: bool = True):
-    """Shares, votes and duration of window row ``j`` (SPEC §5)."""
+    """Shares, votes and duration of window row ``j``."""
     n, cyclic, _ = pl.clip_info(lib, s.clip)
     e = s.elem[:, j].astype(jnp.int32)
     present = s.present[:, j]
@@ -577,7 +577,7 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
     idle = ~jnp.any(s.present[:, 0] & (s.status != LEAVING) & _joined(s))
     s, joined, dropped = _try_pending(s, lib, prm, pending, jnp.zeros((), dtype), jnp.zeros((), dtype))
     eff, cap = _effective(s, lib, s.tau0)
-    # Beyond SPEC (which names only a step without votes): a step whose voters are all
+    # Beyond the paper (which names only a step without votes): a step whose voters are all
     # leaving is re-frozen too, so a joiner is not squeezed into their pace; with
     # ``join_vote`` every step an action joins at its start is (nothing of it has been
     # played yet), so a one-shot is not squeezed into the others' element durations.
@@ -608,7 +608,7 @@ def _reset(s: CharState, prm: Params):
 
 
 def apply_commands(s: CharState, cmd: Commands, lib: LibraryArrays, prm: Params, record: bool):
-    """Resets, then stops, then starts (slot order), then first tries (SPEC §4).
+    """Resets, then stops, then starts (slot order), then first tries.
 
     Returns:
       ``(state, flags, cut, reset_record)``: ``cut`` is True when an idle character must
@@ -735,7 +735,7 @@ def _advance_time(s: CharState, h_char, h_real):
 
 
 def advance(s: CharState, lib: LibraryArrays, prm: Params, dt, rate, cut, record: bool, first=0):
-    """Advances one frame: real time ``dt``, character time ``rate * dt`` (SPEC §5, §8).
+    """Advances one frame: real time ``dt``, character time ``rate * dt``.
 
     One loop handles every boundary of the frame: first the idle cut (at zero time) if
     ``cut``, then up to ``MAX_CROSSINGS`` step ends; time left over after that is carried

@@ -1,4 +1,4 @@
-"""The discrete core (SPEC §3–§4): extended indexing, planning rules 1–3, joins, leaves.
+"""The discrete core: extended indexing, planning rules 1–3, joins, leaves.
 
 Kernels for one character: slots on axis ``A``, window rows on axis ``K = nk + 1``
 (row 0 is the current step). Fixed shapes, no Python control flow on traced values; the
@@ -23,7 +23,7 @@ ENTRIES = ("first", "best", "same")
 """Entry rules by code (``int8``): the element a cyclic clip enters at (:func:`choose_entry`)."""
 
 
-# --- extended indexing (SPEC §3) -------------------------------------------------------
+# --- extended indexing -------------------------------------------------------
 
 def clip_info(lib: LibraryArrays, clip: jax.Array):
     """Per-slot clip facts: ``(length int32, cyclic bool, total float)``."""
@@ -106,7 +106,7 @@ def priority_order(priority):
     return jnp.argsort(-priority, stable=True).astype(jnp.int32)
 
 
-# --- planning one row (SPEC §4 rules 1–3) ---------------------------------------------
+# --- planning one row  ---------------------------------------------
 
 def plan_row(lib, clip, priority, prev_e, participants, n, cyclic):
     """Plans row ``j + 1`` from row ``j``.

@@ -1,4 +1,4 @@
-"""Clips, their support-phase sequences and the padded clip library (SPEC §1, §3).
+"""Clips, their support-phase sequences and the padded clip library.
 
 A :class:`Clip` is validated eagerly on the host. A :class:`ClipLibrary` pads many clips
 into shared arrays of fixed shape (``C`` clip capacity, ``L`` maximum sequence length), the
@@ -120,7 +120,7 @@ class Clip:
         return float(self.durations.sum())
 
     def element(self, e):
-        """Extended indexing (SPEC §3) of element ``e >= 0``.
+        """Extended indexing of element ``e >= 0``.
 
         Returns:
           ``(phase, duration, votes)``: for a cyclic clip element ``e mod L``; for a

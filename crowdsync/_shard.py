@@ -1,4 +1,4 @@
-"""Sharding the character axis over devices and hosts (SPEC §8, "Beyond one machine").
+"""Sharding the character axis over devices and hosts.
 
 Characters are independent: every leaf of the crowd state and of a command batch has the
 character axis ``N`` first (after a leading frame axis ``F`` for :meth:`Crowd.run`), and
@@ -55,7 +55,7 @@ def make_mesh(devices=None) -> Mesh:
 
     The axis type is ``Auto`` (sharding propagated by XLA): with ``jax.make_mesh``'s
     default ``Explicit`` axes, the clip-table gathers with sharded indices would need an
-    ``out_sharding`` on every lookup (research/performance.md §3).
+    ``out_sharding`` on every lookup.
 
     Args:
       devices: a sequence of ``jax.Device`` (default ``jax.devices()``, every process's

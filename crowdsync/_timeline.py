@@ -1,4 +1,4 @@
-"""One character's schedule in, its whole synchronized timeline out (SPEC §8).
+"""One character's schedule in, its whole synchronized timeline out.
 
 :func:`synchronize` is the crowd engine's frame step run for one character at
 ``dt = 1 / fps``: a command at time ``t`` takes effect at frame ``ceil(t·fps - 1e-6)``

@@ -1,4 +1,4 @@
-"""Host-side validation at the API boundary (SPEC §9): errors name the field and the value."""
+"""Host-side validation at the API boundary: errors name the field and the value."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The time warp (SPEC §6): monotone cubic Hermite smoothing of the step knots.
+"""The time warp: monotone cubic Hermite smoothing of the step knots.
 
 For each action the knots ``(T_k, τ_k)`` (step boundaries in character time and the
 action's motion time there) define a piecewise-linear warp whose speed jumps at knots.
@@ -29,7 +29,7 @@ Conventions shared by every function here:
   differentiable in the knot times, motion times, evaluation times and tension.
 
 :func:`step_warp` is the crowd engine's per-frame case (the segment of the current step
-with its two neighbours, SPEC §6: knots ``c-1 .. c+2``). :func:`refine_warp` is the
+with its two neighbours, knots ``c-1 .. c+2``). :func:`refine_warp` is the
 offline refinement for baking a shot: it optimizes the tangents, inside the same
 monotone box, to minimize the integral of the squared warp acceleration.
 """
@@ -690,7 +690,7 @@ def refine_warp(times, taus, valid, *, tension=0.0, steps=500, learning_rate=Non
     and stayed up to 4% above it.
 
     Endpoint tangents (first and last valid knot) keep the one-sided secant by default,
-    as the real-time warp does (SPEC §6: the first knot of a joining action has a secant
+    as the real-time warp does (the first knot of a joining action has a secant
     tangent), so a baked shot differs from the real-time one only at interior knots.
     With ``optimize_ends=True`` they are optimized too, within ``[0, 3δ]``. Tangents
     whose box is empty (a neighbouring segment with zero slope) stay 0.

@@ -1,4 +1,4 @@
-"""Activations, priority-layered blend weights and step durations (SPEC §5).
+"""Activations, priority-layered blend weights and step durations.
 
 All kernels here are for one character (axis ``A`` of slots) and are vmapped by the
 crowd engine; they are plain jnp, branch-free and fixed-shape.
@@ -12,7 +12,7 @@ import numpy as np
 
 
 def layered_weights(priority: jax.Array, activation: jax.Array, mask: jax.Array):
-    """Priority-layered blend weights (SPEC §5).
+    """Priority-layered blend weights.
 
     Going from the highest priority level down with ``rem = 1``, a level whose activations
     sum to ``s > 0`` takes ``rem * min(1, s)``, shared in proportion to the activations,
@@ -30,7 +30,7 @@ def layered_weights(priority: jax.Array, activation: jax.Array, mask: jax.Array)
     a = jnp.where(mask, jnp.clip(activation, 0.0, 1.0), 0.0)
     n = priority.shape[0]
     # Pairwise over the static, small slot axis, written out slot by slot (no small-axis
-    # reductions: research/performance.md §4.3).
+    # reductions).
     same = [[(priority[i] == priority[j]) & mask[i] & mask[j] for j in range(n)] for i in range(n)]
     level_sum = [_add([jnp.where(same[i][j], a[j], 0.0) for j in range(n)]) for i in range(n)]
     take = [jnp.minimum(level_sum[i], 1.0) for i in range(n)]
@@ -63,7 +63,7 @@ def _or(xs):
 
 
 def weighted_duration(votes: jax.Array, shares: jax.Array, idle_step):
-    """``Σ v d / Σ v`` (SPEC eq. 6 with the blend weights as votes); ``idle_step`` if no vote.
+    """``Σ v d / Σ v`` (the paper's eq. 6 with the blend weights as votes); ``idle_step`` if no vote.
 
     Args:
       votes: ``float[A]`` votes (0 for slots that do not vote).
@@ -87,7 +87,7 @@ def ramp_advance(ramp: jax.Array, slope: jax.Array, h):
 
 
 def activation_cap(tau, total, fade_out, cyclic):
-    """The automatic stop of a non-cyclic clip: ``(τ_end - τ) / fade_out`` (SPEC §4).
+    """The automatic stop of a non-cyclic clip: ``(τ_end - τ) / fade_out``.
 
     With a fade of 0 the cap is 1 before the end and 0 at it; for cyclic clips it is 1.
     """

@@ -1,4 +1,4 @@
-"""ASF/AMC import (Acclaim skeleton and motion, as in CMU's database) (SPEC §7).
+"""ASF/AMC import (Acclaim skeleton and motion, as in CMU's database).
 
 **Skeleton (ASF).** Sections ``:version :name :units :documentation :root :bonedata
 :hierarchy`` (and ``:skin``, ignored); ``#`` lines are comments. ``:units`` ``length L``

@@ -1,4 +1,4 @@
-"""BVH import: hierarchy, motion, forward kinematics to world positions (SPEC §7).
+"""BVH import: hierarchy, motion, forward kinematics to world positions.
 
 What the reader accepts:
 

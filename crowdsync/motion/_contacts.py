@@ -1,4 +1,4 @@
-"""Foot contacts and support phases (the paper's §4.2, SPEC §7).
+"""Foot contacts and support phases (the paper's §4.2).
 
 **The rule.** A foot is in contact on a frame when the lowest of its joints (ankle, toe)
 is less than ``height`` above the floor *and* that joint moves slower than ``speed``: the

@@ -1,4 +1,4 @@
-"""Forward kinematics of a joint hierarchy, vectorized over frames (SPEC §7).
+"""Forward kinematics of a joint hierarchy, vectorized over frames.
 
 Both readers (BVH, ASF/AMC) reduce their file to the same thing: per frame, a local
 rotation and a local translation of every joint relative to its parent, and a parent

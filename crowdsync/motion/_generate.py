@@ -1,4 +1,4 @@
-"""Built-in clips: a kinematic generator of the project's own motions (SPEC §7).
+"""Built-in clips: a kinematic generator of the project's own motions.
 
 Eleven motions, deterministic and fast, on an 18-joint skeleton named in the CMU/cgspeed
 "mb2" convention (``Hips``, ``LeftUpLeg``, ``LeftLeg``, ``LeftFoot``, ``LeftToeBase``, ...):

@@ -1,4 +1,4 @@
-"""Foot-skating metrics (the measure of the paper's Figure 12; SPEC §7, peers.md §4.3).
+"""Foot-skating metrics (the measure of the paper's Figure 12).
 
 Two forms, measured on the same frames against the same height datum:
 

@@ -1,4 +1,4 @@
-"""Captured or generated motion as world joint positions, and its joint rotations (SPEC §7).
+"""Captured or generated motion as world joint positions, and its joint rotations.
 
 A :class:`Motion` is what the readers (BVH, ASF/AMC) and the built-in generator produce:
 per-frame world positions of every joint, in metres, Y up, with the skeleton's hierarchy

@@ -1,4 +1,4 @@
-"""Sampling, blending and placing poses of the normalized skeleton (SPEC §7).
+"""Sampling, blending and placing poses of the normalized skeleton.
 
 Each action's pose is sampled at its warped motion time (linear interpolation between
 frames; a cyclic clip of ``F`` frames loops with period ``F / fps``, frame ``F`` being

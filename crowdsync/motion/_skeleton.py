@@ -1,4 +1,4 @@
-"""Skeleton conventions, leg length, mirroring and the normalized skeleton (SPEC §7).
+"""Skeleton conventions, leg length, mirroring and the normalized skeleton.
 
 The normalized skeleton is the paper's morphology-independent representation: every
 frame is expressed in its own *heading frame* (root yaw removed), horizontally relative
@@ -363,7 +363,7 @@ def _yaw(xz: np.ndarray, theta: np.ndarray) -> np.ndarray:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True, eq=False)
 class NormalizedMotion:
-    """A clip in the morphology-independent normalized skeleton (SPEC §7).
+    """A clip in the morphology-independent normalized skeleton.
 
     Attributes:
       local: ``float32[F, J, 3]`` joint positions in each frame's heading frame: ``x``
