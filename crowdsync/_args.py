@@ -147,7 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "with the same --crowd, --fps and --seed), pose the chosen characters with "
                     "bones at their rest lengths, and write them in metres, y up, facing +z: "
                     "character_I.bvh each (centimetres in the file) and crowd.glb (glTF 2.0, one "
-                    "skinned and animated skeleton per character; needs pygltflib).")
+                    "skinned and animated skeleton per character; needs pygltflib). The planted feet are "
+                    "held by the support constraints unless --raw.")
     x.add_argument("--characters", type=_nonnegative_int, nargs="+", default=[0, 1, 2], metavar="I",
                    help="indices of the characters to write, in [0, --crowd) (default 0 1 2)")
     x.add_argument("--format", nargs="+", choices=("bvh", "gltf"), default=["bvh", "gltf"],
@@ -160,6 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds (default 10)")
     x.add_argument("--fps", type=_positive_float, default=60.0, help="frames per second (default 60)")
     x.add_argument("--seed", type=_int, default=0, help="random seed of the traffic (default 0)")
+    x.add_argument("--raw", action="store_true",
+                   help="write the synchronized blend without the support constraints (planted feet)")
     x.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
     from . import _cli_tracks

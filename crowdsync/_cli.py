@@ -198,7 +198,7 @@ def _cmd_export(args) -> int:
 
     for path in _demo.export_demo_crowd(args.characters, crowd=args.crowd, seconds=args.seconds,
                                         fps=args.fps, seed=args.seed, formats=args.format, out=args.out,
-                                        progress=not args.quiet):
+                                        constraints=not args.raw, progress=not args.quiet):
         print(path)
     return 0
 

@@ -1333,16 +1333,37 @@ def bench_table(results: list[dict]) -> str:
 EXPORT_FORMATS = ("bvh", "gltf")
 
 
+def _constrain_export(rig, pose, support, neutral, dt, scale, progress):
+    """The support constraints on a few posed characters (offline), rotations refitted."""
+    from .motion._constraints import constrain_clip, make_leg_joints
+    from .motion._rig import local_rotations_from_positions
+
+    legs = make_leg_joints(rig.feet, rig.parents)
+    pos = np.array(pose.positions, np.float32)
+    rot = np.array(pose.rotations, np.float32)
+    say(f"holding the planted feet of {pos.shape[1]} characters (support constraints)", progress)
+    for k in range(pos.shape[1]):   # the few exported characters, one clip each
+        p, _ = constrain_clip(pos[:, k], legs, dt=dt, scale=float(scale[k]), support=support[:, k],
+                              contacts="flight", union=neutral[:, k] > 0)
+        pos[:, k] = np.asarray(p)
+        rot[:, k] = local_rotations_from_positions(pos[:, k].astype(np.float64), rig.parents,
+                                                   np.asarray(rig.offsets, np.float64) * float(scale[k]))
+    return pose._replace(positions=pos, rotations=rot)
+
+
 def export_demo_crowd(picks, *, crowd: int = 1000, seconds: float = 10.0, fps: float = 60.0,
                       seed: int = 0, formats=EXPORT_FORMATS, out="crowdsync-export",
-                      progress: bool = True) -> list[pathlib.Path]:
+                      constraints: bool = True, progress: bool = True) -> list[pathlib.Path]:
     """Runs the demo's crowd and writes the chosen characters as BVH and/or glTF files.
 
     The crowd, its random traffic and its characters' sizes are the demo's for the same
     ``crowd``, ``fps`` and ``seed``. The chosen characters are posed by the rotation pose
     stage (:func:`crowdsync.pose_frames`: the synchronized blend, bones at their rest
-    lengths; the root integrated from the blend, starting at the origin facing +z) and
-    written in metres, y up: ``character_<i>.bvh`` each (centimetres in the file, as
+    lengths; the root integrated from the blend, starting at the origin facing +z), their
+    planted feet held by the support constraints (:func:`crowdsync.constrain_clip` driven by
+    the synchronized support, contacts filling its flight and the neutral stand's frames,
+    then local rotations refitted to the constrained joints, which keeps every bone's
+    length) unless ``constraints`` is False, and written in metres, y up: ``character_<i>.bvh`` each (centimetres in the file, as
     Blender reads by default) and one ``crowd.glb`` with a skeleton per character.
 
     Args:
@@ -1351,6 +1372,7 @@ def export_demo_crowd(picks, *, crowd: int = 1000, seconds: float = 10.0, fps: f
       seconds, fps, seed: as for the demo.
       formats: a subset of ``("bvh", "gltf")``.
       out: the folder (created).
+      constraints: apply the support constraints (else the raw synchronized blend).
       progress: progress lines on stderr.
 
     Returns:
@@ -1383,7 +1405,7 @@ def export_demo_crowd(picks, *, crowd: int = 1000, seconds: float = 10.0, fps: f
     crowd_, _, scale, traffic = demo_crowd(clips, n, fps, seed, 32)   # the demo's default --sample
     say(f"running the demo crowd ({n:,} characters, {frames} frames; the first run compiles "
         f"for about {FIRST_COMPILE_S['crowd']} s)", progress)
-    keep = ("clip", "motion_time", "weight", "neutral", "neutral_time", "rate")
+    keep = ("clip", "motion_time", "weight", "neutral", "neutral_time", "rate", "support")
     rec = {k: [] for k in keep}
     state = crowd_.init()
     status = np.zeros((n, slots), np.int8)
@@ -1404,6 +1426,8 @@ def export_demo_crowd(picks, *, crowd: int = 1000, seconds: float = 10.0, fps: f
     sc = scale[picks].astype(np.float32)
     say(f"posing {len(picks)} characters", progress)
     _, pose = pose_frames(rig, init_pose_state(slots, len(picks)), frames_, dt, scale=sc)
+    if constraints:
+        pose = _constrain_export(rig, pose, frames_.support, frames_.neutral, dt, sc, progress)
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     written = []

@@ -38,3 +38,21 @@ def test_export_one_format(tmp_path, capsys):
     assert _cli.main(["export", "--crowd", "12", "--characters", "2", "--seconds", "1.5", "--fps", str(FPS),
                       "--format", "bvh", "--out", str(out), "--quiet"]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["character_2.bvh"]
+
+
+def test_export_holds_the_planted_feet(tmp_path, capsys):
+    """The default export carries the support constraints: bones keep their lengths after
+    the rotations are refitted, and the planted feet slide less than in the raw blend."""
+    files = {}
+    for name, extra in (("held", []), ("raw", ["--raw"])):
+        out = tmp_path / name
+        assert _cli.main(["export", "--crowd", "12", "--characters", "3", "--seconds", "4", "--fps", str(FPS),
+                          "--format", "bvh", "--out", str(out), "--quiet"] + extra) == 0, capsys.readouterr().err
+        files[name] = cs.read_bvh(out / "character_3.bvh", scale=0.01, drop_tpose=False)
+    held, raw = files["held"], files["raw"]
+    bones = lambda m: np.linalg.norm(m.positions[:, 1:] - m.positions[:, m.parents[1:]], axis=-1)  # noqa: E731
+    np.testing.assert_allclose(bones(held), bones(raw)[:1].repeat(held.num_frames, 0), atol=READ_BACK)
+    feet = cs.find_feet(held.joint_names, held.parents)
+    slide = {k: float(cs.sliding_speed(m.positions, FPS, feet, floor=0.0).speed) for k, m in files.items()}
+    assert slide["held"] <= slide["raw"] + 1e-6, slide
+    assert np.abs(held.positions - raw.positions).max() > 1e-3   # the stage did something
