@@ -48,6 +48,7 @@ from .motion._bvh import read_bvh
 from .motion._contacts import detect_phases, extract_cycle
 from ._crowd import Crowd
 from .motion._generate import builtin_library
+from .motion._constraints import MISS_LIMIT, POP_LIMIT, compare_locks, make_leg_joints
 from .motion._metrics import skating_ratio, sliding_speed
 from .motion._motion import FootJoints
 from ._sequence import ClipLibrary
@@ -628,6 +629,7 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     s_w = np.zeros((len(sample_idx), frames, slots), np.float32)
     s_neutral = np.zeros((len(sample_idx), frames), np.float32)
     s_req = np.full((len(sample_idx), frames, slots), -1, np.int64)
+    s_sup = np.zeros((len(sample_idx), frames), np.int8)
     step_ms = np.zeros(frames)
     counts = dict(joins=0, dropped_starts=0, releases=0, clamps=0, overflows=0, stops_ignored=0,
                   rate_clamped=0, pending_character_frames=0)
@@ -642,10 +644,10 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
         jax.block_until_ready(fr)
         step_ms[k] = 1e3 * (time.perf_counter() - t0)
         (status, joined, dropped, released, clamped, overflow, ignored, rclamp, pending,
-         clip, tau, w, neu) = jax.device_get(
+         clip, tau, w, neu, sup) = jax.device_get(
             (fr.status, fr.joined, fr.dropped, fr.released, fr.clamped, fr.overflow,
              fr.stop_ignored, fr.rate_clamped, fr.pending, fr.clip, fr.motion_time, fr.weight,
-             fr.neutral))
+             fr.neutral, fr.support))
         j = joined & (traffic.issued >= 0)
         delays.extend(((k - traffic.issued[j]) * dt).tolist())
         s_req[:, k] = np.where(j[sample_idx], traffic.issued[sample_idx], -1)
@@ -662,6 +664,7 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
         s_tau[:, k] = tau[sample_idx]
         s_w[:, k] = w[sample_idx]
         s_neutral[:, k] = neu[sample_idx]
+        s_sup[:, k] = sup[sample_idx]
         bar.update(k + 1)
     bar.close()
     counts.update(starts=traffic.starts, stops=traffic.stops, events_without_free_slot=traffic.no_slot)
@@ -685,6 +688,17 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     pose_s = time.perf_counter() - t0
     say(f"  posed in {pose_s:.1f} s", progress)
 
+    say("support constraints: synchronized with the lock its support drives, naive with the lock "
+        "contacts detected on its pose drive", progress)
+    t0 = time.perf_counter()
+    locks = compare_locks(pos_s, s_sup, pos_n, make_leg_joints(feet, clips.parents), dt=dt, scale=sc,
+                          feet=feet)
+    con_s, con_n = locks["synchronized"]["lock"]["positions"], locks["naive"]["lock"]["positions"]
+    sk_cs = skating_ratio(con_s, fps, feet, floor=clips.floor)
+    sk_cn = skating_ratio(con_n, fps, feet, floor=clips.floor)
+    constraints_s = time.perf_counter() - t0
+    say(f"  constrained in {constraints_s:.1f} s", progress)
+
     run_ms = step_ms[1:] if frames > 1 else step_ms
     metrics = {
         "characters": n, "seconds": seconds, "fps": fps, "frames": frames, "seed": seed,
@@ -701,6 +715,7 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
             "naive": {"ratio_mean": float(sk_n.ratio.mean()), "ratio_max": float(sk_n.ratio.max()),
                       "sliding_cm_s": float(np.nanmean(sl_n.speed)) if np.isfinite(sl_n.speed).any() else 0.0},
         },
+        "constraints": _constraint_table(locks),
         "incompatible_blend_frames": {
             "sync": float(bad_s.mean()), "naive": float(bad_n.mean()),
             "what": "share of sampled character-frames whose weighted clips show phases "
@@ -708,6 +723,7 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
         "start_delay_s": _stats(delays),
         "counts": counts,
         "pose_s": pose_s,
+        "constraints_s": constraints_s,
     }
     files: list[str] = []
     out_path = None
@@ -722,6 +738,10 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
         versions = {
             "synchronized": Version(pos_s, root_s, head_s, sk_s.ratio, s_tau),
             "naive crossfade": Version(pos_n, root_n, head_n, sk_n.ratio, t_naive, sup_n),
+            "synchronized + support lock": Version(con_s, _moved_root(root_s, pos_s, con_s), head_s,
+                                                   sk_cs.ratio, s_tau),
+            "naive + contact lock": Version(con_n, _moved_root(root_n, pos_n, con_n), head_n, sk_cn.ratio,
+                                            t_naive, sup_n),
         }
         files = _write_report(out_path, clips, metrics, traffic, sample_idx, s_clip, s_w,
                               versions, np.asarray(delays), frames, fps, seconds, preview,
@@ -734,6 +754,44 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
         _write_html(out_path, metrics, files)
         files = ["index.html"] + files
     return DemoResult(metrics=metrics, out=out_path, files=tuple(files))
+
+
+CONSTRAINED = (("synchronized", "lock", "synchronized + support lock"),
+               ("naive", "lock", "naive + contact lock"),
+               ("synchronized", "raw", "synchronized raw"),
+               ("naive", "raw", "naive raw"))
+"""The four versions the constraint comparison reports: (compare_locks key, raw or lock, label)."""
+
+
+def _constraint_table(locks: dict) -> dict:
+    """``metrics["constraints"]``: each version's skating at both height datums and, for the
+    locked ones, the planted feet's slide, the pops at release and what the lock cost."""
+    table = {}
+    for key, kind, label in CONSTRAINED:
+        m = locks[key][kind]
+        row = {"ratio_y0": m["ratio_y0"], "ratio_window": m["ratio_window"]}
+        if kind == "lock":
+            gaps = np.asarray(m["gaps_m"], np.float64)
+            row.update(slide_cm_s=m["slide_cm_s"], locked_foot_frames=m["locked"], misses=m["misses"],
+                       releases=int(gaps.size), pops=m["pops"],
+                       release_gap_mean_m=float(gaps.mean()) if gaps.size else 0.0,
+                       release_gap_p95_m=float(np.percentile(gaps, 95)) if gaps.size else 0.0,
+                       drift_max_m=m["drift_max_m"])
+        else:
+            # The raw pose's toe speed on the frames its own lock holds.
+            row["slide_cm_s"] = locks[key]["lock"]["slide_raw_cm_s"]
+        table[label] = row
+    table["what"] = ("GMD skating ratio with the floor at y = 0 and at each character's lowest toe; "
+                     "slide: mean horizontal toe speed over the foot-frames the lock holds (the raw "
+                     "rows measure the unconstrained pose there); pops: releases whose gap exceeds "
+                     f"{100 * POP_LIMIT:g} cm; misses: locked foot-frames the IK left more than "
+                     f"{100 * MISS_LIMIT:g} cm short")
+    return table
+
+
+def _moved_root(root, raw, constrained):
+    """The root on the floor after the constraint stage moved the pose (``float32[S, F, 2]``)."""
+    return root + (constrained[:, :, 0] - raw[:, :, 0])[..., [0, 2]]
 
 
 def summary(metrics: dict) -> str:
@@ -755,6 +813,8 @@ def summary(metrics: dict) -> str:
         f"sliding {sk['sync']['sliding_cm_s']:.2f} cm/s",
         f"                  naive crossfade ratio {sk['naive']['ratio_mean']:.4f}  "
         f"sliding {sk['naive']['sliding_cm_s']:.2f} cm/s",
+        "  constraints     GMD ratio at y = 0 | at the lowest toe, planted-foot slide, pops at release",
+        *(_constraint_line(label, metrics["constraints"][label]) for _, _, label in CONSTRAINED),
         f"  incompatible    blends of RS with LS: synchronized {100 * m['incompatible_blend_frames']['sync']:.2f} % "
         f"of frames, naive {100 * m['incompatible_blend_frames']['naive']:.2f} %",
         f"  start delays    median {d['median']:.3f} s, p95 {d['p95']:.3f} s, max {d['max']:.3f} s "
@@ -763,6 +823,15 @@ def summary(metrics: dict) -> str:
         f"releases {c['releases']}, clamps {c['clamps']}, overflows {c['overflows']}",
     ]
     return "\n".join(lines)
+
+
+def _constraint_line(label: str, row: dict) -> str:
+    line = (f"    {label:<28} {row['ratio_y0']:.4f} | {row['ratio_window']:.4f}  "
+            f"slide {row['slide_cm_s']:.2f} cm/s")
+    if "pops" in row:
+        line += (f"  pops {row['pops']} of {row['releases']} releases (gap p95 "
+                 f"{100 * row['release_gap_p95_m']:.1f} cm)")
+    return line
 
 
 # --- the report ---------------------------------------------------------------------------
@@ -964,10 +1033,13 @@ def _write_report(out, clips, metrics, traffic, sample_idx, s_clip, s_w, version
         plt.close(fig)
         files.append("footprints.png")
 
-    # 2. A representative character's feet: the median of the sample for the skating gain.
-    gain = naive.ratio - sync.ratio
+    # 2. A representative character's feet: the median of the sample for the skating gain
+    # of the constrained pair when there is one (naive + contact lock minus synchronized +
+    # support lock), else of the raw pair.
+    a, b = (names[2], names[3]) if len(names) >= 4 else (names[0], names[1])
+    gain = versions[b].ratio - versions[a].ratio
     (i, _), = representative(gain, 1)
-    rule = (f"the median of the {n_s} sampled characters for naive minus synchronized "
+    rule = (f"the median of the {n_s} sampled characters for {b} minus {a} "
             "skating ratio (not a best case)")
     fig = cp.plot_feet({label: v.positions[i] for label, v in versions.items()}, fps=fps,
                        feet=clips.feet, floor=clips.floor)
@@ -1089,7 +1161,7 @@ def write_gif(path, clips: DemoClips, versions: dict, sample_idx, picks, fps: fl
     d.text((6, ly), "left leg", fill=LEG_COLORS["left"], font=small)
     d.text((60, ly), "right leg", fill=LEG_COLORS["right"], font=small)
     d.text((125, ly), "foot dot: green planted, red sliding (< 5 cm, > 0.5 m/s)", fill=(60, 60, 60), font=small)
-    d.text((6, ly + 16), "characters at evenly spaced quantiles of naive minus synchronized skating",
+    d.text((6, ly + 16), "characters at evenly spaced quantiles of the skating gain (median for one)",
            fill=(60, 60, 60), font=small)
 
     bar = Progress(len(ks), "preview", enabled=progress)
@@ -1139,6 +1211,11 @@ def _write_html(out, metrics, files):
         ("foot-skating ratio, naive crossfade", f"{sk['naive']['ratio_mean']:.4f}"),
         ("sliding speed in contact, synchronized", f"{sk['sync']['sliding_cm_s']:.2f} cm/s"),
         ("sliding speed in contact, naive crossfade", f"{sk['naive']['sliding_cm_s']:.2f} cm/s"),
+        *((f"{label}: GMD ratio at y = 0 / at the lowest toe, planted-foot slide"
+           + (", pops at release" if "pops" in row else ""),
+           f"{row['ratio_y0']:.4f} / {row['ratio_window']:.4f}, {row['slide_cm_s']:.2f} cm/s"
+           + (f", {row['pops']} of {row['releases']}" if "pops" in row else ""))
+          for label, row in ((lb, m["constraints"][lb]) for _, _, lb in CONSTRAINED)),
         ("frames blending RS with LS, synchronized", f"{100 * m['incompatible_blend_frames']['sync']:.2f} %"),
         ("frames blending RS with LS, naive crossfade", f"{100 * m['incompatible_blend_frames']['naive']:.2f} %"),
         ("start delay (median / p95 / max)", f"{d['median']:.3f} / {d['p95']:.3f} / {d['max']:.3f} s"),
@@ -1167,13 +1244,17 @@ def _write_html(out, metrics, files):
                     "clip's own clock), and below, its speed dτ/dt: below 1 the clip is slowed or "
                     "held, above 1 hurried, so the hold shows as a dip (the paper's Figure 10).",
         "footprints.png": "The same character's feet traced on the floor from above over the window, "
-                          "each version side by side (left foot blue, right orange; a dot per frame "
-                          "in contact; ringed red where a foot in contact slides faster than 0.5 m/s).",
+                          "each version side by side: raw synchronized and naive crossfade, then "
+                          "synchronized with the support lock its synchronized support drives, and "
+                          "naive with the lock driven by contacts detected on its pose (left foot "
+                          "blue, right orange; a dot per frame in contact; ringed red where a foot "
+                          "in contact slides faster than 0.5 m/s).",
         "feet.png": f"Foot heights and horizontal foot speed in contact of character "
                     f"{m.get('feet_character')}: {m.get('feet_character_rule', '')} (the paper's Figure 12).",
         "skating.png": "GMD foot-skating ratio of every sampled character, every version.",
         "preview.gif": "Stick figures seen from the side, one row per version; characters at evenly "
-                       "spaced quantiles of the skating gain (naive minus synchronized), so neither "
+                       "spaced quantiles of the skating gain (naive + contact lock minus synchronized "
+                       "+ support lock), so neither "
                        "the best nor the worst case. Left leg blue, right leg orange; a foot dot "
                        "turns red when it slides on the floor (below 5 cm, faster than 0.5 m/s).",
         "delays.png": "Start delays: from each start request to its join.",
@@ -1202,7 +1283,8 @@ figcaption {{ font-size: 90%; color: #555; }}
 <h1>crowdsync demo</h1>
 <p>{m['characters']:,} characters switching between the clips at random, synchronized by
 crowdsync's crowd engine, against a naive crossfade of the same clips with the same blend
-weights. Machine: {html.escape(m['machine'])}. Figures are in <a href="metrics.json">metrics.json</a>.</p>
+weights, each raw and with the support constraints (a planted foot held where it touched
+down, the root following the support, the other planted leg by two-bone IK). Machine: {html.escape(m['machine'])}. Figures are in <a href="metrics.json">metrics.json</a>.</p>
 <table>
 {table}
 </table>

@@ -147,6 +147,7 @@ def animate(sim: dict, fps: float, *, progress: bool = True):
     out["rate"] = np.zeros((n, frames), np.float32)
     out["state"] = np.zeros((n, frames), np.int8)
     out["smoothed"] = np.zeros((n, frames), np.float32)
+    out["support"] = np.zeros((n, frames), np.int8)
     issued = np.full((n, a), -1, np.int64)
     starts = [[] for _ in range(n)]
     fr = None
@@ -161,13 +162,14 @@ def animate(sim: dict, fps: float, *, progress: bool = True):
         state, fr = crowd.step(state, cmds, dt, rate)
         jax.block_until_ready(fr)
         step_s += time.perf_counter() - t1
-        clip, tau, w, neu, r, joined, dropped = jax.device_get(
-            (fr.clip, fr.motion_time, fr.weight, fr.neutral, fr.rate, fr.joined, fr.dropped))
+        clip, tau, w, neu, r, joined, dropped, sup = jax.device_get(
+            (fr.clip, fr.motion_time, fr.weight, fr.neutral, fr.rate, fr.joined, fr.dropped, fr.support))
         out["clip"][:, k] = clip
         out["motion_time"][:, k] = tau
         out["weight"][:, k] = w
         out["neutral"][:, k] = neu
         out["rate"][:, k] = r
+        out["support"][:, k] = sup
         out["state"][:, k] = ctl.state
         out["smoothed"][:, k] = ctl.smoothed
         out["requested"][:, k] = np.where(joined & (issued >= 0), issued, -1)
@@ -248,6 +250,23 @@ def pose_on_tracks(anim: dict, tracks, agents: np.ndarray, fps: float, *, naive:
     return np.asarray(P.to_world(local, root, heading, scale[:, None]))
 
 
+def _constraint_rows(locks: dict) -> dict:
+    """The four versions of :func:`crowdsync.compare_locks` as rows of plain numbers."""
+    rows = {}
+    for key, kind, label in (("synchronized", "lock", "synchronized + support lock"),
+                             ("naive", "lock", "naive + contact lock"),
+                             ("synchronized", "raw", "synchronized raw"), ("naive", "raw", "naive raw")):
+        m = locks[key][kind]
+        row = {"ratio_y0": m["ratio_y0"], "ratio_window": m["ratio_window"]}
+        if kind == "lock":
+            row.update(slide_cm_s=m["slide_cm_s"], locked_foot_frames=m["locked"], misses=m["misses"],
+                       releases=len(m["gaps_m"]), pops=m["pops"], drift_max_m=m["drift_max_m"])
+        else:
+            row["slide_cm_s"] = locks[key]["lock"]["slide_raw_cm_s"]
+        rows[label] = row
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -285,14 +304,28 @@ def main(argv=None) -> int:
     feet = cs.builtin_motions()["walk"].feet
     raw = (sim["pos"], sim["heading"])
     smooth = smooth_tracks(sim["pos"], sim["heading"], fps, anim["controller"].smoothing)
-    skating = {}
+    norm = anim["library"].clips[0].poses  # the skeleton the clips are posed on
+    legs = cs.make_leg_joints(norm.feet, norm.parents)
+    skating, constraints = {}, {}
     for track_name, tracks in (("smoothed_tracks", smooth), ("raw_tracks", raw)):
-        res = {}
+        res, posed = {}, {}
         for version, naive in (("sync", False), ("naive", True)):
-            pos = pose_on_tracks(anim, tracks, who, fps, naive=naive)
+            pos = posed[version] = pose_on_tracks(anim, tracks, who, fps, naive=naive)
             res[version] = (pos, cs.skating_ratio(pos, fps, feet, floor=0.0),
                             cs.sliding_speed(pos, fps, feet, floor=0.0))
         skating[track_name] = res
+        # The constraint stage on the same tracks: synchronized with the lock its support
+        # drives, naive with the lock driven by contacts detected on its pose. The stage
+        # anchors the root on the planted foot and restores the track while no foot is
+        # planted; drift_max_m says how far a character left its agent's track.
+        t1 = time.perf_counter()
+        locks = cs.compare_locks(posed["sync"], anim["support"][who], posed["naive"], legs, dt=1.0 / fps,
+                                 scale=anim["controller"].scale[who], feet=feet)
+        constraints[track_name] = _constraint_rows(locks)
+        constraints[track_name]["wall_s"] = time.perf_counter() - t1
+        if track_name == "smoothed_tracks":
+            con_s = locks["synchronized"]["lock"]["positions"]
+            con_n = locks["naive"]["lock"]["positions"]
     pos_s, sk_s, sl_s = skating["smoothed_tracks"]["sync"]
     pos_n, sk_n, sl_n = skating["smoothed_tracks"]["naive"]
     frames = sim["speed"].shape[0]
@@ -323,6 +356,7 @@ def main(argv=None) -> int:
                        for version, r in res.items()}
                for track, res in skating.items()},
         },
+        "constraints": constraints,
         "controller": {
             "starts_per_agent_second": starts_per_s, "min_seconds_between_starts": min_gap,
             "rate_min": finite(anim["rate"].min()), "rate_max": finite(anim["rate"].max()),
@@ -333,12 +367,17 @@ def main(argv=None) -> int:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    # A representative agent: the median of the sample for the skating gain (not a best case).
-    gain = sk_n.ratio - sk_s.ratio
+    # A representative agent: the median of the sample for the skating gain of the
+    # constrained pair (not a best case).
+    gain = (cs.skating_ratio(con_n, fps, feet, floor=0.0).ratio
+            - cs.skating_ratio(con_s, fps, feet, floor=0.0).ratio)
     i = int(np.argsort(gain, kind="stable")[(gain.size - 1) // 2])
-    fig = csplot.plot_feet(pos_s[i], pos_n[i], fps, feet)
+    fig = csplot.plot_feet({"synchronized": pos_s[i], "naive crossfade": pos_n[i],
+                            "synchronized + support lock": con_s[i], "naive + contact lock": con_n[i]},
+                           fps=fps, feet=feet, floor=0.0)
     fig.suptitle(f"agent {int(who[i])} on its (smoothed) JuPedSim track, the median of the "
-                 f"{who.size} sampled agents for naive minus synchronized skating", fontsize="medium")
+                 f"{who.size} sampled agents for naive + contact lock minus synchronized + support lock "
+                 "skating", fontsize="medium")
     fig.savefig(out / "feet.png", dpi=90)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
@@ -401,6 +440,18 @@ def main(argv=None) -> int:
         print(f"  foot skating on {who.size} agents' {label} (GMD, 20 fps): synchronized "
               f"{sk[track]['sync']['ratio_mean']:.4f} ({sk[track]['sync']['sliding_cm_s']:.1f} cm/s), naive "
               f"{sk[track]['naive']['ratio_mean']:.4f} ({sk[track]['naive']['sliding_cm_s']:.1f} cm/s)")
+    for track, label in (("smoothed_tracks", "smoothed tracks"), ("raw_tracks", "raw tracks")):
+        print(f"  support constraints on the {label} (GMD at y = 0 | at the lowest toe; planted-foot slide; "
+              f"pops at release; farthest from the track):")
+        for name, row in constraints[track].items():
+            if not isinstance(row, dict):
+                continue
+            line = (f"    {name:<28} {row['ratio_y0']:.4f} | {row['ratio_window']:.4f}  "
+                    f"slide {row['slide_cm_s']:.2f} cm/s")
+            if "pops" in row:
+                line += (f"  pops {row['pops']} of {row['releases']} releases  "
+                         f"drift max {100 * row['drift_max_m']:.1f} cm")
+            print(line)
     print(f"  controller: {c['starts_per_agent_second']:.3f} starts per agent-second, at least "
           f"{c['min_seconds_between_starts']:.2f} s apart; rate in [{c['rate_min']:.2f}, {c['rate_max']:.2f}]; "
           f"root speed within 10 % on {100 * c['share_of_moving_frames_within_10pct']:.1f} % of moving frames")

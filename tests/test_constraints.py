@@ -15,6 +15,9 @@ DT = 1.0 / FPS
 HOLD = 1e-3  # m: a planted foot stays within 1 mm of its lock
 EXACT = 2e-5  # relative bone lengths (float32)
 SAME = 1e-5  # m: two evaluations of the same float32 computation
+BATCH = 5e-4  # m: the same float32 stage vmapped over a batch of 4 or alone: XLA rounds the batch
+#               differently in the last bits, and a near-straight knee's IK turns that into up to
+#               0.13 mm on a few knee coordinates (4 of 12 960 on the walk->run below)
 
 
 @functools.lru_cache(maxsize=None)
@@ -251,5 +254,13 @@ def test_compare_locks_on_a_small_crowd():
     assert res["synchronized"]["lock"]["positions"].shape == crowd.shape
     assert res["synchronized"]["lock"]["locked"] > 0
     assert res["synchronized"]["lock"]["slide_cm_s"] >= 0.0
+    # The crowd goes through the stage in one vmapped call: the same as each character alone.
+    for i in range(2):
+        one, _ = cs.constrain_clip(crowd[i], legs, dt=DT, scale=scale, support=sup, contacts="flight")
+        np.testing.assert_allclose(res["synchronized"]["lock"]["positions"][i], np.asarray(one), atol=BATCH)
+        alone, _ = cs.constrain_clip(naive[i], legs, dt=DT, scale=scale)
+        np.testing.assert_allclose(res["naive"]["lock"]["positions"][i], np.asarray(alone), atol=BATCH)
+    raw = res["synchronized"]["lock"]["slide_raw_cm_s"]
+    assert raw > res["synchronized"]["lock"]["slide_cm_s"]   # the lock slows the planted feet
     with pytest.raises(ValueError, match="synchronized, naive, support"):
         cs.compare_locks(crowd, sup, naive, legs, dt=DT, scale=scale, feet=feet)

@@ -518,6 +518,12 @@ def _clip(positions, support, legs, prm, dt, scale, contacts):
     return out, rep
 
 
+@functools.partial(jax.jit, static_argnames=("legs", "contacts"))
+def _crowd_clip(positions, support, legs, prm, dt, scale, contacts):
+    """:func:`_clip` vmapped over ``S`` characters (``[S, F, J, 3]``, ``[S, F]``, ``[S]``)."""
+    return jax.vmap(lambda p, s, sc: _clip(p, s, legs, prm, dt, sc, contacts))(positions, support, scale)
+
+
 def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, contacts: str = "none",
                    params: ConstraintParams | None = None):
     """The stage over a whole clip, frame after frame (offline; the same as calling
@@ -642,7 +648,8 @@ def compare_locks(synchronized, support, naive, legs: LegJoints, *, dt: float, s
 
     Returns:
       ``{"synchronized" | "naive": {"raw" | "lock": dict(ratio_y0, ratio_window, ...)}}``,
-      ``"lock"`` with the pooled :func:`constraint_metrics` (``slide_cm_s``, ``pops``,
+      ``"lock"`` with the pooled :func:`constraint_metrics` (``slide_cm_s``, ``slide_raw_cm_s``
+      (the raw pose's toe speed on the same locked frames), ``pops``,
       ``gaps_m``, ``misses``, ``locked``, ``drift_max_m``) and the constrained positions
       under ``"positions"`` (``float32[S, F, J, 3]``).
     """
@@ -661,20 +668,41 @@ def compare_locks(synchronized, support, naive, legs: LegJoints, *, dt: float, s
         return dict(ratio_y0=float(np.mean(skating_ratio(p, fps, feet, floor=0.0).ratio)),
                     ratio_window=float(np.mean(skating_ratio(p, fps, feet).ratio)))
 
+    if not isinstance(legs, LegJoints):
+        raise TypeError(f"legs: expected a LegJoints (make_leg_joints), got {type(legs).__name__}")
+    if not np.issubdtype(sup.dtype, np.integer):
+        raise TypeError(f"support: phase codes must be integers, got dtype {sup.dtype}")
+    if sup.size and (sup.min() < 0 or sup.max() > int(Phase.ERR)):
+        bad = sup[(sup < 0) | (sup > int(Phase.ERR))][0]
+        raise ValueError(f"support: phase code {int(bad)} out of range [0, 5)")
+    prm = ConstraintParams() if params is None else params
+    # Both crowds in one vmapped call (the same as constrain_clip on each character): the
+    # naive one with a support of flight everywhere, which "flight" and "union" both replace
+    # by the contacts detected on the pose (the lock constrain_clip drives without a support).
+    mode = "flight" if _check_mode(contacts) == "none" else contacts
+    s = sync.shape[0]
+    drive = np.concatenate([sup, np.full(sup.shape, int(Phase.FL))]).astype(np.int8)
+    done2, reps2 = _crowd_clip(jnp.asarray(np.concatenate([sync, nai])), jnp.asarray(drive), legs, prm,
+                               jnp.float32(dt), jnp.asarray(np.concatenate([sc, sc])),
+                               mode if contacts != "none" else "none")
+    if contacts == "none":  # the naive half needs the detected contacts
+        done_n, reps_n = _crowd_clip(jnp.asarray(nai), jnp.asarray(drive[s:]), legs, prm, jnp.float32(dt),
+                                     jnp.asarray(sc), mode)
+        done2 = jnp.concatenate([done2[:s], done_n])
+        reps2 = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[:s], b]), reps2, reps_n)
+    done2, reps2 = np.asarray(done2), jax.tree_util.tree_map(np.asarray, reps2)
     out = {}
-    for name, pos, drive in (("synchronized", sync, sup), ("naive", nai, None)):
-        done, mets = [], []
-        for i in range(pos.shape[0]):
-            o, rep = constrain_clip(pos[i], legs, dt=dt, scale=float(sc[i]), params=params,
-                                    support=None if drive is None else drive[i], contacts=contacts)
-            o = np.asarray(o)
-            done.append(o)
-            mets.append(constraint_metrics(pos[i], o, rep, fps, legs))
-        done = np.stack(done)
+    for name, pos, part in (("synchronized", sync, slice(0, s)), ("naive", nai, slice(s, 2 * s))):
+        done = done2[part]
+        reps = jax.tree_util.tree_map(lambda x: x[part], reps2)
+        mets = [constraint_metrics(pos[i], done[i], jax.tree_util.tree_map(lambda x: x[i], reps), fps, legs)
+                for i in range(pos.shape[0])]
         n = sum(m["locked"] for m in mets)
         gaps = [g for m in mets for g in m["gaps_m"]]
         lock = dict(ratios(done), locked=n, misses=sum(m["misses"] for m in mets),
                     slide_cm_s=sum(m["slide_cm_s"] * m["locked"] for m in mets if m["locked"]) / max(n, 1),
+                    slide_raw_cm_s=sum(m["slide_raw_cm_s"] * m["locked"] for m in mets if m["locked"])
+                    / max(n, 1),
                     gaps_m=gaps, pops=sum(m["pops"] for m in mets),
                     drift_max_m=max(m["drift_max_m"] for m in mets), positions=done)
         out[name] = dict(raw=ratios(pos), lock=lock)
