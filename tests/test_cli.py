@@ -95,6 +95,19 @@ def test_demo_writes_every_report_file(report):
     assert "crowd" in stderr and "100%" in stderr
 
 
+def test_demo_compares_the_constraint_stage(report):
+    """Synchronized + support lock against naive + contact lock, each raw, in metrics and summary."""
+    out, stdout, _ = report
+    m = json.loads((out / "metrics.json").read_text())["constraints"]
+    for lock, raw in (("synchronized + support lock", "synchronized raw"), ("naive + contact lock", "naive raw")):
+        for key in ("ratio_y0", "ratio_window"):
+            assert 0.0 <= m[lock][key] <= m[raw][key] <= 1.0, (lock, key)
+        assert 0 <= m[lock]["pops"] <= m[lock]["releases"] and m[lock]["locked_foot_frames"] > 0
+        assert m[lock]["release_gap_mean_m"] >= 0.0 and m[lock]["release_gap_p95_m"] >= 0.0
+        assert f"{lock:<28} {m[lock]['ratio_y0']:.4f} | {m[lock]['ratio_window']:.4f}" in stdout
+        assert f"{raw:<28} {m[raw]['ratio_y0']:.4f}" in stdout
+
+
 def test_demo_timeline_replays_the_crowd(report):
     """The timeline plot replays one character's commands through synchronize: same weights."""
     m = json.loads((report[0] / "metrics.json").read_text())

@@ -51,3 +51,14 @@ def test_jupedsim_crowd_small(tmp_path, tmp_path_factory):
         for version in ("sync", "naive"):
             assert 0.0 <= m["skating"][track][version]["ratio_mean"] <= 1.0
     assert "foot skating" in r.stdout and "controller" in r.stdout
+    # The constraint stage on both tracks: every version measured, the locks on top of the raw.
+    for track in ("smoothed_tracks", "raw_tracks"):
+        rows = m["constraints"][track]
+        for lock, raw in (("synchronized + support lock", "synchronized raw"),
+                          ("naive + contact lock", "naive raw")):
+            for key in ("ratio_y0", "ratio_window"):
+                assert 0.0 <= rows[lock][key] <= rows[raw][key] <= 1.0, (track, lock, key)
+            assert 0 <= rows[lock]["pops"] <= rows[lock]["releases"]
+            assert rows[lock]["locked_foot_frames"] > 0
+            assert 0.0 <= rows[lock]["slide_cm_s"] < rows[raw]["slide_cm_s"]
+    assert "synchronized + support lock" in r.stdout and "naive + contact lock" in r.stdout
