@@ -26,7 +26,8 @@ outgoing clip and starts the incoming one at equal priority; a *layered* one-sho
 kick) starts at priority 2 over the walk, which keeps playing, and stops itself at its
 clip's end. Each transition is run at ``--offsets`` request times spread over the
 outgoing clip's cycle, ``t = 2 s + j·C/K``, so the phase at which it is requested varies.
-Timelines run 8 s at 60 fps; crowdsync uses its defaults (``entry="first"``, window 5).
+Timelines run 8 s at 60 fps; crowdsync uses its defaults (``entry="same"``, window 5;
+``--entry first|best``; ``--join-vote``: its ``join_vote`` option).
 
 **When a switch stops the outgoing clip.** The baselines join every start at once, so
 their stop is at the request, which is also the join. crowdsync may delay a join until it
@@ -73,8 +74,11 @@ traced to shifted steps.
 method): each method's posed character also goes through the support constraints after
 blending. The baselines' locks come from contacts detected on their own blended pose
 (:func:`crowdsync.contact_support`: what an engine without phase synchronization can do);
-crowdsync's from its synchronized support (``Timeline.support``), contacts filling in only
-where the support is ``FL`` (``crowdsync U``: any foot the support or the contacts plant;
+crowdsync's from its synchronized support (``Timeline.support``), contacts filling in
+where the support is ``FL`` and (as ``"union"``) on frames where the neutral stand is blended
+in, since the stand is not part of the synchronized support (``--no-stand-contacts``: only
+where it is ``FL``; ``--lock NAME=VALUE``: other ``ConstraintParams``, for every method)
+(``crowdsync U``: any foot the support or the contacts plant;
 ``cs:same``: the counterfactual timing with the support lock). Reported per method and per
 group (gait switches: cycle to cycle; one-shots: layered, or a switch to a non-cyclic clip;
 stand transitions), raw and with the stage: GMD at y = 0 and at the window datum (the
@@ -83,7 +87,28 @@ stage), every release's gap (what the ease-out gives back: mean, p95, count abov
 lock that pins a foot far from its pose cannot hide), IK misses (locked foot-frames more
 than 2 cm short), lengthened legs, and the root's drift from its intended trajectory.
 
-    python benchmarks/foot_skating.py [--quick] [--offsets K] [--entry first|best]
+**Measured** (``--join-vote``, 64 runs, 2-core shared machine, 316 s; GMD at y = 0 / window
+datum; pops: release gaps above 5 cm; IK misses; drift mean / max):
+
+================== ============= ============= ============= ============= ==== ====== =============
+method             gait switches one-shots     stand         overall       pops IK     drift (cm)
+================== ============= ============= ============= ============= ==== ====== =============
+naive + lock       0.039 / 0.157 0.009 / 0.050 0.025 / 0.025 0.021 / 0.085 80   5.84 % 10.0 / 32.1
+normalized + lock  0.019 / 0.113 0.009 / 0.050 0.025 / 0.025 0.014 / 0.070 79   4.28 % 10.9 / 28.4
+marker + lock      0.022 / 0.080 0.009 / 0.050 0.025 / 0.025 0.015 / 0.058 71   2.79 % 11.3 / 28.7
+crowdsync + lock   0.011 / 0.065 0.008 / 0.029 0.025 / 0.025 0.010 / 0.041 55   2.43 % 14.1 / 41.9
+crowdsync raw      0.031 / 0.115 0.115 / 0.185 0.117 / 0.117 0.086 / 0.155
+================== ============= ============= ============= ============= ==== ====== =============
+
+Met: gait switches <= 0.015 / 0.065, overall <= 0.8x the best baseline + lock at both
+datums, one-shots no worse, IK misses <= 3 %. Not met: pops <= 25 (55; 15 in gait
+switches), raw crowdsync <= 0.060 (0.086; 0.072 without ``join_vote``). The gaps come from
+locks the blend walks away from (different strides, the mirror walk, the jump, the kick);
+``--lock follow_speed=0.1`` cuts crowdsync's pops to 45 (marker 71 -> 57) for a locked-toe
+slide of 7.9 instead of 5.6 cm/s.
+
+    python benchmarks/foot_skating.py [--quick] [--offsets K] [--entry first|best|same] [--join-vote]
+        [--lock NAME=VALUE ...] [--no-stand-contacts] [--datum floor|window]
         [--stop-on-join | --stop-at-request] [--only NAME ...] [--out DIR] [--mocap DIR]
 
 Writes ``DIR/foot_skating.json`` and ``DIR/foot_skating.png`` (default ``benchmarks/out``).
@@ -119,6 +144,7 @@ FADE = 0.3
 LEAD = 2.0
 TAIL = 0.5
 SLOTS = 2  # no transition of the suite plays more than two actions at once
+FLOOR = 0.0  # height datum of the metric (--datum window: None, the lowest toe in the window)
 
 # Cyclic gaits: (clip name, file, extract_cycle arguments).
 CYCLES = {
@@ -410,7 +436,7 @@ def skating_by_frame(pb: B.Playback, library, positions, frames: slice, eps: flo
     An interval (20 fps: frames ``3i .. 3i+3`` of the window) takes the first category in
     :data:`CATEGORIES` order that any of its frames has.
     """
-    sk = cs.skating_ratio(np.asarray(positions)[frames], FPS, B.COMMON_FEET, floor=0.0).skating
+    sk = cs.skating_ratio(np.asarray(positions)[frames], FPS, B.COMMON_FEET, floor=FLOOR).skating
     w = pb.weight[frames] > eps
     ph = phases_of(pb, library)[frames]
     two = w.sum(1) >= 2
@@ -426,6 +452,10 @@ def skating_by_frame(pb: B.Playback, library, positions, frames: slice, eps: flo
     return out
 
 
+LOCK_PARAMS = None
+"""The constraint stage's parameters, the same for every method (None: the library's
+defaults; ``--lock NAME=VALUE`` changes them)."""
+
 LEGS = cs.make_leg_joints(B.COMMON_FEET, COMMON_PARENTS)
 """The common joint set's legs, for the constraint stage."""
 
@@ -436,6 +466,11 @@ the support is ``FL`` (which plants nothing: the algebra makes a blend ``FL`` as
 motion is in flight). ``"union"`` (any foot the support or the contacts plant) is reported
 beside it."""
 
+STAND_CONTACTS = True
+"""crowdsync's lock also takes the contacts detected on the pose (as ``"union"``) on frames
+where the neutral stand is blended in: the stand stands in double support but is not part
+of the synchronized support (``--no-stand-contacts``: the support alone there)."""
+
 
 def locked(pb: B.Playback, positions, frames: slice, scale: float, params=None,
            contacts: str = SUPPORT_CONTACTS) -> dict:
@@ -445,6 +480,9 @@ def locked(pb: B.Playback, positions, frames: slice, scale: float, params=None,
     Measured on ``frames``: GMD at both datums and :func:`crowdsync.constraint_metrics`."""
     tl = pb.timeline
     kw = dict(support=np.asarray(tl.support), contacts=contacts) if tl is not None else {}
+    if tl is not None and STAND_CONTACTS:
+        kw["union"] = np.asarray(pb.neutral) > 1e-3
+    params = LOCK_PARAMS if params is None else params
     out, rep = cs.constrain_clip(positions, LEGS, dt=1.0 / FPS, scale=scale, params=params, **kw)
     out = np.asarray(out)
     return dict(B.measure(out, FPS, frames=frames), window=B.measure(out, FPS, frames=frames, floor=None),
@@ -453,8 +491,9 @@ def locked(pb: B.Playback, positions, frames: slice, scale: float, params=None,
 
 
 def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: str = "first",
-                   primary: str = "stop_on_join"):
-    """Every method and crowdsync variant on one transition at ``offsets`` request times."""
+                   primary: str = "stop_on_join", sync_kw: dict | None = None):
+    """Every method and crowdsync variant on one transition at ``offsets`` request times
+    (``sync_kw`` go to :func:`crowdsync.synchronize`, e.g. ``join_vote``)."""
     period = clips[tr.a].total if tr.a else clips["stand"].total
     scale = clips[tr.a or tr.b].poses.leg_length
     periods = [c.total if c.cyclic else np.inf for c in library.clips]
@@ -462,7 +501,7 @@ def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: s
     for j in range(offsets):
         t = round(LEAD + j * period / offsets, 4)
         pbs = B.play_all(library, tr.schedule(t, entry), duration=DURATION, fps=FPS, slots=SLOTS, methods=BASELINES)
-        cs_runs = {v: crowdsync_playback(library, tr, t, entry, v) for v in VARIANTS}
+        cs_runs = {v: crowdsync_playback(library, tr, t, entry, v, **(sync_kw or {})) for v in VARIANTS}
         k0 = int(math.ceil(t * FPS - 1e-6))
         # One window for every method and variant, so the baselines have one figure.
         every = list(pbs.values()) + [pb for pb, _, _ in cs_runs.values()]
@@ -474,14 +513,14 @@ def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: s
 
         def measured(pb):
             pos = B.pose(pb, poses, library, scale=scale)
-            out = B.measure(pos, FPS, frames=frames)
+            out = B.measure(pos, FPS, frames=frames, floor=FLOOR)
             out["window"] = B.measure(pos, FPS, frames=frames, floor=None)
             out["lock"] = locked(pb, pos, frames, scale)
             if pb.timeline is not None:
                 out["lock_union"] = locked(pb, pos, frames, scale, contacts="union")
             out["by_frame"] = skating_by_frame(pb, library, pos, frames)
             out["clip_speed_root"] = B.measure(B.pose(pb, poses, library, scale=scale, warp_root=False), FPS,
-                                               frames=frames)
+                                               frames=frames, floor=FLOOR)
             return out
 
         for m, pb in pbs.items():
@@ -704,14 +743,23 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--quick", action="store_true", help=f"only {', '.join(QUICK)}, one request time each")
     ap.add_argument("--offsets", type=int, default=None, help="request times per transition (default 4; 1 with --quick)")
     ap.add_argument("--only", nargs="+", default=None, help="transitions to run (names)")
-    ap.add_argument("--entry", choices=("first", "best"), default="first",
-                    help="crowdsync's entry rule for cyclic incoming clips (default: the paper's 'first')")
+    ap.add_argument("--entry", choices=("first", "best", "same"), default="same",
+                    help="crowdsync's entry rule for cyclic incoming clips (default: the library's 'same'; "
+                    "the paper's is 'first')")
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--stop-on-join", dest="mode", action="store_const", const="stop_on_join",
                       help="primary mode (default): crowdsync's outgoing clip stops when the incoming one joins")
     mode.add_argument("--stop-at-request", dest="mode", action="store_const", const="stop_at_request",
                       help="primary mode: the outgoing clip stops at the request (the stand fills a delayed join)")
     ap.set_defaults(mode="stop_on_join")
+    ap.add_argument("--join-vote", action="store_true",
+                    help="crowdsync's join_vote option: a one-shot joining at a step's start plays its own durations")
+    ap.add_argument("--lock", nargs="+", default=[], metavar="NAME=VALUE",
+                    help="constraint-stage parameters (crowdsync.ConstraintParams), the same for every method")
+    ap.add_argument("--no-stand-contacts", dest="stand_contacts", action="store_false",
+                    help="crowdsync's lock: no detected contacts where the neutral stand is blended in")
+    ap.add_argument("--datum", choices=("floor", "window"), default="floor",
+                    help="height datum: y = 0 (default) or the lowest toe in the window (the metric's default)")
     ap.add_argument("--mocap", type=pathlib.Path, default=DEFAULT_MOCAP, help="shared mocap folder")
     ap.add_argument("--out", type=pathlib.Path, default=HERE / "out", help="output folder")
     return ap
@@ -725,6 +773,14 @@ def main(argv=None):
         ap.error(f"--offsets: {offsets} must be >= 1")
     suite = select(ap, args)
     primary = args.mode
+    global FLOOR, LOCK_PARAMS, STAND_CONTACTS
+    STAND_CONTACTS = args.stand_contacts
+    try:
+        lock = {k: float(v) for k, v in (a.split("=", 1) for a in args.lock)}
+        LOCK_PARAMS = cs.ConstraintParams(**lock) if lock else None
+    except (ValueError, TypeError) as e:
+        ap.error(f"--lock: {args.lock}: {e}")
+    FLOOR = None if args.datum == "window" else 0.0
 
     t_start = time.perf_counter()
     library, clips, info = load_library(args.mocap, suite)
@@ -734,7 +790,8 @@ def main(argv=None):
     results = []
     for tr in suite:
         t0 = time.perf_counter()
-        results.append(run_transition(tr, library, poses, clips, offsets, args.entry, primary))
+        results.append(run_transition(tr, library, poses, clips, offsets, args.entry, primary,
+                                      dict(join_vote=args.join_vote)))
         print(f"  {tr.name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     every_run = [run for r in results for run in r["runs"]]
     overall = {m: pool([run[m] for run in every_run]) for m in B.METHODS}
@@ -778,7 +835,7 @@ def main(argv=None):
 
     print(f"Foot skating, {len(suite)} transitions x {offsets} request times; timelines {FPS:g} fps, "
           f"metric at 20 fps (GMD), height datum y = 0 (each clip's floor), toes measured; crowdsync entry "
-          f"{args.entry!r}. cs:join: the outgoing clip stops when the incoming one joins (default); cs:request: "
+          f"{args.entry!r}, join_vote {args.join_vote}. cs:join: the outgoing clip stops when the incoming one joins (default); cs:request: "
           f"at the request; cs:same: counterfactual, stop on join and a same-support entry (rotated cycles). "
           f"The baselines join at once: their stop is at the request in every mode.")
     print(table(results, overall, overall_modes, primary))
@@ -824,7 +881,8 @@ def main(argv=None):
                     "estimate of its whole take) moved to 0 before normalization; same for all methods",
                     measured_joints="toes (common joint set)", root="warp-aware (velocity x dtau/dt)",
                     window="request to 0.5 s after the last frame where any method or variant blends",
-                    crowdsync=dict(entry=args.entry, window=5, max_start_delay=16, mode=primary),
+                    lock=dict((a.split('=', 1) for a in args.lock)), stand_contacts=args.stand_contacts,
+                    crowdsync=dict(entry=args.entry, join_vote=args.join_vote, window=5, max_start_delay=16, mode=primary),
                     same_support_entry="counterfactual: stop on join, incoming cycle rotated to the element whose "
                     "next 4 phases equal the outgoing clip's most often (not a library method)"),
         clips=info, transitions=results, overall=overall, overall_modes=overall_modes,

@@ -30,6 +30,8 @@ class CrowdConfig:
       idle_step, min_step: seconds (> 0).
       max_start_delay: retries of a pending start (``None``: forever).
       tension: cardinal spline tension in ``[0, 1)``.
+      join_vote: an action joining at a step's start votes on that step (a one-shot
+        plays its own element durations); False: the paper's frozen durations.
     """
 
     slots: int = 4
@@ -38,6 +40,7 @@ class CrowdConfig:
     min_step: float = 0.02
     max_start_delay: int | None = 16
     tension: float = 0.0
+    join_vote: bool = False
 
     def __post_init__(self):
         V.check_int("slots", self.slots, minimum=1)
@@ -46,12 +49,15 @@ class CrowdConfig:
         V.check_float("min_step", self.min_step, positive=True)
         V.check_max_start_delay(self.max_start_delay)
         V.check_tension(self.tension)
+        if not isinstance(self.join_vote, (bool, np.bool_)):
+            raise TypeError(f"join_vote: expected a bool, got {self.join_vote!r}")
 
     def params(self, dtype=jnp.float32) -> E.Params:
         return E.Params(idle_step=jnp.asarray(self.idle_step, dtype),
                         min_step=jnp.asarray(self.min_step, dtype),
                         max_start_delay=jnp.asarray(V.check_max_start_delay(self.max_start_delay), jnp.int32),
-                        tension=jnp.asarray(self.tension, dtype))
+                        tension=jnp.asarray(self.tension, dtype),
+                        join_vote=jnp.asarray(bool(self.join_vote)))
 
 
 def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer):
@@ -125,6 +131,8 @@ class Crowd:
       max_start_delay: boundaries a pending start retries before it is dropped (default
         16; 0: only its first try; None: forever).
       tension: warp spline tension in ``[0, 1)`` (default 0).
+      join_vote: an action joining at a step's start votes on that step, so a one-shot
+        plays its own element durations (default False: the paper's frozen durations).
       buffer: how many characters one round of the full frame step handles (those with
         commands or crossing a step boundary; the others take a cheap path). Default
         ``max(64, N // 8)``; more busy characters take more rounds. ``0`` runs the full
@@ -140,11 +148,12 @@ class Crowd:
 
     def __init__(self, library: ClipLibrary, num_characters: int, *, slots: int = 4,
                  window: int = 5, idle_step: float = 0.25, min_step: float = 0.02,
-                 max_start_delay: int | None = 16, tension: float = 0.0, buffer: int | None = None):
+                 max_start_delay: int | None = 16, tension: float = 0.0, buffer: int | None = None,
+                 join_vote: bool = False):
         if not isinstance(library, ClipLibrary):
             raise TypeError(f"library: expected a crowdsync.ClipLibrary, got {type(library).__name__}")
         self.num_characters = V.check_int("num_characters", num_characters, minimum=1)
-        self.config = CrowdConfig(slots, window, idle_step, min_step, max_start_delay, tension)
+        self.config = CrowdConfig(slots, window, idle_step, min_step, max_start_delay, tension, join_vote)
         self._library = library
         self._clip_tau0 = None
         if buffer is None:
@@ -168,7 +177,7 @@ class Crowd:
         self._clip_tau0 = None
 
     def set_params(self, **kw) -> None:
-        """Changes ``idle_step``, ``min_step``, ``max_start_delay`` or ``tension`` (traced:
+        """Changes ``idle_step``, ``min_step``, ``max_start_delay``, ``tension`` or ``join_vote`` (traced:
         nothing recompiles)."""
         self.config = dataclasses.replace(self.config, **kw)
 
@@ -193,7 +202,7 @@ class Crowd:
         return self.commands()
 
     def commands(self, *, start=None, clip=None, priority=1.0, fade_in=0.2, fade_out=0.2,
-                 entry="first", stop=None, stop_fade=None, reset=None) -> E.Commands:
+                 entry="same", stop=None, stop_fade=None, reset=None) -> E.Commands:
         """Builds and validates one frame's command batch (host side, NumPy).
 
         Args:
@@ -201,8 +210,10 @@ class Crowd:
           clip: ``int[N, A]`` (or broadcastable) clip ids or a clip name for every start.
           priority: ``float[N, A]`` finite priorities (higher wins).
           fade_in, fade_out: ``float[N, A]`` seconds, finite and >= 0.
-          entry: ``"first"`` or ``"best"`` (cyclic clips only), or a ``bool[N, A]`` array
-            that is True for ``"best"``.
+          entry: ``"same"`` (default: a cyclic clip enters on the current support's foot),
+            ``"first"`` (the paper's: element 0), ``"best"`` (cyclic clips only), or an
+            ``int[N, A]`` array of their codes (0, 1, 2), or a ``bool[N, A]`` array that
+            is True for ``"best"`` and False for ``"first"``.
           stop: ``bool[N, A]`` slots to stop.
           stop_fade: ``float[N, A]`` the stops' fade-outs; NaN or None for the action's own.
           reset: ``bool[N]`` characters to return to idle.
@@ -233,10 +244,17 @@ class Crowd:
                 raise ValueError(f"{name}{list(i)}: {x[i]!r} must be >= 0")
         cyclic = np.array([c.cyclic for c in lib.clips] + [True] * (lib.capacity - len(lib)))
         if isinstance(entry, str):
-            best_flag = V.check_entry(entry)
-            best = np.full((n, a), best_flag)
+            code = np.full((n, a), V.check_entry(entry), np.int8)
+        elif np.asarray(entry).dtype == np.bool_:
+            code = np.where(V.check_array("entry", entry, (n, a), "bool"), 1, 0).astype(np.int8)
         else:
-            best = V.check_array("entry", entry, (n, a), "bool")
+            code = V.check_array("entry", entry, (n, a), "int")
+            bad = (code < 0) | (code >= len(V.ENTRIES))
+            if bad.any():
+                i = tuple(int(x) for x in np.argwhere(bad)[0])
+                raise ValueError(f"entry{list(i)}: {int(code[i])} is not an entry code (0 first, 1 best, 2 same)")
+            code = code.astype(np.int8)
+        best = code == 1
         bad = start & best & ~cyclic[np.clip(clip, 0, lib.capacity - 1)]
         if bad.any():
             i = tuple(int(x) for x in np.argwhere(bad)[0])
@@ -249,7 +267,7 @@ class Crowd:
             reset=jnp.asarray(reset), stop=jnp.asarray(stop), stop_fade=jnp.asarray(sf, jnp.float32),
             start=jnp.asarray(start), clip=jnp.asarray(clip, jnp.int32),
             priority=jnp.asarray(priority, jnp.float32), fade_in=jnp.asarray(fade_in, jnp.float32),
-            fade_out=jnp.asarray(fade_out, jnp.float32), best=jnp.asarray(best))
+            fade_out=jnp.asarray(fade_out, jnp.float32), entry=jnp.asarray(code))
 
     # --- stepping --------------------------------------------------------------------------
     def _rate(self, rate):
