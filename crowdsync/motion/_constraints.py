@@ -533,8 +533,9 @@ def _clip(positions, support, union, legs, prm, dt, scale, contacts):
 
 @functools.partial(jax.jit, static_argnames=("legs", "contacts"))
 def _crowd_clip(positions, support, legs, prm, dt, scale, contacts):
-    """:func:`_clip` vmapped over ``S`` characters (``[S, F, J, 3]``, ``[S, F]``, ``[S]``)."""
-    return jax.vmap(lambda p, s, sc: _clip(p, s, legs, prm, dt, sc, contacts))(positions, support, scale)
+    """:func:`_clip` vmapped over ``S`` characters (``[S, F, J, 3]``, ``[S, F]``, ``[S]``; no union)."""
+    union = jnp.zeros(support.shape[1:], bool)
+    return jax.vmap(lambda p, s, sc: _clip(p, s, union, legs, prm, dt, sc, contacts))(positions, support, scale)
 
 
 def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, contacts: str = "none",
