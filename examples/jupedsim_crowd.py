@@ -250,23 +250,6 @@ def pose_on_tracks(anim: dict, tracks, agents: np.ndarray, fps: float, *, naive:
     return np.asarray(P.to_world(local, root, heading, scale[:, None]))
 
 
-def _constraint_rows(locks: dict) -> dict:
-    """The four versions of :func:`crowdsync.compare_locks` as rows of plain numbers."""
-    rows = {}
-    for key, kind, label in (("synchronized", "lock", "synchronized + support lock"),
-                             ("naive", "lock", "naive + contact lock"),
-                             ("synchronized", "raw", "synchronized raw"), ("naive", "raw", "naive raw")):
-        m = locks[key][kind]
-        row = {"ratio_y0": m["ratio_y0"], "ratio_window": m["ratio_window"]}
-        if kind == "lock":
-            row.update(slide_cm_s=m["slide_cm_s"], locked_foot_frames=m["locked"], misses=m["misses"],
-                       releases=len(m["gaps_m"]), pops=m["pops"], drift_max_m=m["drift_max_m"])
-        else:
-            row["slide_cm_s"] = locks[key]["lock"]["slide_raw_cm_s"]
-        rows[label] = row
-    return rows
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -321,7 +304,9 @@ def main(argv=None) -> int:
         t1 = time.perf_counter()
         locks = cs.compare_locks(posed["sync"], anim["support"][who], posed["naive"], legs, dt=1.0 / fps,
                                  scale=anim["controller"].scale[who], feet=feet)
-        constraints[track_name] = _constraint_rows(locks)
+        from crowdsync import _demo as D  # the demo's table of the four versions
+
+        constraints[track_name] = D._constraint_table(locks)
         constraints[track_name]["wall_s"] = time.perf_counter() - t1
         if track_name == "smoothed_tracks":
             con_s = locks["synchronized"]["lock"]["positions"]
