@@ -765,12 +765,18 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv=None):
-    ap = parser()
-    args = ap.parse_args(argv)
+def request_offsets(ap, args) -> int:
+    """``--offsets`` (request times per transition), 1 with ``--quick``, else 4; checked."""
     offsets = args.offsets if args.offsets is not None else (1 if args.quick else 4)
     if offsets < 1:
         ap.error(f"--offsets: {offsets} must be >= 1")
+    return offsets
+
+
+def main(argv=None):
+    ap = parser()
+    args = ap.parse_args(argv)
+    offsets = request_offsets(ap, args)
     suite = select(ap, args)
     primary = args.mode
     global FLOOR, LOCK_PARAMS, STAND_CONTACTS

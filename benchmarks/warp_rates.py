@@ -96,9 +96,7 @@ def parser():
 def main(argv=None):
     ap = parser()
     args = ap.parse_args(argv)
-    offsets = args.offsets if args.offsets is not None else (1 if args.quick else 4)
-    if offsets < 1:
-        ap.error(f"--offsets: {offsets} must be >= 1")
+    offsets = fs.request_offsets(ap, args)
     entry = args.entry if args.entry is not None else fs.parser().get_default("entry")
     suite = fs.select(ap, args)
     library, clips, _ = fs.load_library(args.mocap, suite)
