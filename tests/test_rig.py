@@ -5,7 +5,7 @@ import glob
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -115,8 +115,22 @@ def rigs(draw):
     return parents, off, Q.quat_normalize(raw), root
 
 
+# Found by the explore profile: a 3.4 mm child beside a 1 m one (the prior drowned the
+# short child's hold on the twist when it was relative to the children's total weight).
+_SHORT_BESIDE_LONG = ([-1, 0, 0], np.array([[2 ** -9] * 3, [1.0, 2 ** -9, 2 ** -9], [2 ** -9] * 3]),
+                      np.full((3, 3, 4), 0.5), np.zeros((3, 3)))
+# Likewise two children 1 degree apart (the twist about them is weakly held).
+_TINY_BESIDE_LONG = ([-1, 0, 0], np.array([[2 ** -14] * 3, [1.0, 2 ** -14, 2 ** -14], [2 ** -14] * 3]),
+                     np.full((3, 3, 4), 0.5), np.zeros((3, 3)))
+_NEARLY_PARALLEL = ([-1, 0, 0], np.array([[0.9375] * 3, [0.921875, 0.9375, 0.9375], [0.9375] * 3]),
+                    np.full((3, 3, 4), 0.5), np.zeros((3, 3)))
+
+
 @NO_DEADLINE
 @given(rig=rigs())
+@example(rig=_SHORT_BESIDE_LONG)
+@example(rig=_NEARLY_PARALLEL)
+@example(rig=_TINY_BESIDE_LONG)
 def test_positions_to_rotations_round_trip(rig):
     parents, off, q, root = rig
     p = R.rotations_fk(q, off, root, parents)

@@ -10,7 +10,8 @@ positions (the built-in generator's clips): each joint's local rotation is the r
 that best takes the rest offsets of its children onto their measured directions in its
 parent's frame, a weighted orthogonal Procrustes (Kabsch) problem solved with Horn's
 quaternion eigenvector (1987), with a weak prior towards the identity (``1e-7`` of the
-data's weight). With several children that are rigid relative to each other the fit is
+children's hold on the twist, their second singular value, so a short or nearly parallel
+child still fixes it). With several children that are rigid relative to each other the fit is
 exact; with a single child the children's constraint leaves the twist about the bone
 free and the prior picks the smallest rotation (the shortest arc: no twist relative to
 the parent). FK of the result reproduces positions whose bone lengths equal the offsets'.
@@ -26,7 +27,14 @@ from . import _fk
 from . import _quat as Q
 
 PRIOR = 1e-7
-"""Weight of the identity prior, relative to the children's total ``|offset|·|bone|``."""
+"""Weight of the identity prior: relative to the children's second singular value (their
+hold on the twist), or to their total ``|offset|·|bone|`` where they are collinear.
+
+Relative to the total everywhere, a long child drowned a short or nearly parallel one's hold
+on the twist (hypothesis found a 3.4 mm child beside a 1 m one off by 1.3 %)."""
+
+COLLINEAR = 1e-12
+"""Children whose second singular value is below this fraction of the first leave the twist free."""
 
 
 def _horn(s: np.ndarray) -> np.ndarray:
@@ -78,7 +86,13 @@ def local_rotations_from_positions(positions: np.ndarray, parents: Sequence[int]
             d = p[:, kids[k]] - p[:, k:k + 1]                         # [F, C, 3] world
             b = Q.quat_rotate(Q.quat_conjugate(par)[:, None], d)      # in the parent's frame
             s = np.einsum("ci,fcj->fij", a, b)
-            weight = np.sum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), axis=-1)
+            # The twist about the children's common axis is carried by s's second singular
+            # value: the prior stays far below it, unless the children are collinear (a single
+            # child) and the twist is free; then the prior picks the shortest arc.
+            sv = np.linalg.svd(s, compute_uv=False)                   # [F, 3]
+            free = sv[:, 1] <= COLLINEAR * sv[:, 0]
+            weight = np.where(free, np.sum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), axis=-1),
+                              sv[:, 1])
             s = s + (PRIOR * weight)[:, None, None] * np.eye(3)
             local[:, k] = _horn(s)
         world[:, k] = Q.quat_multiply(par, local[:, k])
