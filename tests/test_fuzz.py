@@ -310,14 +310,15 @@ def test_commands_fuzz_raises_only_value_or_type_errors(data):
     # Accepted: a batch of the right shapes, dtypes and ranges.
     get = lambda name: np.asarray(getattr(cmds, name))  # noqa: E731
     assert get("reset").shape == (N,) and get("reset").dtype == np.bool_
-    for name in ("stop", "stop_fade", "start", "clip", "priority", "fade_in", "fade_out", "best"):
+    for name in ("stop", "stop_fade", "start", "clip", "priority", "fade_in", "fade_out", "entry"):
         assert get(name).shape == (N, A), name
     start = get("start")
-    assert start.dtype == np.bool_ and get("stop").dtype == np.bool_ and get("best").dtype == np.bool_
+    assert start.dtype == np.bool_ and get("stop").dtype == np.bool_ and get("entry").dtype == np.int8
+    assert np.isin(get("entry"), (0, 1, 2)).all()   # first, best, same
     clip = get("clip")
     assert ((clip[start] >= 0) & (clip[start] < len(LIB))).all()
     cyclic = np.array([c.cyclic for c in LIB.clips])
-    assert cyclic[clip[start & get("best")]].all()
+    assert cyclic[clip[start & (get("entry") == 1)]].all()   # "best" only for cyclic clips
     for name in ("priority", "fade_in", "fade_out", "stop_fade"):
         assert np.isfinite(get(name)).all(), name
     assert (get("fade_in") >= 0).all() and (get("fade_out") >= 0).all()

@@ -1,7 +1,7 @@
 """The planner's stages one by one (crowdsync/_planner.py, and the engine's freeze), each
 against the float64 reference's stage (tests/reference.py) from identical inputs.
 
-Plan a step (rules 1–3), try a start over the window (first and best entry), the leave
+Plan a step (rules 1–3), try a start over the window (first, best and same-support entry), the leave
 pass, and the frozen duration of the next step (shares, votes, the vote-weighted mean).
 Element indices and flags are compared exactly; durations and votes to float32 noise.
 """
@@ -124,9 +124,9 @@ def test_plan_row_matches_the_reference(data):
 # --- trying a start over the window ------------------------------------------------------
 
 @jax.jit
-def _entry(lib, clip, phases, present, released, new_clip, best):
+def _entry(lib, clip, phases, present, released, new_clip, entry):
     comb = pl.row_combination(phases, present, released)
-    return pl.choose_entry(lib, new_clip, best, comb)
+    return pl.choose_entry(lib, new_clip, entry, comb)
 
 
 @SETTINGS
@@ -138,16 +138,16 @@ def test_try_start_matches_the_reference(data, window):
     clip[A - 1], rows_e[A - 1] = -1, [-1] * k  # the start's slot is free
     released = [[c >= 0 and data.draw(st.sampled_from([False] * 5 + [True])) for _ in range(k)] for c in clip]
     new_clip = data.draw(st.integers(0, len(lib) - 1))
-    best = lib.clips[new_clip].cyclic and data.draw(st.booleans())
+    entry = data.draw(st.sampled_from(pl.ENTRIES if lib.clips[new_clip].cyclic else ("first", "same")))
     rows = [dict(present=[c >= 0 for c in clip[:-1]], e=[rows_e[i][r] for i in range(A - 1)],
                  released=[released[i][r] for i in range(A - 1)]) for r in range(k)]
-    want = ref_try_start(list(lib.clips), clip[:-1], rows, new_clip, "best" if best else "first", window)
+    want = ref_try_start(list(lib.clips), clip[:-1], rows, new_clip, entry, window)
     ph = phases_of(lib, clip, rows_e)
     present = np.array([[c >= 0] * k for c in clip])
     e0, ok = _entry(lib.arrays, jnp.asarray([max(c, 0) for c in clip], jnp.int32), jnp.asarray(ph),
-                    jnp.asarray(present), jnp.asarray(np.array(released)), jnp.int32(new_clip), jnp.asarray(best))
+                    jnp.asarray(present), jnp.asarray(np.array(released)), jnp.int32(new_clip), jnp.int8(pl.ENTRIES.index(entry)))
     assert bool(ok) == (want is not None), want
-    event(f"{'best' if best else 'first'} {'joins' if want is not None else 'waits'}")
+    event(f"{entry} {'joins' if want is not None else 'waits'}")
     if want is not None:
         assert int(e0) == want
 
