@@ -60,6 +60,7 @@ import numpy as np
 from .._algebra import Phase
 from ._ik import DEFAULT_MAX_STRETCH, turn_foot, two_bone_ik, yaw_of
 from ._motion import FootJoints
+from ._pose import _wrap
 
 # --- configuration --------------------------------------------------------------------------
 
@@ -267,10 +268,6 @@ def _planted(support):
 
 def _smooth(w):
     return w * w * (3.0 - 2.0 * w)
-
-
-def _wrap(a):
-    return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
 
 
 def _xz(v):
