@@ -16,7 +16,11 @@ What it measures:
   (``benchmarks/numpy_baseline.py``).
 * ``numba`` / ``numba_par``: an event-driven scalar implementation compiled with numba,
   one thread / every core (``benchmarks/numba_baseline.py``), what an engine would write
-  by hand in C++.
+  by hand in C++: the full step only for the characters with an event this frame (a
+  command or a step boundary), a cached evaluation of warp, activations and weights for
+  the others.
+* ``numba_full`` / ``numba_par_full``: the same without the cache (every character
+  evaluates every output from its full state every frame; the previous baseline).
 
 Traffic: every character starts or stops an action every 1–3 s (uniform), on a random
 slot (a start if the host believes the slot free, else a stop), a random clip (walk,
@@ -290,9 +294,10 @@ def make_runner(method, lib, n, slots, traffic, window=5):
     if method == "numpy":
         from numpy_baseline import NumpyCrowd
         return HostRunner("numpy", NumpyCrowd(list(lib.clips), n, slots=slots, window=window), traffic, n)
-    if method in ("numba", "numba_par"):
+    if method in ("numba", "numba_par", "numba_full", "numba_par_full"):
         from numba_baseline import NumbaCrowd
-        impl = NumbaCrowd(list(lib.clips), n, slots=slots, window=window, parallel=method == "numba_par")
+        impl = NumbaCrowd(list(lib.clips), n, slots=slots, window=window, parallel=method.startswith("numba_par"),
+                          lean=not method.endswith("_full"))
         r = HostRunner(method, impl, traffic, n)
         r.compile_s = impl.compile()
         return r
@@ -401,7 +406,9 @@ def check(n=24, slots=4, n_frames=900, seed=3) -> bool:
     kw = dict(slots=slots, window=5, max_start_delay=4)
     refs = [RefCharacter(clips, **kw) for _ in range(n)]
     impls = dict(numpy=NumpyCrowd(clips, n, **kw), numba=NumbaCrowd(clips, n, **kw),
-                 numba_par=NumbaCrowd(clips, n, parallel=True, **kw))
+                 numba_par=NumbaCrowd(clips, n, parallel=True, **kw),
+                 numba_full=NumbaCrowd(clips, n, lean=False, **kw),
+                 numba_par_full=NumbaCrowd(clips, n, parallel=True, lean=False, **kw))
     tab = {k: v for k, v in zip(("n", "cyc"), (np.array([c.length for c in clips]), np.array([c.cyclic for c in clips])))}
     bad = {k: 0 for k in impls}
     worst = {k: 0.0 for k in impls}
@@ -500,7 +507,9 @@ def main(argv=None):
     ap.add_argument("-A", "--slots", default="2,4,8", help="comma-separated slot counts")
     ap.add_argument("--methods", default="jax,numba,numba_par,numpy,python",
                     help="comma-separated: jax, jax_full (buffer=0: the full step for every "
-                         "character), numba, numba_par, numpy, python")
+                         "character), numba, numba_par (lean: the full step only at events), "
+                         "numba_full, numba_par_full (every character's outputs from its full "
+                         "state), numpy, python")
     ap.add_argument("--frames", type=int, default=30, help="timed frames per repeat")
     ap.add_argument("--warmup", type=int, default=90, help="untimed frames first (frame 0 compiles)")
     ap.add_argument("--repeats", type=int, default=1, help="repeats of the timed frames")

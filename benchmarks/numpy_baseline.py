@@ -179,7 +179,8 @@ class NumpyCrowd:
         m0 = np.where(hp, np.minimum(np.maximum(m0, 0.0), 3.0 * np.minimum(dm, delta)), delta)
         nt = t1 + s.D[:, 1:2]
         ntau = tau1 + s.d[:, 1]
-        hn = s.present[:, :, 1] & (nt - t1 > 0.0)
+        # a next step that plays nothing of the slot (a one-shot's end) is no neighbour
+        hn = s.present[:, :, 1] & (s.d[:, 1] > 0.0) & (nt - t1 > 0.0)
         dnt = np.where(hn, nt - t1, 1.0)
         dp = (ntau - tau1) / dnt
         m1 = (1.0 - self.tension) * (ntau - tau0) / np.where(hn, nt - t0, 1.0)
