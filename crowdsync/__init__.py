@@ -98,11 +98,11 @@ from ._tracks import tracks_from_samples as tracks_from_samples
 from ._tracks import write_tracks as write_tracks
 from ._crowd import Crowd as Crowd
 from ._crowd import CrowdConfig as CrowdConfig
-from ._engine import CharState as CharState
-from ._engine import Commands as Commands
-from ._engine import Frame as Frame
-from ._engine import Params as Params
-from ._engine import StepRecord as StepRecord
+from ._state import CharState as CharState
+from ._state import Commands as Commands
+from ._state import Frame as Frame
+from ._state import Params as Params
+from ._state import StepRecord as StepRecord
 from .motion._motion import FootJoints as FootJoints
 from .motion._motion import Motion as Motion
 from ._sequence import Clip as Clip

@@ -329,7 +329,7 @@ def play_tracks(tracks: Tracks, library=None, *, use_headings: bool = False, pro
 
     from ._controller import LocomotionController
     from ._crowd import Crowd
-    from ._engine import Frame
+    from ._state import Frame
     from .motion._generate import builtin_library
 
     if not isinstance(tracks, Tracks):

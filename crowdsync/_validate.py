@@ -144,7 +144,7 @@ def check_commands(commands, n: int, slots: int, frames: bool = False):
       TypeError: not a :class:`crowdsync.Commands`.
       ValueError: a field whose shape is not ``[F,] N`` (``reset``) or ``[F,] N, A``.
     """
-    from ._engine import Commands  # noqa: PLC0415  (import cycle)
+    from ._state import Commands  # noqa: PLC0415  (import cycle)
 
     if not isinstance(commands, Commands):
         raise TypeError(
@@ -169,7 +169,7 @@ def check_commands(commands, n: int, slots: int, frames: bool = False):
 
 def check_state(state, n: int, slots: int):
     """A crowd state for ``n`` characters and ``slots`` slots (from that crowd's init)."""
-    from ._engine import CharState  # noqa: PLC0415  (import cycle)
+    from ._state import CharState  # noqa: PLC0415  (import cycle)
 
     if not isinstance(state, CharState):
         raise TypeError(f"state: expected a crowdsync.CharState (from Crowd.init), got {type(state).__name__}")

@@ -1,0 +1,116 @@
+"""What a character's state shows at a time: warp, activations, weights, the frame's outputs.
+
+:func:`evaluate` reads the state at the current step-relative time ``u`` and never
+changes it; :func:`_finish` packs its outputs (with the frame's flags) into a
+:class:`Frame`. Commands and the boundary use the same warp and activations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+
+from . import _planner as pl
+from . import _warp
+from ._algebra import Phase
+from ._codes import Footstep
+from ._sequence import LibraryArrays
+from ._state import ACTIVE, LEAVING, PENDING, STOPPING, CharState, Frame, Params
+from ._weights import activation_cap, layered_weights
+
+
+# --- what each slot plays ----------------------------------------------------------------
+
+def _joined(s: CharState):
+    return (s.status == ACTIVE) | (s.status == STOPPING) | (s.status == LEAVING)
+
+
+def _phases(s: CharState, lib: LibraryArrays):
+    return pl.phase_at(lib, s.clip[:, None], s.elem.astype(jnp.int32))
+
+
+def _warp_now(s: CharState, lib: LibraryArrays, prm: Params, u):
+    """Warped sequence time of every slot at step-relative time ``u`` (``float[A]``)."""
+    n, cyclic, total = pl.clip_info(lib, s.clip)
+    dc = s.dur[0]
+    played = _played(s)
+    has_prev = s.has_prev & (s.seg0 <= 0)
+    # A next step that plays nothing of the slot (past the end of a non-cyclic clip) is
+    # no neighbour: the last knot takes the one-sided secant, so a one-shot plays to its
+    # end at its own pace instead of slowing to a stop while it fades out.
+    has_next = s.present[:, 1] & (s.share[:, 1] > 0)
+    bc = lambda x: jnp.broadcast_to(x, s.seg0.shape)  # noqa: E731
+    # The 4-knot Hermite segment of _warp, elementwise (no stacked [A, 4] knot arrays).
+    rel, _ = _warp._step_kernel(
+        s.t_prev, s.seg0, bc(dc), bc(dc + s.dur[1]), -s.share_prev, jnp.zeros_like(played), played,
+        played + s.share[:, 1], has_prev, has_next, jnp.asarray(prm.tension, s.u.dtype),
+        bc(u))
+    tau = s.tau0 + rel
+    safe_total = jnp.where(total > 0, total, 1.0)
+    tau = jnp.where(cyclic, jnp.mod(tau, safe_total), jnp.minimum(tau, total))
+    return tau
+
+
+def _played(s: CharState):
+    """Motion time each slot plays in step c (a mid-step joiner only after its join)."""
+    dc = s.dur[0]
+    safe = jnp.where(dc > 0, dc, 1.0)
+    return s.share[:, 0] * jnp.clip(1.0 - s.seg0 / safe, 0.0, 1.0)
+
+
+def _effective(s: CharState, lib: LibraryArrays, tau):
+    """Effective activation ``min(ramp, cap)`` and the cap (1 for cyclic clips)."""
+    n, cyclic, total = pl.clip_info(lib, s.clip)
+    cap = activation_cap(tau, total, s.fade_out, cyclic)
+    joined = _joined(s)
+    eff = jnp.where(joined & (s.status != LEAVING), jnp.minimum(s.ramp, cap), 0.0)
+    return eff, cap
+
+
+# --- the frame's outputs ---------------------------------------------------------------
+
+def evaluate(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0):
+    """Per-slot outputs at the current time (``clip_tau0``: ``float[C]`` the clips' tau0)."""
+    tau = _warp_now(s, lib, prm, jnp.minimum(s.u, s.dur[0]))
+    eff, _ = _effective(s, lib, tau)
+    plays = _joined(s) & s.present[:, 0]
+    w, neutral = layered_weights(s.priority, eff, plays)
+    phases = jnp.where(s.present[:, 0], pl.phase_at(lib, s.clip, s.elem[:, 0].astype(jnp.int32)), pl.DS)
+    support = pl.combine_slots(phases, s.present[:, 0] & ~s.released[:, 0])
+    motion = tau + jnp.take(clip_tau0, jnp.clip(s.clip, 0, clip_tau0.shape[0] - 1), mode="clip")
+    return dict(clip=jnp.where(plays, s.clip, -1), motion_time=jnp.where(plays, motion, 0.0),
+                weight=w, activation=jnp.where(plays, eff, 0.0), phase=phases, neutral=neutral,
+                support=support)
+
+
+def _footsteps(prev, now):
+    def on(s):
+        ds, ls, rs = (jnp.int8(p) for p in (Phase.DS, Phase.LS, Phase.RS))
+        left = (s == ds) | (s == ls)
+        right = (s == ds) | (s == rs)
+        return left, right
+    pl_, pr = on(prev)
+    nl, nr = on(now)
+    bit = lambda x, f: x.astype(jnp.int8) * jnp.int8(f)  # noqa: E731
+    bits = (bit(nl & ~pl_, Footstep.LEFT_LANDED) + bit(pl_ & ~nl, Footstep.LEFT_LIFTED)
+            + bit(nr & ~pr, Footstep.RIGHT_LANDED) + bit(pr & ~nr, Footstep.RIGHT_LIFTED))
+    return bits.astype(jnp.int8)
+
+
+def _finish(s, lib, prm, clip_tau0, rate, rate_bad, flags, count, overflow, records):
+    out = evaluate(s, lib, prm, clip_tau0)
+    footsteps = _footsteps(s.support_prev, out["support"])
+    s = dataclasses.replace(s, support_prev=out["support"])
+    nid = jnp.clip(lib.neutral, 0, clip_tau0.shape[0] - 1)
+    neutral_time = jnp.where(lib.neutral >= 0, s.neutral_tau + jnp.take(clip_tau0, nid, mode="clip"), 0.0)
+    frame = Frame(
+        clip=out["clip"], motion_time=out["motion_time"], weight=out["weight"],
+        activation=out["activation"], phase=out["phase"], status=s.status,
+        joined=flags.joined, dropped=flags.dropped, neutral=out["neutral"],
+        neutral_time=neutral_time.astype(s.u.dtype), support=out["support"], rate=rate, footsteps=footsteps,
+        pending=pl._unrolled(jnp.logical_or, s.status == PENDING, 0), released=flags.released,
+        clamped=flags.clamped, overflow=overflow, cut=flags.cut, stop_ignored=flags.stop_ignored,
+        rate_clamped=rate_bad, boundaries=count + flags.cut.astype(jnp.int32), records=records,
+        join_offset=s.join_offset, join_failed=s.join_failed)
+    return s, frame
