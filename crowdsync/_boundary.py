@@ -16,7 +16,7 @@ from . import _planner as pl
 from ._sequence import LibraryArrays
 from ._state import (_ELEM, ACTIVE, FREE, LEAVING, PENDING, STOPPING, CharState, Params, StepRecord,
                      _Flags)
-from ._evaluate import _effective, _joined, _phases, _played
+from ._evaluate import _effective, _joined, _phases, _played, _wrap_step
 from ._weights import layered_weights, weighted_duration
 
 
@@ -205,9 +205,7 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
     released = shift(s.released, False)
     planned = None if s.planned is None else shift(s.planned, False)
     start_e = pl.start_at(lib, s.clip, elem[:, 0].astype(jnp.int32))
-    tau_lin = s.tau0 + played
-    safe_total = jnp.where(total > 0, total, 1.0)
-    tau_lin = jnp.where(cyclic, jnp.mod(tau_lin, safe_total), jnp.minimum(tau_lin, total))
+    tau_lin = _wrap_step(s.tau0 + played, cyclic, total)
     tau0 = jnp.where(present[:, 0] & adv[:, 0], start_e, tau_lin).astype(dtype)
     s = dataclasses.replace(
         s, elem=elem, present=present, adv=adv, released=released, planned=planned,

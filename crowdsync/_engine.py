@@ -73,7 +73,9 @@ def quiet_step(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0, dt, rat
 
     The crowd engine runs this cheap path for every character, and the full frame step
     only for the characters that have commands or cross a boundary; for the others both
-    compute the same operations, so the results are identical.
+    compute the same operations, so the results are identical, except that the support
+    is last frame's (``support_prev``: row 0 has not changed since) instead of being
+    combined again, and no footstep is possible.
     """
     dtype = s.u.dtype
     rate, rate_bad = sanitize_rate(rate, dtype)
@@ -83,7 +85,7 @@ def quiet_step(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0, dt, rat
     s = dataclasses.replace(s, age=jnp.minimum(s.age + 1, _AGE_MAX))
     a = s.elem.shape[0]
     return _finish(s, lib, prm, clip_tau0, rate, rate_bad, _Flags.zeros(a), jnp.zeros((), jnp.int32),
-                   jnp.zeros((), bool), None)
+                   jnp.zeros((), bool), None, quiet=True)
 
 
 def needs_full_step(s: CharState, cmd: Commands, dt, rate):

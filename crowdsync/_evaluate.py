@@ -46,10 +46,26 @@ def _warp_now(s: CharState, lib: LibraryArrays, prm: Params, u):
         s.t_prev, s.seg0, bc(dc), bc(dc + s.dur[1]), -s.share_prev, jnp.zeros_like(played), played,
         played + s.share[:, 1], has_prev, has_next, jnp.asarray(prm.tension, s.u.dtype),
         bc(u))
-    tau = s.tau0 + rel
-    safe_total = jnp.where(total > 0, total, 1.0)
-    tau = jnp.where(cyclic, jnp.mod(tau, safe_total), jnp.minimum(tau, total))
-    return tau
+    return _wrap_step(s.tau0 + rel, cyclic, total)
+
+
+def _wrap_step(tau, cyclic, total):
+    """A knot's motion time plus at most one step of play, in its clip.
+
+    Modulo the cycle for a cyclic clip, else held at the end. ``tau`` is a knot time in
+    ``[0, total]`` plus a monotone warp of at most one element's share (``<= total``), so
+    it lies in ``[-e, 2 total]`` (``-e``: the Hermite's rounding just after a knot). On that
+    range the conditional steps below give the bits of ``jnp.mod``: ``tau - total`` is
+    exact for ``total <= tau <= 2 total`` (Sterbenz), as ``fmod`` is, and a negative
+    ``tau`` gets ``tau + total`` as ``jnp.mod`` adds. They vectorize, where XLA:CPU calls
+    the scalar ``fmodf`` for ``jnp.mod``. (``_advance_neutral`` keeps ``jnp.mod``: its
+    step, ``rate * dt``, has no bound.)
+    """
+    safe = jnp.where(total > 0, total, 1.0)
+    neg = tau < 0
+    t = jnp.where(neg, tau + safe, jnp.where(tau >= safe, tau - safe, tau))
+    t = jnp.where(~neg & (t >= safe), t - safe, t)
+    return jnp.where(cyclic, t, jnp.minimum(tau, total))
 
 
 def _played(s: CharState):
@@ -70,14 +86,19 @@ def _effective(s: CharState, lib: LibraryArrays, tau):
 
 # --- the frame's outputs ---------------------------------------------------------------
 
-def evaluate(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0):
-    """Per-slot outputs at the current time (``clip_tau0``: ``float[C]`` the clips' tau0)."""
+def evaluate(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0, support=None):
+    """Per-slot outputs at the current time (``clip_tau0``: ``float[C]`` the clips' tau0).
+
+    ``support``: the support when it is known (a quiet frame keeps the last one), else
+    combined from row 0.
+    """
     tau = _warp_now(s, lib, prm, jnp.minimum(s.u, s.dur[0]))
     eff, _ = _effective(s, lib, tau)
     plays = _joined(s) & s.present[:, 0]
     w, neutral = layered_weights(s.priority, eff, plays)
     phases = jnp.where(s.present[:, 0], pl.phase_at(lib, s.clip, s.elem[:, 0].astype(jnp.int32)), pl.DS)
-    support = pl.combine_slots(phases, s.present[:, 0] & ~s.released[:, 0])
+    if support is None:
+        support = pl.combine_slots(phases, s.present[:, 0] & ~s.released[:, 0])
     motion = tau + jnp.take(clip_tau0, jnp.clip(s.clip, 0, clip_tau0.shape[0] - 1), mode="clip")
     return dict(clip=jnp.where(plays, s.clip, -1), motion_time=jnp.where(plays, motion, 0.0),
                 weight=w, activation=jnp.where(plays, eff, 0.0), phase=phases, neutral=neutral,
@@ -98,10 +119,16 @@ def _footsteps(prev, now):
     return bits.astype(jnp.int8)
 
 
-def _finish(s, lib, prm, clip_tau0, rate, rate_bad, flags, count, overflow, records):
-    out = evaluate(s, lib, prm, clip_tau0)
-    footsteps = _footsteps(s.support_prev, out["support"])
-    s = dataclasses.replace(s, support_prev=out["support"])
+def _finish(s, lib, prm, clip_tau0, rate, rate_bad, flags, count, overflow, records, quiet=False):
+    if quiet:
+        # Row 0 is unchanged since the last frame, whose support is support_prev: the
+        # same support, no footstep, nothing to write back.
+        out = evaluate(s, lib, prm, clip_tau0, support=s.support_prev)
+        footsteps = jnp.zeros((), jnp.int8)
+    else:
+        out = evaluate(s, lib, prm, clip_tau0)
+        footsteps = _footsteps(s.support_prev, out["support"])
+        s = dataclasses.replace(s, support_prev=out["support"])
     nid = jnp.clip(lib.neutral, 0, clip_tau0.shape[0] - 1)
     neutral_time = jnp.where(lib.neutral >= 0, s.neutral_tau + jnp.take(clip_tau0, nid, mode="clip"), 0.0)
     frame = Frame(
