@@ -40,6 +40,7 @@ from .motion._contacts import plot_phases as plot_phases
 from .motion._contacts import print_phases as print_phases
 from .motion._contacts import soft_contacts as soft_contacts
 from .motion._export import write_bvh as write_bvh
+from .motion._write import export_characters as export_characters
 from .motion._gltf import write_gltf as write_gltf
 from .motion._generate import builtin_clips as builtin_clips
 from .motion._generate import builtin_contacts as builtin_contacts

@@ -207,8 +207,18 @@ def _check_export(args) -> str | None:
     return None
 
 
+def _check_animate_tracks(args) -> str | None:
+    if not args.tracks.is_file():
+        return f"{args.tracks}: no such file"
+    if args.out.exists() and not args.out.is_dir():
+        return f"--out: {str(args.out)!r} exists and is not a folder; give a folder (created if needed)"
+    if args.format is not None and "none" in args.format and len(args.format) > 1:
+        return f"--format: 'none' cannot be combined with other formats, got {' '.join(args.format)}"
+    return None
+
+
 EARLY_CHECKS = {"demo": _check_demo, "phases": _check_phases, "bench": _check_bench,
-                "export": _check_export}
+                "export": _check_export, "animate-tracks": _check_animate_tracks}
 """Checks of the arguments that need no JAX: run before the command starts (one line, exit 1)."""
 
 

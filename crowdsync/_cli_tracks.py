@@ -17,7 +17,10 @@ def add_parser(sub, positive_float) -> None:
                     "simulator's ground frame, z up; or a JuPedSim .sqlite trajectory file), drive "
                     "the locomotion controller and the crowd engine with the built-in gaits, and "
                     "write play.csv (per agent and frame: clip, motion time, weight, rate, neutral "
-                    "weight, support, footsteps), metrics.json and speeds.png into the output folder.")
+                    "weight, support, footsteps), metrics.json and speeds.png into the output folder, "
+                    "and the chosen agents as BVH files (agent_ID.bvh, each over the frames it is "
+                    "present) and one glTF file (crowd.glb), their roots on the tracks and their "
+                    "planted feet held by the support constraints.")
     t.add_argument("tracks", type=pathlib.Path, metavar="TRACKS",
                    help="a tracks .csv, or a JuPedSim .sqlite/.db trajectory file")
     t.add_argument("--out", type=pathlib.Path, default=pathlib.Path("crowdsync-tracks"), metavar="DIR",
@@ -26,6 +29,16 @@ def add_parser(sub, positive_float) -> None:
                    help="the tracks' time step in seconds (default: the smallest step in the file)")
     t.add_argument("--use-headings", action="store_true",
                    help="face the file's headings instead of the direction of travel")
+    t.add_argument("--agents", type=int, nargs="+", default=None, metavar="ID",
+                   help="agent ids to export as animation files (default the three present the longest)")
+    t.add_argument("--format", nargs="+", choices=("bvh", "gltf", "none"), default=None,
+                   help="animation files to write (default bvh and gltf; gltf needs pygltflib, "
+                        "pip install \"crowdsync[export]\"; none: only the table, metrics and plot)")
+    t.add_argument("--raw", action="store_true",
+                   help="export the synchronized blend without the support constraints (planted feet)")
+    t.add_argument("--root-tolerance", type=float, default=0.05, metavar="M",
+                   help="keep each exported root within M metres of its track while the planted "
+                        "feet are held (the legs' IK absorbs the rest; default 0.05)")
     t.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
@@ -101,4 +114,52 @@ def run(args) -> int:
           f"[{blo:g}, {bhi:g}] on {100 * metrics['rate_outside_band_share']:.1f} %; root speed within 10 % on "
           f"{100 * metrics['root_speed_within_10pct_share']:.1f} % of the moving frames")
     print(f"  wrote {out}/: play.csv ({rows} rows) metrics.json speeds.png")
+    written = _export(args, lib, tracks, play, out)
+    if written:
+        print(f"  wrote {out}/: " + " ".join(p.name for p in written))
     return 0
+
+
+def _export_formats(args) -> tuple[str, ...]:
+    if args.format is not None:
+        return () if "none" in args.format else tuple(dict.fromkeys(args.format))
+    try:
+        import pygltflib  # noqa: F401
+    except ImportError:
+        print('animate-tracks: no pygltflib, so no crowd.glb (pip install "crowdsync[export]")', file=sys.stderr)
+        return ("bvh",)
+    return ("bvh", "gltf")
+
+
+def _export(args, lib, tracks, play, out) -> list[pathlib.Path]:
+    """The chosen agents as BVH/glTF files, roots on their tracks, planted feet held."""
+    from .motion._write import export_characters
+
+    formats = _export_formats(args)
+    if not formats:
+        return []
+    alive = tracks.alive
+    if args.agents is None:
+        present = alive.sum(0)
+        cols = sorted(np.argsort(-present, kind="stable")[:3].tolist())
+    else:
+        index = {int(a): i for i, a in enumerate(tracks.agent)}
+        missing = [a for a in args.agents if a not in index]
+        if missing:
+            raise ValueError(f"--agents: no agent {missing[0]} in {args.tracks} (its ids run "
+                             f"{int(tracks.agent.min())}..{int(tracks.agent.max())})")
+        cols = sorted({index[a] for a in args.agents})
+    spans = []
+    for c in cols:
+        k = np.flatnonzero(alive[:, c])
+        spans.append((int(k[0]), int(k[-1]) + 1))
+    fr = play.frames
+    chosen = type("Frames", (), {name: np.asarray(getattr(fr, name))[:, cols]
+                                 for name in ("clip", "motion_time", "weight", "neutral", "neutral_time",
+                                              "rate", "support")})()
+    say = (lambda m: None) if args.quiet else (lambda m: print(f"animate-tracks: {m}", file=sys.stderr))
+    return export_characters(lib, chosen, tracks.dt, out, names=[f"agent_{int(tracks.agent[c])}" for c in cols],
+                             scale=play.controller.scale[cols], root_xz=tracks.position[:, cols],
+                             heading=play.heading[:, cols], spans=spans, formats=formats,
+                             constraints=not args.raw, slots=play.controller.slots,
+                             root_tolerance=args.root_tolerance, say=say)

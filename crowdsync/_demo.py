@@ -1412,25 +1412,7 @@ def bench_table(results: list[dict]) -> str:
 
 # --- export (crowdsync export) ---------------------------------------------------------------
 
-EXPORT_FORMATS = ("bvh", "gltf")
-
-
-def _constrain_export(rig, pose, support, neutral, dt, scale, progress):
-    """The support constraints on a few posed characters (offline), rotations refitted."""
-    from .motion._constraints import constrain_clip, make_leg_joints
-    from .motion._rig import local_rotations_from_positions
-
-    legs = make_leg_joints(rig.feet, rig.parents)
-    pos = np.array(pose.positions, np.float32)
-    rot = np.array(pose.rotations, np.float32)
-    say(f"holding the planted feet of {pos.shape[1]} characters (support constraints)", progress)
-    for k in range(pos.shape[1]):   # the few exported characters, one clip each
-        p, _ = constrain_clip(pos[:, k], legs, dt=dt, scale=float(scale[k]), support=support[:, k],
-                              contacts="flight", union=neutral[:, k] > 0)
-        pos[:, k] = np.asarray(p)
-        rot[:, k] = local_rotations_from_positions(pos[:, k].astype(np.float64), rig.parents,
-                                                   np.asarray(rig.offsets, np.float64) * float(scale[k]))
-    return pose._replace(positions=pos, rotations=rot)
+from .motion._write import FORMATS as EXPORT_FORMATS  # noqa: E402
 
 
 def export_demo_crowd(picks, *, crowd: int = 1000, seconds: float = 10.0, fps: float = 60.0,
@@ -1461,9 +1443,7 @@ def export_demo_crowd(picks, *, crowd: int = 1000, seconds: float = 10.0, fps: f
       The files written.
     """
     from . import _validate as V
-    from .motion._export import write_bvh
-    from .motion._gltf import write_gltf
-    from .motion._rigpose import init_pose_state, make_rig_library, pose_frames
+    from .motion._write import export_characters
 
     n = V.check_int("--crowd", crowd, minimum=1)
     seconds = V.check_float("--seconds", seconds, positive=True)
@@ -1504,20 +1484,6 @@ def export_demo_crowd(picks, *, crowd: int = 1000, seconds: float = 10.0, fps: f
         bar.update(k + 1)
     bar.close()
     frames_ = type("Frames", (), {f: np.stack(v) for f, v in rec.items()})()
-    rig = make_rig_library(clips.library)
-    sc = scale[picks].astype(np.float32)
-    say(f"posing {len(picks)} characters", progress)
-    _, pose = pose_frames(rig, init_pose_state(slots, len(picks)), frames_, dt, scale=sc)
-    if constraints:
-        pose = _constrain_export(rig, pose, frames_.support, frames_.neutral, dt, sc, progress)
-    out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    if "bvh" in formats:
-        for k, c in enumerate(picks):
-            written.append(pathlib.Path(write_bvh(out / f"character_{c}.bvh", rig, pose, fps, character=k,
-                                                  scale=float(sc[k]))))
-    if "gltf" in formats:
-        written.append(pathlib.Path(write_gltf(out / "crowd.glb", rig, pose, fps, scale=sc,
-                                               names=[f"character_{c}" for c in picks])))
-    return written
+    return export_characters(clips.library, frames_, dt, out, names=[f"character_{c}" for c in picks],
+                             scale=scale[picks], formats=formats, constraints=constraints, slots=slots,
+                             say=lambda m: say(m, progress))

@@ -254,6 +254,55 @@ def test_animate_tracks_cli(tmp_path):
     assert "walk" in set(table["clip"][late & (table["agent"] == 1)])
     assert "run" in set(table["clip"][late & (table["agent"] == 2)])
     assert m["rate_at_limit_share"] < 0.2
+    # The three agents present the longest (1 and 2 always, 3 from frame 20) as BVH files over
+    # the frames each is present, and one glTF file.
+    assert sorted(p.name for p in out.glob("agent_*.bvh")) == ["agent_1.bvh", "agent_2.bvh", "agent_3.bvh"]
+    assert cs.read_bvh(out / "agent_3.bvh").num_frames == f - 20
+    assert (out / "crowd.glb").stat().st_size > 1000
+
+
+def _roots_off_track(out, tracks, agent):
+    m = cs.read_bvh(out / f"agent_{agent}.bvh", scale=0.01, drop_tpose=False)
+    col = int(np.flatnonzero(tracks.agent == agent)[0])
+    present = np.flatnonzero(tracks.alive[:, col])
+    assert m.num_frames == present.size
+    root = np.asarray(m.positions)[:, m.joint_names.index("Hips")][:, [0, 2]]
+    return np.linalg.norm(root - tracks.position[present, col], axis=-1)
+
+
+@pytest.mark.parametrize("raw", [False, True])
+def test_animate_tracks_exports_agents_on_their_tracks(tmp_path, raw):
+    from crowdsync._cli import main
+
+    src = tmp_path / "tracks.csv"
+    _walkers_csv(src)
+    out = tmp_path / "out"
+    args = ["animate-tracks", str(src), "--out", str(out), "--quiet", "--agents", "1", "4", "--format", "bvh"]
+    assert main(args + (["--raw"] if raw else [])) == 0
+    assert not (out / "crowd.glb").exists()
+    tracks = cs.read_tracks(src)
+    for agent in (1, 4):
+        off = _roots_off_track(out, tracks, agent)
+        # Raw: the root is placed on the track; held feet: within --root-tolerance (5 cm).
+        assert off.max() <= (1e-4 if raw else 0.05 + 1e-4), (agent, off.max())
+    if not raw:
+        # The walker's planted feet pull its root off the track: the tolerance is what binds.
+        assert _roots_off_track(out, tracks, 1).max() > 0.03
+
+
+def test_animate_tracks_export_errors(tmp_path, capsys):
+    from crowdsync._cli import main
+
+    src = tmp_path / "tracks.csv"
+    _walkers_csv(src)
+    assert main(["animate-tracks", str(src), "--format", "none", "bvh", "--out", str(tmp_path / "o")]) == 1
+    assert "--format: 'none' cannot be combined with other formats, got none bvh" in capsys.readouterr().err
+    assert main(["animate-tracks", str(src), "--agents", "99", "--quiet", "--out", str(tmp_path / "o")]) == 1
+    assert "--agents: no agent 99 in" in capsys.readouterr().err
+    assert main(["animate-tracks", str(tmp_path / "missing.csv"), "--out", str(tmp_path / "o")]) == 1
+    assert "missing.csv: no such file" in capsys.readouterr().err
+    assert main(["animate-tracks", str(src), "--format", "none", "--quiet", "--out", str(tmp_path / "n")]) == 0
+    assert not list((tmp_path / "n").glob("*.bvh"))
 
 
 def test_play_tracks_faces_the_mapped_direction_and_resets(tmp_path):
