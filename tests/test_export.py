@@ -95,3 +95,62 @@ def test_capture_skeleton_reads_back_with_its_end_sites(tmp_path, mocap_dir):
     m, got = read_back(path, rig)
     assert m.joint_names == rig.joint_names  # End Sites written back as End Sites
     assert np.abs(got - np.asarray(pose.positions)).max() <= READ_BACK
+
+
+def _two_characters(tl):
+    """The walk→run timeline as a crowd of two characters (the second 0.4 s later)."""
+    f = tl.clip.shape[0]
+    shift = lambda x: np.stack([np.asarray(x), np.roll(np.asarray(x), 24, axis=0)], axis=1)  # noqa: E731
+    return type("Frames", (), {name: shift(getattr(tl, name)) for name in
+                               ("clip", "motion_time", "weight", "neutral", "neutral_time", "support")})(), f
+
+
+def test_export_characters_writes_the_poses(tmp_path, walk_run):
+    rig, tl = walk_run
+    frames, f = _two_characters(tl)
+    scale = np.array([0.8, 1.0], np.float32)
+    root = np.cumsum(np.full((f, 2, 2), 0.02, np.float32), axis=0)
+    heading = np.full((f, 2), 0.5, np.float32)
+    written = cs.export_characters(rig, frames, 1.0 / FPS, tmp_path, names=["a", "b"], scale=scale,
+                                   root_xz=root, heading=heading, spans=[(0, f), (10, 40)],
+                                   formats=("bvh",), constraints=False)
+    assert [p.name for p in written] == ["a.bvh", "b.bvh"]
+    _, pose = cs.pose_frames(rig, cs.init_pose_state(2, 2), frames, 1.0 / FPS, scale=scale,
+                             root_xz=root, heading=heading)
+    for k, (lo, hi) in enumerate([(0, f), (10, 40)]):
+        m, got = read_back(written[k], rig)
+        assert m.num_frames == hi - lo
+        assert np.abs(got - np.asarray(pose.positions)[lo:hi, k]).max() <= READ_BACK
+
+
+def test_export_characters_holds_the_root_within_its_tolerance(tmp_path, walk_run):
+    rig, tl = walk_run
+    frames, f = _two_characters(tl)
+    _, pose = cs.pose_frames(rig, cs.init_pose_state(2, 2), frames, 1.0 / FPS)
+    track = np.asarray(pose.root_xz)   # the blend's own trajectory, as a simulator would give it
+    hd = np.asarray(pose.heading)
+    worst = {}
+    for tol in (None, 0.01):
+        written = cs.export_characters(rig, frames, 1.0 / FPS, tmp_path / str(tol), root_xz=track,
+                                       heading=hd, formats=("bvh",), root_tolerance=tol)
+        worst[tol] = max(np.linalg.norm(read_back(p, rig)[1][:, 0, [0, 2]] - track[:, k], axis=-1).max()
+                         for k, p in enumerate(written))
+    # The support-anchored root leaves the trajectory by more than 1 cm on its own; the
+    # tolerance holds it within 1 cm.
+    assert worst[None] > 0.01 and worst[0.01] <= 0.01 + 1e-4, worst
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(formats=("fbx",)), "formats: expected bvh or gltf, got 'fbx'"),
+    (dict(formats=()), "formats: expected at least one"),
+    (dict(names=["only"]), "names: expected 2 names"),
+    (dict(root_xz=np.zeros((3, 2, 2))), "root_xz, heading: give both"),
+    (dict(root_xz=np.zeros((3, 2, 2)), heading=np.zeros((3, 2))), r"root_xz: expected shape \(\d+, 2, 2\)"),
+    (dict(spans=[(0, 5), (5, 5)]), r"spans\[1\]: expected 0 <= first < stop"),
+    (dict(root_tolerance=-1.0), "root_tolerance: expected metres >= 0, got -1.0"),
+])
+def test_export_characters_errors(tmp_path, walk_run, kw, match):
+    rig, tl = walk_run
+    frames, _ = _two_characters(tl)
+    with pytest.raises(ValueError, match=match):
+        cs.export_characters(rig, frames, 1.0 / FPS, tmp_path, **{"formats": ("bvh",), **kw})
