@@ -125,7 +125,8 @@ def synthetic(f=60, lift=30):
 
 def test_no_pop_at_release_beyond_the_ease():
     pos, sup, legs = synthetic()
-    prm = cs.ConstraintParams(restore_speed_held=0.0)
+    # No slack (a lock that never gives way before its release): the ease alone returns the gap.
+    prm = cs.ConstraintParams(restore_speed_held=0.0, slack=10.0, follow_speed=0.0)
     out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=0.9, support=sup, params=prm)
     out, rep = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
     k = int(np.flatnonzero(rep.released[:, 0])[0])
@@ -150,29 +151,103 @@ def test_no_pop_at_release_beyond_the_ease():
     np.testing.assert_allclose(foot[done:], raw[done:], atol=SAME)
 
 
-def test_leaving_foot_follows_the_blend_no_faster_than_follow_speed():
+def test_held_foot_follows_past_the_slack_no_faster_than_follow_speed():
     pos, sup, legs = synthetic()
     scale, v = 0.9, 0.5
+    slack = cs.ConstraintParams().slack * scale
     runs = {}
     for speed in (0.0, v):
         prm = cs.ConstraintParams(restore_speed_held=0.0, follow_speed=speed)
         out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=prm)
         runs[speed] = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
     (out0, rep0), (out1, rep1) = runs[0.0], runs[v]
-    np.testing.assert_array_equal(rep0.holding, rep1.holding)
-    k = int(np.flatnonzero(rep1.released[:, 0])[0])
-    # Held after the support lifted it (frame 30 on), with the right foot anchored: the left
-    # foot follows its blend, at most follow_speed leg lengths per second in the ground plane.
-    follow = np.flatnonzero(rep1.holding[:, 0] & (sup != cs.Phase.DS) & (rep1.weight[:, 0] >= 1.0))
-    assert follow.size >= 2
-    toe = out1[:, 4][:, [0, 2]]
-    moved = np.linalg.norm(np.diff(toe, axis=0), axis=-1)[follow[1:] - 1]
+    toe0, toe1 = out0[:, 4][:, [0, 2]], out1[:, 4][:, [0, 2]]
+    gap0 = np.linalg.norm(toe0 - (pos[:, 4] + rep0.offset)[:, [0, 2]], axis=-1)
+    # Within the slack nothing follows: the output is the lock without following, exactly.
+    inside = int(np.flatnonzero(gap0 > slack)[0])
+    assert inside > 5
+    np.testing.assert_allclose(out1[:inside], out0[:inside], atol=SAME)
+    # Past it, in the double support (the right foot anchored), the held left foot follows
+    # its blend by the excess, at most follow_speed leg lengths per second...
+    ds = np.arange(inside, 30)
+    moved = np.linalg.norm(np.diff(toe1, axis=0), axis=-1)[ds - 1]
     assert np.all(moved <= v * scale * DT + 1e-5)
-    # While both feet were planted nothing followed: the same output as without it.
-    np.testing.assert_allclose(out1[:30], out0[:30], atol=SAME)
-    # The release gap is smaller by what the foot followed, never more.
-    g0, g1 = float(rep0.release_gap[k, 0]), float(rep1.release_gap[k, 0])
-    assert 0.0 < g0 - g1 <= follow.size * v * scale * DT + 1e-5
+    assert moved.sum() > 0.01
+    # ... so its gap stays near the slack, where the lock that does not follow lets it grow.
+    gap1 = np.linalg.norm(toe1 - (pos[:, 4] + rep1.offset)[:, [0, 2]], axis=-1)
+    assert gap1[29] < slack + 0.005 < gap0[29]
+    # The release gives back less, never more.
+    g0 = float(rep0.release_gap[rep0.released[:, 0], 0][0])
+    g1 = float(rep1.release_gap[rep1.released[:, 0], 0][0])
+    assert 0.0 < g1 < g0
+
+
+def test_lifted_foot_carried_past_the_slack_is_let_go_when_it_rises():
+    # The support lifts the left foot at frame 30; its blend then rises 0.5 m/s and moves
+    # 1 m/s forward. Without a slack the lock waits for a rise of lift_height; with it, the
+    # lock lets go once the foot has risen a third of that, and gives back a smaller gap.
+    pos, sup, legs = synthetic()
+    scale = 0.9
+    base = dict(restore_speed_held=0.0, follow_speed=0.0)
+    got = {}
+    for slack in (10.0, 0.05):
+        prm = cs.ConstraintParams(slack=slack, **base)
+        _, rep = cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=prm)
+        rep = jax.tree_util.tree_map(np.asarray, rep)
+        k = int(np.flatnonzero(rep.released[:, 0])[0])
+        got[slack] = k, float(rep.release_gap[k, 0])
+    (k_far, g_far), (k_near, g_near) = got[10.0], got[0.05]
+    lift = cs.ConstraintParams().lift_height * scale
+    rise = lambda k: pos[k, 3:5, 1].min() - pos[:30, 3:5, 1].min()  # noqa: E731 (at the release frame)
+    assert rise(k_far) > lift and rise(k_near) > lift / 3.0
+    assert 30 < k_near < k_far
+    assert g_near < g_far
+    # A lifted foot whose gap is within the slack waits for the full rise as before.
+    pos2 = pos.copy()
+    pos2[:30, 3:5, 2] = pos[0, 3:5, 2]  # no slide while planted: no gap at the lift
+    pos2[30:, 3:5, 2] = pos[0, 3:5, 2]  # and it rises straight up
+    for slack in (10.0, 0.05):
+        _, rep = cs.constrain_clip(pos2, legs, dt=DT, scale=scale, support=sup,
+                                   params=cs.ConstraintParams(slack=slack, **base))
+        got[slack] = int(np.flatnonzero(np.asarray(rep.released)[:, 0])[0])
+    assert got[10.0] == got[0.05]
+
+
+def test_stand_contacts_do_not_replant_a_foot_easing_out():
+    # Union frames (the stand blended in) add contacts detected on the pose; the left foot
+    # the support lifts at frame 30 is still within the contact rule's height band while
+    # the lock eases out, but only the support may plant it again.
+    pos, sup, legs = synthetic()
+    pos = pos.copy()
+    scale = 0.9
+    # After the lift: 8 frames fast forward and up (no contact), then slow and low (a contact).
+    n = np.arange(1, 31)
+    fast = np.minimum(n, 8)
+    pos[30:, 3:5, 2] = pos[29, 3:5, 2] + (1.5 * fast + 0.1 * (n - fast))[:, None] * DT
+    pos[30:, 3:5, 1] = pos[29, 3:5, 1] + (0.5 * fast)[:, None] * DT
+    prm = cs.ConstraintParams(restore_speed_held=0.0)
+    union = np.ones(len(sup), bool)
+    _, rep = cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="none", union=union,
+                               params=prm)
+    rep = jax.tree_util.tree_map(np.asarray, rep)
+    k = int(np.flatnonzero(rep.released[:, 0])[0])
+    easing = np.arange(k, min(k + int(prm.ease_out * FPS), len(sup)))
+    assert np.all(rep.weight[easing, 0] > 0)
+    # The contact rule detects the foot on some of those frames (low and slow)...
+    h = pos[:, 3:5, 1].min(axis=1)
+    v = np.r_[np.inf, np.linalg.norm(np.diff(pos[:, 4], axis=0), axis=-1) / DT]
+    detected = (h < prm.contact_height * scale) & (v < prm.contact_speed * scale)
+    assert detected[easing].any()
+    # ... but the foot is not planted again.
+    assert not rep.holding[easing, 0].any()
+    # The per-frame calls do the same.
+    state = cs.init_constraints(pos[0], legs)
+    held = []
+    for f in range(len(sup)):
+        state, _, r = cs.apply_support_constraints(state, pos[f], sup[f], legs, dt=DT, scale=scale, params=prm,
+                                                   contacts="union")
+        held.append(bool(np.asarray(r.holding)[0]))
+    np.testing.assert_array_equal(np.array(held), rep.holding[:, 0])
 
 
 def test_jit_equals_eager():

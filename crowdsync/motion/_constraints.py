@@ -146,9 +146,16 @@ class ConstraintParams:
       restore_speed: fastest return while no foot anchors the root, leg lengths per second.
       restore_speed_held: fastest return while one does (its leg's IK absorbs it).
       max_drift: largest distance of the root from its intended trajectory, leg lengths.
-      follow_speed: fastest a leaving held foot (heel off, or lifted by the support) follows
-        the blended one, leg lengths per second, while the other foot is anchored and
-        carries the weight: the release gap shrinks by a slide this slow (0: never).
+      slack: the gap (leg lengths, ground plane) a lock may keep between the foot it holds
+        and the blended one before it gives way: past it, a foot the support has lifted is
+        let go as soon as its blend has risen a third of ``lift_height`` (however low the
+        blend still keeps it), a held foot follows the blend by the excess at up to
+        ``follow_speed``, and the root's return to its trajectory stops pulling on the
+        planted feet.
+      follow_speed: fastest a held foot whose gap exceeds ``slack`` follows the blended one
+        (by the excess only), leg lengths per second, while the other foot is anchored and
+        carries the weight: the release gap shrinks by a slide this slow, and every plant
+        that stays within the slack stays exactly put (0: never).
       contact_height: :func:`contact_support`'s height threshold, leg lengths above ``floor``.
       contact_speed: its speed threshold, leg lengths per second.
       floor: the floor height in metres.
@@ -163,7 +170,8 @@ class ConstraintParams:
     restore_speed: float = 0.5
     restore_speed_held: float = 0.05
     max_drift: float = 0.5
-    follow_speed: float = 0.0
+    slack: float = 0.05
+    follow_speed: float = 0.15
     contact_height: float = 0.2
     contact_speed: float = 1.3
     floor: float = 0.0
@@ -298,7 +306,13 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     # blended foot leaves the floor (a foot the support lifts while the blend still keeps it
     # down, under a stand taking over, stays put); a foot the lock does not hold lands.
     low = jnp.min(feet[..., 1], axis=-1)
-    rose = low > state.low_min + jnp.asarray(prm.lift_height, f32) * scale
+    lift = jnp.asarray(prm.lift_height, f32) * scale
+    slack = jnp.asarray(prm.slack, f32) * scale
+    # Each held foot's gap (the fully locked foot against the blended one at last frame's
+    # root): a lifted foot the blend carries away past the slack is let go once it has
+    # started to rise, before the gap its release gives back grows further.
+    gap = jnp.max(_norm(state.held - _xz(feet + state.offset[None, None, :])), axis=-1)
+    rose = (low > state.low_min + lift) | ((gap > slack) & (low > state.low_min + lift / 3.0))
     holding = planted | (state.planted & ~rose)
     landed = holding & ~state.planted
     low_min = jnp.where(landed, low, jnp.minimum(state.low_min, low))
@@ -322,7 +336,11 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     # does (the planted legs' IK absorbs it), so the drift of a long walk stays bounded.
     free = ~jnp.any(anchor)
     back = off * (1.0 - jnp.exp(-dt / jnp.maximum(jnp.asarray(prm.restore_time, f32), 1e-6)))
-    cap = jnp.where(free, jnp.asarray(prm.restore_speed, f32), jnp.asarray(prm.restore_speed_held, f32)) * scale * dt
+    # While feet anchor, the return pulls them off their locks: it fades out as their gap
+    # nears the slack (the drift then waits for the next landing, which starts at no gap).
+    room = jnp.clip(1.0 - jnp.max(jnp.where(anchor, gap, 0.0)) / jnp.maximum(slack, 1e-6), 0.0, 1.0)
+    cap = jnp.where(free, jnp.asarray(prm.restore_speed, f32),
+                    jnp.asarray(prm.restore_speed_held, f32) * room) * scale * dt
     back = back * jnp.minimum(1.0, cap / jnp.maximum(_norm(back), 1e-12))
     off = off - back
     lim = jnp.asarray(prm.max_drift, f32) * scale
@@ -365,13 +383,16 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     # Reach clamped: a lock the leg cannot reach is dragged to where the ankle got (the foot
     # slides as little as the leg needs, and the slide is measured), never left behind.
     drag = jnp.where((s >= 1.0)[:, None], _xz(sol.ankle - target), 0.0)
-    # A leaving foot (heel off, or lifted by the support and held until the blend lifts it)
-    # follows the blended one slowly while the other foot anchors the root and carries the
-    # weight, so a blend walking away from a lock leaves a smaller gap at its release.
-    follow = holding & ~landed & (s >= 1.0) & anchor[::-1] & (~planted | (roll > 0.0))
+    # A held foot the blend carries past the slack (clips planting it at different places,
+    # a stance that changes under a double support, a leaving foot the blend walks away
+    # with) follows the blended one slowly, by the excess only, while the other foot
+    # anchors the root and carries the weight: the gap its release gives back stays near
+    # the slack, and a plant within the slack stays exactly put.
+    follow = holding & ~landed & (s >= 1.0) & anchor[::-1]
     toward = _xz(_lerp(foot[:, 0], foot[:, 1], r) - _lerp(locked[:, 0], locked[:, 1], r)) - drag
-    step = jnp.asarray(prm.follow_speed, f32) * scale * dt
-    toward = toward * jnp.minimum(1.0, step / jnp.maximum(_norm(toward), 1e-12))[:, None]
+    far = _norm(toward)
+    step = jnp.minimum(jnp.asarray(prm.follow_speed, f32) * scale * dt, jnp.maximum(far - slack, 0.0))
+    toward = toward * (step / jnp.maximum(far, 1e-12))[:, None]
     drag = drag + jnp.where(follow[:, None], toward, 0.0)
     new_state = ConstraintState(
         offset=offset, weight=weight, planted=holding,
@@ -400,7 +421,8 @@ def _contact_support(state: ConstraintState, p, legs: LegJoints, prm: Constraint
 
 def _frame(state, p, support, legs, prm, dt, scale, contacts):
     if contacts != "none":
-        support = _fill(support, _contact_support(state, p, legs, prm, dt, scale), contacts)
+        detected = _contact_support(state, p, legs, prm, dt, scale)
+        support = _fill(support, _settled(state, detected) if contacts == "union" else detected, contacts)
     return _step(state, p, support, legs, prm, dt, scale)
 
 
@@ -452,7 +474,9 @@ def apply_support_constraints(state: ConstraintState, positions, support, legs: 
       contacts: (static) how the contacts :func:`contact_support` detects on the pose add
         to ``support``: ``"none"``; ``"flight"``, where the support is ``FL`` (the algebra
         makes a blend ``FL`` as soon as one of its motions is in flight, which says
-        nothing about the feet the others plant); ``"union"``, every foot either plants.
+        nothing about the feet the others plant); ``"union"``, every foot either plants
+        (except that a foot whose lock is still easing out is not planted again by a
+        detected contact).
 
     Returns:
       ``(state, positions float32[..., J, 3], report ConstraintReport)``.
@@ -495,6 +519,19 @@ CONTACT_MODES = ("none", "flight", "union")
 """How detected contacts may add to the support: never; where it is ``FL``; everywhere."""
 
 
+def _settled(state: ConstraintState, detected):
+    """``detected`` without the feet whose lock is easing out (released, weight still > 0).
+
+    Where the stand is blended in, the contacts detected on the pose join the support; the
+    contact rule's height band is wide, so a foot that has just been let go and is lifting
+    would be detected again and locked wherever the ease has it (carrying its gap into a
+    new plant). Only the synchronized support may plant it again before the ease is over.
+    """
+    p = _planted(detected) & ~(~state.planted & (state.weight > 0))
+    return jnp.where(p[0] & p[1], jnp.int8(Phase.DS), jnp.where(p[1], jnp.int8(Phase.RS),
+                     jnp.where(p[0], jnp.int8(Phase.LS), jnp.int8(Phase.FL))))
+
+
 def _fill(support, detected, mode: str):
     """The support with the contacts detected on the pose added as ``mode`` says."""
     if mode == "none":
@@ -520,7 +557,7 @@ def _clip(positions, support, union, legs, prm, dt, scale, contacts):
             sup = _contact_support(state, p, legs, prm, dt, scale)
         else:
             detected = _contact_support(state, p, legs, prm, dt, scale)
-            sup = jnp.where(uni, _fill(sup, detected, "union"), _fill(sup, detected, contacts))
+            sup = jnp.where(uni, _fill(sup, _settled(state, detected), "union"), _fill(sup, detected, contacts))
         state, out, rep = _step(state, p, sup, legs, prm, dt, scale)
         return state, (out, rep)
 
