@@ -17,12 +17,20 @@ support plants:
   height and pitch stay the blended pose's, so a heel that lands high settles and a heel
   that lifts rolls the foot. After the support lifts it, the lock still holds until the
   blended foot has risen ``lift_height`` above its lowest point of the plant (a foot the
-  support lifts while the blend keeps it down, as when a stand takes over, stays put). The pivot is the ankle until the blended heel rises
+  support lifts while the blend keeps it down, as when a stand takes over, stays put), or
+  a third of that once the blend has carried it more than ``slack`` away from the lock (a
+  foot the blend walks away with is let go before the gap grows further). The pivot is the ankle until the blended heel rises
   ``heel_rise`` above its lowest point since the landing; from then on the toe is (heel
   off: the foot turns about the ball). The lock's weight eases in over ``ease_in`` seconds
   at the landing and out over ``ease_out`` at the lift (a smoothstep), so the foot joins
   its blended motion again without a jump; how far it had to travel is reported (the
   release gap), so a lock that pins a foot far from the pose and lets go cannot hide it.
+* **The slack.** A lock keeps its foot exactly put while the gap between that foot and
+  the blended one stays within ``slack``; past it (the clips plant the foot at different
+  places, a double support whose stance the blend changes) the held foot follows the
+  blend by the excess, at most ``follow_speed``, while the other foot anchors the root and
+  carries the weight: a slow, measured slide (the locked toe's slide) instead of a gap the
+  release would give back all at once.
 * **The root follows the support.** While a foot stays planted, the whole body is moved
   (horizontally) by the opposite of that foot's blended slide, so the planted foot stays
   on its lock with the leg exactly as blended (a support-anchored root). In double support
@@ -35,13 +43,18 @@ support plants:
   root drift; while no foot anchors (flight, or nothing planted) it decays back to zero
   with the time constant ``restore_time`` (at most ``restore_speed``), and slowly while a
   foot anchors (at most ``restore_speed_held``: the planted legs' IK takes up the
-  difference), so that a long walk does not wander off; it never exceeds ``max_drift``.
+  difference, fading out as their gap nears the slack, so the return does not build the
+  gaps it would give back at the release), so that a long walk does not wander off; it
+  never exceeds ``max_drift``.
 * **A driver without synchronization.** An engine that does not synchronize support
   phases has no support to trust; it can only detect contacts on the blended pose.
   :func:`contact_support` applies the project's contact rule causally (the lowest foot
   joint within ``contact_height`` of the floor and slower than ``contact_speed``, by a
   backward difference) and gives the support that drives the same stage:
-  the baseline that synchronized blends must beat.
+  the baseline that synchronized blends must beat. Where such contacts join a support
+  (``contacts="union"``), a foot whose lock is still easing out is not planted again by
+  them (the rule's height band is wide: a foot just let go would be locked again wherever
+  the ease has it, carrying its gap into a new plant).
 
 Lengths are relative to the character's leg length ``scale`` (metres), like the contact
 rule's. Pure JAX; one character per call, or a leading ``N`` axis (``vmap``) for a crowd.
