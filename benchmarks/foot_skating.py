@@ -87,27 +87,28 @@ stage), every release's gap (what the ease-out gives back: mean, p95, count abov
 lock that pins a foot far from its pose cannot hide), IK misses (locked foot-frames more
 than 2 cm short), lengthened legs, and the root's drift from its intended trajectory.
 
-**Measured** (``--join-vote``, 64 runs, 2-core shared machine at load 8 to 10, 88 s; GMD at
+**Measured** (``--join-vote``, 64 runs, 2-core shared machine at load 9 to 10, 82 s; GMD at
 y = 0 / window datum; pops: release gaps above 5 cm; IK misses; drift mean / max; the
-stage's defaults, ``slack`` 0.05 and ``follow_speed`` 0.15):
+stage's defaults):
 
 ================== ============= ============= ============= ============= ==== ====== =============
 method             gait switches one-shots     stand         overall       pops IK     drift (cm)
 ================== ============= ============= ============= ============= ==== ====== =============
-naive + lock       0.039 / 0.144 0.014 / 0.055 0.025 / 0.025 0.023 / 0.084 95   1.59 % 12.9 / 38.8
-normalized + lock  0.022 / 0.109 0.014 / 0.055 0.025 / 0.025 0.017 / 0.072 87   0.85 % 13.8 / 34.0
-marker + lock      0.026 / 0.087 0.014 / 0.055 0.025 / 0.025 0.019 / 0.064 78   0.84 % 14.4 / 34.1
-crowdsync + lock   0.011 / 0.065 0.008 / 0.028 0.025 / 0.042 0.010 / 0.042 31   1.70 % 19.1 / 41.9
+naive + lock       0.041 / 0.156 0.009 / 0.050 0.025 / 0.025 0.021 / 0.085 72   5.55 % 13.2 / 38.8
+normalized + lock  0.019 / 0.111 0.009 / 0.050 0.025 / 0.025 0.014 / 0.069 69   4.07 % 14.1 / 34.0
+marker + lock      0.022 / 0.080 0.009 / 0.050 0.025 / 0.025 0.015 / 0.058 59   2.62 % 14.7 / 34.1
+crowdsync + lock   0.011 / 0.065 0.008 / 0.033 0.025 / 0.033 0.010 / 0.044 34   2.16 % 19.1 / 41.9
 crowdsync raw      0.031 / 0.115 0.115 / 0.185 0.117 / 0.117 0.086 / 0.155
 ================== ============= ============= ============= ============= ==== ====== =============
 
 Met: gait switches <= 0.015 / 0.065, overall <= 0.8x the best baseline + lock at both
-datums, one-shots no worse, IK misses <= 3 %. Not met: pops <= 25 (31; 7 in gait
-switches), raw crowdsync <= 0.060 (0.086; 0.072 without ``join_vote``). Before the slack
-(a lock that never gave way before its release) crowdsync had 55 pops (15 in gait
-switches) at 0.010 / 0.041 and the baselines 71-80 at best 0.014 / 0.058; the gaps left
-are mostly stance changes under a double support (the jump 12, the kick 7), see
-``benchmarks/README.md``.
+datums, one-shots no worse, IK misses <= 3 %. Not met: pops <= 25 (34; 8 in gait
+switches), raw crowdsync <= 0.060 (0.086; 0.072 without ``join_vote``). Before the
+slack (``ConstraintParams.slack``: the root's held return no longer builds a planted
+foot's gap past it) and the stand-frame contacts that no longer re-plant a foot easing
+out, crowdsync had 55 pops (15 in gait switches) at 0.010 / 0.041 and the baselines 71-80;
+the gaps left are mostly stance changes under a double support (the jump 12, the kick 7),
+see ``benchmarks/README.md``.
 
     python benchmarks/foot_skating.py [--quick] [--offsets K] [--entry first|best|same] [--join-vote]
         [--lock NAME=VALUE ...] [--no-stand-contacts] [--datum floor|window]

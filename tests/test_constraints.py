@@ -182,37 +182,6 @@ def test_held_foot_follows_past_the_slack_no_faster_than_follow_speed():
     assert 0.0 < g1 < g0
 
 
-def test_lifted_foot_carried_past_the_slack_is_let_go_when_it_rises():
-    # The support lifts the left foot at frame 30; its blend then rises 0.5 m/s and moves
-    # 1 m/s forward. Without a slack the lock waits for a rise of lift_height; with it, the
-    # lock lets go once the foot has risen a third of that, and gives back a smaller gap.
-    pos, sup, legs = synthetic()
-    scale = 0.9
-    base = dict(restore_speed_held=0.0, follow_speed=0.0)
-    got = {}
-    for slack in (10.0, 0.05):
-        prm = cs.ConstraintParams(slack=slack, **base)
-        _, rep = cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=prm)
-        rep = jax.tree_util.tree_map(np.asarray, rep)
-        k = int(np.flatnonzero(rep.released[:, 0])[0])
-        got[slack] = k, float(rep.release_gap[k, 0])
-    (k_far, g_far), (k_near, g_near) = got[10.0], got[0.05]
-    lift = cs.ConstraintParams().lift_height * scale
-    rise = lambda k: pos[k, 3:5, 1].min() - pos[:30, 3:5, 1].min()  # noqa: E731 (at the release frame)
-    assert rise(k_far) > lift and rise(k_near) > lift / 3.0
-    assert 30 < k_near < k_far
-    assert g_near < g_far
-    # A lifted foot whose gap is within the slack waits for the full rise as before.
-    pos2 = pos.copy()
-    pos2[:30, 3:5, 2] = pos[0, 3:5, 2]  # no slide while planted: no gap at the lift
-    pos2[30:, 3:5, 2] = pos[0, 3:5, 2]  # and it rises straight up
-    for slack in (10.0, 0.05):
-        _, rep = cs.constrain_clip(pos2, legs, dt=DT, scale=scale, support=sup,
-                                   params=cs.ConstraintParams(slack=slack, **base))
-        got[slack] = int(np.flatnonzero(np.asarray(rep.released)[:, 0])[0])
-    assert got[10.0] == got[0.05]
-
-
 def test_stand_contacts_do_not_replant_a_foot_easing_out():
     # Union frames (the stand blended in) add contacts detected on the pose; the left foot
     # the support lifts at frame 30 is still within the contact rule's height band while

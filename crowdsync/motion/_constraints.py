@@ -17,20 +17,19 @@ support plants:
   height and pitch stay the blended pose's, so a heel that lands high settles and a heel
   that lifts rolls the foot. After the support lifts it, the lock still holds until the
   blended foot has risen ``lift_height`` above its lowest point of the plant (a foot the
-  support lifts while the blend keeps it down, as when a stand takes over, stays put), or
-  a third of that once the blend has carried it more than ``slack`` away from the lock (a
-  foot the blend walks away with is let go before the gap grows further). The pivot is the ankle until the blended heel rises
+  support lifts while the blend keeps it down, as when a stand takes over, stays put). The pivot is the ankle until the blended heel rises
   ``heel_rise`` above its lowest point since the landing; from then on the toe is (heel
   off: the foot turns about the ball). The lock's weight eases in over ``ease_in`` seconds
   at the landing and out over ``ease_out`` at the lift (a smoothstep), so the foot joins
   its blended motion again without a jump; how far it had to travel is reported (the
   release gap), so a lock that pins a foot far from the pose and lets go cannot hide it.
-* **The slack.** A lock keeps its foot exactly put while the gap between that foot and
-  the blended one stays within ``slack``; past it (the clips plant the foot at different
-  places, a double support whose stance the blend changes) the held foot follows the
-  blend by the excess, at most ``follow_speed``, while the other foot anchors the root and
-  carries the weight: a slow, measured slide (the locked toe's slide) instead of a gap the
-  release would give back all at once.
+* **The slack.** The gap between a held foot and the blended one is what its release
+  gives back; ``slack`` bounds what the stage itself adds to it (the root's held return,
+  below). Past the slack (the clips plant the foot at different places, a double support
+  whose stance the blend changes) the held foot may follow the blend by the excess, at
+  most ``follow_speed`` (0 by default), while the other foot anchors the root and carries
+  the weight: a slow, measured slide (the locked toe's slide) instead of a gap the release
+  would give back all at once.
 * **The root follows the support.** While a foot stays planted, the whole body is moved
   (horizontally) by the opposite of that foot's blended slide, so the planted foot stays
   on its lock with the leg exactly as blended (a support-anchored root). In double support
@@ -160,15 +159,14 @@ class ConstraintParams:
       restore_speed_held: fastest return while one does (its leg's IK absorbs it).
       max_drift: largest distance of the root from its intended trajectory, leg lengths.
       slack: the gap (leg lengths, ground plane) a lock may keep between the foot it holds
-        and the blended one before it gives way: past it, a foot the support has lifted is
-        let go as soon as its blend has risen a third of ``lift_height`` (however low the
-        blend still keeps it), a held foot follows the blend by the excess at up to
-        ``follow_speed``, and the root's return to its trajectory stops pulling on the
-        planted feet.
+        and the blended one before it gives way: past it, a held foot follows the blend by
+        the excess at up to ``follow_speed``, and the root's return to its trajectory stops
+        pulling on the planted feet.
       follow_speed: fastest a held foot whose gap exceeds ``slack`` follows the blended one
         (by the excess only), leg lengths per second, while the other foot is anchored and
         carries the weight: the release gap shrinks by a slide this slow, and every plant
-        that stays within the slack stays exactly put (0: never).
+        that stays within the slack stays exactly put (0, the default: never; a locked
+        foot moves only where its leg cannot reach).
       contact_height: :func:`contact_support`'s height threshold, leg lengths above ``floor``.
       contact_speed: its speed threshold, leg lengths per second.
       floor: the floor height in metres.
@@ -184,7 +182,7 @@ class ConstraintParams:
     restore_speed_held: float = 0.05
     max_drift: float = 0.5
     slack: float = 0.05
-    follow_speed: float = 0.15
+    follow_speed: float = 0.0
     contact_height: float = 0.2
     contact_speed: float = 1.3
     floor: float = 0.0
@@ -322,10 +320,9 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     lift = jnp.asarray(prm.lift_height, f32) * scale
     slack = jnp.asarray(prm.slack, f32) * scale
     # Each held foot's gap (the fully locked foot against the blended one at last frame's
-    # root): a lifted foot the blend carries away past the slack is let go once it has
-    # started to rise, before the gap its release gives back grows further.
+    # root), which the root's held return must not build past the slack (below).
     gap = jnp.max(_norm(state.held - _xz(feet + state.offset[None, None, :])), axis=-1)
-    rose = (low > state.low_min + lift) | ((gap > slack) & (low > state.low_min + lift / 3.0))
+    rose = low > state.low_min + lift
     holding = planted | (state.planted & ~rose)
     landed = holding & ~state.planted
     low_min = jnp.where(landed, low, jnp.minimum(state.low_min, low))
