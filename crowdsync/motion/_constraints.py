@@ -158,10 +158,10 @@ class ConstraintParams:
       restore_speed: fastest return while no foot anchors the root, leg lengths per second.
       restore_speed_held: fastest return while one does (its leg's IK absorbs it).
       max_drift: largest distance of the root from its intended trajectory, leg lengths.
-      slack: the gap (leg lengths, ground plane) a lock may keep between the foot it holds
-        and the blended one before it gives way: past it, a held foot follows the blend by
-        the excess at up to ``follow_speed``, and the root's return to its trajectory stops
-        pulling on the planted feet.
+      slack: a gap (leg lengths, ground plane) between a held foot and the blended one:
+        the root's return to its trajectory while feet anchor fades out as an anchored
+        foot's gap nears it (so the stage does not build gaps past it), and past it a held
+        foot follows the blend by the excess at up to ``follow_speed``.
       follow_speed: fastest a held foot whose gap exceeds ``slack`` follows the blended one
         (by the excess only), leg lengths per second, while the other foot is anchored and
         carries the weight: the release gap shrinks by a slide this slow, and every plant
