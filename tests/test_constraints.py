@@ -182,6 +182,34 @@ def test_held_foot_follows_past_the_slack_no_faster_than_follow_speed():
     assert 0.0 < g1 < g0
 
 
+def test_held_return_stops_at_the_slack():
+    # The right foot alone is planted while its blend slides back 0.3 m/s: the root follows
+    # the support (the offset grows forward) and its held return pulls the body back off
+    # the planted foot. Without a slack the foot's gap grows with the return; with it, the
+    # return fades out as the gap nears the slack.
+    pos, _, legs = synthetic()
+    pos = pos.copy()
+    f = pos.shape[0]
+    pos[:, 7:9, 2] -= 0.3 * np.arange(f)[:, None] * DT
+    sup = np.full((f,), cs.Phase.RS, np.int8)
+    scale = 0.9
+    gaps, drift = {}, {}
+    for slack in (10.0, 0.05):
+        prm = cs.ConstraintParams(restore_speed_held=0.5, slack=slack)
+        out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=prm)
+        out, rep = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
+        assert rep.holding[:, 1].all() and not rep.released.any()
+        raw = pos[:, 7:9] + rep.offset[:, None]
+        gaps[slack] = np.linalg.norm((out[:, 7:9] - raw)[..., [0, 2]], axis=-1).max(axis=-1)
+        drift[slack] = np.linalg.norm(rep.offset, axis=-1)
+    limit = 0.05 * scale
+    step = 0.5 * scale * DT  # one frame of the return at full speed
+    assert gaps[10.0].max() > 2 * limit
+    assert gaps[0.05].max() <= limit + step + 1e-5
+    # The price: the root stays further from its trajectory.
+    assert drift[0.05][-1] > drift[10.0][-1]
+
+
 def test_stand_contacts_do_not_replant_a_foot_easing_out():
     # Union frames (the stand blended in) add contacts detected on the pose; the left foot
     # the support lifts at frame 30 is still within the contact rule's height band while
