@@ -23,6 +23,13 @@ support plants:
   at the landing and out over ``ease_out`` at the lift (a smoothstep), so the foot joins
   its blended motion again without a jump; how far it had to travel is reported (the
   release gap), so a lock that pins a foot far from the pose and lets go cannot hide it.
+* **The slack.** The gap between a held foot and the blended one is what its release
+  gives back; ``slack`` bounds what the stage itself adds to it (the root's held return,
+  below). Past the slack (the clips plant the foot at different places, a double support
+  whose stance the blend changes) the held foot may follow the blend by the excess, at
+  most ``follow_speed`` (0 by default), while the other foot anchors the root and carries
+  the weight: a slow, measured slide (the locked toe's slide) instead of a gap the release
+  would give back all at once.
 * **The root follows the support.** While a foot stays planted, the whole body is moved
   (horizontally) by the opposite of that foot's blended slide, so the planted foot stays
   on its lock with the leg exactly as blended (a support-anchored root). In double support
@@ -35,13 +42,18 @@ support plants:
   root drift; while no foot anchors (flight, or nothing planted) it decays back to zero
   with the time constant ``restore_time`` (at most ``restore_speed``), and slowly while a
   foot anchors (at most ``restore_speed_held``: the planted legs' IK takes up the
-  difference), so that a long walk does not wander off; it never exceeds ``max_drift``.
+  difference, fading out as their gap nears the slack, so the return does not build the
+  gaps it would give back at the release), so that a long walk does not wander off; it
+  never exceeds ``max_drift``.
 * **A driver without synchronization.** An engine that does not synchronize support
   phases has no support to trust; it can only detect contacts on the blended pose.
   :func:`contact_support` applies the project's contact rule causally (the lowest foot
   joint within ``contact_height`` of the floor and slower than ``contact_speed``, by a
   backward difference) and gives the support that drives the same stage:
-  the baseline that synchronized blends must beat.
+  the baseline that synchronized blends must beat. Where such contacts join a support
+  (``contacts="union"``), a foot whose lock is still easing out is not planted again by
+  them (the rule's height band is wide: a foot just let go would be locked again wherever
+  the ease has it, carrying its gap into a new plant).
 
 Lengths are relative to the character's leg length ``scale`` (metres), like the contact
 rule's. Pure JAX; one character per call, or a leading ``N`` axis (``vmap``) for a crowd.
@@ -146,9 +158,15 @@ class ConstraintParams:
       restore_speed: fastest return while no foot anchors the root, leg lengths per second.
       restore_speed_held: fastest return while one does (its leg's IK absorbs it).
       max_drift: largest distance of the root from its intended trajectory, leg lengths.
-      follow_speed: fastest a leaving held foot (heel off, or lifted by the support) follows
-        the blended one, leg lengths per second, while the other foot is anchored and
-        carries the weight: the release gap shrinks by a slide this slow (0: never).
+      slack: a gap (leg lengths, ground plane) between a held foot and the blended one:
+        the root's return to its trajectory while feet anchor fades out as an anchored
+        foot's gap nears it (so the stage does not build gaps past it), and past it a held
+        foot follows the blend by the excess at up to ``follow_speed``.
+      follow_speed: fastest a held foot whose gap exceeds ``slack`` follows the blended one
+        (by the excess only), leg lengths per second, while the other foot is anchored and
+        carries the weight: the release gap shrinks by a slide this slow, and every plant
+        that stays within the slack stays exactly put (0, the default: never; a locked
+        foot moves only where its leg cannot reach).
       contact_height: :func:`contact_support`'s height threshold, leg lengths above ``floor``.
       contact_speed: its speed threshold, leg lengths per second.
       floor: the floor height in metres.
@@ -163,6 +181,7 @@ class ConstraintParams:
     restore_speed: float = 0.5
     restore_speed_held: float = 0.05
     max_drift: float = 0.5
+    slack: float = 0.05
     follow_speed: float = 0.0
     contact_height: float = 0.2
     contact_speed: float = 1.3
@@ -298,7 +317,12 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     # blended foot leaves the floor (a foot the support lifts while the blend still keeps it
     # down, under a stand taking over, stays put); a foot the lock does not hold lands.
     low = jnp.min(feet[..., 1], axis=-1)
-    rose = low > state.low_min + jnp.asarray(prm.lift_height, f32) * scale
+    lift = jnp.asarray(prm.lift_height, f32) * scale
+    slack = jnp.asarray(prm.slack, f32) * scale
+    # Each held foot's gap (the fully locked foot against the blended one at last frame's
+    # root), which the root's held return must not build past the slack (below).
+    gap = jnp.max(_norm(state.held - _xz(feet + state.offset[None, None, :])), axis=-1)
+    rose = low > state.low_min + lift
     holding = planted | (state.planted & ~rose)
     landed = holding & ~state.planted
     low_min = jnp.where(landed, low, jnp.minimum(state.low_min, low))
@@ -322,7 +346,11 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     # does (the planted legs' IK absorbs it), so the drift of a long walk stays bounded.
     free = ~jnp.any(anchor)
     back = off * (1.0 - jnp.exp(-dt / jnp.maximum(jnp.asarray(prm.restore_time, f32), 1e-6)))
-    cap = jnp.where(free, jnp.asarray(prm.restore_speed, f32), jnp.asarray(prm.restore_speed_held, f32)) * scale * dt
+    # While feet anchor, the return pulls them off their locks: it fades out as their gap
+    # nears the slack (the drift then waits for the next landing, which starts at no gap).
+    room = jnp.clip(1.0 - jnp.max(jnp.where(anchor, gap, 0.0)) / jnp.maximum(slack, 1e-6), 0.0, 1.0)
+    cap = jnp.where(free, jnp.asarray(prm.restore_speed, f32),
+                    jnp.asarray(prm.restore_speed_held, f32) * room) * scale * dt
     back = back * jnp.minimum(1.0, cap / jnp.maximum(_norm(back), 1e-12))
     off = off - back
     lim = jnp.asarray(prm.max_drift, f32) * scale
@@ -365,13 +393,16 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     # Reach clamped: a lock the leg cannot reach is dragged to where the ankle got (the foot
     # slides as little as the leg needs, and the slide is measured), never left behind.
     drag = jnp.where((s >= 1.0)[:, None], _xz(sol.ankle - target), 0.0)
-    # A leaving foot (heel off, or lifted by the support and held until the blend lifts it)
-    # follows the blended one slowly while the other foot anchors the root and carries the
-    # weight, so a blend walking away from a lock leaves a smaller gap at its release.
-    follow = holding & ~landed & (s >= 1.0) & anchor[::-1] & (~planted | (roll > 0.0))
+    # A held foot the blend carries past the slack (clips planting it at different places,
+    # a stance that changes under a double support, a leaving foot the blend walks away
+    # with) follows the blended one slowly, by the excess only, while the other foot
+    # anchors the root and carries the weight: the gap its release gives back stays near
+    # the slack, and a plant within the slack stays exactly put.
+    follow = holding & ~landed & (s >= 1.0) & anchor[::-1]
     toward = _xz(_lerp(foot[:, 0], foot[:, 1], r) - _lerp(locked[:, 0], locked[:, 1], r)) - drag
-    step = jnp.asarray(prm.follow_speed, f32) * scale * dt
-    toward = toward * jnp.minimum(1.0, step / jnp.maximum(_norm(toward), 1e-12))[:, None]
+    far = _norm(toward)
+    step = jnp.minimum(jnp.asarray(prm.follow_speed, f32) * scale * dt, jnp.maximum(far - slack, 0.0))
+    toward = toward * (step / jnp.maximum(far, 1e-12))[:, None]
     drag = drag + jnp.where(follow[:, None], toward, 0.0)
     new_state = ConstraintState(
         offset=offset, weight=weight, planted=holding,
@@ -400,7 +431,8 @@ def _contact_support(state: ConstraintState, p, legs: LegJoints, prm: Constraint
 
 def _frame(state, p, support, legs, prm, dt, scale, contacts):
     if contacts != "none":
-        support = _fill(support, _contact_support(state, p, legs, prm, dt, scale), contacts)
+        detected = _contact_support(state, p, legs, prm, dt, scale)
+        support = _fill(support, _settled(state, detected) if contacts == "union" else detected, contacts)
     return _step(state, p, support, legs, prm, dt, scale)
 
 
@@ -452,7 +484,9 @@ def apply_support_constraints(state: ConstraintState, positions, support, legs: 
       contacts: (static) how the contacts :func:`contact_support` detects on the pose add
         to ``support``: ``"none"``; ``"flight"``, where the support is ``FL`` (the algebra
         makes a blend ``FL`` as soon as one of its motions is in flight, which says
-        nothing about the feet the others plant); ``"union"``, every foot either plants.
+        nothing about the feet the others plant); ``"union"``, every foot either plants
+        (except that a foot whose lock is still easing out is not planted again by a
+        detected contact).
 
     Returns:
       ``(state, positions float32[..., J, 3], report ConstraintReport)``.
@@ -495,6 +529,19 @@ CONTACT_MODES = ("none", "flight", "union")
 """How detected contacts may add to the support: never; where it is ``FL``; everywhere."""
 
 
+def _settled(state: ConstraintState, detected):
+    """``detected`` without the feet whose lock is easing out (released, weight still > 0).
+
+    Where the stand is blended in, the contacts detected on the pose join the support; the
+    contact rule's height band is wide, so a foot that has just been let go and is lifting
+    would be detected again and locked wherever the ease has it (carrying its gap into a
+    new plant). Only the synchronized support may plant it again before the ease is over.
+    """
+    p = _planted(detected) & ~(~state.planted & (state.weight > 0))
+    return jnp.where(p[0] & p[1], jnp.int8(Phase.DS), jnp.where(p[1], jnp.int8(Phase.RS),
+                     jnp.where(p[0], jnp.int8(Phase.LS), jnp.int8(Phase.FL))))
+
+
 def _fill(support, detected, mode: str):
     """The support with the contacts detected on the pose added as ``mode`` says."""
     if mode == "none":
@@ -520,7 +567,7 @@ def _clip(positions, support, union, legs, prm, dt, scale, contacts):
             sup = _contact_support(state, p, legs, prm, dt, scale)
         else:
             detected = _contact_support(state, p, legs, prm, dt, scale)
-            sup = jnp.where(uni, _fill(sup, detected, "union"), _fill(sup, detected, contacts))
+            sup = jnp.where(uni, _fill(sup, _settled(state, detected), "union"), _fill(sup, detected, contacts))
         state, out, rep = _step(state, p, sup, legs, prm, dt, scale)
         return state, (out, rep)
 
