@@ -238,3 +238,37 @@ def test_crowd_frame_from_the_engine(rig, lib):
         assert pose.positions.shape == (3, 18, 3)
         assert bone_errors(rig, np.asarray(pose.positions), rig.leg_length).max() <= BONE_TOL
     assert seen_neutral  # the fade-in blended the neutral clip in
+
+
+@pytest.mark.parametrize("given, slerp, refine", [(False, False, 1), (True, True, 0)])
+def test_batch_kernel_equals_the_vmapped_one(rig, lib, given, slerp, refine):
+    """The batch-first crowd kernel (components apart, depth-ordered table, quaternion FK)
+    gives what the per-character vmap of the quaternion blend and matrix FK gives."""
+    from crowdsync.motion import _rigpose as RP
+
+    rng = np.random.default_rng(3)
+    n, a = 64, 4
+    clip = rng.integers(0, len(lib), (n, a)).astype(np.int32)
+    clip[rng.uniform(size=(n, a)) < 0.3] = -1
+    tau = rng.uniform(0, 3, (n, a)).astype(np.float32)
+    arrs = [jax.numpy.asarray(x) for x in (
+        clip, tau, rng.uniform(0, 1, (n, a)).astype(np.float32), rng.uniform(0, 0.3, n).astype(np.float32),
+        rng.uniform(0, 3, n).astype(np.float32), rng.uniform(0.5, 1.5, n).astype(np.float32))]
+    arrs[2] = arrs[2].at[:3].set(0.0)  # all-zero weights: the neutral clip
+    st = cs.init_pose_state(a, n, root_xz=rng.normal(size=(n, 2)), heading=rng.uniform(-3, 3, n))
+    st = st._replace(started=jax.numpy.asarray(rng.uniform(size=n) < 0.8), clip=arrs[0],
+                     motion_time=arrs[1] - 0.02)
+    sc = jax.numpy.asarray(rng.uniform(0.7, 1.1, n), np.float32)
+    gx = jax.numpy.asarray(rng.normal(size=(n, 2)) * 5, np.float32)
+    gh = jax.numpy.asarray(rng.uniform(-3, 3, n), np.float32)
+    kw = dict(given=given, slerp=slerp, refine=refine)
+    new_a, pose_a = RP._pose_crowd(rig, st, *arrs, np.float32(1 / FPS), sc, gx, gh, **kw)
+    new_b, pose_b = RP._pose_crowd_vmapped(rig, st, *arrs, np.float32(1 / FPS), sc, gx, gh, **kw)
+    for x, y in zip(new_a, new_b):
+        np.testing.assert_allclose(np.asarray(x, np.float64), np.asarray(y, np.float64), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(pose_a.positions), np.asarray(pose_b.positions), atol=F32)
+    np.testing.assert_allclose(np.asarray(pose_a.orientations), np.asarray(pose_b.orientations), atol=1e-5)
+    # Quaternions up to sign (both kernels normalize the same sums; only rounding differs).
+    dots = np.abs(np.sum(np.asarray(pose_a.rotations) * np.asarray(pose_b.rotations), -1))
+    assert np.all(dots > 1 - 1e-6)
+    assert bone_errors(rig, np.asarray(pose_a.positions), np.asarray(sc)[:, None]).max() <= BONE_TOL

@@ -72,8 +72,17 @@ class RigLibrary:
       cyclic: ``bool[C]``.
       offsets: ``float32[J, 3]`` the skeleton's rest offsets in leg lengths.
       neutral: ``int32[]`` id of the neutral clip (-1: none).
+      table: ``float32[C * Fmax, 4, J]`` the rotations as the crowd kernel samples them:
+        one contiguous row per (clip, frame), components first, joints in depth order
+        (``order``).
+      root_table: ``float32[C * Fmax, 4]`` per (clip, frame): root height, root velocity
+        (2) and heading rate, one row per sample.
+      offsets_ordered: ``float32[3, J]`` the rest offsets, joints in depth order.
       leg_length: the skeleton's leg length in metres (the default scale), static.
       parents, joint_names, feet: the skeleton (static).
+      order: the joints in depth order (roots first, then each depth level), static;
+        ``unorder`` its inverse, ``level_spans`` each level's ``(start, stop)`` in that
+        order and ``level_parents`` each joint's parent within the level before.
     """
 
     rotations: jax.Array
@@ -85,10 +94,17 @@ class RigLibrary:
     cyclic: jax.Array
     offsets: jax.Array
     neutral: jax.Array
+    table: jax.Array
+    root_table: jax.Array
+    offsets_ordered: jax.Array
     leg_length: float = dataclasses.field(metadata=dict(static=True))
     parents: tuple[int, ...] = dataclasses.field(metadata=dict(static=True))
     joint_names: tuple[str, ...] = dataclasses.field(metadata=dict(static=True))
     feet: FootJoints = dataclasses.field(metadata=dict(static=True))
+    order: tuple[int, ...] = dataclasses.field(metadata=dict(static=True))
+    unorder: tuple[int, ...] = dataclasses.field(metadata=dict(static=True))
+    level_spans: tuple[tuple[int, int], ...] = dataclasses.field(metadata=dict(static=True))
+    level_parents: tuple[tuple[int, ...], ...] = dataclasses.field(metadata=dict(static=True))
 
     @property
     def root(self) -> int:
@@ -158,12 +174,30 @@ def make_rig_library(library, *, skeleton: str | int | None = None) -> RigLibrar
         vel[i] = pad(n.root_velocity)
         rate[i] = pad(n.heading_rate)
         nf[i], fps[i], cyc[i] = n.num_frames, n.fps, c.cyclic
+    levels = _fk.depth_levels(base.parents)
+    order = [jj for lv in levels for jj in lv]
+    unorder = [order.index(jj) for jj in range(j)]
+    spans, level_parents, start = [], [], 0
+    for d, lv in enumerate(levels):
+        spans.append((start, start + len(lv)))
+        if d:
+            prev = levels[d - 1]
+            level_parents.append(tuple(prev.index(int(base.parents[jj])) for jj in lv))
+        else:
+            level_parents.append(())
+        start += len(lv)
+    table = np.ascontiguousarray(np.swapaxes(rot[:, :, order], 2, 3).reshape(cap * fmax, 4, j))
+    root_table = np.stack([height, vel[..., 0], vel[..., 1], rate], -1).reshape(cap * fmax, 4)
+    offsets = np.asarray(base.offsets, np.float32)
     return RigLibrary(
         rotations=jnp.asarray(rot), root_height=jnp.asarray(height), root_velocity=jnp.asarray(vel),
         heading_rate=jnp.asarray(rate), num_frames=jnp.asarray(nf), fps=jnp.asarray(fps),
-        cyclic=jnp.asarray(cyc), offsets=jnp.asarray(base.offsets, jnp.float32),
-        neutral=jnp.asarray(library.neutral, jnp.int32), leg_length=float(base.leg_length),
-        parents=tuple(base.parents), joint_names=tuple(base.joint_names), feet=base.feet)
+        cyclic=jnp.asarray(cyc), offsets=jnp.asarray(offsets),
+        neutral=jnp.asarray(library.neutral, jnp.int32), table=jnp.asarray(table),
+        root_table=jnp.asarray(root_table, jnp.float32),
+        offsets_ordered=jnp.asarray(np.ascontiguousarray(offsets[order].T)), leg_length=float(base.leg_length),
+        parents=tuple(int(p) for p in base.parents), joint_names=tuple(base.joint_names), feet=base.feet,
+        order=tuple(order), unorder=tuple(unorder), level_spans=tuple(spans), level_parents=tuple(level_parents))
 
 
 class PoseState(NamedTuple):
@@ -295,14 +329,178 @@ def _pose_one(rig: RigLibrary, state: PoseState, clip, tau, weight, neutral, neu
 
 
 @functools.partial(jax.jit, static_argnames=("given", "slerp", "refine"))
-def _pose_crowd(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
-                given_heading, *, given, slerp, refine):
+def _pose_crowd_vmapped(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
+                        given_heading, *, given, slerp, refine):
+    """The previous kernel (``vmap`` of :func:`_pose_one`, matrix FK): the reference the
+    batch-first :func:`_pose_crowd` is tested and timed against."""
     one = functools.partial(_pose_one, given=given, slerp=slerp, refine=refine)
     new, q, trans, xz, th = jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0, 0, None, 0, 0, 0))(
         rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz, given_heading)
     # FK batch-first over the crowd, joint by joint (see fk_unrolled for the figures).
     pos, ori = _fk.fk_unrolled(Q.quat_to_matrix(q), trans, rig.parents)
     return new, RigPose(positions=pos, rotations=q, orientations=ori, root_xz=xz, heading=th)
+
+
+# --- the batch-first crowd kernel --------------------------------------------------------------
+#
+# Characters lead every array and a quaternion's components are an axis of their own before
+# the joints (``[N, 4, J]``: one component of every joint contiguous), so each step below is
+# elementwise over ``[N, J]`` slices that XLA:CPU vectorizes. The sample table holds each
+# (clip, frame) row as ``[4, J]`` with the joints in depth order (``RigLibrary.order``), so a
+# row gather fetches one contiguous 288-byte block and FK walks contiguous depth levels.
+
+def _qmul(a, b):
+    """Hamilton products of ``[N, 4, ...]`` quaternions (components on axis 1)."""
+    ax, ay, az, aw = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
+    bx, by, bz, bw = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    return jnp.stack([aw * bx + ax * bw + ay * bz - az * by,
+                      aw * by - ax * bz + ay * bw + az * bx,
+                      aw * bz + ax * by - ay * bx + az * bw,
+                      aw * bw - ax * bx - ay * by - az * bz], axis=1)
+
+
+def _qrot(q, v):
+    """``q v q*`` for ``[N, 4, ...]`` unit quaternions and ``[N, 3, ...]`` vectors."""
+    ux, uy, uz, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    vx, vy, vz = v[:, 0], v[:, 1], v[:, 2]
+    tx, ty, tz = 2.0 * (uy * vz - uz * vy), 2.0 * (uz * vx - ux * vz), 2.0 * (ux * vy - uy * vx)
+    return jnp.stack([vx + w * tx + (uy * tz - uz * ty),
+                      vy + w * ty + (uz * tx - ux * tz),
+                      vz + w * tz + (ux * ty - uy * tx)], axis=1)
+
+
+def _dot4(a, b):
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2] + a[:, 3] * b[:, 3]
+
+
+def _normalize4(m):
+    """:func:`~crowdsync.motion._quat.quat_normalize` of ``[N, 4, J]``."""
+    n = jnp.sqrt(_dot4(m, m))[:, None]
+    ok = n > 1e-12
+    ident = jnp.asarray([0.0, 0.0, 0.0, 1.0], m.dtype)[None, :, None]
+    return jnp.where(ok, m / jnp.where(ok, n, 1.0), ident)
+
+
+def _blend_samples(qs, ws, refine: int, ref=None):
+    """:func:`~crowdsync.motion._quat.quat_blend` of ``S`` samples ``[N, 4, J]`` with weights ``[N, S]``.
+
+    The same arithmetic: the hemisphere of the largest weight (the first of equal ones;
+    ``ref``, that sample, when the caller has gathered it), the normalized signed sum,
+    ``refine`` power steps ``Σ wᵢ (qᵢ·m) qᵢ`` (sign-free), the samples written out in a
+    fixed loop (one pass over them per step, no reductions over short minor axes).
+    """
+    wk = [ws[:, k, None] for k in range(len(qs))]
+    if ref is None:
+        best = jnp.argmax(ws, axis=1)
+        ref = sum(jnp.where((best == k)[:, None, None], q, 0.0) for k, q in enumerate(qs))
+    m = _normalize4(sum(jnp.where(_dot4(q, ref) < 0, -w, w)[:, None] * q for q, w in zip(qs, wk)))
+    for _ in range(int(refine)):
+        m = _normalize4(sum((_dot4(q, m) * w)[:, None] * q for q, w in zip(qs, wk)))
+    return m
+
+
+def _fk_levels(q, root_q, root_pos, scale, rig):
+    """World quaternions ``[N, 4, J]`` and positions ``[N, 3, J]`` (depth order) from the local
+    quaternions ``[N, 4, J]``, the root's world rotation ``root_q [N, 4, 1]`` and position
+    ``root_pos [N, 3, 1]`` and the leg lengths ``scale [N]``: one batched product per depth
+    level (a level's parents are the level before's; other roots keep their rest place)."""
+    b0 = rig.level_spans[0][1]
+    off = rig.offsets_ordered[None] * scale[:, None, None]                                    # [N, 3, J]
+    wq = [jnp.concatenate([root_q, q[:, :, 1:b0]], axis=2) if b0 > 1 else root_q]
+    wp = [jnp.concatenate([root_pos, off[:, :, 1:b0]], axis=2) if b0 > 1 else root_pos]
+    for (a, b), par in zip(rig.level_spans[1:], rig.level_parents[1:]):
+        pq, pp = wq[-1], wp[-1]
+        if len(set(par)) == 1:
+            pq, pp = pq[:, :, par[0]:par[0] + 1], pp[:, :, par[0]:par[0] + 1]
+        else:
+            pq = jnp.concatenate([pq[:, :, i:i + 1] for i in par], axis=2)
+            pp = jnp.concatenate([pp[:, :, i:i + 1] for i in par], axis=2)
+        wq.append(_qmul(pq, q[:, :, a:b]))
+        wp.append(pp + _qrot(pq, off[:, :, a:b]))
+    return jnp.concatenate(wq, axis=2), jnp.concatenate(wp, axis=2)
+
+
+def _unorder(x, rig):
+    """``[N, D, J]`` in depth order to ``[N, J, D]`` in the skeleton's order."""
+    return jnp.swapaxes(jnp.take(x, jnp.asarray(rig.unorder, jnp.int32), axis=2), 1, 2)
+
+
+def _matrices(q):
+    """:func:`~crowdsync.motion._quat.quat_to_matrix` of ``[N, 4, J]``, as ``[N, 9, J]`` (row-major)."""
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    return jnp.stack([1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
+                      2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
+                      2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)], axis=1)
+
+
+@functools.partial(jax.jit, static_argnames=("given", "slerp", "refine"))
+def _pose_crowd(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
+                given_heading, *, given, slerp, refine):
+    """The crowd frame, batch-first (``clip``/``tau``/``weight`` ``[N, A]``, the rest ``[N]``)."""
+    n, a = clip.shape
+    f32 = jnp.float32
+    nid = jnp.maximum(rig.neutral, 0)
+    has_neutral = rig.neutral >= 0
+    ids = jnp.concatenate([jnp.maximum(clip, 0), jnp.broadcast_to(nid, (n, 1))], 1).astype(jnp.int32)  # [N, K]
+    taus = jnp.concatenate([tau, neutral_time[:, None]], 1).astype(f32)
+    w = jnp.concatenate([jnp.where(clip >= 0, weight, 0.0),
+                         jnp.where(has_neutral, neutral, 0.0)[:, None]], 1).astype(f32)
+    w = jnp.maximum(w, 0.0)
+    total = jnp.sum(w, axis=1, keepdims=True)
+    fallback = jnp.zeros((a + 1,), f32).at[a].set(jnp.where(has_neutral, 1.0, 0.0))
+    w = jnp.where(total > 0, w / jnp.where(total > 0, total, 1.0), fallback)
+
+    prev_ids = jnp.concatenate([state.clip, jnp.broadcast_to(nid, (n, 1))], 1)
+    prev_taus = jnp.concatenate([state.motion_time, state.neutral_time[:, None]], 1)
+    same = state.started[:, None] & jnp.concatenate(
+        [state.clip >= 0, jnp.broadcast_to(has_neutral, (n, 1))], 1)
+    speed = _speeds(rig, ids, taus, prev_ids, prev_taus, same, dt, rate[:, None])
+
+    take = lambda x: jnp.take(x, ids, mode="clip")  # noqa: E731
+    i0, i1, f = _frame_weights(taus, take(rig.num_frames), take(rig.fps), take(rig.cyclic))
+    fmax = rig.rotations.shape[1]
+    flat0, flat1 = ids * fmax + i0, ids * fmax + i1
+    k = a + 1
+    row = lambda fl: jnp.take(rig.table, fl, axis=0, mode="clip")  # noqa: E731  [N, 4, J]
+    q0 = [row(flat0[:, i]) for i in range(k)]
+    q1 = [row(flat1[:, i]) for i in range(k)]
+    if slerp:
+        qs = [jnp.swapaxes(Q.quat_slerp(jnp.swapaxes(x, 1, 2), jnp.swapaxes(y, 1, 2), f[:, i, None]), 1, 2)
+              for i, (x, y) in enumerate(zip(q0, q1))]
+        ws = w
+    else:
+        qs = q0 + q1
+        ws = jnp.concatenate([w * (1.0 - f), w * f], 1)
+    # The reference sample (largest weight) gathered once more: cheaper than selecting it
+    # from the gathered samples (a pass over all of them).
+    ref = None if slerp else row(jnp.take_along_axis(jnp.concatenate([flat0, flat1], 1),
+                                                     jnp.argmax(ws, axis=1)[:, None], 1)[:, 0])
+    q = _blend_samples(qs, ws, refine, ref)                                                  # [N, 4, J]
+
+    rt0 = jnp.take(rig.root_table, flat0, axis=0, mode="clip")                               # [N, K, 4]
+    rt1 = jnp.take(rig.root_table, flat1, axis=0, mode="clip")
+    rt = _lerp(rt0, rt1, f[..., None])
+    height = jnp.sum(w * rt[..., 0], axis=1)
+    ws_ = w * speed
+    vel = jnp.sum(ws_[..., None] * rt[..., 1:3], axis=1)
+    turn = jnp.sum(ws_ * rt[..., 3], axis=1)
+
+    xz, th = (given_xz, given_heading) if given else (state.root_xz, state.heading)
+    h = 0.5 * th
+    yaw = jnp.stack([jnp.zeros_like(h), jnp.sin(h), jnp.zeros_like(h), jnp.cos(h)], 1)[:, :, None]
+    root_q = _qmul(yaw, q[:, :, :1])                                                         # the root in the world
+    root_pos = jnp.stack([xz[:, 0], height * scale, xz[:, 1]], 1)[:, :, None]
+    wq, wp = _fk_levels(q, root_q, root_pos, scale, rig)
+    nxt_xz, nxt_th = integrate_root(xz, th, vel, turn, dt, scale)
+    new = PoseState(root_xz=nxt_xz, heading=nxt_th, clip=clip.astype(jnp.int32), motion_time=tau.astype(f32),
+                    neutral_time=neutral_time.astype(f32), started=jnp.ones((n,), bool))
+    local = jnp.concatenate([root_q, q[:, :, 1:]], axis=2)
+    pose = RigPose(positions=_unorder(wp, rig), rotations=_unorder(local, rig),
+                   orientations=_unorder(_matrices(wq), rig).reshape(n, -1, 3, 3), root_xz=xz, heading=th)
+    return new, pose
 
 
 def _frame_arrays(frame: Any, lead: int):
