@@ -31,7 +31,7 @@ sys.path.insert(0, str(HERE))
 
 import crowdsync as cs  # noqa: E402
 from crowdsync.motion import _pose as P  # noqa: E402
-from _machine import machine  # noqa: E402
+from crowdsync._xla import machine  # noqa: E402
 
 SLOTS = 2
 FPS = 60.0

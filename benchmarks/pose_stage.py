@@ -17,12 +17,23 @@ Compile time apart; run time the median of ``--repeats`` calls after a warm-up, 
 ``block_until_ready``, the stages taking turns call by call (a shared machine's load
 changes by 2x within a minute). Reports ms per frame and characters·frames per second.
 
-    python benchmarks/pose_stage.py [--n 1000 10000] [--repeats 30] [--refine 1]
+Then the stage table (``--no-stages`` leaves it out): the rotation stage's kernel cut after
+each of its named stages and jitted alone (``sample``: weights, speeds and the gathered
+table rows; ``+ blend``; ``+ root + FK``; ``pose``: the whole kernel with its outputs),
+the support constraints alone (:func:`crowdsync.apply_support_constraints` on the posed
+crowd, a random support), pose + constraints in one jitted call, and the same two with
+the previous kernel (``vmapped``: the per-character ``vmap`` of the quaternion blend and
+matrix FK, kept as the reference the batch-first kernel is tested against). Each row:
+median wall time and median process CPU time (all threads) per frame; under load the CPU
+time is the steadier of the two. The load average is printed before and after.
+
+    python benchmarks/pose_stage.py [--n 1000 10000] [--repeats 30] [--refine 1] [--no-stages]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import pathlib
 import sys
 import time
@@ -38,6 +49,7 @@ import crowdsync as cs  # noqa: E402
 from crowdsync.motion import _pose as P  # noqa: E402
 from crowdsync.motion import _rigpose as RP  # noqa: E402
 from crowdsync._xla import machine  # noqa: E402
+from crowdsync.motion import _constraints as C  # noqa: E402
 
 
 class _Frame:
@@ -80,11 +92,91 @@ def timed_together(fns, repeats):
     return [float(np.median(t)) for t in ts]
 
 
+def timed_cpu(named, repeats):
+    """``[(name, wall s, cpu s)]``: medians over ``repeats`` turns, the functions called in turn."""
+    for _, fn in named:
+        jax.block_until_ready(fn())
+    wall = [[] for _ in named]
+    cpu = [[] for _ in named]
+    for _ in range(repeats):
+        for (_, fn), tw, tc in zip(named, wall, cpu):
+            t, c = time.perf_counter(), time.process_time()
+            jax.block_until_ready(fn())
+            tw.append(time.perf_counter() - t)
+            tc.append(time.process_time() - c)
+    return [(nm, float(np.median(tw)), float(np.median(tc))) for (nm, _), tw, tc in zip(named, wall, cpu)]
+
+
+def stage_kernels(refine):
+    """The rotation kernel cut after each named stage, and pose + constraints, jitted."""
+    def sample(rig, st, fa, dt, sc, xz, th):
+        return RP._sample_stage(rig, st, *fa, dt, slerp=False)
+
+    def blend(rig, st, fa, dt, sc, xz, th):
+        smp = RP._sample_stage(rig, st, *fa, dt, slerp=False)
+        return RP._blend_samples(smp.qs, smp.ws, refine, smp.ref)
+
+    def fk(rig, st, fa, dt, sc, xz, th):
+        smp = RP._sample_stage(rig, st, *fa, dt, slerp=False)
+        q = RP._blend_samples(smp.qs, smp.ws, refine, smp.ref)
+        xz, th, height, nxz, nth = RP._root_stage(rig, st, smp, dt, sc, xz, th, given=False)
+        return RP._fk_stage(rig, q, xz, th, height, sc), nxz, nth
+
+    def pose(kernel):
+        def run(rig, st, fa, dt, sc, xz, th):
+            return kernel.__wrapped__(rig, st, *fa, dt, sc, xz, th, given=False, slerp=False, refine=refine)
+        return run
+
+    def with_constraints(kernel):
+        def run(rig, st, fa, dt, sc, xz, th, cst, support, legs):
+            new, p = kernel.__wrapped__(rig, st, *fa, dt, sc, xz, th, given=False, slerp=False, refine=refine)
+            return new, C._crowd_step(cst, p.positions, support, legs, C.ConstraintParams(), dt, sc, "none")
+        return jax.jit(run, static_argnames=("legs",))
+
+    ks = {"sample": jax.jit(sample), "+ blend": jax.jit(blend), "+ root + FK": jax.jit(fk),
+          "pose": jax.jit(pose(RP._pose_crowd)), "vmapped pose": jax.jit(pose(RP._pose_crowd_vmapped))}
+    return ks, with_constraints(RP._pose_crowd), with_constraints(RP._pose_crowd_vmapped)
+
+
+def stage_table(rig, lib, ns, repeats, refine):
+    print(f"load average before: {os.getloadavg()}")
+    print(f"{'N':>7} {'stage':>30} {'wall ms':>9} {'cpu ms':>9}")
+    ks, both, both_v = stage_kernels(refine)
+    legs = cs.make_leg_joints(rig.feet, rig.parents, rig.root)
+    out = []
+    for n in ns:
+        rng = np.random.default_rng(1)
+        fr = crowd_frame(rng, n, 4, lib)
+        fa = [jnp.asarray(getattr(fr, k)) for k in ("clip", "motion_time", "weight", "neutral", "neutral_time", "rate")]
+        st = cs.init_pose_state(4, n, root_xz=rng.normal(size=(n, 2)), heading=rng.uniform(-3, 3, n))
+        st = st._replace(started=jnp.ones((n,), bool), clip=fa[0], motion_time=fa[1] - 1 / 60)
+        sc = jnp.asarray(rng.uniform(0.8, 1.0, n), jnp.float32)
+        dt = jnp.float32(1 / 60)
+        args = (rig, st, fa, dt, sc, jnp.zeros((n, 2)), jnp.zeros((n,)))
+        _, p = ks["pose"](*args)
+        cst = cs.init_constraints(p.positions, legs)
+        support = jnp.asarray(rng.integers(0, 4, n), jnp.int8)
+        cst, _, _ = C._crowd_step(cst, p.positions, support, legs, C.ConstraintParams(), dt, sc, "none")
+        pos = p.positions + 0.005
+        prm = C.ConstraintParams()
+        named = [(nm, (lambda k=k: k(*args))) for nm, k in ks.items() if nm != "vmapped pose"]
+        named += [("constraints", lambda: C._crowd_step(cst, pos, support, legs, prm, dt, sc, "none")),
+                  ("pose + constraints", lambda: both(*args, cst, support, legs)),
+                  ("vmapped pose", lambda: ks["vmapped pose"](*args)),
+                  ("vmapped pose + constraints", lambda: both_v(*args, cst, support, legs))]
+        for nm, tw, tc in timed_cpu(named, repeats):
+            print(f"{n:7d} {nm:>30} {tw * 1e3:9.2f} {tc * 1e3:9.2f}")
+            out.append((n, nm, tw, tc))
+    print(f"load average after: {os.getloadavg()}")
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, nargs="+", default=[1000, 10000])
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--refine", type=int, default=1)
+    ap.add_argument("--no-stages", action="store_true", help="leave the stage table out")
     args = ap.parse_args(argv)
     print(machine())
     lib = cs.builtin_library()
@@ -117,6 +209,8 @@ def main(argv=None):
         pos = med[1]
         for (name, c), r in zip(rows, med):
             print(f"{n:7d} {name:>10} {c:10.2f} {r * 1e3:10.2f} {n / r:15.3g} {r / pos:7.2f}")
+    if not args.no_stages:
+        stage_table(rig, lib, args.n, args.repeats, args.refine)
 
 
 if __name__ == "__main__":

@@ -436,10 +436,21 @@ def _matrices(q):
                       2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)], axis=1)
 
 
-@functools.partial(jax.jit, static_argnames=("given", "slerp", "refine"))
-def _pose_crowd(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
-                given_heading, *, given, slerp, refine):
-    """The crowd frame, batch-first (``clip``/``tau``/``weight`` ``[N, A]``, the rest ``[N]``)."""
+class _Samples(NamedTuple):
+    """What the sampling stage gives the blend and the root (``K = A + 1`` clips per character)."""
+
+    qs: list        # 2K (or K with slerp) float32[N, 4, J] sampled rotations, depth order
+    ws: jax.Array   # float32[N, 2K] (or [N, K]) their blend weights
+    ref: Any        # float32[N, 4, J] the sample of largest weight (None: pick from qs)
+    w: jax.Array    # float32[N, K] the normalized clip weights
+    f: jax.Array    # float32[N, K] frame interpolation
+    speed: jax.Array  # float32[N, K] motion-time speeds
+    flat0: jax.Array  # int32[N, K] table rows of the two frames
+    flat1: jax.Array
+
+
+def _sample_stage(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, *, slerp):
+    """Weights, speeds, frame indices and the gathered table rows of every clip sample."""
     n, a = clip.shape
     f32 = jnp.float32
     nid = jnp.maximum(rig.neutral, 0)
@@ -470,37 +481,59 @@ def _pose_crowd(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, 
     if slerp:
         qs = [jnp.swapaxes(Q.quat_slerp(jnp.swapaxes(x, 1, 2), jnp.swapaxes(y, 1, 2), f[:, i, None]), 1, 2)
               for i, (x, y) in enumerate(zip(q0, q1))]
-        ws = w
-    else:
-        qs = q0 + q1
-        ws = jnp.concatenate([w * (1.0 - f), w * f], 1)
+        return _Samples(qs=qs, ws=w, ref=None, w=w, f=f, speed=speed, flat0=flat0, flat1=flat1)
+    ws = jnp.concatenate([w * (1.0 - f), w * f], 1)
     # The reference sample (largest weight) gathered once more: cheaper than selecting it
     # from the gathered samples (a pass over all of them).
-    ref = None if slerp else row(jnp.take_along_axis(jnp.concatenate([flat0, flat1], 1),
-                                                     jnp.argmax(ws, axis=1)[:, None], 1)[:, 0])
-    q = _blend_samples(qs, ws, refine, ref)                                                  # [N, 4, J]
+    ref = row(jnp.take_along_axis(jnp.concatenate([flat0, flat1], 1), jnp.argmax(ws, axis=1)[:, None], 1)[:, 0])
+    return _Samples(qs=q0 + q1, ws=ws, ref=ref, w=w, f=f, speed=speed, flat0=flat0, flat1=flat1)
 
-    rt0 = jnp.take(rig.root_table, flat0, axis=0, mode="clip")                               # [N, K, 4]
-    rt1 = jnp.take(rig.root_table, flat1, axis=0, mode="clip")
-    rt = _lerp(rt0, rt1, f[..., None])
-    height = jnp.sum(w * rt[..., 0], axis=1)
-    ws_ = w * speed
-    vel = jnp.sum(ws_[..., None] * rt[..., 1:3], axis=1)
-    turn = jnp.sum(ws_ * rt[..., 3], axis=1)
 
+def _root_stage(rig, state, smp: _Samples, dt, scale, given_xz, given_heading, *, given):
+    """The root: its blended height, the place used now and the integrated next one."""
+    rt = _lerp(jnp.take(rig.root_table, smp.flat0, axis=0, mode="clip"),
+               jnp.take(rig.root_table, smp.flat1, axis=0, mode="clip"), smp.f[..., None])  # [N, K, 4]
+    height = jnp.sum(smp.w * rt[..., 0], axis=1)
+    ws = smp.w * smp.speed
+    vel = jnp.sum(ws[..., None] * rt[..., 1:3], axis=1)
+    turn = jnp.sum(ws * rt[..., 3], axis=1)
     xz, th = (given_xz, given_heading) if given else (state.root_xz, state.heading)
+    nxt_xz, nxt_th = integrate_root(xz, th, vel, turn, dt, scale)
+    return xz, th, height, nxt_xz, nxt_th
+
+
+def _fk_stage(rig, q, xz, th, height, scale):
+    """The root placed in the world (heading, ground position, blended height) and FK."""
     h = 0.5 * th
     yaw = jnp.stack([jnp.zeros_like(h), jnp.sin(h), jnp.zeros_like(h), jnp.cos(h)], 1)[:, :, None]
     root_q = _qmul(yaw, q[:, :, :1])                                                         # the root in the world
     root_pos = jnp.stack([xz[:, 0], height * scale, xz[:, 1]], 1)[:, :, None]
     wq, wp = _fk_levels(q, root_q, root_pos, scale, rig)
-    nxt_xz, nxt_th = integrate_root(xz, th, vel, turn, dt, scale)
-    new = PoseState(root_xz=nxt_xz, heading=nxt_th, clip=clip.astype(jnp.int32), motion_time=tau.astype(f32),
-                    neutral_time=neutral_time.astype(f32), started=jnp.ones((n,), bool))
+    return root_q, wq, wp
+
+
+def _output_stage(rig, q, root_q, wq, wp, xz, th):
+    """The :class:`RigPose` in the skeleton's joint order (characters first)."""
+    n = q.shape[0]
     local = jnp.concatenate([root_q, q[:, :, 1:]], axis=2)
-    pose = RigPose(positions=_unorder(wp, rig), rotations=_unorder(local, rig),
+    return RigPose(positions=_unorder(wp, rig), rotations=_unorder(local, rig),
                    orientations=_unorder(_matrices(wq), rig).reshape(n, -1, 3, 3), root_xz=xz, heading=th)
-    return new, pose
+
+
+@functools.partial(jax.jit, static_argnames=("given", "slerp", "refine"))
+def _pose_crowd(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
+                given_heading, *, given, slerp, refine):
+    """The crowd frame, batch-first (``clip``/``tau``/``weight`` ``[N, A]``, the rest ``[N]``):
+    the sampling, blend, root, FK and output stages."""
+    smp = _sample_stage(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, slerp=slerp)
+    q = _blend_samples(smp.qs, smp.ws, refine, smp.ref)                                       # [N, 4, J]
+    xz, th, height, nxt_xz, nxt_th = _root_stage(rig, state, smp, dt, scale, given_xz, given_heading,
+                                                 given=given)
+    root_q, wq, wp = _fk_stage(rig, q, xz, th, height, scale)
+    new = PoseState(root_xz=nxt_xz, heading=nxt_th, clip=clip.astype(jnp.int32),
+                    motion_time=tau.astype(jnp.float32), neutral_time=neutral_time.astype(jnp.float32),
+                    started=jnp.ones(clip.shape[:1], bool))
+    return new, _output_stage(rig, q, root_q, wq, wp, xz, th)
 
 
 def _frame_arrays(frame: Any, lead: int):
