@@ -130,7 +130,8 @@ def stage_kernels(refine):
     def with_constraints(kernel):
         def run(rig, st, fa, dt, sc, xz, th, cst, support, legs):
             new, p = kernel.__wrapped__(rig, st, *fa, dt, sc, xz, th, given=False, slerp=False, refine=refine)
-            return new, C._crowd_step(cst, p.positions, support, legs, C.ConstraintParams(), dt, sc, "none")
+            # The whole pose returned too (else XLA drops the outputs the constraints do not read).
+            return new, p, C._crowd_step(cst, p.positions, support, legs, C.ConstraintParams(), dt, sc, "none")
         return jax.jit(run, static_argnames=("legs",))
 
     ks = {"sample": jax.jit(sample), "+ blend": jax.jit(blend), "+ root + FK": jax.jit(fk),

@@ -18,10 +18,11 @@ By default the frame interpolation is folded into the blend: each slot contribut
 two frames with weights ``w (1 - f)`` and ``w f`` to one
 :func:`~crowdsync.motion._quat.quat_blend` per joint (hemisphere-aligned normalized sum and
 ``refine`` Markley power steps); ``slerp=True`` interpolates each slot's frames with
-slerp first (1.5x the cost). Measured on the built-in walk → run at 60 fps (6 request
+slerp first. Measured on the built-in walk → run at 60 fps (6 request
 times): the two differ by at most 6.5e-4 rad in any joint rotation and 0.3 mm in any
-joint position; ``refine=0`` (1.6x faster for 10 000 characters) differs from the exact
-eigenvector average by up to 2.6e-2 rad and 16 mm, ``refine=1`` by 2.3e-3 rad and 1.9 mm.
+joint position; ``refine=0`` differs from the exact eigenvector average by up to 2.6e-2
+rad and 16 mm, ``refine=1`` by 2.3e-3 rad and 1.9 mm (each power step costs about a
+fifth of the kernel for 10 000 characters: ``benchmarks/pose_stage.py``).
 
 **Online state.** The root integration and the motion-time speeds need the previous
 frame: a :class:`PoseState` per character (its root, heading, and the clips and motion
@@ -29,8 +30,17 @@ times of the last frame). A slot's speed is the increment of its motion time sin
 last frame (a cyclic clip's wrap removed) over ``dt``; on the frame a clip starts in a
 slot, the character's ``rate``.
 
-Everything is pure JAX: one jitted call poses a crowd frame (``vmap`` over characters
-inside), :func:`pose_frames` scans a whole timeline.
+Everything is pure JAX: one jitted call poses a crowd frame, :func:`pose_frames` scans a
+whole timeline. The crowd kernel is written batch-first over the characters (no ``vmap``),
+in named stages: *sample* (weights, speeds, and each clip's two frames gathered as
+``[N, 4, J]`` rows of :attr:`RigLibrary.table`, which stores every (clip, frame) as one
+contiguous row, quaternion components first and joints in depth order), *blend* (the
+samples in a fixed loop, one pass over them per step), *root*, *FK* (one batched
+quaternion product per depth level, no rotation matrices until the output) and *output*
+(back to the skeleton's joint order). It gives the per-character ``vmap`` of
+:func:`~crowdsync.motion._quat.quat_blend` and matrix FK that it replaced to float32
+rounding (``tests/test_rigpose.py``) for about a third of the CPU time at 10 000
+characters (``benchmarks/pose_stage.py``, where both are timed side by side).
 """
 
 from __future__ import annotations
