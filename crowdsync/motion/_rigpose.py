@@ -33,11 +33,11 @@ slot, the character's ``rate``.
 Everything is pure JAX: one jitted call poses a crowd frame, :func:`pose_frames` scans a
 whole timeline. The crowd kernel is written batch-first over the characters (no ``vmap``),
 in named stages: *sample* (weights, speeds, and each clip's two frames gathered as
-``[N, 4, J]`` rows of :attr:`RigLibrary.table`, which stores every (clip, frame) as one
-contiguous row, quaternion components first and joints in depth order), *blend* (the
-samples in a fixed loop, one pass over them per step), *root*, *FK* (one batched
-quaternion product per depth level, no rotation matrices until the output) and *output*
-(back to the skeleton's joint order). It gives the per-character ``vmap`` of
+``[N, 4, J]`` blocks of :attr:`RigLibrary.table`, which stores every (clip, frame) with
+its next frame as one contiguous row, quaternion components first and joints in depth
+order), *blend* (the samples in a fixed loop, one pass over them per step), *root*, *FK*
+(one batched quaternion product per depth level, no rotation matrices until the output)
+and *output* (back to the skeleton's joint order). It gives the per-character ``vmap`` of
 :func:`~crowdsync.motion._quat.quat_blend` and matrix FK that it replaced to float32
 rounding (``tests/test_rigpose.py``) for about a third of the CPU time at 10 000
 characters (``benchmarks/pose_stage.py``, where both are timed side by side).
@@ -82,11 +82,12 @@ class RigLibrary:
       cyclic: ``bool[C]``.
       offsets: ``float32[J, 3]`` the skeleton's rest offsets in leg lengths.
       neutral: ``int32[]`` id of the neutral clip (-1: none).
-      table: ``float32[C * Fmax, 4, J]`` the rotations as the crowd kernel samples them:
-        one contiguous row per (clip, frame), components first, joints in depth order
-        (``order``).
-      root_table: ``float32[C * Fmax, 4]`` per (clip, frame): root height, root velocity
-        (2) and heading rate, one row per sample.
+      table: ``float32[C * Fmax, 2, 4, J]`` the rotations as the crowd kernel samples them:
+        one contiguous row per (clip, frame) holding that frame and the next one the
+        interpolation reads (cyclic clips wrap, others clamp), components first, joints in
+        depth order (``order``), so one row gather fetches both frames of a sample.
+      root_table: ``float32[C * Fmax, 2, 4]`` the same pairs of root height, root velocity
+        (2) and heading rate.
       offsets_ordered: ``float32[3, J]`` the rest offsets, joints in depth order.
       leg_length: the skeleton's leg length in metres (the default scale), static.
       parents, joint_names, feet: the skeleton (static).
@@ -196,8 +197,18 @@ def make_rig_library(library, *, skeleton: str | int | None = None) -> RigLibrar
         else:
             level_parents.append(())
         start += len(lv)
-    table = np.ascontiguousarray(np.swapaxes(rot[:, :, order], 2, 3).reshape(cap * fmax, 4, j))
-    root_table = np.stack([height, vel[..., 0], vel[..., 1], rate], -1).reshape(cap * fmax, 4)
+    # Each row pairs a frame with the next one the interpolation reads (cyclic clips wrap,
+    # others clamp; the rows past a clip's end repeat its last frame).
+    nxt = np.zeros((cap, fmax), np.int64)
+    for i in range(cap):
+        f = np.arange(fmax)
+        nxt[i] = np.where(f >= nf[i], f, (f + 1) % nf[i] if cyc[i] else np.minimum(f + 1, nf[i] - 1))
+    rows = np.swapaxes(rot[:, :, order], 2, 3)                                                  # [C, F, 4, J]
+    pair = np.stack([rows, np.take_along_axis(rows, nxt[:, :, None, None], 1)], 2)             # [C, F, 2, 4, J]
+    table = np.ascontiguousarray(pair.reshape(cap * fmax, 2, 4, j))
+    chan = np.stack([height, vel[..., 0], vel[..., 1], rate], -1)                              # [C, F, 4]
+    root_table = np.ascontiguousarray(np.stack([chan, np.take_along_axis(chan, nxt[:, :, None], 1)], 2)
+                                      .reshape(cap * fmax, 2, 4))
     offsets = np.asarray(base.offsets, np.float32)
     return RigLibrary(
         rotations=jnp.asarray(rot), root_height=jnp.asarray(height), root_velocity=jnp.asarray(vel),
@@ -485,9 +496,10 @@ def _sample_stage(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt
     fmax = rig.rotations.shape[1]
     flat0, flat1 = ids * fmax + i0, ids * fmax + i1
     k = a + 1
-    row = lambda fl: jnp.take(rig.table, fl, axis=0, mode="clip")  # noqa: E731  [N, 4, J]
-    q0 = [row(flat0[:, i]) for i in range(k)]
-    q1 = [row(flat1[:, i]) for i in range(k)]
+    pairs = [jnp.take(rig.table, flat0[:, i], axis=0, mode="clip") for i in range(k)]          # [N, 2, 4, J]
+    q0 = [g[:, 0] for g in pairs]
+    q1 = [g[:, 1] for g in pairs]
+    row = lambda fl: jnp.take(rig.table, fl, axis=0, mode="clip")[:, 0]  # noqa: E731  [N, 4, J]
     if slerp:
         qs = [jnp.swapaxes(Q.quat_slerp(jnp.swapaxes(x, 1, 2), jnp.swapaxes(y, 1, 2), f[:, i, None]), 1, 2)
               for i, (x, y) in enumerate(zip(q0, q1))]
@@ -501,8 +513,8 @@ def _sample_stage(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt
 
 def _root_stage(rig, state, smp: _Samples, dt, scale, given_xz, given_heading, *, given):
     """The root: its blended height, the place used now and the integrated next one."""
-    rt = _lerp(jnp.take(rig.root_table, smp.flat0, axis=0, mode="clip"),
-               jnp.take(rig.root_table, smp.flat1, axis=0, mode="clip"), smp.f[..., None])  # [N, K, 4]
+    rt = jnp.take(rig.root_table, smp.flat0, axis=0, mode="clip")                           # [N, K, 2, 4]
+    rt = _lerp(rt[:, :, 0], rt[:, :, 1], smp.f[..., None])                                  # [N, K, 4]
     height = jnp.sum(smp.w * rt[..., 0], axis=1)
     ws = smp.w * smp.speed
     vel = jnp.sum(ws[..., None] * rt[..., 1:3], axis=1)
