@@ -18,8 +18,10 @@ Compile time apart; run time the median of ``--repeats`` calls after a warm-up, 
 changes by 2x within a minute). Reports ms per frame and characters·frames per second.
 
 Then the stage table (``--no-stages`` leaves it out): the rotation stage's kernel cut after
-each of its named stages and jitted alone (``sample``: weights, speeds and the gathered
-table rows; ``+ blend``; ``+ root + FK``; ``pose``: the whole kernel with its outputs),
+each of its named stages and jitted alone (``sample + blend``: weights, speeds, the
+gathered table rows and the blended local rotations; ``+ root + FK``; ``pose``: the whole
+kernel with its outputs; a cut after the sampling alone would copy every sample out as
+an output of its own, which the kernel does not do, so there is none),
 the support constraints alone (:func:`crowdsync.apply_support_constraints` on the posed
 crowd, a random support), pose + constraints in one jitted call, and the same two with
 the previous kernel (``vmapped``: the per-character ``vmap`` of the quaternion blend and
@@ -109,9 +111,6 @@ def timed_cpu(named, repeats):
 
 def stage_kernels(refine):
     """The rotation kernel cut after each named stage, and pose + constraints, jitted."""
-    def sample(rig, st, fa, dt, sc, xz, th):
-        return RP._sample_stage(rig, st, *fa, dt, slerp=False)
-
     def blend(rig, st, fa, dt, sc, xz, th):
         smp = RP._sample_stage(rig, st, *fa, dt, slerp=False)
         return RP._blend_samples(smp.qs, smp.ws, refine, smp.ref)
@@ -134,7 +133,7 @@ def stage_kernels(refine):
             return new, p, C._crowd_step(cst, p.positions, support, legs, C.ConstraintParams(), dt, sc, "none")
         return jax.jit(run, static_argnames=("legs",))
 
-    ks = {"sample": jax.jit(sample), "+ blend": jax.jit(blend), "+ root + FK": jax.jit(fk),
+    ks = {"sample + blend": jax.jit(blend), "+ root + FK": jax.jit(fk),
           "pose": jax.jit(pose(RP._pose_crowd)), "vmapped pose": jax.jit(pose(RP._pose_crowd_vmapped))}
     return ks, with_constraints(RP._pose_crowd), with_constraints(RP._pose_crowd_vmapped)
 
