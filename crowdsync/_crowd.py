@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _engine as E
+from . import _population as P
 from . import _validate as V
 from ._sequence import ClipLibrary
 
@@ -60,7 +61,7 @@ class CrowdConfig:
                         join_vote=jnp.asarray(bool(self.join_vote)))
 
 
-def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer):
+def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk=None):
     """One frame for the whole crowd; its cost follows the work.
 
     Every character takes the cheap quiet path (advance time, evaluate the warp and the
@@ -68,8 +69,11 @@ def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer):
     compacted into buffers of ``buffer`` characters, run through the full frame step
     (planning, joins, leaves, frozen durations), and scattered back: under ``vmap`` a
     ``lax.cond`` would become a ``select`` and every character would pay for planning
-    every frame. Rounds repeat until every such character is done.
+    every frame. Rounds repeat until every such character is done. A state with a living
+    population (``state.alive``) takes :func:`crowdsync._population.frame`.
     """
+    if state.alive is not None:
+        return P.frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk)
     full = jax.vmap(functools.partial(E.frame_step, record=record),
                     in_axes=(0, 0, None, None, None, None, 0))
     if record or buffer is None:
@@ -99,13 +103,13 @@ def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer):
     return out_state, out_frame
 
 
-@functools.partial(jax.jit, static_argnames=("record", "buffer"), donate_argnums=(3,))
-def _crowd_step(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=None):
-    return _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer)
+@functools.partial(jax.jit, static_argnames=("record", "buffer", "chunk"), donate_argnums=(3,))
+def _crowd_step(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=None, chunk=None):
+    return _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk)
 
 
-@functools.partial(jax.jit, static_argnames=("record", "buffer"))
-def _crowd_run(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=None):
+@functools.partial(jax.jit, static_argnames=("record", "buffer", "chunk"))
+def _crowd_run(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=None, chunk=None):
     """Runs ``F`` frames (commands and ``dt`` with a leading ``F`` axis) in one ``lax.scan``.
 
     A frame with ``dt = 0`` is padding: it leaves the state exactly as it is (its frame
@@ -114,7 +118,7 @@ def _crowd_run(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=
 
     def body(s, x):
         c, d = x
-        play = lambda s: _frame(lib, prm, clip_tau0, s, c, d, rate, record, buffer)  # noqa: E731
+        play = lambda s: _frame(lib, prm, clip_tau0, s, c, d, rate, record, buffer, chunk)  # noqa: E731
         shapes = jax.eval_shape(play, s)[1]
         skip = lambda s: (s, jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes))  # noqa: E731
         return jax.lax.cond(d > 0, play, skip, s)
@@ -169,6 +173,15 @@ class Crowd:
         commands or crossing a step boundary; the others take a cheap path). Default
         ``max(64, N // 8)``; more busy characters take more rounds. ``0`` runs the full
         step for everyone (the plain ``vmap``, for comparison).
+      chunk: live characters per chunk of the quiet path while some columns are dead
+        (default ``max(256, ceil(N / 16))``): the frame's cost follows the live ones.
+
+    A crowd is a living population: ``N`` is its capacity, and ``state.alive``
+    (``bool[N]``) says which characters exist. Characters enter and leave at any frame
+    with :meth:`spawn` / :meth:`despawn` (on a state) or ``commands(spawn=, despawn=)``
+    (in a frame, as :meth:`crowdsync.LocomotionController.update` passes them); nothing
+    recompiles. A dead character's state stays cleared and its frame reports nothing
+    (``clip`` -1, everything else 0); commands to it are ignored.
 
     Example::
 
@@ -181,7 +194,7 @@ class Crowd:
     def __init__(self, library: ClipLibrary, num_characters: int, *, slots: int = 4,
                  window: int = 5, idle_step: float = 0.25, min_step: float = 0.02,
                  max_start_delay: int | None = 16, tension: float = 0.0, buffer: int | None = None,
-                 join_vote: bool = False):
+                 join_vote: bool = False, chunk: int | None = None):
         if not isinstance(library, ClipLibrary):
             raise TypeError(f"library: expected a crowdsync.ClipLibrary, got {type(library).__name__}")
         self.num_characters = V.check_int("num_characters", num_characters, minimum=1)
@@ -193,6 +206,9 @@ class Crowd:
             buffer = max(64, self.num_characters // 8)
         buffer = V.check_int("buffer", buffer, minimum=0)
         self.buffer = buffer if buffer > 0 else None
+        if chunk is None:
+            chunk = max(256, -(-self.num_characters // 16))
+        self.chunk = min(V.check_int("chunk", chunk, minimum=1), self.num_characters)
 
     # --- configuration -------------------------------------------------------------------
     @property
@@ -233,18 +249,59 @@ class Crowd:
         return self._clip_tau0
 
     # --- state and commands ----------------------------------------------------------------
-    def init(self, *, record: bool = False) -> E.CharState:
-        """The state of ``N`` idle characters (``T_0 = 0``, nothing playing)."""
-        one = E.init_state(self.config.slots, self.config.window, self.config.params(), record=record)
+    def init(self, *, record: bool = False, alive=True) -> E.CharState:
+        """The state of ``N`` idle characters (``T_0 = 0``, nothing playing).
+
+        Args:
+          record: also keep what step records need.
+          alive: who lives: True (everyone, default), False (no one: :meth:`spawn` them),
+            agent ids or a ``bool[N]`` mask.
+        """
         n = self.num_characters
-        return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape).copy(), one)
+        mask = P.alive_mask(alive, n)
+        one = E.init_state(self.config.slots, self.config.window, self.config.params(), record=record)
+        state = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape).copy(), one)
+        return dataclasses.replace(state, alive=jnp.asarray(mask))
+
+    def spawn(self, state: E.CharState, agents) -> E.CharState:
+        """Characters enter: their state starts fresh (idle, clocks at 0) and they live.
+
+        A live character spawned again is a new agent in its column (a reset). The
+        state's buffers are donated.
+
+        Args:
+          agents: agent ids (``int`` or ``int[k]`` in ``[0, N)``) or a ``bool[N]`` mask.
+
+        Raises:
+          ValueError, TypeError: naming ``agents`` and the bad value.
+        """
+        return self._repopulate(state, P.agent_mask("agents", agents, self.num_characters), None)
+
+    def despawn(self, state: E.CharState, agents) -> E.CharState:
+        """Characters leave: their state is cleared (pending starts dropped, nothing plays)
+        and they are dead until spawned again (a dead one stays dead). Donates ``state``."""
+        return self._repopulate(state, None, P.agent_mask("agents", agents, self.num_characters))
+
+    def _repopulate(self, state, spawn, despawn):
+        V.check_state(state, self.num_characters, self.config.slots)
+        if state.alive is None:
+            raise ValueError("state.alive: None (a state not built by Crowd.init)")
+        z = np.zeros(self.num_characters, bool)
+        return P.repopulate(state, self._params(), jnp.asarray(z if spawn is None else spawn),
+                            jnp.asarray(z if despawn is None else despawn))
+
+    @staticmethod
+    def alive(state: E.CharState) -> np.ndarray:
+        """``bool[N]`` the live characters of ``state`` (on the host)."""
+        return np.asarray(state.alive)
 
     def no_commands(self) -> E.Commands:
         """A command batch that does nothing (built and validated once)."""
         return self._cached("no_commands", self.commands)
 
     def commands(self, *, start=None, clip=None, priority=1.0, fade_in=0.2, fade_out=0.2,
-                 entry="same", stop=None, stop_fade=None, reset=None) -> E.Commands:
+                 entry="same", stop=None, stop_fade=None, reset=None, spawn=None,
+                 despawn=None) -> E.Commands:
         """Builds and validates one frame's command batch (host side, NumPy).
 
         Args:
@@ -259,6 +316,10 @@ class Crowd:
           stop: ``bool[N, A]`` slots to stop.
           stop_fade: ``float[N, A]`` the stops' fade-outs; NaN or None for the action's own.
           reset: ``bool[N]`` characters to return to idle.
+          spawn, despawn: characters entering / leaving at this frame's start (agent ids
+            or ``bool[N]`` masks; see :meth:`spawn`, :meth:`despawn`). A spawned character
+            starts fresh, then takes this frame's other commands; a despawned one ignores
+            them. Not both for one character.
 
         Raises:
           ValueError, TypeError: naming the field and the offending value.
@@ -305,11 +366,17 @@ class Crowd:
         stop = np.zeros((n, a), bool) if stop is None else V.check_array("stop", stop, (n, a), "bool")
         sf = V.check_stop_fade(stop_fade, (n, a))
         reset = np.zeros((n,), bool) if reset is None else V.check_array("reset", reset, (n,), "bool")
+        spawn = np.zeros((n,), bool) if spawn is None else P.agent_mask("spawn", spawn, n)
+        despawn = np.zeros((n,), bool) if despawn is None else P.agent_mask("despawn", despawn, n)
+        if (spawn & despawn).any():
+            i = int(np.argmax(spawn & despawn))
+            raise ValueError(f"despawn[{i}]: agent {i} is also spawned in this frame")
         f32 = lambda x: jax.device_put(np.asarray(x, np.float32))  # noqa: E731  (cast on the host)
         return E.Commands(
             reset=jnp.asarray(reset), stop=jnp.asarray(stop), stop_fade=f32(sf),
             start=jnp.asarray(start), clip=jnp.asarray(np.asarray(clip, np.int32)),
-            priority=f32(priority), fade_in=f32(fade_in), fade_out=f32(fade_out), entry=jnp.asarray(code))
+            priority=f32(priority), fade_in=f32(fade_in), fade_out=f32(fade_out), entry=jnp.asarray(code),
+            spawn=jnp.asarray(spawn), despawn=jnp.asarray(despawn))
 
     # --- stepping --------------------------------------------------------------------------
     def _rate(self, rate):
@@ -350,7 +417,7 @@ class Crowd:
             V.check_commands(commands, self.num_characters, self.config.slots)
         return _crowd_step(self._library.arrays, self._params(), self.clip_tau0, state,
                            commands, jnp.float32(dt), self._rate(rate), record=record,
-                           buffer=self.buffer)
+                           buffer=self.buffer, chunk=self.chunk)
 
     def run(self, state: E.CharState, commands: E.Commands, dt: float = 1 / 60, rate=None,
             *, record: bool = False):
@@ -372,7 +439,7 @@ class Crowd:
                 jax.tree_util.tree_map(lambda x: _frames_window(x, jnp.int32(start), real, length), commands)
             dts = jnp.asarray(np.where(np.arange(length) < real, dt, 0.0).astype(np.float32))
             state, fr = _crowd_run(self._library.arrays, self._params(), self.clip_tau0, state, cmds, dts,
-                                   rate, record=record, buffer=self.buffer)
+                                   rate, record=record, buffer=self.buffer, chunk=self.chunk)
             pieces.append(fr)
         if len(pieces) == 1 and chunks[0][1] == n_frames:
             return state, pieces[0]

@@ -88,7 +88,9 @@ class CharState:
     into the frame of the last join, ``join_failed`` int32[A] failed tries before it;
     ``plan_cand`` int8[A, K] the candidate phases when each row was planned (DS for
     non-participants), ``plan_rule`` int8[K] the rule used (0: not planned), ``plan_x``
-    int8[K] rule 2's constraint phase.
+    int8[K] rule 2's constraint phase. ``alive`` bool[] only in a crowd's state (the
+    characters of its living population, ``crowdsync._population``; None for one
+    character: the per-character step never sees it).
     """
 
     status: jax.Array
@@ -130,6 +132,7 @@ class CharState:
     plan_cand: jax.Array | None = None
     plan_rule: jax.Array | None = None
     plan_x: jax.Array | None = None
+    alive: jax.Array | None = None  # bool[] in a crowd's state (its living population); None per character
 
 
 @jax.tree_util.register_dataclass
@@ -144,6 +147,8 @@ class Commands:
       start: ``bool[A]`` with ``clip`` int32[A], ``priority``, ``fade_in``, ``fade_out``
         float[A] and ``entry`` int8[A] (the entry rule: 0 ``"first"``, 1 ``"best"``,
         2 ``"same"``).
+      spawn, despawn: ``bool[]`` or None, read by the crowd only (its living
+        population): a character enters (starts fresh) or leaves (cleared, dead).
     """
 
     reset: jax.Array
@@ -155,6 +160,8 @@ class Commands:
     fade_in: jax.Array
     fade_out: jax.Array
     entry: jax.Array
+    spawn: jax.Array | None = None
+    despawn: jax.Array | None = None
 
 
 class StepRecord(NamedTuple):

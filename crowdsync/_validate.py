@@ -161,7 +161,7 @@ def check_commands(commands, n: int, slots: int, frames: bool = False):
             raise ValueError(f"commands.reset: shape {r} has no frame (F = 0)")
         lead = (n_frames,)
     for name, shape in _leading_shapes(commands, "commands"):
-        want = lead + ((n,) if name.endswith(".reset") else (n, slots))
+        want = lead + ((n,) if name.endswith((".reset", ".spawn", ".despawn")) else (n, slots))
         if shape != want:
             raise ValueError(f"{name}: shape {shape} must be {want} (a batch for {n} characters and {slots} slots)")
     return n_frames

@@ -1,0 +1,188 @@
+"""A living population: a crowd of fixed capacity whose characters enter and leave.
+
+A crowd's state carries ``alive`` (``bool[N]``, ``N`` the capacity). A command batch may
+carry ``spawn`` and ``despawn`` (``bool[N]``): at the frame's start a despawned character
+is cleared (its state returns to the idle one, its pending starts are dropped and
+reported in that frame's ``dropped``) and dies; a spawned one starts fresh (a reset: a
+live character spawned again is a new agent in its column). Commands to dead characters
+are ignored; a dead character's state does not change and its frame reports nothing
+(``clip`` -1, every other field 0).
+
+Stages of one frame (:func:`frame`):
+
+1. **Population.** ``live = (alive | spawn) & ~(despawn & ~spawn)``; a spawn is a reset
+   command.
+2. **Compaction.** The live columns' indices, in order (``jnp.nonzero(live, size=...)``).
+3. **Quiet path, in chunks.** The cheap no-command, no-boundary step runs over chunks of
+   ``chunk`` live characters (gathered, stepped, scattered back) in a ``lax.while_loop``
+   whose trip count is the number of chunks holding live characters: the frame's cost
+   grows with the live characters, not the capacity, whatever their columns (a
+   fragmented population costs what a contiguous one does). When every column is alive
+   the quiet step runs over the whole crowd in place (no gather).
+4. **Busy buffer.** The live characters with commands or crossing a step boundary, and
+   the ones despawned this frame, are compacted once and run the full frame step in
+   rounds of ``min(buffer, chunk)`` characters (the trip count follows the busy ones);
+   the despawned ones leave cleared with a dead frame.
+
+The alive count is traced: a population change compiles nothing new.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _engine as E
+
+
+def agent_mask(name: str, agents, n: int) -> np.ndarray:
+    """``bool[n]`` from agent ids (an integer or a 1-D integer array) or a ``bool[n]`` mask.
+
+    Raises:
+      TypeError: neither integers nor bools.
+      ValueError: a mask of another shape, ids not 1-D, an id out of ``[0, n)``.
+    """
+    a = np.asarray(agents)
+    if a.dtype == np.bool_:
+        if a.shape != (n,):
+            raise ValueError(f"{name}: a mask of shape {a.shape} must be ({n},) (or give agent ids)")
+        return a.copy()
+    if not np.issubdtype(a.dtype, np.integer):
+        raise TypeError(f"{name}: expected agent ids (integers) or a bool[{n}] mask, got dtype {a.dtype}")
+    if a.ndim > 1:
+        raise ValueError(f"{name}: agent ids of shape {a.shape} must be a scalar or 1-D")
+    a = a.reshape(-1)
+    bad = (a < 0) | (a >= n)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(f"{name}[{i}]: agent id {int(a[i])} is out of range [0, {n}) (the crowd's capacity)")
+    mask = np.zeros(n, bool)
+    mask[a] = True
+    return mask
+
+
+def alive_mask(alive, n: int) -> np.ndarray:
+    """``init(alive=...)``: True / False (everyone / no one), agent ids or a ``bool[n]`` mask."""
+    if isinstance(alive, (bool, np.bool_)):
+        return np.full(n, bool(alive))
+    return agent_mask("alive", alive, n)
+
+
+def _dead_frame(one_frame):
+    """The frame of a dead character: ``clip`` -1, every other field 0 (nothing plays)."""
+    z = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), one_frame)
+    return z._replace(clip=jnp.full(one_frame.clip.shape, -1, one_frame.clip.dtype))
+
+
+def _where(mask, new, old):
+    """Per character (``mask`` ``bool[N]``): ``new`` where set, else ``old`` (pytrees)."""
+    def pick(x, y):
+        m = mask.reshape(mask.shape + (1,) * (x.ndim - 1))
+        return jnp.where(m, x, y)
+    return jax.tree_util.tree_map(pick, new, old)
+
+
+def _fresh(s: E.CharState, prm: E.Params):
+    a, k = s.elem.shape[1:]
+    return E.init_state(a, k - 1, prm, s.u.dtype, record=s.w_start is not None)
+
+
+def frame(lib, prm, clip_tau0, state: E.CharState, cmds: E.Commands, dt, rate, record: bool,
+          buffer: int | None, chunk: int):
+    """One frame of a crowd with a living population (module docstring); ``(state, Frame)``."""
+    n = rate.shape[0]
+    alive = state.alive
+    s = dataclasses.replace(state, alive=None)
+    none = jnp.zeros((n,), bool)
+    spawn = none if cmds.spawn is None else cmds.spawn
+    gone = none if cmds.despawn is None else cmds.despawn & ~spawn
+    c = dataclasses.replace(cmds, spawn=None, despawn=None, reset=cmds.reset | spawn)
+    # 1. Population.
+    live = (alive | spawn) & ~gone
+    full = jax.vmap(functools.partial(E.frame_step, record=record),
+                    in_axes=(0, 0, None, None, None, None, 0))
+    quiet = jax.vmap(E.quiet_step, in_axes=(0, None, None, None, None, 0))
+    fresh = _fresh(s, prm)
+    one = jax.eval_shape(lambda s1, c1: E.frame_step(s1, c1, lib, prm, clip_tau0, dt, rate[0], record),
+                         jax.tree_util.tree_map(lambda x: x[0], s), jax.tree_util.tree_map(lambda x: x[0], c))[1]
+    dead = _dead_frame(one)
+
+    def leave(st, fr, old, going):
+        """Despawned characters: cleared state, a dead frame that reports the dropped starts."""
+        k = going.shape[0]
+        st = _where(going, jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), fresh), st)
+        d = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), dead)
+        d = d._replace(dropped=old.status == E.PENDING)
+        return st, _where(going, d, fr)
+
+    if record or buffer is None:
+        s2, f2 = full(s, c, lib, prm, clip_tau0, dt, rate)
+        s2, f2 = leave(s2, f2, s, gone)
+        s2 = _where(live | gone, s2, s)
+        f2 = _where(live | gone, f2, jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), dead))
+        return dataclasses.replace(s2, alive=live), f2
+
+    # 2. Compaction.
+    m = -(-n // chunk)
+    count = jnp.sum(live.astype(jnp.int32))
+    idx = jnp.nonzero(live, size=m * chunk, fill_value=n)[0]
+    gather = lambda tree, gi: jax.tree_util.tree_map(lambda x: jnp.take(x, gi, axis=0, mode="clip"), tree)  # noqa: E731
+    scatter = lambda out, ids, v: jax.tree_util.tree_map(lambda o, x: o.at[ids].set(x, mode="drop"), out, v)  # noqa: E731
+    out_frame = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), dead)
+
+    # 3. Quiet path: everyone in place, or the live chunks.
+    def everyone(carry):
+        return quiet(s, lib, prm, clip_tau0, dt, rate)
+
+    def chunks(carry):
+        def cond(cr):
+            return cr[0] * chunk < count
+
+        def body(cr):
+            k, st, fr = cr
+            ids = jax.lax.dynamic_slice_in_dim(idx, k * chunk, chunk)
+            gi = jnp.minimum(ids, n - 1)
+            q_s, q_f = quiet(gather(s, gi), lib, prm, clip_tau0, dt, jnp.take(rate, gi, mode="clip"))
+            return k + 1, scatter(st, ids, q_s), scatter(fr, ids, q_f)
+
+        _, st, fr = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32),) + carry)
+        return st, fr
+
+    out_state, out_frame = jax.lax.cond(count == n, everyone, chunks, (s, out_frame))
+
+    # 4. Busy buffer: the busy characters compacted once, then rounds of ``b``.
+    need = (jax.vmap(E.needs_full_step, in_axes=(0, 0, None, 0))(s, c, dt, rate) & live) | gone
+    b = min(buffer, chunk)
+    mb = -(-n // b)
+    busy = jnp.nonzero(need, size=mb * b, fill_value=n)[0]
+    n_busy = jnp.sum(need.astype(jnp.int32))
+
+    def bcond(cr):
+        return cr[0] * b < n_busy
+
+    def bbody(cr):
+        k, st, fr = cr
+        ids = jax.lax.dynamic_slice_in_dim(busy, k * b, b)
+        gi = jnp.minimum(ids, n - 1)
+        old = gather(s, gi)
+        s2, f2 = full(old, gather(c, gi), lib, prm, clip_tau0, dt, jnp.take(rate, gi, mode="clip"))
+        s2, f2 = leave(s2, f2, old, jnp.take(gone, gi, mode="clip"))
+        return k + 1, scatter(st, ids, s2), scatter(fr, ids, f2)
+
+    _, out_state, out_frame = jax.lax.while_loop(bcond, bbody, (jnp.zeros((), jnp.int32), out_state, out_frame))
+    return dataclasses.replace(out_state, alive=live), out_frame
+
+
+@functools.partial(jax.jit, donate_argnums=(0,))
+def repopulate(state: E.CharState, prm: E.Params, spawn, despawn):
+    """Outside a frame: spawned characters start fresh and live, despawned ones are cleared and die."""
+    s = dataclasses.replace(state, alive=None)
+    n = spawn.shape[0]
+    fresh = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), _fresh(s, prm))
+    change = spawn | despawn
+    s = _where(change, fresh, s)
+    return dataclasses.replace(s, alive=(state.alive | spawn) & ~(despawn & ~spawn))
