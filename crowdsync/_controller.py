@@ -62,10 +62,15 @@ Stages of one :meth:`LocomotionController.update`:
    rate inside ``rate_band`` (default [0.8, 1.25]); the rate leaves the band only while
    fades catch up with a fast change of speed.
 
-Resets. ``update(..., reset=mask)`` (or :meth:`LocomotionController.reset`) returns the
-agents to standing, forgets their tracks, and puts the crowd reset of the same characters
-into the returned commands: an agent that leaves and a new one that takes its column is
-one reset.
+Resets and a living population. ``update(..., reset=mask)`` (or
+:meth:`LocomotionController.reset`) returns the agents to standing, forgets their tracks,
+and puts the crowd reset of the same characters into the returned commands: an agent
+that leaves and a new one that takes its column is one reset. ``update(..., spawn=,
+despawn=)`` does the same for agents entering and leaving the crowd's living population
+(``N`` is then the capacity): the controller forgets their tracks and the returned
+commands spawn / despawn the crowd's characters, so one call keeps both in step. A dead
+agent's rows of ``positions``, ``velocities``, ``speeds`` and ``headings`` are ignored
+(NaN is fine there); it gets no command and rate 1.
 """
 
 from __future__ import annotations
@@ -75,6 +80,7 @@ import math
 import numpy as np
 
 from ._codes import SlotStatus
+from . import _population as P
 from . import _validate as V
 from ._crowd import Crowd
 from ._sequence import ClipLibrary
@@ -170,6 +176,8 @@ class LocomotionController:
       rate_range: ``(lowest, highest)`` playback rate, the hard clamp (default (0.5, 2)):
         only transitions (fades lag a fast change of speed) and speeds beyond the gaits
         use the rates between the band and the range.
+      alive: the agents alive at first, as the crowd's ``Crowd.init(alive=)``: True
+        (default), False, agent ids or a ``bool[N]`` mask.
 
     Attributes:
       state: ``int8[N]`` each agent's state, an index into :attr:`state_names`.
@@ -177,6 +185,7 @@ class LocomotionController:
       smoothed: ``float64[N]`` smoothed speeds; ``velocity``: ``float64[N, 2]`` smoothed
         ground velocities (x, z).
       starts: ``int64[N]`` clips started so far per agent.
+      alive: ``bool[N]`` the agents alive (``update(spawn=, despawn=)`` changes it).
 
     Raises:
       ValueError, TypeError: naming the argument and the value.
@@ -190,7 +199,7 @@ class LocomotionController:
                  anticipate: float | None = None,
                  fade_in: float = 0.15, fade_out: float = 0.15, priority: float = 1.0,
                  entry: str = "same", scale=None, slots: int = 4, locomotion_slots=None,
-                 rate_band=(0.8, 1.25), rate_range=(0.5, 2.0)):
+                 rate_band=(0.8, 1.25), rate_range=(0.5, 2.0), alive=True):
         if not isinstance(library, ClipLibrary):
             raise TypeError(f"library: expected a crowdsync.ClipLibrary, got {type(library).__name__}")
         n = V.check_int("num_agents", num_agents, minimum=1)
@@ -327,6 +336,7 @@ class LocomotionController:
                              f"hysteresis ({h})")
         self.thresholds = t
         self._builder = Crowd(library, n, slots=self.slots)
+        self.alive = P.alive_mask(alive, n)
         self.reset()
 
     def _per_agent(self, name, value, *, positive=False, finite=True):
@@ -464,7 +474,7 @@ class LocomotionController:
         return np.abs(err) > self.step_turn
 
     def update(self, speeds=None, dt: float | None = None, frame=None, *, positions=None,
-               velocities=None, headings=None, reset=None):
+               velocities=None, headings=None, reset=None, spawn=None, despawn=None):
         """Advances the controller by one frame.
 
         Args:
@@ -482,6 +492,10 @@ class LocomotionController:
           reset: ``bool[N]`` agents to reset first (new agents in recycled columns): their
             controller state and tracks are forgotten and the returned commands reset the
             crowd's characters too.
+          spawn, despawn: agents entering / leaving the living population at this frame
+            (agent ids or ``bool[N]`` masks, as ``Crowd.commands``): forgotten like a
+            reset, and the returned commands spawn / despawn the crowd's characters. A
+            spawned agent's first position places it (it starts moving on its next frame).
 
         Returns:
           ``(commands, rate)``: the :class:`crowdsync.Commands` for this frame's
@@ -501,7 +515,22 @@ class LocomotionController:
                 self.reset(reset)
         else:
             reset = np.zeros(n, bool)
+        spawn = np.zeros(n, bool) if spawn is None else P.agent_mask("spawn", spawn, n)
+        despawn = np.zeros(n, bool) if despawn is None else P.agent_mask("despawn", despawn, n)
+        if (spawn & despawn).any():
+            i = int(np.argmax(spawn & despawn))
+            raise ValueError(f"despawn[{i}]: agent {i} is also spawned in this frame")
+        if (spawn | despawn).any():
+            self.reset(spawn | despawn)
+            self.alive = (self.alive | spawn) & ~despawn
+        dead = ~self.alive
+        if dead.any():  # a dead agent's rows are ignored (NaN is fine there)
+            clean = lambda x: None if x is None else np.where(  # noqa: E731
+                dead.reshape((n,) + (1,) * (np.ndim(x) - 1)), 0, x) if np.shape(x)[:1] == (n,) else x
+            speeds, positions, velocities, headings = (clean(x) for x in (speeds, positions, velocities, headings))
         v, vel, known = self._track(speeds, positions, velocities, dt)
+        known &= self.alive
+        self._placed &= self.alive
         self._smooth(v, vel, known, dt)
         off_course = self._turn(headings, dt)
         self.time += dt
@@ -578,7 +607,7 @@ class LocomotionController:
         ok = (need <= n_free[:, None]) & (cand >= lo_c[:, None]) & (cand <= hi_c[:, None])
         dist = np.where(ok, np.abs(cand[None, :] - target[:, None]), ns + 1)
         choice = np.argmin(dist, axis=1)
-        go = want & (dist[rows, choice] <= ns) & ((choice != st) | (need[rows, choice] > 0))
+        go = want & (dist[rows, choice] <= ns) & ((choice != st) | (need[rows, choice] > 0)) & self.alive
         # 5c: start the chosen state's missing clips, stop (or defer) the others.
         for r in np.flatnonzero(go):
             c = int(choice[r])
@@ -623,8 +652,10 @@ class LocomotionController:
         lo, hi = self.rate_range
         moving = speed > 1e-3 * self.scale
         rate = np.where(moving, self.smoothed / np.where(moving, speed, 1.0), 1.0)
-        rate = np.clip(rate, lo, hi).astype(np.float32)
+        rate = np.where(self.alive, np.clip(rate, lo, hi), 1.0).astype(np.float32)
+        stop &= self.alive[:, None]
         cmds = self._builder.commands(start=start, clip=clip, priority=self.priority,
                                       fade_in=self.fade_in, fade_out=self.fade_out,
-                                      entry=self.entry, stop=stop, reset=reset)
+                                      entry=self.entry, stop=stop, reset=reset & self.alive,
+                                      spawn=spawn, despawn=despawn)
         return cmds, rate
