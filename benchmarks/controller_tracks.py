@@ -27,9 +27,23 @@ Printed per configuration, over the agent-frames where a locomotion clip plays:
   (within a step the synchronized warp speeds a clip up and down: a foot in stance does
   not care, the root's mean does), (c) the controller's own estimate ``rate × V_blend``.
 
+Living population (``--living``): a hall people walk through (the example's
+``simulate_living``: ``--inflow`` agents per second enter by the west door, visit one or
+two points, leave by the east door), animated with the example's ``animate_living``: the
+crowd and the controller have as many columns as agents are alive at the peak, entering
+agents take free columns (``spawn=``), leaving ones free theirs (``despawn=``). Printed
+for the ``ladder`` configuration: the figures above over the agents' live frames; the
+crowd step's executables compiled after the first frame (0: nothing recompiles as agents
+come and go); and, on ``--sample`` agents posed over their first ``--window`` seconds on
+their (smoothed) tracks, the foot skating of synchronized + support lock against naive +
+contact lock (``compare_locks``) and how far the constrained root strays from the track
+it follows (max and p95 over the posed frames, and from the raw simulator track, which the
+smoothed one lags).
+
 Run::
 
     python benchmarks/controller_tracks.py --agents 300 --seconds 20 --fps 50
+    python benchmarks/controller_tracks.py --living --inflow 30 --seconds 50 --fps 50
 """
 
 from __future__ import annotations
@@ -154,6 +168,74 @@ def measure(out, fps, moving_speed):
     }
 
 
+def living(args) -> dict:
+    """``--living``: the figures of the module docstring on a living population."""
+    from types import SimpleNamespace
+
+    import crowdsync as cs
+
+    ex = _example()
+    fps = args.fps
+    t0 = time.perf_counter()
+    sim = ex.simulate_living(args.seconds, fps, args.seed, inflow=args.inflow, progress=False)
+    sim_s = time.perf_counter() - t0
+    anim = ex.animate_living(sim, fps, progress=False)
+    ctl = anim["controller"]
+    shim = SimpleNamespace(clip_speed=ctl.clip_speed, clip_cycle=ctl.clip_cycle, rate_range=ctl.rate_range,
+                           scale=anim["scale"], starts=ctl.starts)
+    live = sim["alive"].T
+    r = measure(dict(anim, controller=shim), fps, args.moving)
+    # (measure's per-agent-frame shares count dead frames as not moving and not playing;
+    # its "all frames" and starts per agent-second are over live agent-frames here.)
+    r["at_rate_limit_of_all_frames"] = float(
+        ((anim["rate"] <= ctl.rate_range[0] * (1 + 1e-4)) | (anim["rate"] >= ctl.rate_range[1] * (1 - 1e-4)))[live].mean())
+    r["agent_frames"] = int(live.sum())
+    r["starts_per_agent_second"] = float(ctl.starts.sum() / (live.sum() / fps))
+    m = live.shape[0]
+    r.update(agents_seen=m, peak_alive=sim["peak"], capacity=anim["capacity"], recompiles=anim["recompiles"],
+             crowd_ms_per_frame=anim["ms_per_frame"], controller_ms_per_frame=anim["controller_ms_per_frame"],
+             simulation_s=sim_s, columns_if_one_per_agent=m)
+    # Posing a sample over its first --window seconds (agents alive at least that long).
+    L = int(round(args.window * fps))
+    first = live.argmax(axis=1)
+    long = np.flatnonzero(live.sum(axis=1) >= L)
+    rng = np.random.default_rng(args.seed)
+    who = np.sort(rng.choice(long, size=min(args.sample, long.size), replace=False))
+    crop = lambda x: np.stack([x[i, first[i]:first[i] + L] for i in who])  # noqa: E731
+    sub = {k: crop(anim[k]) for k in ("clip", "motion_time", "weight", "neutral", "rate", "support")}
+    req = crop(anim["requested"])
+    sub["requested"] = np.where(req >= 0, req - first[who][:, None, None], -1)
+    sub.update(library=anim["library"], controller=ctl, scale=anim["scale"][who])
+    ground, _ = cs.from_simulator(np.nan_to_num(sim["pos"]))
+    raw_p = np.stack([ground[first[i]:first[i] + L, i] for i in who], axis=1)       # [L, S, 2]
+    head = np.stack([anim["heading"][i, first[i]:first[i] + L] for i in who], axis=1)
+    smooth_p, _ = ex.smooth_tracks(raw_p, head, fps, ctl.smoothing)   # (the controller's heading is smooth)
+    ids = np.arange(who.size)
+    feet = cs.builtin_motions()["walk"].feet
+    norm = anim["library"].clips[0].poses
+    legs = cs.make_leg_joints(norm.feet, norm.parents)
+    from crowdsync import _demo as D
+
+    variants = {}
+    for track_name, (tp, th) in (("smoothed", (smooth_p, head)), ("raw", (raw_p, head))):
+        posed = {v: ex.pose_on_tracks(sub, (tp, th), ids, fps, naive=(v == "naive")) for v in ("sync", "naive")}
+        for prm_name, prm in (("default", None),
+                              ("max_drift 5 cm", cs.ConstraintParams(max_drift=0.05 / float(ctl.scale[0])))):
+            locks = cs.compare_locks(posed["sync"], sub["support"], posed["naive"], legs, dt=1.0 / fps,
+                                     scale=sub["scale"], feet=feet, params=prm)
+            table = D._constraint_table(locks)
+            con = locks["synchronized"]["lock"]["positions"]
+            root = tp.transpose(1, 0, 2) + (con[:, :, 0] - posed["sync"][:, :, 0])[..., [0, 2]]
+            d_follow = np.linalg.norm(root - tp.transpose(1, 0, 2), axis=-1)
+            d_raw = np.linalg.norm(root - raw_p.transpose(1, 0, 2), axis=-1)
+            variants[f"{track_name} tracks, {prm_name}"] = dict(
+                constraints=table,
+                root_from_followed_track_m=dict(max=float(d_follow.max()), p95=float(np.percentile(d_follow, 95))),
+                root_from_raw_track_m=dict(max=float(d_raw.max()), p95=float(np.percentile(d_raw, 95))))
+    r.update(sample=int(who.size), window_s=args.window, posed=variants)
+    return r
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--agents", type=int, default=300, help="pedestrians (default 300)")
@@ -164,6 +246,10 @@ def main(argv=None) -> int:
     p.add_argument("--configs", default="three-state,ladder",
                    help=f"comma-separated, of {', '.join(CONFIGS)} (default three-state,ladder)")
     p.add_argument("--json", type=pathlib.Path, help="also write the figures here")
+    p.add_argument("--living", action="store_true", help="agents entering and leaving (module docstring)")
+    p.add_argument("--inflow", type=float, default=30.0, help="--living: agents entering per second (default 30)")
+    p.add_argument("--sample", type=int, default=24, help="--living: agents posed (default 24)")
+    p.add_argument("--window", type=float, default=8.0, help="--living: seconds posed per agent (default 8)")
     args = p.parse_args(argv)
     try:
         import jupedsim  # noqa: F401
@@ -176,6 +262,35 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from crowdsync._xla import machine
 
+    if args.living:
+        r = living(args)
+        r["machine"] = machine()
+        print(f"controller_tracks --living: JuPedSim hall, {args.inflow:g} agents/s in and out, "
+              f"{args.seconds:g} s at {args.fps:g} fps (seed {args.seed}): {r['agents_seen']} agents seen, "
+              f"peak {r['peak_alive']} alive, {r['capacity']} columns (not {r['columns_if_one_per_agent']}); "
+              f"crowd step {r['crowd_ms_per_frame']:.2f} ms/frame, controller {r['controller_ms_per_frame']:.2f} "
+              f"ms/frame; step executables compiled after the first frame: {r['recompiles']}")
+        print(f"  ladder at a rate limit: {100 * r['at_rate_limit_of_locomotion_frames']:.2f} % of "
+              f"{r['locomotion_frames']} locomotion frames ({100 * r['at_rate_limit_of_all_frames']:.2f} % of all "
+              f"{r['agent_frames']} live agent-frames); outside [0.8, 1.25]: "
+              f"{100 * r['rate_outside_0.8_1.25_of_locomotion_frames']:.1f} %")
+        print(f"  root speed within 10 % of the agent's on {r['moving_frames']} moving frames: played clocks "
+              f"{100 * r['within_10pct_played_per_frame']:.1f} % per frame, {100 * r['within_10pct_played_0.5s']:.1f} % "
+              f"over 0.5 s; estimate {100 * r['within_10pct_estimate']:.1f} %")
+        print(f"  {r['sample']} agents posed over their first {r['window_s']:g} s; GMD at y = 0 | at the "
+              f"lowest toe, planted-foot slide; the constrained root's distance from the track it follows "
+              f"and from the raw simulator track (max, p95):")
+        for vname, v in r["posed"].items():
+            f, w = v["root_from_followed_track_m"], v["root_from_raw_track_m"]
+            print(f"   {vname}: root from its track max {100 * f['max']:.1f} cm, p95 {100 * f['p95']:.1f} cm; "
+                  f"from the raw track max {100 * w['max']:.1f} cm, p95 {100 * w['p95']:.1f} cm")
+            for name, row in v["constraints"].items():
+                if isinstance(row, dict) and "lock" in name:
+                    print(f"     {name:<28} {row['ratio_y0']:.4f} | {row['ratio_window']:.4f}  "
+                          f"slide {row['slide_cm_s']:.2f} cm/s")
+        if args.json:
+            args.json.write_text(json.dumps(r, indent=2, default=float) + "\n")
+        return 0
     sim = _example().simulate(args.agents, args.seconds, args.fps, args.seed, progress=False)
     ground, _ = cs.from_simulator(sim["pos"])
     res = {"agents": args.agents, "seconds": args.seconds, "fps": args.fps, "seed": args.seed,

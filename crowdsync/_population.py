@@ -21,7 +21,9 @@ Stages of one frame (:func:`frame`):
    the quiet step runs over the whole crowd in place (no gather).
 4. **Busy buffer.** The live characters with commands or crossing a step boundary, and
    the ones despawned this frame, are compacted once and run the full frame step in
-   rounds of ``min(buffer, chunk)`` characters (the trip count follows the busy ones);
+   rounds of ``min(buffer, max(64, N / 32))`` characters (the trip count follows the
+   busy ones; smaller rounds than without a population, whose one round of ``N / 8``
+   would cost a crowd a quarter alive twice what its busy characters need);
    the despawned ones leave cleared with a dead frame.
 
 The alive count is traced: a population change compiles nothing new.
@@ -156,7 +158,7 @@ def frame(lib, prm, clip_tau0, state: E.CharState, cmds: E.Commands, dt, rate, r
 
     # 4. Busy buffer: the busy characters compacted once, then rounds of ``b``.
     need = (jax.vmap(E.needs_full_step, in_axes=(0, 0, None, 0))(s, c, dt, rate) & live) | gone
-    b = min(buffer, chunk)
+    b = min(buffer, max(64, n // 32))
     mb = -(-n // b)
     busy = jnp.nonzero(need, size=mb * b, fill_value=n)[0]
     n_busy = jnp.sum(need.astype(jnp.int32))

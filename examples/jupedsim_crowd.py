@@ -114,6 +114,185 @@ def simulate(agents: int, seconds: float, fps: float, seed: int, *, progress: bo
                 wall_s=time.perf_counter() - t0)
 
 
+def simulate_living(seconds: float, fps: float, seed: int, *, inflow: float = 30.0,
+                    progress: bool = True):
+    """A hall people walk through: agents enter by the west door and leave by the east one.
+
+    JuPedSim's 24 x 16 m hall: ``inflow`` agents per second (Poisson) enter at the west
+    wall during the first ``seconds - 8`` s (slow walkers, walkers, runners), visit one or
+    two random points inside (some pausing 1.5-4 s on the way), then walk out by the east
+    wall, where they are removed from the simulation.
+
+    Returns:
+      ``dict(pos=float64[F, M, 2], alive=bool[F, M], speed=float64[F, M], desired=float64[M],
+      peak=int, wall_s=float)`` for the ``M`` agents ever seen (NaN positions while absent).
+    """
+    import jupedsim as jps
+    import shapely
+
+    dt_sim = 0.01
+    stride = int(round(1.0 / (fps * dt_sim)))
+    if abs(stride * fps * dt_sim - 1.0) > 1e-9:
+        raise ValueError(f"--fps: {fps} must divide 100 (JuPedSim steps are 0.01 s), e.g. 25 or 50")
+    rng = np.random.default_rng(seed)
+    width, depth = 24.0, 16.0
+    sim = jps.Simulation(model=jps.CollisionFreeSpeedModel(), geometry=shapely.box(0.0, 0.0, width, depth), dt=dt_sim)
+    stage = sim.add_direct_steering_stage()
+    journey = sim.add_journey(jps.JourneyDescription([stage]))
+    frames = int(round(seconds * fps))
+    t_arrive = np.cumsum(rng.exponential(1.0 / inflow, int(inflow * seconds * 2) + 10))
+    t_arrive = t_arrive[t_arrive < max(seconds - 8.0, 1.0)]
+    m = t_arrive.size
+    kind = rng.choice(3, size=m, p=[0.2, 0.65, 0.15])
+    desired = np.clip(np.where(kind == 0, rng.normal(0.8, 0.1, m),
+                               np.where(kind == 1, rng.normal(1.35, 0.15, m), rng.uniform(2.8, 4.2, m))), 0.5, 4.5)
+    visits = rng.integers(1, 3, m)
+    pause_at = np.where(rng.random(m) < 0.5, t_arrive + rng.uniform(2.0, 10.0, m), np.inf)
+    pause_len = rng.uniform(1.5, 4.0, m)
+    pos = np.full((frames, m, 2), np.nan)
+    alive = np.zeros((frames, m), bool)
+    target = np.zeros((m, 2))
+    left = visits.copy()
+    column, paused, nxt = {}, np.zeros(m, bool), 0
+    low, high = np.array([2.0, 2.0]), np.array([width - 2.0, depth - 2.0])
+    t0 = time.perf_counter()
+    for k in range(frames):
+        for _ in range(stride):
+            sim.iterate()
+        t = sim.elapsed_time()
+        while nxt < m and t_arrive[nxt] <= t:
+            p0 = (0.4, float(rng.uniform(2.0, depth - 2.0)))
+            if not list(sim.agents_in_range(p0, 0.5)):
+                aid = sim.add_agent(jps.CollisionFreeSpeedModelAgentParameters(
+                    position=p0, journey_id=journey, stage_id=stage, desired_speed=float(desired[nxt]),
+                    radius=0.2, time_gap=0.6 if desired[nxt] > 2.5 else 1.0))
+                column[aid] = nxt
+                target[nxt] = rng.uniform(low, high)
+                sim.agent(aid).target = tuple(target[nxt])
+            nxt += 1  # (a blocked door: that arrival is dropped)
+        want = (t >= pause_at) & (t < pause_at + pause_len)
+        for a in sim.agents():
+            i = column[a.id]
+            x, y = a.position
+            pos[k, i] = (x, y)
+            alive[k, i] = True
+            if want[i] != paused[i]:
+                a.model.desired_speed = 0.0 if want[i] else float(desired[i])
+            if np.hypot(x - target[i, 0], y - target[i, 1]) < 0.8:
+                if left[i] > 0:
+                    left[i] -= 1
+                    target[i] = rng.uniform(low, high) if left[i] > 0 else (width - 0.3, rng.uniform(2.0, depth - 2.0))
+                    a.target = tuple(target[i])
+                else:
+                    sim.mark_agent_for_removal(a.id)
+        paused = want
+        if progress and (k + 1) % max(1, frames // 10) == 0:
+            print(f"jupedsim: {100 * (k + 1) // frames:3d}%  {k + 1}/{frames}, {sim.agent_count()} agents",
+                  file=sys.stderr)
+    seen = alive.any(axis=0)
+    pos, alive, desired = pos[:, seen], alive[:, seen], desired[seen]
+    speed = np.zeros(alive.shape)
+    both = alive[1:] & alive[:-1]
+    speed[1:] = np.where(both, np.linalg.norm(np.nan_to_num(np.diff(pos, axis=0)), axis=-1) * fps, 0.0)
+    return dict(pos=pos, alive=alive, speed=speed, desired=desired, peak=int(alive.sum(axis=1).max()),
+                wall_s=time.perf_counter() - t0)
+
+
+def animate_living(sim: dict, fps: float, *, capacity: int | None = None, config=None, progress: bool = True):
+    """Drives a living population from :func:`simulate_living`'s tracks: no column per agent ever seen.
+
+    The crowd and the controller have ``capacity`` columns (default the peak of agents
+    alive at once); an entering agent takes a free column (``spawn=``), a leaving one frees
+    its column (``despawn=``), both in the controller's :meth:`update`, which passes them to
+    the crowd in its commands. Nothing recompiles as agents come and go (counted: the crowd
+    step's executables after the first frame).
+
+    Returns:
+      per agent ever seen (``M``) and frame, as :func:`animate` (``clip``, ``motion_time``,
+      ``weight``, ``requested`` ``[M, F, A]``, ``neutral``, ``rate``, ``state``, ``smoothed``,
+      ``support``, ``heading`` ``[M, F]``) with ``column`` ``int[F, M]`` (-1 while absent),
+      ``capacity``, ``recompiles``, ``ms_per_frame`` (crowd step) and ``controller_ms_per_frame``.
+    """
+    import jax
+
+    import crowdsync as cs
+
+    alive = sim["alive"]
+    frames, m = alive.shape
+    ground, _ = cs.from_simulator(np.nan_to_num(sim["pos"]))
+    cap = int(capacity or sim["peak"])
+    lib = cs.builtin_library()
+    ctl = cs.LocomotionController(lib, cap, alive=False, **(config or {}))
+    crowd = cs.Crowd(lib, cap, slots=ctl.slots)
+    state, fr = crowd.init(alive=False), None
+    dt = 1.0 / fps
+    a = ctl.slots
+    out = {k: np.zeros((m, frames, a), np.float32) for k in ("motion_time", "weight")}
+    out["clip"] = np.full((m, frames, a), -1, np.int32)
+    out["requested"] = np.full((m, frames, a), -1, np.int64)
+    for k, dtype in (("neutral", np.float32), ("rate", np.float32), ("smoothed", np.float32),
+                     ("heading", np.float32), ("state", np.int8), ("support", np.int8)):
+        out[k] = np.zeros((m, frames), dtype)
+    out["rate"][:] = 1.0
+    column = np.full((frames, m), -1, np.int64)
+    where = np.full(m, -1, np.int64)
+    free = list(range(cap - 1, -1, -1))
+    issued = np.full((cap, a), -1, np.int64)
+    step_s = ctl_s = 0.0
+    cache0 = None
+    for k in range(frames):
+        leaving = np.flatnonzero((where >= 0) & ~alive[k])
+        gone = where[leaving]
+        free.extend(int(c) for c in gone)
+        where[leaving] = -1
+        entering = np.flatnonzero(alive[k] & (where < 0))
+        if len(entering) > len(free):
+            raise ValueError(f"capacity: {cap} columns, but {int(alive[k].sum())} agents are alive at frame {k}")
+        new = np.array([free.pop() for _ in entering], np.int64)
+        where[entering] = new
+        column[k, alive[k]] = where[alive[k]]
+        pos = np.full((cap, 2), np.nan)
+        live = alive[k]
+        pos[where[live]] = ground[k, live]
+        issued[gone] = -1
+        issued[new] = -1
+        t1 = time.perf_counter()
+        cmds, rate = ctl.update(positions=pos, dt=dt, frame=fr, spawn=new, despawn=gone)
+        t2 = time.perf_counter()
+        state, fr = crowd.step(state, cmds, dt, rate)
+        jax.block_until_ready(fr)
+        t3 = time.perf_counter()
+        if k == 0:
+            cache0 = cs._crowd._crowd_step._cache_size()
+        else:
+            ctl_s += t2 - t1
+            step_s += t3 - t2
+        begun = np.asarray(cmds.start)
+        issued[begun] = k
+        clip, tau, w, neu, r, joined, dropped, sup = jax.device_get(
+            (fr.clip, fr.motion_time, fr.weight, fr.neutral, fr.rate, fr.joined, fr.dropped, fr.support))
+        ag, cols = np.flatnonzero(live), where[live]
+        out["clip"][ag, k] = clip[cols]
+        out["motion_time"][ag, k] = tau[cols]
+        out["weight"][ag, k] = w[cols]
+        out["neutral"][ag, k] = neu[cols]
+        out["rate"][ag, k] = r[cols]
+        out["support"][ag, k] = sup[cols]
+        out["state"][ag, k] = ctl.state[cols]
+        out["smoothed"][ag, k] = ctl.smoothed[cols]
+        out["heading"][ag, k] = ctl.heading[cols]
+        out["requested"][ag, k] = np.where(joined & (issued >= 0), issued, -1)[cols]
+        issued[joined | dropped] = -1
+        if progress and (k + 1) % max(1, frames // 10) == 0:
+            print(f"animation: {100 * (k + 1) // frames:3d}%  {k + 1}/{frames}, {int(live.sum())} alive",
+                  file=sys.stderr)
+    out.update(column=column, capacity=cap, library=lib, controller=ctl,
+               recompiles=int(cs._crowd._crowd_step._cache_size() - cache0),
+               ms_per_frame=1e3 * step_s / max(frames - 1, 1), controller_ms_per_frame=1e3 * ctl_s / max(frames - 1, 1),
+               scale=np.full(m, float(ctl.scale[0])))
+    return out
+
+
 def animate(sim: dict, fps: float, *, progress: bool = True):
     """Drives the crowd engine with the locomotion controller from the simulated speeds.
 
@@ -246,7 +425,7 @@ def pose_on_tracks(anim: dict, tracks, agents: np.ndarray, fps: float, *, naive:
                        jnp.asarray(w, jnp.float32))
     root = jnp.asarray(np.transpose(tracks[0][:f, agents], (1, 0, 2)), jnp.float32)
     heading = jnp.asarray(np.transpose(tracks[1][:f, agents], (1, 0)), jnp.float32)
-    scale = jnp.asarray(anim["controller"].scale[agents], jnp.float32)
+    scale = jnp.asarray(anim.get("scale", anim["controller"].scale)[agents], jnp.float32)
     return np.asarray(P.to_world(local, root, heading, scale[:, None]))
 
 
