@@ -116,12 +116,14 @@ def simulate(agents: int, seconds: float, fps: float, seed: int, *, progress: bo
 
 def simulate_living(seconds: float, fps: float, seed: int, *, inflow: float = 30.0,
                     progress: bool = True):
-    """A hall people walk through: agents enter by the west door and leave by the east one.
+    """A hall people walk through: agents enter by the west and south walls, leave by the east and north.
 
-    JuPedSim's 24 x 16 m hall: ``inflow`` agents per second (Poisson) enter at the west
-    wall during the first ``seconds - 8`` s (slow walkers, walkers, runners), visit one or
-    two random points inside (some pausing 1.5-4 s on the way), then walk out by the east
-    wall, where they are removed from the simulation.
+    JuPedSim's 24 x 16 m hall: ``inflow`` agents per second (Poisson) arrive during the
+    first ``seconds - 8`` s (slow walkers, walkers, runners) at a free spot of the west wall
+    or the west half of the south wall (an arrival that finds no free spot in 8 tries is
+    dropped), visit one or two random points inside (some pausing 1.5-4 s on the way), then
+    walk out by the east wall or the east half of the north wall, where they are removed
+    from the simulation.
 
     Returns:
       ``dict(pos=float64[F, M, 2], alive=bool[F, M], speed=float64[F, M], desired=float64[M],
@@ -161,15 +163,22 @@ def simulate_living(seconds: float, fps: float, seed: int, *, inflow: float = 30
             sim.iterate()
         t = sim.elapsed_time()
         while nxt < m and t_arrive[nxt] <= t:
-            p0 = (0.4, float(rng.uniform(2.0, depth - 2.0)))
-            if not list(sim.agents_in_range(p0, 0.5)):
+            # A free spot on the west or south wall (up to 8 tries; else that arrival is dropped).
+            for _ in range(8):
+                p0 = ((0.4, float(rng.uniform(0.5, depth - 0.5))) if rng.random() < 0.6
+                      else (float(rng.uniform(0.5, width / 2)), 0.4))
+                if not list(sim.agents_in_range(p0, 0.5)):
+                    break
+            else:
+                p0 = None
+            if p0 is not None:
                 aid = sim.add_agent(jps.CollisionFreeSpeedModelAgentParameters(
                     position=p0, journey_id=journey, stage_id=stage, desired_speed=float(desired[nxt]),
                     radius=0.2, time_gap=0.6 if desired[nxt] > 2.5 else 1.0))
                 column[aid] = nxt
                 target[nxt] = rng.uniform(low, high)
                 sim.agent(aid).target = tuple(target[nxt])
-            nxt += 1  # (a blocked door: that arrival is dropped)
+            nxt += 1
         want = (t >= pause_at) & (t < pause_at + pause_len)
         for a in sim.agents():
             i = column[a.id]
@@ -181,7 +190,9 @@ def simulate_living(seconds: float, fps: float, seed: int, *, inflow: float = 30
             if np.hypot(x - target[i, 0], y - target[i, 1]) < 0.8:
                 if left[i] > 0:
                     left[i] -= 1
-                    target[i] = rng.uniform(low, high) if left[i] > 0 else (width - 0.3, rng.uniform(2.0, depth - 2.0))
+                    target[i] = (rng.uniform(low, high) if left[i] > 0 else
+                                 (width - 0.3, rng.uniform(0.5, depth - 0.5)) if rng.random() < 0.6
+                                 else (rng.uniform(width / 2, width - 0.5), depth - 0.3))
                     a.target = tuple(target[i])
                 else:
                     sim.mark_agent_for_removal(a.id)
@@ -243,12 +254,16 @@ def animate_living(sim: dict, fps: float, *, capacity: int | None = None, config
     for k in range(frames):
         leaving = np.flatnonzero((where >= 0) & ~alive[k])
         gone = where[leaving]
-        free.extend(int(c) for c in gone)
         where[leaving] = -1
         entering = np.flatnonzero(alive[k] & (where < 0))
-        if len(entering) > len(free):
+        if len(entering) > len(free) + len(gone):
             raise ValueError(f"capacity: {cap} columns, but {int(alive[k].sum())} agents are alive at frame {k}")
-        new = np.array([free.pop() for _ in entering], np.int64)
+        # Newcomers take the columns free before this frame; a column left in this very
+        # frame goes to a newcomer only if none is (then it is a spawn alone: a reset).
+        left_now = [int(c) for c in gone]
+        new = np.array([free.pop() if free else left_now.pop() for _ in entering], np.int64)
+        free.extend(left_now)
+        gone = np.setdiff1d(gone, new)
         where[entering] = new
         column[k, alive[k]] = where[alive[k]]
         pos = np.full((cap, 2), np.nan)

@@ -63,3 +63,29 @@ def test_jupedsim_crowd_small(tmp_path, tmp_path_factory):
             assert rows[lock]["locked_foot_frames"] > 0
             assert 0.0 <= rows[lock]["slide_cm_s"] < rows[raw]["slide_cm_s"]
     assert "synchronized + support lock" in r.stdout and "naive + contact lock" in r.stdout
+
+
+def test_living_hall_recycles_columns_without_recompiling():
+    """Agents enter and leave the example's hall: one column per live agent, nothing recompiles."""
+    import importlib.util
+
+    import numpy as np
+
+    if int(jupedsim.__version__.split(".")[0]) >= 2:
+        pytest.skip(f"the example needs jupedsim<2 (1.x API), found {jupedsim.__version__}")
+    spec = importlib.util.spec_from_file_location("jupedsim_crowd", EXAMPLE)
+    ex = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ex)
+    sim = ex.simulate_living(14.0, 25.0, 3, inflow=4.0, progress=False)
+    alive = sim["alive"]
+    assert alive.shape[1] > 8 and (alive[0] == 0).all()
+    cap = sim["peak"]
+    anim = ex.animate_living(sim, 25.0, capacity=cap, progress=False)
+    assert anim["recompiles"] == 0
+    col = anim["column"]
+    assert (col[alive] >= 0).all() and (col[~alive] == -1).all() and col.max() < cap
+    for k in range(alive.shape[0]):                 # one agent per column at a time
+        used = col[k][col[k] >= 0]
+        assert used.size == np.unique(used).size
+    plays = (anim["clip"] >= 0).any(-1) | (anim["neutral"] > 0)          # [M, F]
+    assert plays.T[alive].mean() > 0.99 and not (anim["clip"].transpose(1, 0, 2)[~alive] >= 0).any()
