@@ -115,10 +115,10 @@ def simulate(agents: int, seconds: float, fps: float, seed: int, *, progress: bo
 
 
 def simulate_living(seconds: float, fps: float, seed: int, *, inflow: float = 30.0,
-                    progress: bool = True):
+                    width: float = 40.0, depth: float = 20.0, progress: bool = True):
     """A hall people walk through: agents enter by the west and south walls, leave by the east and north.
 
-    JuPedSim's 24 x 16 m hall: ``inflow`` agents per second (Poisson) arrive during the
+    A ``width`` x ``depth`` m JuPedSim hall (default 40 x 20): ``inflow`` agents per second (Poisson) arrive during the
     first ``seconds - 8`` s (slow walkers, walkers, runners) at a free spot of the west wall
     or the west half of the south wall (an arrival that finds no free spot in 8 tries is
     dropped), visit one or two random points inside (some pausing 1.5-4 s on the way), then
@@ -137,7 +137,6 @@ def simulate_living(seconds: float, fps: float, seed: int, *, inflow: float = 30
     if abs(stride * fps * dt_sim - 1.0) > 1e-9:
         raise ValueError(f"--fps: {fps} must divide 100 (JuPedSim steps are 0.01 s), e.g. 25 or 50")
     rng = np.random.default_rng(seed)
-    width, depth = 24.0, 16.0
     sim = jps.Simulation(model=jps.CollisionFreeSpeedModel(), geometry=shapely.box(0.0, 0.0, width, depth), dt=dt_sim)
     stage = sim.add_direct_steering_stage()
     journey = sim.add_journey(jps.JourneyDescription([stage]))
