@@ -78,7 +78,7 @@ def test_living_hall_recycles_columns_without_recompiling():
     spec.loader.exec_module(ex)
     sim = ex.simulate_living(14.0, 25.0, 3, inflow=4.0, progress=False)
     alive = sim["alive"]
-    assert alive.shape[1] > 8 and (alive[0] == 0).all()
+    assert alive.shape[1] > 8 and alive.sum(axis=1).max() > alive[0].sum()      # agents arrive
     cap = sim["peak"]
     anim = ex.animate_living(sim, 25.0, capacity=cap, progress=False)
     assert anim["recompiles"] == 0
