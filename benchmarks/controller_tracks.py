@@ -43,7 +43,7 @@ smoothed one lags).
 Run::
 
     python benchmarks/controller_tracks.py --agents 300 --seconds 20 --fps 50
-    python benchmarks/controller_tracks.py --living --inflow 30 --seconds 50 --fps 50
+    python benchmarks/controller_tracks.py --living --inflow 25 --seconds 100 --fps 25
 """
 
 from __future__ import annotations
