@@ -73,6 +73,7 @@ from .motion._rigpose import init_pose_state as init_pose_state
 from .motion._rigpose import make_rig_library as make_rig_library
 from .motion._rigpose import pose_frame as pose_frame
 from .motion._rigpose import pose_frames as pose_frames
+from ._population import ColumnPool as ColumnPool
 from ._shard import make_mesh as make_mesh
 from ._shard import shard_commands as shard_commands
 from ._shard import shard_state as shard_state

@@ -67,7 +67,7 @@ def run(args) -> int:
     clip = fr.clip.astype(np.int64)
     cid = np.maximum(clip, 0)
     w = np.where(clip >= 0, fr.weight.astype(np.float64), 0.0)
-    anim_v = fr.rate * blend_speed(w, ctl.clip_speed[cid], ctl.clip_cycle[cid]) * ctl.scale[None, :]
+    anim_v = fr.rate * blend_speed(w, ctl.clip_speed[cid], ctl.clip_cycle[cid]) * play.scale[None, :]
     alive = tracks.alive
     plays = alive & (np.where(ctl.clip_speed[cid] > 1e-3, w, 0.0).sum(-1) > 1e-3)
     lo, hi = ctl.rate_range
@@ -159,7 +159,7 @@ def _export(args, lib, tracks, play, out) -> list[pathlib.Path]:
                                               "rate", "support")})()
     say = (lambda m: None) if args.quiet else (lambda m: print(f"animate-tracks: {m}", file=sys.stderr))
     return export_characters(lib, chosen, tracks.dt, out, names=[f"agent_{int(tracks.agent[c])}" for c in cols],
-                             scale=play.controller.scale[cols], root_xz=tracks.position[:, cols],
+                             scale=play.scale[cols], root_xz=tracks.position[:, cols],
                              heading=play.heading[:, cols], spans=spans, formats=formats,
                              constraints=not args.raw, slots=play.controller.slots,
                              root_tolerance=args.root_tolerance, say=say)

@@ -188,3 +188,48 @@ def repopulate(state: E.CharState, prm: E.Params, spawn, despawn):
     change = spawn | despawn
     s = _where(change, fresh, s)
     return dataclasses.replace(s, alive=(state.alive | spawn) & ~(despawn & ~spawn))
+
+
+class ColumnPool:
+    """Crowd columns for agents that come and go (host side, between frames).
+
+    An entering agent takes a free column; a leaving one frees its column. A column freed
+    in a frame goes to an agent entering in the same frame only when no other column is
+    free (then that frame's spawn is also a reset of the column). Drives
+    :meth:`crowdsync.Crowd.commands` / :meth:`crowdsync.LocomotionController.update`'s
+    ``spawn=`` and ``despawn=``.
+
+    Args:
+      capacity: the crowd's columns.
+      agents: how many agents (ids ``0 .. agents - 1``) may ever be seen.
+    """
+
+    def __init__(self, capacity: int, agents: int):
+        self.capacity = int(capacity)
+        self.column = np.full(int(agents), -1, np.int64)   # int64[M] each agent's column, -1 absent
+        self._free = list(range(self.capacity - 1, -1, -1))
+
+    def update(self, alive, where: str = "alive") -> tuple[np.ndarray, np.ndarray]:
+        """Moves to the agents alive now (``bool[M]``).
+
+        Returns:
+          ``(spawn, despawn)``: ``int64`` column ids to spawn (entering agents) and to
+          despawn (columns left and not taken again this frame).
+
+        Raises:
+          ValueError: more agents alive than columns.
+        """
+        alive = np.asarray(alive, bool)
+        if alive.shape != self.column.shape:
+            raise ValueError(f"{where}: shape {alive.shape} must be {self.column.shape} (one per agent)")
+        leaving = np.flatnonzero((self.column >= 0) & ~alive)
+        left_now = [int(c) for c in self.column[leaving]]
+        self.column[leaving] = -1
+        entering = np.flatnonzero(alive & (self.column < 0))
+        if len(entering) > len(self._free) + len(left_now):
+            raise ValueError(f"{where}: {int(alive.sum())} agents are alive, more than the capacity "
+                             f"of {self.capacity} columns")
+        new = np.array([self._free.pop() if self._free else left_now.pop() for _ in entering], np.int64)
+        self._free.extend(left_now)
+        self.column[entering] = new
+        return new, np.setdiff1d(np.array(left_now, np.int64), new)

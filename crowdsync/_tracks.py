@@ -297,7 +297,9 @@ class TrackPlay(NamedTuple):
       heading: ``float64[F, N]`` the headings the characters face.
       speed: ``float64[F, N]`` the controller's smoothed speeds.
       state: ``int8[F, N]`` the controller's states (names: ``controller.state_names``).
-      controller: the :class:`crowdsync.LocomotionController` after the last frame.
+      controller: the :class:`crowdsync.LocomotionController` after the last frame (its
+        arrays are per crowd column, not per agent).
+      scale: ``float64[N]`` each agent's leg length in metres (as the controller used it).
     """
 
     frames: object
@@ -305,14 +307,17 @@ class TrackPlay(NamedTuple):
     speed: np.ndarray
     state: np.ndarray
     controller: object
+    scale: np.ndarray
 
 
 def play_tracks(tracks: Tracks, library=None, *, use_headings: bool = False, progress=None,
-                **controller) -> TrackPlay:
+                capacity: int | None = None, **controller) -> TrackPlay:
     """Drives a :class:`crowdsync.LocomotionController` and a :class:`crowdsync.Crowd` with tracks.
 
-    One crowd column per agent of ``tracks``; an agent that enters or leaves is reset (its
-    column starts again from standing), so recycled ids and late entries need nothing else.
+    The crowd is a living population: ``capacity`` columns (default the most agents alive
+    at once), an entering agent spawned into a free column and a leaving one despawned
+    (:class:`crowdsync.ColumnPool`), so recycled ids and late entries need nothing else and
+    no column is stepped for an agent that is not there. The outputs are per agent.
 
     Args:
       tracks: from :func:`read_tracks`, :func:`read_jupedsim` or :func:`tracks_from_samples`.
@@ -320,45 +325,65 @@ def play_tracks(tracks: Tracks, library=None, *, use_headings: bool = False, pro
       use_headings: face the tracks' headings where given instead of the direction of
         travel (simulators' orientations often flip at low speed: off by default).
       progress: called with ``(frame, frames)`` after each frame, or None.
-      **controller: keyword arguments of :class:`crowdsync.LocomotionController`.
+      capacity: the crowd's columns (at least the most agents alive at once).
+      **controller: keyword arguments of :class:`crowdsync.LocomotionController` (per-agent
+        arrays are per column: give scalars).
 
     Returns:
-      :class:`TrackPlay`.
+      :class:`TrackPlay` (every array per agent; an absent agent's frame reports nothing:
+      ``clip`` -1, the rest 0).
     """
     import jax
 
     from ._controller import LocomotionController
     from ._crowd import Crowd
     from ._engine import Frame
+    from ._population import ColumnPool
     from .motion._generate import builtin_library
 
     if not isinstance(tracks, Tracks):
         raise TypeError(f"tracks: expected crowdsync.Tracks, got {type(tracks).__name__}")
     lib = builtin_library() if library is None else library
     f, n = tracks.num_frames, tracks.num_agents
-    ctl = LocomotionController(lib, n, **controller)
-    crowd = Crowd(lib, n, slots=ctl.slots)
-    state, fr = crowd.init(), None
+    alive = tracks.alive
+    peak = max(1, int(alive.sum(axis=1).max()))
+    cap = peak if capacity is None else int(capacity)
+    if cap < peak:
+        raise ValueError(f"capacity: {cap} columns, but {peak} agents are alive at once in the tracks")
+    ctl = LocomotionController(lib, cap, alive=False, **controller)
+    crowd = Crowd(lib, cap, slots=ctl.slots)
+    pool = ColumnPool(cap, n)
+    state, fr = crowd.init(alive=False), None
     fields = [name for name in Frame._fields if name != "records"]
-    out = {name: [] for name in fields}
+    out = {}
     heading = np.zeros((f, n))
     speed = np.zeros((f, n))
     states = np.zeros((f, n), np.int8)
-    alive = tracks.alive
+    scale = np.full(n, float(np.asarray(ctl.scale)[0]))
     for k in range(f):
-        reset = (alive[k] != alive[k - 1]) if k > 0 else None
+        spawn, despawn = pool.update(alive[k], where=f"tracks.alive[{k}]")
+        live = pool.column >= 0
+        col = pool.column[live]
+        pos = np.full((cap, 2), np.nan)
+        pos[col] = tracks.position[k, live]
         head = None
         if use_headings:
-            given = np.isfinite(tracks.heading[k])
+            given = np.isfinite(tracks.heading[k, live])
             if given.all():
-                head = tracks.heading[k]
-        cmds, rate = ctl.update(None, tracks.dt, fr, positions=tracks.position[k], headings=head, reset=reset)
+                head = np.zeros(cap)
+                head[col] = tracks.heading[k, live]
+        cmds, rate = ctl.update(None, tracks.dt, fr, positions=pos, headings=head, spawn=spawn, despawn=despawn)
         state, fr = crowd.step(state, cmds, tracks.dt, rate)
         host = jax.device_get({name: getattr(fr, name) for name in fields if getattr(fr, name) is not None})
-        for name in fields:
-            out[name].append(host.get(name))
-        heading[k], speed[k], states[k] = ctl.heading, ctl.smoothed, ctl.state
+        for name, x in host.items():
+            if name not in out:
+                out[name] = np.zeros((f, n) + x.shape[1:], x.dtype)
+                if name == "clip":
+                    out[name][:] = -1
+            out[name][k, live] = x[col]
+        heading[k, live], speed[k, live], states[k, live] = ctl.heading[col], ctl.smoothed[col], ctl.state[col]
+        scale[live] = ctl.scale[col]
         if progress is not None:
             progress(k + 1, f)
-    stacked = Frame(**{name: (None if v[0] is None else np.stack(v)) for name, v in out.items()})
-    return TrackPlay(stacked, heading, speed, states, ctl)
+    stacked = Frame(**{name: out.get(name) for name in fields})
+    return TrackPlay(stacked, heading, speed, states, ctl, scale)

@@ -245,25 +245,13 @@ def animate_living(sim: dict, fps: float, *, capacity: int | None = None, config
         out[k] = np.zeros((m, frames), dtype)
     out["rate"][:] = 1.0
     column = np.full((frames, m), -1, np.int64)
-    where = np.full(m, -1, np.int64)
-    free = list(range(cap - 1, -1, -1))
+    pool = cs.ColumnPool(cap, m)   # a free column per entering agent; a leaving one frees its own
+    where = pool.column
     issued = np.full((cap, a), -1, np.int64)
     step_s = ctl_s = 0.0
     cache0 = None
     for k in range(frames):
-        leaving = np.flatnonzero((where >= 0) & ~alive[k])
-        gone = where[leaving]
-        where[leaving] = -1
-        entering = np.flatnonzero(alive[k] & (where < 0))
-        if len(entering) > len(free) + len(gone):
-            raise ValueError(f"capacity: {cap} columns, but {int(alive[k].sum())} agents are alive at frame {k}")
-        # Newcomers take the columns free before this frame; a column left in this very
-        # frame goes to a newcomer only if none is (then it is a spawn alone: a reset).
-        left_now = [int(c) for c in gone]
-        new = np.array([free.pop() if free else left_now.pop() for _ in entering], np.int64)
-        free.extend(left_now)
-        gone = np.setdiff1d(gone, new)
-        where[entering] = new
+        new, gone = pool.update(alive[k], where=f"alive[{k}]")
         column[k, alive[k]] = where[alive[k]]
         pos = np.full((cap, 2), np.nan)
         live = alive[k]

@@ -319,3 +319,42 @@ def test_play_tracks_faces_the_mapped_direction_and_resets(tmp_path):
     assert (play.frames.clip[41:, 3] < 0).all() and (play.state[41:, 3] == 0).all()
     with pytest.raises(TypeError, match="tracks"):
         cs.play_tracks(np.zeros((3, 2)))
+
+
+def test_column_pool_reuses_columns():
+    pool = cs.ColumnPool(2, 4)
+    spawn, despawn = pool.update([True, True, False, False])
+    assert list(spawn) == [0, 1] and list(despawn) == [] and list(pool.column) == [0, 1, -1, -1]
+    # Agent 0 leaves as agent 2 enters: no column is free, so 2 takes 0's (a spawn alone).
+    spawn, despawn = pool.update([False, True, True, False])
+    assert list(spawn) == [0] and list(despawn) == [] and list(pool.column) == [-1, 1, 0, -1]
+    spawn, despawn = pool.update([False, False, True, False])
+    assert list(spawn) == [] and list(despawn) == [1]
+    # A column freed before this frame goes first to a newcomer.
+    spawn, despawn = pool.update([False, False, False, True])
+    assert list(spawn) == [1] and list(despawn) == [0]
+    with pytest.raises(ValueError, match="alive: 3 agents are alive, more than the capacity of 2 columns"):
+        pool.update([True, True, True, False])
+    with pytest.raises(ValueError, match=r"alive: shape \(2,\) must be \(4,\)"):
+        pool.update([True, True])
+
+
+def test_play_tracks_steps_only_the_agents_present(tmp_path):
+    # Agent 4 leaves at 2 s and agent 3 enters then: three columns for four agents.
+    src = tmp_path / "tracks.csv"
+    dt, f = 0.05, 60
+    with open(src, "w") as fh:
+        fh.write("agent,time,x,y\n")
+        for k in range(f):
+            t = k * dt
+            fh.write(f"1,{t!r},{1.3 * t!r},0.0\n2,{t!r},5.0,{2.5 * t!r}\n")
+            fh.write(f"3,{t!r},2.0,{1.0 + 0.8 * t!r}\n" if k >= 30 else f"4,{t!r},0.0,{2.0 - 0.8 * t!r}\n")
+    tracks = cs.read_tracks(src)
+    play = cs.play_tracks(tracks)
+    assert play.controller.num_agents == 3
+    assert play.frames.clip.shape[:2] == (f, 4) and play.scale.shape == (4,)
+    assert (play.frames.clip[:30, 2] < 0).all() and (play.frames.neutral[:30, 2] == 0).all()
+    assert (play.frames.clip[30:, 3] < 0).all() and (play.frames.neutral[30:, 3] == 0).all()
+    assert (play.frames.neutral[30:, 2] + play.frames.weight[30:, 2].sum(-1) > 0.99).all()
+    with pytest.raises(ValueError, match="capacity: 2 columns, but 3 agents are alive at once"):
+        cs.play_tracks(tracks, capacity=2)
