@@ -33,7 +33,7 @@ two points, leave by the east door), animated with the example's ``animate_livin
 crowd and the controller have as many columns as agents are alive at the peak, entering
 agents take free columns (``spawn=``), leaving ones free theirs (``despawn=``). Printed
 for the ``ladder`` configuration: the figures above over the agents' live frames; the
-crowd step's executables compiled after the first frame (0: nothing recompiles as agents
+executables lowered or compiled after the first frame (0: nothing recompiles as agents
 come and go); and, on ``--sample`` agents posed over their first ``--window`` seconds on
 their (smoothed) tracks, the foot skating of synchronized + support lock against naive +
 contact lock (``compare_locks``) and how far the constrained root strays from the track
@@ -269,7 +269,7 @@ def main(argv=None) -> int:
               f"{args.seconds:g} s at {args.fps:g} fps (seed {args.seed}): {r['agents_seen']} agents seen, "
               f"peak {r['peak_alive']} alive, {r['capacity']} columns (not {r['columns_if_one_per_agent']}); "
               f"crowd step {r['crowd_ms_per_frame']:.2f} ms/frame, controller {r['controller_ms_per_frame']:.2f} "
-              f"ms/frame; step executables compiled after the first frame: {r['recompiles']}")
+              f"ms/frame; executables compiled after the first frame: {r['recompiles']}")
         print(f"  ladder at a rate limit: {100 * r['at_rate_limit_of_locomotion_frames']:.2f} % of "
               f"{r['locomotion_frames']} locomotion frames ({100 * r['at_rate_limit_of_all_frames']:.2f} % of all "
               f"{r['agent_frames']} live agent-frames); outside [0.8, 1.25]: "

@@ -26,6 +26,7 @@ from .motion._constraints import constrain_clip as constrain_clip
 from .motion._constraints import constraint_metrics as constraint_metrics
 from .motion._constraints import contact_support as contact_support
 from .motion._constraints import init_constraints as init_constraints
+from .motion._constraints import lock_table as lock_table
 from .motion._constraints import make_leg_joints as make_leg_joints
 from .motion._contacts import ContactCalibration as ContactCalibration
 from .motion._contacts import calibrate_contacts as calibrate_contacts
@@ -87,6 +88,8 @@ from ._codes import Footstep as Footstep
 from ._codes import SlotStatus as SlotStatus
 from ._codes import anomaly_flags as anomaly_flags
 from ._controller import LocomotionController as LocomotionController
+from ._controller import blend_speed as blend_speed
+from ._naive import naive_times as naive_times
 from ._table import read_play_table as read_play_table
 from ._table import write_play_table as write_play_table
 from ._tracks import TrackPlay as TrackPlay

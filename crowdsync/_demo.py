@@ -47,7 +47,8 @@ from .motion._bvh import read_bvh
 from .motion._contacts import detect_phases, extract_cycle
 from ._crowd import Crowd
 from .motion._generate import builtin_library
-from .motion._constraints import MISS_LIMIT, POP_LIMIT, compare_locks, make_leg_joints
+from ._naive import naive_times
+from .motion._constraints import CONSTRAINED, MISS_LIMIT, POP_LIMIT, compare_locks, lock_table, make_leg_joints
 from .motion._metrics import skating_ratio, sliding_speed
 from .motion._motion import FootJoints
 from ._sequence import ClipLibrary
@@ -331,38 +332,6 @@ def motion_speed(clip_ids: np.ndarray, taus: np.ndarray, cycles: np.ndarray, dt:
     sp = np.where(same, d / dt, 1.0)
     sp = np.concatenate([sp, sp[..., -1:, :]], axis=-2)
     return np.clip(sp, 0.0, 10.0).astype(np.float32)
-
-
-def naive_times(clip_ids: np.ndarray, dt: float, rate=None, requested=None) -> np.ndarray:
-    """Each slot's clip at its own clock from its start (the unsynchronized baseline).
-
-    Args:
-      clip_ids: ``int[S, F, A]`` (-1 where nothing plays).
-      dt: seconds per frame.
-      rate: ``float[S, F]`` playback rate (default 1).
-      requested: ``int[S, F, A]``: at the first frame of each run of one clip in a slot,
-        the frame its start was requested (the clip's clock starts there, as a plain
-        crossfade starts a clip when asked); -1 or None: that first frame.
-
-    Returns:
-      ``float32[S, F, A]`` motion times: 0 at the start of the request's frame (or of the
-      run's first frame), advancing by ``rate · dt`` per frame.
-    """
-    s, f, a = clip_ids.shape
-    r = np.ones((s, f)) if rate is None else np.asarray(rate, np.float64)
-    req = np.full((s, f, a), -1) if requested is None else np.asarray(requested)
-    out = np.zeros((s, f, a))
-    tau = np.zeros((s, a))
-    prev = np.full((s, a), -1)
-    for k in range(f):
-        cur = clip_ids[:, k]
-        new = cur != prev
-        # A clip requested ``k - q`` frames ago has already played ``(k - q) · rate · dt``.
-        head = np.where(req[:, k] >= 0, (k - req[:, k]) * r[:, k, None] * dt, 0.0)
-        tau = np.where(new, head, tau) + r[:, k, None] * dt
-        out[:, k] = np.where(cur >= 0, tau, 0.0)
-        prev = cur
-    return out.astype(np.float32)
 
 
 def pose_characters(clips: DemoClips, clip_ids, taus, weights, neutral, dt: float, scale,
@@ -724,7 +693,7 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
             "naive": {"ratio_mean": float(sk_n.ratio.mean()), "ratio_max": float(sk_n.ratio.max()),
                       "sliding_cm_s": float(np.nanmean(sl_n.speed)) if np.isfinite(sl_n.speed).any() else 0.0},
         },
-        "constraints": _constraint_table(locks),
+        "constraints": lock_table(locks),
         "incompatible_blend_frames": {
             "sync": float(bad_s.mean()), "naive": float(bad_n.mean()),
             "what": "share of sampled character-frames whose weighted clips show phases "
@@ -765,37 +734,6 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     return DemoResult(metrics=metrics, out=out_path, files=tuple(files))
 
 
-CONSTRAINED = (("synchronized", "lock", "synchronized + support lock"),
-               ("naive", "lock", "naive + contact lock"),
-               ("synchronized", "raw", "synchronized raw"),
-               ("naive", "raw", "naive raw"))
-"""The four versions the constraint comparison reports: (compare_locks key, raw or lock, label)."""
-
-
-def _constraint_table(locks: dict) -> dict:
-    """``metrics["constraints"]``: each version's skating at both height datums and, for the
-    locked ones, the planted feet's slide, the pops at release and what the lock cost."""
-    table = {}
-    for key, kind, label in CONSTRAINED:
-        m = locks[key][kind]
-        row = {"ratio_y0": m["ratio_y0"], "ratio_window": m["ratio_window"]}
-        if kind == "lock":
-            gaps = np.asarray(m["gaps_m"], np.float64)
-            row.update(slide_cm_s=m["slide_cm_s"], locked_foot_frames=m["locked"], misses=m["misses"],
-                       releases=int(gaps.size), pops=m["pops"],
-                       release_gap_mean_m=float(gaps.mean()) if gaps.size else 0.0,
-                       release_gap_p95_m=float(np.percentile(gaps, 95)) if gaps.size else 0.0,
-                       drift_max_m=m["drift_max_m"])
-        else:
-            # The raw pose's toe speed on the frames its own lock holds.
-            row["slide_cm_s"] = locks[key]["lock"]["slide_raw_cm_s"]
-        table[label] = row
-    table["what"] = ("GMD skating ratio with the floor at y = 0 and at each character's lowest toe; "
-                     "slide: mean horizontal toe speed over the foot-frames the lock holds (the raw "
-                     "rows measure the unconstrained pose there); pops: releases whose gap exceeds "
-                     f"{100 * POP_LIMIT:g} cm; misses: locked foot-frames the IK left more than "
-                     f"{100 * MISS_LIMIT:g} cm short")
-    return table
 
 
 def _moved_root(root, raw, constrained):

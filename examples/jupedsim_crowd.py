@@ -3,7 +3,7 @@
 A JuPedSim simulation (``jupedsim<2``, CPU, no GUI dependencies needed) moves a few hundred
 pedestrians through a 24 x 16 m hall: walkers, slow walkers and runners heading for random
 targets, some of them stopping for a while. Their speeds drive a
-:class:`crowdsync._controller.LocomotionController` (smoothing, hysteresis, stand / walk /
+:class:`crowdsync.LocomotionController` (smoothing, hysteresis, stand / walk /
 run commands, playback rates) and the crowd engine animates them with the built-in clips.
 Each sampled character is then posed on the simulator's own trajectory (root position and
 heading from JuPedSim, legs from the blended clips), synchronized and as a naive
@@ -214,8 +214,8 @@ def animate_living(sim: dict, fps: float, *, capacity: int | None = None, config
     The crowd and the controller have ``capacity`` columns (default the peak of agents
     alive at once); an entering agent takes a free column (``spawn=``), a leaving one frees
     its column (``despawn=``), both in the controller's :meth:`update`, which passes them to
-    the crowd in its commands. Nothing recompiles as agents come and go (counted: the crowd
-    step's executables after the first frame).
+    the crowd in its commands. Nothing recompiles as agents come and go (counted: executables
+    lowered or compiled after the first frame, from ``jax.monitoring``).
 
     Returns:
       per agent ever seen (``M``) and frame, as :func:`animate` (``clip``, ``motion_time``,
@@ -249,7 +249,11 @@ def animate_living(sim: dict, fps: float, *, capacity: int | None = None, config
     where = pool.column
     issued = np.full((cap, a), -1, np.int64)
     step_s = ctl_s = 0.0
-    cache0 = None
+    compiled = []   # executables lowered or compiled after the first frame (jax.monitoring)
+
+    def count_compiles(event, duration, **kw):
+        if event in ("/jax/core/compile/jaxpr_to_mlir_module_duration", "/jax/core/compile/backend_compile_duration"):
+            compiled.append(kw.get("fun_name", "?"))
     for k in range(frames):
         new, gone = pool.update(alive[k], where=f"alive[{k}]")
         column[k, alive[k]] = where[alive[k]]
@@ -265,7 +269,7 @@ def animate_living(sim: dict, fps: float, *, capacity: int | None = None, config
         jax.block_until_ready(fr)
         t3 = time.perf_counter()
         if k == 0:
-            cache0 = cs._crowd._crowd_step._cache_size()
+            jax.monitoring.register_event_duration_secs_listener(count_compiles)
         else:
             ctl_s += t2 - t1
             step_s += t3 - t2
@@ -288,8 +292,9 @@ def animate_living(sim: dict, fps: float, *, capacity: int | None = None, config
         if progress and (k + 1) % max(1, frames // 10) == 0:
             print(f"animation: {100 * (k + 1) // frames:3d}%  {k + 1}/{frames}, {int(live.sum())} alive",
                   file=sys.stderr)
+    jax.monitoring.unregister_event_duration_listener(count_compiles)
     out.update(column=column, capacity=cap, library=lib, controller=ctl,
-               recompiles=int(cs._crowd._crowd_step._cache_size() - cache0),
+               recompiles=len(compiled),
                ms_per_frame=1e3 * step_s / max(frames - 1, 1), controller_ms_per_frame=1e3 * ctl_s / max(frames - 1, 1),
                scale=np.full(m, float(ctl.scale[0])))
     return out
@@ -307,12 +312,11 @@ def animate(sim: dict, fps: float, *, progress: bool = True):
     import jax
 
     import crowdsync as cs
-    from crowdsync._controller import LocomotionController
 
     speed = sim["speed"]
     frames, n = speed.shape
     lib = cs.builtin_library()
-    ctl = LocomotionController(lib, n)
+    ctl = cs.LocomotionController(lib, n)
     crowd = cs.Crowd(lib, n, slots=ctl.slots)
     dt = 1.0 / fps
     t0 = time.perf_counter()
@@ -398,17 +402,17 @@ def pose_on_tracks(anim: dict, tracks, agents: np.ndarray, fps: float, *, naive:
     import jax
     import jax.numpy as jnp
 
-    from crowdsync import _demo as D
-    from crowdsync.motion import _pose as P
+    import crowdsync as cs
 
     lib = anim["library"]
-    clips = D.builtin_demo_clips()
+    norms = [c.poses for c in lib.clips]
+    poses = cs.make_pose_library(norms, [c.cyclic for c in lib.clips])
     dt = 1.0 / fps
     ids = anim["clip"][agents]
     rate = anim["rate"][agents]
     f = ids.shape[1]
     if naive:
-        taus = D.naive_times(ids, dt, rate, anim["requested"][agents])
+        taus = cs.naive_times(ids, dt, rate, anim["requested"][agents])
     else:
         taus = anim["motion_time"][agents]
     nid = lib.neutral
@@ -420,15 +424,15 @@ def pose_on_tracks(anim: dict, tracks, agents: np.ndarray, fps: float, *, naive:
 
     @jax.jit
     def local_pose(ids, taus, w):
-        pose = P.sample_library(clips.poses, ids, taus)
-        return P.blend_poses(pose.local, w)
+        pose = cs.sample_library(poses, ids, taus)
+        return cs.blend_poses(pose.local, w)
 
     local = local_pose(jnp.asarray(all_ids, jnp.int32), jnp.asarray(all_taus, jnp.float32),
                        jnp.asarray(w, jnp.float32))
     root = jnp.asarray(np.transpose(tracks[0][:f, agents], (1, 0, 2)), jnp.float32)
     heading = jnp.asarray(np.transpose(tracks[1][:f, agents], (1, 0)), jnp.float32)
     scale = jnp.asarray(anim.get("scale", anim["controller"].scale)[agents], jnp.float32)
-    return np.asarray(P.to_world(local, root, heading, scale[:, None]))
+    return np.asarray(cs.to_world(local, root, heading, scale[:, None]))
 
 
 def main(argv=None) -> int:
@@ -485,9 +489,7 @@ def main(argv=None) -> int:
         t1 = time.perf_counter()
         locks = cs.compare_locks(posed["sync"], anim["support"][who], posed["naive"], legs, dt=1.0 / fps,
                                  scale=anim["controller"].scale[who], feet=feet)
-        from crowdsync import _demo as D  # the demo's table of the four versions
-
-        constraints[track_name] = D._constraint_table(locks)
+        constraints[track_name] = cs.lock_table(locks)
         constraints[track_name]["wall_s"] = time.perf_counter() - t1
         if track_name == "smoothed_tracks":
             con_s = locks["synchronized"]["lock"]["positions"]
@@ -500,12 +502,10 @@ def main(argv=None) -> int:
     min_gap = float(min(g.min() for g in gaps)) if gaps else float(args.seconds)
     starts_per_s = float(sum(len(s) for s in anim["starts"]) / (args.agents * args.seconds))
     # Root speed of the animation (rate × synchronized blend speed) against the simulator's.
-    from crowdsync._controller import blend_speed
-
     ctl = anim["controller"]
     cid = np.clip(anim["clip"], 0, ctl.clip_speed.size - 1)
     w = np.where(anim["clip"] >= 0, anim["weight"], 0.0)
-    anim_v = anim["rate"] * blend_speed(w, ctl.clip_speed[cid], ctl.clip_cycle[cid]) * ctl.scale[:, None]
+    anim_v = anim["rate"] * cs.blend_speed(w, ctl.clip_speed[cid], ctl.clip_cycle[cid]) * ctl.scale[:, None]
     sim_v = anim["smoothed"]
     moving = (sim_v > 0.65) & (sim_v < 6.0)
     match = float(np.mean(np.abs(anim_v[moving] - sim_v[moving]) / sim_v[moving] < 0.1)) if moving.any() else 1.0

@@ -772,3 +772,37 @@ def compare_locks(synchronized, support, naive, legs: LegJoints, *, dt: float, s
                     drift_max_m=max(m["drift_max_m"] for m in mets), positions=done)
         out[name] = dict(raw=ratios(pos), lock=lock)
     return out
+
+
+CONSTRAINED = (("synchronized", "lock", "synchronized + support lock"),
+               ("naive", "lock", "naive + contact lock"),
+               ("synchronized", "raw", "synchronized raw"),
+               ("naive", "raw", "naive raw"))
+"""The four versions the constraint comparison reports: (compare_locks key, raw or lock, label)."""
+
+
+def lock_table(locks: dict) -> dict:
+    """A :func:`compare_locks` result as a table, one row per version label
+    (:data:`CONSTRAINED`): its skating at both height datums and, for the locked ones, the
+    planted feet's slide, the pops at release and what the lock cost."""
+    table = {}
+    for key, kind, label in CONSTRAINED:
+        m = locks[key][kind]
+        row = {"ratio_y0": m["ratio_y0"], "ratio_window": m["ratio_window"]}
+        if kind == "lock":
+            gaps = np.asarray(m["gaps_m"], np.float64)
+            row.update(slide_cm_s=m["slide_cm_s"], locked_foot_frames=m["locked"], misses=m["misses"],
+                       releases=int(gaps.size), pops=m["pops"],
+                       release_gap_mean_m=float(gaps.mean()) if gaps.size else 0.0,
+                       release_gap_p95_m=float(np.percentile(gaps, 95)) if gaps.size else 0.0,
+                       drift_max_m=m["drift_max_m"])
+        else:
+            # The raw pose's toe speed on the frames its own lock holds.
+            row["slide_cm_s"] = locks[key]["lock"]["slide_raw_cm_s"]
+        table[label] = row
+    table["what"] = ("GMD skating ratio with the floor at y = 0 and at each character's lowest toe; "
+                     "slide: mean horizontal toe speed over the foot-frames the lock holds (the raw "
+                     "rows measure the unconstrained pose there); pops: releases whose gap exceeds "
+                     f"{100 * POP_LIMIT:g} cm; misses: locked foot-frames the IK left more than "
+                     f"{100 * MISS_LIMIT:g} cm short")
+    return table
