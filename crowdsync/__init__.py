@@ -26,6 +26,7 @@ from .motion._constraints import constrain_clip as constrain_clip
 from .motion._constraints import constraint_metrics as constraint_metrics
 from .motion._constraints import contact_support as contact_support
 from .motion._constraints import init_constraints as init_constraints
+from .motion._constraints import lock_table as lock_table
 from .motion._constraints import make_leg_joints as make_leg_joints
 from .motion._contacts import ContactCalibration as ContactCalibration
 from .motion._contacts import calibrate_contacts as calibrate_contacts
@@ -40,6 +41,7 @@ from .motion._contacts import plot_phases as plot_phases
 from .motion._contacts import print_phases as print_phases
 from .motion._contacts import soft_contacts as soft_contacts
 from .motion._export import write_bvh as write_bvh
+from .motion._write import export_characters as export_characters
 from .motion._gltf import write_gltf as write_gltf
 from .motion._generate import builtin_clips as builtin_clips
 from .motion._generate import builtin_contacts as builtin_contacts
@@ -72,6 +74,7 @@ from .motion._rigpose import init_pose_state as init_pose_state
 from .motion._rigpose import make_rig_library as make_rig_library
 from .motion._rigpose import pose_frame as pose_frame
 from .motion._rigpose import pose_frames as pose_frames
+from ._population import ColumnPool as ColumnPool
 from ._shard import make_mesh as make_mesh
 from ._shard import shard_commands as shard_commands
 from ._shard import shard_state as shard_state
@@ -85,6 +88,8 @@ from ._codes import Footstep as Footstep
 from ._codes import SlotStatus as SlotStatus
 from ._codes import anomaly_flags as anomaly_flags
 from ._controller import LocomotionController as LocomotionController
+from ._controller import blend_speed as blend_speed
+from ._naive import naive_times as naive_times
 from ._table import read_play_table as read_play_table
 from ._table import write_play_table as write_play_table
 from ._tracks import TrackPlay as TrackPlay

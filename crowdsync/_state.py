@@ -103,6 +103,8 @@ class CharState:
     plan_cand: jax.Array | None = None  # int8[A, K] candidate phases per planned row (DS: none)
     plan_rule: jax.Array | None = None  # int8[K] plan rule used (0: not planned)
     plan_x: jax.Array | None = None  # int8[K] rule 2's constraint phase
+    # --- crowd only (None for one character: the per-character step never sees it) -------
+    alive: jax.Array | None = None  # bool[] in a crowd's state (its living population, _population.py)
 
 
 @jax.tree_util.register_dataclass
@@ -122,6 +124,10 @@ class Commands:
     fade_in: jax.Array  # float[A]
     fade_out: jax.Array  # float[A]
     entry: jax.Array  # int8[A] the entry rule
+    # read by the crowd only (its living population): a character enters (starts fresh)
+    # or leaves (cleared, dead)
+    spawn: jax.Array | None = None  # bool[] or None
+    despawn: jax.Array | None = None  # bool[] or None
 
 
 class StepRecord(NamedTuple):

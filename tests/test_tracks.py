@@ -254,6 +254,55 @@ def test_animate_tracks_cli(tmp_path):
     assert "walk" in set(table["clip"][late & (table["agent"] == 1)])
     assert "run" in set(table["clip"][late & (table["agent"] == 2)])
     assert m["rate_at_limit_share"] < 0.2
+    # The three agents present the longest (1 and 2 always, 3 from frame 20) as BVH files over
+    # the frames each is present, and one glTF file.
+    assert sorted(p.name for p in out.glob("agent_*.bvh")) == ["agent_1.bvh", "agent_2.bvh", "agent_3.bvh"]
+    assert cs.read_bvh(out / "agent_3.bvh").num_frames == f - 20
+    assert (out / "crowd.glb").stat().st_size > 1000
+
+
+def _roots_off_track(out, tracks, agent):
+    m = cs.read_bvh(out / f"agent_{agent}.bvh", scale=0.01, drop_tpose=False)
+    col = int(np.flatnonzero(tracks.agent == agent)[0])
+    present = np.flatnonzero(tracks.alive[:, col])
+    assert m.num_frames == present.size
+    root = np.asarray(m.positions)[:, m.joint_names.index("Hips")][:, [0, 2]]
+    return np.linalg.norm(root - tracks.position[present, col], axis=-1)
+
+
+@pytest.mark.parametrize("raw", [False, True])
+def test_animate_tracks_exports_agents_on_their_tracks(tmp_path, raw):
+    from crowdsync._cli import main
+
+    src = tmp_path / "tracks.csv"
+    _walkers_csv(src)
+    out = tmp_path / "out"
+    args = ["animate-tracks", str(src), "--out", str(out), "--quiet", "--agents", "1", "4", "--format", "bvh"]
+    assert main(args + (["--raw"] if raw else [])) == 0
+    assert not (out / "crowd.glb").exists()
+    tracks = cs.read_tracks(src)
+    for agent in (1, 4):
+        off = _roots_off_track(out, tracks, agent)
+        # Raw: the root is placed on the track; held feet: within --root-tolerance (5 cm).
+        assert off.max() <= (1e-4 if raw else 0.05 + 1e-4), (agent, off.max())
+    if not raw:
+        # The walker's planted feet pull its root off the track: the tolerance is what binds.
+        assert _roots_off_track(out, tracks, 1).max() > 0.03
+
+
+def test_animate_tracks_export_errors(tmp_path, capsys):
+    from crowdsync._cli import main
+
+    src = tmp_path / "tracks.csv"
+    _walkers_csv(src)
+    assert main(["animate-tracks", str(src), "--format", "none", "bvh", "--out", str(tmp_path / "o")]) == 1
+    assert "--format: 'none' cannot be combined with other formats, got none bvh" in capsys.readouterr().err
+    assert main(["animate-tracks", str(src), "--agents", "99", "--quiet", "--out", str(tmp_path / "o")]) == 1
+    assert "--agents: no agent 99 in" in capsys.readouterr().err
+    assert main(["animate-tracks", str(tmp_path / "missing.csv"), "--out", str(tmp_path / "o")]) == 1
+    assert "missing.csv: no such file" in capsys.readouterr().err
+    assert main(["animate-tracks", str(src), "--format", "none", "--quiet", "--out", str(tmp_path / "n")]) == 0
+    assert not list((tmp_path / "n").glob("*.bvh"))
 
 
 def test_play_tracks_faces_the_mapped_direction_and_resets(tmp_path):
@@ -270,3 +319,42 @@ def test_play_tracks_faces_the_mapped_direction_and_resets(tmp_path):
     assert (play.frames.clip[41:, 3] < 0).all() and (play.state[41:, 3] == 0).all()
     with pytest.raises(TypeError, match="tracks"):
         cs.play_tracks(np.zeros((3, 2)))
+
+
+def test_column_pool_reuses_columns():
+    pool = cs.ColumnPool(2, 4)
+    spawn, despawn = pool.update([True, True, False, False])
+    assert list(spawn) == [0, 1] and list(despawn) == [] and list(pool.column) == [0, 1, -1, -1]
+    # Agent 0 leaves as agent 2 enters: no column is free, so 2 takes 0's (a spawn alone).
+    spawn, despawn = pool.update([False, True, True, False])
+    assert list(spawn) == [0] and list(despawn) == [] and list(pool.column) == [-1, 1, 0, -1]
+    spawn, despawn = pool.update([False, False, True, False])
+    assert list(spawn) == [] and list(despawn) == [1]
+    # A column freed before this frame goes first to a newcomer.
+    spawn, despawn = pool.update([False, False, False, True])
+    assert list(spawn) == [1] and list(despawn) == [0]
+    with pytest.raises(ValueError, match="alive: 3 agents are alive, more than the capacity of 2 columns"):
+        pool.update([True, True, True, False])
+    with pytest.raises(ValueError, match=r"alive: shape \(2,\) must be \(4,\)"):
+        pool.update([True, True])
+
+
+def test_play_tracks_steps_only_the_agents_present(tmp_path):
+    # Agent 4 leaves at 2 s and agent 3 enters then: three columns for four agents.
+    src = tmp_path / "tracks.csv"
+    dt, f = 0.05, 60
+    with open(src, "w") as fh:
+        fh.write("agent,time,x,y\n")
+        for k in range(f):
+            t = k * dt
+            fh.write(f"1,{t!r},{1.3 * t!r},0.0\n2,{t!r},5.0,{2.5 * t!r}\n")
+            fh.write(f"3,{t!r},2.0,{1.0 + 0.8 * t!r}\n" if k >= 30 else f"4,{t!r},0.0,{2.0 - 0.8 * t!r}\n")
+    tracks = cs.read_tracks(src)
+    play = cs.play_tracks(tracks)
+    assert play.controller.num_agents == 3
+    assert play.frames.clip.shape[:2] == (f, 4) and play.scale.shape == (4,)
+    assert (play.frames.clip[:30, 2] < 0).all() and (play.frames.neutral[:30, 2] == 0).all()
+    assert (play.frames.clip[30:, 3] < 0).all() and (play.frames.neutral[30:, 3] == 0).all()
+    assert (play.frames.neutral[30:, 2] + play.frames.weight[30:, 2].sum(-1) > 0.99).all()
+    with pytest.raises(ValueError, match="capacity: 2 columns, but 3 agents are alive at once"):
+        cs.play_tracks(tracks, capacity=2)
