@@ -162,11 +162,9 @@ def _wrap(L, c, tau):
 # --- warp, activation, weights --------------------------------------------------------------
 
 @numba.njit(cache=True, _nrt=False)
-def _hermite(x, t0, tau0, t1, tau1, hp, pt, ptau, hn, nt, ntau, tension):
-    h = t1 - t0
-    if not h > 0.0:
-        return tau0
-    delta = (tau1 - tau0) / h
+def _tangents(t0, tau0, t1, tau1, hp, pt, ptau, hn, nt, ntau, tension):
+    """The segment's end tangents (monotone cardinal, secant at an open end); ``t1 > t0``."""
+    delta = (tau1 - tau0) / (t1 - t0)
     m0 = delta
     if hp and t0 - pt > 0.0:
         dm = (tau0 - ptau) / (t0 - pt)
@@ -177,6 +175,15 @@ def _hermite(x, t0, tau0, t1, tau1, hp, pt, ptau, hn, nt, ntau, tension):
         dp = (ntau - tau1) / (nt - t1)
         m1 = (1.0 - tension) * (ntau - tau0) / (nt - t0)
         m1 = min(max(m1, 0.0), 3.0 * min(dp, delta))
+    return m0, m1
+
+
+@numba.njit(cache=True, _nrt=False)
+def _hermite(x, t0, tau0, t1, tau1, hp, pt, ptau, hn, nt, ntau, tension):
+    h = t1 - t0
+    if not h > 0.0:
+        return tau0
+    m0, m1 = _tangents(t0, tau0, t1, tau1, hp, pt, ptau, hn, nt, ntau, tension)
     s = min(max((x - t0) / h, 0.0), 1.0)
     s2 = s * s
     s3 = s2 * s
@@ -828,17 +835,7 @@ def _cache(S, L, P, H, n):
         if not h > 0.0:
             k |= K_FLAT
         else:
-            delta = (tau1 - tau0) / h
-            m0 = delta
-            if hp and t0 - pt > 0.0:
-                dm = (tau0 - ptau) / (t0 - pt)
-                m0 = (1.0 - tension) * (tau1 - ptau) / (t1 - pt)
-                m0 = min(max(m0, 0.0), 3.0 * min(dm, delta))
-            m1 = delta
-            if hn and nt - t1 > 0.0:
-                dp = (ntau - tau1) / (nt - t1)
-                m1 = (1.0 - tension) * (ntau - tau0) / (nt - t0)
-                m1 = min(max(m1, 0.0), 3.0 * min(dp, delta))
+            m0, m1 = _tangents(t0, tau0, t1, tau1, hp, pt, ptau, hn, nt, ntau, tension)
         hf[i, H_T0] = t0
         hf[i, H_H] = h
         hf[i, H_TAU0] = tau0
