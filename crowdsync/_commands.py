@@ -19,6 +19,8 @@ from ._weights import layered_weights
 def _reset(s: CharState, prm: Params):
     a, k = s.elem.shape
     fresh = init_state(a, k - 1, prm, s.u.dtype, record=s.w_start is not None)
+    # A reset keeps the character alive (a crowd's state carries ``alive``).
+    fresh = dataclasses.replace(fresh, alive=s.alive)
     dropped = s.status == PENDING
     return fresh, dropped
 
