@@ -31,8 +31,8 @@ on the host, vectorized, before anything is timed; each frame's batch is built (
 JAX validated by ``Crowd.commands`` and copied to the device) before its timer starts.
 
 Boundary mix: characters walking in lock step, so that in a frame either no character,
-about 10 % (or 90 %) of them, or all of them cross a step boundary; ms per frame in each
-case. An engine whose frame cost follows the number of characters crossing shows it here.
+about 1, 6 or 25 % of them (or the rest), or all of them cross a step boundary; ms per
+frame in each case. An engine whose frame cost follows the number of characters crossing shows it here.
 
 ``--check`` compares the baselines' per-frame element tables, supports, flags (exactly)
 and motion times and weights (to 1e-9) with the reference on a few characters.
@@ -348,12 +348,17 @@ def measure(method, lib, n, slots, *, frames, warmup, repeats, seed=0, window=5)
 
 # --- boundary mix -------------------------------------------------------------------------------
 
+MIX_SETUPS = (("lockstep", 0, 0.0), ("split_1_99", 13, 0.01), ("split_6_94", 13, 0.06),
+              ("split_25_75", 13, 0.25))
+"""(name, frames the late share starts after the others, the late share)."""
+
 def boundary_mix(method, lib, n, slots, frames=150, window=5) -> list:
-    """Lock-step walkers: frames where none, ~10 % / ~90 % or all characters cross a boundary."""
+    """Lock-step walkers: frames where none, ~1 / 6 / 25 % (and the rest) or all characters
+    cross a boundary (a share of them starts 13 frames late)."""
     walk = lib.index("walk")
     rows = []
-    for setup, offset in (("lockstep", 0), ("split_10_90", 13)):
-        n_late = int(round(0.1 * n)) if offset else 0
+    for setup, offset, late in MIX_SETUPS:
+        n_late = int(round(late * n)) if offset else 0
         ev_frames = {0: np.arange(n_late, n), offset: np.arange(n_late)} if offset else {0: np.arange(n)}
         parts = []
         for f in range(frames):

@@ -140,19 +140,24 @@ def frame(lib, prm, clip_tau0, state: E.CharState, cmds: E.Commands, dt, rate, r
     def everyone(carry):
         return quiet(s, lib, prm, clip_tau0, dt, rate)
 
-    def chunks(carry):
+    def in_rounds(ids, size, total, step, carry):
+        """``step`` over ``ids`` in rounds of ``size`` (the first ``total`` are real), its
+        ``(state, frame)`` scattered into ``carry``; the trip count follows ``total``."""
         def cond(cr):
-            return cr[0] * chunk < count
+            return cr[0] * size < total
 
         def body(cr):
             k, st, fr = cr
-            ids = jax.lax.dynamic_slice_in_dim(idx, k * chunk, chunk)
-            gi = jnp.minimum(ids, n - 1)
-            q_s, q_f = quiet(gather(s, gi), lib, prm, clip_tau0, dt, jnp.take(rate, gi, mode="clip"))
-            return k + 1, scatter(st, ids, q_s), scatter(fr, ids, q_f)
+            sel = jax.lax.dynamic_slice_in_dim(ids, k * size, size)
+            s2, f2 = step(jnp.minimum(sel, n - 1))
+            return k + 1, scatter(st, sel, s2), scatter(fr, sel, f2)
 
         _, st, fr = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32),) + carry)
         return st, fr
+
+    def chunks(carry):
+        return in_rounds(idx, chunk, count, lambda gi: quiet(gather(s, gi), lib, prm, clip_tau0, dt,
+                                                              jnp.take(rate, gi, mode="clip")), carry)
 
     out_state, out_frame = jax.lax.cond(count == n, everyone, chunks, (s, out_frame))
 
@@ -163,19 +168,12 @@ def frame(lib, prm, clip_tau0, state: E.CharState, cmds: E.Commands, dt, rate, r
     busy = jnp.nonzero(need, size=mb * b, fill_value=n)[0]
     n_busy = jnp.sum(need.astype(jnp.int32))
 
-    def bcond(cr):
-        return cr[0] * b < n_busy
-
-    def bbody(cr):
-        k, st, fr = cr
-        ids = jax.lax.dynamic_slice_in_dim(busy, k * b, b)
-        gi = jnp.minimum(ids, n - 1)
+    def busy_step(gi):
         old = gather(s, gi)
         s2, f2 = full(old, gather(c, gi), lib, prm, clip_tau0, dt, jnp.take(rate, gi, mode="clip"))
-        s2, f2 = leave(s2, f2, old, jnp.take(gone, gi, mode="clip"))
-        return k + 1, scatter(st, ids, s2), scatter(fr, ids, f2)
+        return leave(s2, f2, old, jnp.take(gone, gi, mode="clip"))
 
-    _, out_state, out_frame = jax.lax.while_loop(bcond, bbody, (jnp.zeros((), jnp.int32), out_state, out_frame))
+    out_state, out_frame = in_rounds(busy, b, n_busy, busy_step, (out_state, out_frame))
     return dataclasses.replace(out_state, alive=live), out_frame
 
 
