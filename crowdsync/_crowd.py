@@ -62,45 +62,20 @@ class CrowdConfig:
 
 
 def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk=None):
-    """One frame for the whole crowd; its cost follows the work.
+    """One frame for the whole crowd; its cost follows the work (:func:`crowdsync._population.frame`).
 
-    Every character takes the cheap quiet path (advance time, evaluate the warp and the
-    weights). The characters that have commands or cross a step boundary this frame are
-    compacted into buffers of ``buffer`` characters, run through the full frame step
-    (planning, joins, leaves, frozen durations), and scattered back: under ``vmap`` a
-    ``lax.cond`` would become a ``select`` and every character would pay for planning
-    every frame. Rounds repeat until every such character is done. A state with a living
-    population (``state.alive``) takes :func:`crowdsync._population.frame`.
+    Every live character takes the cheap quiet path (advance time, evaluate the warp and
+    the weights). The characters that have commands or cross a step boundary this frame
+    are compacted into rounds, run through the full frame step (planning, joins, leaves,
+    frozen durations), and scattered back: under ``vmap`` a ``lax.cond`` would become a
+    ``select`` and every character would pay for planning every frame. A state without
+    ``alive`` (not built by :meth:`Crowd.init`) is played as everyone alive.
     """
     if state.alive is not None:
-        return P.frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk)
-    full = jax.vmap(functools.partial(E.frame_step, record=record),
-                    in_axes=(0, 0, None, None, None, None, 0))
-    if record or buffer is None:
-        return full(state, cmds, lib, prm, clip_tau0, dt, rate)
-    n = rate.shape[0]
-    need = jax.vmap(E.needs_full_step, in_axes=(0, 0, None, 0))(state, cmds, dt, rate)
-    quiet = jax.vmap(E.quiet_step, in_axes=(0, None, None, None, None, 0))
-    out_state, out_frame = quiet(state, lib, prm, clip_tau0, dt, rate)
-    b = min(buffer, n)
-
-    def cond(c):
-        return jnp.any(c[2])
-
-    def body(c):
-        st, fr, todo = c
-        idx = jnp.nonzero(todo, size=b, fill_value=n)[0]
-        gi = jnp.minimum(idx, n - 1)
-        take = lambda x: jnp.take(x, gi, axis=0, mode="clip")  # noqa: E731
-        s2, f2 = full(jax.tree_util.tree_map(take, state), jax.tree_util.tree_map(take, cmds),
-                      lib, prm, clip_tau0, dt, jnp.take(rate, gi, mode="clip"))
-        put = lambda o, v: o.at[idx].set(v, mode="drop")  # noqa: E731
-        st = jax.tree_util.tree_map(put, st, s2)
-        fr = jax.tree_util.tree_map(put, fr, f2)
-        return st, fr, todo.at[idx].set(False, mode="drop")
-
-    out_state, out_frame, _ = jax.lax.while_loop(cond, body, (out_state, out_frame, need))
-    return out_state, out_frame
+        return P.frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk or rate.shape[0])
+    everyone = dataclasses.replace(state, alive=jnp.ones(rate.shape, bool))
+    s, fr = P.frame(lib, prm, clip_tau0, everyone, cmds, dt, rate, record, buffer, chunk or rate.shape[0])
+    return dataclasses.replace(s, alive=None), fr
 
 
 @functools.partial(jax.jit, static_argnames=("record", "buffer", "chunk"), donate_argnums=(3,))
