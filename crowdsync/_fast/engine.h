@@ -1,0 +1,85 @@
+// The crowd frame compiled for the CPU: the types shared by the engine (engine.cc)
+// and its entry points (ffi.cc: the XLA FFI custom call, and a plain C entry for ctypes).
+//
+// Every array is one of the crowd's JAX buffers, in place: a field of the state, the
+// commands, the library or the frame outputs, row-major with the characters first
+// (``[N]``, ``[N, A]``, ``[N, A, K]``, ``[N, 2]``, ``[N, A, 2]``), exactly as the XLA
+// engine (crowdsync/_state.py) holds them. ``bool`` is one byte (XLA's PRED).
+//
+// The arithmetic is the XLA engine's, operation for operation, in float32 (compiled with
+// -ffp-contract=off and without -ffast-math), so the two paths agree bit for bit in
+// integers and within rounding in floats.
+#pragma once
+
+#include <cstdint>
+
+namespace cs {
+
+constexpr int MAX_A = 16;  // action slots at most (scratch arrays are sized by these)
+constexpr int MAX_K = 16;  // window rows at most (window + 1)
+constexpr int MAX_CROSSINGS = 8;  // step boundaries crossed in one frame at most (_state.py)
+constexpr int32_t AGE_MAX = 1 << 30;
+enum SlotStatus : int8_t { FREE = 0, PENDING = 1, ACTIVE = 2, STOPPING = 3, LEAVING = 4 };
+enum PhaseCode : int8_t { DS = 0, RS = 1, LS = 2, FL = 3, ERR = 4 };
+enum Entry : int8_t { ENTRY_FIRST = 0, ENTRY_BEST = 1, ENTRY_SAME = 2 };
+enum Footstep : int8_t { LEFT_LANDED = 1, LEFT_LIFTED = 2, RIGHT_LANDED = 4, RIGHT_LIFTED = 8 };
+
+// X(name, C type, per-character shape) in the order the Python side passes the buffers
+// (crowdsync/_fast/__init__.py checks it against cs_layout() at load).
+#define CS_STATE_FIELDS(X)                                                                  \
+  X(status, int8_t, "A") X(clip, int32_t, "A") X(priority, float, "A")                      \
+  X(fade_in, float, "A") X(fade_out, float, "A") X(entry, int8_t, "A") X(ramp, float, "A")  \
+  X(slope, float, "A") X(tried, bool, "A") X(retries, int32_t, "A") X(age, int32_t, "A")    \
+  X(elem, int16_t, "AK") X(present, bool, "AK") X(adv, bool, "AK") X(released, bool, "AK")  \
+  X(dur, float, "2") X(voted, bool, "2") X(clamped, bool, "2") X(share, float, "A2")        \
+  X(t_prev, float, "A") X(share_prev, float, "A") X(has_prev, bool, "A") X(rem, float, "A") \
+  X(tau0, float, "A") X(seg0, float, "A") X(u, float, "") X(u_err, float, "")               \
+  X(neutral_tau, float, "") X(support_prev, int8_t, "") X(alive, bool, "")
+
+#define CS_COMMAND_FIELDS(X)                                                                \
+  X(reset, bool, "") X(stop, bool, "A") X(stop_fade, float, "A") X(start, bool, "A")        \
+  X(clip, int32_t, "A") X(priority, float, "A") X(fade_in, float, "A")                      \
+  X(fade_out, float, "A") X(entry, int8_t, "A") X(spawn, bool, "") X(despawn, bool, "")
+
+// Library arrays: [C, L], [C, L], [C, L + 1], [C], [C], [C], [], and the clips' tau0 [C].
+#define CS_LIBRARY_FIELDS(X)                                                                \
+  X(phases, int8_t, "CL") X(durations, float, "CL") X(starts, float, "CL1")                 \
+  X(length, int32_t, "C") X(cyclic, bool, "C") X(total, float, "C") X(neutral, int32_t, "") \
+  X(clip_tau0, float, "C")
+
+// Parameters (scalars), then the frame's dt (scalar) and rate ([N]).
+#define CS_PARAM_FIELDS(X)                                                                  \
+  X(idle_step, float, "") X(min_step, float, "") X(max_start_delay, int32_t, "")            \
+  X(tension, float, "") X(join_vote, bool, "") X(dt, float, "") X(rate, float, "N")
+
+#define CS_FRAME_FIELDS(X)                                                                  \
+  X(clip, int32_t, "A") X(motion_time, float, "A") X(weight, float, "A")                    \
+  X(activation, float, "A") X(phase, int8_t, "A") X(status, int8_t, "A")                    \
+  X(joined, bool, "A") X(dropped, bool, "A") X(neutral, float, "") X(neutral_time, float, "") \
+  X(support, int8_t, "") X(rate, float, "") X(footsteps, int8_t, "") X(pending, bool, "")   \
+  X(released, bool, "") X(clamped, bool, "") X(overflow, bool, "") X(cut, bool, "")         \
+  X(stop_ignored, bool, "") X(rate_clamped, bool, "") X(boundaries, int32_t, "")
+
+#define CS_POINTER(name, T, shape) T* name;
+
+struct State { CS_STATE_FIELDS(CS_POINTER) };        // in place (the outputs alias the inputs)
+struct Commands { CS_COMMAND_FIELDS(CS_POINTER) };
+struct Library { CS_LIBRARY_FIELDS(CS_POINTER) };
+struct Params { CS_PARAM_FIELDS(CS_POINTER) };
+struct Frame { CS_FRAME_FIELDS(CS_POINTER) };
+
+struct Dims {
+  int64_t N;  // characters (the crowd's columns)
+  int A;      // action slots
+  int K;      // window rows (window + 1)
+  int C;      // library capacity (clips)
+  int L;      // padded sequence length
+};
+
+// One frame for characters [n0, n1): the population (spawn, despawn, dead columns), then
+// per live character the full frame step (commands or a step boundary this frame) or the
+// quiet step, exactly as crowdsync/_population.py's frame() with the default buffer.
+void frame_range(const Dims& d, const Library& lib, const Params& prm, State& s,
+                 const Commands& cmd, Frame& out, int64_t n0, int64_t n1);
+
+}  // namespace cs
