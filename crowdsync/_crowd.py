@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _engine as E
+from . import _fast as F
 from . import _population as P
 from . import _validate as V
 from ._sequence import ClipLibrary
@@ -61,8 +62,10 @@ class CrowdConfig:
                         join_vote=jnp.asarray(bool(self.join_vote)))
 
 
-def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk=None):
+def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk=None, fast=False):
     """One frame for the whole crowd; its cost follows the work (:func:`crowdsync._population.frame`).
+
+    ``fast``: the compiled CPU frame (:mod:`crowdsync._fast`), one custom call in place.
 
     Every live character takes the cheap quiet path (advance time, evaluate the warp and
     the weights). The characters that have commands or cross a step boundary this frame
@@ -71,6 +74,12 @@ def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk=Non
     ``select`` and every character would pay for planning every frame. A state without
     ``alive`` (not built by :meth:`Crowd.init`) is played as everyone alive.
     """
+    if fast:
+        if state.alive is not None:
+            return F.frame(lib, prm, clip_tau0, state, cmds, dt, rate)
+        everyone = dataclasses.replace(state, alive=jnp.ones(rate.shape, bool))
+        s, fr = F.frame(lib, prm, clip_tau0, everyone, cmds, dt, rate)
+        return dataclasses.replace(s, alive=None), fr
     if state.alive is not None:
         return P.frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk or rate.shape[0])
     everyone = dataclasses.replace(state, alive=jnp.ones(rate.shape, bool))
@@ -78,13 +87,13 @@ def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk=Non
     return dataclasses.replace(s, alive=None), fr
 
 
-@functools.partial(jax.jit, static_argnames=("record", "buffer", "chunk"), donate_argnums=(3,))
-def _crowd_step(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=None, chunk=None):
-    return _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk)
+@functools.partial(jax.jit, static_argnames=("record", "buffer", "chunk", "fast"), donate_argnums=(3,))
+def _crowd_step(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=None, chunk=None, fast=False):
+    return _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk, fast)
 
 
-@functools.partial(jax.jit, static_argnames=("record", "buffer", "chunk"))
-def _crowd_run(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=None, chunk=None):
+@functools.partial(jax.jit, static_argnames=("record", "buffer", "chunk", "fast"))
+def _crowd_run(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=None, chunk=None, fast=False):
     """Runs ``F`` frames (commands and ``dt`` with a leading ``F`` axis) in one ``lax.scan``.
 
     A frame with ``dt = 0`` is padding: it leaves the state exactly as it is (its frame
@@ -93,7 +102,7 @@ def _crowd_run(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=
 
     def body(s, x):
         c, d = x
-        play = lambda s: _frame(lib, prm, clip_tau0, s, c, d, rate, record, buffer, chunk)  # noqa: E731
+        play = lambda s: _frame(lib, prm, clip_tau0, s, c, d, rate, record, buffer, chunk, fast)  # noqa: E731
         shapes = jax.eval_shape(play, s)[1]
         skip = lambda s: (s, jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes))  # noqa: E731
         return jax.lax.cond(d > 0, play, skip, s)
@@ -101,6 +110,7 @@ def _crowd_run(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=
     return jax.lax.scan(body, state, (cmds, dt))
 
 
+BACKENDS = ("auto", "xla", "cpu")
 RUN_CHUNK = 240  # frames per compiled scan of Crowd.run (shorter runs: the next power of 2)
 
 
@@ -150,6 +160,12 @@ class Crowd:
         step for everyone (the plain ``vmap``, for comparison).
       chunk: live characters per chunk of the quiet path while some columns are dead
         (default ``max(256, ceil(N / 16))``): the frame's cost follows the live ones.
+      backend: ``"auto"`` (default): the compiled CPU frame where it is available (JAX on
+        the CPU, a C++ compiler on the machine: it is built once, on first use) for a
+        float32, unrecorded, unsharded crowd, else the XLA engine; ``"xla"``: always the
+        XLA engine (GPU, differentiable and recording uses; ``buffer`` and ``chunk`` apply
+        to it); ``"cpu"``: the compiled frame, or an error when it cannot be built. The two
+        give identical integers and floats within rounding (:attr:`fast` says which runs).
 
     A crowd is a living population: ``N`` is its capacity, and ``state.alive``
     (``bool[N]``) says which characters exist. Characters enter and leave at any frame
@@ -169,7 +185,12 @@ class Crowd:
     def __init__(self, library: ClipLibrary, num_characters: int, *, slots: int = 4,
                  window: int = 5, idle_step: float = 0.25, min_step: float = 0.02,
                  max_start_delay: int | None = 16, tension: float = 0.0, buffer: int | None = None,
-                 join_vote: bool = False, chunk: int | None = None):
+                 join_vote: bool = False, chunk: int | None = None, backend: str = "auto"):
+        if backend not in BACKENDS:
+            raise ValueError(f"backend: {backend!r} is not one of {BACKENDS}")
+        if backend == "cpu" and not F.available():
+            raise F.BuildError(f"backend: 'cpu' asked for, but the compiled CPU frame is not available: {F.reason()}")
+        self.backend = backend
         if not isinstance(library, ClipLibrary):
             raise TypeError(f"library: expected a crowdsync.ClipLibrary, got {type(library).__name__}")
         self.num_characters = V.check_int("num_characters", num_characters, minimum=1)
@@ -186,6 +207,20 @@ class Crowd:
         self.chunk = min(V.check_int("chunk", chunk, minimum=1), self.num_characters)
 
     # --- configuration -------------------------------------------------------------------
+    def _fast_for(self, state: E.CharState) -> bool:
+        """Whether this state's frames run on the compiled CPU frame (``backend``)."""
+        if self.backend == "xla":
+            return False
+        why = F.supports(state)
+        if self.backend == "cpu" and why is not None:
+            raise ValueError(f"backend: 'cpu' cannot run this state: {why}")
+        return why is None and jax.default_backend() == "cpu" and F.available()
+
+    @property
+    def fast(self) -> bool:
+        """Whether an unrecorded float32 state of this crowd runs on the compiled CPU frame."""
+        return self.backend != "xla" and jax.default_backend() == "cpu" and F.available()
+
     @property
     def library(self) -> ClipLibrary:
         return self._library
@@ -392,7 +427,7 @@ class Crowd:
             V.check_commands(commands, self.num_characters, self.config.slots)
         return _crowd_step(self._library.arrays, self._params(), self.clip_tau0, state,
                            commands, jnp.float32(dt), self._rate(rate), record=record,
-                           buffer=self.buffer, chunk=self.chunk)
+                           buffer=self.buffer, chunk=self.chunk, fast=self._fast_for(state))
 
     def run(self, state: E.CharState, commands: E.Commands, dt: float = 1 / 60, rate=None,
             *, record: bool = False):
@@ -414,7 +449,8 @@ class Crowd:
                 jax.tree_util.tree_map(lambda x: _frames_window(x, jnp.int32(start), real, length), commands)
             dts = jnp.asarray(np.where(np.arange(length) < real, dt, 0.0).astype(np.float32))
             state, fr = _crowd_run(self._library.arrays, self._params(), self.clip_tau0, state, cmds, dts,
-                                   rate, record=record, buffer=self.buffer, chunk=self.chunk)
+                                   rate, record=record, buffer=self.buffer, chunk=self.chunk,
+                                   fast=self._fast_for(state))
             pieces.append(fr)
         if len(pieces) == 1 and chunks[0][1] == n_frames:
             return state, pieces[0]

@@ -1,0 +1,253 @@
+"""The compiled CPU fast path of the crowd frame: one XLA FFI custom call per frame.
+
+The whole frame of a crowd (population, commands, the step boundaries, the quiet step and
+the outputs) runs as one C++ loop over the characters (``engine.cc``), called from inside
+``jax.jit`` with :func:`jax.ffi.ffi_call` on the state's donated buffers, in place: no
+compaction, gather or scatter, and the busy characters cost what their work costs. The
+arithmetic is the XLA engine's, operation for operation in float32, so the two paths
+give identical integers (clips, elements, phases, statuses, flags) and floats within
+rounding; ``tests/test_fast.py`` checks it on random traffic.
+
+**Toolchain.** C++17 against the XLA FFI headers that jaxlib ships
+(:func:`jax.ffi.include_dir`), compiled with the system's C++ compiler (``$CXX``, else
+``c++`` / ``g++`` / ``clang++``) the first time a process needs it, into
+``$XDG_CACHE_HOME/crowdsync/fast`` (by default ``~/.cache/crowdsync/fast``; a few seconds,
+once per source version and jaxlib), then loaded with :mod:`ctypes`. Nothing is built at
+install, so ``pip install`` needs no compiler; where there is none (or the build fails, or
+``CROWDSYNC_FAST=0`` is set) :func:`available` is False, :func:`reason` says why, and the
+crowd runs the XLA engine. Numba was the other candidate: it would add a dependency and its
+compile of a kernel this size takes minutes on this machine against seconds for g++.
+
+The fast path covers what a game loop runs: float32 state, one device, no recording
+(``record=True`` and sharded crowds run the XLA engine).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import hashlib
+import os
+import pathlib
+import shutil
+import subprocess
+import tempfile
+import threading
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import _state as S
+
+_HERE = pathlib.Path(__file__).resolve().parent
+SOURCES = ("engine.h", "engine.cc", "ffi.cc")
+TARGET = "crowdsync_frame"
+FLAGS = ("-std=c++17", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
+"""Compiler flags: IEEE float32 as XLA computes it (no FMA contraction, no fast-math)."""
+
+_CTYPES = {"int8_t": np.int8, "int16_t": np.int16, "int32_t": np.int32, "float": np.float32,
+           "bool": np.bool_}
+_GROUPS = ("state", "commands", "library", "params", "frame")
+
+
+class BuildError(RuntimeError):
+    """The fast path could not be compiled or loaded (the message says why)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Field:
+    name: str
+    dtype: np.dtype
+    shape: str  # per-character shape code of engine.h ("", "A", "AK", "2", "A2"; library: "C", "CL", "CL1")
+
+
+def cache_folder() -> pathlib.Path:
+    """Where the compiled library is kept: ``$XDG_CACHE_HOME/crowdsync/fast``."""
+    base = os.environ.get("XDG_CACHE_HOME") or pathlib.Path.home() / ".cache"
+    return pathlib.Path(base) / "crowdsync" / "fast"
+
+
+def _compiler() -> str | None:
+    for name in (os.environ.get("CXX"), "c++", "g++", "clang++"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def _key(cxx: str) -> str:
+    h = hashlib.sha256()
+    for name in SOURCES:
+        h.update((_HERE / name).read_bytes())
+    h.update(" ".join(FLAGS).encode())
+    h.update(cxx.encode())
+    h.update(jax.__version__.encode())
+    import jaxlib
+    h.update(jaxlib.__version__.encode())
+    return h.hexdigest()[:16]
+
+
+def build(force: bool = False) -> pathlib.Path:
+    """Compiles the fast path (once per source version) and returns the library's path.
+
+    Raises:
+      BuildError: no C++ compiler, or it failed (its output is in the message).
+    """
+    cxx = _compiler()
+    if cxx is None:
+        raise BuildError("no C++ compiler found (set CXX, or install g++ or clang++)")
+    folder = cache_folder()
+    path = folder / f"crowdsync_fast_{_key(cxx)}.so"
+    if path.exists() and not force:
+        return path
+    folder.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=folder)
+    os.close(fd)
+    cmd = [cxx, *FLAGS, "-I", str(_HERE), "-I", jax.ffi.include_dir(),
+           str(_HERE / "engine.cc"), str(_HERE / "ffi.cc"), "-o", tmp]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        os.unlink(tmp)
+        raise BuildError(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr[-4000:]}")
+    os.replace(tmp, path)  # atomic: a concurrent process sees the old file or the new one
+    return path
+
+
+class _Loaded:
+    def __init__(self, path: pathlib.Path):
+        self.path = path
+        self.dll = ctypes.CDLL(str(path))
+        self.dll.cs_layout.restype = ctypes.c_char_p
+        self.dll.cs_frame_ptrs.restype = ctypes.c_int
+        self.dll.cs_frame_ptrs.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+        self.layout = _parse(self.dll.cs_layout().decode())
+        jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(self.dll.cs_frame), platform="cpu")
+
+
+def _parse(text: str) -> dict[str, tuple[Field, ...]]:
+    groups = {}
+    for part in text.split(";"):
+        group, fields = part.split("=")
+        groups[group] = tuple(Field(n, np.dtype(_CTYPES[t]), s)
+                              for n, t, s in (f.split(":") for f in fields.split(",") if f))
+    if tuple(groups) != _GROUPS:
+        raise BuildError(f"cs_layout: groups {tuple(groups)}, expected {_GROUPS}")
+    return groups
+
+
+_lock = threading.Lock()
+_loaded: _Loaded | None = None
+_failure: str | None = None
+
+
+def _load() -> _Loaded:
+    global _loaded, _failure
+    with _lock:
+        if _loaded is None and _failure is None:
+            try:
+                if os.environ.get("CROWDSYNC_FAST", "") == "0":
+                    raise BuildError("turned off (CROWDSYNC_FAST=0)")
+                _loaded = _Loaded(build())
+            except (BuildError, OSError) as e:
+                _failure = str(e)
+        if _loaded is None:
+            raise BuildError(_failure)
+        return _loaded
+
+
+def available() -> bool:
+    """Whether the fast path is compiled and loaded (it builds it on the first call)."""
+    try:
+        _load()
+        return True
+    except BuildError:
+        return False
+
+
+def reason() -> str | None:
+    """Why the fast path is not available (None when it is)."""
+    return None if available() else _failure
+
+
+def layout() -> dict[str, tuple[Field, ...]]:
+    """The buffer order of the compiled frame, by group (read from the library)."""
+    return _load().layout
+
+
+def supports(state: S.CharState, dtype=None) -> str | None:
+    """Why ``state`` cannot run on the fast path (None when it can)."""
+    if state.w_start is not None:
+        return "a recording state (record=True) runs the XLA engine"
+    if state.u.dtype != np.float32:
+        return f"state dtype {state.u.dtype}: the fast path is float32"
+    a, k = state.elem.shape[-2:]
+    if a > 16 or k > 16:
+        return f"slots {a} / window rows {k}: the fast path holds at most 16 of each"
+    return None
+
+
+# --- the call ------------------------------------------------------------------------------
+
+def _shape(code: str, n: int, a: int, k: int) -> tuple[int, ...]:
+    dims = {"A": a, "K": k, "2": 2}
+    return (n,) + tuple(dims[c] for c in code if c != "N")
+
+
+def _inputs(lib, prm, clip_tau0, state, cmds, dt, rate):
+    """The argument list in the layout's order (commands and parameters cast to their C types)."""
+    lay = layout()
+    n = rate.shape[0]
+    args = []
+    for f in lay["state"]:
+        x = getattr(state, f.name)
+        if x is None:
+            raise ValueError(f"state.{f.name}: missing (the fast path needs a crowd state from Crowd.init)")
+        if x.dtype != f.dtype:
+            raise TypeError(f"state.{f.name}: dtype {x.dtype}, the fast path needs {f.dtype}")
+        args.append(x)
+    none = jnp.zeros((n,), bool)
+    for f in lay["commands"]:
+        x = getattr(cmds, f.name)
+        args.append(none if x is None else jnp.asarray(x, f.dtype))
+    for f in lay["library"]:
+        x = clip_tau0 if f.name == "clip_tau0" else getattr(lib, f.name)
+        args.append(jnp.asarray(x, f.dtype))
+    for f in lay["params"]:
+        x = {"dt": dt, "rate": rate}.get(f.name)
+        args.append(jnp.asarray(getattr(prm, f.name) if x is None else x, f.dtype))
+    return args
+
+
+def frame(lib, prm, clip_tau0, state: S.CharState, cmds: S.Commands, dt, rate):
+    """One crowd frame on the fast path (inside jit): ``(state, Frame)``, as the XLA engine's."""
+    lay = layout()
+    args = _inputs(lib, prm, clip_tau0, state, cmds, dt, rate)
+    n, a, k = state.elem.shape
+    ns = len(lay["state"])
+    outs = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in args[:ns]]
+    outs += [jax.ShapeDtypeStruct(_shape(f.shape, n, a, k), f.dtype) for f in lay["frame"]]
+    res = jax.ffi.ffi_call(TARGET, outs, input_output_aliases={i: i for i in range(ns)})(*args)
+    new = dataclasses.replace(state, **{f.name: x for f, x in zip(lay["state"], res[:ns])})
+    return new, S.Frame(**{f.name: x for f, x in zip(lay["frame"], res[ns:])})
+
+
+def frame_numpy(lib, prm, clip_tau0, state: S.CharState, cmds: S.Commands, dt, rate):
+    """The same frame through ctypes on NumPy copies (no jit): ``(state dict, frame dict)``.
+
+    For debugging and tests: the state fields are copied, stepped in place, and returned
+    with the frame's fields as NumPy arrays, by name.
+    """
+    lay = layout()
+    ins = [np.ascontiguousarray(np.array(x)) for x in _inputs(lib, prm, clip_tau0, state, cmds, dt, rate)]
+    n, a, k = state.elem.shape
+    ns = len(lay["state"])
+    frame_out = [np.zeros(_shape(f.shape, n, a, k), f.dtype) for f in lay["frame"]]
+    outs = ins[:ns] + frame_out
+    ptr = lambda xs: (ctypes.c_void_p * len(xs))(*[x.ctypes.data for x in xs])  # noqa: E731
+    c, l_ = lib.phases.shape
+    dims = np.array([n, a, k, c, l_], np.int64)
+    code = _load().dll.cs_frame_ptrs(ptr(ins), ptr(outs), dims.ctypes.data)
+    if code != 0:
+        raise ValueError(f"cs_frame_ptrs: error code {code}")
+    return ({f.name: x for f, x in zip(lay["state"], ins[:ns])},
+            {f.name: x for f, x in zip(lay["frame"], frame_out)})

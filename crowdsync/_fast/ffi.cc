@@ -1,0 +1,131 @@
+// Entry points of the compiled CPU frame: the XLA FFI custom call ``cs_frame`` (one call
+// per frame, inside jit, in place on the donated state) and ``cs_frame_ptrs`` (the same
+// frame on plain pointers, for ctypes), plus ``cs_layout`` (the buffer order, which the
+// Python side reads instead of repeating it).
+#include <algorithm>
+#include <atomic>
+#include <cstring>
+#include <string>
+#include <thread>
+
+#include "engine.h"
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+namespace {
+
+#define CS_COUNT(name, T, shape) +1
+constexpr int kState = 0 CS_STATE_FIELDS(CS_COUNT);
+constexpr int kCommands = 0 CS_COMMAND_FIELDS(CS_COUNT);
+constexpr int kLibrary = 0 CS_LIBRARY_FIELDS(CS_COUNT);
+constexpr int kParams = 0 CS_PARAM_FIELDS(CS_COUNT);
+constexpr int kFrame = 0 CS_FRAME_FIELDS(CS_COUNT);
+constexpr int kArgs = kState + kCommands + kLibrary + kParams;
+constexpr int kRets = kState + kFrame;
+
+#define CS_NAME(name, T, shape) #name ":" #T ":" shape ","
+const char kLayout[] = "state=" CS_STATE_FIELDS(CS_NAME) ";commands=" CS_COMMAND_FIELDS(CS_NAME)
+    ";library=" CS_LIBRARY_FIELDS(CS_NAME) ";params=" CS_PARAM_FIELDS(CS_NAME)
+    ";frame=" CS_FRAME_FIELDS(CS_NAME);
+
+#define CS_ASSIGN(name, T, shape) v.name = static_cast<T*>(p[i++]);
+template <class V> void State_(V& v, void* const* p) { int i = 0; CS_STATE_FIELDS(CS_ASSIGN) }
+template <class V> void Commands_(V& v, void* const* p) { int i = 0; CS_COMMAND_FIELDS(CS_ASSIGN) }
+template <class V> void Library_(V& v, void* const* p) { int i = 0; CS_LIBRARY_FIELDS(CS_ASSIGN) }
+template <class V> void Params_(V& v, void* const* p) { int i = 0; CS_PARAM_FIELDS(CS_ASSIGN) }
+template <class V> void Frame_(V& v, void* const* p) { int i = 0; CS_FRAME_FIELDS(CS_ASSIGN) }
+
+// Characters per task when the frame is split over XLA's intra-op threads: below this a
+// thread's start costs more than it saves. Characters are independent, so the split does
+// not change a single bit of the results.
+constexpr int64_t kPerTask = 4096;
+
+// ``in``: state, commands, library, params (cs_layout order); ``out``: state, frame. The
+// state is stepped in ``out`` (copied from ``in`` first unless they are the same buffers).
+// ``pool`` (may be null): XLA's intra-op thread pool, the frame split over its threads.
+void Run(const cs::Dims& d, void* const* in, void* const* out, const size_t* state_bytes,
+         ffi::ThreadPool* pool = nullptr) {
+  for (int i = 0; i < kState; ++i)
+    if (in[i] != out[i]) std::memcpy(out[i], in[i], state_bytes[i]);
+  cs::State s; cs::Commands c; cs::Library l; cs::Params p; cs::Frame f;
+  State_(s, out);
+  Commands_(c, in + kState);
+  Library_(l, in + kState + kCommands);
+  Params_(p, in + kState + kCommands + kLibrary);
+  Frame_(f, out + kState);
+  int64_t tasks = pool ? std::min<int64_t>(pool->num_threads(), d.N / kPerTask) : 1;
+  if (tasks <= 1) {
+    cs::frame_range(d, l, p, s, c, f, 0, d.N);
+    return;
+  }
+  std::atomic<int64_t> left{tasks - 1};
+  const int64_t per = (d.N + tasks - 1) / tasks;
+  for (int64_t t = 1; t < tasks; ++t) {
+    int64_t n0 = t * per, n1 = std::min(d.N, n0 + per);
+    pool->Schedule([&, n0, n1] {
+      cs::frame_range(d, l, p, s, c, f, n0, n1);
+      left.fetch_sub(1, std::memory_order_release);
+    });
+  }
+  cs::frame_range(d, l, p, s, c, f, 0, std::min(d.N, per));
+  while (left.load(std::memory_order_acquire) > 0) std::this_thread::yield();
+}
+
+ffi::Error FrameImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::RemainingRets rets) {
+  if (args.size() != kArgs || rets.size() != kRets)
+    return ffi::Error::InvalidArgument("cs_frame: " + std::to_string(args.size()) + " arguments and " +
+                                       std::to_string(rets.size()) + " results, expected " +
+                                       std::to_string(kArgs) + " and " + std::to_string(kRets));
+  void* in[kArgs];
+  void* out[kRets];
+  size_t bytes[kState];
+  int64_t dim[kArgs][3] = {};
+  for (int i = 0; i < kArgs; ++i) {
+    auto b = args.get<ffi::AnyBuffer>(i);
+    if (b.has_error()) return b.error();
+    in[i] = b->untyped_data();
+    auto dims = b->dimensions();
+    for (size_t k = 0; k < dims.size() && k < 3; ++k) dim[i][k] = dims[k];
+    if (i < kState) bytes[i] = b->size_bytes();
+  }
+  for (int i = 0; i < kRets; ++i) {
+    auto r = rets.get<ffi::AnyBuffer>(i);
+    if (r.has_error()) return r.error();
+    out[i] = (*r)->untyped_data();
+  }
+  // N from the state's first field, A from it, K from elem ([N, A, K]), C and L from phases.
+  const int elem = 11, phases = kState + kCommands;
+  cs::Dims d{dim[0][0], static_cast<int>(dim[0][1]), static_cast<int>(dim[elem][2]),
+             static_cast<int>(dim[phases][0]), static_cast<int>(dim[phases][1])};
+  if (d.A > cs::MAX_A || d.K > cs::MAX_K)
+    return ffi::Error::InvalidArgument("cs_frame: slots " + std::to_string(d.A) + " / window rows " +
+                                       std::to_string(d.K) + " exceed the compiled bounds " +
+                                       std::to_string(cs::MAX_A) + " / " + std::to_string(cs::MAX_K));
+  Run(d, in, out, bytes, &pool);
+  return ffi::Error::Success();
+}
+
+}  // namespace
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(cs_frame, FrameImpl,
+                              ffi::Ffi::Bind().Ctx<ffi::ThreadPool>().RemainingArgs().RemainingRets());
+
+extern "C" {
+
+const char* cs_layout() { return kLayout; }
+
+// The same frame on plain pointers (ctypes): ``dims`` = N, A, K, C, L; the state is
+// stepped in place in ``out`` (``out[i] == in[i]`` for the state fields).
+int cs_frame_ptrs(void* const* in, void* const* out, const int64_t* dims) {
+  cs::Dims d{dims[0], static_cast<int>(dims[1]), static_cast<int>(dims[2]), static_cast<int>(dims[3]),
+             static_cast<int>(dims[4])};
+  if (d.A > cs::MAX_A || d.K > cs::MAX_K) return 1;
+  size_t bytes[kState] = {};
+  for (int i = 0; i < kState; ++i)
+    if (in[i] != out[i]) return 2;
+  Run(d, in, out, bytes);
+  return 0;
+}
+
+}
