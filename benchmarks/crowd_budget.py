@@ -285,10 +285,14 @@ class HostRunner:
 
 
 def make_runner(method, lib, n, slots, traffic, window=5):
-    if method == "jax":
-        return JaxRunner(lib, n, slots, traffic, window)
+    if method == "jax":  # the XLA engine
+        return JaxRunner(lib, n, slots, traffic, window, backend="xla")
+    if method == "fast":  # Crowd.step on the compiled CPU frame (one custom call per frame)
+        r = JaxRunner(lib, n, slots, traffic, window, backend="cpu")
+        r.name = method
+        return r
     if method == "jax_full":  # every character runs the full frame step (a plain vmap)
-        r = JaxRunner(lib, n, slots, traffic, window, buffer=0)
+        r = JaxRunner(lib, n, slots, traffic, window, buffer=0, backend="xla")
         r.name = method
         return r
     if method == "numpy":
@@ -335,7 +339,7 @@ def measure(method, lib, n, slots, *, frames, warmup, repeats, seed=0, window=5)
     sb = r.state_bytes()
     compile_s = getattr(r, "compile_s", None)
     if compile_s is None:
-        compile_s = max(first - med, 0.0) if method.startswith("jax") else 0.0
+        compile_s = max(first - med, 0.0) if method.startswith(("jax", "fast")) else 0.0
     return dict(method=method, N=n, A=slots, window=window, frames=int(len(times)), warmup=warmup,
                 median_ms=med * 1e3, p95_ms=float(np.percentile(times, 95)) * 1e3,
                 mean_ms=float(times.mean()) * 1e3, best_repeat_ms=float(reps.min()) * 1e3,
@@ -511,7 +515,8 @@ def main(argv=None):
     ap.add_argument("-N", "--n", default="100,1000,10000,100000,1000000", help="comma-separated crowd sizes")
     ap.add_argument("-A", "--slots", default="2,4,8", help="comma-separated slot counts")
     ap.add_argument("--methods", default="jax,numba,numba_par,numpy,python",
-                    help="comma-separated: jax, jax_full (buffer=0: the full step for every "
+                    help="comma-separated: jax (Crowd.step on the XLA engine), fast (Crowd.step "
+                         "on the compiled CPU frame), jax_full (XLA, buffer=0: the full step for every "
                          "character), numba, numba_par (lean: the full step only at events), "
                          "numba_full, numba_par_full (every character's outputs from its full "
                          "state), numpy, python")

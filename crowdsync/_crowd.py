@@ -426,7 +426,7 @@ class Crowd:
         else:
             V.check_commands(commands, self.num_characters, self.config.slots)
         return _crowd_step(self._library.arrays, self._params(), self.clip_tau0, state,
-                           commands, jnp.float32(dt), self._rate(rate), record=record,
+                           commands, np.float32(dt), self._rate(rate), record=record,
                            buffer=self.buffer, chunk=self.chunk, fast=self._fast_for(state))
 
     def run(self, state: E.CharState, commands: E.Commands, dt: float = 1 / 60, rate=None,

@@ -52,6 +52,9 @@ def random_commands(crowd: cs.Crowd, rng: np.random.Generator, frames: int, dens
     kind = rng.random((m, 1))
     clip = rng.integers(0, len(lib), (m, a))
     fades = np.array([0.0, 0.05, 0.2, 0.5])
+    cyclic = np.array([c.cyclic for c in lib.clips])
+    entry = rng.integers(0, 3, (m, a))
+    entry = np.where((entry == 1) & ~cyclic[clip], 2, entry)  # "best" needs a cyclic clip
     spawn = despawn = None
     if population:
         spawn = event & (kind[:, 0] >= 0.9) & (kind[:, 0] < 0.95)
@@ -59,7 +62,7 @@ def random_commands(crowd: cs.Crowd, rng: np.random.Generator, frames: int, dens
     cmds = big.commands(
         start=onehot & (kind < 0.6), clip=clip, priority=rng.choice([0.0, 1.0, 2.0], (m, a)),
         fade_in=rng.choice(fades, (m, a)), fade_out=rng.choice(fades, (m, a)),
-        entry=rng.integers(0, 3, (m, a)), stop=onehot & (kind >= 0.6) & (kind < 0.85),
+        entry=entry, stop=onehot & (kind >= 0.6) & (kind < 0.85),
         stop_fade=rng.choice(np.array([np.nan, 0.0, 0.1]), (m, a)),
         reset=event & (kind[:, 0] >= 0.85) & (kind[:, 0] < 0.9), spawn=spawn, despawn=despawn)
     return jax.tree_util.tree_map(lambda x: x.reshape((frames, n) + x.shape[1:]), cmds)
@@ -138,7 +141,7 @@ def test_fast_frame_matches_the_xla_engine_on_random_traffic(lib, seed, density,
 
 def test_step_runs_in_place_and_equals_the_xla_step():
     lib = cs.ClipLibrary([cs.make_clip("walk", ["RS", "DS", "LS", "DS"], [0.3, 0.1, 0.3, 0.1], cyclic=True),
-                          cs.make_clip("wave", ["DS", "DS"], [0.4, 0.4], cyclic=False)])
+                          cs.make_clip("wave", ["DS", "RS", "DS"], [0.4, 0.2, 0.4], cyclic=False)])
     n = 64
     fast, xla = cs.Crowd(lib, n, backend="cpu"), cs.Crowd(lib, n, backend="xla")
     assert fast.fast and not xla.fast
