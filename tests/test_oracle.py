@@ -3,7 +3,9 @@
 `synchronize` (the crowd engine's frame step for one character, float32) and
 `ref_synchronize` (scalar, event-driven, float64, written separately from the spec) must
 give identical element tables, supports, holds, releases, step durations and joins on
-random schedules, and the same frames to float32 noise.
+random schedules, and the same frames to float32 noise. The compiled CPU frame
+(``Crowd(backend="cpu")``, where it is available) plays every schedule too, and its frames
+are held to the same frame checks against the reference.
 
 One difference is allowed, and only where it can be named: float32 and float64 can put a
 step boundary that lies within ``TIE`` of a frame's end on different sides of it, so that
@@ -19,7 +21,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import jax.numpy as jnp
+
 import crowdsync as cs
+from crowdsync import _engine as E
+from crowdsync import _fast as F
+from crowdsync import _timeline as T
 
 from reference import ref_synchronize
 from strategies import libraries, schedules
@@ -59,6 +66,48 @@ def tie_frames(boundaries, n_frames):
     return {int(f) for f in np.flatnonzero(near < TIE)}
 
 
+def fast_frames(lib, sched, window, **kw):
+    """The schedule's frames on the compiled CPU frame (None where it is not available):
+    the command arrays ``synchronize`` builds, played by ``Crowd(backend="cpu").run``."""
+    if not F.available():
+        return None
+    crowd = cs.Crowd(lib, 1, slots=4, window=window, backend="cpu", **kw)
+    n_frames = int(np.ceil(DURATION * FPS - 1e-9))
+    cmds = [T._coerce(c, i) for i, c in enumerate(sched)]
+    arrays, _, _ = T._command_arrays(lib, cmds, crowd.config.slots, FPS, DURATION, n_frames)
+    batch = E.Commands(**{k: jnp.asarray(v[:, None]) for k, v in arrays.items()})
+    _, fr = crowd.run(crowd.init(), batch, dt=1.0 / FPS)
+    return {k: np.asarray(getattr(fr, k))[:, 0] for k in ("support", "clip", "motion_time", "weight")}
+
+
+def frame_problems(lib, ra, fr, ties):
+    """``(problems, forgiven)`` of frames ``fr`` (support, clip, motion_time, weight) against
+    the reference's: support and clips exactly, motion times and weights to float32 noise;
+    a tie frame is forgiven alone."""
+    problems, forgiven = [], set()
+    tau_ref = np.nan_to_num(ra["frames.tau"], nan=0.0)
+    err = np.abs(np.where(fr["clip"] >= 0, fr["motion_time"] - tau_ref, 0.0))
+    for f, i in zip(*np.nonzero(err > FRAME_TOL)):  # modulo the cycle for cyclic clips
+        c = lib.clips[fr["clip"][f, i]]
+        if c.cyclic:
+            err[f, i] = abs((fr["motion_time"][f, i] - tau_ref[f, i] + c.total / 2) % c.total - c.total / 2)
+    frame_bad = {
+        "support": ra["frames.support"] != fr["support"],
+        "clip": (ra["frames.clip"] != fr["clip"]).any(1),
+        "motion time": (err > FRAME_TOL).any(1),
+        "weights": (np.abs(ra["frames.weight"] - fr["weight"]) > FRAME_TOL).any(1),
+    }
+    for f in range(fr["support"].shape[0]):
+        bad = [name for name, m in frame_bad.items() if m[f]]
+        if not bad:
+            continue
+        if f in ties:
+            forgiven.add(f)
+        else:
+            problems.append(f"frame {f}: {', '.join(bad)} differ")
+    return problems, forgiven
+
+
 def compare(lib, sched, window, **kw):
     """``(problems, forgiven)``: every mismatch that is not a tie, and the tie frames forgiven."""
     tl = cs.synchronize(lib, sched, duration=DURATION, fps=FPS, window=window, **kw)
@@ -90,30 +139,18 @@ def compare(lib, sched, window, **kw):
                             f"reference {ra['steps.element'][s]}, start {tl.step_start[s]:.7f} vs {start_ref[s]:.7f}")
             break
     # Frames: support and clips exactly, motion times and weights to float32 noise; a tie
-    # frame is forgiven alone.
+    # frame is forgiven alone. The compiled CPU frame plays the same schedule (without step
+    # records: its frames only) and is held to the same checks.
     n_frames = tl.support.shape[0]
     ties = tie_frames(start_ref[1:], n_frames)
-    forgiven = set()
-    tau_ref = np.nan_to_num(ra["frames.tau"], nan=0.0)
-    err = np.abs(np.where(tl.clip >= 0, tl.motion_time - tau_ref, 0.0))
-    for f, i in zip(*np.nonzero(err > FRAME_TOL)):  # modulo the cycle for cyclic clips
-        c = lib.clips[tl.clip[f, i]]
-        if c.cyclic:
-            err[f, i] = abs((tl.motion_time[f, i] - tau_ref[f, i] + c.total / 2) % c.total - c.total / 2)
-    frame_bad = {
-        "support": ra["frames.support"] != tl.support,
-        "clip": (ra["frames.clip"] != tl.clip).any(1),
-        "motion time": (err > FRAME_TOL).any(1),
-        "weights": (np.abs(ra["frames.weight"] - tl.weight) > FRAME_TOL).any(1),
-    }
-    for f in range(n_frames):
-        bad = [name for name, m in frame_bad.items() if m[f]]
-        if not bad:
-            continue
-        if f in ties:
-            forgiven.add(f)
-        else:
-            problems.append(f"frame {f}: {', '.join(bad)} differ")
+    eng = {"support": tl.support, "clip": tl.clip, "motion_time": tl.motion_time, "weight": tl.weight}
+    bad, forgiven = frame_problems(lib, ra, eng, ties)
+    problems += bad
+    fast = fast_frames(lib, sched, window, **kw)
+    if fast is not None:
+        bad, forgiven_fast = frame_problems(lib, ra, fast, ties)
+        problems += [f"fast path: {b}" for b in bad]
+        forgiven |= forgiven_fast
     # Commands: joins and drops.
     ref_cmds = {r["index"]: r for r in ref.commands}
     for r in tl.commands:
