@@ -44,7 +44,8 @@ _HERE = pathlib.Path(__file__).resolve().parent
 SOURCES = ("engine.h", "engine.cc", "ffi.cc")
 TARGET = "crowdsync_frame"
 FLAGS = ("-std=c++17", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
-"""Compiler flags: IEEE float32 as XLA computes it (no FMA contraction, no fast-math)."""
+"""Compiler flags: IEEE float32 in the sources' order (no implicit FMA contraction, no
+fast-math; engine.cc writes out the fused multiply-adds XLA makes). The last one links."""
 
 _CTYPES = {"int8_t": np.int8, "int16_t": np.int16, "int32_t": np.int32, "float": np.float32,
            "bool": np.bool_}
@@ -101,15 +102,21 @@ def build(force: bool = False) -> pathlib.Path:
     if path.exists() and not force:
         return path
     folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=folder)
-    os.close(fd)
-    cmd = [cxx, *FLAGS, "-I", str(_HERE), "-I", jax.ffi.include_dir(),
-           str(_HERE / "engine.cc"), str(_HERE / "ffi.cc"), "-o", tmp]
-    done = subprocess.run(cmd, capture_output=True, text=True)
-    if done.returncode != 0:
-        os.unlink(tmp)
-        raise BuildError(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr[-4000:]}")
-    os.replace(tmp, path)  # atomic: a concurrent process sees the old file or the new one
+    with tempfile.TemporaryDirectory(dir=folder) as work:
+        # The two sources compile in parallel (ffi.cc, with XLA's headers, is the slower).
+        objs = [os.path.join(work, f"{name}.o") for name in ("engine", "ffi")]
+        jobs = [subprocess.Popen([cxx, *FLAGS[:-1], "-c", "-I", str(_HERE), "-I", jax.ffi.include_dir(),
+                                  str(_HERE / f"{name}.cc"), "-o", obj],
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                for name, obj in zip(("engine", "ffi"), objs)]
+        results = [(job.args, *job.communicate(), job.returncode) for job in jobs]
+        tmp = os.path.join(work, "crowdsync_fast.so")
+        link = subprocess.run([cxx, *FLAGS, *objs, "-o", tmp], capture_output=True, text=True)
+        results.append((link.args, link.stdout, link.stderr, link.returncode))
+        for args, _, err, code in results:
+            if code != 0:
+                raise BuildError(f"{' '.join(args)} failed ({code}):\n{err[-4000:]}")
+        os.replace(tmp, path)  # atomic: a concurrent process sees the old file or the new one
     return path
 
 
@@ -180,6 +187,9 @@ def supports(state: S.CharState, dtype=None) -> str | None:
         return "a recording state (record=True) runs the XLA engine"
     if state.u.dtype != np.float32:
         return f"state dtype {state.u.dtype}: the fast path is float32"
+    sharding = getattr(state.u, "sharding", None)
+    if sharding is not None and len(sharding.device_set) > 1:
+        return "a state sharded over several devices runs the XLA engine"
     a, k = state.elem.shape[-2:]
     if a > 16 or k > 16:
         return f"slots {a} / window rows {k}: the fast path holds at most 16 of each"
