@@ -35,3 +35,18 @@ def mocap_dir() -> pathlib.Path:
     if not MOCAP.is_dir():
         pytest.skip(f"shared mocap folder not found at {MOCAP} (set CROWDSYNC_MOCAP)")
     return MOCAP
+
+
+@pytest.fixture(scope="module", params=["xla", "cpu"])
+def both_backends(request):
+    """Runs a module's tests on both crowd engines: the XLA engine (``CROWDSYNC_FAST=0``:
+    ``backend="auto"`` falls back to it) and the compiled CPU frame (skipped where it is not
+    available). Opt in with ``pytestmark = pytest.mark.usefixtures("both_backends")``."""
+    from crowdsync import _fast
+
+    with pytest.MonkeyPatch.context() as mp:
+        if request.param == "xla":
+            mp.setenv("CROWDSYNC_FAST", "0")
+        elif not _fast.available():
+            pytest.skip(f"the compiled CPU frame is not available: {_fast.reason()}")
+        yield request.param

@@ -19,6 +19,9 @@ from crowdsync import Phase
 
 from compiles import compiles, no_compiles
 
+# Every test here runs on both crowd engines (the XLA engine and the compiled CPU frame).
+pytestmark = pytest.mark.usefixtures("both_backends")
+
 DS, RS, LS, FL, ERR = (int(p) for p in Phase)
 FPS = 60.0
 SLOTS = 4

@@ -20,6 +20,9 @@ from compiles import no_compiles
 from test_crowd import (BOOL_FIELDS, FLOAT_FIELDS, FPS, INT_FIELDS, LIB, random_schedule,
                         schedule_arrays)
 
+# Every test here runs on both crowd engines (the XLA engine and the compiled CPU frame).
+pytestmark = pytest.mark.usefixtures("both_backends")
+
 CAP = 24
 FRAMES = 150
 FIELDS = INT_FIELDS + BOOL_FIELDS + FLOAT_FIELDS

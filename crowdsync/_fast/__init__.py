@@ -152,8 +152,6 @@ def _load() -> _Loaded:
     with _lock:
         if _loaded is None and _failure is None:
             try:
-                if os.environ.get("CROWDSYNC_FAST", "") == "0":
-                    raise BuildError("turned off (CROWDSYNC_FAST=0)")
                 _loaded = _Loaded(build())
             except (BuildError, OSError) as e:
                 _failure = str(e)
@@ -162,8 +160,18 @@ def _load() -> _Loaded:
         return _loaded
 
 
+def _off() -> bool:
+    return os.environ.get("CROWDSYNC_FAST", "") == "0"
+
+
 def available() -> bool:
-    """Whether the fast path is compiled and loaded (it builds it on the first call)."""
+    """Whether the fast path is compiled and loaded (it builds it on the first call).
+
+    False while ``CROWDSYNC_FAST=0`` is set (read at every call: crowds then run the XLA
+    engine).
+    """
+    if _off():
+        return False
     try:
         _load()
         return True
@@ -173,6 +181,8 @@ def available() -> bool:
 
 def reason() -> str | None:
     """Why the fast path is not available (None when it is)."""
+    if _off():
+        return "turned off (CROWDSYNC_FAST=0)"
     return None if available() else _failure
 
 
