@@ -103,6 +103,8 @@ from ._tracks import tracks_from_samples as tracks_from_samples
 from ._tracks import write_tracks as write_tracks
 from ._crowd import Crowd as Crowd
 from ._crowd import CrowdConfig as CrowdConfig
+from ._fast import available as fast_path_available
+from ._fast import reason as fast_path_reason
 from ._state import CharState as CharState
 from ._state import Commands as Commands
 from ._state import Frame as Frame

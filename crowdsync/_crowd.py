@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import weakref
 
 import jax
 import jax.numpy as jnp
@@ -198,6 +199,7 @@ class Crowd:
         self._library = library
         self._clip_tau0 = None
         self._cache: dict = {}  # per-frame arguments built once: params, no commands, unit rates
+        self._checked: dict = {}  # id -> weakref of the command batches this crowd built and checked
         if buffer is None:
             buffer = max(64, self.num_characters // 8)
         buffer = V.check_int("buffer", buffer, minimum=0)
@@ -382,11 +384,22 @@ class Crowd:
             i = int(np.argmax(spawn & despawn))
             raise ValueError(f"despawn[{i}]: agent {i} is also spawned in this frame")
         f32 = lambda x: jax.device_put(np.asarray(x, np.float32))  # noqa: E731  (cast on the host)
-        return E.Commands(
+        return self._validated(E.Commands(
             reset=jnp.asarray(reset), stop=jnp.asarray(stop), stop_fade=f32(sf),
             start=jnp.asarray(start), clip=jnp.asarray(np.asarray(clip, np.int32)),
             priority=f32(priority), fade_in=f32(fade_in), fade_out=f32(fade_out), entry=jnp.asarray(code),
-            spawn=jnp.asarray(spawn), despawn=jnp.asarray(despawn))
+            spawn=jnp.asarray(spawn), despawn=jnp.asarray(despawn)))
+
+    def _validated(self, cmds: E.Commands) -> E.Commands:
+        """Remembers a batch this crowd built (and checked), so a step need not check it again."""
+        self._checked[id(cmds)] = weakref.ref(cmds, lambda _, k=id(cmds): self._checked.pop(k, None))
+        return cmds
+
+    def _check_commands(self, cmds: E.Commands, frames: bool = False):
+        ref = self._checked.get(id(cmds))
+        if not frames and ref is not None and ref() is cmds:
+            return None
+        return V.check_commands(cmds, self.num_characters, self.config.slots, frames=frames)
 
     # --- stepping --------------------------------------------------------------------------
     def _rate(self, rate):
@@ -424,7 +437,7 @@ class Crowd:
         if commands is None:
             commands = self.no_commands()  # validated when built
         else:
-            V.check_commands(commands, self.num_characters, self.config.slots)
+            self._check_commands(commands)
         return _crowd_step(self._library.arrays, self._params(), self.clip_tau0, state,
                            commands, np.float32(dt), self._rate(rate), record=record,
                            buffer=self.buffer, chunk=self.chunk, fast=self._fast_for(state))

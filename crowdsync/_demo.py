@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _engine as E
+from . import _fast
 from . import _xla
 from .motion import _pose as P
 from .motion._bvh import read_bvh
@@ -448,7 +449,9 @@ def say(message: str, enabled: bool = True, stream=None) -> None:
         out.flush()
 
 
-FIRST_COMPILE_S = {"crowd": 40, "pose": 15}
+FIRST_COMPILE_S = {"crowd": 40, "pose": 15, "fast": 5}
+ENGINES = {True: "the compiled CPU frame", False: "the XLA engine"}
+"""How the demo names the crowd engine that ran (``Crowd.fast``)."""
 """Seconds the demo's kernels took to compile the first time on this project's 2-core
 machine (jax 0.10.2, CPU, lightly loaded): the estimates printed before compiling."""
 
@@ -590,9 +593,13 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     slots = DEMO_SLOTS
     crowd, sample_idx, scale, traffic = demo_crowd(clips, n, fps, seed, sample)
 
-    say(f"compiling the crowd step for {n:,} characters (first run: about "
-        f"{FIRST_COMPILE_S['crowd']} s on an idle 2-core machine, more when it is busy; "
-        f"{_cache_note()})", progress)
+    if crowd.fast:
+        say(f"preparing the crowd step for {n:,} characters: the compiled CPU frame "
+            f"(built once per machine, about {FIRST_COMPILE_S['fast']} s, in {_fast.cache_folder()})", progress)
+    else:
+        say(f"compiling the crowd step for {n:,} characters (first run: about "
+            f"{FIRST_COMPILE_S['crowd']} s on an idle 2-core machine, more when it is busy; "
+            f"{_cache_note()})", progress)
     t0 = time.perf_counter()
     warm, fr = crowd.step(crowd.init(), None, dt)
     jax.block_until_ready(fr)
@@ -681,7 +688,7 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     metrics = {
         "characters": n, "seconds": seconds, "fps": fps, "frames": frames, "seed": seed,
         "slots": slots, "clips": list(lib.names), "source": clips.source, "machine": machine(),
-        "compile_s": compile_s,
+        "compile_s": compile_s, "engine": ENGINES[crowd.fast],
         "ms_per_frame": {"median": float(np.median(run_ms)), "mean": float(run_ms.mean()),
                          "p90": float(np.percentile(run_ms, 90)), "min": float(run_ms.min())},
         "character_frames_per_s": float(n / (np.median(run_ms) / 1e3)),
@@ -752,7 +759,7 @@ def summary(metrics: dict) -> str:
         f"crowdsync demo: {m['characters']} characters, {m['frames']} frames at {m['fps']:g} fps "
         f"({m['seconds']:g} s), {m['source']}",
         f"  crowd step      {ms['median']:.2f} ms per frame (median; p90 {ms['p90']:.2f}, "
-        f"min {ms['min']:.2f}); compile {m['compile_s']:.1f} s apart",
+        f"min {ms['min']:.2f}); compile {m['compile_s']:.1f} s apart; {m.get('engine', ENGINES[False])}",
         f"                  {m['character_frames_per_s']:,.0f} character-frames per second",
         f"  foot skating    on {sk['sample_characters']} characters, GMD ratio at {sk['metric_fps']:g} fps, "
         f"floor {sk['floor']}",
@@ -1152,6 +1159,7 @@ def _write_html(out, metrics, files):
         ("clips", html.escape(", ".join(m["clips"]))),
         ("crowd step, ms per frame (median / p90)", f"{ms['median']:.2f} / {ms['p90']:.2f}"),
         ("compile (apart)", f"{m['compile_s']:.1f} s"),
+        ("crowd engine", m.get("engine", ENGINES[False])),
         ("character-frames per second", f"{m['character_frames_per_s']:,.0f}"),
         (f"foot-skating ratio, synchronized ({sk['sample_characters']} characters)",
          f"{sk['sync']['ratio_mean']:.4f}"),

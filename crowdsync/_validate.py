@@ -178,7 +178,8 @@ def check_state(state, n: int, slots: int):
         if shape[:2] != (n, slots):
             raise ValueError(
                 f"state.{name}: shape {shape} does not start with ({n}, {slots}): a state of another crowd?")
-    if any(getattr(x, "is_deleted", lambda: False)() for x in jax_leaves(state)):
+    # (A step donates every leaf at once: one leaf tells.)
+    if getattr(state.u, "is_deleted", lambda: False)() or getattr(state.status, "is_deleted", lambda: False)():
         raise ValueError("state: its buffers were donated to an earlier step; pass the state that step returned")
 
 
