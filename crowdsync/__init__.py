@@ -103,6 +103,12 @@ from ._tracks import tracks_from_samples as tracks_from_samples
 from ._tracks import write_tracks as write_tracks
 from ._crowd import Crowd as Crowd
 from ._crowd import CrowdConfig as CrowdConfig
+from ._events import EventKind as EventKind
+from ._events import Events as Events
+from ._events import FrameEvents as FrameEvents
+from ._events import frame_events as frame_events
+from ._events import stack_events as stack_events
+from ._events import to_commands as to_commands
 from ._state import CharState as CharState
 from ._state import Commands as Commands
 from ._state import Frame as Frame

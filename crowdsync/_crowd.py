@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _engine as E
+from . import _events as EV
 from . import _population as P
 from . import _validate as V
 from ._sequence import ClipLibrary
@@ -69,8 +70,11 @@ def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk=Non
     are compacted into rounds, run through the full frame step (planning, joins, leaves,
     frozen durations), and scattered back: under ``vmap`` a ``lax.cond`` would become a
     ``select`` and every character would pay for planning every frame. A state without
-    ``alive`` (not built by :meth:`Crowd.init`) is played as everyone alive.
+    ``alive`` (not built by :meth:`Crowd.init`) is played as everyone alive. An
+    :class:`crowdsync.Events` list is scattered into the dense batch first.
     """
+    if isinstance(cmds, EV.Events):
+        cmds = EV.to_commands(cmds, rate.shape[0], state.status.shape[-1], state.u.dtype)
     if state.alive is not None:
         return P.frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk or rate.shape[0])
     everyone = dataclasses.replace(state, alive=jnp.ones(rate.shape, bool))
@@ -80,6 +84,15 @@ def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk=Non
 
 @functools.partial(jax.jit, static_argnames=("record", "buffer", "chunk"), donate_argnums=(3,))
 def _crowd_step(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=None, chunk=None):
+    return _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk)
+
+
+# ``keep_unused``: ``out`` is never read, and jit would otherwise prune it (and its donation).
+@functools.partial(jax.jit, static_argnames=("record", "buffer", "chunk"), donate_argnums=(3, 7),
+                   keep_unused=True)
+def _crowd_step_into(lib, prm, clip_tau0, state, cmds, dt, rate, out, record=False, buffer=None, chunk=None):
+    """:func:`_crowd_step` writing the frame into ``out``'s donated buffers (XLA aliases them)."""
+    del out
     return _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk)
 
 
@@ -353,6 +366,34 @@ class Crowd:
             priority=f32(priority), fade_in=f32(fade_in), fade_out=f32(fade_out), entry=jnp.asarray(code),
             spawn=jnp.asarray(spawn), despawn=jnp.asarray(despawn))
 
+    def events(self, *, start=None, clip=None, priority=1.0, fade_in=0.2, fade_out=0.2,
+               entry="same", stop=None, stop_fade=None, reset=None, spawn=None, despawn=None,
+               capacity=None) -> EV.Events:
+        """Builds and validates one frame's requests as a sparse event list (host side).
+
+        Takes :meth:`commands`' arguments with the same meaning, defaults and checks, and
+        :meth:`step` plays the result exactly as it plays the dense batch; only the
+        requests travel to the device (one row each, padded), not ``N x A`` of every
+        field. Besides ``bool[N, A]`` masks, ``start`` and ``stop`` take ``int[k, 2]``
+        ``(char, slot)`` pairs, each at most once (a pair given twice raises); the start
+        fields are then scalars or one value per pair (``[k]``), ``stop_fade`` likewise.
+        ``reset``, ``spawn`` and ``despawn`` take agent ids or ``bool[N]`` masks.
+
+        Args:
+          capacity: rows of the list (default: the number of requests rounded up to a
+            power of two, at least 64, so that varying counts compile a few shapes).
+
+        Returns:
+          :class:`crowdsync.Events` on the device.
+
+        Raises:
+          ValueError, TypeError: naming the field and the offending value.
+        """
+        return EV.make_events(self._library, self.num_characters, self.config.slots, start=start, clip=clip,
+                              priority=priority, fade_in=fade_in, fade_out=fade_out, entry=entry, stop=stop,
+                              stop_fade=stop_fade, reset=reset, spawn=spawn, despawn=despawn,
+                              capacity=capacity)
+
     # --- stepping --------------------------------------------------------------------------
     def _rate(self, rate):
         n = self.num_characters
@@ -364,8 +405,8 @@ class Crowd:
             return jnp.broadcast_to(rate.astype(jnp.float32), (n,))
         return jax.device_put(V.check_rate(rate, n).astype(np.float32))  # cast on the host: nothing compiles
 
-    def step(self, state: E.CharState, commands: E.Commands | None = None, dt: float = 1 / 60,
-             rate=None, *, record: bool = False):
+    def step(self, state: E.CharState, commands: E.Commands | EV.Events | None = None, dt: float = 1 / 60,
+             rate=None, *, record: bool = False, out=None):
         """Advances every character by one frame.
 
         Commands take effect at the frame's start; the returned frame describes the
@@ -374,12 +415,16 @@ class Crowd:
 
         Args:
           state: the crowd state from :meth:`init` or a previous step.
-          commands: from :meth:`commands` (None: no command).
+          commands: from :meth:`commands`, or :class:`crowdsync.Events` from :meth:`events`
+            (None: no command).
           dt: real seconds to advance, > 0.
           rate: ``float[N]`` or scalar playback rates (> 0; default 1). A JAX array is not
             checked on the host: a non-positive or non-finite value is clamped inside jit
             and flagged in ``frame.rate_clamped``.
           record: the state was built with ``init(record=True)``: also return step records.
+          out: a previous frame of this crowd (same ``record``): its buffers are donated and
+            this frame is written into them (no fresh output allocation). Do not use
+            ``out`` after the call (its arrays are deleted).
 
         Returns:
           ``(state, Frame)`` with a leading ``N`` axis on every field.
@@ -388,15 +433,23 @@ class Crowd:
         V.check_state(state, self.num_characters, self.config.slots)
         if commands is None:
             commands = self.no_commands()  # validated when built
+        elif isinstance(commands, EV.Events):
+            EV.check_events(commands, self.num_characters, self.config.slots)
         else:
             V.check_commands(commands, self.num_characters, self.config.slots)
+        if out is not None:
+            EV.check_out(out, self.num_characters, self.config.slots, record)
+            return _crowd_step_into(self._library.arrays, self._params(), self.clip_tau0, state, commands,
+                                    jnp.float32(dt), self._rate(rate), out, record=record,
+                                    buffer=self.buffer, chunk=self.chunk)
         return _crowd_step(self._library.arrays, self._params(), self.clip_tau0, state,
                            commands, jnp.float32(dt), self._rate(rate), record=record,
                            buffer=self.buffer, chunk=self.chunk)
 
     def run(self, state: E.CharState, commands: E.Commands, dt: float = 1 / 60, rate=None,
             *, record: bool = False):
-        """Runs ``F`` frames in jitted ``lax.scan`` calls (commands with a leading ``F`` axis).
+        """Runs ``F`` frames in jitted ``lax.scan`` calls (commands with a leading ``F`` axis:
+        stacked dense batches, or :class:`crowdsync.Events` from :func:`crowdsync.stack_events`).
 
         The frames run in chunks of :data:`RUN_CHUNK` (a shorter run: padded to the next
         power of two) with padding frames that change nothing, so new frame counts reuse
@@ -404,7 +457,10 @@ class Crowd:
         """
         dt = V.check_float("dt", dt, positive=True)
         V.check_state(state, self.num_characters, self.config.slots)
-        n_frames = V.check_commands(commands, self.num_characters, self.config.slots, frames=True)
+        if isinstance(commands, EV.Events):  # one list per frame: EV.stack_events
+            n_frames = EV.check_events(commands, self.num_characters, self.config.slots, frames=True)
+        else:
+            n_frames = V.check_commands(commands, self.num_characters, self.config.slots, frames=True)
         rate = self._rate(rate)
         chunks = _run_chunks(n_frames)
         pieces = []
