@@ -291,7 +291,7 @@ def make_events(lib, n: int, a: int, *, start=None, clip=None, priority=1.0, fad
     for name, x in (("fade_in", fade_in), ("fade_out", fade_out)):
         v = _values(name, x, "float", st, n, a)
         if (v < 0).any():
-            raise ValueError(f"{_where_named(name, v < 0, st)}: {v[np.argmax(v < 0)]!r} must be >= 0")
+            raise ValueError(f"{_where_named(name, v < 0, st)}: {v[np.argmax(v < 0)].item()!r} must be >= 0")
         fades[name] = v
     if isinstance(entry, str):
         code = np.full((k,), V.check_entry(entry), np.int8)
