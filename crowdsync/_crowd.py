@@ -70,11 +70,8 @@ def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk=Non
     are compacted into rounds, run through the full frame step (planning, joins, leaves,
     frozen durations), and scattered back: under ``vmap`` a ``lax.cond`` would become a
     ``select`` and every character would pay for planning every frame. A state without
-    ``alive`` (not built by :meth:`Crowd.init`) is played as everyone alive. An
-    :class:`crowdsync.Events` list is scattered into the dense batch first.
+    ``alive`` (not built by :meth:`Crowd.init`) is played as everyone alive.
     """
-    if isinstance(cmds, EV.Events):
-        cmds = EV.to_commands(cmds, rate.shape[0], state.status.shape[-1], state.u.dtype)
     if state.alive is not None:
         return P.frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk or rate.shape[0])
     everyone = dataclasses.replace(state, alive=jnp.ones(rate.shape, bool))
@@ -434,7 +431,9 @@ class Crowd:
         if commands is None:
             commands = self.no_commands()  # validated when built
         elif isinstance(commands, EV.Events):
+            # Scattered in a jit of its own: a new capacity compiles that, not the frame step.
             EV.check_events(commands, self.num_characters, self.config.slots)
+            commands = EV.scatter_events(commands, self.num_characters, self.config.slots)
         else:
             V.check_commands(commands, self.num_characters, self.config.slots)
         if out is not None:
@@ -459,6 +458,7 @@ class Crowd:
         V.check_state(state, self.num_characters, self.config.slots)
         if isinstance(commands, EV.Events):  # one list per frame: EV.stack_events
             n_frames = EV.check_events(commands, self.num_characters, self.config.slots, frames=True)
+            commands = EV.scatter_events(commands, self.num_characters, self.config.slots)
         else:
             n_frames = V.check_commands(commands, self.num_characters, self.config.slots, frames=True)
         rate = self._rate(rate)

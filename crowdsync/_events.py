@@ -12,7 +12,8 @@ Stages:
 1. **Build (host).** :func:`make_events` (behind :meth:`crowdsync.Crowd.events`) validates
    the requests as :meth:`crowdsync.Crowd.commands` does, lists them (spawns, despawns,
    resets, stops, starts) and pads the list to its capacity.
-2. **Scatter (jit).** :func:`to_commands`: each ``(char, slot)`` keeps the last start and
+2. **Scatter (jit).** :func:`to_commands` (in a small jit of its own before the frame
+   step, so a new capacity compiles the scatter, not the frame step): each ``(char, slot)`` keeps the last start and
    the last stop listed for it (the highest row: a deterministic ``scatter-max`` of row
    numbers, then gathers), per-character kinds are or-ed; everything else takes
    :meth:`Crowd.commands`' defaults.
@@ -150,6 +151,15 @@ def to_commands(events: Events, n: int, slots: int, dtype=jnp.float32) -> Comman
         fade_out=pick(ws, events.fade_out, d["fade_out"], dtype),
         entry=pick(ws, events.entry, d["entry"], jnp.int8),
         spawn=flag(EventKind.SPAWN), despawn=flag(EventKind.DESPAWN))
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def scatter_events(events: Events, n: int, slots: int) -> Commands:
+    """:func:`to_commands` in float32 for one frame (``[E]``) or a stack of frames (``[F, E]``)."""
+    one = functools.partial(to_commands, n=n, slots=slots)
+    for _ in range(events.char.ndim - 1):
+        one = jax.vmap(one)
+    return one(events)
 
 
 @functools.partial(jax.jit, static_argnames=("capacity",))

@@ -1,0 +1,142 @@
+"""Sparse commands and donated outputs: what a frame costs the user, dense against sparse.
+
+What it measures, at N characters (default 100 000), A = 4 slots, 60 Hz, on the natural
+traffic of ``benchmarks/crowd_budget.py`` (every character starts or stops an action every
+1–3 s: about 0.8 % of the characters have a command in a frame):
+
+* ``dense``: each frame's requests built into ``bool[N, A]``/``float[N, A]`` arrays and
+  ``Crowd.commands`` (host validation + transfer of the dense batch), then ``Crowd.step``.
+* ``events``: the same requests given to ``Crowd.events`` as ``(char, slot)`` pairs with
+  one value per pair (host validation + transfer of the padded event list), then
+  ``Crowd.step`` (which scatters the list into the dense batch inside jit).
+* ``events_mask``: ``Crowd.events`` given the same dense masks and arrays as ``dense``
+  (what a caller that already holds dense arrays pays).
+* each again with ``out=`` the previous frame (its output buffers donated and reused).
+
+All methods run side by side in one process, frame by frame in turn (each on its own
+state, the same requests), so load changes hit them alike. Per frame: wall time of build
++ step with ``block_until_ready`` (the user's cost), and of the build alone; medians over
+the timed frames, after warm-up frames that compile every capacity seen. Also the bytes
+sent per frame. Frames of every method are checked equal at the end.
+
+Usage::
+
+    python benchmarks/events.py                 # N = 100 000, 120 timed frames
+    python benchmarks/events.py -N 1000000 --frames 60
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+import time
+
+HERE = pathlib.Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+import crowdsync as cs  # noqa: E402
+from crowd_budget import DT, RESET, START, STOP, dense_commands, frame_events, make_traffic  # noqa: E402
+from crowdsync._xla import machine_line  # noqa: E402
+
+
+def event_kwargs(ev: dict) -> dict:
+    """One frame's requests as ``Crowd.events`` arguments: pairs and one value per pair."""
+    kind = ev["kind"]
+    s, p = kind == START, kind == STOP
+    pairs = lambda m: np.stack([ev["char"][m], ev["slot"][m]], axis=1)  # noqa: E731
+    sf = ev["stop_fade"][p]
+    return dict(start=pairs(s), clip=ev["clip"][s], priority=ev["prio"][s], fade_in=ev["fade_in"][s],
+                fade_out=ev["fade_out"][s], entry=ev["best"][s], stop=pairs(p),
+                stop_fade=np.where(sf >= 0, sf, np.nan), reset=ev["char"][kind == RESET])
+
+
+class MaskCapture:
+    """Stands in for a crowd in ``dense_commands`` to capture its ``commands`` keywords."""
+
+    def __init__(self, crowd):
+        self.num_characters, self.config = crowd.num_characters, crowd.config
+
+    def commands(self, **kw):
+        return kw
+
+
+def builders(crowd):
+    return {
+        "dense": lambda ev: dense_commands(crowd, ev),
+        "events": lambda ev: crowd.events(**event_kwargs(ev)),
+        "events_mask": lambda ev: crowd.events(**dense_commands(MaskCapture(crowd), ev)),
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("-N", "--n", type=int, default=100_000, help="characters")
+    ap.add_argument("-A", "--slots", type=int, default=4)
+    ap.add_argument("--frames", type=int, default=120, help="timed frames")
+    ap.add_argument("--warmup", type=int, default=150, help="untimed frames first (the start burst, compiles)")
+    ap.add_argument("--methods", default="dense,events,events_mask")
+    args = ap.parse_args(argv)
+    n, a = args.n, args.slots
+    lib = cs.builtin_library()
+    total = args.warmup + args.frames
+    traffic = make_traffic(lib, n, a, total, seed=0)
+    crowd = cs.Crowd(lib, n, slots=a)
+    build = builders(crowd)
+    methods = [(m, out) for m in args.methods.split(",") for out in (False, True)]
+    state = {k: crowd.init() for k in methods}
+    prev = {k: None for k in methods}
+    wall = {k: [] for k in methods}
+    host = {k: [] for k in methods}
+    sent = {m: [] for m, _ in methods}
+    counts = []
+    for f in range(total):
+        ev = frame_events(traffic, f)
+        timed = f >= args.warmup
+        if timed:
+            counts.append(len(ev["char"]))
+        for k in methods:
+            m, use_out = k
+            t0 = time.perf_counter()
+            cmds = build[m](ev)
+            jax.block_until_ready(cmds)
+            t1 = time.perf_counter()
+            if use_out and prev[k] is not None:
+                state[k], fr = crowd.step(state[k], cmds, dt=DT, out=prev[k])
+            else:
+                state[k], fr = crowd.step(state[k], cmds, dt=DT)
+            jax.block_until_ready((state[k], fr))
+            t2 = time.perf_counter()
+            prev[k] = fr
+            if timed:
+                wall[k].append(t2 - t0)
+                host[k].append(t1 - t0)
+                if not use_out:
+                    sent[m].append(sum(x.nbytes for x in jax.tree_util.tree_leaves(cmds)))
+    ref = prev[methods[0]]
+    for k in methods[1:]:
+        for x, y in zip(jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(prev[k])):
+            assert np.array_equal(np.asarray(x), np.asarray(y)), f"{k}: frames differ from {methods[0]}"
+    base = np.median(wall[methods[0]])
+    print(f"# {machine_line()}, load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} "
+          f"{os.getloadavg()[2]:.2f}")
+    print(f"# N = {n}, A = {a}, {args.frames} timed frames after {args.warmup}; requests per frame: "
+          f"median {int(np.median(counts))} ({np.median(counts) / n:.2%} of N), max {max(counts)}")
+    print(f"{'method':12s} {'out=':>5s} {'build+step ms':>14s} {'build ms':>9s} {'step ms':>8s} "
+          f"{'sent KB':>8s} {'vs dense':>8s}")
+    for k in methods:
+        m, use_out = k
+        w, h = np.array(wall[k]) * 1e3, np.array(host[k]) * 1e3
+        print(f"{m:12s} {'yes' if use_out else 'no':>5s} {np.median(w):14.2f} {np.median(h):9.2f} "
+              f"{np.median(w - h):8.2f} {np.median(sent[m]) / 1e3:8.1f} {np.median(w) / base / 1e-3:7.0f}%"
+              .replace("%", " %"))
+    print("all methods' last frames are identical")
+
+
+if __name__ == "__main__":
+    main()
