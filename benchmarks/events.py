@@ -133,8 +133,7 @@ def main(argv=None):
         m, use_out = k
         w, h = np.array(wall[k]) * 1e3, np.array(host[k]) * 1e3
         print(f"{m:12s} {'yes' if use_out else 'no':>5s} {np.median(w):14.2f} {np.median(h):9.2f} "
-              f"{np.median(w - h):8.2f} {np.median(sent[m]) / 1e3:8.1f} {np.median(w) / base / 1e-3:7.0f}%"
-              .replace("%", " %"))
+              f"{np.median(w - h):8.2f} {np.median(sent[m]) / 1e3:8.1f} {np.median(w) / base:7.2f}x")
     print("all methods' last frames are identical")
 
 
