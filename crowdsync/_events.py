@@ -214,6 +214,8 @@ def _cells(name: str, value, n: int, a: int):
     """``(chars, slots, from_mask)`` of a start or stop request: a ``bool[N, A]`` mask (cells
     in row-major order) or ``int[k, 2]`` ``(char, slot)`` pairs (each at most once)."""
     x = np.asarray(value)
+    if x.size == 0 and x.dtype != np.bool_:  # no pairs (``[]``)
+        x = x.astype(np.int64).reshape(0, 2)
     if x.dtype == np.bool_:
         m = V.check_array(name, x, (n, a), "bool")
         c, s = np.nonzero(m)
@@ -282,7 +284,7 @@ def make_events(lib, n: int, a: int, *, start=None, clip=None, priority=1.0, fad
                 entry="same", stop=None, stop_fade=None, reset=None, spawn=None, despawn=None,
                 capacity=None) -> Events:
     """The host builder behind :meth:`crowdsync.Crowd.events` (its docstring)."""
-    none = (np.zeros((0,), np.int64),) * 2 + (False,)
+    none = (np.zeros((0,), np.int64),) * 2 + (True,)  # no requests: fields as for a mask
     st = none if start is None else _cells("start", start, n, a)
     k = st[0].size
     if isinstance(clip, str):
@@ -322,7 +324,7 @@ def make_events(lib, n: int, a: int, *, start=None, clip=None, priority=1.0, fad
     sp = none if stop is None else _cells("stop", stop, n, a)
     if stop_fade is None or np.ndim(stop_fade) == 0:
         sf = np.broadcast_to(V.check_stop_fade(stop_fade, ()), sp[0].shape)
-    elif sp[2]:
+    elif sp[2]:  # a mask (or no stop)
         sf = V.check_stop_fade(stop_fade, (n, a))[sp[0], sp[1]]
     else:
         sf = V.check_stop_fade(stop_fade, sp[0].shape)

@@ -208,6 +208,15 @@ def test_spawn_and_despawn_of_one_character_is_a_spawn(crowd):
     assert cs.Crowd.alive(s2)[5]
 
 
+def test_empty_and_unused_fields_are_accepted_as_by_commands(crowd):
+    """No pairs (``[]``), and ``[N, A]`` value arrays without any request, as Crowd.commands takes them."""
+    full = np.ones((N, A))
+    for kw in (dict(start=[], stop=[]), dict(priority=full, fade_in=full, stop_fade=full, clip=np.zeros((N, A), int))):
+        ev = crowd.events(**kw)
+        assert (np.asarray(ev.kind) == EventKind.NONE).all()
+        crowd.commands(**{k: v for k, v in kw.items() if k not in ("start", "stop")})
+
+
 def test_duplicate_requests_raise_on_the_host(crowd):
     with pytest.raises(ValueError, match=r"start\[2\]: \(char 3, slot 1\) is also start\[0\]"):
         crowd.events(start=[[3, 1], [4, 0], [3, 1]], clip=0)
