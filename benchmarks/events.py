@@ -12,6 +12,8 @@ traffic of ``benchmarks/crowd_budget.py`` (every character starts or stops an ac
 * ``events_mask``: ``Crowd.events`` given the same dense masks and arrays as ``dense``
   (what a caller that already holds dense arrays pays).
 * each again with ``out=`` the previous frame (its output buffers donated and reused).
+* ``--alloc-n``: writing a frame's outputs alone (a jitted ``x + 1`` over every leaf),
+  into fresh buffers against donated ones, at N = 100 000 and 1 000 000.
 
 All methods run side by side in one process, frame by frame in turn (each on its own
 state, the same requests), so load changes hit them alike. Per frame: wall time of build
@@ -81,6 +83,9 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=120, help="timed frames")
     ap.add_argument("--warmup", type=int, default=150, help="untimed frames first (the start burst, compiles)")
     ap.add_argument("--methods", default="dense,events,events_mask")
+    ap.add_argument("--alloc-n", type=int, nargs="*", default=[100_000, 1_000_000],
+                    help="also time writing a frame's outputs alone, fresh vs donated, at these N")
+    ap.add_argument("--alloc-repeats", type=int, default=30)
     args = ap.parse_args(argv)
     n, a = args.n, args.slots
     lib = cs.builtin_library()
@@ -122,7 +127,7 @@ def main(argv=None):
     for k in methods[1:]:
         for x, y in zip(jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(prev[k])):
             assert np.array_equal(np.asarray(x), np.asarray(y)), f"{k}: frames differ from {methods[0]}"
-    base = np.median(wall[methods[0]])
+    base = np.median(wall[methods[0]]) * 1e3
     print(f"# {machine_line()}, load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} "
           f"{os.getloadavg()[2]:.2f}")
     print(f"# N = {n}, A = {a}, {args.frames} timed frames after {args.warmup}; requests per frame: "
@@ -135,6 +140,37 @@ def main(argv=None):
         print(f"{m:12s} {'yes' if use_out else 'no':>5s} {np.median(w):14.2f} {np.median(h):9.2f} "
               f"{np.median(w - h):8.2f} {np.median(sent[m]) / 1e3:8.1f} {np.median(w) / base:7.2f}x")
     print("all methods' last frames are identical")
+    for n_alloc in args.alloc_n:
+        alloc_cost(ref, n_alloc, args.alloc_repeats)
+
+
+def alloc_cost(frame, n: int, repeats: int):
+    """What writing a frame's outputs costs, fresh against donated, apart from the step:
+    a jitted ``x + 1`` over every leaf of a frame of ``n`` characters."""
+    import jax.numpy as jnp  # noqa: PLC0415
+
+    big = jax.tree_util.tree_map(lambda x: jnp.zeros((n,) + x.shape[1:], x.dtype), frame)
+    bump = lambda t: jax.tree_util.tree_map(lambda x: ~x if x.dtype == bool else x + jnp.ones((), x.dtype), t)  # noqa: E731
+    fresh, donated = jax.jit(bump), jax.jit(bump, donate_argnums=0)
+    a = fresh(big)
+    b = donated(jax.tree_util.tree_map(jnp.copy, big))
+    jax.block_until_ready((a, b))
+    ptrs = sorted(x.unsafe_buffer_pointer() for x in jax.tree_util.tree_leaves(b))
+    tf, td = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        c = jax.block_until_ready(fresh(a))
+        t1 = time.perf_counter()
+        b = jax.block_until_ready(donated(b))
+        t2 = time.perf_counter()
+        del c
+        tf.append(t1 - t0)
+        td.append(t2 - t1)
+    same = sorted(x.unsafe_buffer_pointer() for x in jax.tree_util.tree_leaves(b)) == ptrs
+    mb = sum(x.nbytes for x in jax.tree_util.tree_leaves(big)) / 1e6
+    print(f"# frame outputs alone, N = {n} ({mb:.0f} MB), load average {os.getloadavg()[0]:.2f}: "
+          f"fresh {np.median(tf) * 1e3:.2f} ms, donated {np.median(td) * 1e3:.2f} ms "
+          f"({np.median(tf) / np.median(td):.1f}x); donated buffers reused: {same}")
 
 
 if __name__ == "__main__":
