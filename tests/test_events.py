@@ -90,7 +90,7 @@ def play_both(crowd, frames, rng_alive=None):
 def test_events_play_as_the_dense_batch(crowd, seed, p, form, population):
     rng = np.random.default_rng(seed)
     frames = []
-    for _ in range(6):
+    for _ in range(4):  # (the longer runs are the next test's)
         kw = requests(rng, p, population=population)
         frames.append((kw, as_pairs(kw) if form == "pairs" else kw))
     alive = rng.uniform(size=N) < 0.7 if population else None
