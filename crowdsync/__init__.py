@@ -105,6 +105,12 @@ from ._crowd import Crowd as Crowd
 from ._crowd import CrowdConfig as CrowdConfig
 from ._fast import available as fast_path_available
 from ._fast import reason as fast_path_reason
+from ._events import EventKind as EventKind
+from ._events import Events as Events
+from ._events import FrameEvents as FrameEvents
+from ._events import frame_events as frame_events
+from ._events import stack_events as stack_events
+from ._events import to_commands as to_commands
 from ._state import CharState as CharState
 from ._state import Commands as Commands
 from ._state import Frame as Frame
