@@ -4,9 +4,12 @@ The whole frame of a crowd (population, commands, the step boundaries, the quiet
 the outputs) runs as one C++ loop over the characters (``engine.cc``), called from inside
 ``jax.jit`` with :func:`jax.ffi.ffi_call` on the state's donated buffers, in place: no
 compaction, gather or scatter, and the busy characters cost what their work costs. The
-arithmetic is the XLA engine's, operation for operation in float32, so the two paths
-give identical integers (clips, elements, phases, statuses, flags) and floats within
-rounding; ``tests/test_fast.py`` checks it on random traffic.
+arithmetic is the XLA engine's, operation for operation in float32, with the fused
+multiply-adds and reciprocals XLA:CPU makes written out, so the two paths give the same
+bits on random traffic (``tests/test_fast_engine.py``; ``tests/test_fast.py`` holds them
+to identical integers and floats within 1e-6 under hypothesis). An ``XLA_FLAGS`` that
+changes XLA's CPU code generation (e.g. ``--xla_cpu_max_isa`` below AVX2) can move the
+XLA engine's last bits away from the fast path's.
 
 **Toolchain.** C++17 against the XLA FFI headers that jaxlib ships
 (:func:`jax.ffi.include_dir`), compiled with the system's C++ compiler (``$CXX``, else
@@ -45,7 +48,8 @@ SOURCES = ("engine.h", "engine.cc", "ffi.cc")
 TARGET = "crowdsync_frame"
 FLAGS = ("-std=c++17", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
 """Compiler flags: IEEE float32 in the sources' order (no implicit FMA contraction, no
-fast-math; engine.cc writes out the fused multiply-adds XLA makes). The last one links."""
+fast-math: engine.cc writes out the fused multiply-adds XLA:CPU makes, where the CPU has
+FMA). The last one links."""
 
 _CTYPES = {"int8_t": np.int8, "int16_t": np.int16, "int32_t": np.int32, "float": np.float32,
            "bool": np.bool_}

@@ -6,9 +6,10 @@
 // (``[N]``, ``[N, A]``, ``[N, A, K]``, ``[N, 2]``, ``[N, A, 2]``), exactly as the XLA
 // engine (crowdsync/_state.py) holds them. ``bool`` is one byte (XLA's PRED).
 //
-// The arithmetic is the XLA engine's, operation for operation, in float32 (compiled with
-// -ffp-contract=off and without -ffast-math), so the two paths agree bit for bit in
-// integers and within rounding in floats.
+// The arithmetic is the XLA engine's, operation for operation, in float32, including how
+// XLA:CPU rounds it (the fused multiply-adds and reciprocals it makes are written out in
+// engine.cc; the build has -ffp-contract=off and no -ffast-math, so nothing else is
+// reordered): the two paths agree bit for bit on the tests' random traffic.
 #pragma once
 
 #include <cstdint>

@@ -1,0 +1,100 @@
+"""The compiled CPU frame (crowdsync/_fast/engine.cc) is the XLA engine bit for bit.
+
+tests/test_fast.py holds the two paths to 1e-6; these hold them to the bit (every float
+identical), which is what engine.cc is written for: it copies XLA:CPU's own rounding,
+including the two places where XLA does not compute the JAX expressions as written
+(LLVM's FMA contraction of a product feeding an add, and the algebraic simplifier's
+division by a broadcast scalar as a multiplication by its reciprocal). The last two tests
+check those XLA behaviours themselves, so a jaxlib that changes them fails here, naming
+what engine.cc has to follow, rather than as a drift of ulps elsewhere.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import crowdsync as cs
+from crowdsync import _fast as F
+from test_fast import random_commands
+
+pytestmark = pytest.mark.skipif(not F.available(), reason=f"the compiled CPU frame is not available: {F.reason()}")
+
+
+def _library():
+    return cs.ClipLibrary([cs.make_clip("idle", ["DS"], [1.0], cyclic=True),
+                           cs.make_clip("walk", ["RS", "DS", "LS", "DS"], [0.3, 0.1, 0.3, 0.1], cyclic=True),
+                           cs.make_clip("hop", ["LS", "FL", "LS"], [0.2, 0.1, 0.2], cyclic=False),
+                           cs.make_clip("run", ["RS", "FL", "LS", "FL"], [0.2, 0.1, 0.2, 0.1], cyclic=True),
+                           cs.make_clip("wave", ["DS", "RS"], [0.4, 0.03], cyclic=False)],
+                          capacity=8, max_length=4, neutral="idle")
+
+
+def _identical(got, want, where: str):
+    got, want = np.asarray(got), np.asarray(want)
+    assert got.dtype == want.dtype and got.shape == want.shape, where
+    same = (got == want) | (np.isnan(got) & np.isnan(want)) if np.issubdtype(want.dtype, np.floating) else got == want
+    if not same.all():
+        i = tuple(int(v) for v in np.argwhere(~same)[0])
+        raise AssertionError(f"{where}{list(i)}: fast {got[i]!r}, XLA {want[i]!r} ({int((~same).sum())} differ)")
+
+
+@pytest.mark.parametrize("n, frames, density, rates, population, join_vote, seed", [
+    (24, 96, 0.4, (0.25, 4.0), True, False, 0),      # busy: every command kind, cut joins, refreezes
+    (24, 96, 0.1, (10.0, 60.0), False, True, 1),     # many boundaries a frame, overflow
+    (700, 16, 0.05, (0.5, 2.0), True, False, 2),     # several quiet chunks and busy rounds
+])
+def test_fast_frame_is_bit_identical_to_the_xla_engine(n, frames, density, rates, population, join_vote, seed):
+    lib = _library()
+    rng = np.random.default_rng(seed)
+    kw = dict(slots=4, window=5, max_start_delay=[None, 0, 1, 3][seed % 4], join_vote=join_vote,
+              tension=float(rng.choice([0.0, 0.5])))
+    cmds = random_commands(cs.Crowd(lib, n, backend="xla", **kw), rng, frames, density, population)
+    rate = rng.uniform(*rates, n).astype(np.float32)
+    alive = rng.random(n) < 0.8 if population else True
+    out = {}
+    for backend in ("xla", "cpu"):
+        crowd = cs.Crowd(lib, n, backend=backend, **kw)
+        out[backend] = crowd.run(crowd.init(alive=alive), cmds, 1 / 60, rate)
+    (s_x, f_x), (s_c, f_c) = out["xla"], out["cpu"]
+    for name in cs.Frame._fields:
+        if getattr(f_x, name) is not None:
+            _identical(getattr(f_c, name), getattr(f_x, name), f"frame.{name}")
+    for f in F.layout()["state"]:
+        _identical(getattr(s_c, f.name), getattr(s_x, f.name), f"state.{f.name}")
+
+
+def _cpu_has_fma() -> bool:
+    try:
+        return " fma " in f" {pathlib.Path('/proc/cpuinfo').read_text().replace(chr(10), ' ')} "
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu" or not _cpu_has_fma(), reason="XLA:CPU on an x86 CPU with FMA")
+def test_xla_cpu_fuses_a_product_feeding_an_add():
+    # engine.cc's fma_(): XLA:CPU lets LLVM contract a * b + c into one FMA. Inputs in
+    # [0.5, 1) keep a * b + c exact in float64, so its rounding to float32 is the FMA's.
+    rng = np.random.default_rng(0)
+    a, b, c = (rng.uniform(0.5, 1.0, 4096).astype(np.float32) for _ in range(3))
+    got = np.asarray(jax.jit(lambda a, b, c: a * b + c)(a, b, c))
+    fused = (a.astype(np.float64) * b + c).astype(np.float32)
+    assert np.array_equal(got, fused), "XLA:CPU no longer fuses a * b + c: engine.cc's fma_() sites must follow"
+    assert not np.array_equal(fused, a * b + c)  # the test can tell the two apart
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="XLA:CPU")
+def test_xla_divides_by_a_broadcast_scalar_through_its_reciprocal():
+    # engine.cc's _played(): seg0 / D_c (D_c one per character, broadcast over the slots)
+    # is computed by XLA as seg0 * (1 / D_c).
+    rng = np.random.default_rng(1)
+    x = rng.uniform(0.0, 1.0, (4096, 4)).astype(np.float32)
+    y = rng.uniform(0.1, 1.0, 4096).astype(np.float32)
+    got = np.asarray(jax.jit(lambda x, y: x / y[:, None])(x, y))
+    assert np.array_equal(got, x * (np.float32(1) / y)[:, None]), \
+        "XLA no longer divides by a broadcast through its reciprocal: engine.cc's _played() must follow"
+    assert not np.array_equal(got, x / y[:, None])
