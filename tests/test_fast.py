@@ -105,18 +105,18 @@ def assert_states_same(fast, xla, where="state"):
         assert_same(a, b, f"{where}.{name}")
 
 
-def play(lib, seed, density, join_vote, population, rates, window=5, frames=FRAMES):
+def play(lib, seed, density, join_vote, population, rates, window=5, frames=FRAMES, n=N):
     """The same random traffic on both engines: ``{"xla": (state, frames), "cpu": ...}``."""
     rng = np.random.default_rng(seed)
     delay = [None, 0, 1, 3][seed % 4]
     kw = dict(slots=4, window=window, max_start_delay=delay, join_vote=join_vote,
               tension=float(rng.choice([0.0, 0.5])))
-    cmds = random_commands(cs.Crowd(lib, N, backend="xla", **kw), rng, frames, density, population)
-    rate = rng.uniform(*rates, N).astype(np.float32)
-    alive = rng.random(N) < 0.8 if population else True
+    cmds = random_commands(cs.Crowd(lib, n, backend="xla", **kw), rng, frames, density, population)
+    rate = rng.uniform(*rates, n).astype(np.float32)
+    alive = rng.random(n) < 0.8 if population else True
     out = {}
     for backend in ("xla", "cpu"):
-        crowd = cs.Crowd(lib, N, backend=backend, **kw)
+        crowd = cs.Crowd(lib, n, backend=backend, **kw)
         out[backend] = crowd.run(crowd.init(alive=alive), cmds, 1 / 60, rate)
     return out
 

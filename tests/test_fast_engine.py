@@ -20,7 +20,7 @@ import pytest
 
 import crowdsync as cs
 from crowdsync import _fast as F
-from test_fast import random_commands
+from test_fast import play
 
 pytestmark = pytest.mark.skipif(not F.available(), reason=f"the compiled CPU frame is not available: {F.reason()}")
 
@@ -49,17 +49,7 @@ def _identical(got, want, where: str):
     (700, 16, 0.05, (0.5, 2.0), True, False, 2),     # several quiet chunks and busy rounds
 ])
 def test_fast_frame_is_bit_identical_to_the_xla_engine(n, frames, density, rates, population, join_vote, seed):
-    lib = _library()
-    rng = np.random.default_rng(seed)
-    kw = dict(slots=4, window=5, max_start_delay=[None, 0, 1, 3][seed % 4], join_vote=join_vote,
-              tension=float(rng.choice([0.0, 0.5])))
-    cmds = random_commands(cs.Crowd(lib, n, backend="xla", **kw), rng, frames, density, population)
-    rate = rng.uniform(*rates, n).astype(np.float32)
-    alive = rng.random(n) < 0.8 if population else True
-    out = {}
-    for backend in ("xla", "cpu"):
-        crowd = cs.Crowd(lib, n, backend=backend, **kw)
-        out[backend] = crowd.run(crowd.init(alive=alive), cmds, 1 / 60, rate)
+    out = play(_library(), seed, density, join_vote, population, rates, frames=frames, n=n)
     (s_x, f_x), (s_c, f_c) = out["xla"], out["cpu"]
     for name in cs.Frame._fields:
         if getattr(f_x, name) is not None:
