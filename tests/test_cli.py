@@ -128,8 +128,13 @@ def test_demo_says_how_its_pictures_were_chosen(report):
         assert "no element was held" in m["timeline"]["chosen_because"]
     page = (out / "index.html").read_text()
     assert "quantiles of the skating gain" in page and m["timeline"]["chosen_because"] in page
-    # Progress while compiling, with what to expect.
-    assert "compiling the crowd step" in stderr and "first run: about" in stderr
+    # Progress while compiling, with what to expect (the compiled CPU frame is built once
+    # per machine; the XLA engine compiles, from the cache after the first run).
+    if m["engine"] == "the compiled CPU frame":
+        assert "preparing the crowd step" in stderr and "built once per machine, about" in stderr
+    else:
+        assert "compiling the crowd step" in stderr and "first run: about" in stderr
+    assert m["engine"] in ("the compiled CPU frame", "the XLA engine")
 
 
 class _Images(html.parser.HTMLParser):
