@@ -156,6 +156,8 @@ def _load() -> _Loaded:
     with _lock:
         if _loaded is None and _failure is None:
             try:
+                if not all(hasattr(getattr(jax, "ffi", None), f) for f in ("ffi_call", "include_dir", "pycapsule")):
+                    raise BuildError(f"jax {jax.__version__} has no jax.ffi custom calls (a newer jax has)")
                 _loaded = _Loaded(build())
             except (BuildError, OSError) as e:
                 _failure = str(e)
