@@ -514,7 +514,7 @@ def main(argv=None):
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("-N", "--n", default="100,1000,10000,100000,1000000", help="comma-separated crowd sizes")
     ap.add_argument("-A", "--slots", default="2,4,8", help="comma-separated slot counts")
-    ap.add_argument("--methods", default="jax,numba,numba_par,numpy,python",
+    ap.add_argument("--methods", default="fast,jax,numba,numba_par,numpy,python",
                     help="comma-separated: jax (Crowd.step on the XLA engine), fast (Crowd.step "
                          "on the compiled CPU frame), jax_full (XLA, buffer=0: the full step for every "
                          "character), numba, numba_par (lean: the full step only at events), "
@@ -526,11 +526,11 @@ def main(argv=None):
     ap.add_argument("--python-max-n", type=int, default=1000, help="largest N for the Python reference")
     ap.add_argument("--numpy-max-n", type=int, default=100000, help="largest N for the NumPy baseline")
     ap.add_argument("--mix-n", default="10000,100000", help="crowd sizes of the boundary-mix measurement ('' skips)")
-    ap.add_argument("--mix-methods", default="jax,jax_full,numba,numba_par,numpy")
+    ap.add_argument("--mix-methods", default="fast,jax,jax_full,numba,numba_par,numpy")
     ap.add_argument("--quick", action="store_true",
-                    help="a smoke run of about a minute: N = 1000, A = 4, 10 frames, jax and numpy, "
-                         "no boundary mix (numba compiles for minutes the first time: add it with "
-                         "--methods jax,numba,numpy)")
+                    help="a smoke run of about a minute: N = 1000, A = 4, 10 frames, fast, jax and "
+                         "numpy, no boundary mix (numba compiles for minutes the first time: add it "
+                         "with --methods fast,jax,numba,numpy)")
     ap.add_argument("--check", action="store_true", help="only compare the baselines with the reference")
     ap.add_argument("--out", default=str(HERE / "out" / "crowd_budget.json"))
     args = ap.parse_args(argv)
@@ -547,12 +547,17 @@ def main(argv=None):
         ns, slots, mix_n = [1000], [4], []
         args.frames, args.warmup = 10, 20
         if args.methods == ap.get_default("methods"):
-            methods = ["jax", "numpy"]
+            methods = ["fast", "jax", "numpy"]
     if not have("numba") and any(m.startswith("numba") for m in methods + mix_methods):
         print(f"numba is not installed, so the numba baselines are skipped: {BENCH_EXTRA} installs it",
               file=sys.stderr)
         methods = [m for m in methods if not m.startswith("numba")]
         mix_methods = [m for m in mix_methods if not m.startswith("numba")]
+    if "fast" in methods + mix_methods and not cs.fast_path_available():
+        print(f"the compiled CPU frame is not available, so 'fast' is skipped: {cs.fast_path_reason()}",
+              file=sys.stderr)
+        methods = [m for m in methods if m != "fast"]
+        mix_methods = [m for m in mix_methods if m != "fast"]
     print(f"machine: {machine()}")
     print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; window 5, {FPS:.0f} Hz, built-in library")
     rows = []

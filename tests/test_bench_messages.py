@@ -1,5 +1,6 @@
 """The benchmarks say in one line what is missing and how to get it (a capture, numba)."""
 
+import os
 import pathlib
 import subprocess
 import sys
@@ -47,3 +48,15 @@ def test_crowd_budget_without_numba_says_how_to_install_it(tmp_path):
     assert out.read_text().strip() == "[]"
     r = _run(["-c", NO_NUMBA.format(script=script, args=["--check"])])
     assert r.returncode == 1 and r.stderr.strip().endswith('pip install -e ".[bench]"'), r.stderr
+
+
+def test_crowd_budget_without_the_compiled_frame_says_why(tmp_path):
+    out = tmp_path / "budget.json"
+    r = subprocess.run([sys.executable, str(BENCH / "crowd_budget.py"), "--quick", "--methods", "fast",
+                        "--out", str(out)], capture_output=True, text=True, timeout=600, cwd=ROOT,
+                       env=dict(os.environ, CROWDSYNC_FAST="0"))
+    assert r.returncode == 0, r.stderr[-2000:]
+    said = [line for line in r.stderr.splitlines() if "compiled CPU frame" in line]
+    assert said == ["the compiled CPU frame is not available, so 'fast' is skipped: "
+                    "turned off (CROWDSYNC_FAST=0)"], r.stderr
+    assert out.read_text().strip() == "[]"
