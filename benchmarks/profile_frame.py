@@ -7,6 +7,11 @@ body's kernels run once per trip), with the compile time. Then the frame runs on
 traffic (``crowd_budget.py``'s) for the median ms per frame, both backends side by side.
 
     python benchmarks/profile_frame.py -N 100000 --frames 30
+
+``--copy-floor N``: the time to copy a crowd's whole state once at N characters (NumPy
+into existing buffers, and XLA's copy into fresh ones), the floor a frame that reads and
+writes every state byte cannot beat. ``--dispatch``: ``Crowd.step``'s cost at N = 10 on
+each backend (no commands), what a call costs before any character is stepped.
 """
 
 from __future__ import annotations
@@ -63,6 +68,45 @@ def profile(backend: str, n: int, slots: int, frames: int, warmup: int) -> dict:
                 p95_ms=float(np.percentile(ms, 95)), **c)
 
 
+def _median_ms(fn, repeats: int, warmup: int = 3) -> float:
+    ts = []
+    for k in range(warmup + repeats):
+        t = time.perf_counter()
+        fn()
+        if k >= warmup:
+            ts.append(time.perf_counter() - t)
+    return float(np.median(ts)) * 1e3
+
+
+def copy_floor(n: int, repeats: int = 10) -> dict:
+    """Copying the whole state of ``n`` characters once: NumPy into existing buffers, XLA fresh."""
+    crowd = cs.Crowd(cs.builtin_library(), n, backend="xla")
+    state = crowd.init()
+    leaves = jax.tree_util.tree_leaves(state)
+    host = [np.asarray(x) for x in leaves]
+    outs = [np.empty_like(h) for h in host]
+    copy = jax.jit(lambda s: jax.tree_util.tree_map(lambda x: x.copy(), s))
+
+    def numpy_copy():
+        for h, o in zip(host, outs):
+            np.copyto(o, h)
+
+    return dict(N=n, state_mb=sum(x.nbytes for x in leaves) / 1e6, numpy_ms=_median_ms(numpy_copy, repeats),
+                xla_ms=_median_ms(lambda: jax.block_until_ready(copy(state)), repeats))
+
+
+def dispatch(backend: str, repeats: int = 500) -> float:
+    """``Crowd.step`` at N = 10 (no commands): ms per call."""
+    crowd = cs.Crowd(cs.builtin_library(), 10, backend=backend)
+    box = [crowd.init()]
+
+    def step():
+        box[0], fr = crowd.step(box[0], None, dt=DT)
+        jax.block_until_ready((box[0], fr))
+
+    return _median_ms(step, repeats, warmup=50)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("-N", "--n", type=int, default=100000)
@@ -70,8 +114,23 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--warmup", type=int, default=60)
     ap.add_argument("--backends", default="xla,cpu")
+    ap.add_argument("--copy-floor", type=int, default=0, metavar="N",
+                    help="also time copying the whole state of N characters once")
+    ap.add_argument("--dispatch", action="store_true", help="also time Crowd.step at N = 10 per backend")
+    ap.add_argument("--skip-profile", action="store_true", help="only --copy-floor / --dispatch")
     args = ap.parse_args(argv)
     print(f"machine: {machine()}; load {os.getloadavg()[0]:.1f}")
+    if args.copy_floor:
+        r = copy_floor(args.copy_floor)
+        print(f"copy floor N={r['N']}: state {r['state_mb']:.0f} MB, NumPy into existing buffers "
+              f"{r['numpy_ms']:.1f} ms, XLA into fresh ones {r['xla_ms']:.1f} ms (median)")
+    if args.dispatch:
+        for b in args.backends.split(","):
+            if b == "cpu" and not cs.fast_path_available():
+                continue
+            print(f"dispatch ({b}): Crowd.step at N = 10, {dispatch(b):.3f} ms per call (median)")
+    if args.skip_profile:
+        return 0
     rows = [profile(b, args.n, args.slots, args.frames, args.warmup) for b in args.backends.split(",")]
     keys = ["backend", "N", "A", "compile_s", "median_ms", "p95_ms", *KINDS]
     print(" | ".join(keys))
