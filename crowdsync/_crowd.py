@@ -76,16 +76,14 @@ def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk=Non
     ``select`` and every character would pay for planning every frame. A state without
     ``alive`` (not built by :meth:`Crowd.init`) is played as everyone alive.
     """
-    if fast:
-        if state.alive is not None:
-            return F.frame(lib, prm, clip_tau0, state, cmds, dt, rate)
-        everyone = dataclasses.replace(state, alive=jnp.ones(rate.shape, bool))
-        s, fr = F.frame(lib, prm, clip_tau0, everyone, cmds, dt, rate)
-        return dataclasses.replace(s, alive=None), fr
+    def play(st):
+        if fast:
+            return F.frame(lib, prm, clip_tau0, st, cmds, dt, rate)
+        return P.frame(lib, prm, clip_tau0, st, cmds, dt, rate, record, buffer, chunk or rate.shape[0])
+
     if state.alive is not None:
-        return P.frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk or rate.shape[0])
-    everyone = dataclasses.replace(state, alive=jnp.ones(rate.shape, bool))
-    s, fr = P.frame(lib, prm, clip_tau0, everyone, cmds, dt, rate, record, buffer, chunk or rate.shape[0])
+        return play(state)
+    s, fr = play(dataclasses.replace(state, alive=jnp.ones(rate.shape, bool)))
     return dataclasses.replace(s, alive=None), fr
 
 
@@ -227,7 +225,7 @@ class Crowd:
         why = F.supports(state)
         if self.backend == "cpu" and why is not None:
             raise ValueError(f"backend: 'cpu' cannot run this state: {why}")
-        return why is None and jax.default_backend() == "cpu" and F.available()
+        return why is None and self.fast
 
     @property
     def fast(self) -> bool:
@@ -406,11 +404,11 @@ class Crowd:
         self._checked[id(cmds)] = weakref.ref(cmds, lambda _, k=id(cmds): self._checked.pop(k, None))
         return cmds
 
-    def _check_commands(self, cmds: E.Commands, frames: bool = False):
+    def _check_commands(self, cmds: E.Commands) -> None:
+        """:func:`V.check_commands` of one frame's batch, unless this crowd built it."""
         ref = self._checked.get(id(cmds))
-        if not frames and ref is not None and ref() is cmds:
-            return None
-        return V.check_commands(cmds, self.num_characters, self.config.slots, frames=frames)
+        if ref is None or ref() is not cmds:
+            V.check_commands(cmds, self.num_characters, self.config.slots)
 
     def events(self, *, start=None, clip=None, priority=1.0, fade_in=0.2, fade_out=0.2,
                entry="same", stop=None, stop_fade=None, reset=None, spawn=None, despawn=None,

@@ -51,6 +51,7 @@ FLAGS = ("-std=c++17", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "
 fast-math: engine.cc writes out the fused multiply-adds XLA:CPU makes, where the CPU has
 FMA). The last one links."""
 
+MAX_SLOTS, MAX_ROWS = 16, 16  # engine.h's MAX_A and MAX_K (its scratch arrays' sizes)
 _CTYPES = {"int8_t": np.int8, "int16_t": np.int16, "int32_t": np.int32, "float": np.float32,
            "bool": np.bool_}
 _GROUPS = ("state", "commands", "library", "params", "frame")
@@ -197,7 +198,7 @@ def layout() -> dict[str, tuple[Field, ...]]:
     return _load().layout
 
 
-def supports(state: S.CharState, dtype=None) -> str | None:
+def supports(state: S.CharState) -> str | None:
     """Why ``state`` cannot run on the fast path (None when it can)."""
     if state.w_start is not None:
         return "a recording state (record=True) runs the XLA engine"
@@ -207,16 +208,17 @@ def supports(state: S.CharState, dtype=None) -> str | None:
     if sharding is not None and len(sharding.device_set) > 1:
         return "a state sharded over several devices runs the XLA engine"
     a, k = state.elem.shape[-2:]
-    if a > 16 or k > 16:
-        return f"slots {a} / window rows {k}: the fast path holds at most 16 of each"
+    if a > MAX_SLOTS or k > MAX_ROWS:
+        return f"slots {a} / window rows {k}: the fast path holds at most {MAX_SLOTS} / {MAX_ROWS}"
     return None
 
 
 # --- the call ------------------------------------------------------------------------------
 
 def _shape(code: str, n: int, a: int, k: int) -> tuple[int, ...]:
+    """A frame field's shape from its per-character code ("", "A")."""
     dims = {"A": a, "K": k, "2": 2}
-    return (n,) + tuple(dims[c] for c in code if c != "N")
+    return (n,) + tuple(dims[c] for c in code)
 
 
 def _inputs(lib, prm, clip_tau0, state, cmds, dt, rate):

@@ -24,6 +24,17 @@ constexpr int kFrame = 0 CS_FRAME_FIELDS(CS_COUNT);
 constexpr int kArgs = kState + kCommands + kLibrary + kParams;
 constexpr int kRets = kState + kFrame;
 
+// A field's position in its group, from the X-macro (so the order is written once).
+#define CS_FIELD_NAME(name, T, shape) #name,
+constexpr const char* kStateNames[] = {CS_STATE_FIELDS(CS_FIELD_NAME)};
+constexpr const char* kLibraryNames[] = {CS_LIBRARY_FIELDS(CS_FIELD_NAME)};
+constexpr bool Same(const char* a, const char* b) { return *a == *b && (*a == 0 || Same(a + 1, b + 1)); }
+template <int N> constexpr int IndexOf(const char* const (&names)[N], const char* name) {
+  for (int i = 0; i < N; ++i)
+    if (Same(names[i], name)) return i;
+  return -1;
+}
+
 #define CS_NAME(name, T, shape) #name ":" #T ":" shape ","
 const char kLayout[] = "state=" CS_STATE_FIELDS(CS_NAME) ";commands=" CS_COMMAND_FIELDS(CS_NAME)
     ";library=" CS_LIBRARY_FIELDS(CS_NAME) ";params=" CS_PARAM_FIELDS(CS_NAME)
@@ -95,7 +106,10 @@ ffi::Error FrameImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Remaini
     out[i] = (*r)->untyped_data();
   }
   // N from the state's first field, A from it, K from elem ([N, A, K]), C and L from phases.
-  const int elem = 11, phases = kState + kCommands;
+  constexpr int elem = IndexOf(kStateNames, "elem");
+  constexpr int phases = kState + kCommands + IndexOf(kLibraryNames, "phases");
+  static_assert(IndexOf(kStateNames, "status") == 0 && elem >= 0 && phases >= kState + kCommands,
+                "the dimensions are read from state.status [N, A], state.elem [N, A, K], library.phases [C, L]");
   cs::Dims d{dim[0][0], static_cast<int>(dim[0][1]), static_cast<int>(dim[elem][2]),
              static_cast<int>(dim[phases][0]), static_cast<int>(dim[phases][1])};
   if (d.A > cs::MAX_A || d.K > cs::MAX_K)
