@@ -242,6 +242,7 @@ class Checker:
     def state(self, s, chunk_index: int):
         g = lambda x: np.asarray(x)  # noqa: E731
         where = f"state after chunk {chunk_index}"
+        s = s.unpack() if isinstance(s, cs.CrowdState) else s  # every field its own array
         for field in dataclasses.fields(s):
             x = getattr(s, field.name)
             if x is None:

@@ -112,6 +112,7 @@ from ._events import frame_events as frame_events
 from ._events import stack_events as stack_events
 from ._events import to_commands as to_commands
 from ._state import CharState as CharState
+from ._state import CrowdState as CrowdState
 from ._state import Commands as Commands
 from ._state import Frame as Frame
 from ._state import Params as Params

@@ -1,7 +1,7 @@
 """The crowd engine: every character advanced by one jitted call per frame.
 
 The clip library is shared (passed unbatched, like MJX's ``Model``); the per-character
-state (:class:`crowdsync.CharState` with a leading ``N`` axis on every leaf) is updated in
+state (:class:`crowdsync.CrowdState`: a few blocks with the characters first) is updated in
 place (its buffers are donated). Swapping in a library with the same capacity and
 ``max_length``, or new parameter values, compiles nothing new.
 """
@@ -20,6 +20,7 @@ from . import _engine as E
 from . import _events as EV
 from . import _fast as F
 from . import _population as P
+from . import _state as S
 from . import _validate as V
 from ._sequence import ClipLibrary
 
@@ -81,6 +82,13 @@ def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk=Non
             return F.frame(lib, prm, clip_tau0, st, cmds, dt, rate)
         return P.frame(lib, prm, clip_tau0, st, cmds, dt, rate, record, buffer, chunk or rate.shape[0])
 
+    if isinstance(state, S.CrowdState):
+        if fast:  # the compiled frame reads and writes the blocks in place
+            return play(state)
+        # The XLA engine steps the fields; the barriers keep the unpacking and packing
+        # out of its fusions (its rounding follows those, and the compiled frame's follows it).
+        s, fr = play(jax.lax.optimization_barrier(S.unpack_state(state)))
+        return S.pack_state(jax.lax.optimization_barrier(s)), fr
     if state.alive is not None:
         return play(state)
     s, fr = play(dataclasses.replace(state, alive=jnp.ones(rate.shape, bool)))
@@ -119,6 +127,8 @@ def _crowd_run(lib, prm, clip_tau0, state, cmds, dt, rate, record=False, buffer=
 
     return jax.lax.scan(body, state, (cmds, dt))
 
+
+_pack = jax.jit(S.pack_state)
 
 BACKENDS = ("auto", "xla", "cpu")
 RUN_CHUNK = 240  # frames per compiled scan of Crowd.run (shorter runs: the next power of 2)
@@ -218,7 +228,7 @@ class Crowd:
         self.chunk = min(V.check_int("chunk", chunk, minimum=1), self.num_characters)
 
     # --- configuration -------------------------------------------------------------------
-    def _fast_for(self, state: E.CharState) -> bool:
+    def _fast_for(self, state: S.CrowdState) -> bool:
         """Whether this state's frames run on the compiled CPU frame (``backend``)."""
         if self.backend == "xla":
             return False
@@ -270,8 +280,14 @@ class Crowd:
         return self._clip_tau0
 
     # --- state and commands ----------------------------------------------------------------
-    def init(self, *, record: bool = False, alive=True) -> E.CharState:
+    def init(self, *, record: bool = False, alive=True) -> S.CrowdState | E.CharState:
         """The state of ``N`` idle characters (``T_0 = 0``, nothing playing).
+
+        A :class:`crowdsync.CrowdState`: the fields stored in five blocks with the
+        characters first (``state.nbytes_per_character`` gives their sizes); each field
+        still reads by name (``state.status``, unpacked). With ``record=True`` a
+        :class:`crowdsync.CharState` (every field its own array, plus what step records
+        need), which the XLA engine steps.
 
         Args:
           record: also keep what step records need.
@@ -282,9 +298,10 @@ class Crowd:
         mask = P.alive_mask(alive, n)
         one = E.init_state(self.config.slots, self.config.window, self.config.params(), record=record)
         state = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape).copy(), one)
-        return dataclasses.replace(state, alive=jnp.asarray(mask))
+        state = dataclasses.replace(state, alive=jnp.asarray(mask))
+        return state if record else _pack(state)
 
-    def spawn(self, state: E.CharState, agents) -> E.CharState:
+    def spawn(self, state: S.CrowdState, agents) -> S.CrowdState:
         """Characters enter: their state starts fresh (idle, clocks at 0) and they live.
 
         A live character spawned again is a new agent in its column (a reset). The
@@ -298,7 +315,7 @@ class Crowd:
         """
         return self._repopulate(state, P.agent_mask("agents", agents, self.num_characters), None)
 
-    def despawn(self, state: E.CharState, agents) -> E.CharState:
+    def despawn(self, state: S.CrowdState, agents) -> S.CrowdState:
         """Characters leave: their state is cleared (pending starts dropped, nothing plays)
         and they are dead until spawned again (a dead one stays dead). Donates ``state``."""
         return self._repopulate(state, None, P.agent_mask("agents", agents, self.num_characters))
@@ -312,7 +329,7 @@ class Crowd:
                             jnp.asarray(z if despawn is None else despawn))
 
     @staticmethod
-    def alive(state: E.CharState) -> np.ndarray:
+    def alive(state: S.CrowdState) -> np.ndarray:
         """``bool[N]`` the live characters of ``state`` (on the host)."""
         return np.asarray(state.alive)
 
@@ -449,7 +466,7 @@ class Crowd:
             return jnp.broadcast_to(rate.astype(jnp.float32), (n,))
         return jax.device_put(V.check_rate(rate, n).astype(np.float32))  # cast on the host: nothing compiles
 
-    def step(self, state: E.CharState, commands: E.Commands | EV.Events | None = None, dt: float = 1 / 60,
+    def step(self, state: S.CrowdState, commands: E.Commands | EV.Events | None = None, dt: float = 1 / 60,
              rate=None, *, record: bool = False, out=None):
         """Advances every character by one frame.
 
@@ -474,7 +491,7 @@ class Crowd:
           ``(state, Frame)`` with a leading ``N`` axis on every field.
         """
         dt = V.check_float("dt", dt, positive=True)
-        V.check_state(state, self.num_characters, self.config.slots)
+        V.check_state(state, self.num_characters, self.config.slots, record)
         if commands is None:
             commands = self.no_commands()  # validated when built
         elif isinstance(commands, EV.Events):
@@ -492,7 +509,7 @@ class Crowd:
                            commands, np.float32(dt), self._rate(rate), record=record,
                            buffer=self.buffer, chunk=self.chunk, fast=self._fast_for(state))
 
-    def run(self, state: E.CharState, commands: E.Commands, dt: float = 1 / 60, rate=None,
+    def run(self, state: S.CrowdState, commands: E.Commands, dt: float = 1 / 60, rate=None,
             *, record: bool = False):
         """Runs ``F`` frames in jitted ``lax.scan`` calls (commands with a leading ``F`` axis:
         stacked dense batches, or :class:`crowdsync.Events` from :func:`crowdsync.stack_events`).
@@ -502,7 +519,7 @@ class Crowd:
         the compiled scans. Returns ``(state, Frame)`` with leading ``F, N`` axes.
         """
         dt = V.check_float("dt", dt, positive=True)
-        V.check_state(state, self.num_characters, self.config.slots)
+        V.check_state(state, self.num_characters, self.config.slots, record)
         if isinstance(commands, EV.Events):  # one list per frame: EV.stack_events
             n_frames = EV.check_events(commands, self.num_characters, self.config.slots, frames=True)
             commands = EV.scatter_events(commands, self.num_characters, self.config.slots)

@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _engine as E
+from . import _state as S
 
 
 def agent_mask(name: str, agents, n: int) -> np.ndarray:
@@ -178,8 +179,14 @@ def frame(lib, prm, clip_tau0, state: E.CharState, cmds: E.Commands, dt, rate, r
 
 
 @functools.partial(jax.jit, donate_argnums=(0,))
-def repopulate(state: E.CharState, prm: E.Params, spawn, despawn):
+def repopulate(state, prm: E.Params, spawn, despawn):
     """Outside a frame: spawned characters start fresh and live, despawned ones are cleared and die."""
+    if isinstance(state, S.CrowdState):
+        return S.pack_state(_repopulate(S.unpack_state(state), prm, spawn, despawn))
+    return _repopulate(state, prm, spawn, despawn)
+
+
+def _repopulate(state: E.CharState, prm: E.Params, spawn, despawn):
     s = dataclasses.replace(state, alive=None)
     n = spawn.shape[0]
     fresh = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), _fresh(s, prm))

@@ -109,7 +109,7 @@ def shard_state(state, mesh: Mesh):
     """Places a crowd state with its character axis split over ``mesh``.
 
     Args:
-      state: a :class:`crowdsync.CharState` (from :meth:`crowdsync.Crowd.init` or a
+      state: a :class:`crowdsync.CrowdState` (from :meth:`crowdsync.Crowd.init` or a
         step), every leaf with ``N`` first. Under ``jax.distributed`` (several
         processes): this process's characters only.
       mesh: from :func:`make_mesh`.

@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._codes import SlotStatus
 from ._sequence import ELEMENT_DTYPE
@@ -268,3 +269,150 @@ def no_commands(slots: int, dtype=jnp.float32) -> Commands:
                     clip=jnp.zeros((a,), jnp.int32), priority=jnp.zeros((a,), dtype),
                     fade_in=jnp.zeros((a,), dtype), fade_out=jnp.zeros((a,), dtype),
                     entry=jnp.zeros((a,), jnp.int8))
+
+
+# --- a crowd's stored state: a few blocks, characters first --------------------------------
+
+# Every field of a (non-recording) crowd state, in storage order: (name, block, shape code).
+# Shape codes per character: "" scalar, "A" [A], "2" [2], "A2" [A, 2], "AK" [A, K], and
+# "AB" the bits of a bool[A, K] (bit r of byte r // 8 of the slot's ceil(K / 8) bytes).
+# The quiet pass (no command, no boundary) reads hot, ints, elem's row 0 and codes, and
+# writes hot's ramp, u, u_err and neutral_tau and ints' age; cold, the rest of elem and
+# most of codes change only at events. crowdsync/_fast/engine.h lists the same fields in
+# the same order (checked when the compiled frame is loaded).
+STORAGE = (
+    ("priority", "hot", "A"), ("fade_out", "hot", "A"), ("ramp", "hot", "A"), ("slope", "hot", "A"),
+    ("share", "hot", "A2"), ("t_prev", "hot", "A"), ("share_prev", "hot", "A"), ("tau0", "hot", "A"),
+    ("seg0", "hot", "A"), ("dur", "hot", "2"), ("u", "hot", ""), ("u_err", "hot", ""),
+    ("neutral_tau", "hot", ""),
+    ("fade_in", "cold", "A"), ("rem", "cold", "A"),
+    ("clip", "ints", "A"), ("retries", "ints", "A"), ("age", "ints", "A"),
+    ("elem", "rows", "AK"),
+    ("status", "codes", "A"), ("entry", "codes", "A"), ("tried", "codes", "A"), ("has_prev", "codes", "A"),
+    ("present", "codes", "AB"), ("adv", "codes", "AB"), ("released", "codes", "AB"),
+    ("voted", "codes", "2"), ("clamped", "codes", "2"), ("support_prev", "codes", ""),
+)
+BLOCKS = ("hot", "cold", "ints", "rows", "codes")
+_BLOCK_DTYPE = {"ints": jnp.int32, "rows": _ELEM, "codes": jnp.uint8}  # hot, cold: the state's float dtype
+_FIELD_DTYPE = {"status": jnp.int8, "entry": jnp.int8, "support_prev": jnp.int8, "tried": bool,
+                "has_prev": bool, "present": bool, "adv": bool, "released": bool, "voted": bool,
+                "clamped": bool, "clip": jnp.int32, "retries": jnp.int32, "age": jnp.int32, "elem": _ELEM}
+
+
+def _row_bytes(k: int) -> int:
+    return (k + 7) // 8
+
+
+def _shape(code: str, a: int, k: int) -> tuple[int, ...]:
+    return {"": (), "A": (a,), "2": (2,), "A2": (a, 2), "AK": (a, k), "AB": (a, _row_bytes(k))}[code]
+
+
+def storage_layout(a: int, k: int) -> dict[str, tuple[str, int, int, tuple[int, ...]]]:
+    """``{field: (block, offset, width, shape)}`` for ``A`` slots and ``K`` window rows."""
+    out, used = {}, dict.fromkeys(BLOCKS, 0)
+    for name, block, code in STORAGE:
+        shape = _shape(code, a, k)
+        width = int(np.prod(shape, dtype=int))
+        out[name] = (block, used[block], width, shape)
+        used[block] += width
+    return out
+
+
+def block_widths(a: int, k: int) -> dict[str, int]:
+    """Each block's columns per character."""
+    lay = storage_layout(a, k)
+    return {b: sum(w for blk, _, w, _ in lay.values() if blk == b) for b in BLOCKS}
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class CrowdState:
+    """A crowd's state between frames (from :meth:`crowdsync.Crowd.init`): five blocks with
+    the characters first, so a frame passes six buffers instead of thirty, and the window's
+    flags are bits. Every :class:`CharState` field reads by name (``state.status``
+    unpacks it, ``int8[N, A]``); the step functions take and return this type.
+
+    Widths per character at ``A`` slots and ``K = window + 1`` rows, ``B = ceil(K / 8)``
+    bytes of window bits per slot and flag (334 bytes in all at A = 4, K = 6 in float32;
+    the unpacked fields take 402).
+    """
+
+    hot: jax.Array  # float[N, 10A + 5] read every frame: priority, fade_out, ramp, slope, share, t_prev, share_prev, tau0, seg0, dur, u, u_err, neutral_tau
+    cold: jax.Array  # float[N, 2A] changed at events: fade_in, rem
+    ints: jax.Array  # int32[N, 3A] clip, retries, age (age counts every frame)
+    rows: jax.Array  # ELEMENT_DTYPE[N, A K] the window rows' element indices (elem)
+    codes: jax.Array  # uint8[N, 4A + 3AB + 5] status, entry, tried, has_prev; present, adv, released bits; voted, clamped, support_prev
+    alive: jax.Array  # bool[N] the living population
+
+    def __getattr__(self, name):
+        if name in _RECORD_NAMES:
+            return None  # a crowd state does not record (init(record=True) keeps a CharState)
+        if name.startswith("__") or name not in _FIELD_NAMES:
+            raise AttributeError(f"CrowdState has no field {name!r}")
+        return _field(self, name)
+
+    def unpack(self) -> CharState:
+        """Every field as its own array (a :class:`CharState` with a leading ``N``)."""
+        return unpack_state(self)
+
+    @property
+    def nbytes_per_character(self) -> dict[str, int]:
+        """Bytes per character of each block (and ``alive``)."""
+        n = max(self.alive.shape[0], 1)
+        return {f.name: int(getattr(self, f.name).nbytes) // n for f in dataclasses.fields(self)}
+
+
+_FIELD_NAMES = frozenset(name for name, _, _ in STORAGE)
+_RECORD_NAMES = frozenset(f.name for f in dataclasses.fields(CharState)) - _FIELD_NAMES - {"alive"}
+
+
+def _unbits(x, k: int):
+    """``uint8[..., A, B]`` -> ``bool[..., A, K]``."""
+    r = np.arange(k)
+    shifts = jnp.asarray(r % 8, jnp.uint8).reshape((1,) * (x.ndim - 1) + (k,))
+    return ((x[..., r // 8] >> shifts) & 1).astype(bool)
+
+
+def _bits(x):
+    """``bool[..., A, K]`` -> ``uint8[..., A, B]``."""
+    k = x.shape[-1]
+    pad = _row_bytes(k) * 8 - k
+    x = jnp.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, pad)]).astype(jnp.uint8)
+    x = x.reshape(x.shape[:-1] + (-1, 8))
+    shifts = jnp.arange(8, dtype=jnp.uint8).reshape((1,) * (x.ndim - 1) + (8,))
+    return jnp.sum(x << shifts, axis=-1, dtype=jnp.uint8)
+
+
+def pack_state(s: CharState) -> CrowdState:
+    """A crowd's :class:`CharState` (leading ``N``, not recording) -> its stored blocks."""
+    if s.w_start is not None:
+        raise ValueError("state: a recording state is not packed (it stays a CharState)")
+    n, a, k = s.elem.shape
+    lay = storage_layout(a, k)
+    cols = {b: [] for b in BLOCKS}
+    for name, (block, _, width, _) in lay.items():
+        x = getattr(s, name)
+        x = _bits(x) if name in ("present", "adv", "released") else x
+        dtype = _BLOCK_DTYPE.get(block, s.u.dtype)
+        cols[block].append(x.reshape(n, width).astype(dtype))
+    blocks = {b: jnp.concatenate(c, axis=1) for b, c in cols.items()}
+    alive = s.alive if s.alive is not None else jnp.ones((n,), bool)
+    return CrowdState(alive=alive, **blocks)
+
+
+def _field(p: CrowdState, name: str, lay=None):
+    n = p.alive.shape[0]
+    a = p.ints.shape[1] // 3
+    k = p.rows.shape[1] // a
+    block, off, width, shape = (lay or storage_layout(a, k))[name]
+    x = getattr(p, block)[:, off:off + width].reshape((n,) + shape)
+    if name in ("present", "adv", "released"):
+        x = _unbits(x, k)
+    return x.astype(_FIELD_DTYPE.get(name, x.dtype))
+
+
+def unpack_state(p: CrowdState) -> CharState:
+    """The stored blocks -> a :class:`CharState` with a leading ``N`` (``alive`` included)."""
+    a = p.ints.shape[1] // 3
+    lay = storage_layout(a, p.rows.shape[1] // a)
+    return CharState(alive=p.alive, **{name: _field(p, name, lay) for name in lay})

@@ -167,19 +167,34 @@ def check_commands(commands, n: int, slots: int, frames: bool = False):
     return n_frames
 
 
-def check_state(state, n: int, slots: int):
-    """A crowd state for ``n`` characters and ``slots`` slots (from that crowd's init)."""
-    from ._state import CharState  # noqa: PLC0415  (import cycle)
+def check_state(state, n: int, slots: int, record: bool = False):
+    """A crowd state for ``n`` characters and ``slots`` slots (from that crowd's init);
+    ``record``: one that keeps what step records need."""
+    from ._state import CharState, CrowdState  # noqa: PLC0415  (import cycle)
 
-    if not isinstance(state, CharState):
-        raise TypeError(f"state: expected a crowdsync.CharState (from Crowd.init), got {type(state).__name__}")
-    for name in ("status", "elem"):
-        shape = tuple(np.shape(getattr(state, name)))
-        if shape[:2] != (n, slots):
-            raise ValueError(
-                f"state.{name}: shape {shape} does not start with ({n}, {slots}): a state of another crowd?")
+    if record and getattr(state, "w_start", None) is None:
+        raise ValueError(f"state: record=True needs a recording state, from crowd.init(record=True) "
+                         f"(got a {type(state).__name__} without the recording fields)")
+
+    if isinstance(state, CrowdState):  # (checked on the blocks: a field read would unpack them)
+        want = {"ints": (n, 3 * slots), "alive": (n,)}
+        for name, shape in want.items():
+            got = tuple(np.shape(getattr(state, name)))
+            if got != shape:
+                raise ValueError(f"state.{name}: shape {got}, not {shape}: a state of another crowd "
+                                 f"({n} characters, {slots} slots)?")
+        first, last = state.hot, state.codes
+    elif isinstance(state, CharState):
+        for name in ("status", "elem"):
+            shape = tuple(np.shape(getattr(state, name)))
+            if shape[:2] != (n, slots):
+                raise ValueError(
+                    f"state.{name}: shape {shape} does not start with ({n}, {slots}): a state of another crowd?")
+        first, last = state.u, state.status
+    else:
+        raise TypeError(f"state: expected a crowdsync.CrowdState (from Crowd.init), got {type(state).__name__}")
     # (A step donates every leaf at once: one leaf tells.)
-    if getattr(state.u, "is_deleted", lambda: False)() or getattr(state.status, "is_deleted", lambda: False)():
+    if getattr(first, "is_deleted", lambda: False)() or getattr(last, "is_deleted", lambda: False)():
         raise ValueError("state: its buffers were donated to an earlier step; pass the state that step returned")
 
 

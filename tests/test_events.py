@@ -331,7 +331,7 @@ def test_out_rejects_a_used_or_foreign_frame(crowd):
     with pytest.raises(ValueError, match=r"out.clip: shape \(8, 4\) must be \(48, 4\)"):
         crowd.step(s, None, out=jax.tree_util.tree_map(lambda x: x[:8], g))
     with pytest.raises(ValueError, match=r"out.records: a frame without records for record=True"):
-        crowd.step(s, None, out=g, record=True)
+        crowd.step(crowd.init(record=True), None, out=g, record=True)
 
 
 # --- sparse outputs ---------------------------------------------------------------------------

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 import crowdsync as cs
 from crowdsync import _fast as F
+from crowdsync import _state as S
 import strategies
 
 pytestmark = pytest.mark.skipif(not F.available(), reason=f"the compiled CPU frame is not available: {F.reason()}")
@@ -97,7 +98,7 @@ def assert_frames_same(fast, xla, where="frame"):
 
 
 def assert_states_same(fast, xla, where="state"):
-    for name in (f.name for f in F.layout()["state"]):
+    for name in (f[0] for f in S.STORAGE):  # field by field (unpacked from the blocks)
         a, b = getattr(fast, name), getattr(xla, name)
         if b is None:
             assert a is None
@@ -150,10 +151,10 @@ def test_step_runs_in_place_and_equals_the_xla_step():
     for k in range(40):
         start = rng.random((n, 4)) < 0.05
         c = dict(start=start, clip=rng.integers(0, 2, (n, 4)), stop=~start & (rng.random((n, 4)) < 0.02))
-        before = sf.u.unsafe_buffer_pointer()
+        before = sf.hot.unsafe_buffer_pointer()
         sf, ff = fast.step(sf, fast.commands(**c), dt=1 / 30)
         sx, fx = xla.step(sx, xla.commands(**c), dt=1 / 30)
-        assert sf.u.unsafe_buffer_pointer() == before, "the state was not updated in place"
+        assert sf.hot.unsafe_buffer_pointer() == before, "the state was not updated in place"
         assert_frames_same(ff, fx, f"frame {k}")
     assert_states_same(sf, sx)
 
@@ -168,8 +169,8 @@ def test_ctypes_entry_equals_the_custom_call():
     s_j, f_j = crowd.step(state, cmds, dt=0.1)
     for name, x in f_np.items():
         assert_same(x, getattr(f_j, name), f"frame.{name}")
-    for name, x in s_np.items():
-        assert_same(x, getattr(s_j, name), f"state.{name}")
+    for name, _, _ in S.STORAGE:
+        assert_same(getattr(s_np, name), getattr(s_j, name), f"state.{name}")
 
 
 def test_backend_errors_name_the_field():

@@ -20,6 +20,7 @@ import pytest
 
 import crowdsync as cs
 from crowdsync import _fast as F
+from crowdsync import _state as S
 from test_fast import play
 
 pytestmark = pytest.mark.skipif(not F.available(), reason=f"the compiled CPU frame is not available: {F.reason()}")
@@ -54,8 +55,10 @@ def test_fast_frame_is_bit_identical_to_the_xla_engine(n, frames, density, rates
     for name in cs.Frame._fields:
         if getattr(f_x, name) is not None:
             _identical(getattr(f_c, name), getattr(f_x, name), f"frame.{name}")
-    for f in F.layout()["state"]:
-        _identical(getattr(s_c, f.name), getattr(s_x, f.name), f"state.{f.name}")
+    for name, _, _ in S.STORAGE:  # field by field (unpacked from the blocks)
+        _identical(getattr(s_c, name), getattr(s_x, name), f"state.{name}")
+    for block in S.BLOCKS:
+        _identical(getattr(s_c, block), getattr(s_x, block), f"state.{block}")
 
 
 def _cpu_has_fma() -> bool:

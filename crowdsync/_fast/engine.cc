@@ -47,6 +47,7 @@
 
 #include <cmath>
 #include <cstdint>
+#include <string>
 
 namespace cs {
 namespace {
@@ -152,35 +153,69 @@ struct Ctx {
 
 // --- one character's views -------------------------------------------------------------------
 
-// Character n's slice of the state buffers (written in place).
+// A bit of the window's flags (present, adv, released): reads as a bool, assigns one.
+struct BitRef {
+  uint8_t* p;
+  uint8_t m;
+  operator bool() const { return (*p & m) != 0; }
+  BitRef& operator=(bool v) {
+    *p = v ? static_cast<uint8_t>(*p | m) : static_cast<uint8_t>(*p & ~m);
+    return *this;
+  }
+  BitRef& operator=(const BitRef& o) { return *this = static_cast<bool>(o); }
+};
+
+constexpr int kBlockOf[] = {
+#define CS_BLOCK_OF(name, T, shape, block) B_##block,
+    CS_STATE_FIELDS(CS_BLOCK_OF)
+#undef CS_BLOCK_OF
+};
+
+// Field f of character n (the block's row n, at the field's offset).
+template <class T> inline T* field_at(const State& s, const Layout& L, int f, int64_t n) {
+  const int64_t i = n * L.width[kBlockOf[f]] + L.offset[f];
+  switch (kBlockOf[f]) {
+    case B_hot: return reinterpret_cast<T*>(s.hot + i);
+    case B_cold: return reinterpret_cast<T*>(s.cold + i);
+    case B_ints: return reinterpret_cast<T*>(s.ints + i);
+    case B_rows: return reinterpret_cast<T*>(s.rows + i);
+    default: return reinterpret_cast<T*>(s.codes + i);
+  }
+}
+
+// Character n's fields in the state's blocks (written in place).
 struct Char {
-  int A, K;
+  int A, K, KB;
+#define CS_MEMBER(name, T, shape, block) T* name##_;
+  CS_STATE_FIELDS(CS_MEMBER)
+#undef CS_MEMBER
   int8_t* status; int32_t* clip; float* priority; float* fade_in; float* fade_out; int8_t* entry;
   float* ramp; float* slope; bool* tried; int32_t* retries; int32_t* age;
-  int16_t* elem_; bool* present_; bool* adv_; bool* released_;
-  float* dur; bool* voted; bool* clamped; float* share_;
+  float* dur; bool* voted; bool* clamped;
   float* t_prev; float* share_prev; bool* has_prev; float* rem; float* tau0; float* seg0;
   float& u; float& u_err; float& neutral_tau; int8_t& support_prev; bool& alive;
 
-  Char(State& s, const Dims& d, int64_t n)
-      : A(d.A), K(d.K),
-        status(s.status + n * d.A), clip(s.clip + n * d.A), priority(s.priority + n * d.A),
-        fade_in(s.fade_in + n * d.A), fade_out(s.fade_out + n * d.A), entry(s.entry + n * d.A),
-        ramp(s.ramp + n * d.A), slope(s.slope + n * d.A), tried(s.tried + n * d.A),
-        retries(s.retries + n * d.A), age(s.age + n * d.A),
-        elem_(s.elem + n * d.A * d.K), present_(s.present + n * d.A * d.K), adv_(s.adv + n * d.A * d.K),
-        released_(s.released + n * d.A * d.K),
-        dur(s.dur + n * 2), voted(s.voted + n * 2), clamped(s.clamped + n * 2), share_(s.share + n * d.A * 2),
-        t_prev(s.t_prev + n * d.A), share_prev(s.share_prev + n * d.A), has_prev(s.has_prev + n * d.A),
-        rem(s.rem + n * d.A), tau0(s.tau0 + n * d.A), seg0(s.seg0 + n * d.A),
-        u(s.u[n]), u_err(s.u_err[n]), neutral_tau(s.neutral_tau[n]), support_prev(s.support_prev[n]),
-        alive(s.alive[n]) {}
+  Char(State& s, const Layout& L, const Dims& d, int64_t n)
+      : A(d.A), K(d.K), KB((d.K + 7) / 8),
+#define CS_INIT(name, T, shape, block) name##_(field_at<T>(s, L, F_##name, n)),
+        CS_STATE_FIELDS(CS_INIT)
+#undef CS_INIT
+        status(status_), clip(clip_), priority(priority_), fade_in(fade_in_), fade_out(fade_out_),
+        entry(entry_), ramp(ramp_), slope(slope_), tried(tried_), retries(retries_), age(age_),
+        dur(dur_), voted(voted_), clamped(clamped_), t_prev(t_prev_), share_prev(share_prev_),
+        has_prev(has_prev_), rem(rem_), tau0(tau0_), seg0(seg0_),
+        u(*u_), u_err(*u_err_), neutral_tau(*neutral_tau_), support_prev(*support_prev_), alive(s.alive[n]) {}
 
   int16_t& elem(int i, int r) const { return elem_[i * K + r]; }
-  bool& present(int i, int r) const { return present_[i * K + r]; }
-  bool& adv(int i, int r) const { return adv_[i * K + r]; }
-  bool& released(int i, int r) const { return released_[i * K + r]; }
+  BitRef present(int i, int r) const { return bit(present_, i, r); }
+  BitRef adv(int i, int r) const { return bit(adv_, i, r); }
+  BitRef released(int i, int r) const { return bit(released_, i, r); }
   float& share(int i, int j) const { return share_[i * 2 + j]; }
+
+ private:
+  BitRef bit(uint8_t* p, int i, int r) const {
+    return BitRef{p + i * KB + r / 8, static_cast<uint8_t>(1u << (r % 8))};
+  }
 };
 
 // Character n's commands.
@@ -1201,12 +1236,31 @@ void _dead_frame(const Ctx& x, Out& o, const bool* dropped) {
 
 // _population.frame for characters [n0, n1): spawn (a reset), despawn (cleared, dead),
 // dead columns untouched, then the full step (commands or a boundary) or the quiet step.
+Layout make_layout(int A, int K) {
+  Layout L{};
+  const char* shapes[] = {
+#define CS_SHAPE(name, T, shape, block) shape,
+      CS_STATE_FIELDS(CS_SHAPE)
+#undef CS_SHAPE
+  };
+  for (int f = 0; f < kFields; ++f) {
+    const std::string code = shapes[f];
+    int64_t size = code == "" ? 1 : code == "A" ? A : code == "2" ? 2 : code == "A2" ? 2 * A
+                 : code == "AK" ? static_cast<int64_t>(A) * K : static_cast<int64_t>(A) * ((K + 7) / 8);
+    L.offset[f] = L.width[kBlockOf[f]];
+    L.width[kBlockOf[f]] += size;
+  }
+  L.width[B_alive] = 1;
+  return L;
+}
+
 void frame_range(const Dims& d, const Library& lib, const Params& prm, State& s, const Commands& cmd,
                  Frame& out, int64_t n0, int64_t n1) {
   const Ctx x{Lib{lib, d.C, d.L}, d.A, d.K, *prm.idle_step, *prm.min_step, *prm.tension, *prm.dt,
               *prm.max_start_delay, *prm.join_vote};
+  const Layout L = make_layout(d.A, d.K);
   for (int64_t n = n0; n < n1; ++n) {
-    Char c(s, d, n);
+    Char c(s, L, d, n);
     Out o(out, d, n);
     bool spawn = cmd.spawn ? cmd.spawn[n] : false;
     bool gone = (cmd.despawn ? cmd.despawn[n] : false) && !spawn;

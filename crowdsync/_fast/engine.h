@@ -1,10 +1,10 @@
 // The crowd frame compiled for the CPU: the types shared by the engine (engine.cc)
 // and its entry points (ffi.cc: the XLA FFI custom call, and a plain C entry for ctypes).
 //
-// Every array is one of the crowd's JAX buffers, in place: a field of the state, the
-// commands, the library or the frame outputs, row-major with the characters first
-// (``[N]``, ``[N, A]``, ``[N, A, K]``, ``[N, 2]``, ``[N, A, 2]``), exactly as the XLA
-// engine (crowdsync/_state.py) holds them. ``bool`` is one byte (XLA's PRED).
+// Every array is one of the crowd's JAX buffers, in place: a block of the stored state
+// (crowdsync/_state.py's CrowdState, ``[N, width]``), a field of the commands, the library
+// or the frame outputs, row-major with the characters first (``[N]``, ``[N, A]``,
+// ``[N, A, K]``, ``[N, A, 2]``). ``bool`` is one byte (XLA's PRED).
 //
 // The arithmetic is the XLA engine's, operation for operation, in float32, including how
 // XLA:CPU rounds it (the fused multiply-adds and reciprocals it makes are written out in
@@ -27,15 +27,28 @@ enum Footstep : int8_t { LEFT_LANDED = 1, LEFT_LIFTED = 2, RIGHT_LANDED = 4, RIG
 
 // X(name, C type, per-character shape) in the order the Python side passes the buffers
 // (crowdsync/_fast/__init__.py checks it against cs_layout() at load).
-#define CS_STATE_FIELDS(X)                                                                  \
-  X(status, int8_t, "A") X(clip, int32_t, "A") X(priority, float, "A")                      \
-  X(fade_in, float, "A") X(fade_out, float, "A") X(entry, int8_t, "A") X(ramp, float, "A")  \
-  X(slope, float, "A") X(tried, bool, "A") X(retries, int32_t, "A") X(age, int32_t, "A")    \
-  X(elem, int16_t, "AK") X(present, bool, "AK") X(adv, bool, "AK") X(released, bool, "AK")  \
-  X(dur, float, "2") X(voted, bool, "2") X(clamped, bool, "2") X(share, float, "A2")        \
-  X(t_prev, float, "A") X(share_prev, float, "A") X(has_prev, bool, "A") X(rem, float, "A") \
-  X(tau0, float, "A") X(seg0, float, "A") X(u, float, "") X(u_err, float, "")               \
-  X(neutral_tau, float, "") X(support_prev, int8_t, "") X(alive, bool, "")
+// The state's blocks, characters first ([N, width]: one character's fields contiguous in
+// each block), as crowdsync/_state.py's STORAGE packs them: X(block, element type, "").
+#define CS_STATE_BLOCKS(X)                                                                  \
+  X(hot, float, "") X(cold, float, "") X(ints, int32_t, "") X(rows, int16_t, "")            \
+  X(codes, uint8_t, "") X(alive, bool, "")
+
+// The state's fields in storage order (crowdsync/_state.py's STORAGE, checked at load):
+// F(name, C type as the engine reads it, per-character shape, block). Shape "AB": the
+// bits of a bool[A, K], ceil(K / 8) bytes per slot (row r is bit r % 8 of byte r / 8).
+#define CS_STATE_FIELDS(F)                                                                  \
+  F(priority, float, "A", hot) F(fade_out, float, "A", hot) F(ramp, float, "A", hot)        \
+  F(slope, float, "A", hot) F(share, float, "A2", hot) F(t_prev, float, "A", hot)           \
+  F(share_prev, float, "A", hot) F(tau0, float, "A", hot) F(seg0, float, "A", hot)          \
+  F(dur, float, "2", hot) F(u, float, "", hot) F(u_err, float, "", hot)                     \
+  F(neutral_tau, float, "", hot)                                                            \
+  F(fade_in, float, "A", cold) F(rem, float, "A", cold)                                     \
+  F(clip, int32_t, "A", ints) F(retries, int32_t, "A", ints) F(age, int32_t, "A", ints)     \
+  F(elem, int16_t, "AK", rows)                                                              \
+  F(status, int8_t, "A", codes) F(entry, int8_t, "A", codes) F(tried, bool, "A", codes)     \
+  F(has_prev, bool, "A", codes) F(present, uint8_t, "AB", codes)                            \
+  F(adv, uint8_t, "AB", codes) F(released, uint8_t, "AB", codes)                            \
+  F(voted, bool, "2", codes) F(clamped, bool, "2", codes) F(support_prev, int8_t, "", codes)
 
 #define CS_COMMAND_FIELDS(X)                                                                \
   X(reset, bool, "") X(stop, bool, "A") X(stop_fade, float, "A") X(start, bool, "A")        \
@@ -63,11 +76,23 @@ enum Footstep : int8_t { LEFT_LANDED = 1, LEFT_LIFTED = 2, RIGHT_LANDED = 4, RIG
 
 #define CS_POINTER(name, T, shape) T* name;
 
-struct State { CS_STATE_FIELDS(CS_POINTER) };        // in place (the outputs alias the inputs)
+struct State { CS_STATE_BLOCKS(CS_POINTER) };        // in place (the outputs alias the inputs)
 struct Commands { CS_COMMAND_FIELDS(CS_POINTER) };
 struct Library { CS_LIBRARY_FIELDS(CS_POINTER) };
 struct Params { CS_PARAM_FIELDS(CS_POINTER) };
 struct Frame { CS_FRAME_FIELDS(CS_POINTER) };
+
+#define CS_ENUM_BLOCK(name, T, shape) B_##name,
+enum Block : int { CS_STATE_BLOCKS(CS_ENUM_BLOCK) kBlocks };
+#define CS_ENUM_FIELD(name, T, shape, block) F_##name,
+enum StateField : int { CS_STATE_FIELDS(CS_ENUM_FIELD) kFields };
+
+// Where each field sits: its block's width and its offset in the block (elements).
+struct Layout {
+  int64_t width[kBlocks];
+  int64_t offset[kFields];
+};
+Layout make_layout(int A, int K);
 
 struct Dims {
   int64_t N;  // characters (the crowd's columns)

@@ -16,7 +16,7 @@ namespace ffi = xla::ffi;
 namespace {
 
 #define CS_COUNT(name, T, shape) +1
-constexpr int kState = 0 CS_STATE_FIELDS(CS_COUNT);
+constexpr int kState = 0 CS_STATE_BLOCKS(CS_COUNT);  // the state's buffers are its blocks
 constexpr int kCommands = 0 CS_COMMAND_FIELDS(CS_COUNT);
 constexpr int kLibrary = 0 CS_LIBRARY_FIELDS(CS_COUNT);
 constexpr int kParams = 0 CS_PARAM_FIELDS(CS_COUNT);
@@ -26,7 +26,7 @@ constexpr int kRets = kState + kFrame;
 
 // A field's position in its group, from the X-macro (so the order is written once).
 #define CS_FIELD_NAME(name, T, shape) #name,
-constexpr const char* kStateNames[] = {CS_STATE_FIELDS(CS_FIELD_NAME)};
+constexpr const char* kStateNames[] = {CS_STATE_BLOCKS(CS_FIELD_NAME)};
 constexpr const char* kLibraryNames[] = {CS_LIBRARY_FIELDS(CS_FIELD_NAME)};
 constexpr bool Same(const char* a, const char* b) { return *a == *b && (*a == 0 || Same(a + 1, b + 1)); }
 template <int N> constexpr int IndexOf(const char* const (&names)[N], const char* name) {
@@ -36,12 +36,18 @@ template <int N> constexpr int IndexOf(const char* const (&names)[N], const char
 }
 
 #define CS_NAME(name, T, shape) #name ":" #T ":" shape ","
-const char kLayout[] = "state=" CS_STATE_FIELDS(CS_NAME) ";commands=" CS_COMMAND_FIELDS(CS_NAME)
+#define CS_STORED(name, T, shape, block) #name ":" #T ":" shape ":" #block ","
+const char kLayout[] = "state=" CS_STATE_BLOCKS(CS_NAME) ";commands=" CS_COMMAND_FIELDS(CS_NAME)
     ";library=" CS_LIBRARY_FIELDS(CS_NAME) ";params=" CS_PARAM_FIELDS(CS_NAME)
-    ";frame=" CS_FRAME_FIELDS(CS_NAME);
+    ";frame=" CS_FRAME_FIELDS(CS_NAME) ";storage=" CS_STATE_FIELDS(CS_STORED);
+
+// The ints block holds only per-slot fields (so A is its width over their count), the
+// rows block only elem [A, K] (so K is its width over A).
+#define CS_COUNT_INTS(name, T, shape, block) +(cs::B_##block == cs::B_ints ? 1 : 0)
+constexpr int kIntsPerSlot = 0 CS_STATE_FIELDS(CS_COUNT_INTS);
 
 #define CS_ASSIGN(name, T, shape) v.name = static_cast<T*>(p[i++]);
-template <class V> void State_(V& v, void* const* p) { int i = 0; CS_STATE_FIELDS(CS_ASSIGN) }
+template <class V> void State_(V& v, void* const* p) { int i = 0; CS_STATE_BLOCKS(CS_ASSIGN) }
 template <class V> void Commands_(V& v, void* const* p) { int i = 0; CS_COMMAND_FIELDS(CS_ASSIGN) }
 template <class V> void Library_(V& v, void* const* p) { int i = 0; CS_LIBRARY_FIELDS(CS_ASSIGN) }
 template <class V> void Params_(V& v, void* const* p) { int i = 0; CS_PARAM_FIELDS(CS_ASSIGN) }
@@ -105,12 +111,14 @@ ffi::Error FrameImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Remaini
     if (r.has_error()) return r.error();
     out[i] = (*r)->untyped_data();
   }
-  // N from the state's first field, A from it, K from elem ([N, A, K]), C and L from phases.
-  constexpr int elem = IndexOf(kStateNames, "elem");
+  // N from the ints block [N, 3A], A from its width, K from the rows block [N, A K], C
+  // and L from the library's phases [C, L].
+  constexpr int ints = IndexOf(kStateNames, "ints"), rows = IndexOf(kStateNames, "rows");
   constexpr int phases = kState + kCommands + IndexOf(kLibraryNames, "phases");
-  static_assert(IndexOf(kStateNames, "status") == 0 && elem >= 0 && phases >= kState + kCommands,
-                "the dimensions are read from state.status [N, A], state.elem [N, A, K], library.phases [C, L]");
-  cs::Dims d{dim[0][0], static_cast<int>(dim[0][1]), static_cast<int>(dim[elem][2]),
+  static_assert(ints >= 0 && rows >= 0 && phases >= kState + kCommands && kIntsPerSlot > 0,
+                "the dimensions are read from the ints and rows blocks and library.phases");
+  const int A = static_cast<int>(dim[ints][1] / kIntsPerSlot);
+  cs::Dims d{dim[ints][0], A, A > 0 ? static_cast<int>(dim[rows][1] / A) : 0,
              static_cast<int>(dim[phases][0]), static_cast<int>(dim[phases][1])};
   if (d.A > cs::MAX_A || d.K > cs::MAX_K)
     return ffi::Error::InvalidArgument("cs_frame: slots " + std::to_string(d.A) + " / window rows " +
