@@ -365,42 +365,10 @@ class Crowd:
         n, a = self.num_characters, self.config.slots
         lib = self._library
         start = np.zeros((n, a), bool) if start is None else V.check_array("start", start, (n, a), "bool")
-        if isinstance(clip, str):
-            clip = lib.index(clip)
-        if clip is None:
-            if start.any():
-                raise ValueError("clip: starts were requested but clip is None")
-            clip = 0
-        clip = V.check_array("clip", clip, (n, a), "int").astype(np.int64)
-        bad = start & ((clip < 0) | (clip >= len(lib)))
-        if bad.any():
-            i = tuple(int(x) for x in np.argwhere(bad)[0])
-            raise ValueError(f"clip{list(i)}: unknown clip id {int(clip[i])} (library has {len(lib)} clips)")
-        priority = V.check_array("priority", priority, (n, a), "float")
-        fade_in = V.check_array("fade_in", fade_in, (n, a), "float")
-        fade_out = V.check_array("fade_out", fade_out, (n, a), "float")
-        for name, x in (("fade_in", fade_in), ("fade_out", fade_out)):
-            if (x < 0).any():
-                i = tuple(int(v) for v in np.argwhere(x < 0)[0])
-                raise ValueError(f"{name}{list(i)}: {x[i]!r} must be >= 0")
-        cyclic = np.array([c.cyclic for c in lib.clips] + [True] * (lib.capacity - len(lib)))
-        if isinstance(entry, str):
-            code = np.full((n, a), V.check_entry(entry), np.int8)
-        elif np.asarray(entry).dtype == np.bool_:
-            code = np.where(V.check_array("entry", entry, (n, a), "bool"), 1, 0).astype(np.int8)
-        else:
-            code = V.check_array("entry", entry, (n, a), "int")
-            bad = (code < 0) | (code >= len(V.ENTRIES))
-            if bad.any():
-                i = tuple(int(x) for x in np.argwhere(bad)[0])
-                raise ValueError(f"entry{list(i)}: {int(code[i])} is not an entry code (0 first, 1 best, 2 same)")
-            code = code.astype(np.int8)
-        best = code == 1
-        bad = start & best & ~cyclic[np.clip(clip, 0, lib.capacity - 1)]
-        if bad.any():
-            i = tuple(int(x) for x in np.argwhere(bad)[0])
-            raise ValueError(
-                f"entry{list(i)}: 'best' needs a cyclic clip, but clip {lib.clips[int(clip[i])].name!r} is not cyclic")
+        clip, priority, fade_in, fade_out, code = V.check_start_fields(
+            lib, start, clip, priority, fade_in, fade_out, entry,
+            values=lambda name, x, kind: V.check_array(name, x, (n, a), kind),
+            where=lambda name, bad: f"{name}{[int(v) for v in np.argwhere(bad)[0]]}")
         stop = np.zeros((n, a), bool) if stop is None else V.check_array("stop", stop, (n, a), "bool")
         sf = V.check_stop_fade(stop_fade, (n, a))
         reset = np.zeros((n,), bool) if reset is None else V.check_array("reset", reset, (n,), "bool")

@@ -287,40 +287,11 @@ def make_events(lib, n: int, a: int, *, start=None, clip=None, priority=1.0, fad
     none = (np.zeros((0,), np.int64),) * 2 + (True,)  # no requests: fields as for a mask
     st = none if start is None else _cells("start", start, n, a)
     k = st[0].size
-    if isinstance(clip, str):
-        clip = lib.index(clip)
-    if clip is None:
-        if k:
-            raise ValueError("clip: starts were requested but clip is None")
-        clip = 0
-    clip = _values("clip", clip, "int", st, n, a).astype(np.int64)
-    bad = (clip < 0) | (clip >= len(lib))
-    if bad.any():
-        raise ValueError(f"{_where_named('clip', bad, st)}: unknown clip id {int(clip[np.argmax(bad)])} "
-                         f"(library has {len(lib)} clips)")
-    priority = _values("priority", priority, "float", st, n, a)
-    fades = {}
-    for name, x in (("fade_in", fade_in), ("fade_out", fade_out)):
-        v = _values(name, x, "float", st, n, a)
-        if (v < 0).any():
-            raise ValueError(f"{_where_named(name, v < 0, st)}: {v[np.argmax(v < 0)].item()!r} must be >= 0")
-        fades[name] = v
-    if isinstance(entry, str):
-        code = np.full((k,), V.check_entry(entry), np.int8)
-    elif np.asarray(entry).dtype == np.bool_:
-        code = np.where(_values("entry", entry, "bool", st, n, a), 1, 0).astype(np.int8)
-    else:
-        code = _values("entry", entry, "int", st, n, a)
-        bad = (code < 0) | (code >= len(V.ENTRIES))
-        if bad.any():
-            raise ValueError(f"{_where_named('entry', bad, st)}: {int(code[np.argmax(bad)])} is not an entry "
-                             "code (0 first, 1 best, 2 same)")
-        code = code.astype(np.int8)
-    cyclic = np.array([c.cyclic for c in lib.clips], bool)
-    bad = (code == 1) & ~cyclic[np.clip(clip, 0, max(len(lib) - 1, 0))] if k else np.zeros((0,), bool)
-    if bad.any():
-        raise ValueError(f"{_where_named('entry', bad, st)}: 'best' needs a cyclic clip, but clip "
-                         f"{lib.clips[int(clip[np.argmax(bad)])].name!r} is not cyclic")
+    clip, priority, fade_in, fade_out, code = V.check_start_fields(
+        lib, np.ones((k,), bool), clip, priority, fade_in, fade_out, entry,
+        values=lambda name, x, kind: _values(name, x, kind, st, n, a),
+        where=lambda name, bad: _where_named(name, bad, st))
+    fades = {"fade_in": fade_in, "fade_out": fade_out}
     sp = none if stop is None else _cells("stop", stop, n, a)
     if stop_fade is None or np.ndim(stop_fade) == 0:
         sf = np.broadcast_to(V.check_stop_fade(stop_fade, ()), sp[0].shape)

@@ -167,6 +167,57 @@ def check_commands(commands, n: int, slots: int, frames: bool = False):
     return n_frames
 
 
+def check_start_fields(lib, starts: np.ndarray, clip, priority, fade_in, fade_out, entry, values, where):
+    """The start fields of a batch (``Crowd.commands``' dense cells or ``Crowd.events``'
+    requested ones), checked: ``(clip, priority, fade_in, fade_out, entry code)``, each
+    one value per cell.
+
+    Args:
+      lib: the crowd's :class:`crowdsync.ClipLibrary`.
+      starts: ``bool`` over the cells, the ones that start an action (clip ids and
+        "best" are checked there; priorities, fades and entry codes on every cell).
+      values: ``values(name, x, kind)`` -> field ``x`` over the cells (checked as
+        :func:`check_array`).
+      where: ``where(name, bad)`` -> the first bad cell's name, e.g. ``"clip[2, 1]"``.
+    """
+    first = lambda bad: np.unravel_index(int(np.argmax(bad)), bad.shape)  # noqa: E731
+    if isinstance(clip, str):
+        clip = lib.index(clip)
+    if clip is None:
+        if starts.any():
+            raise ValueError("clip: starts were requested but clip is None")
+        clip = 0
+    clip = values("clip", clip, "int").astype(np.int64)
+    bad = starts & ((clip < 0) | (clip >= len(lib)))
+    if bad.any():
+        raise ValueError(f"{where('clip', bad)}: unknown clip id {int(clip[first(bad)])} "
+                         f"(library has {len(lib)} clips)")
+    priority = values("priority", priority, "float")
+    fades = []
+    for name, x in (("fade_in", fade_in), ("fade_out", fade_out)):
+        v = values(name, x, "float")
+        if (v < 0).any():
+            raise ValueError(f"{where(name, v < 0)}: {v[first(v < 0)].item()!r} must be >= 0")
+        fades.append(v)
+    if isinstance(entry, str):
+        code = np.full(starts.shape, check_entry(entry), np.int8)
+    elif np.asarray(entry).dtype == np.bool_:
+        code = np.where(values("entry", entry, "bool"), 1, 0).astype(np.int8)
+    else:
+        code = values("entry", entry, "int")
+        bad = (code < 0) | (code >= len(ENTRIES))
+        if bad.any():
+            raise ValueError(f"{where('entry', bad)}: {int(code[first(bad)])} is not an entry code "
+                             "(0 first, 1 best, 2 same)")
+        code = code.astype(np.int8)
+    cyclic = np.array([c.cyclic for c in lib.clips] + [True] * (lib.capacity - len(lib)), bool)
+    bad = starts & (code == 1) & ~cyclic[np.clip(clip, 0, lib.capacity - 1)]
+    if bad.any():
+        raise ValueError(f"{where('entry', bad)}: 'best' needs a cyclic clip, but clip "
+                         f"{lib.clips[int(clip[first(bad)])].name!r} is not cyclic")
+    return clip, priority, fades[0], fades[1], code
+
+
 def check_state(state, n: int, slots: int, record: bool = False):
     """A crowd state for ``n`` characters and ``slots`` slots (from that crowd's init);
     ``record``: one that keeps what step records need."""
@@ -177,12 +228,13 @@ def check_state(state, n: int, slots: int, record: bool = False):
                          f"(got a {type(state).__name__} without the recording fields)")
 
     if isinstance(state, CrowdState):  # (checked on the blocks: a field read would unpack them)
-        want = {"ints": (n, 3 * slots), "alive": (n,)}
-        for name, shape in want.items():
-            got = tuple(np.shape(getattr(state, name)))
-            if got != shape:
-                raise ValueError(f"state.{name}: shape {got}, not {shape}: a state of another crowd "
-                                 f"({n} characters, {slots} slots)?")
+        ints, alive = np.shape(state.ints), np.shape(state.alive)
+        if len(ints) != 2 or alive != ints[:1] or ints[1] % 3:
+            raise ValueError(f"state: blocks of shapes ints {ints}, alive {alive} are not a crowd state's "
+                             "(from Crowd.init)")
+        if (ints[0], ints[1] // 3) != (n, slots):
+            raise ValueError(f"state: (characters, slots) = {(ints[0], ints[1] // 3)}, this crowd's are "
+                             f"{(n, slots)}: a state of another crowd?")
         first, last = state.hot, state.codes
     elif isinstance(state, CharState):
         for name in ("status", "elem"):

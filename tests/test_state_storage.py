@@ -115,9 +115,11 @@ def test_recording_needs_a_recording_state():
 def test_a_state_of_another_crowd_is_refused_by_its_blocks():
     lib = cs.builtin_library()
     other = cs.Crowd(lib, 6, slots=3).init()
-    with pytest.raises(ValueError, match=r"state.ints: shape \(6, 9\), not \(6, 12\)"):
+    with pytest.raises(ValueError, match=r"state: \(characters, slots\) = \(6, 3\), this crowd's are \(6, 4\)"):
         cs.Crowd(lib, 6, slots=4).step(other, None)
-    with pytest.raises(ValueError, match=r"state.ints: shape \(6, 12\), not \(5, 12\)"):
+    with pytest.raises(ValueError, match=r"state: \(characters, slots\) = \(6, 4\), this crowd's are \(5, 4\)"):
         cs.Crowd(lib, 5).step(cs.Crowd(lib, 6).init(), None)
+    with pytest.raises(ValueError, match=r"state: blocks of shapes ints \(6, 12\), alive \(5,\)"):
+        cs.Crowd(lib, 6).step(dataclasses.replace(cs.Crowd(lib, 6).init(), alive=jnp.ones(5, bool)), None)
     with pytest.raises(TypeError, match="expected a crowdsync.CrowdState"):
         cs.Crowd(lib, 5).step({"u": 0}, None)

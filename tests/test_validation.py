@@ -461,8 +461,11 @@ def test_validate_helpers():
     with pytest.raises(TypeError, match="commands: .*dict"):
         V.check_commands({}, N, A)
     V.check_state(CROWD.init(), N, A)
-    with pytest.raises(ValueError, match=r"state\.status: shape \(2, 4\)"):
+    with pytest.raises(ValueError, match=r"state: \(characters, slots\) = \(2, 4\), this crowd's are \(5, 4\)"):
         V.check_state(CROWD.init(), 5, A)
+    # A CharState (record=True) is checked by its fields.
+    with pytest.raises(ValueError, match=r"state\.status: shape \(2, 4\)"):
+        V.check_state(CROWD.init(record=True), 5, A)
 
 
 # --- the command line -----------------------------------------------------------------------
