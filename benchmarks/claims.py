@@ -1,7 +1,8 @@
 """The README's structural figures, printed: state size and the sharded step's collectives.
 
 1. Bytes of crowd state per character (``Crowd.init`` at window 5, float32) for A = 2, 4
-   and 8 action slots: the sum of every state leaf's bytes divided by N.
+   and 8 action slots: the sum of every state leaf's bytes divided by N; and at A = 4 the
+   hot part (the fields the quiet step reads, from its jaxpr) and the cold rest.
 2. The collectives XLA puts in the compiled crowd step when the character axis is sharded
    over two host devices (``XLA_FLAGS=--xla_force_host_platform_device_count=2``, state
    and commands on ``P("chars")``): counted in the optimized HLO text of
@@ -39,6 +40,46 @@ def state_sizes(slots=(2, 4, 8), window: int = 5, n: int = 8) -> dict:
         state = cs.Crowd(lib, n, slots=a, window=window).init()
         out[a] = sum(x.nbytes for x in jax.tree_util.tree_leaves(state)) // n
     return out
+
+
+def quiet_split(slots: int = 4, window: int = 5) -> dict:
+    """Which stored fields the quiet step (no command, no boundary: most characters, most
+    frames) reads and writes, read off its jaxpr, and their bytes per character as stored.
+
+    Returns ``{"read": [...], "written": [...], "hot_bytes", "written_bytes", "cold_bytes"}``
+    (hot: the fields the quiet step reads, alive included; cold: the others).
+    """
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import crowdsync as cs
+    from crowdsync import _engine as E
+    from crowdsync import _state as S
+
+    lib = cs.builtin_library()
+    crowd = cs.Crowd(lib, 1, slots=slots, window=window)
+    one = E.init_state(slots, window, crowd.config.params())
+    names = [f.name for f in dataclasses.fields(one) if getattr(one, f.name) is not None]
+    step = lambda s: E.quiet_step(s, lib.arrays, crowd.config.params(), crowd.clip_tau0,  # noqa: E731
+                                  jnp.float32(1 / 60), jnp.float32(1.0))
+    jaxpr = jax.make_jaxpr(step)(one).jaxpr
+    ins = jaxpr.invars[:len(names)]
+    outs = dict(zip(names, jaxpr.outvars[:len(names)]))  # the new state (the frame's fields follow)
+    # Read: used by an equation, or output anywhere but as the field's own new value.
+    read = [nm for nm, v in zip(names, ins)
+            if any(v is x for eq in jaxpr.eqns for x in eq.invars)
+            or any(v is x for i, x in enumerate(jaxpr.outvars) if i >= len(names) or names[i] != nm)]
+    written = [nm for nm, v in zip(names, ins) if outs[nm] is not v]
+    lay = S.storage_layout(slots, window + 1)
+    blocks = cs.Crowd(lib, 1, slots=slots, window=window).init()
+    size = {b: np.dtype(getattr(blocks, b).dtype).itemsize for b in S.BLOCKS}
+    stored = {nm: w * size[b] for nm, (b, _, w, _) in lay.items()}
+    hot = sum(stored[nm] for nm in read) + 1  # + alive
+    return dict(read=read, written=written, hot_bytes=hot, written_bytes=sum(stored[nm] for nm in written),
+                cold_bytes=sum(stored.values()) + 1 - hot)
 
 
 def hlo_collectives(n: int = 256, slots: int = 4) -> dict:
@@ -84,6 +125,10 @@ def main(argv=None):
     print(f"machine: {machine_line()}")
     sizes = state_sizes()
     print("state bytes per character (window 5): " + ", ".join(f"A = {a}: {b}" for a, b in sizes.items()))
+    q = quiet_split()
+    print(f"A = 4: the quiet step reads {q['hot_bytes']} B per character (hot: {', '.join(q['read'])}, alive) "
+          f"and writes {q['written_bytes']} B ({', '.join(q['written'])}); {q['cold_bytes']} B are cold "
+          "(touched only at commands and step boundaries)")
     if args.state:
         return 0
     env = dict(os.environ, XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip())

@@ -50,7 +50,17 @@ def _identical(got, want, where: str):
     (700, 16, 0.05, (0.5, 2.0), True, False, 2),     # several quiet chunks and busy rounds
 ])
 def test_fast_frame_is_bit_identical_to_the_xla_engine(n, frames, density, rates, population, join_vote, seed):
-    out = play(_library(), seed, density, join_vote, population, rates, frames=frames, n=n)
+    _bit_identical(play(_library(), seed, density, join_vote, population, rates, frames=frames, n=n))
+
+
+def test_a_window_of_two_bytes_of_bits_is_bit_identical():
+    # window 9: K = 10 rows, each slot's present/adv/released flags take two bytes.
+    out = play(_library(), 4, 0.3, False, True, (0.25, 4.0), window=9, frames=64, n=24)
+    assert np.asarray(out["xla"][0].present)[:, :, 8:].any(), "no slot planned past row 7: the second byte untested"
+    _bit_identical(out)
+
+
+def _bit_identical(out):
     (s_x, f_x), (s_c, f_c) = out["xla"], out["cpu"]
     for name in cs.Frame._fields:
         if getattr(f_x, name) is not None:

@@ -8,7 +8,10 @@ packed state on both engines to the same bits (``test_fast.py``, ``test_fast_eng
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
+import pathlib
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -123,3 +126,44 @@ def test_a_state_of_another_crowd_is_refused_by_its_blocks():
         cs.Crowd(lib, 6).step(dataclasses.replace(cs.Crowd(lib, 6).init(), alive=jnp.ones(5, bool)), None)
     with pytest.raises(TypeError, match="expected a crowdsync.CrowdState"):
         cs.Crowd(lib, 5).step({"u": 0}, None)
+
+
+def test_the_quiet_step_reads_only_the_hot_fields():
+    # benchmarks/claims.py reads the hot/cold split off the quiet step's jaxpr; here the
+    # cold fields are scrambled and the quiet step must not notice (frame and new state).
+    spec = importlib.util.spec_from_file_location("claims", pathlib.Path(__file__).parents[1] / "benchmarks/claims.py")
+    claims = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(claims)
+    from crowdsync import _engine as E
+
+    split = claims.quiet_split()
+    assert split["hot_bytes"] + split["cold_bytes"] == 342
+    assert set(split["written"]) == {"ramp", "age", "u", "u_err", "neutral_tau"}
+    cold = sorted({name for name, _, _ in S.STORAGE} - set(split["read"]))
+    assert cold == ["adv", "clamped", "entry", "fade_in", "released", "rem", "retries", "tried", "voted"]
+    lib = cs.builtin_library()
+    crowd = cs.Crowd(lib, 32, backend="xla")
+    rng = np.random.default_rng(5)
+    state = crowd.init()
+    for k in range(40):
+        start = rng.random((32, 4)) < 0.05
+        state, _ = crowd.step(state, crowd.commands(start=start, clip=rng.integers(0, len(lib), (32, 4)),
+                                                    stop=rng.random((32, 4)) < 0.03), dt=1 / 30)
+    s = dataclasses.replace(state.unpack(), alive=None)
+    noise = {name: jnp.asarray(rng.integers(0, 2, getattr(s, name).shape).astype(getattr(s, name).dtype)
+                               if getattr(s, name).dtype != jnp.float32 else
+                               rng.standard_normal(getattr(s, name).shape).astype(np.float32))
+             for name in cold}
+    quiet = jax.vmap(E.quiet_step, in_axes=(0, None, None, None, None, 0))
+    args = (lib.arrays, crowd._params(), crowd.clip_tau0, jnp.float32(1 / 30), jnp.ones(32, jnp.float32))
+    s1, f1 = quiet(s, *args)
+    s2, f2 = quiet(dataclasses.replace(s, **noise), *args)
+    for name in cs.Frame._fields:
+        if getattr(f1, name) is not None:
+            np.testing.assert_array_equal(np.asarray(getattr(f1, name)), np.asarray(getattr(f2, name)), err_msg=name)
+    for name in split["read"]:
+        if name != "alive":
+            np.testing.assert_array_equal(np.asarray(getattr(s1, name)), np.asarray(getattr(s2, name)), err_msg=name)
+    # (and the check can fail: a hot field scrambled the same way shows in the frame)
+    _, f3 = quiet(dataclasses.replace(s, share=jnp.asarray(rng.standard_normal(s.share.shape), jnp.float32)), *args)
+    assert not np.array_equal(np.asarray(f1.motion_time), np.asarray(f3.motion_time))
