@@ -291,7 +291,7 @@ class Checker:
     def probe_ages(self, s, chunk: int):
         """Pushes every age to ``2**30 - chunk // 2`` (so the next chunk saturates)."""
         self.age_probe = AGE_MAX - chunk // 2
-        return dataclasses.replace(s, age=jnp.full_like(s.age, self.age_probe))
+        return s.replace(age=jnp.full_like(s.age, self.age_probe))
 
     def check_probe(self, s):
         age = np.asarray(s.age)

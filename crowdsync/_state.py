@@ -355,6 +355,10 @@ class CrowdState:
         """Every field as its own array (a :class:`CharState` with a leading ``N``)."""
         return unpack_state(self)
 
+    def replace(self, **fields) -> "CrowdState":
+        """This state with some fields changed (by name, e.g. ``state.replace(age=...)``)."""
+        return pack_state(dataclasses.replace(self.unpack(), **fields))
+
     @property
     def nbytes_per_character(self) -> dict[str, int]:
         """Bytes per character of each block (and ``alive``)."""

@@ -167,3 +167,14 @@ def test_the_quiet_step_reads_only_the_hot_fields():
     # (and the check can fail: a hot field scrambled the same way shows in the frame)
     _, f3 = quiet(dataclasses.replace(s, share=jnp.asarray(rng.standard_normal(s.share.shape), jnp.float32)), *args)
     assert not np.array_equal(np.asarray(f1.motion_time), np.asarray(f3.motion_time))
+
+
+def test_replace_changes_fields_by_name():
+    state = cs.Crowd(cs.builtin_library(), 3).init()
+    new = state.replace(age=jnp.full((3, 4), 7, jnp.int32), u=jnp.asarray([0.5, 0.25, 0.0], jnp.float32))
+    assert isinstance(new, cs.CrowdState)
+    np.testing.assert_array_equal(np.asarray(new.age), 7)
+    np.testing.assert_array_equal(np.asarray(new.u), [0.5, 0.25, 0.0])
+    np.testing.assert_array_equal(np.asarray(new.status), np.asarray(state.status))
+    with pytest.raises(TypeError, match="nonsense"):
+        state.replace(nonsense=1)
