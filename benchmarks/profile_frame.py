@@ -17,6 +17,7 @@ each backend (no commands), what a call costs before any character is stepped.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import re
 import sys
@@ -79,19 +80,23 @@ def _median_ms(fn, repeats: int, warmup: int = 3) -> float:
 
 
 def copy_floor(n: int, repeats: int = 10) -> dict:
-    """Copying the whole state of ``n`` characters once: NumPy into existing buffers, XLA fresh."""
+    """Copying the state of ``n`` characters once: all of it (NumPy into existing buffers,
+    and XLA into fresh ones), and the blocks the quiet step touches (all but ``cold``)."""
     crowd = cs.Crowd(cs.builtin_library(), n, backend="xla")
     state = crowd.init()
     leaves = jax.tree_util.tree_leaves(state)
-    host = [np.asarray(x) for x in leaves]
-    outs = [np.empty_like(h) for h in host]
+    host = {f.name: np.asarray(getattr(state, f.name)) for f in dataclasses.fields(state)}
+    outs = {k: np.empty_like(h) for k, h in host.items()}
     copy = jax.jit(lambda s: jax.tree_util.tree_map(lambda x: x.copy(), s))
 
-    def numpy_copy():
-        for h, o in zip(host, outs):
-            np.copyto(o, h)
+    def numpy_copy(names):
+        for k in names:
+            np.copyto(outs[k], host[k])
 
-    return dict(N=n, state_mb=sum(x.nbytes for x in leaves) / 1e6, numpy_ms=_median_ms(numpy_copy, repeats),
+    hot = [k for k in host if k != "cold"]
+    return dict(N=n, state_mb=sum(x.nbytes for x in leaves) / 1e6,
+                numpy_ms=_median_ms(lambda: numpy_copy(host), repeats),
+                hot_mb=sum(host[k].nbytes for k in hot) / 1e6, hot_ms=_median_ms(lambda: numpy_copy(hot), repeats),
                 xla_ms=_median_ms(lambda: jax.block_until_ready(copy(state)), repeats))
 
 
@@ -123,7 +128,8 @@ def main(argv=None) -> int:
     if args.copy_floor:
         r = copy_floor(args.copy_floor)
         print(f"copy floor N={r['N']}: state {r['state_mb']:.0f} MB, NumPy into existing buffers "
-              f"{r['numpy_ms']:.1f} ms, XLA into fresh ones {r['xla_ms']:.1f} ms (median)")
+              f"{r['numpy_ms']:.1f} ms, XLA into fresh ones {r['xla_ms']:.1f} ms; the blocks the quiet step "
+              f"touches (all but cold) {r['hot_mb']:.0f} MB, NumPy {r['hot_ms']:.1f} ms (median)")
     if args.dispatch:
         for b in args.backends.split(","):
             if b == "cpu" and not cs.fast_path_available():

@@ -276,10 +276,13 @@ def no_commands(slots: int, dtype=jnp.float32) -> Commands:
 # Every field of a (non-recording) crowd state, in storage order: (name, block, shape code).
 # Shape codes per character: "" scalar, "A" [A], "2" [2], "A2" [A, 2], "AK" [A, K], and
 # "AB" the bits of a bool[A, K] (bit r of byte r // 8 of the slot's ceil(K / 8) bytes).
-# The quiet pass (no command, no boundary) reads hot, ints, elem's row 0 and codes, and
-# writes hot's ramp, u, u_err and neutral_tau and ints' age; cold, the rest of elem and
-# most of codes change only at events. crowdsync/_fast/engine.h lists the same fields in
-# the same order (checked when the compiled frame is loaded).
+# The quiet step (no command, no boundary: most characters, most frames) reads hot, clip,
+# age, elem's row 0 and some codes, and writes ramp, u, u_err, neutral_tau and age
+# (benchmarks/claims.py reads the split off its jaxpr); cold, retries, the other rows and
+# most codes change only at commands and step boundaries. crowdsync/_fast/engine.h lists
+# the same fields in the same order (checked when the compiled frame is loaded).
+# Characters first: the compiled frame steps one character at a time, and its fields then
+# lie in a cache line or three per block instead of one line per field.
 STORAGE = (
     ("priority", "hot", "A"), ("fade_out", "hot", "A"), ("ramp", "hot", "A"), ("slope", "hot", "A"),
     ("share", "hot", "A2"), ("t_prev", "hot", "A"), ("share_prev", "hot", "A"), ("tau0", "hot", "A"),
@@ -333,8 +336,9 @@ class CrowdState:
     unpacks it, ``int8[N, A]``); the step functions take and return this type.
 
     Widths per character at ``A`` slots and ``K = window + 1`` rows, ``B = ceil(K / 8)``
-    bytes of window bits per slot and flag (334 bytes in all at A = 4, K = 6 in float32;
-    the unpacked fields take 402).
+    bytes of window bits per slot and flag: 342 bytes in all at A = 4, K = 6 in float32
+    (the unpacked fields take 402). Of these, the 212 bytes of float32 and 48 of element
+    indices are what the engine computes with; the rest are codes and flags.
     """
 
     hot: jax.Array  # float[N, 10A + 5] read every frame: priority, fade_out, ramp, slope, share, t_prev, share_prev, tau0, seg0, dur, u, u_err, neutral_tau

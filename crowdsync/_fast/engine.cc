@@ -490,26 +490,33 @@ void layered_weights(int A, const float* priority, const float* activation, cons
     if (neutral) *neutral = clip_(1.0f - total, 0.0f, 1.0f);
     return;
   }
-  auto same = [&](int i, int j) { return priority[i] == priority[j] && mask[i] && mask[j]; };
+  // Over the taking-part slots only, in slot order: the terms the other slots add are
+  // +0 (to sums >= +0) and the factors they multiply by are 1, which change no bit.
+  int m[MAX_A];
+  int cnt = 0;
   for (int i = 0; i < A; ++i) {
-    float sum = same(i, 0) ? a[0] : 0.0f;
-    for (int j = 1; j < A; ++j) sum = sum + (same(i, j) ? a[j] : 0.0f);
+    w[i] = 0.0f;
+    if (mask[i]) m[cnt++] = i;
+  }
+  for (int u = 0; u < cnt; ++u) {
+    const int i = m[u];
+    float sum = 0.0f;
+    for (int v = 0; v < cnt; ++v)
+      if (priority[m[v]] == priority[i]) sum = sum + a[m[v]];
     level_sum[i] = sum;
     take[i] = fmin_(sum, 1.0f);
-  }
-  for (int j = 0; j < A; ++j) {
     bool seen = false;
-    for (int k = 0; k < j; ++k) seen = seen || same(j, k);
-    rep[j] = mask[j] && !seen;
+    for (int v = 0; v < u; ++v) seen = seen || priority[m[v]] == priority[i];
+    rep[i] = !seen;
   }
-  for (int i = 0; i < A; ++i) {
+  for (int u = 0; u < cnt; ++u) {
+    const int i = m[u];
     float rem_before = 1.0f;
-    for (int j = 0; j < A; ++j) {
-      bool above = rep[j] && (priority[j] > priority[i]);
-      rem_before = rem_before * (above ? 1.0f - take[j] : 1.0f);
+    for (int v = 0; v < cnt; ++v) {
+      const int j = m[v];
+      if (rep[j] && priority[j] > priority[i]) rem_before = rem_before * (1.0f - take[j]);
     }
-    float safe_s = level_sum[i] > 0.0f ? level_sum[i] : 1.0f;
-    w[i] = (mask[i] && level_sum[i] > 0.0f) ? rem_before * take[i] * a[i] / safe_s : 0.0f;
+    if (level_sum[i] > 0.0f) w[i] = rem_before * take[i] * a[i] / level_sum[i];
   }
   float total = w[0];
   for (int i = 1; i < A; ++i) total = total + w[i];
