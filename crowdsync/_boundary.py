@@ -74,7 +74,7 @@ def _try_pending(s: CharState, lib: LibraryArrays, prm: Params, eligible, f, uj)
       ``(state, joined bool[A], dropped bool[A])``.
     """
     a, k = s.elem.shape
-    order = jnp.lexsort((jnp.arange(a), -s.age)).astype(jnp.int32)
+    order = pl.stable_order(-s.age)  # the oldest request first, ties to the lower slot
 
     def one(q, c):
         s, joined, dropped = c

@@ -101,9 +101,26 @@ def combine_slots(phases, mask, axis=0):
     return jnp.where(any_fl, fl, out)
 
 
+def stable_order(key):
+    """``jnp.argsort(key, stable=True)`` of a short ``[A]`` key without a sort: each slot's
+    rank counts the slots that come before it (a fixed network of ``A²`` comparisons; NaN
+    last and ``-0 == +0``, as JAX's sort keys), and slot ``i`` goes to place ``rank[i]``."""
+    a = key.shape[-1]
+    idx = jnp.arange(a)
+    ki, kj = key[:, None], key[None, :]
+    if jnp.issubdtype(key.dtype, jnp.floating):
+        j_first = (kj < ki) | (jnp.isnan(ki) & ~jnp.isnan(kj))
+        i_first = (ki < kj) | (jnp.isnan(kj) & ~jnp.isnan(ki))
+    else:
+        j_first, i_first = kj < ki, ki < kj
+    before = j_first | (~i_first & (idx[None, :] < idx[:, None]))  # [i, j]: slot j comes before slot i
+    rank = jnp.sum(before, axis=1, dtype=jnp.int32)
+    return jnp.sum(jnp.where(rank[None, :] == idx[:, None], idx[None, :], 0), axis=1, dtype=jnp.int32)
+
+
 def priority_order(priority):
     """Slot indices by priority, highest first, ties by the lower slot (``int32[A]``)."""
-    return jnp.argsort(-priority, stable=True).astype(jnp.int32)
+    return stable_order(-priority)
 
 
 # --- planning one row  ---------------------------------------------

@@ -226,3 +226,19 @@ def test_freeze_next_step_matches_the_reference(data, window, steps):
     np.testing.assert_allclose(np.asarray(v, np.float64), want["v"], rtol=REL, atol=1e-7)
     here = [c >= 0 for c in clip]
     np.testing.assert_allclose(np.asarray(rem_out, np.float64)[here], np.array(want["rem"])[here], rtol=REL, atol=1e-7)
+
+
+@settings(deadline=None)
+@given(keys=st.lists(st.sampled_from([0.0, -0.0, 1.0, -1.0, 2.5, float("nan"), float("inf"), -float("inf")]),
+                     min_size=1, max_size=9),
+       ints=st.lists(st.integers(-3, 3), min_size=1, max_size=9))
+def test_stable_order_is_a_stable_argsort_without_a_sort(keys, ints):
+    # The engine orders slots (priority, request age) by comparisons, not a sort op; it must
+    # be jnp.argsort(stable=True)'s order, ties, signed zeros and NaN included.
+    stable_order = pl.stable_order
+    for key in (jnp.asarray(keys, jnp.float32), jnp.asarray(ints, jnp.int32)):
+        want = np.asarray(jnp.argsort(key, stable=True))
+        got = np.asarray(jax.jit(stable_order)(key))
+        np.testing.assert_array_equal(got, want, err_msg=str(np.asarray(key)))
+    hlo = jax.jit(stable_order).lower(jnp.asarray(keys, jnp.float32)).as_text()
+    assert "sort" not in hlo

@@ -24,8 +24,9 @@
 //    itself rounds otherwise (the last point).
 //  * jnp.take(mode="clip") and the planner's bounded indices clamp every index.
 //  * jnp.argmax is the first index among the maxima (NaN counts as the maximum);
-//    jnp.lexsort((arange(A), -age)) orders by age descending, ties to the lower slot;
-//    jnp.argsort(-priority, stable=True) by priority descending, ties to the lower slot.
+//    _planner.stable_order(-age) orders by age descending, ties to the lower slot;
+//    stable_order(-priority) by priority descending, ties to the lower slot (a stable
+//    argsort: -0 == +0, NaN last).
 //  * _plan_row's rule 2 with no foot candidate takes ``pc[0]`` as the constraint
 //    (argmax of all -inf is 0): 3 - pc[0] is then a code that may hold nobody (or FL).
 //  * A reset keeps ``alive``; a despawned character's full step is discarded (fresh state,
@@ -541,7 +542,7 @@ inline float ramp_advance(float ramp, float slope, float h) { return clip_(fma_(
 
 // --- planning (_planner.py) -----------------------------------------------------------------
 
-// _planner.priority_order: argsort(-priority, stable): priority descending, ties to the
+// _planner.priority_order: stable_order(-priority): priority descending, ties to the
 // lower slot (-0 == +0, NaN last, as JAX's sort keys).
 void priority_order(int A, const float* priority, int* order) {
   float key[MAX_A];
@@ -791,7 +792,7 @@ void _try_pending(const Ctx& x, Char& c, const bool* eligible, float f, float uj
                   bool* dropped) {
   const int A = x.A;
   int order[MAX_A];
-  for (int i = 0; i < A; ++i) {  // lexsort((arange(A), -age)): stable by age descending
+  for (int i = 0; i < A; ++i) {  // stable_order(-age): stable by age descending
     int j = i;
     while (j > 0 && c.age[i] > c.age[order[j - 1]]) {
       order[j] = order[j - 1];
