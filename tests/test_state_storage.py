@@ -44,7 +44,7 @@ def _bits_of(x) -> np.ndarray:
     return x.view(np.uint32) if x.dtype == np.float32 else x
 
 
-@settings(deadline=None, max_examples=25)
+@settings(deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 5), a=st.integers(1, 6), k=st.integers(3, 19))
 def test_pack_unpack_round_trips_every_field(seed, n, a, k):
     s = _random_state(np.random.default_rng(seed), n, a, k)
