@@ -243,8 +243,7 @@ def supports(state) -> str | None:
     sharding = getattr(state.hot, "sharding", None)
     if sharding is not None and len(sharding.device_set) > 1:
         return "a state sharded over several devices runs the XLA engine"
-    a = state.ints.shape[-1] // 3
-    k = state.rows.shape[-1] // a
+    _, a, k = _dims(state)
     if a > MAX_SLOTS or k > MAX_ROWS:
         return f"slots {a} / window rows {k}: the fast path holds at most {MAX_SLOTS} / {MAX_ROWS}"
     return None
