@@ -11,7 +11,9 @@ built-in library, ``benchmarks/crowd_budget.py``'s command traffic):
 * ``only the live, P %``: a crowd of exactly P % N characters (no dead column: the cost
   to match).
 * ``no population``: the full crowd stepped with a state without ``alive`` (the engine
-  before the population; its overhead at 100 %).
+  before the population; its overhead at 100 %). XLA engine only (``--backend xla``): the
+  compiled CPU frame steps the stored state, which always has ``alive``; there the
+  100 % row compares with ``contiguous 100 %``.
 
 All of one capacity share one compiled step (the alive count is traced): the run checks
 that the timed frames compiled nothing. Scenarios are timed in interleaved rounds (every
@@ -23,6 +25,7 @@ Usage::
 
     python benchmarks/population.py                      # N = 10 000 and 100 000
     python benchmarks/population.py -N 10000 --rounds 2  # quicker
+    python benchmarks/population.py --backend xla        # the XLA engine
 """
 
 from __future__ import annotations
@@ -46,13 +49,14 @@ from crowdsync._xla import machine_line  # noqa: E402
 
 
 class Scenario:
-    def __init__(self, name, lib, n, slots, traffic, alive=None, churn=0, share=None, legacy=False, seed=0):
+    def __init__(self, name, lib, n, slots, traffic, alive=None, churn=0, share=None, legacy=False, seed=0,
+                 backend="auto"):
         self.name, self.share = name, share
-        self.crowd = cs.Crowd(lib, n, slots=slots)
+        self.crowd = cs.Crowd(lib, n, slots=slots, backend=backend)
         self.traffic = traffic
         self.state = self.crowd.init(alive=True if alive is None else alive)
-        if legacy:
-            self.state = dataclasses.replace(self.state, alive=None)
+        if legacy:  # every field its own array, no alive
+            self.state = dataclasses.replace(self.state.unpack(), alive=None)
         self.churn = churn
         self.rng = np.random.default_rng(seed)
         self.alive = np.ones(n, bool) if alive is None else cs._population.alive_mask(alive, n)
@@ -84,22 +88,27 @@ class Scenario:
         return time.perf_counter() - t
 
 
-def scenarios(lib, n, slots, frames_total, seed=0):
+def scenarios(lib, n, slots, frames_total, seed=0, backend="auto"):
     rng = np.random.default_rng(seed)
     traffic = make_traffic(lib, n, slots, frames_total, seed=seed)
-    out = [Scenario("no population, 100 %", lib, n, slots, traffic, legacy=True, share=1.0)]
+    kw = dict(backend=backend)
+    out = []
+    if not cs.Crowd(lib, 8, slots=slots, backend=backend).fast:
+        out.append(Scenario("no population, 100 %", lib, n, slots, traffic, legacy=True, share=1.0, **kw))
     for p in (0.25, 0.5, 1.0):
         k = int(round(p * n))
-        out.append(Scenario(f"contiguous {int(p * 100)} %", lib, n, slots, traffic, alive=np.arange(k), share=p))
+        out.append(Scenario(f"contiguous {int(p * 100)} %", lib, n, slots, traffic, alive=np.arange(k), share=p,
+                            **kw))
         if p < 1:
             out.append(Scenario(f"fragmented {int(p * 100)} %", lib, n, slots, traffic,
-                                alive=np.sort(rng.choice(n, k, replace=False)), share=p))
+                                alive=np.sort(rng.choice(n, k, replace=False)), share=p, **kw))
     out.append(Scenario("churn 50 % (0.5 %/frame in and out)", lib, n, slots, traffic,
-                        alive=np.sort(rng.choice(n, n // 2, replace=False)), churn=max(1, n // 200), share=0.5))
+                        alive=np.sort(rng.choice(n, n // 2, replace=False)), churn=max(1, n // 200), share=0.5,
+                        **kw))
     for p in (0.25, 0.5):
         k = int(round(p * n))
         sub = make_traffic(lib, k, slots, frames_total, seed=seed)
-        out.append(Scenario(f"only the live, {int(p * 100)} % ({k})", lib, k, slots, sub, share=p))
+        out.append(Scenario(f"only the live, {int(p * 100)} % ({k})", lib, k, slots, sub, share=p, **kw))
     return out
 
 
@@ -110,11 +119,13 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=20, help="timed frames per scenario and round")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--warmup", type=int, default=30)
+    ap.add_argument("--backend", default="auto", choices=("auto", "xla", "cpu"),
+                    help="the crowd engine (Crowd(backend=)): auto runs the compiled CPU frame where it can")
     args = ap.parse_args(argv)
     print(machine_line(), "| load", " ".join(f"{x:.2f}" for x in os.getloadavg()))
     for n in args.N:
         total = args.warmup + args.frames * args.rounds + 1
-        sc = scenarios(cs.builtin_library(), n, args.A, total)
+        sc = scenarios(cs.builtin_library(), n, args.A, total, backend=args.backend)
         t0 = time.perf_counter()
         f = 0
         for f in range(args.warmup):
@@ -129,8 +140,10 @@ def main(argv=None):
                     s.times.append(s.frame())
         compiled = cs._crowd._crowd_step._cache_size() - cache0
         ideal = {s.share: float(np.median(s.times)) for s in sc if s.name.startswith("only")}
-        ideal[1.0] = float(np.median(sc[0].times))
-        print(f"\nN = {n}, A = {args.A}, window 5: {args.rounds} rounds x {args.frames} frames "
+        full = next(s for s in sc if s.name.startswith(("no population", "contiguous 100")))
+        ideal[1.0] = float(np.median(full.times))
+        engine = "the compiled CPU frame" if sc[-1].crowd.fast else "the XLA engine"
+        print(f"\nN = {n}, A = {args.A}, window 5, {engine}: {args.rounds} rounds x {args.frames} frames "
               f"(setup and warm-up {time.perf_counter() - t0:.0f} s); step executables compiled "
               f"while timed: {compiled}; load {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
         print(f"{'scenario':<40} {'alive':>7} {'median ms':>10} {'p95 ms':>8} {'vs only the live':>17}")
