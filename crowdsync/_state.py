@@ -392,35 +392,37 @@ def _bits(x):
 
 
 def pack_state(s: CharState) -> CrowdState:
-    """A crowd's :class:`CharState` (leading ``N``, not recording) -> its stored blocks."""
+    """A crowd's :class:`CharState` (leading ``N``, or none for one character; not
+    recording) -> its stored blocks."""
     if s.w_start is not None:
         raise ValueError("state: a recording state is not packed (it stays a CharState)")
-    n, a, k = s.elem.shape
+    *lead, a, k = s.elem.shape
+    lead = tuple(lead)
     lay = storage_layout(a, k)
     cols = {b: [] for b in BLOCKS}
     for name, (block, _, width, _) in lay.items():
         x = getattr(s, name)
         x = _bits(x) if name in ("present", "adv", "released") else x
         dtype = _BLOCK_DTYPE.get(block, s.u.dtype)
-        cols[block].append(x.reshape(n, width).astype(dtype))
-    blocks = {b: jnp.concatenate(c, axis=1) for b, c in cols.items()}
-    alive = s.alive if s.alive is not None else jnp.ones((n,), bool)
+        cols[block].append(x.reshape(lead + (width,)).astype(dtype))
+    blocks = {b: jnp.concatenate(c, axis=-1) for b, c in cols.items()}
+    alive = s.alive if s.alive is not None else jnp.ones(lead, bool)
     return CrowdState(alive=alive, **blocks)
 
 
 def _field(p: CrowdState, name: str, lay=None):
-    n = p.alive.shape[0]
-    a = p.ints.shape[1] // 3
-    k = p.rows.shape[1] // a
+    lead = tuple(p.alive.shape)  # (N,) for a crowd; () for one character sliced out of it
+    a = p.ints.shape[-1] // 3
+    k = p.rows.shape[-1] // a
     block, off, width, shape = (lay or storage_layout(a, k))[name]
-    x = getattr(p, block)[:, off:off + width].reshape((n,) + shape)
+    x = getattr(p, block)[..., off:off + width].reshape(lead + shape)
     if name in ("present", "adv", "released"):
         x = _unbits(x, k)
     return x.astype(_FIELD_DTYPE.get(name, x.dtype))
 
 
 def unpack_state(p: CrowdState) -> CharState:
-    """The stored blocks -> a :class:`CharState` with a leading ``N`` (``alive`` included)."""
-    a = p.ints.shape[1] // 3
-    lay = storage_layout(a, p.rows.shape[1] // a)
+    """The stored blocks -> a :class:`CharState` with their leading axes (``alive`` included)."""
+    a = p.ints.shape[-1] // 3
+    lay = storage_layout(a, p.rows.shape[-1] // a)
     return CharState(alive=p.alive, **{name: _field(p, name, lay) for name in lay})

@@ -81,6 +81,17 @@ def test_block_widths_and_bytes_at_four_slots():
     assert unpacked == 402
 
 
+def test_one_character_sliced_out_of_a_crowd_state_reads_by_name():
+    crowd = cs.Crowd(cs.builtin_library(), 4, slots=2)
+    state = crowd.init().replace(age=jnp.arange(8, dtype=jnp.int32).reshape(4, 2))
+    one = jax.tree_util.tree_map(lambda x: x[2], state)
+    np.testing.assert_array_equal(np.asarray(one.age), [4, 5])
+    assert one.present.shape == (2, 6)
+    back = S.pack_state(one.unpack())
+    for block in S.BLOCKS:
+        np.testing.assert_array_equal(np.asarray(getattr(back, block)), np.asarray(getattr(one, block)), err_msg=block)
+
+
 def test_window_bits_are_the_documented_bits():
     # Row r of slot i is bit r % 8 of byte r // 8 of that slot's bytes (engine.h reads them so).
     n, a, k = 1, 2, 10

@@ -352,7 +352,7 @@ def test_join_vote_jit_matches_eager():
     prm = crowd.config.params()
     arrays = lib.arrays
     tau0 = crowd.clip_tau0
-    st = jax.tree_util.tree_map(lambda x: x[0], crowd.init())
+    st = jax.tree_util.tree_map(lambda x: x[0], crowd.init().unpack())
     none = E.no_commands(2)
     start_walk = none.__class__(**{**vars(none), "start": jnp.array([True, False]), "clip": jnp.array([1, 2], jnp.int32),
                                    "priority": jnp.array([1.0, 2.0]), "fade_in": jnp.zeros(2), "fade_out": jnp.full(2, 0.3)})
