@@ -33,12 +33,14 @@ def _advance_time(s: CharState, h_char, h_real):
     return dataclasses.replace(s, u=t, u_err=err, ramp=ramp_advance(s.ramp, s.slope, h_real))
 
 
-def advance(s: CharState, lib: LibraryArrays, prm: Params, dt, rate, cut, record: bool, first=0):
+def advance(s: CharState, lib: LibraryArrays, prm: Params, dt, rate, cut, record: bool, first=0,
+            pending: bool = True):
     """Advances one frame: real time ``dt``, character time ``rate * dt``.
 
     One loop handles every boundary of the frame: first the idle cut (at zero time) if
     ``cut``, then up to ``MAX_CROSSINGS`` step ends; time left over after that is carried
-    in ``u`` (flagged as overflow).
+    in ``u`` (flagged as overflow). ``pending`` (static): False when no slot is pending
+    (the boundaries skip the joins, see :func:`crowdsync._boundary.boundary`).
 
     Returns:
       ``(state, flags, crossings int32[], overflow bool[], records)``; the records of
@@ -63,7 +65,7 @@ def advance(s: CharState, lib: LibraryArrays, prm: Params, dt, rate, cut, record
         s = _advance_time(s, h, h / rate)
         elapsed = elapsed + h / rate
         idx = first + count + (~cut & flags.cut).astype(jnp.int32)
-        s, fl, rec = boundary(s, lib, prm, cut, record)
+        s, fl, rec = boundary(s, lib, prm, cut, record, pending)
         if record:
             s = dataclasses.replace(s, join_offset=jnp.where(fl.joined, elapsed, s.join_offset).astype(dtype))
             rec = rec._replace(offset=elapsed.astype(dtype))

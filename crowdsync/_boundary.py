@@ -179,8 +179,12 @@ def _empty_record(s: CharState, lib: LibraryArrays) -> StepRecord:
 
 # --- the boundary ----------------------------------------------------------------------
 
-def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
+def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool, pending: bool = True):
     """Ends step c (at ``u = D_c``, or at ``u`` when ``cut``) and enters step c+1.
+
+    ``pending`` (static): False when no slot is pending, as for a character with no
+    command this frame and no start waiting: the joins and the re-freeze they cause are
+    left out (they would change nothing), the rest is the same operations.
 
     Returns:
       ``(state, flags, record)``: ``record`` describes the step that ended (None unless
@@ -265,19 +269,23 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool):
     s, any_released = jax.lax.fori_loop(2, k, plan, (s, jnp.zeros((), bool)))
 
     # Pending starts, queue order, at f = 0.
-    pending = s.status == PENDING
-    idle = ~jnp.any(s.present[:, 0] & (s.status != LEAVING) & _joined(s))
-    s, joined, dropped = _try_pending(s, lib, prm, pending, jnp.zeros((), dtype), jnp.zeros((), dtype))
+    if pending:
+        idle = ~jnp.any(s.present[:, 0] & (s.status != LEAVING) & _joined(s))
+        s, joined, dropped = _try_pending(s, lib, prm, s.status == PENDING, jnp.zeros((), dtype),
+                                          jnp.zeros((), dtype))
+    else:
+        joined = dropped = jnp.zeros((a,), bool)
     eff, cap = _effective(s, lib, s.tau0)
-    # Beyond the paper (which names only a step without votes): a step whose voters are all
-    # leaving is re-frozen too, so a joiner is not squeezed into their pace; with
-    # ``join_vote`` every step an action joins at its start is (nothing of it has been
-    # played yet), so a one-shot is not squeezed into the others' element durations.
-    redo = (~s.voted[0] | idle | prm.join_vote) & jnp.any(joined)
-    s = jax.tree_util.tree_map(lambda new, old: jnp.where(redo, new, old),
-                               _refreeze(s, lib, prm, (0,), eff, cap), s)
+    if pending:
+        # Beyond the paper (which names only a step without votes): a step whose voters are
+        # all leaving is re-frozen too, so a joiner is not squeezed into their pace; with
+        # ``join_vote`` every step an action joins at its start is (nothing of it has been
+        # played yet), so a one-shot is not squeezed into the others' element durations.
+        redo = (~s.voted[0] | idle | prm.join_vote) & jnp.any(joined)
+        s = jax.tree_util.tree_map(lambda new, old: jnp.where(redo, new, old),
+                                   _refreeze(s, lib, prm, (0,), eff, cap), s)
     d, v, dur, voted, clamped, rem = _freeze_row(s, lib, prm, 1, eff, cap, s.rem)
-    clamped_now = clamped | (s.clamped[0] & redo)
+    clamped_now = (clamped | (s.clamped[0] & redo)) if pending else clamped
     s = dataclasses.replace(
         s, share=_set_col(s.share, 1, d), vote=None if s.vote is None else _set_col(s.vote, 1, v), rem=rem,
         dur=s.dur.at[1].set(dur), voted=s.voted.at[1].set(voted),
