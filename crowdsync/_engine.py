@@ -5,7 +5,8 @@ window rows; the types are in ``_state.py``). :func:`frame_step` applies one fra
 commands (``_commands.py``), advances time, crossing step boundaries (``_advance.py``,
 ``_boundary.py``), and evaluates the frame's outputs (``_evaluate.py``). The crowd engine
 (``_crowd.py``) batches it over characters, with :func:`quiet_step` for the characters
-:func:`needs_full_step` leaves out; :func:`crowdsync.synchronize` runs it for one
+:func:`needs_full_step` leaves out and :func:`boundary_step` for the busy ones that
+:func:`needs_commands` leaves out; :func:`crowdsync.synchronize` runs it for one
 character, so the two cannot disagree.
 
 Time is kept relative to the current step (``u``), and the motion time of a cyclic clip
@@ -73,9 +74,12 @@ def quiet_step(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0, dt, rat
 
     The crowd engine runs this cheap path for every character, and the full frame step
     only for the characters that have commands or cross a boundary; for the others both
-    compute the same operations, so the results are identical, except that the support
-    is last frame's (``support_prev``: row 0 has not changed since) instead of being
-    combined again, and no footstep is possible.
+    compute the same operations, except that the support is last frame's
+    (``support_prev``: row 0 has not changed since) instead of being combined again, and
+    no footstep is possible. The results agree to the bit in integers; in floats the step
+    clock can differ in its last bit, because XLA's CPU backend fuses this step's
+    ``rate * dt + u_err`` into one FMA where the full step rounds the product first
+    (``tests/test_engine_paths.py``).
     """
     dtype = s.u.dtype
     rate, rate_bad = sanitize_rate(rate, dtype)
@@ -86,6 +90,26 @@ def quiet_step(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0, dt, rat
     a = s.elem.shape[0]
     return _finish(s, lib, prm, clip_tau0, rate, rate_bad, _Flags.zeros(a), jnp.zeros((), jnp.int32),
                    jnp.zeros((), bool), None, quiet=True)
+
+
+def boundary_step(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0, dt, rate):
+    """:func:`frame_step` for a frame with no command and no pending start.
+
+    Most of a frame's busy characters only cross a step boundary; the crowd engine runs
+    them through this step, which leaves out the commands stage and the boundaries' joins
+    (for such a character they change nothing). The results are :func:`frame_step`'s, bit
+    for bit (``tests/test_crowd.py``).
+    """
+    dtype = s.u.dtype
+    rate, rate_bad = sanitize_rate(rate, dtype)
+    s, flags, count, overflow, _ = advance(s, lib, prm, jnp.asarray(dt, dtype), rate, jnp.zeros((), bool),
+                                           False, pending=False)
+    return _finish(s, lib, prm, clip_tau0, rate, rate_bad, flags, count, overflow, None)
+
+
+def needs_commands(s: CharState, cmd: Commands):
+    """Whether a frame has commands or a start pending (else :func:`boundary_step` may serve)."""
+    return cmd.reset | jnp.any(cmd.stop) | jnp.any(cmd.start) | jnp.any(s.status == PENDING)
 
 
 def needs_full_step(s: CharState, cmd: Commands, dt, rate):
