@@ -71,10 +71,11 @@ def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk=Non
     ``fast``: the compiled CPU frame (:mod:`crowdsync._fast`), one custom call in place.
 
     Every live character takes the cheap quiet path (advance time, evaluate the warp and
-    the weights). The characters that have commands or cross a step boundary this frame
-    are compacted into rounds, run through the full frame step (planning, joins, leaves,
-    frozen durations), and scattered back: under ``vmap`` a ``lax.cond`` would become a
-    ``select`` and every character would pay for planning every frame. A state without
+    the weights). The characters that cross a step boundary this frame are compacted into
+    rounds, run through the boundary step (planning, leaves, frozen durations) or, with
+    commands or a start pending, the full frame step (joins too), and scattered back:
+    under ``vmap`` a ``lax.cond`` would become a ``select`` and every character would pay
+    for planning every frame. A state without
     ``alive`` (not built by :meth:`Crowd.init`) is played as everyone alive.
     """
     def play(st):
@@ -174,10 +175,12 @@ class Crowd:
       tension: warp spline tension in ``[0, 1)`` (default 0).
       join_vote: an action joining at a step's start votes on that step, so a one-shot
         plays its own element durations (default False: the paper's frozen durations).
-      buffer: how many characters one round of the full frame step handles (those with
-        commands or crossing a step boundary; the others take a cheap path). Default
-        ``max(64, N // 8)``; more busy characters take more rounds. ``0`` runs the full
-        step for everyone (the plain ``vmap``, for comparison).
+      buffer: how many characters one round of the XLA engine's busy work handles at most
+        (those crossing a step boundary; the others take a cheap path; the ones with
+        commands or a start pending go in rounds a quarter that size). Default
+        ``max(64, N // 8)``, capped at ``max(64, N // 32)``; more busy characters take
+        more rounds. ``0`` runs the full step for everyone (the plain ``vmap``, for
+        comparison).
       chunk: live characters per chunk of the quiet path while some columns are dead
         (default ``max(256, ceil(N / 16))``): the frame's cost follows the live ones.
       backend: ``"auto"`` (default): the compiled CPU frame where it is available (JAX on

@@ -19,12 +19,15 @@ Stages of one frame (:func:`frame`):
    grows with the live characters, not the capacity, whatever their columns (a
    fragmented population costs what a contiguous one does). When every column is alive
    the quiet step runs over the whole crowd in place (no gather).
-4. **Busy buffer.** The live characters with commands or crossing a step boundary, and
-   the ones despawned this frame, are compacted once and run the full frame step in
-   rounds of ``min(buffer, max(64, N / 32))`` characters (the trip count follows the
-   busy ones; smaller rounds than without a population, whose one round of ``N / 8``
-   would cost a crowd a quarter alive twice what its busy characters need);
-   the despawned ones leave cleared with a dead frame.
+4. **Busy buffers.** The live characters that cross a step boundary with no command and
+   no start pending run the boundary step (the full frame step without the commands
+   stage and the joins, bit for bit what it gives them), compacted once and in rounds of
+   ``b = min(buffer, max(64, N / 32))``; then the ones with commands or a pending start,
+   and the ones despawned this frame, run the full frame step in rounds of
+   ``max(64, b / 4)`` (they are fewer and each costs more). The trip counts follow the
+   busy ones (smaller rounds than without a population, whose one round of ``N / 8``
+   would cost a crowd a quarter alive twice what its busy characters need); the
+   despawned ones leave cleared with a dead frame.
 
 The alive count is traced: a population change compiles nothing new.
 """
@@ -94,6 +97,12 @@ def _fresh(s: E.CharState, prm: E.Params):
     return E.init_state(a, k - 1, prm, s.u.dtype, record=s.w_start is not None)
 
 
+# The rounds of the characters with commands are this many times smaller than those of
+# the ones that only cross a boundary: they are fewer (about 1 % of a crowd against 5 %
+# in natural traffic) and each costs more.
+HEAVY_ROUND = 4
+
+
 def frame(lib, prm, clip_tau0, state: E.CharState, cmds: E.Commands, dt, rate, record: bool,
           buffer: int | None, chunk: int):
     """One frame of a crowd with a living population (module docstring); ``(state, Frame)``."""
@@ -109,6 +118,7 @@ def frame(lib, prm, clip_tau0, state: E.CharState, cmds: E.Commands, dt, rate, r
     full = jax.vmap(functools.partial(E.frame_step, record=record),
                     in_axes=(0, 0, None, None, None, None, 0))
     quiet = jax.vmap(E.quiet_step, in_axes=(0, None, None, None, None, 0))
+    crossing = jax.vmap(E.boundary_step, in_axes=(0, None, None, None, None, 0))
     fresh = _fresh(s, prm)
     one = jax.eval_shape(lambda s1, c1: E.frame_step(s1, c1, lib, prm, clip_tau0, dt, rate[0], record),
                          jax.tree_util.tree_map(lambda x: x[0], s), jax.tree_util.tree_map(lambda x: x[0], c))[1]
@@ -162,19 +172,26 @@ def frame(lib, prm, clip_tau0, state: E.CharState, cmds: E.Commands, dt, rate, r
 
     out_state, out_frame = jax.lax.cond(count == n, everyone, chunks, (s, out_frame))
 
-    # 4. Busy buffer: the busy characters compacted once, then rounds of ``b``.
+    # 4. Busy buffers: the characters that only cross a step boundary, then the ones with
+    # commands or a pending start (and the despawned), each compacted once, then in rounds.
     need = (jax.vmap(E.needs_full_step, in_axes=(0, 0, None, 0))(s, c, dt, rate) & live) | gone
+    heavy = need & (jax.vmap(E.needs_commands)(s, c) | gone)
     b = min(buffer, max(64, n // 32))
-    mb = -(-n // b)
-    busy = jnp.nonzero(need, size=mb * b, fill_value=n)[0]
-    n_busy = jnp.sum(need.astype(jnp.int32))
+
+    def compacted(mask, size, step, carry):
+        ids = jnp.nonzero(mask, size=-(-n // size) * size, fill_value=n)[0]
+        return in_rounds(ids, size, jnp.sum(mask.astype(jnp.int32)), step, carry)
+
+    def boundary_step(gi):
+        return crossing(gather(s, gi), lib, prm, clip_tau0, dt, jnp.take(rate, gi, mode="clip"))
 
     def busy_step(gi):
         old = gather(s, gi)
         s2, f2 = full(old, gather(c, gi), lib, prm, clip_tau0, dt, jnp.take(rate, gi, mode="clip"))
         return leave(s2, f2, old, jnp.take(gone, gi, mode="clip"))
 
-    out_state, out_frame = in_rounds(busy, b, n_busy, busy_step, (out_state, out_frame))
+    carry = compacted(need & ~heavy, b, boundary_step, (out_state, out_frame))
+    out_state, out_frame = compacted(heavy, max(64, b // HEAVY_ROUND), busy_step, carry)
     return dataclasses.replace(out_state, alive=live), out_frame
 
 
