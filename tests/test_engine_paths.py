@@ -62,7 +62,9 @@ def _compare(got, want, rows, step: str, atol: float = 0.0):
             _same(getattr(f_g, name), getattr(f_w, name), rows, f"{step}: frame.{name}", atol)
 
 
-@settings(deadline=None, max_examples=6)
+# Each example plays 40 frames through four kernels: a sixteenth of the profile's budget
+# (6 examples in CI; 62 under the explore profile's 1000, CROWDSYNC_EXPLORE_EXAMPLES scales it).
+@settings(deadline=None, max_examples=max(6, settings.default.max_examples // 16))
 @given(seed=st.integers(0, 2**31 - 1), density=st.sampled_from([0.05, 0.2]),
        rates=st.sampled_from([(1.0, 1.0), (0.25, 4.0), (10.0, 60.0)]), join_vote=st.booleans())
 @example(seed=0, density=0.2, rates=(0.25, 4.0), join_vote=False)
