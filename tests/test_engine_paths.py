@@ -68,6 +68,7 @@ def _compare(got, want, rows, step: str, atol: float = 0.0):
 @given(seed=st.integers(0, 2**31 - 1), density=st.sampled_from([0.05, 0.2]),
        rates=st.sampled_from([(1.0, 1.0), (0.25, 4.0), (10.0, 60.0)]), join_vote=st.booleans())
 @example(seed=0, density=0.2, rates=(0.25, 4.0), join_vote=False)
+@example(seed=0, density=0.05, rates=(0.25, 4.0), join_vote=False)  # frame 36: the quiet step's FMA in u_err
 def test_each_step_is_the_full_step_on_the_characters_it_serves(seed, density, rates, join_vote):
     rng = np.random.default_rng(seed)
     crowd = cs.Crowd(LIB, N, slots=4, window=5, backend="xla", join_vote=join_vote,
