@@ -50,3 +50,32 @@ def both_backends(request):
         elif not _fast.available():
             pytest.skip(f"the compiled CPU frame is not available: {_fast.reason()}")
         yield request.param
+
+
+def _mappings() -> int:
+    try:
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+    except OSError:  # not Linux
+        return 0
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _release_compiled_kernels():
+    """Drops JAX's compiled kernels after each test module.
+
+    Every executable XLA:CPU compiles keeps its code in memory mappings of its own, and the
+    suite compiles thousands: kept in JAX's caches for the whole session they reached Linux's
+    limit of 65 530 mappings per process (``vm.max_map_count``), where the next compile
+    fails and the process crashes unwinding the error. A module's kernels are not reused by
+    the next module (the persistent compilation cache serves what is), so they go with it.
+    ``CROWDSYNC_TEST_MAPPINGS=1`` prints the process's mappings after each module.
+    """
+    yield
+    before = _mappings()
+    jax.clear_caches()
+    if os.environ.get("CROWDSYNC_TEST_MAPPINGS"):
+        import gc
+
+        gc.collect()
+        print(f"\n[memory mappings: {before} after the module, {_mappings()} once its kernels are dropped]")
