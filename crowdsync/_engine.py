@@ -98,7 +98,7 @@ def boundary_step(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0, dt, 
     Most of a frame's busy characters only cross a step boundary; the crowd engine runs
     them through this step, which leaves out the commands stage and the boundaries' joins
     (for such a character they change nothing). The results are :func:`frame_step`'s, bit
-    for bit (``tests/test_crowd.py``).
+    for bit (``tests/test_engine_paths.py``).
     """
     dtype = s.u.dtype
     rate, rate_bad = sanitize_rate(rate, dtype)
@@ -107,9 +107,14 @@ def boundary_step(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0, dt, 
     return _finish(s, lib, prm, clip_tau0, rate, rate_bad, flags, count, overflow, None)
 
 
+def _has_commands(cmd: Commands):
+    """Whether one character's frame carries a reset, a stop or a start."""
+    return cmd.reset | jnp.any(cmd.stop) | jnp.any(cmd.start)
+
+
 def needs_commands(s: CharState, cmd: Commands):
     """Whether a frame has commands or a start pending (else :func:`boundary_step` may serve)."""
-    return cmd.reset | jnp.any(cmd.stop) | jnp.any(cmd.start) | jnp.any(s.status == PENDING)
+    return _has_commands(cmd) | jnp.any(s.status == PENDING)
 
 
 def needs_full_step(s: CharState, cmd: Commands, dt, rate):
@@ -117,5 +122,4 @@ def needs_full_step(s: CharState, cmd: Commands, dt, rate):
     dtype = s.u.dtype
     rate, _ = sanitize_rate(rate, dtype)
     left = (rate * jnp.asarray(dt, dtype)).astype(dtype)
-    has_cmd = cmd.reset | jnp.any(cmd.stop) | jnp.any(cmd.start)
-    return has_cmd | (s.dur[0] - s.u <= left)
+    return _has_commands(cmd) | (s.dur[0] - s.u <= left)
