@@ -59,11 +59,11 @@ plays at its own clock from time 0 in every method.
 :func:`pose` then animates the character with crowdsync's pose sampling and blending
 (the neutral clip is one more slot). By default each slot's root velocity and turn rate
 are scaled by its time-warp speed ``dτ/dt`` before they are blended, so a clip played at
-half speed also moves its root at half speed; :func:`crowdsync.animate_library` itself
+half speed also moves its root at half speed; :func:`crowdsync.pose.animate_library` itself
 moves the root at the clips' own speeds whatever the warp (``warp_root=False``), which
 slides the feet of every time-warped clip (normalized-time and marker followers, and
 crowdsync's warped actions) by the difference. :func:`measure` applies
-:func:`crowdsync.skating_ratio` and :func:`crowdsync.sliding_speed` above a given floor.
+:func:`crowdsync.pose.skating_ratio` and :func:`crowdsync.pose.sliding_speed` above a given floor.
 :func:`clip_from_motion` turns a captured take into a clip on the common joint set, its
 floor at height 0.
 """
@@ -79,9 +79,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import crowdsync as cs
+from crowdsync._engine.weights import layered_weights
 from crowdsync.motion._contacts import foot_features
-from crowdsync.motion._pose import COMMON_FEET
-from crowdsync._weights import layered_weights
+from crowdsync.pose._positions import COMMON_FEET
 
 METHODS = ("naive", "normalized", "marker", "crowdsync")
 """The methods, in the order they are reported."""
@@ -496,16 +496,16 @@ def play_all(library: cs.ClipLibrary, schedule: Sequence, *, duration: float, fp
 
 # --- posing and measuring --------------------------------------------------------------------
 
-def make_poses(library: cs.ClipLibrary) -> cs.PoseLibrary:
-    """The clips' poses as a :class:`crowdsync.PoseLibrary`, by clip id.
+def make_poses(library: cs.ClipLibrary) -> cs.pose.PoseLibrary:
+    """The clips' poses as a :class:`crowdsync.pose.PoseLibrary`, by clip id.
 
     Raises:
       ValueError: a clip without poses, or clips of different skeletons.
     """
     for c in library.clips:
-        if not isinstance(c.poses, cs.NormalizedMotion):
+        if not isinstance(c.poses, cs.motion.NormalizedMotion):
             raise ValueError(f"library: clip {c.name!r} has no NormalizedMotion poses")
-    return cs.make_pose_library([c.poses for c in library.clips], [c.cyclic for c in library.clips])
+    return cs.pose.make_pose_library([c.poses for c in library.clips], [c.cyclic for c in library.clips])
 
 
 def warp_speed(pb: Playback, periods) -> np.ndarray:
@@ -536,7 +536,7 @@ def warp_speed(pb: Playback, periods) -> np.ndarray:
     return np.where(clip >= 0, speed, 0.0)
 
 
-def pose(pb: Playback, poses: cs.PoseLibrary, library: cs.ClipLibrary, *, scale: float,
+def pose(pb: Playback, poses: cs.pose.PoseLibrary, library: cs.ClipLibrary, *, scale: float,
          warp_root: bool = True) -> np.ndarray:
     """World joint positions of the character a playback describes.
 
@@ -546,7 +546,7 @@ def pose(pb: Playback, poses: cs.PoseLibrary, library: cs.ClipLibrary, *, scale:
     With ``warp_root`` (the default), each slot's root velocity and heading rate are
     multiplied by its motion-time speed :func:`warp_speed` before blending: a clip played
     at half speed moves its root at half speed, as its feet do. Without it this is
-    :func:`crowdsync.animate_library`, whose root moves at the clips' own speeds
+    :func:`crowdsync.pose.animate_library`, whose root moves at the clips' own speeds
     whatever the warp (a time-warped clip's feet then slide by the difference).
 
     Args:
@@ -572,7 +572,7 @@ def pose(pb: Playback, poses: cs.PoseLibrary, library: cs.ClipLibrary, *, scale:
         speeds = np.concatenate([speeds, np.ones((ids.shape[0], 1))], 1)
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     sp = f32(speeds) if warp_root else jnp.ones(ids.shape, jnp.float32)
-    return np.asarray(cs.animate_library(poses, ids, f32(taus), f32(weights), 1.0 / pb.fps, scale, speeds=sp))
+    return np.asarray(cs.pose.animate_library(poses, ids, f32(taus), f32(weights), 1.0 / pb.fps, scale, speeds=sp))
 
 
 def measure(positions: np.ndarray, fps: float, *, frames: slice | None = None, floor: float = 0.0,
@@ -587,8 +587,8 @@ def measure(positions: np.ndarray, fps: float, *, frames: slice | None = None, f
       (interval, foot) pairs were in contact.
     """
     p = np.asarray(positions)[frames if frames is not None else slice(None)]
-    r = cs.skating_ratio(p, fps, feet, floor=floor)
-    s = cs.sliding_speed(p, fps, feet, floor=floor)
+    r = cs.pose.skating_ratio(p, fps, feet, floor=floor)
+    s = cs.pose.sliding_speed(p, fps, feet, floor=floor)
     return dict(ratio=float(r.ratio), skating=int(r.skating.sum()), intervals=int(r.skating.size),
                 speed=float(s.speed), contact=int(s.contact), fps=r.fps, floor=float(r.floor),
                 datum=r.datum)
@@ -602,12 +602,12 @@ def blending_frames(pb: Playback, eps: float = 1e-6) -> np.ndarray:
 
 # --- real clips --------------------------------------------------------------------------------
 
-def floor_of(motion: cs.Motion) -> float:
+def floor_of(motion: cs.motion.Motion) -> float:
     """The contact detector's floor estimate of a whole take, in metres."""
     return float(foot_features(motion).floor)
 
 
-def on_floor(motion: cs.Motion, floor: float | None = None) -> cs.Motion:
+def on_floor(motion: cs.motion.Motion, floor: float | None = None) -> cs.motion.Motion:
     """The motion moved down by its floor (default :func:`floor_of`), so the floor is y = 0."""
     floor = floor_of(motion) if floor is None else float(floor)
     p = np.array(motion.positions, np.float32)
@@ -616,7 +616,7 @@ def on_floor(motion: cs.Motion, floor: float | None = None) -> cs.Motion:
     return dataclasses.replace(motion, positions=p)
 
 
-def cut(motion: cs.Motion, start: float, stop: float, name: str | None = None) -> cs.Motion:
+def cut(motion: cs.motion.Motion, start: float, stop: float, name: str | None = None) -> cs.motion.Motion:
     """Frames ``[round(start·fps), round(stop·fps))`` of a motion (seconds)."""
     a, b = int(round(start * motion.fps)), int(round(stop * motion.fps))
     if not 0 <= a < b <= motion.num_frames:
@@ -628,7 +628,7 @@ def cut(motion: cs.Motion, start: float, stop: float, name: str | None = None) -
     return dataclasses.replace(motion, positions=p, rotations=q, name=name or f"{motion.name}_{a}_{b}")
 
 
-def clip_from_motion(motion: cs.Motion, *, name: str, cyclic: bool, cycle: bool = False,
+def clip_from_motion(motion: cs.motion.Motion, *, name: str, cyclic: bool, cycle: bool = False,
                      cycle_kw: dict | None = None) -> cs.Clip:
     """A captured motion (already on the floor, y = 0) as a clip on the common joints.
 
@@ -636,14 +636,14 @@ def clip_from_motion(motion: cs.Motion, *, name: str, cyclic: bool, cycle: bool 
       motion: world positions in metres, floor at 0 (:func:`on_floor`).
       name: the clip's name.
       cyclic: whether the clip loops.
-      cycle: cut one gait cycle first (:func:`crowdsync.extract_cycle`, ``floor=0``).
+      cycle: cut one gait cycle first (:func:`crowdsync.motion.extract_cycle`, ``floor=0``).
       cycle_kw: more arguments for ``extract_cycle`` (e.g. ``foot``, ``min_duration``).
 
     Returns:
-      The clip: phases from :func:`crowdsync.detect_phases` (``floor=0``), poses
-      normalized and reduced to :data:`crowdsync.COMMON_JOINTS`.
+      The clip: phases from :func:`crowdsync.motion.detect_phases` (``floor=0``), poses
+      normalized and reduced to :data:`crowdsync.pose.COMMON_JOINTS`.
     """
     if cycle:
-        motion = cs.extract_cycle(motion, floor=0.0, **(cycle_kw or {}))
-    clip = cs.detect_phases(motion, cyclic=cyclic, floor=0.0, name=name)
-    return dataclasses.replace(clip, poses=cs.common_joints(clip.poses))
+        motion = cs.motion.extract_cycle(motion, floor=0.0, **(cycle_kw or {}))
+    clip = cs.motion.detect_phases(motion, cyclic=cyclic, floor=0.0, name=name)
+    return dataclasses.replace(clip, poses=cs.pose.common_joints(clip.poses))

@@ -3,9 +3,9 @@
 Both stages pose the same playbacks (same clips, motion times and weights, the neutral
 clip included) on the clips' whole skeleton:
 
-* **positions**: :func:`crowdsync.animate_library` (heading-frame joint positions blended
+* **positions**: :func:`crowdsync.pose.animate_library` (heading-frame joint positions blended
   linearly, ``baselines.pose``);
-* **rotations**: :func:`crowdsync.pose_frames` (local rotations blended, FK on the rig
+* **rotations**: :func:`crowdsync.pose.pose_frames` (local rotations blended, FK on the rig
   skeleton's rest offsets).
 
 Error of a bone in a frame: its length minus its reference length, in millimetres and in
@@ -44,9 +44,10 @@ import numpy as np
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-import crowdsync as cs  # noqa: E402
 import baselines as B  # noqa: E402
 import foot_skating as FS  # noqa: E402
+
+import crowdsync as cs  # noqa: E402
 from crowdsync._xla import machine  # noqa: E402
 
 
@@ -66,7 +67,7 @@ def stats(err, ref):
 
 
 def frames_of(pb):
-    """The frame fields of a playback as :func:`crowdsync.pose_frames` reads them (one character)."""
+    """The frame fields of a playback as :func:`crowdsync.pose.pose_frames` reads them (one character)."""
     return dict(clip=pb.clip, motion_time=np.where(pb.clip >= 0, pb.motion_time, 0.0).astype(np.float32),
                 weight=np.where(pb.clip >= 0, pb.weight, 0.0).astype(np.float32),
                 neutral=pb.neutral.astype(np.float32))
@@ -85,7 +86,7 @@ def measure_playback(pb, library, poses, rig, scale, k0):
     neutral_time = np.mod(pb.frame_time, period).astype(np.float32)  # baselines.pose's neutral clock
     pos_p = B.pose(pb, poses, library, scale=scale)
     fr = _Frames(**frames_of(pb), neutral_time=neutral_time)
-    _, pose = cs.pose_frames(rig, cs.init_pose_state(pb.clip.shape[1]), fr, 1.0 / pb.fps, scale=scale)
+    _, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(pb.clip.shape[1]), fr, 1.0 / pb.fps, scale=scale)
     pos_r = np.asarray(pose.positions)
     # Position stage reference: the weighted mean of the blended clips' own bone lengths.
     own = np.stack([np.median(lengths(np.asarray(c.poses.local), kids, pars), axis=0) for c in library.clips])
@@ -113,7 +114,7 @@ def summarize(rows):
 def builtin_suite(offsets=8):
     lib = cs.builtin_library()
     poses = B.make_poses(lib)
-    rig = cs.make_rig_library(lib)
+    rig = cs.pose.make_rig_library(lib)
     walk = lib["walk"]
     rows = []
     for j in range(offsets):
@@ -131,17 +132,17 @@ def mocap_clips(mocap, names):
 
     def take(rel):
         if rel not in takes:
-            takes[rel] = B.on_floor(cs.read_bvh(mocap / f"{rel}.bvh"))
+            takes[rel] = B.on_floor(cs.motion.read_bvh(mocap / f"{rel}.bvh"))
         return takes[rel]
 
     for n in sorted(names):
         if n in FS.CYCLES:
             rel, kw = FS.CYCLES[n]
-            m = cs.extract_cycle(take(rel), floor=0.0, foot="right", **kw)
-            clips[n] = cs.detect_phases(m, cyclic=True, floor=0.0, name=n)
+            m = cs.motion.extract_cycle(take(rel), floor=0.0, foot="right", **kw)
+            clips[n] = cs.motion.detect_phases(m, cyclic=True, floor=0.0, name=n)
         elif n in FS.SEGMENTS:
             rel, a, b, cyc, _ = FS.SEGMENTS[n]
-            clips[n] = cs.detect_phases(B.cut(take(rel), a, b), cyclic=cyc, floor=0.0, name=n)
+            clips[n] = cs.motion.detect_phases(B.cut(take(rel), a, b), cyclic=cyc, floor=0.0, name=n)
     for n, src in FS.MIRRORS.items():
         if n in names:
             clips[n] = clips[src].mirrored(name=n)
@@ -156,7 +157,7 @@ def mocap_suite(mocap, offsets):
     order = ["stand"] + sorted(n for n in clips if n != "stand")
     lib = cs.ClipLibrary([clips[n] for n in order], neutral="stand")
     poses = B.make_poses(lib)
-    rig = cs.make_rig_library(lib)
+    rig = cs.pose.make_rig_library(lib)
     per = {}
     rows_all = []
     for tr in suite:

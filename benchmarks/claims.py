@@ -56,12 +56,12 @@ def quiet_split(slots: int = 4, window: int = 5) -> dict:
     import numpy as np
 
     import crowdsync as cs
-    from crowdsync import _engine as E
-    from crowdsync import _state as S
+    from crowdsync._engine import state as S
+    from crowdsync._engine import step as E
 
     lib = cs.builtin_library()
     crowd = cs.Crowd(lib, 1, slots=slots, window=window)
-    one = E.init_state(slots, window, crowd.config.params())
+    one = S.init_state(slots, window, crowd.config.params())
     names = [f.name for f in dataclasses.fields(one) if getattr(one, f.name) is not None]
     step = lambda s: E.quiet_step(s, lib.arrays, crowd.config.params(), crowd.clip_tau0,  # noqa: E731
                                   jnp.float32(1 / 60), jnp.float32(1.0))
@@ -89,7 +89,7 @@ def hlo_collectives(n: int = 256, slots: int = 4) -> dict:
     import numpy as np
 
     import crowdsync as cs
-    from crowdsync import _crowd
+    from crowdsync._engine import crowd as _crowd
 
     assert len(jax.devices()) == 2, jax.devices()
     mesh = cs.make_mesh()

@@ -3,8 +3,8 @@
 One jitted call per frame for ``N`` characters: posing (sample each of ``A`` action slots
 and the neutral clip of the built-in library at its motion time, blend the poses, advance
 the root by the blended velocity, place the pose in the world; the position pipeline of
-:func:`crowdsync.animate_library`, one frame at a time) and then
-:func:`crowdsync.apply_support_constraints` (support-driven, contacts filling ``FL``; the
+:func:`crowdsync.pose.animate_library`, one frame at a time) and then
+:func:`crowdsync.pose.apply_support_constraints` (support-driven, contacts filling ``FL``; the
 two-bone leg IK on both legs of every character every frame: under ``vmap`` nothing is
 skipped). Reported: compile time apart, then the median of ``--repeats`` timed frames after
 warm-up (``block_until_ready``), for posing alone, the stage alone and both, in ms per frame
@@ -30,8 +30,8 @@ HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import crowdsync as cs  # noqa: E402
-from crowdsync.motion import _pose as P  # noqa: E402
 from crowdsync._xla import machine  # noqa: E402
+from crowdsync.pose import _positions as P  # noqa: E402
 
 SLOTS = 2
 FPS = 60.0
@@ -39,14 +39,14 @@ FPS = 60.0
 
 def setup(n: int, seed: int = 0):
     lib = cs.builtin_library()
-    plib = cs.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
+    plib = cs.pose.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
     rng = np.random.default_rng(seed)
     c = len(lib.clips)
     ids = np.concatenate([rng.integers(0, c, (n, SLOTS)), np.full((n, 1), lib.neutral)], 1).astype(np.int32)
     taus = rng.uniform(0, 2, ids.shape).astype(np.float32)
     w = rng.uniform(0, 1, ids.shape).astype(np.float32)
     norm = lib.clips[0].poses
-    legs = cs.make_leg_joints(norm.feet, norm.parents)
+    legs = cs.pose.make_leg_joints(norm.feet, norm.parents)
     scale = rng.uniform(0.8, 1.0, (n,)).astype(np.float32)
     support = rng.integers(0, 4, (n,)).astype(np.int8)
     root = np.zeros((n, 2), np.float32)
@@ -79,7 +79,7 @@ def both(plib, ids, taus, w, scale, root, heading, support, state, dt, prm, legs
     return out, state, root, heading
 
 
-from crowdsync.motion import _constraints as C  # noqa: E402
+from crowdsync.pose import _constraints as C  # noqa: E402
 
 
 def timed(fn, repeats):
@@ -102,13 +102,13 @@ def main(argv=None):
     ns = [1000] if args.quick else args.n
     reps = 5 if args.quick else args.repeats
     dt = jnp.float32(1.0 / FPS)
-    prm = cs.ConstraintParams()
+    prm = cs.pose.ConstraintParams()
     rows = []
     print(f"{'N':>7} {'compile s':>10} {'pose ms':>9} {'stage ms':>9} {'both ms':>9} {'char-frames/s':>14}")
     for n in ns:
         plib, legs, (ids, taus, w, scale, support, root, heading) = setup(n)
         pos = posed(plib, ids, taus, w, scale, root, heading, dt, legs)
-        state = cs.init_constraints(pos, legs)
+        state = cs.pose.init_constraints(pos, legs)
         t0 = time.perf_counter()
         both.lower(plib, ids, taus, w, scale, root, heading, support, state, dt, prm, legs).compile()
         compile_s = time.perf_counter() - t0

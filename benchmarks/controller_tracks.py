@@ -83,7 +83,7 @@ def drive(ground, fps, config, *, progress=False):
     import jax
 
     import crowdsync as cs
-    from crowdsync._controller import LocomotionController
+    from crowdsync._engine.controller import LocomotionController
 
     frames, n = ground.shape[:2]
     lib = cs.builtin_library()
@@ -114,7 +114,7 @@ def drive(ground, fps, config, *, progress=False):
 
 def measure(out, fps, moving_speed):
     """The figures of the module docstring."""
-    from crowdsync._controller import blend_speed
+    from crowdsync._engine.controller import blend_speed
 
     ctl = out["controller"]
     dt = 1.0 / fps
@@ -206,22 +206,22 @@ def living(args) -> dict:
     req = crop(anim["requested"])
     sub["requested"] = np.where(req >= 0, req - first[who][:, None, None], -1)
     sub.update(library=anim["library"], controller=ctl, scale=anim["scale"][who])
-    ground, _ = cs.from_simulator(np.nan_to_num(sim["pos"]))
+    ground, _ = cs.tracks.from_simulator(np.nan_to_num(sim["pos"]))
     raw_p = np.stack([ground[first[i]:first[i] + L, i] for i in who], axis=1)       # [L, S, 2]
     head = np.stack([anim["heading"][i, first[i]:first[i] + L] for i in who], axis=1)
     smooth_p, _ = ex.smooth_tracks(raw_p, head, fps, ctl.smoothing)   # (the controller's heading is smooth)
     ids = np.arange(who.size)
-    feet = cs.builtin_motions()["walk"].feet
+    feet = cs.motion.builtin_motions()["walk"].feet
     norm = anim["library"].clips[0].poses
-    legs = cs.make_leg_joints(norm.feet, norm.parents)
-    from crowdsync import _demo as D
+    legs = cs.pose.make_leg_joints(norm.feet, norm.parents)
+    from crowdsync._cli.main import demo as D
 
     variants = {}
     for track_name, (tp, th) in (("smoothed", (smooth_p, head)), ("raw", (raw_p, head))):
         posed = {v: ex.pose_on_tracks(sub, (tp, th), ids, fps, naive=(v == "naive")) for v in ("sync", "naive")}
         for prm_name, prm in (("default", None),
-                              ("max_drift 5 cm", cs.ConstraintParams(max_drift=0.05 / float(ctl.scale[0])))):
-            locks = cs.compare_locks(posed["sync"], sub["support"], posed["naive"], legs, dt=1.0 / fps,
+                              ("max_drift 5 cm", cs.pose.ConstraintParams(max_drift=0.05 / float(ctl.scale[0])))):
+            locks = cs.pose.compare_locks(posed["sync"], sub["support"], posed["naive"], legs, dt=1.0 / fps,
                                      scale=sub["scale"], feet=feet, params=prm)
             table = D._constraint_table(locks)
             con = locks["synchronized"]["lock"]["positions"]
@@ -292,7 +292,7 @@ def main(argv=None) -> int:
             args.json.write_text(json.dumps(r, indent=2, default=float) + "\n")
         return 0
     sim = _example().simulate(args.agents, args.seconds, args.fps, args.seed, progress=False)
-    ground, _ = cs.from_simulator(sim["pos"])
+    ground, _ = cs.tracks.from_simulator(sim["pos"])
     res = {"agents": args.agents, "seconds": args.seconds, "fps": args.fps, "seed": args.seed,
            "moving_speed": args.moving, "machine": machine(), "configs": {}}
     print(f"controller_tracks: JuPedSim hall, {args.agents} agents, {args.seconds:g} s at {args.fps:g} fps "

@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import pathlib
 import sys
@@ -61,9 +60,9 @@ sys.path.insert(0, str(HERE.parent / "tests"))
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
+from _data import BENCH_EXTRA, have  # noqa: E402
 
 import crowdsync as cs  # noqa: E402
-from _data import BENCH_EXTRA, have  # noqa: E402
 from crowdsync._xla import machine_line  # noqa: E402
 
 FPS = 60.0

@@ -8,15 +8,15 @@ tracks) and crowdsync's :func:`crowdsync.synchronize`. The character is posed fr
 clips' normalized poses on the common joint set and measured with the GMD foot-skating
 ratio and the mean contact sliding speed.
 
-**Clips.** Every take is read with :func:`crowdsync.read_bvh` and moved down by the
+**Clips.** Every take is read with :func:`crowdsync.motion.read_bvh` and moved down by the
 contact detector's floor estimate of the whole take, so every clip's floor is y = 0. Walks
-and runs are cut to one cycle with :func:`crowdsync.extract_cycle` from a *right*-foot
+and runs are cut to one cycle with :func:`crowdsync.motion.extract_cycle` from a *right*-foot
 strike (``foot="right"``: every loop starts at a right heel strike, the authoring
 convention that normalized-time sync relies on; Unity asks for foot contacts at the same
 normalized times), marked cyclic; the other clips are fixed segments (table
 ``SEGMENTS``), non-cyclic except the stand. Phases come from
-:func:`crowdsync.detect_phases` with its default thresholds and ``floor=0``, poses are
-normalized and reduced to :data:`crowdsync.COMMON_JOINTS`. The stand (the library's
+:func:`crowdsync.motion.detect_phases` with its default thresholds and ``floor=0``, poses are
+normalized and reduced to :data:`crowdsync.pose.COMMON_JOINTS`. The stand (the library's
 neutral clip, which takes whatever weight the actions leave) is the quiet standing at the
 end of 02_04 (3.25-4.0 s, one ``DS`` phase, joints moving 0.1 m/s on average), looped.
 
@@ -63,17 +63,17 @@ methods. The toes are measured. The window runs from the request to 0.5 s after 
 frame where, in any method or mode, more than one motion (the stand included) has
 weight; every method and mode is measured on the same window. Root motion: each slot's
 root velocity and turn rate are scaled by its time-warp speed dτ/dt before blending (a
-clip played slower moves slower; ``baselines.pose``, ``cs.animate_library(speeds=)``); the
+clip played slower moves slower; ``baselines.pose``, ``cs.pose.animate_library(speeds=)``); the
 ablation with the root at the clips' own speeds (``speeds`` = 1) is in the JSON.
 Every 20 fps interval is also put in one frame category by what its frames blend
 (``blend, other phase``: two actions with weight whose support phases differ; ``blend,
 same phase``; ``with the stand``; ``one motion``), per method, so the skating can be
 traced to shifted steps.
 
-**The constraint stage** (:func:`crowdsync.constrain_clip`, the same parameters for every
+**The constraint stage** (:func:`crowdsync.pose.constrain_clip`, the same parameters for every
 method): each method's posed character also goes through the support constraints after
 blending. The baselines' locks come from contacts detected on their own blended pose
-(:func:`crowdsync.contact_support`: what an engine without phase synchronization can do);
+(:func:`crowdsync.pose.contact_support`: what an engine without phase synchronization can do);
 crowdsync's from its synchronized support (``Timeline.support``), contacts filling in
 where the support is ``FL`` and (as ``"union"``) on frames where the neutral stand is blended
 in, since the stand is not part of the synchronized support (``--no-stand-contacts``: only
@@ -125,7 +125,6 @@ import json
 import math
 import os
 import pathlib
-import platform
 import sys
 import time
 
@@ -134,11 +133,12 @@ import numpy as np
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-import crowdsync as cs  # noqa: E402
 import baselines as B  # noqa: E402
-from crowdsync.motion._pose import COMMON_PARENTS  # noqa: E402
 from _data import missing_clip  # noqa: E402
+
+import crowdsync as cs  # noqa: E402
 from crowdsync._xla import machine  # noqa: E402
+from crowdsync.pose._positions import COMMON_PARENTS  # noqa: E402
 
 DEFAULT_MOCAP = pathlib.Path(os.environ.get("CROWDSYNC_MOCAP", HERE.parents[1] / "shared" / "mocap"))
 FPS = 60.0
@@ -256,7 +256,7 @@ def load_clips(mocap: pathlib.Path, names) -> tuple[dict, dict]:
             path = mocap / f"{rel}.bvh"
             if not path.exists():
                 raise missing_clip(path)
-            m = cs.read_bvh(path)
+            m = cs.motion.read_bvh(path)
             takes[rel] = (B.on_floor(m), B.floor_of(m))
         return takes[rel]
 
@@ -439,7 +439,7 @@ def skating_by_frame(pb: B.Playback, library, positions, frames: slice, eps: flo
     An interval (20 fps: frames ``3i .. 3i+3`` of the window) takes the first category in
     :data:`CATEGORIES` order that any of its frames has.
     """
-    sk = cs.skating_ratio(np.asarray(positions)[frames], FPS, B.COMMON_FEET, floor=FLOOR).skating
+    sk = cs.pose.skating_ratio(np.asarray(positions)[frames], FPS, B.COMMON_FEET, floor=FLOOR).skating
     w = pb.weight[frames] > eps
     ph = phases_of(pb, library)[frames]
     two = w.sum(1) >= 2
@@ -459,7 +459,7 @@ LOCK_PARAMS = None
 """The constraint stage's parameters, the same for every method (None: the library's
 defaults; ``--lock NAME=VALUE`` changes them)."""
 
-LEGS = cs.make_leg_joints(B.COMMON_FEET, COMMON_PARENTS)
+LEGS = cs.pose.make_leg_joints(B.COMMON_FEET, COMMON_PARENTS)
 """The common joint set's legs, for the constraint stage."""
 
 
@@ -479,18 +479,18 @@ def locked(pb: B.Playback, positions, frames: slice, scale: float, params=None,
            contacts: str = SUPPORT_CONTACTS) -> dict:
     """The constraint stage on one playback: crowdsync's locks driven by its synchronized
     support (``Timeline.support``; ``contacts`` says where detected contacts add to it), a
-    baseline's by contacts detected on its blended pose (:func:`crowdsync.contact_support`).
-    Measured on ``frames``: GMD at both datums and :func:`crowdsync.constraint_metrics`."""
+    baseline's by contacts detected on its blended pose (:func:`crowdsync.pose.contact_support`).
+    Measured on ``frames``: GMD at both datums and :func:`crowdsync.pose.constraint_metrics`."""
     tl = pb.timeline
     kw = dict(support=np.asarray(tl.support), contacts=contacts) if tl is not None else {}
     if tl is not None and STAND_CONTACTS:
         kw["union"] = np.asarray(pb.neutral) > 1e-3
     params = LOCK_PARAMS if params is None else params
-    out, rep = cs.constrain_clip(positions, LEGS, dt=1.0 / FPS, scale=scale, params=params, **kw)
+    out, rep = cs.pose.constrain_clip(positions, LEGS, dt=1.0 / FPS, scale=scale, params=params, **kw)
     out = np.asarray(out)
     return dict(B.measure(out, FPS, frames=frames), window=B.measure(out, FPS, frames=frames, floor=None),
                 driver="support" if tl is not None else "contacts",
-                **cs.constraint_metrics(positions, out, rep, FPS, LEGS, frames))
+                **cs.pose.constraint_metrics(positions, out, rep, FPS, LEGS, frames))
 
 
 def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: str = "first",
@@ -758,7 +758,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--join-vote", action="store_true",
                     help="crowdsync's join_vote option: a one-shot joining at a step's start plays its own durations")
     ap.add_argument("--lock", nargs="+", default=[], metavar="NAME=VALUE",
-                    help="constraint-stage parameters (crowdsync.ConstraintParams), the same for every method")
+                    help="constraint-stage parameters (crowdsync.pose.ConstraintParams), the same for every method")
     ap.add_argument("--no-stand-contacts", dest="stand_contacts", action="store_false",
                     help="crowdsync's lock: no detected contacts where the neutral stand is blended in")
     ap.add_argument("--datum", choices=("floor", "window"), default="floor",
@@ -786,7 +786,7 @@ def main(argv=None):
     STAND_CONTACTS = args.stand_contacts
     try:
         lock = {k: float(v) for k, v in (a.split("=", 1) for a in args.lock)}
-        LOCK_PARAMS = cs.ConstraintParams(**lock) if lock else None
+        LOCK_PARAMS = cs.pose.ConstraintParams(**lock) if lock else None
     except (ValueError, TypeError) as e:
         ap.error(f"--lock: {args.lock}: {e}")
     FLOOR = None if args.datum == "window" else 0.0
@@ -900,7 +900,7 @@ def main(argv=None):
         by_crowdsync_join=by_join_modes[primary], by_crowdsync_join_modes=by_join_modes,
         crowdsync_delays=delays_modes[primary], crowdsync_delays_modes=delays_modes,
         constraint_stage=stage, constraint_targets=stage_t,
-        constraint_params=dataclasses.asdict(cs.ConstraintParams()),
+        constraint_params=dataclasses.asdict(cs.pose.ConstraintParams()),
         run_time_s=elapsed, load_time_s=t_load, machine=machine())
     (args.out / "foot_skating.json").write_text(json.dumps(doc, indent=1, default=float))
     plot(results, overall, overall_modes, primary, args.out / "foot_skating.png")

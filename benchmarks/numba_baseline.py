@@ -42,10 +42,28 @@ import time
 import numba
 import numpy as np
 from numba import prange
-
-from numpy_baseline import (ACTIVE, BOUNDARY_EPS, CLAMPED, CUT, DROPPED, DS, ERR, FREE, LEAVING, LS,
-                            MAX_BOUNDARIES, OVERFLOW, PENDING, RELEASED, RESET, RS, STOP_IGNORED,
-                            STOPPING, PENDING_FLAG, clip_tables)
+from numpy_baseline import (
+    ACTIVE,
+    BOUNDARY_EPS,
+    CLAMPED,
+    CUT,
+    DROPPED,
+    DS,
+    ERR,
+    FREE,
+    LEAVING,
+    LS,
+    MAX_BOUNDARIES,
+    OVERFLOW,
+    PENDING,
+    PENDING_FLAG,
+    RELEASED,
+    RESET,
+    RS,
+    STOP_IGNORED,
+    STOPPING,
+    clip_tables,
+)
 
 State = collections.namedtuple("State", [
     # per slot [N, A]

@@ -42,9 +42,9 @@ sys.path.insert(0, str(HERE))
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
+from crowd_budget import DT, dense_commands, frame_events, make_traffic  # noqa: E402
 
 import crowdsync as cs  # noqa: E402
-from crowd_budget import DT, dense_commands, frame_events, make_traffic  # noqa: E402
 from crowdsync._xla import machine_line  # noqa: E402
 
 

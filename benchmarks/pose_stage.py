@@ -4,13 +4,13 @@ Both pose ``N`` characters of the built-in library (18 joints) from one crowd fr
 ``A`` = 4 slots plus the neutral clip (random clips, motion times and weights, the same
 for both), in one jitted call each:
 
-* ``rotations``: :func:`crowdsync.pose_frame` (sample two frames per slot, blend the
+* ``rotations``: :func:`crowdsync.pose.pose_frame` (sample two frames per slot, blend the
   local rotations with ``refine`` Markley steps, root integration, FK);
-* ``pose_frame``: the same through :func:`crowdsync.pose_frame` from host arrays (its
+* ``pose_frame``: the same through :func:`crowdsync.pose.pose_frame` from host arrays (its
   argument checks and conversions included; ``rotations`` is its jitted core on device
   arrays);
 * ``positions``: the position stage per frame (``sample_library``, ``blend_poses``,
-  ``blend_root``, ``integrate_root``, ``to_world``), what :func:`crowdsync.animate_library`
+  ``blend_root``, ``integrate_root``, ``to_world``), what :func:`crowdsync.pose.animate_library`
   does per frame.
 
 Compile time apart; run time the median of ``--repeats`` calls after a warm-up, with
@@ -22,7 +22,7 @@ each of its named stages and jitted alone (``sample + blend``: weights, speeds, 
 gathered table rows and the blended local rotations; ``+ root + FK``; ``pose``: the whole
 kernel with its outputs; a cut after the sampling alone would copy every sample out as
 an output of its own, which the kernel does not do, so there is none),
-the support constraints alone (:func:`crowdsync.apply_support_constraints` on the posed
+the support constraints alone (:func:`crowdsync.pose.apply_support_constraints` on the posed
 crowd, a random support), pose + constraints in one jitted call, and the same two with
 the previous kernel (``vmapped``: the per-character ``vmap`` of the quaternion blend and
 matrix FK, kept as the reference the batch-first kernel is tested against). Each row:
@@ -48,10 +48,10 @@ HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import crowdsync as cs  # noqa: E402
-from crowdsync.motion import _pose as P  # noqa: E402
-from crowdsync.motion import _rigpose as RP  # noqa: E402
 from crowdsync._xla import machine  # noqa: E402
-from crowdsync.motion import _constraints as C  # noqa: E402
+from crowdsync.pose import _constraints as C  # noqa: E402
+from crowdsync.pose import _positions as P  # noqa: E402
+from crowdsync.pose import _rigpose as RP  # noqa: E402
 
 
 class _Frame:
@@ -142,19 +142,19 @@ def stage_table(rig, lib, ns, repeats, refine):
     print(f"load average before: {os.getloadavg()}")
     print(f"{'N':>7} {'stage':>30} {'wall ms':>9} {'cpu ms':>9}")
     ks, both, both_v = stage_kernels(refine)
-    legs = cs.make_leg_joints(rig.feet, rig.parents, rig.root)
+    legs = cs.pose.make_leg_joints(rig.feet, rig.parents, rig.root)
     out = []
     for n in ns:
         rng = np.random.default_rng(1)
         fr = crowd_frame(rng, n, 4, lib)
         fa = [jnp.asarray(getattr(fr, k)) for k in ("clip", "motion_time", "weight", "neutral", "neutral_time", "rate")]
-        st = cs.init_pose_state(4, n, root_xz=rng.normal(size=(n, 2)), heading=rng.uniform(-3, 3, n))
+        st = cs.pose.init_pose_state(4, n, root_xz=rng.normal(size=(n, 2)), heading=rng.uniform(-3, 3, n))
         st = st._replace(started=jnp.ones((n,), bool), clip=fa[0], motion_time=fa[1] - 1 / 60)
         sc = jnp.asarray(rng.uniform(0.8, 1.0, n), jnp.float32)
         dt = jnp.float32(1 / 60)
         args = (rig, st, fa, dt, sc, jnp.zeros((n, 2)), jnp.zeros((n,)))
         _, p = ks["pose"](*args)
-        cst = cs.init_constraints(p.positions, legs)
+        cst = cs.pose.init_constraints(p.positions, legs)
         support = jnp.asarray(rng.integers(0, 4, n), jnp.int8)
         cst, _, _ = C._crowd_step(cst, p.positions, support, legs, C.ConstraintParams(), dt, sc, "none")
         pos = p.positions + 0.005
@@ -180,16 +180,16 @@ def main(argv=None):
     args = ap.parse_args(argv)
     print(machine())
     lib = cs.builtin_library()
-    rig = cs.make_rig_library(lib)
-    plib = cs.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
+    rig = cs.pose.make_rig_library(lib)
+    plib = cs.pose.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
     rng = np.random.default_rng(0)
     a = 4
     print(f"{'N':>7} {'stage':>10} {'compile s':>10} {'ms/frame':>10} {'chars*frames/s':>15} {'ratio':>7}")
     for n in args.n:
         fr = crowd_frame(rng, n, a, lib)
-        state = cs.init_pose_state(a, n)
+        state = cs.pose.init_pose_state(a, n)
         t = time.perf_counter()
-        jax.block_until_ready(cs.pose_frame(rig, state, fr, 1 / 60, refine=args.refine))
+        jax.block_until_ready(cs.pose.pose_frame(rig, state, fr, 1 / 60, refine=args.refine))
         c_rot = time.perf_counter() - t
         ids = jnp.asarray(np.concatenate([np.maximum(fr.clip, 0), np.full((n, 1), lib.neutral)], 1), jnp.int32)
         taus = jnp.asarray(np.concatenate([fr.motion_time, fr.neutral_time[:, None]], 1))
@@ -204,7 +204,7 @@ def main(argv=None):
                                       refine=args.refine),
                lambda: position_stage(plib, ids, taus, w, xz, th, jnp.float32(1 / 60), sc)]
         rows = [("rotations", c_rot), ("positions", c_pos), ("pose_frame", c_rot)]
-        fns.append(lambda: cs.pose_frame(rig, state, fr, 1 / 60, refine=args.refine))
+        fns.append(lambda: cs.pose.pose_frame(rig, state, fr, 1 / 60, refine=args.refine))
         med = timed_together(fns, args.repeats)
         pos = med[1]
         for (name, c), r in zip(rows, med):

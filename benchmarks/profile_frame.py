@@ -30,7 +30,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import crowdsync as cs  # noqa: E402
-from crowdsync import _crowd  # noqa: E402
+from crowdsync._engine import crowd as _crowd  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(__file__))
 from crowd_budget import DT, dense_commands, frame_events, machine, make_traffic  # noqa: E402

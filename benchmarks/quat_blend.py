@@ -3,7 +3,7 @@
 For each spread ``s`` (radians), draws ``--sets`` weighted sets of ``K`` rotations
 (``K`` uniform in 2..8, Dirichlet(1) weights, every rotation within ``s / 2`` of a random
 centre, so all within ``s`` of one another, random signs) and measures the geodesic angle
-between :func:`crowdsync.motion._quat.quat_blend` (``refine`` = 0, 1, 2; in float64 on the
+between :func:`crowdsync._geometry.quat.quat_blend` (``refine`` = 0, 1, 2; in float64 on the
 host, and in float32 under ``jax.jit``) and the float64 unit eigenvector of the largest
 eigenvalue of ``M = Σ wᵢ qᵢ qᵢᵀ``. Prints the maximum and the 99th percentile.
 
@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from crowdsync.motion import _quat as Q
+from crowdsync._geometry import quat as Q
 
 
 def random_sets(rng, n, spread, kmax=8):

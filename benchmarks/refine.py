@@ -54,11 +54,11 @@ sys.path.insert(0, str(HERE))
 if "--x64" in sys.argv:
     os.environ["JAX_ENABLE_X64"] = "1"
 
+import foot_skating as FS  # noqa: E402
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import crowdsync as cs  # noqa: E402
-import foot_skating as FS  # noqa: E402
 
 TARGET = 0.30
 KNOT_TOL = 1e-6

@@ -6,7 +6,7 @@ character, A/2 starts in each character's first second) in two subprocesses:
 * ``1 device``: the default CPU backend (XLA splits each fusion over its intra-op threads);
 * ``2 devices``: ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, the state and
   every command batch sharded ``P("chars")`` over a ``("chars",)`` mesh with
-  ``crowdsync._shard`` (``make_mesh``, ``shard_state``, ``shard_commands``).
+  ``crowdsync._engine.shard`` (``make_mesh``, ``shard_state``, ``shard_commands``).
 
 Both report compile time apart, median and p95 ms per frame (``block_until_ready``), and
 a checksum of the last frames so that one can see the two runs computed the same thing.
@@ -39,10 +39,10 @@ def worker(n: int, slots: int, frames: int, warmup: int, sharded: bool) -> dict:
     sys.path.insert(0, str(HERE))
     import jax
     import numpy as np
+    from crowd_budget import DT, dense_commands, frame_events, make_traffic
 
     import crowdsync as cs
-    from crowd_budget import DT, dense_commands, frame_events, make_traffic
-    from crowdsync._shard import make_mesh, shard_commands, shard_state
+    from crowdsync._engine.shard import make_mesh, shard_commands, shard_state
 
     lib = cs.builtin_library()
     total = warmup + frames

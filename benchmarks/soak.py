@@ -41,16 +41,15 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import pathlib
-import platform
 import sys
 import time
 
-import crowdsync as cs  # noqa: F401  (applies the XLA:CPU flags before JAX starts)
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+import crowdsync as cs  # noqa: F401  (applies the XLA:CPU flags before JAX starts)
 from crowdsync._xla import machine  # noqa: E402
 
 HERE = pathlib.Path(__file__).resolve().parent

@@ -29,21 +29,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 import sys
-import platform
 import time
 
-import crowdsync  # noqa: F401  (applies the XLA:CPU flags before JAX starts)
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from crowdsync._warp import refine_warp, step_warp
+import crowdsync  # noqa: F401  (applies the XLA:CPU flags before JAX starts)
+from crowdsync._engine.warp import refine_warp, step_warp
+
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))  # the float64 reference
-from crowdsync._xla import machine  # noqa: E402
 from reference import ref_optimum  # noqa: E402
+
+from crowdsync._xla import machine  # noqa: E402
 
 HERE = pathlib.Path(__file__).resolve().parent
 

@@ -32,6 +32,7 @@ sys.path.insert(0, str(HERE))
 
 import baselines as B  # noqa: E402
 import foot_skating as fs  # noqa: E402
+
 from crowdsync._xla import machine  # noqa: E402
 
 EPS_W = 1e-6  # a slot "has weight" above this

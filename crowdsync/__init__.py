@@ -1,141 +1,87 @@
 """crowdsync: support-phase synchronization of blended motions for crowds, on JAX.
 
-The public API is this module; everything else is private.
+This module is the synchronizer's public API: the phase algebra, clips, the crowd engine
+(:class:`Crowd`), the per-character timeline (:func:`synchronize`), events, the warp and
+the layered weights. The second audience has namespaces of its own:
+:mod:`crowdsync.motion` (files to clips), :mod:`crowdsync.pose` (posing, support
+constraints, foot-skating metrics), :mod:`crowdsync.tracks` (simulator tracks) and
+:mod:`crowdsync.export` (BVH, glTF, play tables); :mod:`crowdsync.plot` draws.
+
+The names are listed, with the module each comes from, in ``crowdsync/__init__.pyi`` (what a
+type checker and the documentation read). Each loads on first use, so ``import
+crowdsync`` costs no JAX import and the ``crowdsync`` command answers ``--help`` and bad
+arguments at once.
 """
 
-from ._args import answer_early as _answer_early
+from __future__ import annotations
 
-_answer_early()  # the `crowdsync` command: --help and usage errors answer before JAX loads
-from . import _xla  # noqa: E402, F401  (XLA flags and compile cache, before JAX computes)
-from ._algebra import COMBINE_TABLE as COMBINE_TABLE
-from ._algebra import Phase as Phase
-from ._algebra import combine as combine
-from ._algebra import combine_all as combine_all
-from ._algebra import compatible as compatible
-from .motion._asfamc import read_asf_amc as read_asf_amc
-from .motion._bvh import MotionFileError as MotionFileError
-from .motion._bvh import parse_bvh as parse_bvh
-from .motion._bvh import read_bvh as read_bvh
-from .motion._constraints import ConstraintParams as ConstraintParams
-from .motion._constraints import ConstraintReport as ConstraintReport
-from .motion._constraints import ConstraintState as ConstraintState
-from .motion._constraints import LegJoints as LegJoints
-from .motion._constraints import apply_support_constraints as apply_support_constraints
-from .motion._constraints import compare_locks as compare_locks
-from .motion._constraints import constrain_clip as constrain_clip
-from .motion._constraints import constraint_metrics as constraint_metrics
-from .motion._constraints import contact_support as contact_support
-from .motion._constraints import init_constraints as init_constraints
-from .motion._constraints import lock_table as lock_table
-from .motion._constraints import make_leg_joints as make_leg_joints
-from .motion._contacts import ContactCalibration as ContactCalibration
-from .motion._contacts import calibrate_contacts as calibrate_contacts
-from .motion._contacts import contact_agreement as contact_agreement
-from .motion._contacts import detect_contacts as detect_contacts
-from .motion._contacts import detect_phases as detect_phases
-from .motion._contacts import displacement_contacts as displacement_contacts
-from .motion._contacts import extract_cycle as extract_cycle
-from .motion._contacts import format_phases as format_phases
-from .motion._contacts import phases_from_contacts as phases_from_contacts
-from .motion._contacts import plot_phases as plot_phases
-from .motion._contacts import print_phases as print_phases
-from .motion._contacts import soft_contacts as soft_contacts
-from .motion._export import write_bvh as write_bvh
-from .motion._write import export_characters as export_characters
-from .motion._gltf import write_gltf as write_gltf
-from .motion._generate import builtin_clips as builtin_clips
-from .motion._generate import builtin_contacts as builtin_contacts
-from .motion._generate import builtin_library as builtin_library
-from .motion._generate import builtin_motions as builtin_motions
-from .motion._ik import LegSolution as LegSolution
-from .motion._ik import two_bone_ik as two_bone_ik
-from .motion._metrics import SkatingRatio as SkatingRatio
-from .motion._metrics import SlidingSpeed as SlidingSpeed
-from .motion._metrics import skating_ratio as skating_ratio
-from .motion._metrics import sliding_speed as sliding_speed
-from .motion._pose import COMMON_JOINTS as COMMON_JOINTS
-from .motion._pose import Pose as Pose
-from .motion._pose import PoseLibrary as PoseLibrary
-from .motion._pose import animate as animate
-from .motion._pose import animate_library as animate_library
-from .motion._pose import blend_poses as blend_poses
-from .motion._pose import common_joints as common_joints
-from .motion._pose import integrate_root as integrate_root
-from .motion._pose import make_pose_library as make_pose_library
-from .motion._pose import sample_library as sample_library
-from .motion._pose import sample_pose as sample_pose
-from .motion._pose import to_world as to_world
-from .motion._rig import local_rotations_from_positions as local_rotations_from_positions
-from .motion._rig import rotations_fk as rotations_fk
-from .motion._rigpose import PoseState as PoseState
-from .motion._rigpose import RigLibrary as RigLibrary
-from .motion._rigpose import RigPose as RigPose
-from .motion._rigpose import init_pose_state as init_pose_state
-from .motion._rigpose import make_rig_library as make_rig_library
-from .motion._rigpose import pose_frame as pose_frame
-from .motion._rigpose import pose_frames as pose_frames
-from ._population import ColumnPool as ColumnPool
-from ._shard import make_mesh as make_mesh
-from ._shard import shard_commands as shard_commands
-from ._shard import shard_state as shard_state
-from .motion._skeleton import NormalizedMotion as NormalizedMotion
-from .motion._skeleton import find_feet as find_feet
-from .motion._skeleton import leg_length as leg_length
-from .motion._skeleton import mirror_motion as mirror_motion
-from .motion._skeleton import normalize as normalize
-from ._codes import Anomaly as Anomaly
-from ._codes import Footstep as Footstep
-from ._codes import SlotStatus as SlotStatus
-from ._codes import anomaly_flags as anomaly_flags
-from ._controller import LocomotionController as LocomotionController
-from ._controller import blend_speed as blend_speed
-from ._naive import naive_times as naive_times
-from ._table import read_play_table as read_play_table
-from ._table import write_play_table as write_play_table
-from ._tracks import TrackPlay as TrackPlay
-from ._tracks import Tracks as Tracks
-from ._tracks import from_simulator as from_simulator
-from ._tracks import play_tracks as play_tracks
-from ._tracks import read_jupedsim as read_jupedsim
-from ._tracks import read_tracks as read_tracks
-from ._tracks import to_simulator as to_simulator
-from ._tracks import tracks_from_samples as tracks_from_samples
-from ._tracks import write_tracks as write_tracks
-from ._crowd import Crowd as Crowd
-from ._crowd import CrowdConfig as CrowdConfig
-from ._fast import available as fast_path_available
-from ._fast import reason as fast_path_reason
-from ._events import EventKind as EventKind
-from ._events import Events as Events
-from ._events import FrameEvents as FrameEvents
-from ._events import frame_events as frame_events
-from ._events import stack_events as stack_events
-from ._events import to_commands as to_commands
-from ._state import CharState as CharState
-from ._state import CrowdState as CrowdState
-from ._state import Commands as Commands
-from ._state import Frame as Frame
-from ._state import Params as Params
-from ._state import StepRecord as StepRecord
-from .motion._motion import FootJoints as FootJoints
-from .motion._motion import Motion as Motion
-from ._sequence import Clip as Clip
-from ._sequence import ClipLibrary as ClipLibrary
-from ._sequence import LibraryArrays as LibraryArrays
-from ._sequence import make_clip as make_clip
-from ._timeline import CommandResult as CommandResult
-from ._timeline import Reset as Reset
-from ._timeline import Start as Start
-from ._timeline import Stop as Stop
-from ._timeline import Timeline as Timeline
-from ._timeline import synchronize as synchronize
-from ._warp import RefineResult as RefineResult
-from ._warp import acceleration_integral as acceleration_integral
-from ._warp import hermite_warp as hermite_warp
-from ._warp import refine_warp as refine_warp
-from ._warp import smooth_warp as smooth_warp
-from ._warp import step_warp as step_warp
-from ._warp import warp_tangents as warp_tangents
-from ._weights import layered_weights as layered_weights
+import ast as _ast
+import importlib as _importlib
+import pathlib as _pathlib
+import warnings as _warnings
 
-__version__ = "0.1.0"
+from . import _xla
+
+_xla.apply_flags()  # XLA reads its flags when JAX starts a backend: set them before anything computes
+
+__version__ = "0.3.0"
+
+
+def _read_stub() -> dict[str, tuple[str, str]]:
+    """``{public name: (module, name there)}`` from the explicit re-exports in ``__init__.pyi``."""
+    tree = _ast.parse((_pathlib.Path(__file__).with_suffix(".pyi")).read_text(encoding="utf-8"))
+    table = {}
+    for node in tree.body:
+        if isinstance(node, _ast.ImportFrom):
+            for alias in node.names:
+                table[alias.asname or alias.name] = ("." * node.level + (node.module or ""), alias.name)
+    return table
+
+
+_NAMES = _read_stub()
+__all__ = sorted(n for n in _NAMES if n not in ("export", "motion", "plot", "pose", "tracks"))
+
+# Names that lived at the top level until 0.2: they keep working, with a warning, for one
+# release (removed in 0.4).
+_MOVED = {
+    "motion": (
+        "FootJoints Motion MotionFileError parse_bvh read_bvh read_asf_amc NormalizedMotion find_feet "
+        "leg_length mirror_motion normalize ContactCalibration calibrate_contacts contact_agreement "
+        "detect_contacts detect_phases displacement_contacts extract_cycle format_phases "
+        "phases_from_contacts plot_phases print_phases soft_contacts builtin_clips builtin_contacts "
+        "builtin_motions"),
+    "pose": (
+        "PoseState RigLibrary RigPose init_pose_state make_rig_library pose_frame pose_frames COMMON_JOINTS "
+        "Pose PoseLibrary animate animate_library blend_poses common_joints integrate_root "
+        "make_pose_library sample_library sample_pose to_world ConstraintParams ConstraintReport "
+        "ConstraintState LegJoints apply_support_constraints compare_locks constrain_clip "
+        "constraint_metrics contact_support init_constraints lock_table make_leg_joints LegSolution "
+        "two_bone_ik SkatingRatio SlidingSpeed skating_ratio sliding_speed "
+        "local_rotations_from_positions rotations_fk"),
+    "tracks": (
+        "TrackPlay Tracks from_simulator play_tracks read_jupedsim read_tracks to_simulator "
+        "tracks_from_samples write_tracks"),
+    "export": "write_bvh write_gltf export_characters read_play_table write_play_table",
+}
+_MOVED_TO = {name: space for space, names in _MOVED.items() for name in names.split()}
+
+
+def __getattr__(name: str):
+    if name in _NAMES:
+        module, attr = _NAMES[name]
+        if module == ".":  # a namespace: crowdsync.motion, crowdsync.pose, ...
+            value = _importlib.import_module(f"{__name__}.{attr}")
+        else:
+            value = getattr(_importlib.import_module(module, __name__), attr)
+        globals()[name] = value
+        return value
+    if name in _MOVED_TO:
+        space = _MOVED_TO[name]
+        _warnings.warn(f"crowdsync.{name} is now crowdsync.{space}.{name}; the top-level name is "
+                       "removed in crowdsync 0.4", DeprecationWarning, stacklevel=2)
+        return getattr(_importlib.import_module(f"{__name__}.{space}"), name)
+    raise AttributeError(f"module 'crowdsync' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted([*_NAMES, "__version__"])

@@ -1,7 +1,8 @@
 """JAX settings crowdsync applies when it is imported: XLA:CPU flags and a compile cache.
 
-Both are applied by ``import crowdsync`` (library use and the command line alike), before
-crowdsync runs anything:
+The flags are set by ``import crowdsync`` (library use and the command line alike), which
+imports no JAX; the cache is turned on when crowdsync's engine first loads (the first use of
+a name that needs JAX), before crowdsync compiles anything:
 
 * **XLA:CPU flags.** jax/jaxlib 0.10.x route small reductions on XLA:CPU through YNNPACK
   fusions that measured about 20x slower for the crowd kernels (jax-ml/jax#37465). Unless
@@ -109,14 +110,16 @@ def cached_kernels(folder: str | os.PathLike | None) -> int:
         return 0
 
 
+CACHE_DIR: str | None = None
+"""The compile-cache folder in use once crowdsync's engine is loaded (None: off or not yet)."""
+
+
 def apply() -> str | None:
     """Applies the flags and the compile cache; returns the cache folder (or None)."""
+    global CACHE_DIR
     apply_flags()
-    return enable_compilation_cache()
-
-
-CACHE_DIR = apply()
-"""The compile-cache folder in use after ``import crowdsync`` (None: off)."""
+    CACHE_DIR = enable_compilation_cache()
+    return CACHE_DIR
 
 
 def machine() -> dict:

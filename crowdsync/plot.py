@@ -21,7 +21,7 @@ figure or saved on their own::
 * :func:`plot_budget`: milliseconds per frame against the number of characters, with the
   60 fps budget line.
 
-Phase colours are those of :func:`crowdsync.plot_phases` (``DS`` blue, ``RS`` orange,
+Phase colours are those of :func:`crowdsync.motion.plot_phases` (``DS`` blue, ``RS`` orange,
 ``LS`` green, ``FL`` lilac); ``ERR`` (a right-foot support blended with a left-foot one:
 never planned by crowdsync, what a naive crossfade shows) is red. Functions that compare
 versions of a character take them as a mapping ``{label: data}``, in drawing order, so a
@@ -35,10 +35,18 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ._algebra import Phase
-from .motion._contacts import PHASE_COLORS as _CONTACT_COLORS
-from .motion._metrics import (GMD_HEIGHT, GMD_RATE, GMD_SPEED, GMD_WINDOW, _foot_indices, _window_mean,
-                              skating_ratio, sliding_speed)
+from ._engine.algebra import Phase
+from .motion import PHASE_COLORS as _CONTACT_COLORS
+from .pose import (
+    GMD_HEIGHT,
+    GMD_RATE,
+    GMD_SPEED,
+    GMD_WINDOW,
+    foot_indices,
+    skating_ratio,
+    sliding_speed,
+    window_mean,
+)
 
 PHASE_COLORS = {**{int(k): v for k, v in _CONTACT_COLORS.items()}, int(Phase.ERR): "#de2d26"}
 """Fill colour of each phase code."""
@@ -63,7 +71,7 @@ def _axes(ax, figsize):
 
 
 def _check_timeline(timeline):
-    from ._timeline import Timeline
+    from ._engine.timeline import Timeline
 
     if not isinstance(timeline, Timeline):
         raise TypeError(f"timeline: expected a crowdsync.Timeline, got {type(timeline).__name__}")
@@ -120,7 +128,7 @@ def plot_timeline(timeline, ax=None, *, title: str | None = None,
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch, Rectangle
 
-    from ._timeline import Start
+    from ._engine.timeline import Start
 
     _check_timeline(timeline)
     tl = timeline
@@ -441,7 +449,7 @@ def plot_feet(positions_sync, positions_naive=None, fps=None, feet=None, ax=None
     speed a planted foot should not have, with the 0.5 m/s sliding speed of the metric.
     Left foot blue, right foot orange; one line style per version (solid, dashed,
     dotted, dash-dot). The legend gives the GMD skating ratio and the mean sliding speed
-    (:func:`crowdsync.skating_ratio`, :func:`crowdsync.sliding_speed`) of each version.
+    (:func:`crowdsync.pose.skating_ratio`, :func:`crowdsync.pose.sliding_speed`) of each version.
 
     Args:
       positions_sync: ``float[F, J, 3]`` world joint positions (metres) with
@@ -449,7 +457,7 @@ def plot_feet(positions_sync, positions_naive=None, fps=None, feet=None, ax=None
         versions (then ``positions_naive`` is None and ``labels`` unused).
       positions_naive: ``float[F', J, 3]`` the same character without it.
       fps: their frame rate.
-      feet: a :class:`crowdsync.FootJoints` or two joint indices (left, right).
+      feet: a :class:`crowdsync.motion.FootJoints` or two joint indices (left, right).
       ax: ``None`` (a new figure with both panels), a pair of ``Axes`` (heights, speeds)
         or one ``Axes`` (the speed panel only).
       floor: the height datum in metres (``None``: the lowest foot height of each version).
@@ -464,8 +472,8 @@ def plot_feet(positions_sync, positions_naive=None, fps=None, feet=None, ax=None
     methods = _methods(positions_sync, positions_naive, labels)
     _check_fps(fps)
     if feet is None:
-        raise ValueError("feet: missing (a crowdsync.FootJoints or two joint indices)")
-    idx = _foot_indices(feet, min(p.shape[1] for p in methods.values()))
+        raise ValueError("feet: missing (a crowdsync.motion.FootJoints or two joint indices)")
+    idx = foot_indices(feet, min(p.shape[1] for p in methods.values()))
     if ax is None:
         fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True, constrained_layout=True)
         ax_h, ax_v = axes
@@ -526,7 +534,7 @@ def plot_footprints(positions: Mapping[str, np.ndarray], fps: float, feet, axes=
       positions: ``{label: float[F, J, 3]}`` world joint positions in metres, in drawing
         order (e.g. synchronized, naive crossfade, ...).
       fps: their frame rate.
-      feet: a :class:`crowdsync.FootJoints` or two joint indices (left, right).
+      feet: a :class:`crowdsync.motion.FootJoints` or two joint indices (left, right).
       axes: a sequence of one ``Axes`` per version (default: a new figure).
       floor: the height datum in metres (``None``: the lowest foot height of each version).
       up_axis: the vertical axis.
@@ -544,7 +552,7 @@ def plot_footprints(positions: Mapping[str, np.ndarray], fps: float, feet, axes=
 
     methods = _methods(positions, None, ())
     _check_fps(fps)
-    idx = _foot_indices(feet, min(p.shape[1] for p in methods.values()))[:2]
+    idx = foot_indices(feet, min(p.shape[1] for p in methods.values()))[:2]
     if isinstance(frames, tuple):
         frames = slice(*frames)
     if frames is not None:
@@ -578,7 +586,7 @@ def plot_footprints(positions: Mapping[str, np.ndarray], fps: float, feet, axes=
         u, w = rel @ along, rel @ across
         contact = h < GMD_HEIGHT
         # Sliding as the GMD metric counts it: fast now and on average over its window.
-        mean = _window_mean(v, max(1, int(round(GMD_WINDOW * float(fps) / GMD_RATE))))
+        mean = window_mean(v, max(1, int(round(GMD_WINDOW * float(fps) / GMD_RATE))))
         for k in range(idx.size):
             col = FOOT_COLORS[k % 2]
             ax.plot(u[:, k], w[:, k], "-", color=col, lw=0.6, alpha=0.5)

@@ -229,7 +229,7 @@ def animate_living(sim: dict, fps: float, *, capacity: int | None = None, config
 
     alive = sim["alive"]
     frames, m = alive.shape
-    ground, _ = cs.from_simulator(np.nan_to_num(sim["pos"]))
+    ground, _ = cs.tracks.from_simulator(np.nan_to_num(sim["pos"]))
     cap = int(capacity or sim["peak"])
     lib = cs.builtin_library()
     ctl = cs.LocomotionController(lib, cap, alive=False, **(config or {}))
@@ -406,7 +406,7 @@ def pose_on_tracks(anim: dict, tracks, agents: np.ndarray, fps: float, *, naive:
 
     lib = anim["library"]
     norms = [c.poses for c in lib.clips]
-    poses = cs.make_pose_library(norms, [c.cyclic for c in lib.clips])
+    poses = cs.pose.make_pose_library(norms, [c.cyclic for c in lib.clips])
     dt = 1.0 / fps
     ids = anim["clip"][agents]
     rate = anim["rate"][agents]
@@ -424,15 +424,15 @@ def pose_on_tracks(anim: dict, tracks, agents: np.ndarray, fps: float, *, naive:
 
     @jax.jit
     def local_pose(ids, taus, w):
-        pose = cs.sample_library(poses, ids, taus)
-        return cs.blend_poses(pose.local, w)
+        pose = cs.pose.sample_library(poses, ids, taus)
+        return cs.pose.blend_poses(pose.local, w)
 
     local = local_pose(jnp.asarray(all_ids, jnp.int32), jnp.asarray(all_taus, jnp.float32),
                        jnp.asarray(w, jnp.float32))
     root = jnp.asarray(np.transpose(tracks[0][:f, agents], (1, 0, 2)), jnp.float32)
     heading = jnp.asarray(np.transpose(tracks[1][:f, agents], (1, 0)), jnp.float32)
     scale = jnp.asarray(anim.get("scale", anim["controller"].scale)[agents], jnp.float32)
-    return np.asarray(cs.to_world(local, root, heading, scale[:, None]))
+    return np.asarray(cs.pose.to_world(local, root, heading, scale[:, None]))
 
 
 def main(argv=None) -> int:
@@ -469,27 +469,27 @@ def main(argv=None) -> int:
     anim = animate(sim, fps, progress=progress)
     rng = np.random.default_rng(args.seed)
     who = np.sort(rng.choice(args.agents, size=min(args.sample, args.agents), replace=False))
-    feet = cs.builtin_motions()["walk"].feet
+    feet = cs.motion.builtin_motions()["walk"].feet
     raw = (sim["pos"], sim["heading"])
     smooth = smooth_tracks(sim["pos"], sim["heading"], fps, anim["controller"].smoothing)
     norm = anim["library"].clips[0].poses  # the skeleton the clips are posed on
-    legs = cs.make_leg_joints(norm.feet, norm.parents)
+    legs = cs.pose.make_leg_joints(norm.feet, norm.parents)
     skating, constraints = {}, {}
     for track_name, tracks in (("smoothed_tracks", smooth), ("raw_tracks", raw)):
         res, posed = {}, {}
         for version, naive in (("sync", False), ("naive", True)):
             pos = posed[version] = pose_on_tracks(anim, tracks, who, fps, naive=naive)
-            res[version] = (pos, cs.skating_ratio(pos, fps, feet, floor=0.0),
-                            cs.sliding_speed(pos, fps, feet, floor=0.0))
+            res[version] = (pos, cs.pose.skating_ratio(pos, fps, feet, floor=0.0),
+                            cs.pose.sliding_speed(pos, fps, feet, floor=0.0))
         skating[track_name] = res
         # The constraint stage on the same tracks: synchronized with the lock its support
         # drives, naive with the lock driven by contacts detected on its pose. The stage
         # anchors the root on the planted foot and restores the track while no foot is
         # planted; drift_max_m says how far a character left its agent's track.
         t1 = time.perf_counter()
-        locks = cs.compare_locks(posed["sync"], anim["support"][who], posed["naive"], legs, dt=1.0 / fps,
+        locks = cs.pose.compare_locks(posed["sync"], anim["support"][who], posed["naive"], legs, dt=1.0 / fps,
                                  scale=anim["controller"].scale[who], feet=feet)
-        constraints[track_name] = cs.lock_table(locks)
+        constraints[track_name] = cs.pose.lock_table(locks)
         constraints[track_name]["wall_s"] = time.perf_counter() - t1
         if track_name == "smoothed_tracks":
             con_s = locks["synchronized"]["lock"]["positions"]
@@ -538,8 +538,8 @@ def main(argv=None) -> int:
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     # A representative agent: the median of the sample for the skating gain of the
     # constrained pair (not a best case).
-    gain = (cs.skating_ratio(con_n, fps, feet, floor=0.0).ratio
-            - cs.skating_ratio(con_s, fps, feet, floor=0.0).ratio)
+    gain = (cs.pose.skating_ratio(con_n, fps, feet, floor=0.0).ratio
+            - cs.pose.skating_ratio(con_s, fps, feet, floor=0.0).ratio)
     i = int(np.argsort(gain, kind="stable")[(gain.size - 1) // 2])
     fig = csplot.plot_feet({"synchronized": pos_s[i], "naive crossfade": pos_n[i],
                             "synchronized + support lock": con_s[i], "naive + contact lock": con_n[i]},

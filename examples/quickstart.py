@@ -26,5 +26,5 @@ norms, cyclic = [c.poses for c in lib.clips], [c.cyclic for c in lib.clips]
 ids = np.concatenate([np.maximum(tl.clip, 0), np.full((len(tl.clip), 1), lib.neutral)], 1)
 taus = np.concatenate([tl.motion_time, (tl.frame_time % lib["idle"].total)[:, None]], 1)
 weights = np.concatenate([np.where(tl.clip >= 0, tl.weight, 0.0), tl.neutral[:, None]], 1)
-positions = cs.animate(norms, ids, taus, weights, 1 / 60, 0.86, cyclic=cyclic)   # float32[F, J, 3], metres
-print("foot-skating ratio:", float(cs.skating_ratio(positions, 60, norms[0].feet, floor=0.0).ratio))
+positions = cs.pose.animate(norms, ids, taus, weights, 1 / 60, 0.86, cyclic=cyclic)   # float32[F, J, 3], metres
+print("foot-skating ratio:", float(cs.pose.skating_ratio(positions, 60, norms[0].feet, floor=0.0).ratio))

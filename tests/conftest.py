@@ -42,7 +42,7 @@ def both_backends(request):
     """Runs a module's tests on both crowd engines: the XLA engine (``CROWDSYNC_FAST=0``:
     ``backend="auto"`` falls back to it) and the compiled CPU frame (skipped where it is not
     available). Opt in with ``pytestmark = pytest.mark.usefixtures("both_backends")``."""
-    from crowdsync import _fast
+    from crowdsync._engine import fast as _fast
 
     with pytest.MonkeyPatch.context() as mp:
         if request.param == "xla":

@@ -69,24 +69,24 @@ def walk_run_crowd(scale, root_xz, heading, fps=FPS):
     """``(rig, pose, scale)``: a synchronized walk → run posed for characters of given sizes
     (``float32[N]`` leg lengths, m), starting places (``[N, 2]``, m) and headings (``[N]``, rad)."""
     lib = cs.builtin_library()
-    rig = cs.make_rig_library(lib)
+    rig = cs.pose.make_rig_library(lib)
     sched = [cs.Start(0.0, 0, "walk", fade_in=0.0, fade_out=0.3), cs.Stop(1.5, 0),
              cs.Start(1.5, 1, "run", fade_in=0.3, fade_out=0.3)]
     tl = cs.synchronize(lib, sched, duration=3.0, fps=fps, max_actions=2)
     scale = np.asarray(scale, np.float32)
     stack = lambda f: np.stack([getattr(tl, f)] * len(scale), axis=1)  # noqa: E731
     fr = type("F", (), {f: stack(f) for f in ("clip", "motion_time", "weight", "neutral", "neutral_time")})()
-    state = cs.init_pose_state(2, len(scale), root_xz=root_xz, heading=heading)
-    _, pose = cs.pose_frames(rig, state, fr, 1.0 / fps, scale=scale)
+    state = cs.pose.init_pose_state(2, len(scale), root_xz=root_xz, heading=heading)
+    _, pose = cs.pose.pose_frames(rig, state, fr, 1.0 / fps, scale=scale)
     return rig, pose, scale
 
 
 def capture_pose(mocap_dir, n):
     """``(motion, rig, pose)``: CMU 02_01 (a walk, 31 joints) posed for its first ``n`` frames
     on its own skeleton, starting at (1, -2) m with heading 0.7 rad."""
-    walk = cs.read_bvh(mocap_dir / "cmu_mb2" / "02_01.bvh")
-    rig = cs.make_rig_library(cs.ClipLibrary([cs.detect_phases(walk, cyclic=False, name="walk")]))
+    walk = cs.motion.read_bvh(mocap_dir / "cmu_mb2" / "02_01.bvh")
+    rig = cs.pose.make_rig_library(cs.ClipLibrary([cs.motion.detect_phases(walk, cyclic=False, name="walk")]))
     fr = type("F", (), dict(clip=np.zeros((n, 1), np.int32), motion_time=(np.arange(n) / walk.fps)[:, None],
                             weight=np.ones((n, 1)), neutral=np.zeros(n), neutral_time=np.zeros(n)))()
-    _, pose = cs.pose_frames(rig, cs.init_pose_state(1, root_xz=[1.0, -2.0], heading=0.7), fr, 1.0 / walk.fps)
+    _, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(1, root_xz=[1.0, -2.0], heading=0.7), fr, 1.0 / walk.fps)
     return walk, rig, pose

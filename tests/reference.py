@@ -28,8 +28,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from crowdsync._algebra import COMBINE_TABLE, Phase
-from crowdsync._sequence import Clip
+from crowdsync._engine.algebra import COMBINE_TABLE, Phase
+from crowdsync._engine.clips import Clip
 
 DS, RS, LS, FL, ERR = (int(p) for p in Phase)
 

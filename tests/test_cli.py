@@ -1,7 +1,7 @@
 """The ``crowdsync`` command line: demo report, phases, bench, help and one-line errors.
 
 The demo, phases and bench run as the user runs them, in a subprocess
-(``python -m crowdsync._cli``), with strict numerics and a JAX compilation cache private
+(``python -m crowdsync._cli.main``), with strict numerics and a JAX compilation cache private
 to the test session; help and usage errors run in-process.
 """
 
@@ -15,7 +15,7 @@ import sys
 
 import pytest
 
-from crowdsync import _cli
+from crowdsync._cli import main as _cli
 
 REPORT_FILES = ("index.html", "metrics.json", "timeline.png", "warp.png", "footprints.png",
                 "feet.png", "skating.png", "delays.png", "preview.gif")
@@ -31,7 +31,7 @@ def _env(tmp_path_factory):
 
 
 def _run(args, env, timeout=900):
-    return subprocess.run([sys.executable, "-m", "crowdsync._cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "crowdsync._cli.main", *args], capture_output=True,
                           text=True, env=env, timeout=timeout)
 
 
@@ -224,7 +224,7 @@ def test_help_usage_and_argument_errors_answer_before_jax(tmp_path):
              (["export", "--out", str(existing)], _cli.EXIT_ERROR, "exists and is not a folder"),
              (["export", "--crowd", "5", "--characters", "0", "5"], _cli.EXIT_ERROR,
               "--characters: expected indices in [0, 5) (--crowd 5), got 5")]
-    for module in ("crowdsync._cli", "crowdsync"):
+    for module in ("crowdsync._cli.main", "crowdsync"):
         for argv, code, expect in cases:
             r = subprocess.run([sys.executable, "-X", "importtime", "-m", module, *argv],
                                capture_output=True, text=True, timeout=300)

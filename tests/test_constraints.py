@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import crowdsync as cs
-from crowdsync.motion import _constraints as C
+from crowdsync.pose import _constraints as C
 
 FPS = 60.0
 DT = 1.0 / FPS
@@ -25,7 +25,7 @@ def walk_run():
     """World positions of a character synchronized from walk to run (built-in clips, neutral
     clip as one more slot), its support, and its skeleton's legs."""
     lib = cs.builtin_library()
-    poses = cs.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
+    poses = cs.pose.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
     tl = cs.synchronize(lib, [cs.Start(0.0, 0, "walk", fade_in=0.0, fade_out=0.3), cs.Stop(1.5, 0),
                               cs.Start(1.5, 1, "run", fade_in=0.3, fade_out=0.3)],
                         duration=4.0, fps=FPS, max_actions=2)
@@ -36,15 +36,15 @@ def walk_run():
     w = np.concatenate([np.where(clip >= 0, tl.weight, 0.0), np.asarray(tl.neutral)[:, None]], 1)
     norm = lib.clips[0].poses
     scale = 0.9
-    pos = np.asarray(cs.animate_library(poses, ids, jnp.asarray(taus, jnp.float32), jnp.asarray(w, jnp.float32),
+    pos = np.asarray(cs.pose.animate_library(poses, ids, jnp.asarray(taus, jnp.float32), jnp.asarray(w, jnp.float32),
                                         DT, scale))
-    legs = cs.make_leg_joints(norm.feet, norm.parents, root=0)
+    legs = cs.pose.make_leg_joints(norm.feet, norm.parents, root=0)
     return pos, np.asarray(tl.support), legs, scale
 
 
 def run(params=None, contacts="none"):
     pos, sup, legs, scale = walk_run()
-    out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=params, contacts=contacts)
+    out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=params, contacts=contacts)
     return pos, np.asarray(out), jax.tree_util.tree_map(np.asarray, rep), legs
 
 
@@ -93,7 +93,7 @@ def test_bone_lengths_kept():
         ok = rep.stretch[:, side] == 1.0
         np.testing.assert_allclose(after[ok], before[ok], rtol=EXACT, atol=1e-6)
         if not ok.all():
-            assert np.all(after[~ok] <= before[~ok] * (1 + cs.ConstraintParams().max_stretch) + 1e-5)
+            assert np.all(after[~ok] <= before[~ok] * (1 + cs.pose.ConstraintParams().max_stretch) + 1e-5)
 
 
 def test_upper_body_moves_rigidly_with_the_root():
@@ -103,7 +103,7 @@ def test_upper_body_moves_rigidly_with_the_root():
     np.testing.assert_allclose(out[:, rest] - pos[:, rest], np.broadcast_to(rep.offset[:, None], out[:, rest].shape),
                                atol=SAME)
     assert np.all(rep.offset[:, 1] == 0)
-    assert np.max(np.linalg.norm(rep.offset, axis=-1)) <= cs.ConstraintParams().max_drift * walk_run()[3] + 1e-6
+    assert np.max(np.linalg.norm(rep.offset, axis=-1)) <= cs.pose.ConstraintParams().max_drift * walk_run()[3] + 1e-6
 
 
 def synthetic(f=60, lift=30):
@@ -119,15 +119,15 @@ def synthetic(f=60, lift=30):
     # Before the lift the blended foot slides backwards: the lock holds it where it landed.
     pos[:lift, 3:5, 2] -= 0.3 * (lift - np.arange(lift))[:, None] * DT
     sup = np.where(np.arange(f) < lift, cs.Phase.DS, cs.Phase.RS).astype(np.int8)
-    legs = cs.make_leg_joints(cs.FootJoints(1, 2, 3, 4, 5, 6, 7, 8))
+    legs = cs.pose.make_leg_joints(cs.motion.FootJoints(1, 2, 3, 4, 5, 6, 7, 8))
     return pos, sup, legs
 
 
 def test_no_pop_at_release_beyond_the_ease():
     pos, sup, legs = synthetic()
     # No slack (a lock that never gives way before its release): the ease alone returns the gap.
-    prm = cs.ConstraintParams(restore_speed_held=0.0, slack=10.0, follow_speed=0.0)
-    out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=0.9, support=sup, params=prm)
+    prm = cs.pose.ConstraintParams(restore_speed_held=0.0, slack=10.0, follow_speed=0.0)
+    out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=0.9, support=sup, params=prm)
     out, rep = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
     k = int(np.flatnonzero(rep.released[:, 0])[0])
     gap = float(rep.release_gap[k, 0])
@@ -154,11 +154,11 @@ def test_no_pop_at_release_beyond_the_ease():
 def test_held_foot_follows_past_the_slack_no_faster_than_follow_speed():
     pos, sup, legs = synthetic()
     scale, v = 0.9, 0.5
-    slack = cs.ConstraintParams().slack * scale
+    slack = cs.pose.ConstraintParams().slack * scale
     runs = {}
     for speed in (0.0, v):
-        prm = cs.ConstraintParams(restore_speed_held=0.0, follow_speed=speed)
-        out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=prm)
+        prm = cs.pose.ConstraintParams(restore_speed_held=0.0, follow_speed=speed)
+        out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=prm)
         runs[speed] = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
     (out0, rep0), (out1, rep1) = runs[0.0], runs[v]
     toe0, toe1 = out0[:, 4][:, [0, 2]], out1[:, 4][:, [0, 2]]
@@ -195,8 +195,8 @@ def test_held_return_stops_at_the_slack():
     scale = 0.9
     gaps, drift = {}, {}
     for slack in (10.0, 0.05):
-        prm = cs.ConstraintParams(restore_speed_held=0.5, slack=slack)
-        out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=prm)
+        prm = cs.pose.ConstraintParams(restore_speed_held=0.5, slack=slack)
+        out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=prm)
         out, rep = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
         assert rep.holding[:, 1].all() and not rep.released.any()
         raw = pos[:, 7:9] + rep.offset[:, None]
@@ -222,9 +222,9 @@ def test_stand_contacts_do_not_replant_a_foot_easing_out():
     fast = np.minimum(n, 8)
     pos[30:, 3:5, 2] = pos[29, 3:5, 2] + (1.5 * fast + 0.1 * (n - fast))[:, None] * DT
     pos[30:, 3:5, 1] = pos[29, 3:5, 1] + (0.5 * fast)[:, None] * DT
-    prm = cs.ConstraintParams(restore_speed_held=0.0)
+    prm = cs.pose.ConstraintParams(restore_speed_held=0.0)
     union = np.ones(len(sup), bool)
-    _, rep = cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="none", union=union,
+    _, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="none", union=union,
                                params=prm)
     rep = jax.tree_util.tree_map(np.asarray, rep)
     k = int(np.flatnonzero(rep.released[:, 0])[0])
@@ -238,10 +238,10 @@ def test_stand_contacts_do_not_replant_a_foot_easing_out():
     # ... but the foot is not planted again.
     assert not rep.holding[easing, 0].any()
     # The per-frame calls do the same.
-    state = cs.init_constraints(pos[0], legs)
+    state = cs.pose.init_constraints(pos[0], legs)
     held = []
     for f in range(len(sup)):
-        state, _, r = cs.apply_support_constraints(state, pos[f], sup[f], legs, dt=DT, scale=scale, params=prm,
+        state, _, r = cs.pose.apply_support_constraints(state, pos[f], sup[f], legs, dt=DT, scale=scale, params=prm,
                                                    contacts="union")
         held.append(bool(np.asarray(r.holding)[0]))
     np.testing.assert_array_equal(np.array(held), rep.holding[:, 0])
@@ -250,9 +250,9 @@ def test_stand_contacts_do_not_replant_a_foot_easing_out():
 def test_jit_equals_eager():
     pos, sup, legs, scale = walk_run()
     f = 12
-    fast = cs.constrain_clip(pos[:f], legs, dt=DT, scale=scale, support=sup[:f], contacts="flight")
+    fast = cs.pose.constrain_clip(pos[:f], legs, dt=DT, scale=scale, support=sup[:f], contacts="flight")
     with jax.disable_jit():
-        slow = cs.constrain_clip(pos[:f], legs, dt=DT, scale=scale, support=sup[:f], contacts="flight")
+        slow = cs.pose.constrain_clip(pos[:f], legs, dt=DT, scale=scale, support=sup[:f], contacts="flight")
     for a, b in zip(jax.tree_util.tree_leaves(fast), jax.tree_util.tree_leaves(slow)):
         np.testing.assert_allclose(np.asarray(a, np.float64), np.asarray(b, np.float64), atol=SAME)
 
@@ -260,10 +260,10 @@ def test_jit_equals_eager():
 def test_per_frame_calls_equal_the_clip_version():
     pos, sup, legs, scale = walk_run()
     f = 30
-    out, rep = cs.constrain_clip(pos[:f], legs, dt=DT, scale=scale, support=sup[:f])
-    state = cs.init_constraints(pos[0], legs)
+    out, rep = cs.pose.constrain_clip(pos[:f], legs, dt=DT, scale=scale, support=sup[:f])
+    state = cs.pose.init_constraints(pos[0], legs)
     for k in range(f):
-        state, o, r = cs.apply_support_constraints(state, pos[k], sup[k], legs, dt=DT, scale=scale)
+        state, o, r = cs.pose.apply_support_constraints(state, pos[k], sup[k], legs, dt=DT, scale=scale)
         np.testing.assert_allclose(np.asarray(o), np.asarray(out)[k], atol=SAME)
 
 
@@ -275,13 +275,13 @@ def test_crowd_equals_single_characters(contacts):
     crowd_pos = np.stack([pos[k:k + f] + shift[i] for i, k in enumerate((0, 20, 45))], 1)  # [F, N, J, 3]
     crowd_sup = np.stack([sup[k:k + f] for k in (0, 20, 45)], 1)
     scales = np.array([scale, scale * 1.1, scale * 0.9], np.float32)
-    state = cs.init_constraints(crowd_pos[0], legs)
-    singles = [cs.init_constraints(crowd_pos[0, i], legs) for i in range(n)]
+    state = cs.pose.init_constraints(crowd_pos[0], legs)
+    singles = [cs.pose.init_constraints(crowd_pos[0, i], legs) for i in range(n)]
     for k in range(f):
-        state, out, rep = cs.apply_support_constraints(state, crowd_pos[k], crowd_sup[k], legs, dt=DT,
+        state, out, rep = cs.pose.apply_support_constraints(state, crowd_pos[k], crowd_sup[k], legs, dt=DT,
                                                        scale=scales, contacts=contacts)
         for i in range(n):
-            singles[i], o, r = cs.apply_support_constraints(singles[i], crowd_pos[k, i], crowd_sup[k, i], legs,
+            singles[i], o, r = cs.pose.apply_support_constraints(singles[i], crowd_pos[k, i], crowd_sup[k, i], legs,
                                                             dt=DT, scale=scales[i], contacts=contacts)
             np.testing.assert_allclose(np.asarray(out)[i], np.asarray(o), atol=SAME)
             np.testing.assert_array_equal(np.asarray(rep.holding)[i], np.asarray(r.holding))
@@ -292,24 +292,24 @@ def test_union_frames_equal_per_frame_union_calls():
     f = 90
     pos, sup = pos[:f], sup[:f]
     union = (np.arange(f) >= 30) & (np.arange(f) < 70)
-    out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="flight", union=union)
-    state = cs.init_constraints(pos[0], legs)
+    out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="flight", union=union)
+    state = cs.pose.init_constraints(pos[0], legs)
     for k in range(f):
-        state, o, r = cs.apply_support_constraints(state, pos[k], sup[k], legs, dt=DT, scale=scale,
+        state, o, r = cs.pose.apply_support_constraints(state, pos[k], sup[k], legs, dt=DT, scale=scale,
                                                    contacts="union" if union[k] else "flight")
         np.testing.assert_allclose(np.asarray(out)[k], np.asarray(o), atol=SAME)
         assert int(np.asarray(rep.support)[k]) == int(r.support)
-    plain = cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="flight")[1]
+    plain = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="flight")[1]
     np.testing.assert_array_equal(np.asarray(plain.support)[:30], np.asarray(rep.support)[:30])
 
 
 def test_new_params_compile_nothing():
     pos, sup, legs, scale = walk_run()
-    state = cs.init_constraints(pos[0], legs)
-    cs.apply_support_constraints(state, pos[1], sup[1], legs, dt=DT, scale=scale)
+    state = cs.pose.init_constraints(pos[0], legs)
+    cs.pose.apply_support_constraints(state, pos[1], sup[1], legs, dt=DT, scale=scale)
     before = C._step_jit._cache_size()
-    cs.apply_support_constraints(state, pos[1], sup[1], legs, dt=DT, scale=scale * 1.2,
-                                 params=cs.ConstraintParams(ease_out=0.35, max_stretch=0.01, restore_time=1.0))
+    cs.pose.apply_support_constraints(state, pos[1], sup[1], legs, dt=DT, scale=scale * 1.2,
+                                 params=cs.pose.ConstraintParams(ease_out=0.35, max_stretch=0.01, restore_time=1.0))
     assert C._step_jit._cache_size() == before
 
 
@@ -317,26 +317,26 @@ def test_contact_support_hand_made_frame():
     pos, _, legs = synthetic()
     p = pos[0].copy()
     p[[7, 8], 1] += 0.4  # the right foot held up
-    state = cs.init_constraints(p, legs)
-    assert int(cs.contact_support(state, p, legs, dt=DT, scale=0.9)) == cs.Phase.LS
+    state = cs.pose.init_constraints(p, legs)
+    assert int(cs.pose.contact_support(state, p, legs, dt=DT, scale=0.9)) == cs.Phase.LS
     moved = p.copy()
     moved[[3, 4], 2] += 0.05  # the left foot moved 5 cm in one frame: 3 m/s, not in contact
-    assert int(cs.contact_support(state, moved, legs, dt=DT, scale=0.9)) == cs.Phase.FL
+    assert int(cs.pose.contact_support(state, moved, legs, dt=DT, scale=0.9)) == cs.Phase.FL
 
 
 def test_contact_lock_holds_detected_plants():
     pos, _, legs, scale = walk_run()
-    out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=scale)  # no support: detected contacts
+    out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale)  # no support: detected contacts
     rep = jax.tree_util.tree_map(np.asarray, rep)
     assert rep.holding.sum() > 100
-    m = cs.constraint_metrics(pos, np.asarray(out), rep, FPS, legs)
+    m = cs.pose.constraint_metrics(pos, np.asarray(out), rep, FPS, legs)
     assert m["slide_cm_s"] < m["slide_raw_cm_s"]
 
 
 def test_metrics_count_pops_and_misses():
     pos, sup, legs = synthetic()
-    out, rep = cs.constrain_clip(pos, legs, dt=DT, scale=0.9, support=sup)
-    m = cs.constraint_metrics(pos, np.asarray(out), rep, FPS, legs)
+    out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=0.9, support=sup)
+    m = cs.pose.constraint_metrics(pos, np.asarray(out), rep, FPS, legs)
     assert len(m["gaps_m"]) == 1 and m["pops"] == int(m["gaps_m"][0] > C.POP_LIMIT)
     assert m["locked"] > 0 and 0 <= m["misses"] <= m["locked"]
 
@@ -344,19 +344,19 @@ def test_metrics_count_pops_and_misses():
 def test_bad_inputs_name_the_field():
     pos, sup, legs, scale = walk_run()
     with pytest.raises(ValueError, match="positions"):
-        cs.constrain_clip(pos[0], legs, dt=DT, scale=scale)
+        cs.pose.constrain_clip(pos[0], legs, dt=DT, scale=scale)
     with pytest.raises(ValueError, match="support"):
-        cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup[:-1])
+        cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup[:-1])
     with pytest.raises(ValueError, match="union"):
-        cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, union=np.ones(len(pos) - 1, bool))
+        cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, union=np.ones(len(pos) - 1, bool))
     with pytest.raises(ValueError, match="support: phase code 7"):
-        cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=np.full(len(pos), 7, np.int8))
+        cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=np.full(len(pos), 7, np.int8))
     with pytest.raises(ValueError, match="contacts"):
-        cs.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="always")
+        cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="always")
     with pytest.raises(TypeError, match="legs"):
-        cs.constrain_clip(pos, "legs", dt=DT, scale=scale)
+        cs.pose.constrain_clip(pos, "legs", dt=DT, scale=scale)
     with pytest.raises(ValueError, match="feet.left_knee"):
-        cs.make_leg_joints(cs.FootJoints(1, -1, 3, 4, 5, 6, 7, 8))
+        cs.pose.make_leg_joints(cs.motion.FootJoints(1, -1, 3, 4, 5, 6, 7, 8))
 
 
 def test_compare_locks_on_a_small_crowd():
@@ -364,18 +364,18 @@ def test_compare_locks_on_a_small_crowd():
     feet = cs.builtin_library().clips[0].poses.feet
     crowd = np.stack([pos, pos + np.float32(1.0)])
     naive = crowd[:, ::-1].copy()  # any other crowd of the same shape
-    res = cs.compare_locks(crowd, np.stack([sup, sup]), naive, legs, dt=DT, scale=[scale, scale], feet=feet)
+    res = cs.pose.compare_locks(crowd, np.stack([sup, sup]), naive, legs, dt=DT, scale=[scale, scale], feet=feet)
     assert set(res) == {"synchronized", "naive"}
     assert res["synchronized"]["lock"]["positions"].shape == crowd.shape
     assert res["synchronized"]["lock"]["locked"] > 0
     assert res["synchronized"]["lock"]["slide_cm_s"] >= 0.0
     # The crowd goes through the stage in one vmapped call: the same as each character alone.
     for i in range(2):
-        one, _ = cs.constrain_clip(crowd[i], legs, dt=DT, scale=scale, support=sup, contacts="flight")
+        one, _ = cs.pose.constrain_clip(crowd[i], legs, dt=DT, scale=scale, support=sup, contacts="flight")
         np.testing.assert_allclose(res["synchronized"]["lock"]["positions"][i], np.asarray(one), atol=BATCH)
-        alone, _ = cs.constrain_clip(naive[i], legs, dt=DT, scale=scale)
+        alone, _ = cs.pose.constrain_clip(naive[i], legs, dt=DT, scale=scale)
         np.testing.assert_allclose(res["naive"]["lock"]["positions"][i], np.asarray(alone), atol=BATCH)
     raw = res["synchronized"]["lock"]["slide_raw_cm_s"]
     assert raw > res["synchronized"]["lock"]["slide_cm_s"]   # the lock slows the planted feet
     with pytest.raises(ValueError, match="synchronized, naive, support"):
-        cs.compare_locks(crowd, sup, naive, legs, dt=DT, scale=scale, feet=feet)
+        cs.pose.compare_locks(crowd, sup, naive, legs, dt=DT, scale=scale, feet=feet)

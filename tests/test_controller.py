@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import crowdsync as cs
-from crowdsync._controller import IDLE, LocomotionController, blend_speed, clip_root_speed
+from crowdsync._engine.controller import IDLE, LocomotionController, blend_speed, clip_root_speed
 
 FPS = 20.0
 DT = 1.0 / FPS

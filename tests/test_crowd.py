@@ -13,11 +13,10 @@ import math
 import jax
 import numpy as np
 import pytest
+from compiles import compiles, no_compiles
 
 import crowdsync as cs
 from crowdsync import Phase
-
-from compiles import compiles, no_compiles
 
 # Every test here runs on both crowd engines (the XLA engine and the compiled CPU frame).
 pytestmark = pytest.mark.usefixtures("both_backends")

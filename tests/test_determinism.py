@@ -5,7 +5,7 @@ random rates through ``Crowd.run``) gives bit-identical frames and final state t
 this process and in two subprocesses (one compiling afresh, one loading that compile
 from a JAX compilation cache); sharded over two devices
 (``XLA_FLAGS=--xla_force_host_platform_device_count=2``, a subprocess, with
-``crowdsync._shard``) its integer and boolean outputs are identical and its floats equal
+``crowdsync._engine.shard``) its integer and boolean outputs are identical and its floats equal
 within ``TOL_SHARD``. The subprocesses start at the first test and are collected by the
 tests that need them.
 
@@ -22,7 +22,6 @@ import subprocess
 import sys
 import textwrap
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -66,7 +65,7 @@ WORKLOAD = textwrap.dedent(r'''
         rng = np.random.default_rng(2024)
         state = crowd.init()
         if sharded:
-            from crowdsync._shard import make_mesh, shard_commands, shard_state
+            from crowdsync._engine.shard import make_mesh, shard_commands, shard_state
             mesh = make_mesh()
             state = shard_state(state, mesh)
         out = {}

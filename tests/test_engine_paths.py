@@ -1,6 +1,6 @@
 """The XLA engine's shorter per-character steps give what the full frame step gives.
 
-A crowd frame (crowdsync/_population.py) runs the full frame step only for the characters
+A crowd frame (crowdsync/_engine/population.py) runs the full frame step only for the characters
 with commands or a pending start, the boundary step for the busy ones that only cross a
 step boundary, and the quiet step for the rest. On random traffic, every character a
 shorter step serves gets from it what the full step with no commands gives it, in every
@@ -17,14 +17,13 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
+from test_fast import random_commands
 
 import crowdsync as cs
-from crowdsync import _engine as E
-from crowdsync import _state as S
-from test_fast import random_commands
+from crowdsync._engine import state as S
+from crowdsync._engine import step as E
 
 DT = jnp.float32(1 / 60)
 LIB = cs.ClipLibrary([cs.make_clip("idle", ["DS"], [1.0], cyclic=True),

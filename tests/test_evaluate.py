@@ -1,4 +1,4 @@
-"""The frame's evaluation stage (crowdsync/_evaluate.py)."""
+"""The frame's evaluation stage (crowdsync/_engine/evaluate.py)."""
 
 import jax
 import jax.numpy as jnp
@@ -6,11 +6,11 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from crowdsync._evaluate import _wrap_step
+from crowdsync._engine.evaluate import wrap_step
 
 _f32 = dict(width=32, allow_nan=False, allow_infinity=False)
 _mod = jax.jit(lambda x, c, t: jnp.where(c, jnp.mod(x, t), jnp.minimum(x, t)))
-_wrap = jax.jit(_wrap_step)
+_wrap = jax.jit(wrap_step)
 
 
 @settings(deadline=None)  # the first example compiles

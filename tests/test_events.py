@@ -12,13 +12,12 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
+from compiles import no_compiles
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import crowdsync as cs
 from crowdsync import EventKind
-
-from compiles import no_compiles
 
 N, A = 48, 4
 LIB = cs.builtin_library()

@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import crowdsync as cs
-from crowdsync.motion import _export as X
-from crowdsync.motion import _quat as Q
+from crowdsync._geometry import quat as Q
+from crowdsync.export import _bvh as X
 
 READ_BACK = 1e-3   # metres: the issue's bound for exported poses read back
 EXACT = 1e-12
@@ -45,7 +45,7 @@ def test_euler_order_checked():
 @pytest.fixture(scope="module")
 def walk_run():
     lib = cs.builtin_library()
-    rig = cs.make_rig_library(lib)
+    rig = cs.pose.make_rig_library(lib)
     sched = [cs.Start(0.0, 0, "walk", fade_in=0.0, fade_out=0.3), cs.Stop(2.0, 0),
              cs.Start(2.0, 1, "run", fade_in=0.3, fade_out=0.3)]
     tl = cs.synchronize(lib, sched, duration=3.5, fps=FPS, max_actions=2)
@@ -53,15 +53,15 @@ def walk_run():
 
 
 def read_back(path, rig, unit=0.01):
-    m = cs.read_bvh(path, scale=unit, drop_tpose=False)
+    m = cs.motion.read_bvh(path, scale=unit, drop_tpose=False)
     return m, np.asarray(m.positions)[:, [m.joint_names.index(n) for n in rig.joint_names]]
 
 
 @pytest.mark.parametrize("order, unit", [("ZXY", 0.01), ("XYZ", 1.0), ("YZX", 0.0254)])
 def test_blended_walk_to_run_reads_back(tmp_path, walk_run, order, unit):
     rig, tl = walk_run
-    _, pose = cs.pose_frames(rig, cs.init_pose_state(2), tl, 1.0 / FPS)
-    path = cs.write_bvh(tmp_path / "walk_run.bvh", rig, pose, FPS, order=order, unit=unit)
+    _, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(2), tl, 1.0 / FPS)
+    path = cs.export.write_bvh(tmp_path / "walk_run.bvh", rig, pose, FPS, order=order, unit=unit)
     m, got = read_back(path, rig, unit)
     assert m.fps == FPS and m.num_frames == tl.clip.shape[0]
     assert np.abs(got - np.asarray(pose.positions)).max() <= READ_BACK
@@ -71,27 +71,27 @@ def test_one_character_of_a_crowd(tmp_path, walk_run):
     rig, tl = walk_run
     stack = lambda f: np.stack([getattr(tl, f)] * 2, axis=1)  # noqa: E731
     fr = type("F", (), {f: stack(f) for f in ("clip", "motion_time", "weight", "neutral", "neutral_time")})()
-    _, pose = cs.pose_frames(rig, cs.init_pose_state(2, 2, root_xz=[[0, 0], [5, 1]], heading=[0.0, 2.0]), fr,
+    _, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(2, 2, root_xz=[[0, 0], [5, 1]], heading=[0.0, 2.0]), fr,
                              1.0 / FPS, scale=np.array([0.86, 0.7], np.float32))
-    path = cs.write_bvh(tmp_path / "c1.bvh", rig, pose, FPS, character=1, scale=0.7)
+    path = cs.export.write_bvh(tmp_path / "c1.bvh", rig, pose, FPS, character=1, scale=0.7)
     _, got = read_back(path, rig)
     assert np.abs(got - np.asarray(pose.positions[:, 1])).max() <= READ_BACK
     with pytest.raises(ValueError, match="character: expected an index in"):
-        cs.write_bvh(tmp_path / "c9.bvh", rig, pose, FPS, character=9)
+        cs.export.write_bvh(tmp_path / "c9.bvh", rig, pose, FPS, character=9)
     with pytest.raises(ValueError, match="pass character="):
-        cs.write_bvh(tmp_path / "cx.bvh", rig, pose, FPS)
+        cs.export.write_bvh(tmp_path / "cx.bvh", rig, pose, FPS)
 
 
 @pytest.mark.mocap
 def test_capture_skeleton_reads_back_with_its_end_sites(tmp_path, mocap_dir):
-    walk = cs.read_bvh(mocap_dir / "cmu_mb2" / "02_01.bvh")
-    clip = cs.detect_phases(walk, cyclic=False, name="walk")
-    rig = cs.make_rig_library(cs.ClipLibrary([clip]))
+    walk = cs.motion.read_bvh(mocap_dir / "cmu_mb2" / "02_01.bvh")
+    clip = cs.motion.detect_phases(walk, cyclic=False, name="walk")
+    rig = cs.pose.make_rig_library(cs.ClipLibrary([clip]))
     n = 120
     fr = type("F", (), dict(clip=np.zeros((n, 1), np.int32), motion_time=(np.arange(n) / walk.fps)[:, None],
                             weight=np.ones((n, 1)), neutral=np.zeros(n), neutral_time=np.zeros(n)))()
-    _, pose = cs.pose_frames(rig, cs.init_pose_state(1), fr, 1.0 / walk.fps)
-    path = cs.write_bvh(tmp_path / "walk.bvh", rig, pose, walk.fps)
+    _, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(1), fr, 1.0 / walk.fps)
+    path = cs.export.write_bvh(tmp_path / "walk.bvh", rig, pose, walk.fps)
     m, got = read_back(path, rig)
     assert m.joint_names == rig.joint_names  # End Sites written back as End Sites
     assert np.abs(got - np.asarray(pose.positions)).max() <= READ_BACK
@@ -111,11 +111,11 @@ def test_export_characters_writes_the_poses(tmp_path, walk_run):
     scale = np.array([0.8, 1.0], np.float32)
     root = np.cumsum(np.full((f, 2, 2), 0.02, np.float32), axis=0)
     heading = np.full((f, 2), 0.5, np.float32)
-    written = cs.export_characters(rig, frames, 1.0 / FPS, tmp_path, names=["a", "b"], scale=scale,
+    written = cs.export.export_characters(rig, frames, 1.0 / FPS, tmp_path, names=["a", "b"], scale=scale,
                                    root_xz=root, heading=heading, spans=[(0, f), (10, 40)],
                                    formats=("bvh",), constraints=False)
     assert [p.name for p in written] == ["a.bvh", "b.bvh"]
-    _, pose = cs.pose_frames(rig, cs.init_pose_state(2, 2), frames, 1.0 / FPS, scale=scale,
+    _, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(2, 2), frames, 1.0 / FPS, scale=scale,
                              root_xz=root, heading=heading)
     for k, (lo, hi) in enumerate([(0, f), (10, 40)]):
         m, got = read_back(written[k], rig)
@@ -126,12 +126,12 @@ def test_export_characters_writes_the_poses(tmp_path, walk_run):
 def test_export_characters_holds_the_root_within_its_tolerance(tmp_path, walk_run):
     rig, tl = walk_run
     frames, f = _two_characters(tl)
-    _, pose = cs.pose_frames(rig, cs.init_pose_state(2, 2), frames, 1.0 / FPS)
+    _, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(2, 2), frames, 1.0 / FPS)
     track = np.asarray(pose.root_xz)   # the blend's own trajectory, as a simulator would give it
     hd = np.asarray(pose.heading)
     worst = {}
     for tol in (None, 0.01):
-        written = cs.export_characters(rig, frames, 1.0 / FPS, tmp_path / str(tol), root_xz=track,
+        written = cs.export.export_characters(rig, frames, 1.0 / FPS, tmp_path / str(tol), root_xz=track,
                                        heading=hd, formats=("bvh",), root_tolerance=tol)
         worst[tol] = max(np.linalg.norm(read_back(p, rig)[1][:, 0, [0, 2]] - track[:, k], axis=-1).max()
                          for k, p in enumerate(written))
@@ -153,4 +153,4 @@ def test_export_characters_errors(tmp_path, walk_run, kw, match):
     rig, tl = walk_run
     frames, _ = _two_characters(tl)
     with pytest.raises(ValueError, match=match):
-        cs.export_characters(rig, frames, 1.0 / FPS, tmp_path, **{"formats": ("bvh",), **kw})
+        cs.export.export_characters(rig, frames, 1.0 / FPS, tmp_path, **{"formats": ("bvh",), **kw})

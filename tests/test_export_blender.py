@@ -13,9 +13,9 @@ import subprocess
 
 import numpy as np
 import pytest
+from exports import capture_pose, walk_run_crowd
 
 import crowdsync as cs
-from exports import capture_pose, walk_run_crowd
 
 READ_BACK = 1e-3   # metres: the issue's bound for exported poses read back
 FPS = 30.0
@@ -90,7 +90,7 @@ def joint_bones(rig):
 @pytest.mark.parametrize("forward, up", [("Y", "Z"), ("-Z", "Y")])
 def test_bvh_in_blender_matches_the_poses(tmp_path, crowd_pose, forward, up):
     rig, pose, scale = crowd_pose
-    path = cs.write_bvh(tmp_path / "c1.bvh", rig, pose, FPS, character=1, scale=float(scale[1]), unit=0.01)
+    path = cs.export.write_bvh(tmp_path / "c1.bvh", rig, pose, FPS, character=1, scale=float(scale[1]), unit=0.01)
     want = np.asarray(pose.positions[:, 1], np.float64)
     (bones,) = blender(tmp_path, "bvh", path, want.shape[0], forward, up, scale=0.01).values()
     names = joint_bones(rig)
@@ -106,7 +106,7 @@ def test_bvh_in_blender_matches_the_poses(tmp_path, crowd_pose, forward, up):
 def test_gltf_in_blender_matches_the_poses(tmp_path, crowd_pose):
     pytest.importorskip("pygltflib", reason='pygltflib missing: pip install -e ".[dev]"')
     rig, pose, scale = crowd_pose
-    path = cs.write_gltf(tmp_path / "crowd.glb", rig, pose, FPS, scale=scale)
+    path = cs.export.write_gltf(tmp_path / "crowd.glb", rig, pose, FPS, scale=scale)
     want = np.asarray(pose.positions, np.float64)
     arms = blender(tmp_path, "gltf", path, want.shape[0])
     assert sorted(arms) == ["character_0", "character_1"]
@@ -122,7 +122,7 @@ def test_capture_skeleton_bvh_in_blender(tmp_path, mocap_dir):
     """A CMU capture's skeleton (End Sites written back as End Sites: bone tails, no bones)."""
     n = 60
     walk, rig, pose = capture_pose(mocap_dir, n)
-    path = cs.write_bvh(tmp_path / "walk.bvh", rig, pose, walk.fps)
+    path = cs.export.write_bvh(tmp_path / "walk.bvh", rig, pose, walk.fps)
     (bones,) = blender(tmp_path, "bvh", path, n, "-Z", "Y", scale=0.01, fps=walk.fps).values()
     names = joint_bones(rig)
     assert len(names) < rig.num_joints and sorted(bones) == sorted(names)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import crowdsync as cs
-from crowdsync import _cli
+from crowdsync._cli import main as _cli
 
 READ_BACK = 1e-3   # metres: the bound for exported poses read back
 FPS = 30.0
@@ -23,9 +23,9 @@ def test_export_writes_the_chosen_characters(tmp_path, capsys):
     assert printed == [str(out / n) for n in names]
     _, _, gl = world_joints(out / "crowd.glb")
     assert sorted(gl) == ["character_0", "character_5", "character_9"]
-    rig = cs.make_rig_library(cs.builtin_library())
+    rig = cs.pose.make_rig_library(cs.builtin_library())
     for c in (0, 5, 9):
-        m = cs.read_bvh(out / f"character_{c}.bvh", scale=0.01, drop_tpose=False)
+        m = cs.motion.read_bvh(out / f"character_{c}.bvh", scale=0.01, drop_tpose=False)
         assert m.num_frames == 45 and m.fps == FPS
         bvh = np.asarray(m.positions, np.float64)[:, [m.joint_names.index(n) for n in rig.joint_names]]
         assert np.abs(bvh - gl[f"character_{c}"]).max() <= 2 * READ_BACK
@@ -48,11 +48,11 @@ def test_export_holds_the_planted_feet(tmp_path, capsys):
         out = tmp_path / name
         assert _cli.main(["export", "--crowd", "12", "--characters", "3", "--seconds", "4", "--fps", str(FPS),
                           "--format", "bvh", "--out", str(out), "--quiet"] + extra) == 0, capsys.readouterr().err
-        files[name] = cs.read_bvh(out / "character_3.bvh", scale=0.01, drop_tpose=False)
+        files[name] = cs.motion.read_bvh(out / "character_3.bvh", scale=0.01, drop_tpose=False)
     held, raw = files["held"], files["raw"]
     bones = lambda m: np.linalg.norm(m.positions[:, 1:] - m.positions[:, m.parents[1:]], axis=-1)  # noqa: E731
     np.testing.assert_allclose(bones(held), bones(raw)[:1].repeat(held.num_frames, 0), atol=READ_BACK)
-    feet = cs.find_feet(held.joint_names, held.parents)
-    slide = {k: float(cs.sliding_speed(m.positions, FPS, feet, floor=0.0).speed) for k, m in files.items()}
+    feet = cs.motion.find_feet(held.joint_names, held.parents)
+    slide = {k: float(cs.pose.sliding_speed(m.positions, FPS, feet, floor=0.0).speed) for k, m in files.items()}
     assert slide["held"] <= slide["raw"] + 1e-6, slide
     assert np.abs(held.positions - raw.positions).max() > 1e-3   # the stage did something

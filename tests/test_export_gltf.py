@@ -29,7 +29,7 @@ def crowd_pose():
 @pytest.mark.parametrize("suffix", [".glb", ".gltf"])
 def test_crowd_reads_back_within_a_millimetre(tmp_path, crowd_pose, suffix):
     rig, pose, scale = crowd_pose
-    path = cs.write_gltf(tmp_path / f"crowd{suffix}", rig, pose, FPS, characters=[2, 0], scale=scale)
+    path = cs.export.write_gltf(tmp_path / f"crowd{suffix}", rig, pose, FPS, characters=[2, 0], scale=scale)
     g, blob, got = world_joints(path)
     assert sorted(got) == ["character_0", "character_2"]
     pos = np.asarray(pose.positions, np.float64)
@@ -54,19 +54,19 @@ def test_crowd_reads_back_within_a_millimetre(tmp_path, crowd_pose, suffix):
 def test_one_character_pose_and_bad_input(tmp_path, crowd_pose):
     rig, pose, scale = crowd_pose
     one = type(pose)(*(np.asarray(x)[:, 1] for x in pose))
-    path = cs.write_gltf(tmp_path / "one.glb", rig, one, FPS, scale=float(scale[1]))
+    path = cs.export.write_gltf(tmp_path / "one.glb", rig, one, FPS, scale=float(scale[1]))
     _, _, got = world_joints(path)
     assert np.abs(got["character_0"] - np.asarray(one.positions, np.float64)).max() <= READ_BACK
     with pytest.raises(ValueError, match=r"characters: expected indices in \[0, 3\), got 7"):
-        cs.write_gltf(tmp_path / "x.glb", rig, pose, FPS, characters=[7])
+        cs.export.write_gltf(tmp_path / "x.glb", rig, pose, FPS, characters=[7])
     with pytest.raises(ValueError, match="characters: expected distinct indices"):
-        cs.write_gltf(tmp_path / "x.glb", rig, pose, FPS, characters=[1, 1])
+        cs.export.write_gltf(tmp_path / "x.glb", rig, pose, FPS, characters=[1, 1])
     with pytest.raises(ValueError, match="fps: expected > 0, got 0"):
-        cs.write_gltf(tmp_path / "x.glb", rig, pose, 0)
+        cs.export.write_gltf(tmp_path / "x.glb", rig, pose, 0)
     with pytest.raises(ValueError, match="path: expected a .glb or .gltf file"):
-        cs.write_gltf(tmp_path / "x.fbx", rig, pose, FPS)
+        cs.export.write_gltf(tmp_path / "x.fbx", rig, pose, FPS)
     with pytest.raises(ValueError, match="scale: expected leg lengths > 0"):
-        cs.write_gltf(tmp_path / "x.glb", rig, pose, FPS, scale=-1.0)
+        cs.export.write_gltf(tmp_path / "x.glb", rig, pose, FPS, scale=-1.0)
 
 
 def validator_script():
@@ -97,7 +97,7 @@ def test_khronos_validator_finds_no_issue(tmp_path, crowd_pose, suffix):
     if pkg is None:
         pytest.skip(why)
     rig, pose, scale = crowd_pose
-    path = cs.write_gltf(tmp_path / f"crowd{suffix}", rig, pose, FPS, characters=[0, 1], scale=scale)
+    path = cs.export.write_gltf(tmp_path / f"crowd{suffix}", rig, pose, FPS, characters=[0, 1], scale=scale)
     js = tmp_path / "validate.js"
     js.write_text(VALIDATE_JS)
     run = subprocess.run(["node", str(js), str(pkg), str(path)], capture_output=True, text=True, timeout=120)
@@ -115,7 +115,7 @@ def test_khronos_validator_finds_no_issue(tmp_path, crowd_pose, suffix):
 def test_capture_skeleton_reads_back_and_validates(tmp_path, mocap_dir):
     """A CMU capture's skeleton (31 joints, End Sites as joints) through glTF."""
     walk, rig, pose = capture_pose(mocap_dir, 60)
-    path = cs.write_gltf(tmp_path / "walk.glb", rig, pose, walk.fps)
+    path = cs.export.write_gltf(tmp_path / "walk.glb", rig, pose, walk.fps)
     _, _, got = world_joints(path)
     assert np.abs(got["character_0"] - np.asarray(pose.positions, np.float64)).max() <= READ_BACK
     pkg, why = validator_script()

@@ -1,4 +1,4 @@
-"""The compiled CPU frame (crowdsync/_fast) against the XLA engine, on random traffic.
+"""The compiled CPU frame (crowdsync/_engine/fast) against the XLA engine, on random traffic.
 
 Integers (clips, elements, phases, statuses, flags, footsteps, boundaries) must be
 identical and floats agree within 1e-6 (absolute, or relative above 1), frame by frame
@@ -12,13 +12,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import strategies
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import crowdsync as cs
-from crowdsync import _fast as F
-from crowdsync import _state as S
-import strategies
+from crowdsync._engine import fast as F
+from crowdsync._engine import state as S
 
 pytestmark = pytest.mark.skipif(not F.available(), reason=f"the compiled CPU frame is not available: {F.reason()}")
 

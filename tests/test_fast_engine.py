@@ -1,4 +1,4 @@
-"""The compiled CPU frame (crowdsync/_fast/engine.cc) is the XLA engine bit for bit.
+"""The compiled CPU frame (crowdsync/_engine/fast/engine.cc) is the XLA engine bit for bit.
 
 tests/test_fast.py holds the two paths to 1e-6; these hold them to the bit (every float
 identical), which is what engine.cc is written for: it copies XLA:CPU's own rounding,
@@ -14,14 +14,13 @@ from __future__ import annotations
 import pathlib
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_fast import play
 
 import crowdsync as cs
-from crowdsync import _fast as F
-from crowdsync import _state as S
-from test_fast import play
+from crowdsync._engine import fast as F
+from crowdsync._engine import state as S
 
 pytestmark = pytest.mark.skipif(not F.available(), reason=f"the compiled CPU frame is not available: {F.reason()}")
 

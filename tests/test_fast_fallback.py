@@ -12,7 +12,7 @@ import textwrap
 
 SCRIPT = textwrap.dedent("""
     import crowdsync as cs
-    from crowdsync import _fast
+    from crowdsync._engine import fast as _fast
     lib = cs.builtin_library()
     crowd = cs.Crowd(lib, 4)
     state, frame = crowd.step(crowd.init(), crowd.commands(start=[[True, False, False, False]] * 4, clip="walk"))

@@ -1,10 +1,10 @@
 """Fuzzing the boundaries (SPEC §7, §9): only the documented exceptions ever escape.
 
-* The BVH reader (``cs.parse_bvh`` on text) and the ASF/AMC reader (``cs.read_asf_amc`` on
+* The BVH reader (``cs.motion.parse_bvh`` on text) and the ASF/AMC reader (``cs.motion.read_asf_amc`` on
   temporary files), fed mutated real CMU files (cut to a few frames) and synthetic ones:
   truncations, bit flips, inserted tokens, numbers replaced by garbage, deleted and
   duplicated lines. A mutant either parses into finite positions or raises
-  ``cs.MotionFileError``; nothing else (no ``IndexError``, ``KeyError``, NaN...).
+  ``cs.motion.MotionFileError``; nothing else (no ``IndexError``, ``KeyError``, NaN...).
 * ``Crowd.commands`` with random shapes, dtypes and values in every field: a batch of the
   right shapes and ranges, or ``ValueError``/``TypeError``, never anything else.
 * Valid random traffic on random libraries (hypothesis draws the library, the traffic's
@@ -23,12 +23,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import strategies
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import crowdsync as cs
-
-import strategies
 
 ERR = int(cs.Phase.ERR)
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -200,7 +199,7 @@ def mutate(text: str, ops) -> str:
     return text
 
 
-def _check_motion(m: cs.Motion):
+def _check_motion(m: cs.motion.Motion):
     assert m.positions.ndim == 3 and m.positions.shape[1:] == (len(m.joint_names), 3)
     assert m.positions.shape[0] >= 1
     assert np.isfinite(m.positions).all()
@@ -209,11 +208,11 @@ def _check_motion(m: cs.Motion):
 
 def test_unmutated_inputs_parse(bvh_texts, asf_amc_texts, tmp_path):
     for text in bvh_texts:
-        _check_motion(cs.parse_bvh(text))
+        _check_motion(cs.motion.parse_bvh(text))
     for asf, amc in asf_amc_texts:
         (tmp_path / "a.asf").write_text(asf, encoding="latin-1")
         (tmp_path / "a.amc").write_text(amc, encoding="latin-1")
-        _check_motion(cs.read_asf_amc(tmp_path / "a.asf", tmp_path / "a.amc"))
+        _check_motion(cs.motion.read_asf_amc(tmp_path / "a.asf", tmp_path / "a.amc"))
 
 
 @settings(**SETTINGS)
@@ -222,8 +221,8 @@ def test_bvh_reader_raises_only_motion_file_errors(bvh_texts, data):
     text = data.draw(st.sampled_from(bvh_texts))
     bad = mutate(text, data.draw(mutations()))
     try:
-        m = cs.parse_bvh(bad, filename="fuzz.bvh")
-    except cs.MotionFileError as e:
+        m = cs.motion.parse_bvh(bad, filename="fuzz.bvh")
+    except cs.motion.MotionFileError as e:
         assert str(e).startswith("fuzz.bvh"), str(e)
         return
     _check_motion(m)
@@ -243,8 +242,8 @@ def test_asf_amc_reader_raises_only_motion_file_errors(asf_amc_texts, data):
         pa.write_text(asf, encoding="latin-1", errors="replace")
         pm.write_text(amc, encoding="latin-1", errors="replace")
         try:
-            m = cs.read_asf_amc(pa, pm)
-        except cs.MotionFileError as e:
+            m = cs.motion.read_asf_amc(pa, pm)
+        except cs.motion.MotionFileError as e:
             assert "f.asf" in str(e) or "f.amc" in str(e), str(e)
             return
     _check_motion(m)

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from crowdsync import Clip, ClipLibrary, Motion, Phase
+from crowdsync import Clip, ClipLibrary, Phase
+from crowdsync.motion import Motion
 from crowdsync.motion import _generate as gen
 from crowdsync.motion import _skeleton as skeleton
 from crowdsync.motion._contacts import phases_from_contacts

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import crowdsync as cs
-from crowdsync.motion._ik import turn_foot, yaw_rotate
+from crowdsync.pose._ik import turn_foot, yaw_rotate
 
 EXACT = 1e-6  # float32 arithmetic on unit-sized legs
 LENGTH = 2e-5  # relative bone length after IK (float32 square roots)
@@ -24,7 +24,7 @@ HIP, KNEE, ANKLE = f32(0, 0, 0), f32(0, -0.6, 0.8), f32(0, -1.2, 0)
 
 def test_reachable_hand_computed():
     # d = 1.6: the knee sits 0.8 along the axis and 0.6 off it, towards the blended knee.
-    sol = cs.two_bone_ik(HIP, KNEE, ANKLE, f32(0, -1.6, 0))
+    sol = cs.pose.two_bone_ik(HIP, KNEE, ANKLE, f32(0, -1.6, 0))
     np.testing.assert_allclose(sol.ankle, [0, -1.6, 0], atol=EXACT)
     np.testing.assert_allclose(sol.knee, [0, -0.8, 0.6], atol=EXACT)
     assert float(sol.stretch) == 1.0
@@ -34,7 +34,7 @@ def test_reachable_hand_computed():
 
 def test_reachable_sideways_target_keeps_the_knee_plane():
     # Target at 45 degrees in the sagittal plane, d = sqrt(2): x = d/2, h = sqrt(1 - 1/2).
-    sol = cs.two_bone_ik(HIP, KNEE, ANKLE, f32(0, -1, 1))
+    sol = cs.pose.two_bone_ik(HIP, KNEE, ANKLE, f32(0, -1, 1))
     np.testing.assert_allclose(sol.ankle, [0, -1, 1], atol=EXACT)
     # The knee is the point at distance 1 from hip and target, on the blended knee's side:
     # (0, -1, 1)/2 + (sqrt(2)/2) * (0, 1, 1)/sqrt(2) = (0, 0, 1).
@@ -42,7 +42,7 @@ def test_reachable_sideways_target_keeps_the_knee_plane():
 
 
 def test_unreachable_clamps_the_reach_with_the_stretch():
-    sol = cs.two_bone_ik(HIP, KNEE, ANKLE, f32(0, -3, 0), max_stretch=0.03)
+    sol = cs.pose.two_bone_ik(HIP, KNEE, ANKLE, f32(0, -3, 0), max_stretch=0.03)
     np.testing.assert_allclose(sol.ankle, [0, -2.06, 0], atol=EXACT)
     np.testing.assert_allclose(sol.knee, [0, -1.03, 0], atol=EXACT)
     np.testing.assert_allclose(float(sol.stretch), 1.03, atol=EXACT)
@@ -50,7 +50,7 @@ def test_unreachable_clamps_the_reach_with_the_stretch():
 
 
 def test_within_the_stretch_the_target_is_reached_straight():
-    sol = cs.two_bone_ik(HIP, KNEE, ANKLE, f32(0, -2.04, 0), max_stretch=0.03)
+    sol = cs.pose.two_bone_ik(HIP, KNEE, ANKLE, f32(0, -2.04, 0), max_stretch=0.03)
     np.testing.assert_allclose(sol.ankle, [0, -2.04, 0], atol=EXACT)
     np.testing.assert_allclose(sol.knee, [0, -1.02, 0], atol=EXACT)
     np.testing.assert_allclose(float(sol.stretch), 1.02, atol=EXACT)
@@ -58,11 +58,11 @@ def test_within_the_stretch_the_target_is_reached_straight():
 
 
 def test_straight_blended_leg_bends_towards_the_hint():
-    sol = cs.two_bone_ik(HIP, f32(0, -1, 0), f32(0, -2, 0), f32(0, -1.6, 0), hint=f32(0, 0, 1))
+    sol = cs.pose.two_bone_ik(HIP, f32(0, -1, 0), f32(0, -2, 0), f32(0, -1.6, 0), hint=f32(0, 0, 1))
     np.testing.assert_allclose(sol.knee, [0, -0.8, 0.6], atol=EXACT)
     np.testing.assert_allclose(sol.ankle, [0, -1.6, 0], atol=EXACT)
     # Without a hint: some perpendicular, still exact bones and reach.
-    sol = cs.two_bone_ik(HIP, f32(0, -1, 0), f32(0, -2, 0), f32(0, -1.6, 0))
+    sol = cs.pose.two_bone_ik(HIP, f32(0, -1, 0), f32(0, -2, 0), f32(0, -1.6, 0))
     np.testing.assert_allclose(float(jnp.linalg.norm(sol.knee)), 1.0, atol=EXACT)
     np.testing.assert_allclose(float(jnp.linalg.norm(sol.ankle - sol.knee)), 1.0, atol=EXACT)
     np.testing.assert_allclose(float(jnp.linalg.norm(sol.knee[jnp.asarray([0, 2])])), 0.6, atol=EXACT)
@@ -70,7 +70,7 @@ def test_straight_blended_leg_bends_towards_the_hint():
 
 def test_too_close_folds_the_leg():
     # l1 = 1, l2 = 0.5: nothing closer than 0.5 is reachable; the leg folds along the axis.
-    sol = cs.two_bone_ik(HIP, f32(0, -1, 0), f32(0, -1, 0.5), f32(0, -0.2, 0))
+    sol = cs.pose.two_bone_ik(HIP, f32(0, -1, 0), f32(0, -1, 0.5), f32(0, -0.2, 0))
     np.testing.assert_allclose(sol.ankle, [0, -0.5, 0], atol=EXACT)
     np.testing.assert_allclose(sol.knee, [0, -1, 0], atol=EXACT)
     np.testing.assert_allclose(float(sol.miss), 0.3, atol=EXACT)
@@ -78,16 +78,16 @@ def test_too_close_folds_the_leg():
 
 def test_batched_equals_single_and_jit_equals_eager():
     targets = jnp.stack([f32(0, -1.6, 0), f32(0, -1, 1), f32(0, -3, 0)])
-    batch = jax.jit(cs.two_bone_ik)(jnp.broadcast_to(HIP, (3, 3)), jnp.broadcast_to(KNEE, (3, 3)),
+    batch = jax.jit(cs.pose.two_bone_ik)(jnp.broadcast_to(HIP, (3, 3)), jnp.broadcast_to(KNEE, (3, 3)),
                                     jnp.broadcast_to(ANKLE, (3, 3)), targets)
     for i in range(3):
-        one = cs.two_bone_ik(HIP, KNEE, ANKLE, targets[i])
+        one = cs.pose.two_bone_ik(HIP, KNEE, ANKLE, targets[i])
         for a, b in zip(batch, one):
             np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), atol=EXACT)
 
 
 unit = st.floats(-1.0, 1.0, allow_nan=False)
-ik = jax.jit(cs.two_bone_ik)
+ik = jax.jit(cs.pose.two_bone_ik)
 
 
 @settings(deadline=None)  # the first example compiles
@@ -129,5 +129,5 @@ def test_turn_foot_is_rigid():
 
 @pytest.mark.parametrize("stretch", [0.0, 0.05])
 def test_max_stretch_is_traced(stretch):
-    sol = jax.jit(cs.two_bone_ik)(HIP, KNEE, ANKLE, f32(0, -2.5, 0), max_stretch=jnp.float32(stretch))
+    sol = jax.jit(cs.pose.two_bone_ik)(HIP, KNEE, ANKLE, f32(0, -2.5, 0), max_stretch=jnp.float32(stretch))
     np.testing.assert_allclose(float(sol.stretch), 1 + stretch, atol=EXACT)

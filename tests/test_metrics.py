@@ -1,11 +1,11 @@
-"""Foot-skating metrics (crowdsync.motion._metrics)."""
+"""Foot-skating metrics (crowdsync.pose._metrics)."""
 
 import numpy as np
 import pytest
 
-from crowdsync import FootJoints
-from crowdsync.motion import _metrics as mt
+from crowdsync.motion import FootJoints
 from crowdsync.motion._generate import builtin_motions
+from crowdsync.pose import _metrics as mt
 
 # A hand-computed case at 20 fps (so no resampling), two feet, 8 frames = 7 intervals.
 # Foot A: heights 1 2 3 4 6 1 2 3 cm; per-interval speeds 1 1 1 .2 0 .6 1 m/s.

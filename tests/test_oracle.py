@@ -16,20 +16,17 @@ the last frame's end (less 1e-6 s) are not compared (whether a step opens at the
 of the run is such a tie, with no frame to show it). Everything discrete is compared exactly.
 """
 
+import jax.numpy as jnp
 import numpy as np
-import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-import jax.numpy as jnp
-
-import crowdsync as cs
-from crowdsync import _engine as E
-from crowdsync import _fast as F
-from crowdsync import _timeline as T
-
 from reference import ref_synchronize
 from strategies import libraries, schedules
+
+import crowdsync as cs
+from crowdsync._engine import fast as F
+from crowdsync._engine import state as S
+from crowdsync._engine import timeline as T
 
 # Frame ends k / FPS never fall on the strategies' round times: the nearest multiple of
 # 0.05 s (the durations' grid, and 0.25 s idle steps) is 1.6e-4 s away within 10 s (31 fps
@@ -75,7 +72,7 @@ def fast_frames(lib, sched, window, **kw):
     n_frames = int(np.ceil(DURATION * FPS - 1e-9))
     cmds = [T._coerce(c, i) for i, c in enumerate(sched)]
     arrays, _, _ = T._command_arrays(lib, cmds, crowd.config.slots, FPS, DURATION, n_frames)
-    batch = E.Commands(**{k: jnp.asarray(v[:, None]) for k, v in arrays.items()})
+    batch = S.Commands(**{k: jnp.asarray(v[:, None]) for k, v in arrays.items()})
     _, fr = crowd.run(crowd.init(), batch, dt=1.0 / FPS)
     return {k: np.asarray(getattr(fr, k))[:, 0] for k in ("support", "clip", "motion_time", "weight")}
 

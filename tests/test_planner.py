@@ -1,4 +1,4 @@
-"""The planner's stages one by one (crowdsync/_planner.py, and the engine's freeze), each
+"""The planner's stages one by one (crowdsync/_engine/planner.py, and the engine's freeze), each
 against the float64 reference's stage (tests/reference.py) from identical inputs.
 
 Plan a step (rules 1–3), try a start over the window (first, best and same-support entry), the leave
@@ -11,15 +11,15 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import strategies
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
+from reference import ref_freeze_row1, ref_leave_pass, ref_plan_row, ref_try_start
 
 import crowdsync as cs
-from crowdsync import _engine as E
-from crowdsync import _planner as pl
-
-from reference import ref_freeze_row1, ref_leave_pass, ref_plan_row, ref_try_start
-import strategies
+from crowdsync._engine import boundary as B
+from crowdsync._engine import planner as pl
+from crowdsync._engine import state as S
 
 # A one-element stand on one foot and a clip that ends on a foot (rule 2 can fail: rule 3
 # releases), a walk and a hop (rule 2 holds; a flight can keep two feet apart).
@@ -180,10 +180,10 @@ def test_leave_pass_matches_the_reference(data):
 
 @jax.jit
 def _freeze(lib, prm, s, eff, cap, rem):
-    return E._freeze_row(s, lib, prm, 1, eff, cap, rem)
+    return B.freeze_row(s, lib, prm, 1, eff, cap, rem)
 
 
-STATUS = (E.ACTIVE, E.STOPPING, E.LEAVING)
+STATUS = (S.ACTIVE, S.STOPPING, S.LEAVING)
 
 
 @SETTINGS
@@ -194,12 +194,12 @@ def test_freeze_next_step_matches_the_reference(data, window, steps):
     lib = data.draw(libraries())
     k = window + 1
     clip, rows_e, rows_adv = data.draw(slots(lib, k))
-    status = [data.draw(st.sampled_from(STATUS)) if c >= 0 else E.FREE for c in clip]
+    status = [data.draw(st.sampled_from(STATUS)) if c >= 0 else S.FREE for c in clip]
     priority = [data.draw(st.sampled_from(PRIORITIES)) for _ in range(A)]
     rem = [data.draw(st.sampled_from([0.0, 0.03, 0.2, 0.45])) for _ in range(A)]
     eff = [data.draw(st.sampled_from([0.0, 0.25, 0.5, 1.0])) for _ in range(A)]
     cap = [data.draw(st.sampled_from([0.0, 0.4, 1.0, 2.0])) for _ in range(A)]
-    vote_act = [e if st_ == E.STOPPING else min(1.0, c) for e, c, st_ in zip(eff, cap, status)]
+    vote_act = [e if st_ == S.STOPPING else min(1.0, c) for e, c, st_ in zip(eff, cap, status)]
     rows = [dict(present=[c >= 0 for c in clip], e=[es[r] for es in rows_e], adv=[ad[r] for ad in rows_adv])
             for r in range(k)]
     want = ref_freeze_row1(list(lib.clips), clip, priority, status, rows, rem, vote_act, window,
@@ -207,7 +207,7 @@ def test_freeze_next_step_matches_the_reference(data, window, steps):
 
     crowd_cfg = cs.CrowdConfig(slots=A, window=window, idle_step=idle_step, min_step=min_step)
     prm = crowd_cfg.params()
-    s0 = E.init_state(A, window, prm)
+    s0 = S.init_state(A, window, prm)
     elem, safe = engine_rows(lib, clip, rows_e)
     s0 = dataclasses.replace(
         s0, clip=jnp.asarray(safe, s0.clip.dtype), status=jnp.asarray(status, s0.status.dtype),

@@ -165,7 +165,7 @@ def test_feet_legend_reports_the_metrics():
     heights, speeds = fig.axes
     labels = [t.get_text() for t in speeds.get_legend().get_texts()]
     assert labels[0].startswith("synchronized: skating 0.000, sliding 0.0 cm/s")
-    r = cs.skating_ratio(naive, 60, [1, 2], floor=0.0).ratio
+    r = cs.pose.skating_ratio(naive, 60, [1, 2], floor=0.0).ratio
     assert labels[1].startswith(f"naive crossfade: skating {float(r):.3f}") and r > 0.9
     # The speed panel shows the sliding foot's speed on contact frames only.
     lines = speeds.get_lines()

@@ -12,13 +12,12 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from compiles import no_compiles
+from hypothesis import given
+from hypothesis import strategies as st
+from test_crowd import BOOL_FIELDS, FLOAT_FIELDS, FPS, INT_FIELDS, LIB, random_schedule, schedule_arrays
 
 import crowdsync as cs
-
-from compiles import no_compiles
-from test_crowd import (BOOL_FIELDS, FLOAT_FIELDS, FPS, INT_FIELDS, LIB, random_schedule,
-                        schedule_arrays)
 
 # Every test here runs on both crowd engines (the XLA engine and the compiled CPU frame).
 pytestmark = pytest.mark.usefixtures("both_backends")
@@ -193,7 +192,7 @@ def test_bad_spawn_and_init_name_the_field(crowds):
 
 @given(ids=st.lists(st.integers(-3, CAP + 3), max_size=6))
 def test_agent_ids_and_masks_agree(ids):
-    from crowdsync._population import agent_mask
+    from crowdsync._engine.population import agent_mask
 
     a = np.asarray(ids, np.int64)
     if ((a < 0) | (a >= CAP)).any():

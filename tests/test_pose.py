@@ -6,14 +6,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from compiles import no_compiles
 
 from crowdsync.motion._bvh import read_bvh
-from compiles import no_compiles
-from crowdsync.motion._pose import (COMMON_JOINTS, animate, animate_library, blend_poses, blend_root,
-                             common_joints, integrate_root, make_pose_library, root_path,
-                             sample_library, sample_pose, to_world)
 from crowdsync.motion._skeleton import NormalizedMotion, find_feet, heading_of, normalize
-
+from crowdsync.pose._positions import (
+    COMMON_JOINTS,
+    animate,
+    animate_library,
+    blend_poses,
+    blend_root,
+    common_joints,
+    integrate_root,
+    make_pose_library,
+    root_path,
+    sample_library,
+    sample_pose,
+    to_world,
+)
 
 _sample = jax.jit(sample_pose, static_argnums=2)
 

@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from crowdsync.motion import _fk
-from crowdsync.motion import _quat as Q
+from crowdsync._geometry import fk as _fk
+from crowdsync._geometry import quat as Q
 
 EXACT = 1e-12      # float64 identities
 F32 = 2e-6         # float32 results of O(1) size

@@ -1,6 +1,6 @@
 """Every fenced ``python`` block of README.md runs as pasted, in a fresh interpreter.
 
-A block that reads a motion-capture file by name (``cs.read_bvh("02_01.bvh")``) runs in a
+A block that reads a motion-capture file by name (``cs.motion.read_bvh("02_01.bvh")``) runs in a
 folder holding that file from the shared CMU captures (the ``mocap_dir`` fixture; skipped
 with a message where they are absent), as a user who downloaded it would run it.
 """

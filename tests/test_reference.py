@@ -14,11 +14,24 @@ from hypothesis import strategies as st
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from crowdsync._sequence import make_clip  # noqa: E402
-
 from reference import (  # noqa: E402
-    DS, ERR, FL, LS, RS, LEAVING, RefCharacter, _ClipInfo, combine2, combine_many,
-    effect_frame, hermite_segment, layered_weights, ref_synchronize)
+    DS,
+    ERR,
+    FL,
+    LEAVING,
+    LS,
+    RS,
+    RefCharacter,
+    _ClipInfo,
+    combine2,
+    combine_many,
+    effect_frame,
+    hermite_segment,
+    layered_weights,
+    ref_synchronize,
+)
+
+from crowdsync._engine.clips import make_clip  # noqa: E402
 
 TOL = 1e-9
 

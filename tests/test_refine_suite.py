@@ -9,11 +9,10 @@ batched call. benchmarks/refine.py does the same on the CMU suite.
 import jax
 import numpy as np
 import pytest
+from reference import ref_optimum
 
 import crowdsync as cs
-from crowdsync._warp import acceleration_integral, hermite_warp, refine_warp, warp_tangents
-
-from reference import ref_optimum
+from crowdsync._engine.warp import acceleration_integral, hermite_warp, refine_warp, warp_tangents
 
 KNOT_TOL = 1e-6
 SAMPLES = 48  # per segment, for the monotonicity check

@@ -9,7 +9,6 @@ import subprocess
 
 import numpy as np
 import pytest
-
 from test_cli import demo_report
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or (

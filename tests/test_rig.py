@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 import crowdsync as cs
-from crowdsync.motion import _quat as Q
-from crowdsync.motion import _rig as R
+from crowdsync._geometry import quat as Q
+from crowdsync._geometry import rig as R
 from crowdsync.motion import _skeleton as SK
 
 FK_TOL = 1e-4      # metres: the issue's bound for rotations -> FK against the positions
@@ -22,7 +22,7 @@ NO_DEADLINE = settings(deadline=None)
 
 @pytest.mark.parametrize("fps", [24, 60, 120])
 def test_builtin_rotations_reproduce_positions(fps):
-    for name, m in cs.builtin_motions(fps).items():
+    for name, m in cs.motion.builtin_motions(fps).items():
         assert m.rotations.shape == m.positions.shape[:2] + (4,) and m.rotations.dtype == np.float32
         np.testing.assert_allclose(np.linalg.norm(m.rotations, axis=-1), 1.0, atol=1e-6)
         err = np.abs(R.motion_fk(m) - m.positions).max()
@@ -38,7 +38,7 @@ def _mocap_files(mocap_dir):
 @pytest.mark.mocap
 def test_bvh_rotations_reproduce_positions(mocap_dir):
     for f in _mocap_files(mocap_dir):
-        m = cs.read_bvh(f)
+        m = cs.motion.read_bvh(f)
         err = np.abs(R.motion_fk(m) - m.positions).max()
         assert err <= FK_TOL, (f, err)
 
@@ -47,7 +47,7 @@ def test_bvh_rotations_reproduce_positions(mocap_dir):
 @pytest.mark.parametrize("asf, amc", [("01.asf", "01_01.amc"), ("11.asf", "11_01.amc")])
 def test_asf_amc_rotations_reproduce_positions(mocap_dir, asf, amc):
     d = mocap_dir / "cmu_asfamc"
-    m = cs.read_asf_amc(d / asf, d / amc)
+    m = cs.motion.read_asf_amc(d / asf, d / amc)
     assert np.abs(R.motion_fk(m) - m.positions).max() <= FK_TOL
 
 
@@ -55,7 +55,7 @@ def test_asf_amc_rotations_reproduce_positions(mocap_dir, asf, amc):
 def test_positions_to_rotations_on_captures(mocap_dir):
     """The general routine recovers a rig from a capture's positions and its offsets."""
     for f in _mocap_files(mocap_dir)[::4]:
-        m = cs.read_bvh(f)
+        m = cs.motion.read_bvh(f)
         q = R.local_rotations_from_positions(m.positions, m.parents, m.offsets)
         p = R.rotations_fk(q, m.offsets, m.positions[:, 0], m.parents)
         assert np.abs(p - m.positions).max() <= FK_TOL, f
@@ -84,13 +84,13 @@ Frame Time: 0.1
 0 0 0 0 0 0 0 1 0 0 0 0
 """
     with pytest.warns(UserWarning, match="'Chest' has moving position channels"):
-        m = cs.parse_bvh(text, scale=0.01)
+        m = cs.motion.parse_bvh(text, scale=0.01)
     assert m.rotations is None and m.offsets is None
     np.testing.assert_allclose(m.positions[1, 1], [0.0, 0.11, 0.0], atol=1e-7)
 
 
 def test_motion_refuses_rotations_of_another_length():
-    m = cs.builtin_motions(60)["walk"]
+    m = cs.motion.builtin_motions(60)["walk"]
     with pytest.raises(ValueError, match=r"rotations: expected shape \(10, 18, 4\)"):
         dataclasses.replace(m, positions=m.positions[:10])
     with pytest.raises(ValueError, match="rotations and offsets come together"):
@@ -99,7 +99,7 @@ def test_motion_refuses_rotations_of_another_length():
 
 def test_mirrored_motion_rotations_reproduce_the_mirror():
     for name in ("walk", "punch"):
-        mm = SK.mirror_motion(cs.builtin_motions(60)[name])
+        mm = SK.mirror_motion(cs.motion.builtin_motions(60)[name])
         assert np.abs(R.motion_fk(mm) - mm.positions).max() <= F32_M
 
 
@@ -154,8 +154,8 @@ def test_single_child_is_the_shortest_arc():
 @pytest.mark.parametrize("name", ["walk", "run", "jump", "hop_left"])
 def test_normalized_rig_rebuilds_the_clip(name):
     """Root at (x, h·leg, z), orientation yaw(θ) ⊗ q_root, offsets × leg: the clip again."""
-    m = cs.builtin_motions(60)[name]
-    n = cs.normalize(m)
+    m = cs.motion.builtin_motions(60)[name]
+    n = cs.motion.normalize(m)
     theta = SK.heading_of(m)
     q = np.array(n.rotations, np.float64)
     q[:, n.root] = Q.quat_multiply(R.yaw_quat(theta), q[:, n.root])

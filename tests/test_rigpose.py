@@ -27,7 +27,7 @@ def lib():
 
 @pytest.fixture(scope="module")
 def rig(lib):
-    return cs.make_rig_library(lib)
+    return cs.pose.make_rig_library(lib)
 
 
 def frames(clip, tau, weight, neutral=None, neutral_time=None, rate=None):
@@ -61,23 +61,23 @@ def bone_errors(rig, positions, scale):
 
 @pytest.mark.parametrize("name", ["walk", "run", "idle", "jump", "hop_left", "punch"])
 def test_a_clip_alone_reproduces_its_positions(lib, rig, name):
-    m = cs.builtin_motions(FPS)[name]
-    st0 = cs.init_pose_state(2, root_xz=m.positions[0, 0, [0, 2]], heading=SK.heading_of(m)[0])
-    _, pose = cs.pose_frames(rig, st0, solo(lib, name, m.num_frames), 1.0 / FPS)
+    m = cs.motion.builtin_motions(FPS)[name]
+    st0 = cs.pose.init_pose_state(2, root_xz=m.positions[0, 0, [0, 2]], heading=SK.heading_of(m)[0])
+    _, pose = cs.pose.pose_frames(rig, st0, solo(lib, name, m.num_frames), 1.0 / FPS)
     assert pose.positions.shape == (m.num_frames, 18, 3) and pose.positions.dtype == np.float32
     assert np.abs(np.asarray(pose.positions) - m.positions).max() <= FK_TOL
 
 
 @pytest.mark.mocap
 def test_a_capture_alone_reproduces_its_positions(mocap_dir):
-    m = cs.read_bvh(mocap_dir / "cmu_mb2" / "02_01.bvh")
-    clip = cs.detect_phases(m, cyclic=False, name="walk")
+    m = cs.motion.read_bvh(mocap_dir / "cmu_mb2" / "02_01.bvh")
+    clip = cs.motion.detect_phases(m, cyclic=False, name="walk")
     library = cs.ClipLibrary([clip])
-    rig = cs.make_rig_library(library)
-    st0 = cs.init_pose_state(1, root_xz=m.positions[0, 0, [0, 2]], heading=SK.heading_of(m)[0])
+    rig = cs.pose.make_rig_library(library)
+    st0 = cs.pose.init_pose_state(1, root_xz=m.positions[0, 0, [0, 2]], heading=SK.heading_of(m)[0])
     n = m.num_frames
     fr = frames(np.zeros((n, 1)), (np.arange(n) / m.fps)[:, None], np.ones((n, 1)))
-    _, pose = cs.pose_frames(rig, st0, fr, 1.0 / m.fps)
+    _, pose = cs.pose.pose_frames(rig, st0, fr, 1.0 / m.fps)
     assert np.abs(np.asarray(pose.positions) - m.positions).max() <= FK_TOL
 
 
@@ -89,17 +89,17 @@ def walk_to_run(lib, t=2.0, duration=4.0):
 
 def test_bone_lengths_exact_through_a_walk_to_run(lib, rig):
     tl = walk_to_run(lib)
-    _, pose = cs.pose_frames(rig, cs.init_pose_state(2), tl, 1.0 / FPS)
+    _, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(2), tl, 1.0 / FPS)
     w_all = np.concatenate([np.where(tl.clip >= 0, tl.weight, 0), tl.neutral[:, None]], 1)
     both = (w_all > 0.05).sum(axis=1) >= 2
     assert both.sum() >= 10  # the blend is in there (walk, run and the neutral)
     assert bone_errors(rig, np.asarray(pose.positions), rig.leg_length).max() <= BONE_TOL
     # The position blend of the same frames shortens bones by centimetres.
-    poses = cs.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
+    poses = cs.pose.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
     ids = np.concatenate([np.maximum(tl.clip, 0), np.full((tl.clip.shape[0], 1), lib.neutral)], 1)
     taus = np.concatenate([tl.motion_time, tl.neutral_time[:, None]], 1).astype(np.float32)
     w = np.concatenate([np.where(tl.clip >= 0, tl.weight, 0), tl.neutral[:, None]], 1).astype(np.float32)
-    pos = np.asarray(cs.animate_library(poses, ids.astype(np.int32), taus, w, 1.0 / FPS, rig.leg_length))
+    pos = np.asarray(cs.pose.animate_library(poses, ids.astype(np.int32), taus, w, 1.0 / FPS, rig.leg_length))
     assert bone_errors(rig, pos[both], rig.leg_length).max() > 0.01
 
 
@@ -110,7 +110,7 @@ def test_bone_lengths_exact_through_a_walk_to_run(lib, rig):
 def test_any_blend_keeps_bone_lengths(rig, lib, w, tau, neutral, scale):
     ids = [lib.index("walk"), lib.index("run"), lib.index("punch")]
     fr = frames(np.array([ids]), np.array([tau]), np.array([w]), neutral=[neutral], neutral_time=[tau[0]])
-    _, pose = cs.pose_frame(rig, cs.init_pose_state(3, 1), fr, 1.0 / FPS, scale=scale)
+    _, pose = cs.pose.pose_frame(rig, cs.pose.init_pose_state(3, 1), fr, 1.0 / FPS, scale=scale)
     assert bone_errors(rig, np.asarray(pose.positions), scale).max() <= BONE_TOL
     norms = np.linalg.norm(np.asarray(pose.rotations), axis=-1)
     assert np.abs(norms - 1.0).max() <= 1e-5
@@ -122,8 +122,8 @@ def test_weights_are_normalized_and_a_lone_weight_is_the_clip(rig, lib, w, k):
     run = lib.index("run")
     a = frames([[run, -1]], [[0.21, 0.0]], [[w, 0.0]])
     b = frames([[run, lib.index("walk")]], [[0.21, 0.4]], [[k * w, 0.0]])
-    _, pa = cs.pose_frame(rig, cs.init_pose_state(2, 1), a, 1.0 / FPS)
-    _, pb = cs.pose_frame(rig, cs.init_pose_state(2, 1), b, 1.0 / FPS)
+    _, pa = cs.pose.pose_frame(rig, cs.pose.init_pose_state(2, 1), a, 1.0 / FPS)
+    _, pb = cs.pose.pose_frame(rig, cs.pose.init_pose_state(2, 1), b, 1.0 / FPS)
     np.testing.assert_allclose(np.asarray(pa.positions), np.asarray(pb.positions), atol=F32)
 
 
@@ -131,8 +131,8 @@ def test_zero_weights_play_the_neutral(rig, lib):
     idle = lib.index("idle")
     a = frames([[-1, -1]], [[0.0, 0.0]], [[0.0, 0.0]], neutral=[0.0], neutral_time=[0.5])
     b = frames([[idle, -1]], [[0.5, 0.0]], [[1.0, 0.0]])
-    _, pa = cs.pose_frame(rig, cs.init_pose_state(2, 1), a, 1.0 / FPS)
-    _, pb = cs.pose_frame(rig, cs.init_pose_state(2, 1), b, 1.0 / FPS)
+    _, pa = cs.pose.pose_frame(rig, cs.pose.init_pose_state(2, 1), a, 1.0 / FPS)
+    _, pb = cs.pose.pose_frame(rig, cs.pose.init_pose_state(2, 1), b, 1.0 / FPS)
     np.testing.assert_allclose(np.asarray(pa.positions), np.asarray(pb.positions), atol=F32)
 
 
@@ -145,18 +145,18 @@ def test_crowd_equals_single_characters_and_scan_equals_loop(rig, lib):
     stack = lambda f: np.stack([getattr(t, f) for t in tls], axis=1)  # noqa: E731  [F, N, ...]
     fr = frames(stack("clip"), stack("motion_time"), stack("weight"), stack("neutral"), stack("neutral_time"))
     scale = np.array([0.8, 0.86, 1.0], np.float32)
-    st0 = cs.init_pose_state(2, 3, root_xz=[[0, 0], [1, 0], [0, 2]], heading=[0.0, 0.5, -1.0])
-    _, crowd = cs.pose_frames(rig, st0, fr, 1.0 / FPS, scale=scale)
+    st0 = cs.pose.init_pose_state(2, 3, root_xz=[[0, 0], [1, 0], [0, 2]], heading=[0.0, 0.5, -1.0])
+    _, crowd = cs.pose.pose_frames(rig, st0, fr, 1.0 / FPS, scale=scale)
     for i, tl in enumerate(tls):
         st_i = jax.tree_util.tree_map(lambda x: x[i], st0)
-        _, one = cs.pose_frames(rig, st_i, tl, 1.0 / FPS, scale=scale[i])
+        _, one = cs.pose.pose_frames(rig, st_i, tl, 1.0 / FPS, scale=scale[i])
         np.testing.assert_allclose(np.asarray(crowd.positions[:, i]), np.asarray(one.positions), atol=F32)
     # Frame by frame (the online call) equals the scan.
     st = st0
     got = []
     for k in range(fr.clip.shape[0]):
         fk = frames(*(getattr(fr, f)[k] for f in ("clip", "motion_time", "weight", "neutral", "neutral_time")))
-        st, pose = cs.pose_frame(rig, st, fk, 1.0 / FPS, scale=scale)
+        st, pose = cs.pose.pose_frame(rig, st, fk, 1.0 / FPS, scale=scale)
         got.append(np.asarray(pose.positions))
     np.testing.assert_allclose(np.stack(got), np.asarray(crowd.positions), atol=F32)
 
@@ -166,10 +166,10 @@ def test_jit_equals_eager(rig, lib):
     k = int(2.15 * FPS)
     fr = frames(tl.clip[k][None], tl.motion_time[k][None], tl.weight[k][None], tl.neutral[k][None],
                 tl.neutral_time[k][None])
-    st0 = cs.init_pose_state(2, 1)
-    _, jitted = cs.pose_frame(rig, st0, fr, 1.0 / FPS)
+    st0 = cs.pose.init_pose_state(2, 1)
+    _, jitted = cs.pose.pose_frame(rig, st0, fr, 1.0 / FPS)
     with jax.disable_jit():
-        _, eager = cs.pose_frame(rig, st0, fr, 1.0 / FPS)
+        _, eager = cs.pose.pose_frame(rig, st0, fr, 1.0 / FPS)
     for a, b in zip(jitted, eager):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=F32)
 
@@ -180,12 +180,12 @@ def test_given_roots_are_followed(rig, lib):
     t = np.arange(n) / FPS
     track = np.stack([np.cos(t), np.sin(t)], -1) * 3.0
     head = t * 0.7
-    _, pose = cs.pose_frames(rig, cs.init_pose_state(2), fr, 1.0 / FPS, root_xz=track, heading=head)
+    _, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(2), fr, 1.0 / FPS, root_xz=track, heading=head)
     root = rig.root
     np.testing.assert_allclose(np.asarray(pose.positions[:, root][:, [0, 2]]), track, atol=1e-6)
     np.testing.assert_allclose(np.asarray(pose.heading), head, atol=1e-6)
     # The hips face the heading: +Z turned by θ is forward, the left hip on the left.
-    f = cs.builtin_motions(FPS)["walk"].feet
+    f = cs.motion.builtin_motions(FPS)["walk"].feet
     a = np.asarray(pose.positions[:, f.left_hip] - pose.positions[:, f.right_hip])
     fwd = np.stack([-a[:, 2], a[:, 0]], -1)
     ang = np.arctan2(fwd[:, 0], fwd[:, 1])
@@ -195,30 +195,30 @@ def test_given_roots_are_followed(rig, lib):
 
 def test_integrated_root_matches_the_position_stage(rig, lib):
     tl = walk_to_run(lib)
-    _, pose = cs.pose_frames(rig, cs.init_pose_state(2), tl, 1.0 / FPS)
-    poses = cs.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
+    _, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(2), tl, 1.0 / FPS)
+    poses = cs.pose.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
     ids = np.concatenate([np.maximum(tl.clip, 0), np.full((tl.clip.shape[0], 1), lib.neutral)], 1).astype(np.int32)
     taus = np.concatenate([tl.motion_time, tl.neutral_time[:, None]], 1).astype(np.float32)
     w = np.concatenate([np.where(tl.clip >= 0, tl.weight, 0), tl.neutral[:, None]], 1).astype(np.float32)
-    pos = np.asarray(cs.animate_library(poses, ids, taus, w, 1.0 / FPS, rig.leg_length))
+    pos = np.asarray(cs.pose.animate_library(poses, ids, taus, w, 1.0 / FPS, rig.leg_length))
     # Same root velocities, same integration; the speeds differ only on a slot's first frame.
     drift = np.abs(np.asarray(pose.positions[:, 0, [0, 2]]) - pos[:, 0, [0, 2]]).max()
     assert drift < 0.02
 
 
 def test_errors_name_the_field(rig, lib):
-    bad = cs.ClipLibrary([dataclasses.replace(c, poses=cs.common_joints(c.poses)) for c in lib.clips])
+    bad = cs.ClipLibrary([dataclasses.replace(c, poses=cs.pose.common_joints(c.poses)) for c in lib.clips])
     with pytest.raises(ValueError, match="library clip 'walk': poses.rotations"):
-        cs.make_rig_library(bad)
+        cs.pose.make_rig_library(bad)
     with pytest.raises(TypeError, match="library: expected a crowdsync.ClipLibrary"):
-        cs.make_rig_library(list(lib.clips))
+        cs.pose.make_rig_library(list(lib.clips))
     fr = frames([[0, -1]], [[0.0, 0.0]], [[1.0, 0.0]])
     with pytest.raises(ValueError, match=r"state.clip: expected shape \(1, 2\)"):
-        cs.pose_frame(rig, cs.init_pose_state(3, 1), fr, 1.0 / FPS)
+        cs.pose.pose_frame(rig, cs.pose.init_pose_state(3, 1), fr, 1.0 / FPS)
     with pytest.raises(ValueError, match="root_xz, heading: give both"):
-        cs.pose_frame(rig, cs.init_pose_state(2, 1), fr, 1.0 / FPS, root_xz=np.zeros((1, 2)))
+        cs.pose.pose_frame(rig, cs.pose.init_pose_state(2, 1), fr, 1.0 / FPS, root_xz=np.zeros((1, 2)))
     with pytest.raises(TypeError, match="missing 'neutral_time'"):
-        cs.pose_frame(rig, cs.init_pose_state(2, 1), types.SimpleNamespace(
+        cs.pose.pose_frame(rig, cs.pose.init_pose_state(2, 1), types.SimpleNamespace(
             clip=fr.clip, motion_time=fr.motion_time, weight=fr.weight, neutral=fr.neutral), 1.0 / FPS)
 
 
@@ -229,12 +229,12 @@ def test_crowd_frame_from_the_engine(rig, lib):
     start = np.zeros((3, 2), bool)
     start[:, 0] = True
     cmds = crowd.commands(start=start, clip=np.array([[0, 0], [1, 1], [2, 2]]), fade_in=0.3)
-    ps = cs.init_pose_state(2, 3)
+    ps = cs.pose.init_pose_state(2, 3)
     seen_neutral = False
     for k in range(40):
         state, fr = crowd.step(state, cmds if k == 0 else None, dt=1.0 / FPS)
         seen_neutral |= bool(np.any((np.asarray(fr.neutral) > 0) & (np.asarray(fr.neutral) < 1)))
-        ps, pose = cs.pose_frame(rig, ps, fr, 1.0 / FPS)
+        ps, pose = cs.pose.pose_frame(rig, ps, fr, 1.0 / FPS)
         assert pose.positions.shape == (3, 18, 3)
         assert bone_errors(rig, np.asarray(pose.positions), rig.leg_length).max() <= BONE_TOL
     assert seen_neutral  # the fade-in blended the neutral clip in
@@ -244,7 +244,7 @@ def test_crowd_frame_from_the_engine(rig, lib):
 def test_batch_kernel_equals_the_vmapped_one(rig, lib, given, slerp, refine):
     """The batch-first crowd kernel (components apart, depth-ordered table, quaternion FK)
     gives what the per-character vmap of the quaternion blend and matrix FK gives."""
-    from crowdsync.motion import _rigpose as RP
+    from crowdsync.pose import _rigpose as RP
 
     rng = np.random.default_rng(3)
     n, a = 64, 4
@@ -255,7 +255,7 @@ def test_batch_kernel_equals_the_vmapped_one(rig, lib, given, slerp, refine):
         clip, tau, rng.uniform(0, 1, (n, a)).astype(np.float32), rng.uniform(0, 0.3, n).astype(np.float32),
         rng.uniform(0, 3, n).astype(np.float32), rng.uniform(0.5, 1.5, n).astype(np.float32))]
     arrs[2] = arrs[2].at[:3].set(0.0)  # all-zero weights: the neutral clip
-    st = cs.init_pose_state(a, n, root_xz=rng.normal(size=(n, 2)), heading=rng.uniform(-3, 3, n))
+    st = cs.pose.init_pose_state(a, n, root_xz=rng.normal(size=(n, 2)), heading=rng.uniform(-3, 3, n))
     st = st._replace(started=jax.numpy.asarray(rng.uniform(size=n) < 0.8), clip=arrs[0],
                      motion_time=arrs[1] - 0.02)
     sc = jax.numpy.asarray(rng.uniform(0.7, 1.1, n), np.float32)

@@ -18,13 +18,13 @@ import numpy as np
 import pytest
 
 import crowdsync as cs
-from crowdsync._shard import make_mesh, shard_commands, shard_state
+from crowdsync._engine.shard import make_mesh, shard_commands, shard_state
 
 _SCRIPT = textwrap.dedent(r'''
     import json, sys
     import jax, numpy as np
     import crowdsync as cs
-    from crowdsync._shard import make_mesh, shard_commands, shard_state
+    from crowdsync._engine.shard import make_mesh, shard_commands, shard_state
 
     assert len(jax.devices()) == 2, jax.devices()
     lib = cs.builtin_library()

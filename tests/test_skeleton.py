@@ -7,11 +7,18 @@ import jax
 import numpy as np
 import pytest
 
-from crowdsync import FootJoints, Motion
+from crowdsync.motion import FootJoints, Motion
 from crowdsync.motion._asfamc import read_asf_amc
 from crowdsync.motion._bvh import CMU_UNIT, read_bvh
-from crowdsync.motion._skeleton import (NormalizedMotion, find_feet, heading_of, leg_length, mirror_motion,
-                                 mirror_permutation, normalize)
+from crowdsync.motion._skeleton import (
+    NormalizedMotion,
+    find_feet,
+    heading_of,
+    leg_length,
+    mirror_motion,
+    mirror_permutation,
+    normalize,
+)
 
 SMPL = ["Pelvis", "L_Hip", "R_Hip", "Spine1", "L_Knee", "R_Knee", "Spine2", "L_Ankle", "R_Ankle",
         "Spine3", "L_Foot", "R_Foot", "Neck", "L_Collar", "R_Collar", "Head", "L_Shoulder",

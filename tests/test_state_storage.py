@@ -19,7 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import crowdsync as cs
-from crowdsync import _state as S
+from crowdsync._engine import state as S
 
 
 def _random_state(rng, n: int, a: int, k: int) -> S.CharState:
@@ -145,7 +145,7 @@ def test_the_quiet_step_reads_only_the_hot_fields():
     spec = importlib.util.spec_from_file_location("claims", pathlib.Path(__file__).parents[1] / "benchmarks/claims.py")
     claims = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(claims)
-    from crowdsync import _engine as E
+    from crowdsync._engine import step as E
 
     split = claims.quiet_split()
     assert split["hot_bytes"] + split["cold_bytes"] == 342

@@ -6,16 +6,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from checks import check_timeline
+from compiles import no_compiles
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from strategies import libraries, schedules
+from test_oracle import compare
 
 import crowdsync as cs
 from crowdsync import Phase
-
-from checks import check_timeline
-from compiles import no_compiles
-from strategies import libraries, schedules
-from test_oracle import compare
 
 DS, RS, LS, FL, ERR = (int(p) for p in Phase)
 
@@ -281,7 +280,7 @@ def test_same_support_entry_without_a_single_support_is_best():
 
 
 def test_choose_entry_jit_matches_eager():
-    from crowdsync import _planner as pl
+    from crowdsync._engine import planner as pl
     lib = _walk_run_library().arrays
     rng = np.random.default_rng(3)
     f = jax.jit(pl.choose_entry)
@@ -346,14 +345,16 @@ def test_one_shot_plays_to_its_end_at_its_own_pace():
 def test_join_vote_jit_matches_eager():
     """The frame step with ``join_vote`` (boundary re-freeze, last-knot secant) gives the
     same state and outputs under jit as eagerly, frame by frame."""
-    from crowdsync import _crowd, _engine as E
+    from crowdsync._engine import crowd as _crowd
+    from crowdsync._engine import state as S
+    from crowdsync._engine import step as E
     lib = _walk_punch_library()
     crowd = _crowd.Crowd(lib, 1, slots=2, join_vote=True)
     prm = crowd.config.params()
     arrays = lib.arrays
     tau0 = crowd.clip_tau0
     st = jax.tree_util.tree_map(lambda x: x[0], crowd.init().unpack())
-    none = E.no_commands(2)
+    none = S.no_commands(2)
     start_walk = none.__class__(**{**vars(none), "start": jnp.array([True, False]), "clip": jnp.array([1, 2], jnp.int32),
                                    "priority": jnp.array([1.0, 2.0]), "fade_in": jnp.zeros(2), "fade_out": jnp.full(2, 0.3)})
     start_punch = none.__class__(**{**vars(start_walk), "start": jnp.array([False, True])})

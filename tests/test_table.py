@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import crowdsync as cs
-from crowdsync._controller import LocomotionController
-from crowdsync._table import COLUMNS
+from crowdsync._engine.controller import LocomotionController
+from crowdsync.export._table import COLUMNS
 
 DT = 1.0 / 20
 N, F = 4, 40  # the controller tests' crowd size: its compiled step is reused
@@ -30,8 +30,8 @@ def test_rows_are_the_frames(played, tmp_path):
     lib, frames = played
     path = tmp_path / "play.csv"
     ids = np.array([11, 12, 13, 14])
-    rows = cs.write_play_table(path, lib, frames, DT, agents=ids, start_time=2.0)
-    t = cs.read_play_table(path)
+    rows = cs.export.write_play_table(path, lib, frames, DT, agents=ids, start_time=2.0)
+    t = cs.export.read_play_table(path)
     assert tuple(t) == COLUMNS and t["agent"].size == rows
     playing = sum(int((np.asarray(f.clip) >= 0).sum()) for f in frames)
     assert rows == playing + N * F                              # one neutral row per agent-frame
@@ -62,8 +62,8 @@ def test_stacked_frames_give_the_same_table(played, tmp_path):
     stacked = cs.Frame(*[None if getattr(frames[0], name) is None else np.stack([np.asarray(getattr(f, name)) for f in frames])
                          for name in cs.Frame._fields])
     a, b = tmp_path / "a.csv", tmp_path / "b.csv"
-    cs.write_play_table(a, lib, frames, DT)
-    cs.write_play_table(b, lib, stacked, DT)
+    cs.export.write_play_table(a, lib, frames, DT)
+    cs.export.write_play_table(b, lib, stacked, DT)
     assert a.read_text() == b.read_text()
 
 
@@ -72,20 +72,20 @@ def test_alive_mask_and_errors(played, tmp_path):
     alive = np.zeros((F, N), bool)
     alive[5:, 2] = True
     path = tmp_path / "one.csv"
-    cs.write_play_table(path, lib, frames, DT, alive=alive)
-    t = cs.read_play_table(path)
+    cs.export.write_play_table(path, lib, frames, DT, alive=alive)
+    t = cs.export.read_play_table(path)
     assert set(t["agent"].tolist()) == {2} and t["frame"].min() == 5
     with pytest.raises(ValueError, match="dt"):
-        cs.write_play_table(path, lib, frames, 0.0)
+        cs.export.write_play_table(path, lib, frames, 0.0)
     with pytest.raises(ValueError, match="alive"):
-        cs.write_play_table(path, lib, frames, DT, alive=np.ones((F, N + 1), bool))
+        cs.export.write_play_table(path, lib, frames, DT, alive=np.ones((F, N + 1), bool))
     with pytest.raises(ValueError, match="frames: an empty list"):
-        cs.write_play_table(path, lib, [], DT)
+        cs.export.write_play_table(path, lib, [], DT)
     with pytest.raises(TypeError, match="library"):
-        cs.write_play_table(path, None, frames, DT)
+        cs.export.write_play_table(path, None, frames, DT)
     path.write_text("agent,frame\n")
     with pytest.raises(ValueError, match="one.csv:1: header"):
-        cs.read_play_table(path)
+        cs.export.read_play_table(path)
     path.write_text(",".join(COLUMNS) + "\n1,x,0,0,walk,0,1,1,0,DS,0\n")
     with pytest.raises(ValueError, match="one.csv:2: frame: 'x' is not a number"):
-        cs.read_play_table(path)
+        cs.export.read_play_table(path)

@@ -28,7 +28,7 @@ def _first_strike_side(direction_sim, mapping):
     d = d / np.linalg.norm(d)
     root_sim = np.array([3.0, -2.0])
     root_cs, heading = mapping(root_sim, d)
-    world = np.asarray(cs.to_world(walk.poses.local[first], root_cs, heading, walk.poses.leg_length),
+    world = np.asarray(cs.pose.to_world(walk.poses.local[first], root_cs, heading, walk.poses.leg_length),
                        np.float64)
     right_ankle = world[FEET.right_ankle]
     root = world[0]
@@ -39,12 +39,12 @@ def _first_strike_side(direction_sim, mapping):
 
 class _Rotation:
     def __call__(self, p, d):
-        g, h = cs.from_simulator(p, d)
+        g, h = cs.tracks.from_simulator(p, d)
         return g, h
 
     @staticmethod
     def inverse(g):
-        return cs.to_simulator(g)[0]
+        return cs.tracks.to_simulator(g)[0]
 
 
 class _Mirror:
@@ -69,28 +69,28 @@ def test_right_foot_first_stays_right_after_the_mapping(angle):
 @given(st.lists(st.floats(-1e3, 1e3), min_size=2, max_size=2), st.floats(-math.pi, math.pi))
 def test_mapping_is_a_proper_rotation(p, angle):
     d = np.array([math.cos(angle), math.sin(angle)])
-    g, h = cs.from_simulator(np.array(p), d)
+    g, h = cs.tracks.from_simulator(np.array(p), d)
     # The 3-D map (x, y, up) → (x, up, -y) has determinant +1.
     m = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
     assert np.linalg.det(m) == pytest.approx(1.0)
     np.testing.assert_allclose(g, (m @ np.array([p[0], p[1], 0.0]))[[0, 2]], atol=ATOL)
     # The heading faces the mapped direction: (sin h, cos h) = (dx, -dy).
     np.testing.assert_allclose([math.sin(h), math.cos(h)], [d[0], -d[1]], atol=ATOL)
-    back, dd = cs.to_simulator(g, h)
+    back, dd = cs.tracks.to_simulator(g, h)
     np.testing.assert_allclose(back, p, atol=ATOL)
     np.testing.assert_allclose(dd, d, atol=ATOL)
 
 
 def test_simulator_heading_conventions():
     # Facing the simulator's +y (north) is facing crowdsync's -Z: heading π.
-    _, h = cs.from_simulator([0.0, 0.0], [0.0, 1.0])
+    _, h = cs.tracks.from_simulator([0.0, 0.0], [0.0, 1.0])
     assert abs(abs(h) - math.pi) < ATOL
-    _, h = cs.from_simulator([0.0, 0.0], [1.0, 0.0])       # +x stays +x: heading π/2
+    _, h = cs.tracks.from_simulator([0.0, 0.0], [1.0, 0.0])       # +x stays +x: heading π/2
     assert h == pytest.approx(math.pi / 2)
     with pytest.raises(ValueError, match="positions"):
-        cs.from_simulator(np.zeros(3))
+        cs.tracks.from_simulator(np.zeros(3))
     with pytest.raises(ValueError, match="directions"):
-        cs.from_simulator(np.zeros(2), np.zeros(3))
+        cs.tracks.from_simulator(np.zeros(2), np.zeros(3))
 
 
 CSV = """agent,time,x,y,heading
@@ -105,7 +105,7 @@ CSV = """agent,time,x,y,heading
 def test_read_tracks(tmp_path):
     f = tmp_path / "t.csv"
     f.write_text(CSV)
-    t = cs.read_tracks(f)
+    t = cs.tracks.read_tracks(f)
     assert t.agent.tolist() == [3, 7]
     assert t.dt == pytest.approx(0.1) and t.num_frames == 4 and t.num_agents == 2
     np.testing.assert_allclose(t.time, [0.0, 0.1, 0.2, 0.3], atol=1e-12)
@@ -127,11 +127,11 @@ def test_tracks_round_trip(tmp_path):
     rows = np.argwhere(alive)
     pos = rng.normal(size=(rows.shape[0], 2)) * 10
     head = rng.uniform(-3, 3, rows.shape[0])
-    t = cs.tracks_from_samples(np.array([10, 20, 30])[rows[:, 1]], rows[:, 0] / 30.0,
+    t = cs.tracks.tracks_from_samples(np.array([10, 20, 30])[rows[:, 1]], rows[:, 0] / 30.0,
                                pos[:, 0], pos[:, 1], head)
     path = tmp_path / "r.csv"
-    cs.write_tracks(path, t)
-    u = cs.read_tracks(path)
+    cs.tracks.write_tracks(path, t)
+    u = cs.tracks.read_tracks(path)
     assert t.num_frames == f and t.dt == pytest.approx(1 / 30)
     assert u.agent.tolist() == t.agent.tolist() and np.array_equal(u.alive, t.alive)
     np.testing.assert_allclose(u.position, t.position, atol=ATOL)
@@ -154,7 +154,7 @@ def test_read_tracks_errors_name_line_and_field(tmp_path, text, match):
     f = tmp_path / "t.csv"
     f.write_text(text)
     with pytest.raises(ValueError, match=match):
-        cs.read_tracks(f)
+        cs.tracks.read_tracks(f)
 
 
 def _jupedsim_db(path, fps, rows):
@@ -172,7 +172,7 @@ def _jupedsim_db(path, fps, rows):
 def test_read_jupedsim_schema(tmp_path):
     db = tmp_path / "traj.sqlite"
     _jupedsim_db(db, 25.0, [(0, 5, 1.0, 2.0, 0.0, 1.0), (1, 5, 1.0, 2.04, 0.0, 1.0), (1, 9, 4.0, 4.0, 1.0, 0.0)])
-    t = cs.read_jupedsim(db)
+    t = cs.tracks.read_jupedsim(db)
     assert t.agent.tolist() == [5, 9] and t.dt == pytest.approx(0.04)
     np.testing.assert_allclose(t.time, [0.0, 0.04])
     assert t.alive.tolist() == [[True, False], [True, True]]
@@ -181,7 +181,7 @@ def test_read_jupedsim_schema(tmp_path):
     bad = tmp_path / "bad.sqlite"
     sqlite3.connect(bad).close()
     with pytest.raises(ValueError, match="not a JuPedSim trajectory database"):
-        cs.read_jupedsim(bad)
+        cs.tracks.read_jupedsim(bad)
 
 
 def test_read_jupedsim_from_the_simulator(tmp_path):
@@ -199,7 +199,7 @@ def test_read_jupedsim_from_the_simulator(tmp_path):
         sim.iterate()
     x_end = sim.agents().__next__().position[0]
     del sim
-    t = cs.read_jupedsim(db)
+    t = cs.tracks.read_jupedsim(db)
     assert t.num_agents == 1 and t.dt == pytest.approx(0.04)
     # It walks toward +x (crowdsync heading π/2), x growing to the simulator's last position.
     assert t.position[-1, 0, 0] == pytest.approx(x_end, abs=0.1)
@@ -231,7 +231,7 @@ def _walkers_csv(path):
 def test_animate_tracks_cli(tmp_path):
     import json
 
-    from crowdsync._cli import main
+    from crowdsync._cli.main import main
 
     src = tmp_path / "tracks.csv"
     dt, f = _walkers_csv(src)
@@ -241,7 +241,7 @@ def test_animate_tracks_cli(tmp_path):
         assert (out / name).is_file() and (out / name).stat().st_size > 100, name
     m = json.loads((out / "metrics.json").read_text())
     assert m["agents"] == 4 and m["frames"] == f and m["alive_agent_frames"] == 2 * f + 60 + 40
-    table = cs.read_play_table(out / "play.csv")
+    table = cs.export.read_play_table(out / "play.csv")
     neutral = table["slot"] == -1
     # One neutral row per alive agent-frame, at the tracks' times.
     assert neutral.sum() == m["alive_agent_frames"]
@@ -257,12 +257,12 @@ def test_animate_tracks_cli(tmp_path):
     # The three agents present the longest (1 and 2 always, 3 from frame 20) as BVH files over
     # the frames each is present, and one glTF file.
     assert sorted(p.name for p in out.glob("agent_*.bvh")) == ["agent_1.bvh", "agent_2.bvh", "agent_3.bvh"]
-    assert cs.read_bvh(out / "agent_3.bvh").num_frames == f - 20
+    assert cs.motion.read_bvh(out / "agent_3.bvh").num_frames == f - 20
     assert (out / "crowd.glb").stat().st_size > 1000
 
 
 def _roots_off_track(out, tracks, agent):
-    m = cs.read_bvh(out / f"agent_{agent}.bvh", scale=0.01, drop_tpose=False)
+    m = cs.motion.read_bvh(out / f"agent_{agent}.bvh", scale=0.01, drop_tpose=False)
     col = int(np.flatnonzero(tracks.agent == agent)[0])
     present = np.flatnonzero(tracks.alive[:, col])
     assert m.num_frames == present.size
@@ -272,7 +272,7 @@ def _roots_off_track(out, tracks, agent):
 
 @pytest.mark.parametrize("raw", [False, True])
 def test_animate_tracks_exports_agents_on_their_tracks(tmp_path, raw):
-    from crowdsync._cli import main
+    from crowdsync._cli.main import main
 
     src = tmp_path / "tracks.csv"
     _walkers_csv(src)
@@ -280,7 +280,7 @@ def test_animate_tracks_exports_agents_on_their_tracks(tmp_path, raw):
     args = ["animate-tracks", str(src), "--out", str(out), "--quiet", "--agents", "1", "4", "--format", "bvh"]
     assert main(args + (["--raw"] if raw else [])) == 0
     assert not (out / "crowd.glb").exists()
-    tracks = cs.read_tracks(src)
+    tracks = cs.tracks.read_tracks(src)
     for agent in (1, 4):
         off = _roots_off_track(out, tracks, agent)
         # Raw: the root is placed on the track; held feet: within --root-tolerance (5 cm).
@@ -291,7 +291,7 @@ def test_animate_tracks_exports_agents_on_their_tracks(tmp_path, raw):
 
 
 def test_animate_tracks_export_errors(tmp_path, capsys):
-    from crowdsync._cli import main
+    from crowdsync._cli.main import main
 
     src = tmp_path / "tracks.csv"
     _walkers_csv(src)
@@ -308,8 +308,8 @@ def test_animate_tracks_export_errors(tmp_path, capsys):
 def test_play_tracks_faces_the_mapped_direction_and_resets(tmp_path):
     src = tmp_path / "tracks.csv"
     dt, f = _walkers_csv(src)
-    tracks = cs.read_tracks(src)
-    play = cs.play_tracks(tracks)
+    tracks = cs.tracks.read_tracks(src)
+    play = cs.tracks.play_tracks(tracks)
     # Agent 1 walks along the simulator's +x: crowdsync heading π/2; agent 2 along +y: ±π.
     assert play.heading[-1, 0] == pytest.approx(math.pi / 2, abs=1e-6)
     assert abs(abs(play.heading[-1, 1]) - math.pi) < 1e-6
@@ -318,7 +318,7 @@ def test_play_tracks_faces_the_mapped_direction_and_resets(tmp_path):
     # Agent 4 leaves at frame 40: reset, nothing plays after.
     assert (play.frames.clip[41:, 3] < 0).all() and (play.state[41:, 3] == 0).all()
     with pytest.raises(TypeError, match="tracks"):
-        cs.play_tracks(np.zeros((3, 2)))
+        cs.tracks.play_tracks(np.zeros((3, 2)))
 
 
 def test_column_pool_reuses_columns():
@@ -349,12 +349,12 @@ def test_play_tracks_steps_only_the_agents_present(tmp_path):
             t = k * dt
             fh.write(f"1,{t!r},{1.3 * t!r},0.0\n2,{t!r},5.0,{2.5 * t!r}\n")
             fh.write(f"3,{t!r},2.0,{1.0 + 0.8 * t!r}\n" if k >= 30 else f"4,{t!r},0.0,{2.0 - 0.8 * t!r}\n")
-    tracks = cs.read_tracks(src)
-    play = cs.play_tracks(tracks)
+    tracks = cs.tracks.read_tracks(src)
+    play = cs.tracks.play_tracks(tracks)
     assert play.controller.num_agents == 3
     assert play.frames.clip.shape[:2] == (f, 4) and play.scale.shape == (4,)
     assert (play.frames.clip[:30, 2] < 0).all() and (play.frames.neutral[:30, 2] == 0).all()
     assert (play.frames.clip[30:, 3] < 0).all() and (play.frames.neutral[30:, 3] == 0).all()
     assert (play.frames.neutral[30:, 2] + play.frames.weight[30:, 2].sum(-1) > 0.99).all()
     with pytest.raises(ValueError, match="capacity: 2 columns, but 3 agents are alive at once"):
-        cs.play_tracks(tracks, capacity=2)
+        cs.tracks.play_tracks(tracks, capacity=2)

@@ -1,7 +1,7 @@
 """Bad input at every public entry point (SPEC §9): the error names the field and the value.
 
 One parametrized table: each row calls one entry point with one bad value and checks the
-exception type (``ValueError``/``TypeError``, or ``cs.MotionFileError`` for files) and that
+exception type (``ValueError``/``TypeError``, or ``cs.motion.MotionFileError`` for files) and that
 the message contains the field's name and the offending value. Clip and library
 construction, ``synchronize`` and its schedule, ``Crowd(...)``, ``Crowd.commands``,
 ``Crowd.step``/``run`` (``dt``, ``rate``, the batch and the state), the warp functions, the
@@ -15,7 +15,6 @@ step (the rows that reach ``jax.vmap`` fail while tracing, before any compile).
 from __future__ import annotations
 
 import dataclasses
-import math
 import pathlib
 from typing import Callable
 
@@ -24,7 +23,7 @@ import numpy as np
 import pytest
 
 import crowdsync as cs
-from crowdsync._cli import main as cli_main
+from crowdsync._cli.main import main as cli_main
 
 LIB = cs.builtin_library()
 WALK = LIB["walk"]
@@ -127,11 +126,11 @@ def _frames(k: int = 3):
 def _asf_amc(tmp: pathlib.Path, asf: str = ASF, amc: str = AMC, **kw):
     (tmp / "t.asf").write_text(asf)
     (tmp / "t_01.amc").write_text(amc)
-    return cs.read_asf_amc(tmp / "t.asf", tmp / "t_01.amc", **kw)
+    return cs.motion.read_asf_amc(tmp / "t.asf", tmp / "t_01.amc", **kw)
 
 
 def _bvh(text: str):
-    return cs.parse_bvh(text, filename="bad.bvh")
+    return cs.motion.parse_bvh(text, filename="bad.bvh")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -346,53 +345,53 @@ ROWS = [
     R("warp-step-knots", lambda t: cs.step_warp(KNOTS[:, :3], KNOTS[:, :3], True, True, 0.0, 0.5), ValueError,
       ("knot_t", "(1, 3)")),
     # --- BVH -----------------------------------------------------------------------------------
-    R("bvh-truncated", lambda t: _bvh(BVH[:BVH.index("MOTION")]), cs.MotionFileError,
+    R("bvh-truncated", lambda t: _bvh(BVH[:BVH.index("MOTION")]), cs.motion.MotionFileError,
       ("bad.bvh", "line", "MOTION")),
-    R("bvh-truncated-rows", lambda t: _bvh(BVH.rsplit("\n", 2)[0] + "\n"), cs.MotionFileError,
+    R("bvh-truncated-rows", lambda t: _bvh(BVH.rsplit("\n", 2)[0] + "\n"), cs.motion.MotionFileError,
       ("bad.bvh", "line", "2")),
-    R("bvh-number-garbage", lambda t: _bvh(BVH.replace("0 17 1 0", "0 17 x1 0")), cs.MotionFileError,
+    R("bvh-number-garbage", lambda t: _bvh(BVH.replace("0 17 1 0", "0 17 x1 0")), cs.motion.MotionFileError,
       ("bad.bvh", "line 20", "'x1'")),
-    R("bvh-nan-value", lambda t: _bvh(BVH.replace("0 17 1 0", "0 nan 1 0")), cs.MotionFileError,
+    R("bvh-nan-value", lambda t: _bvh(BVH.replace("0 17 1 0", "0 nan 1 0")), cs.motion.MotionFileError,
       ("bad.bvh", "line 20", "'nan'")),
-    R("bvh-huge-value", lambda t: _bvh(BVH.replace("0 17 1 0", "0 1e300 1 0")), cs.MotionFileError,
+    R("bvh-huge-value", lambda t: _bvh(BVH.replace("0 17 1 0", "0 1e300 1 0")), cs.motion.MotionFileError,
       ("bad.bvh", "line 20", "'1e300'")),
-    R("bvh-offset-count", lambda t: _bvh(BVH.replace("OFFSET 1 -1 0", "OFFSET 1 -1")), cs.MotionFileError,
+    R("bvh-offset-count", lambda t: _bvh(BVH.replace("OFFSET 1 -1 0", "OFFSET 1 -1")), cs.motion.MotionFileError,
       ("bad.bvh", "line 8", "OFFSET")),
     R("bvh-unknown-channel", lambda t: _bvh(BVH.replace("Zrotation Xrotation Yrotation\n    End",
                                                          "Zrotation Wrotation Yrotation\n    End")),
-      cs.MotionFileError, ("bad.bvh", "line 9", "'Wrotation'")),
+      cs.motion.MotionFileError, ("bad.bvh", "line 9", "'Wrotation'")),
     R("bvh-missing-brace", lambda t: _bvh(BVH.replace("  JOINT LeftUpLeg\n  {", "  JOINT LeftUpLeg")),
-      cs.MotionFileError, ("bad.bvh", "line", "'{'")),
+      cs.motion.MotionFileError, ("bad.bvh", "line", "'{'")),
     R("bvh-frame-time-zero", lambda t: _bvh(BVH.replace("Frame Time: 0.0083333", "Frame Time: 0")),
-      cs.MotionFileError, ("bad.bvh", "line 18", "Frame Time")),
-    R("bvh-frames-garbage", lambda t: _bvh(BVH.replace("Frames: 2", "Frames: two")), cs.MotionFileError,
+      cs.motion.MotionFileError, ("bad.bvh", "line 18", "Frame Time")),
+    R("bvh-frames-garbage", lambda t: _bvh(BVH.replace("Frames: 2", "Frames: two")), cs.motion.MotionFileError,
       ("bad.bvh", "line 17", "'two'")),
-    R("bvh-empty", lambda t: _bvh(""), cs.MotionFileError, ("bad.bvh", "line 1", "HIERARCHY")),
-    R("bvh-scale-zero", lambda t: cs.parse_bvh(BVH, scale=0.0), ValueError, ("scale", "0.0")),
-    R("bvh-drop-tpose", lambda t: cs.parse_bvh(BVH, drop_tpose="yes"), ValueError, ("drop_tpose", "'yes'")),
-    R("bvh-file-garbage", lambda t: (t / "x.bvh").write_bytes(bytes(range(256)) * 4) and cs.read_bvh(t / "x.bvh"),
-      cs.MotionFileError, ("x.bvh", "line 1")),
-    R("bvh-text-not-str", lambda t: cs.parse_bvh(None), TypeError, ("text", "NoneType")),
+    R("bvh-empty", lambda t: _bvh(""), cs.motion.MotionFileError, ("bad.bvh", "line 1", "HIERARCHY")),
+    R("bvh-scale-zero", lambda t: cs.motion.parse_bvh(BVH, scale=0.0), ValueError, ("scale", "0.0")),
+    R("bvh-drop-tpose", lambda t: cs.motion.parse_bvh(BVH, drop_tpose="yes"), ValueError, ("drop_tpose", "'yes'")),
+    R("bvh-file-garbage", lambda t: (t / "x.bvh").write_bytes(bytes(range(256)) * 4) and cs.motion.read_bvh(t / "x.bvh"),
+      cs.motion.MotionFileError, ("x.bvh", "line 1")),
+    R("bvh-text-not-str", lambda t: cs.motion.parse_bvh(None), TypeError, ("text", "NoneType")),
     # --- ASF/AMC ---------------------------------------------------------------------------------
-    R("asf-length-nan", lambda t: _asf_amc(t, asf=ASF.replace("length 7", "length nan")), cs.MotionFileError,
+    R("asf-length-nan", lambda t: _asf_amc(t, asf=ASF.replace("length 7", "length nan")), cs.motion.MotionFileError,
       ("t.asf", "line 19", "'nan'")),
     R("asf-unknown-dof", lambda t: _asf_amc(t, asf=ASF.replace("dof rx ry rz", "dof rx ry qq")),
-      cs.MotionFileError, ("t.asf", "line 21", "'qq'")),
+      cs.motion.MotionFileError, ("t.asf", "line 21", "'qq'")),
     R("asf-direction-count", lambda t: _asf_amc(t, asf=ASF.replace("direction 0 -1 0", "direction 0 -1")),
-      cs.MotionFileError, ("t.asf", "line 18", "direction")),
-    R("asf-truncated", lambda t: _asf_amc(t, asf=ASF[:ASF.index(":hierarchy")]), cs.MotionFileError,
+      cs.motion.MotionFileError, ("t.asf", "line 18", "direction")),
+    R("asf-truncated", lambda t: _asf_amc(t, asf=ASF[:ASF.index(":hierarchy")]), cs.motion.MotionFileError,
       ("t.asf", "line", "hierarchy")),
     R("amc-garbage-value", lambda t: _asf_amc(t, amc=AMC.replace("lfemur 20 0 0", "lfemur 20 abc 0")),
-      cs.MotionFileError, ("t_01.amc", "line 8", "'abc'")),
+      cs.motion.MotionFileError, ("t_01.amc", "line 8", "'abc'")),
     R("amc-inf-value", lambda t: _asf_amc(t, amc=AMC.replace("lfemur 20 0 0", "lfemur 20 inf 0")),
-      cs.MotionFileError, ("t_01.amc", "line 8", "'inf'")),
+      cs.motion.MotionFileError, ("t_01.amc", "line 8", "'inf'")),
     R("amc-value-count", lambda t: _asf_amc(t, amc=AMC.replace("lfemur 20 0 0", "lfemur 20 0")),
-      cs.MotionFileError, ("t_01.amc", "line 8", "'lfemur'", "2 values")),
-    R("amc-frame-number", lambda t: _asf_amc(t, amc=AMC.replace("\n2\n", "\n3\n")), cs.MotionFileError,
+      cs.motion.MotionFileError, ("t_01.amc", "line 8", "'lfemur'", "2 values")),
+    R("amc-frame-number", lambda t: _asf_amc(t, amc=AMC.replace("\n2\n", "\n3\n")), cs.motion.MotionFileError,
       ("t_01.amc", "line 6", "3")),
-    R("amc-unknown-bone", lambda t: _asf_amc(t, amc=AMC.replace("lfemur 20", "rfemur 20")), cs.MotionFileError,
+    R("amc-unknown-bone", lambda t: _asf_amc(t, amc=AMC.replace("lfemur 20", "rfemur 20")), cs.motion.MotionFileError,
       ("t_01.amc", "line 8", "'rfemur'")),
-    R("amc-empty", lambda t: _asf_amc(t, amc=""), cs.MotionFileError, ("t_01.amc", "line 1", "no frames")),
+    R("amc-empty", lambda t: _asf_amc(t, amc=""), cs.motion.MotionFileError, ("t_01.amc", "line 1", "no frames")),
     R("amc-fps-zero", lambda t: _asf_amc(t, fps=0), ValueError, ("fps", "0")),
 ]
 
@@ -435,12 +434,12 @@ def test_valid_inputs_pass():
     cmds = _cmds(start=START, clip="walk", priority=np.float32(2.0), fade_in=0, entry="best",
                  stop=~START, stop_fade=np.array([NAN, 0.0, 0.3, 1]), reset=np.array([False, True]))
     assert np.asarray(cmds.stop_fade)[0, 0] < 0 and np.asarray(cmds.stop_fade)[0, 1] == 0.0
-    assert cs.parse_bvh(BVH).positions.shape == (2, 3, 3)
+    assert cs.motion.parse_bvh(BVH).positions.shape == (2, 3, 3)
 
 
 def test_validate_helpers():
-    """The host checks in ``crowdsync._validate`` that ``Crowd.step``/``run``/``commands`` call."""
-    from crowdsync import _validate as V
+    """The host checks in ``crowdsync._engine.validate`` that ``Crowd.step``/``run``/``commands`` call."""
+    from crowdsync._engine import validate as V
 
     np.testing.assert_array_equal(V.check_rate(1.5, 3), [1.5, 1.5, 1.5])
     with pytest.raises(ValueError, match=r"rate\[1\]: .*0\.0"):

@@ -1,16 +1,16 @@
-"""Tests of the time warp (crowdsync/_warp.py, SPEC §6)."""
+"""Tests of the time warp (crowdsync/_engine/warp.py, SPEC §6)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from compiles import no_compiles
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from jax.test_util import check_grads
-
-from compiles import no_compiles
 from reference import ref_optimum
-from crowdsync._warp import (
+
+from crowdsync._engine.warp import (
     acceleration_integral,
     hermite_warp,
     refine_warp,

@@ -1,4 +1,5 @@
-"""``import crowdsync`` turns JAX's persistent compile cache on and warns when it comes too late.
+"""crowdsync turns JAX's persistent compile cache on when its engine loads, and sets its XLA
+flag at ``import crowdsync`` (warning when that comes too late).
 
 Each case runs in a fresh interpreter (the settings apply once per process), with its own
 ``XDG_CACHE_HOME`` so that nothing touches the user's ``~/.cache``.
@@ -13,7 +14,7 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-REPORT = ("import json, jax, crowdsync; "
+REPORT = ("import json, jax, crowdsync; crowdsync.Crowd; "
           "print(json.dumps([crowdsync._xla.CACHE_DIR, jax.config.jax_compilation_cache_dir]))")
 
 
@@ -52,6 +53,7 @@ def test_opt_out_and_a_folder_the_user_chose(tmp_path):
 def test_a_second_process_reads_the_kernels_back(tmp_path):
     """A compile that the first process stores, the second finds in the folder (a cache hit)."""
     code = ("import crowdsync, jax, jax.numpy as jnp\n"
+            "crowdsync.Crowd\n"
             "from jax._src import monitoring\n"
             "hits = []\n"
             "monitoring.register_event_listener(lambda e, **k: hits.append(e) if 'cache_hits' in e else None)\n"

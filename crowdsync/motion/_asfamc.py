@@ -38,8 +38,8 @@ import re
 
 import numpy as np
 
-from . import _fk
-from . import _quat
+from .._geometry import fk as _fk
+from .._geometry import quat as _quat
 from ._bvh import MotionFileError, check_scale, infer_scale, parse_number, read_text
 from ._motion import Motion
 

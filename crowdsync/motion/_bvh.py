@@ -48,12 +48,11 @@ import math
 import os
 import re
 import warnings
-from typing import Sequence
 
 import numpy as np
 
-from . import _fk
-from . import _quat
+from .._geometry import fk as _fk
+from .._geometry import quat as _quat
 from ._motion import Motion
 
 MAX_ABS_VALUE = 1e9

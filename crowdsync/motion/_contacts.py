@@ -61,9 +61,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .._algebra import Phase
+from .._engine.algebra import Phase
+from .._engine.clips import Clip
 from ._motion import FootJoints, Motion
-from .._sequence import Clip
 from ._skeleton import find_feet, leg_length, normalize
 
 DEFAULT_HEIGHT = 0.2
@@ -204,12 +204,12 @@ def _as_batch(motion):
     try:
         motions = list(motion)
     except TypeError:
-        raise TypeError(f"motion: expected a crowdsync.Motion or a sequence of them, got {type(motion).__name__}")
+        raise TypeError(f"motion: expected a crowdsync.motion.Motion or a sequence of them, got {type(motion).__name__}")
     if not motions:
         raise ValueError("motion: empty sequence of motions")
     for i, m in enumerate(motions):
         if not isinstance(m, Motion):
-            raise TypeError(f"motion[{i}]: expected a crowdsync.Motion, got {type(m).__name__}")
+            raise TypeError(f"motion[{i}]: expected a crowdsync.motion.Motion, got {type(m).__name__}")
     frames = {m.num_frames for m in motions}
     if len(frames) > 1:
         raise ValueError(f"motion: clips batched together need equal frame counts, got {sorted(frames)}")
@@ -220,7 +220,7 @@ def foot_features(motion, *, cyclic: bool = False, floor=None) -> FootFeatures:
     """The heights and speeds the contact rule thresholds (see the module docstring).
 
     Args:
-      motion: a :class:`~crowdsync.Motion`, or a sequence of them with equal frame counts
+      motion: a :class:`~crowdsync.motion.Motion`, or a sequence of them with equal frame counts
         (any skeletons and frame rates): the result then has a leading ``N`` axis.
       cyclic: whether the clip loops (velocities are taken across the wrap).
       floor: the floor height (a number, or ``float[N]``); ``None`` estimates it.
@@ -255,7 +255,7 @@ def detect_contacts(motion, *, cyclic: bool = False, height: float | None = None
     """Per-frame foot contacts (the paper's §4.2 rule; see the module docstring).
 
     Args:
-      motion: a :class:`~crowdsync.Motion`, or a sequence of them with equal frame counts.
+      motion: a :class:`~crowdsync.motion.Motion`, or a sequence of them with equal frame counts.
       cyclic: whether the clip loops.
       height: height threshold in leg lengths above the floor (default
         :data:`DEFAULT_HEIGHT`).
@@ -438,7 +438,7 @@ def detect_phases(motion: Motion, *, cyclic: bool = False, height: float | None 
       (:func:`crowdsync.motion._skeleton.normalize`) and ``fps`` the motion's.
     """
     if not isinstance(motion, Motion):
-        raise TypeError(f"motion: expected a crowdsync.Motion, got {type(motion).__name__}")
+        raise TypeError(f"motion: expected a crowdsync.motion.Motion, got {type(motion).__name__}")
     contacts = detect_contacts(motion, cyclic=cyclic, height=height, speed=speed, floor=floor)
     phases, durations, tau0 = phases_from_contacts(contacts, motion.fps, min_duration=min_duration,
                                                    cyclic=bool(cyclic))
@@ -475,13 +475,13 @@ def extract_cycle(motion: Motion, *, foot: str | None = None, height: float | No
 
     Returns:
       The frames ``[s, e)`` of the best cycle (frame ``e`` is the next strike, i.e. frame
-      0 again): a :class:`~crowdsync.Motion` named ``"<name>_cycle"``.
+      0 again): a :class:`~crowdsync.motion.Motion` named ``"<name>_cycle"``.
 
     Raises:
       ValueError: no complete cycle in the motion.
     """
     if not isinstance(motion, Motion):
-        raise TypeError(f"motion: expected a crowdsync.Motion, got {type(motion).__name__}")
+        raise TypeError(f"motion: expected a crowdsync.motion.Motion, got {type(motion).__name__}")
     if foot not in (None, "left", "right"):
         raise ValueError(f"foot: expected 'left', 'right' or None, got {foot!r}")
     for nm, v in (("min_cycle", min_cycle), ("max_cycle", max_cycle)):
@@ -679,7 +679,7 @@ def _relative_features(motions, labels, cyclic, floor):
     hs, ss, ys = [], [], []
     for i, (m, y, cy, fl) in enumerate(zip(motions, labels, cyclic, floor)):
         if not isinstance(m, Motion):
-            raise TypeError(f"motions[{i}]: expected a crowdsync.Motion, got {type(m).__name__}")
+            raise TypeError(f"motions[{i}]: expected a crowdsync.motion.Motion, got {type(m).__name__}")
         y = np.asarray(y)
         if y.shape != (m.num_frames, 2):
             raise ValueError(f"labels[{i}]: expected shape ({m.num_frames}, 2) for motion "
@@ -739,7 +739,7 @@ def calibrate_contacts(motions, labels, *, init=None, steps: int = 300,
     of :func:`soft_contacts` against the labels over every (frame, foot) of every clip.
 
     Args:
-      motions: a :class:`~crowdsync.Motion` or a sequence of them (any lengths).
+      motions: a :class:`~crowdsync.motion.Motion` or a sequence of them (any lengths).
       labels: per motion, ``bool[F, 2]`` (left, right) contacts given by the user.
       init: starting ``(height, speed)`` in leg lengths and leg lengths per second
         (default: :data:`DEFAULT_HEIGHT`, :data:`DEFAULT_SPEED`).
@@ -815,7 +815,7 @@ def displacement_contacts(motion: Motion, *, rate: float = 20.0, threshold: floa
       ``bool[F, 2]`` (left, right).
     """
     if not isinstance(motion, Motion):
-        raise TypeError(f"motion: expected a crowdsync.Motion, got {type(motion).__name__}")
+        raise TypeError(f"motion: expected a crowdsync.motion.Motion, got {type(motion).__name__}")
     rate = _check_fps(rate)
     table = _foot_table(_feet(motion), motion.name)
     p = np.asarray(motion.positions, np.float64)[:, table.ravel()]

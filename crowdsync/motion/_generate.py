@@ -32,7 +32,7 @@ their feet; knees come from analytic two-bone inverse kinematics, arms and torso
 forward kinematics, so every bone keeps its length on every frame. The pelvis keeps its
 orientation and the torso leans and turns at the spine joint, so each motion is also an
 exact rotation rig: its local joint rotations (``Motion.rotations``, derived from the
-positions by :func:`crowdsync.motion._rig.local_rotations_from_positions` on the rest
+positions by :func:`crowdsync._geometry.rig.local_rotations_from_positions` on the rest
 offsets :data:`REST_OFFSETS`) reproduce the positions by forward kinematics.
 
 Exact phases. Every event (a strike or a lift-off) is scheduled midway between two frames,
@@ -52,7 +52,7 @@ leg lengths (default 0.2), at any frame rate from 24 to 120 fps (at 24 and 30 fp
 slow walk, shuffle and sprint keep that range narrower, 0.85 to 1.4; the defaults recover
 every clip exactly at every rate). Feet leave and meet the
 floor steeply (75° for the walk, 69° for the run), so the GMD foot-skating ratio
-(:mod:`crowdsync.motion._metrics`) above the true floor (``floor=0``) is 0 for every clip at
+(:mod:`crowdsync.pose._metrics`) above the true floor (``floor=0``) is 0 for every clip at
 those rates; with the default "lowest foot height" datum, which sits at the toe joint
 2.5 cm above the floor, the walk reads up to 0.1 at some rates, as the shared CMU
 captures do (0 to 0.12).
@@ -65,10 +65,10 @@ import math
 
 import numpy as np
 
-from .._algebra import Phase
+from .._engine.algebra import Phase
+from .._engine.clips import Clip, ClipLibrary
+from .._geometry.rig import local_rotations_from_positions
 from ._motion import FootJoints, Motion
-from ._rig import local_rotations_from_positions
-from .._sequence import Clip, ClipLibrary
 from ._skeleton import normalize
 
 JOINT_NAMES: tuple[str, ...] = (

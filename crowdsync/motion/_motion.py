@@ -4,9 +4,9 @@ A :class:`Motion` is what the readers (BVH, ASF/AMC) and the built-in generator 
 per-frame world positions of every joint, in metres, Y up, with the skeleton's hierarchy
 and the joints that make the feet. The readers and the generator also give the same
 motion as rotations: each joint's local rotation relative to its parent (quaternions
-``(x, y, z, w)``, see :mod:`crowdsync.motion._quat`) and each joint's rest offset in its
+``(x, y, z, w)``, see :mod:`crowdsync._geometry.quat`) and each joint's rest offset in its
 parent's frame, with the root following ``positions[:, root]``; forward kinematics of those
-reproduces ``positions`` (:func:`crowdsync.motion._rig.rotations_fk`).
+reproduces ``positions`` (:func:`crowdsync._geometry.rig.rotations_fk`).
 """
 
 from __future__ import annotations

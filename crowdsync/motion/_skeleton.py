@@ -15,10 +15,10 @@ swings with every stride, so the per-frame forward vectors are smoothed with a G
 of ``heading_smoothing`` seconds (default 0.25 s, about a quarter of a gait cycle; edges
 use the nearest frame) before the angle is taken; it is then unwrapped, so heading rates
 have no 2π jumps. Hips are used rather than a root orientation because a
-:class:`~crowdsync.Motion` holds positions only, and the hips are what every leg
+:class:`~crowdsync.motion.Motion` holds positions only, and the hips are what every leg
 convention has.
 
-**Rotations.** When the motion has joint rotations (:class:`~crowdsync.Motion`
+**Rotations.** When the motion has joint rotations (:class:`~crowdsync.motion.Motion`
 ``rotations``/``offsets``), the normalized clip keeps them: every joint's local rotation as
 it is, the root's relative to the heading frame (``yaw(-θ) ⊗ q_root``), and the rest
 offsets divided by the leg length. Placed with a root at ``(x, h·leg, z)`` and heading
@@ -29,7 +29,7 @@ length gives back the clip.
 frame ``f`` to ``f + 1`` (the last frame repeats the one before): the root's horizontal
 displacement over that interval, expressed in the heading frame at the interval's
 midpoint heading, in leg lengths per second, and the heading change in rad/s. Integrating
-them with the midpoint rule (:func:`crowdsync.motion._pose.integrate_root`) at ``dt = 1/fps``
+them with the midpoint rule (:func:`crowdsync.pose._positions.integrate_root`) at ``dt = 1/fps``
 reproduces the clip's root path exactly.
 """
 
@@ -42,9 +42,9 @@ from typing import Mapping, Sequence
 import jax
 import numpy as np
 
-from . import _quat
+from .._geometry import quat as _quat
+from .._geometry.rig import mirror_rotations, yaw_quat
 from ._motion import FootJoints, Motion
-from ._rig import mirror_rotations, yaw_quat
 
 ROLES = tuple(f.name for f in dataclasses.fields(FootJoints))
 """The :class:`FootJoints` fields: ``left_hip, left_knee, left_ankle, left_toe, right_...``."""
@@ -109,7 +109,7 @@ def find_feet(joint_names: Sequence[str], parents, override: Mapping[str, object
     lFoot``, the toe being the foot's End Site), ASF (``lfemur ltibia lfoot ltoes``),
     SMPL (``L_Hip L_Knee L_Ankle L_Foot``; ``left_hip ... left_foot``), Unity humanoid
     (``LeftUpperLeg LeftLowerLeg LeftFoot LeftToes``) and the common joint set of
-    :func:`crowdsync.motion._pose.common_joints` (``left_hip ... left_toe``). A convention
+    :func:`crowdsync.pose._positions.common_joints` (``left_hip ... left_toe``). A convention
     matches when all six leg joints exist and each leg is a chain (hip above knee above
     ankle). Without a toe joint, the ankle's End Site child is the toe; with neither, ``-1``.
 
@@ -380,7 +380,7 @@ class NormalizedMotion:
       feet: the leg and foot joints.
       name: the clip's name.
       rotations: ``float32[F, J, 4]`` or ``None`` (when the motion has no rotations):
-        local joint rotations ``(x, y, z, w)`` as in :class:`~crowdsync.Motion`, except
+        local joint rotations ``(x, y, z, w)`` as in :class:`~crowdsync.motion.Motion`, except
         the root's, which is relative to the frame's heading frame (``yaw(-θ) ⊗ q_root``).
         The root's normalized position is ``local[:, root]`` = ``(0, height, 0)``.
       offsets: ``float32[J, 3]`` or ``None``: the rest offsets divided by the leg length.

@@ -1,0 +1,167 @@
+"""``crowdsync animate-tracks``: a simulator's tracks in, the play table, metrics and plots out."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+
+import numpy as np
+
+
+def add_parser(sub, positive_float) -> None:
+    """Adds the ``animate-tracks`` subcommand to the ``crowdsync`` parser's subparsers."""
+    t = sub.add_parser(
+        "animate-tracks", help="animate agents' tracks (CSV or JuPedSim SQLite) and write what to play",
+        description="Read agents' tracks (a CSV with columns agent,time,x,y[,heading] in the "
+                    "simulator's ground frame, z up; or a JuPedSim .sqlite trajectory file), drive "
+                    "the locomotion controller and the crowd engine with the built-in gaits, and "
+                    "write play.csv (per agent and frame: clip, motion time, weight, rate, neutral "
+                    "weight, support, footsteps), metrics.json and speeds.png into the output folder, "
+                    "and the chosen agents as BVH files (agent_ID.bvh, each over the frames it is "
+                    "present) and one glTF file (crowd.glb), their roots on the tracks and their "
+                    "planted feet held by the support constraints.")
+    t.add_argument("tracks", type=pathlib.Path, metavar="TRACKS",
+                   help="a tracks .csv, or a JuPedSim .sqlite/.db trajectory file")
+    t.add_argument("--out", type=pathlib.Path, default=pathlib.Path("crowdsync-tracks"), metavar="DIR",
+                   help="output folder, created if needed (default ./crowdsync-tracks)")
+    t.add_argument("--dt", type=positive_float, default=None, metavar="S",
+                   help="the tracks' time step in seconds (default: the smallest step in the file)")
+    t.add_argument("--use-headings", action="store_true",
+                   help="face the file's headings instead of the direction of travel")
+    t.add_argument("--agents", type=int, nargs="+", default=None, metavar="ID",
+                   help="agent ids to export as animation files (default the three present the longest)")
+    t.add_argument("--format", nargs="+", choices=("bvh", "gltf", "none"), default=None,
+                   help="animation files to write (default bvh and gltf; gltf needs pygltflib, "
+                        "pip install \"crowdsync[export]\"; none: only the table, metrics and plot)")
+    t.add_argument("--raw", action="store_true",
+                   help="export the synchronized blend without the support constraints (planted feet)")
+    t.add_argument("--root-tolerance", type=float, default=0.05, metavar="M",
+                   help="keep each exported root within M metres of its track while the planted "
+                        "feet are held (the legs' IK absorbs the rest; default 0.05)")
+    t.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def run(args) -> int:
+    from .. import export
+    from .. import tracks as T
+    from .._engine.controller import blend_speed
+    from ..motion import builtin_library
+
+    path = args.tracks
+    if path.suffix.lower() in (".sqlite", ".db", ".sqlite3"):
+        tracks = T.read_jupedsim(path)
+    else:
+        tracks = T.read_tracks(path, dt=args.dt)
+
+    def progress(k, f):
+        if not args.quiet and (k == f or k % max(1, f // 10) == 0):
+            print(f"animate-tracks: {100 * k // f:3d}%  {k}/{f}", file=sys.stderr)
+
+    lib = builtin_library()
+    play = T.play_tracks(tracks, lib, use_headings=args.use_headings, progress=progress)
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    rows = export.write_play_table(out / "play.csv", lib, play.frames, tracks.dt, agents=tracks.agent,
+                               alive=tracks.alive, start_time=float(tracks.time[0] - tracks.dt))
+    ctl = play.controller
+    fr = play.frames
+    clip = fr.clip.astype(np.int64)
+    cid = np.maximum(clip, 0)
+    w = np.where(clip >= 0, fr.weight.astype(np.float64), 0.0)
+    anim_v = fr.rate * blend_speed(w, ctl.clip_speed[cid], ctl.clip_cycle[cid]) * play.scale[None, :]
+    alive = tracks.alive
+    plays = alive & (np.where(ctl.clip_speed[cid] > 1e-3, w, 0.0).sum(-1) > 1e-3)
+    lo, hi = ctl.rate_range
+    at_limit = (fr.rate <= lo * (1 + 1e-4)) | (fr.rate >= hi * (1 - 1e-4))
+    blo, bhi = ctl.rate_band
+    outside = (fr.rate < blo * (1 - 1e-4)) | (fr.rate > bhi * (1 + 1e-4))
+    moving = alive & (play.speed >= 0.3)
+    within = np.abs(anim_v - play.speed) <= 0.1 * play.speed
+
+    def share(x, m):
+        return float(x[m].mean()) if m.any() else 0.0
+
+    metrics = {
+        "tracks": str(path), "agents": tracks.num_agents, "frames": tracks.num_frames, "dt": tracks.dt,
+        "alive_agent_frames": int(alive.sum()), "play_table_rows": rows,
+        "rate_at_limit_share": share(at_limit, plays), "rate_outside_band_share": share(outside, plays),
+        "rate_range": list(ctl.rate_range), "rate_band": list(ctl.rate_band),
+        "root_speed_within_10pct_share": share(within, moving),
+        "state_share": {name: share(play.state == i, alive) for i, name in enumerate(ctl.state_names)},
+    }
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    import matplotlib.pyplot as plt
+
+    t = tracks.time
+    busiest = np.argsort(-(moving.sum(0)))[:3]
+    fig, axes = plt.subplots(len(busiest) + 1, 1, figsize=(10, 2.6 * (len(busiest) + 1)), constrained_layout=True)
+    for ax, i in zip(axes, busiest):
+        a = alive[:, i]
+        ax.plot(t[a], play.speed[a, i], color="k", lw=1.2, label="agent speed (smoothed)")
+        ax.plot(t[a], anim_v[a, i], color="tab:blue", lw=1.0, label="animation root speed (rate × blend)")
+        ax.set_ylabel("m/s")
+        ax.set_title(f"agent {int(tracks.agent[i])}")
+        ax.legend(fontsize="small")
+    r = fr.rate[plays]
+    axes[-1].hist(r, bins=60, range=(lo, hi), color="tab:gray")
+    for x in (blo, bhi):
+        axes[-1].axvline(x, color="tab:red", lw=1)
+    axes[-1].set_xlabel("playback rate (red: the band the gaits keep to)")
+    axes[-1].set_ylabel("agent-frames")
+    fig.savefig(out / "speeds.png", dpi=90)
+    plt.close(fig)
+    print(f"animate-tracks: {tracks.num_agents} agents, {tracks.num_frames} frames of {tracks.dt:g} s; "
+          f"rate at a limit on {100 * metrics['rate_at_limit_share']:.1f} % of the locomotion frames, outside "
+          f"[{blo:g}, {bhi:g}] on {100 * metrics['rate_outside_band_share']:.1f} %; root speed within 10 % on "
+          f"{100 * metrics['root_speed_within_10pct_share']:.1f} % of the moving frames")
+    print(f"  wrote {out}/: play.csv ({rows} rows) metrics.json speeds.png")
+    written = _export(args, lib, tracks, play, out)
+    if written:
+        print(f"  wrote {out}/: " + " ".join(p.name for p in written))
+    return 0
+
+
+def _export_formats(args) -> tuple[str, ...]:
+    if args.format is not None:
+        return () if "none" in args.format else tuple(dict.fromkeys(args.format))
+    try:
+        import pygltflib  # noqa: F401
+    except ImportError:
+        print('animate-tracks: no pygltflib, so no crowd.glb (pip install "crowdsync[export]")', file=sys.stderr)
+        return ("bvh",)
+    return ("bvh", "gltf")
+
+
+def _export(args, lib, tracks, play, out) -> list[pathlib.Path]:
+    """The chosen agents as BVH/glTF files, roots on their tracks, planted feet held."""
+    from ..export import export_characters
+
+    formats = _export_formats(args)
+    if not formats:
+        return []
+    alive = tracks.alive
+    if args.agents is None:
+        present = alive.sum(0)
+        cols = sorted(np.argsort(-present, kind="stable")[:3].tolist())
+    else:
+        index = {int(a): i for i, a in enumerate(tracks.agent)}
+        missing = [a for a in args.agents if a not in index]
+        if missing:
+            raise ValueError(f"--agents: no agent {missing[0]} in {args.tracks} (its ids run "
+                             f"{int(tracks.agent.min())}..{int(tracks.agent.max())})")
+        cols = sorted({index[a] for a in args.agents})
+    spans = []
+    for c in cols:
+        k = np.flatnonzero(alive[:, c])
+        spans.append((int(k[0]), int(k[-1]) + 1))
+    fr = play.frames
+    chosen = type("Frames", (), {name: np.asarray(getattr(fr, name))[:, cols]
+                                 for name in ("clip", "motion_time", "weight", "neutral", "neutral_time",
+                                              "rate", "support")})()
+    say = (lambda m: None) if args.quiet else (lambda m: print(f"animate-tracks: {m}", file=sys.stderr))
+    return export_characters(lib, chosen, tracks.dt, out, names=[f"agent_{int(tracks.agent[c])}" for c in cols],
+                             scale=play.scale[cols], root_xz=tracks.position[:, cols],
+                             heading=play.heading[:, cols], spans=spans, formats=formats,
+                             constraints=not args.raw, slots=play.controller.slots,
+                             root_tolerance=args.root_tolerance, say=say)

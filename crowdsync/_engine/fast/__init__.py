@@ -1,0 +1,324 @@
+"""The compiled CPU fast path of the crowd frame: one XLA FFI custom call per frame.
+
+The whole frame of a crowd (population, commands, the step boundaries, the quiet step and
+the outputs) runs as one C++ loop over the characters (``engine.cc``), called from inside
+``jax.jit`` with :func:`jax.ffi.ffi_call` on the state's donated buffers, in place: no
+compaction, gather or scatter, and the busy characters cost what their work costs. The
+arithmetic is the XLA engine's, operation for operation in float32, with the fused
+multiply-adds and reciprocals XLA:CPU makes written out, so the two paths give the same
+bits on random traffic (``tests/test_fast_engine.py``; ``tests/test_fast.py`` holds them
+to identical integers and floats within 1e-6 under hypothesis). An ``XLA_FLAGS`` that
+changes XLA's CPU code generation (e.g. ``--xla_cpu_max_isa`` below AVX2) can move the
+XLA engine's last bits away from the fast path's.
+
+**Toolchain.** C++17 against the XLA FFI headers that jaxlib ships
+(:func:`jax.ffi.include_dir`), compiled with the system's C++ compiler (``$CXX``, else
+``c++`` / ``g++`` / ``clang++``) the first time a process needs it, into
+``$XDG_CACHE_HOME/crowdsync/fast`` (by default ``~/.cache/crowdsync/fast``; a few seconds,
+once per source version and jaxlib), then loaded with :mod:`ctypes`. Nothing is built at
+install, so ``pip install`` needs no compiler; where there is none (or the build fails, or
+``CROWDSYNC_FAST=0`` is set) :func:`available` is False, :func:`reason` says why, and the
+crowd runs the XLA engine. Numba was the other candidate: it would add a dependency and its
+compile of a kernel this size takes minutes on this machine against seconds for g++.
+
+The fast path covers what a game loop runs: float32 state, one device, no recording
+(``record=True`` and sharded crowds run the XLA engine).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import hashlib
+import os
+import pathlib
+import platform
+import shutil
+import subprocess
+import tempfile
+import threading
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import state as S
+
+_HERE = pathlib.Path(__file__).resolve().parent
+SOURCES = ("engine.h", "engine.cc", "ffi.cc")
+TARGET = "crowdsync_frame"
+FLAGS = ("-std=c++17", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fno-strict-aliasing", "-fPIC",
+         "-shared")
+"""Compiler flags: IEEE float32 in the sources' order (no implicit FMA contraction, no
+fast-math: engine.cc writes out the fused multiply-adds XLA:CPU makes, where the CPU has
+FMA); the state's byte block is read as bools and int8 codes (no strict aliasing). The
+last one links. :func:`flags` adds the CPU's own."""
+
+
+def _cpu_features() -> set[str]:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
+def flags() -> tuple[str, ...]:
+    """:data:`FLAGS` with ``-mfma -mavx2`` where this x86-64 CPU has both: engine.cc's
+    explicit ``fmaf`` is then one instruction instead of a library call (an FMA rounds
+    once either way, so no bit changes; 14 % off the frame at N = 1 000 000). The build
+    is per machine (the flags are part of its cache key)."""
+    if platform.machine().lower() in ("x86_64", "amd64") and {"fma", "avx2"} <= _cpu_features():
+        return FLAGS[:2] + ("-mfma", "-mavx2") + FLAGS[2:]
+    return FLAGS
+
+MAX_SLOTS, MAX_ROWS = 16, 16  # engine.h's MAX_A and MAX_K (its scratch arrays' sizes)
+_CTYPES = {"int8_t": np.int8, "uint8_t": np.uint8, "int16_t": np.int16, "int32_t": np.int32,
+           "float": np.float32, "bool": np.bool_}
+_GROUPS = ("state", "commands", "library", "params", "frame", "storage")
+
+
+class BuildError(RuntimeError):
+    """The fast path could not be compiled or loaded (the message says why)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Field:
+    name: str
+    dtype: np.dtype
+    shape: str  # per-character shape code of engine.h ("", "A", "AK", "2", "A2"; library: "C", "CL", "CL1")
+
+
+def cache_folder() -> pathlib.Path:
+    """Where the compiled library is kept: ``$XDG_CACHE_HOME/crowdsync/fast``."""
+    base = os.environ.get("XDG_CACHE_HOME") or pathlib.Path.home() / ".cache"
+    return pathlib.Path(base) / "crowdsync" / "fast"
+
+
+def _compiler() -> str | None:
+    for name in (os.environ.get("CXX"), "c++", "g++", "clang++"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def _key(cxx: str) -> str:
+    h = hashlib.sha256()
+    for name in SOURCES:
+        h.update((_HERE / name).read_bytes())
+    h.update(" ".join(flags()).encode())
+    h.update(cxx.encode())
+    h.update(jax.__version__.encode())
+    import jaxlib
+    h.update(jaxlib.__version__.encode())
+    return h.hexdigest()[:16]
+
+
+def build(force: bool = False) -> pathlib.Path:
+    """Compiles the fast path (once per source version) and returns the library's path.
+
+    Raises:
+      BuildError: no C++ compiler, or it failed (its output is in the message).
+    """
+    cxx = _compiler()
+    if cxx is None:
+        raise BuildError("no C++ compiler found (set CXX, or install g++ or clang++)")
+    folder = cache_folder()
+    path = folder / f"crowdsync_fast_{_key(cxx)}.so"
+    if path.exists() and not force:
+        return path
+    folder.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=folder) as work:
+        # The two sources compile in parallel (ffi.cc, with XLA's headers, is the slower).
+        objs = [os.path.join(work, f"{name}.o") for name in ("engine", "ffi")]
+        fl = flags()
+        jobs = [subprocess.Popen([cxx, *fl[:-1], "-c", "-I", str(_HERE), "-I", jax.ffi.include_dir(),
+                                  str(_HERE / f"{name}.cc"), "-o", obj],
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                for name, obj in zip(("engine", "ffi"), objs)]
+        results = [(job.args, *job.communicate(), job.returncode) for job in jobs]
+        tmp = os.path.join(work, "crowdsync_fast.so")
+        link = subprocess.run([cxx, *fl, *objs, "-o", tmp], capture_output=True, text=True)
+        results.append((link.args, link.stdout, link.stderr, link.returncode))
+        for args, _, err, code in results:
+            if code != 0:
+                raise BuildError(f"{' '.join(args)} failed ({code}):\n{err[-4000:]}")
+        os.replace(tmp, path)  # atomic: a concurrent process sees the old file or the new one
+    return path
+
+
+class _Loaded:
+    def __init__(self, path: pathlib.Path):
+        self.path = path
+        self.dll = ctypes.CDLL(str(path))
+        self.dll.cs_layout.restype = ctypes.c_char_p
+        self.dll.cs_frame_ptrs.restype = ctypes.c_int
+        self.dll.cs_frame_ptrs.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+        self.layout = _parse(self.dll.cs_layout().decode())
+        jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(self.dll.cs_frame), platform="cpu")
+
+
+def _parse(text: str) -> dict[str, tuple[Field, ...]]:
+    groups = {}
+    for part in text.split(";"):
+        group, fields = part.split("=")
+        if group == "storage":  # name:type:shape:block, checked against _state.STORAGE
+            stored = tuple(tuple(f.split(":")[i] for i in (0, 3, 2)) for f in fields.split(",") if f)
+            if stored != S.STORAGE:
+                raise BuildError(f"cs_layout: the compiled frame stores {stored}, crowdsync/_engine/state.py "
+                                 f"{S.STORAGE} (engine.h and _state.STORAGE must list the same fields)")
+            groups[group] = ()
+            continue
+        groups[group] = tuple(Field(n, np.dtype(_CTYPES[t]), s)
+                              for n, t, s in (f.split(":") for f in fields.split(",") if f))
+    if tuple(groups) != _GROUPS:
+        raise BuildError(f"cs_layout: groups {tuple(groups)}, expected {_GROUPS}")
+    if tuple(f.name for f in groups["state"]) != S.BLOCKS + ("alive",):
+        raise BuildError(f"cs_layout: state blocks {[f.name for f in groups['state']]}, expected {S.BLOCKS}")
+    return groups
+
+
+_lock = threading.Lock()
+_loaded: _Loaded | None = None
+_failure: str | None = None
+
+
+def _load() -> _Loaded:
+    global _loaded, _failure
+    with _lock:
+        if _loaded is None and _failure is None:
+            try:
+                if not all(hasattr(getattr(jax, "ffi", None), f) for f in ("ffi_call", "include_dir", "pycapsule")):
+                    raise BuildError(f"jax {jax.__version__} has no jax.ffi custom calls (a newer jax has)")
+                _loaded = _Loaded(build())
+            except (BuildError, OSError) as e:
+                _failure = str(e)
+        if _loaded is None:
+            raise BuildError(_failure)
+        return _loaded
+
+
+def _off() -> bool:
+    return os.environ.get("CROWDSYNC_FAST", "") == "0"
+
+
+def available() -> bool:
+    """Whether the fast path is compiled and loaded (it builds it on the first call).
+
+    False while ``CROWDSYNC_FAST=0`` is set (read at every call: crowds then run the XLA
+    engine).
+    """
+    if _off():
+        return False
+    try:
+        _load()
+        return True
+    except BuildError:
+        return False
+
+
+def reason() -> str | None:
+    """Why the fast path is not available (None when it is)."""
+    if _off():
+        return "turned off (CROWDSYNC_FAST=0)"
+    return None if available() else _failure
+
+
+def layout() -> dict[str, tuple[Field, ...]]:
+    """The buffer order of the compiled frame, by group (read from the library)."""
+    return _load().layout
+
+
+def supports(state) -> str | None:
+    """Why ``state`` cannot run on the fast path (None when it can)."""
+    if not isinstance(state, S.CrowdState):
+        if isinstance(state, S.CharState) and state.w_start is not None:
+            return "a recording state (record=True) runs the XLA engine"
+        return f"a {type(state).__name__} (not a CrowdState from Crowd.init) runs the XLA engine"
+    if state.hot.dtype != np.float32:
+        return f"state dtype {state.hot.dtype}: the fast path is float32"
+    sharding = getattr(state.hot, "sharding", None)
+    if sharding is not None and len(sharding.device_set) > 1:
+        return "a state sharded over several devices runs the XLA engine"
+    _, a, k = _dims(state)
+    if a > MAX_SLOTS or k > MAX_ROWS:
+        return f"slots {a} / window rows {k}: the fast path holds at most {MAX_SLOTS} / {MAX_ROWS}"
+    return None
+
+
+# --- the call ------------------------------------------------------------------------------
+
+def _shape(code: str, n: int, a: int, k: int) -> tuple[int, ...]:
+    """A frame field's shape from its per-character code ("", "A")."""
+    dims = {"A": a, "K": k, "2": 2}
+    return (n,) + tuple(dims[c] for c in code)
+
+
+def _inputs(lib, prm, clip_tau0, state: S.CrowdState, cmds, dt, rate):
+    """The argument list in the layout's order (commands and parameters cast to their C types)."""
+    lay = layout()
+    n = rate.shape[0]
+    args = []
+    if not isinstance(state, S.CrowdState):
+        raise TypeError(f"state: a {type(state).__name__}, the fast path needs a CrowdState (from Crowd.init)")
+    for f in lay["state"]:
+        x = getattr(state, f.name)
+        if x.dtype != f.dtype:
+            raise TypeError(f"state.{f.name}: dtype {x.dtype}, the fast path needs {f.dtype}")
+        args.append(x)
+    none = jnp.zeros((n,), bool)
+    for f in lay["commands"]:
+        x = getattr(cmds, f.name)
+        args.append(none if x is None else jnp.asarray(x, f.dtype))
+    for f in lay["library"]:
+        x = clip_tau0 if f.name == "clip_tau0" else getattr(lib, f.name)
+        args.append(jnp.asarray(x, f.dtype))
+    for f in lay["params"]:
+        x = {"dt": dt, "rate": rate}.get(f.name)
+        args.append(jnp.asarray(getattr(prm, f.name) if x is None else x, f.dtype))
+    return args
+
+
+def _dims(state: S.CrowdState) -> tuple[int, int, int]:
+    """``N, A, K`` of a stored state (from its blocks: ints is [N, 3A], rows [N, A K])."""
+    n, w = state.ints.shape
+    a = w // 3
+    return n, a, state.rows.shape[1] // a
+
+
+def frame(lib, prm, clip_tau0, state: S.CrowdState, cmds: S.Commands, dt, rate):
+    """One crowd frame on the fast path (inside jit): ``(state, Frame)``, as the XLA engine's."""
+    lay = layout()
+    args = _inputs(lib, prm, clip_tau0, state, cmds, dt, rate)
+    n, a, k = _dims(state)
+    ns = len(lay["state"])
+    outs = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in args[:ns]]
+    outs += [jax.ShapeDtypeStruct(_shape(f.shape, n, a, k), f.dtype) for f in lay["frame"]]
+    res = jax.ffi.ffi_call(TARGET, outs, input_output_aliases={i: i for i in range(ns)})(*args)
+    new = dataclasses.replace(state, **{f.name: x for f, x in zip(lay["state"], res[:ns])})
+    return new, S.Frame(**{f.name: x for f, x in zip(lay["frame"], res[ns:])})
+
+
+def frame_numpy(lib, prm, clip_tau0, state: S.CrowdState, cmds: S.Commands, dt, rate):
+    """The same frame through ctypes on NumPy copies (no jit): ``(state, frame dict)``.
+
+    For debugging and tests: the state's blocks are copied, stepped in place, and returned
+    as a :class:`CrowdState` of NumPy arrays, with the frame's fields by name.
+    """
+    lay = layout()
+    ins = [np.ascontiguousarray(np.array(x)) for x in _inputs(lib, prm, clip_tau0, state, cmds, dt, rate)]
+    n, a, k = _dims(state)
+    ns = len(lay["state"])
+    frame_out = [np.zeros(_shape(f.shape, n, a, k), f.dtype) for f in lay["frame"]]
+    outs = ins[:ns] + frame_out
+    ptr = lambda xs: (ctypes.c_void_p * len(xs))(*[x.ctypes.data for x in xs])  # noqa: E731
+    c, l_ = lib.phases.shape
+    dims = np.array([n, a, k, c, l_], np.int64)
+    code = _load().dll.cs_frame_ptrs(ptr(ins), ptr(outs), dims.ctypes.data)
+    if code != 0:
+        raise ValueError(f"cs_frame_ptrs: error code {code}")
+    return (S.CrowdState(**{f.name: x for f, x in zip(lay["state"], ins[:ns])}),
+            {f.name: x for f, x in zip(lay["frame"], frame_out)})

@@ -1,0 +1,111 @@
+// The crowd frame compiled for the CPU: the types shared by the engine (engine.cc)
+// and its entry points (ffi.cc: the XLA FFI custom call, and a plain C entry for ctypes).
+//
+// Every array is one of the crowd's JAX buffers, in place: a block of the stored state
+// (crowdsync/_engine/state.py's CrowdState, ``[N, width]``), a field of the commands, the library
+// or the frame outputs, row-major with the characters first (``[N]``, ``[N, A]``,
+// ``[N, A, K]``, ``[N, A, 2]``). ``bool`` is one byte (XLA's PRED).
+//
+// The arithmetic is the XLA engine's, operation for operation, in float32, including how
+// XLA:CPU rounds it (the fused multiply-adds and reciprocals it makes are written out in
+// engine.cc; the build has -ffp-contract=off and no -ffast-math, so nothing else is
+// reordered): the two paths agree bit for bit on the tests' random traffic.
+#pragma once
+
+#include <cstdint>
+
+namespace cs {
+
+constexpr int MAX_A = 16;  // action slots at most (scratch arrays are sized by these)
+constexpr int MAX_K = 16;  // window rows at most (window + 1)
+constexpr int MAX_CROSSINGS = 8;  // step boundaries crossed in one frame at most (_state.py)
+constexpr int32_t AGE_MAX = 1 << 30;
+enum SlotStatus : int8_t { FREE = 0, PENDING = 1, ACTIVE = 2, STOPPING = 3, LEAVING = 4 };
+enum PhaseCode : int8_t { DS = 0, RS = 1, LS = 2, FL = 3, ERR = 4 };
+enum Entry : int8_t { ENTRY_FIRST = 0, ENTRY_BEST = 1, ENTRY_SAME = 2 };
+enum Footstep : int8_t { LEFT_LANDED = 1, LEFT_LIFTED = 2, RIGHT_LANDED = 4, RIGHT_LIFTED = 8 };
+
+// X(name, C type, per-character shape) in the order the Python side passes the buffers
+// (crowdsync/_engine/fast/__init__.py checks it against cs_layout() at load).
+// The state's blocks, characters first ([N, width]: one character's fields contiguous in
+// each block), as crowdsync/_engine/state.py's STORAGE packs them: X(block, element type, "").
+#define CS_STATE_BLOCKS(X)                                                                  \
+  X(hot, float, "") X(cold, float, "") X(ints, int32_t, "") X(rows, int16_t, "")            \
+  X(codes, uint8_t, "") X(alive, bool, "")
+
+// The state's fields in storage order (crowdsync/_engine/state.py's STORAGE, checked at load):
+// F(name, C type as the engine reads it, per-character shape, block). Shape "AB": the
+// bits of a bool[A, K], ceil(K / 8) bytes per slot (row r is bit r % 8 of byte r / 8).
+#define CS_STATE_FIELDS(F)                                                                  \
+  F(priority, float, "A", hot) F(fade_out, float, "A", hot) F(ramp, float, "A", hot)        \
+  F(slope, float, "A", hot) F(share, float, "A2", hot) F(t_prev, float, "A", hot)           \
+  F(share_prev, float, "A", hot) F(tau0, float, "A", hot) F(seg0, float, "A", hot)          \
+  F(dur, float, "2", hot) F(u, float, "", hot) F(u_err, float, "", hot)                     \
+  F(neutral_tau, float, "", hot)                                                            \
+  F(fade_in, float, "A", cold) F(rem, float, "A", cold)                                     \
+  F(clip, int32_t, "A", ints) F(retries, int32_t, "A", ints) F(age, int32_t, "A", ints)     \
+  F(elem, int16_t, "AK", rows)                                                              \
+  F(status, int8_t, "A", codes) F(entry, int8_t, "A", codes) F(tried, bool, "A", codes)     \
+  F(has_prev, bool, "A", codes) F(present, uint8_t, "AB", codes)                            \
+  F(adv, uint8_t, "AB", codes) F(released, uint8_t, "AB", codes)                            \
+  F(voted, bool, "2", codes) F(clamped, bool, "2", codes) F(support_prev, int8_t, "", codes)
+
+#define CS_COMMAND_FIELDS(X)                                                                \
+  X(reset, bool, "") X(stop, bool, "A") X(stop_fade, float, "A") X(start, bool, "A")        \
+  X(clip, int32_t, "A") X(priority, float, "A") X(fade_in, float, "A")                      \
+  X(fade_out, float, "A") X(entry, int8_t, "A") X(spawn, bool, "") X(despawn, bool, "")
+
+// Library arrays: [C, L], [C, L], [C, L + 1], [C], [C], [C], [], and the clips' tau0 [C].
+#define CS_LIBRARY_FIELDS(X)                                                                \
+  X(phases, int8_t, "CL") X(durations, float, "CL") X(starts, float, "CL1")                 \
+  X(length, int32_t, "C") X(cyclic, bool, "C") X(total, float, "C") X(neutral, int32_t, "") \
+  X(clip_tau0, float, "C")
+
+// Parameters (scalars), then the frame's dt (scalar) and rate ([N]).
+#define CS_PARAM_FIELDS(X)                                                                  \
+  X(idle_step, float, "") X(min_step, float, "") X(max_start_delay, int32_t, "")            \
+  X(tension, float, "") X(join_vote, bool, "") X(dt, float, "") X(rate, float, "N")
+
+#define CS_FRAME_FIELDS(X)                                                                  \
+  X(clip, int32_t, "A") X(motion_time, float, "A") X(weight, float, "A")                    \
+  X(activation, float, "A") X(phase, int8_t, "A") X(status, int8_t, "A")                    \
+  X(joined, bool, "A") X(dropped, bool, "A") X(neutral, float, "") X(neutral_time, float, "") \
+  X(support, int8_t, "") X(rate, float, "") X(footsteps, int8_t, "") X(pending, bool, "")   \
+  X(released, bool, "") X(clamped, bool, "") X(overflow, bool, "") X(cut, bool, "")         \
+  X(stop_ignored, bool, "") X(rate_clamped, bool, "") X(boundaries, int32_t, "")
+
+#define CS_POINTER(name, T, shape) T* name;
+
+struct State { CS_STATE_BLOCKS(CS_POINTER) };        // in place (the outputs alias the inputs)
+struct Commands { CS_COMMAND_FIELDS(CS_POINTER) };
+struct Library { CS_LIBRARY_FIELDS(CS_POINTER) };
+struct Params { CS_PARAM_FIELDS(CS_POINTER) };
+struct Frame { CS_FRAME_FIELDS(CS_POINTER) };
+
+#define CS_ENUM_BLOCK(name, T, shape) B_##name,
+enum Block : int { CS_STATE_BLOCKS(CS_ENUM_BLOCK) kBlocks };
+#define CS_ENUM_FIELD(name, T, shape, block) F_##name,
+enum StateField : int { CS_STATE_FIELDS(CS_ENUM_FIELD) kFields };
+
+// Where each field sits: its block's width and its offset in the block (elements).
+struct Layout {
+  int64_t width[kBlocks];
+  int64_t offset[kFields];
+};
+Layout make_layout(int A, int K);
+
+struct Dims {
+  int64_t N;  // characters (the crowd's columns)
+  int A;      // action slots
+  int K;      // window rows (window + 1)
+  int C;      // library capacity (clips)
+  int L;      // padded sequence length
+};
+
+// One frame for characters [n0, n1): the population (spawn, despawn, dead columns), then
+// per live character the full frame step (commands or a step boundary this frame) or the
+// quiet step, exactly as crowdsync/_engine/population.py's frame() with the default buffer.
+void frame_range(const Dims& d, const Library& lib, const Params& prm, State& s,
+                 const Commands& cmd, Frame& out, int64_t n0, int64_t n1);
+
+}  // namespace cs

@@ -1,0 +1,75 @@
+"""Posing a crowd: what a synchronized frame looks like on a skeleton.
+
+The rotation pose (sample each slot's local joint rotations, blend them with the frame's
+weights, integrate the root, forward kinematics), the support constraints that plant a
+foot while the synchronized support says it stands (two-bone IK, releases eased out),
+and the foot-skating metrics that measure both.
+
+A position blend of joint positions (:class:`Pose`, :func:`animate`) is kept for contact
+probes and the measurements that compare against it.
+"""
+
+from ._rigpose import (
+    PoseState as PoseState,
+    RigLibrary as RigLibrary,
+    RigPose as RigPose,
+    init_pose_state as init_pose_state,
+    make_rig_library as make_rig_library,
+    pose_frame as pose_frame,
+    pose_frames as pose_frames,
+)
+from ._positions import (
+    COMMON_FEET as COMMON_FEET,
+    COMMON_JOINTS as COMMON_JOINTS,
+    COMMON_PARENTS as COMMON_PARENTS,
+    Pose as Pose,
+    PoseLibrary as PoseLibrary,
+    animate as animate,
+    animate_library as animate_library,
+    blend_poses as blend_poses,
+    blend_root as blend_root,
+    common_joints as common_joints,
+    integrate_root as integrate_root,
+    make_pose_library as make_pose_library,
+    root_path as root_path,
+    sample_library as sample_library,
+    sample_pose as sample_pose,
+    to_world as to_world,
+)
+from ._constraints import (
+    CONSTRAINED as CONSTRAINED,
+    MISS_LIMIT as MISS_LIMIT,
+    POP_LIMIT as POP_LIMIT,
+    ConstraintParams as ConstraintParams,
+    ConstraintReport as ConstraintReport,
+    ConstraintState as ConstraintState,
+    LegJoints as LegJoints,
+    apply_support_constraints as apply_support_constraints,
+    compare_locks as compare_locks,
+    constrain_clip as constrain_clip,
+    constraint_metrics as constraint_metrics,
+    contact_support as contact_support,
+    init_constraints as init_constraints,
+    lock_table as lock_table,
+    make_leg_joints as make_leg_joints,
+)
+from ._ik import (
+    LegSolution as LegSolution,
+    two_bone_ik as two_bone_ik,
+)
+from ._metrics import (
+    GMD_HEIGHT as GMD_HEIGHT,
+    GMD_RATE as GMD_RATE,
+    GMD_SPEED as GMD_SPEED,
+    GMD_WINDOW as GMD_WINDOW,
+    SkatingRatio as SkatingRatio,
+    SlidingSpeed as SlidingSpeed,
+    foot_indices as foot_indices,
+    skating_ratio as skating_ratio,
+    sliding_speed as sliding_speed,
+    window_mean as window_mean,
+)
+from .._geometry.rig import (
+    local_rotations_from_positions as local_rotations_from_positions,
+    rotations_fk as rotations_fk,
+)
