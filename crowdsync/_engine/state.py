@@ -105,7 +105,7 @@ class CharState:
     plan_rule: jax.Array | None = None  # int8[K] plan rule used (0: not planned)
     plan_x: jax.Array | None = None  # int8[K] rule 2's constraint phase
     # --- crowd only (None for one character: the per-character step never sees it) -------
-    alive: jax.Array | None = None  # bool[] in a crowd's state (its living population, _population.py)
+    alive: jax.Array | None = None  # bool[] in a crowd's state (its living population, population.py)
 
 
 @jax.tree_util.register_dataclass

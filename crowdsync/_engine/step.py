@@ -1,10 +1,10 @@
 """The per-character frame step, top-down: ``apply_commands → advance (boundary inside) → evaluate``.
 
 One character's state is a pytree of fixed-shape arrays (``A`` slots, ``K = nk + 1``
-window rows; the types are in ``_state.py``). :func:`frame_step` applies one frame's
-commands (``_commands.py``), advances time, crossing step boundaries (``_advance.py``,
-``_boundary.py``), and evaluates the frame's outputs (``_evaluate.py``). The crowd engine
-(``_crowd.py``) batches it over characters, with :func:`quiet_step` for the characters
+window rows; the types are in ``state.py``). :func:`frame_step` applies one frame's
+commands (``commands.py``), advances time, crossing step boundaries (``advance.py``,
+``boundary.py``), and evaluates the frame's outputs (``evaluate.py``). The crowd engine
+(``crowd.py``) batches it over characters, with :func:`quiet_step` for the characters
 :func:`needs_full_step` leaves out and :func:`boundary_step` for the busy ones that
 :func:`needs_commands` leaves out; :func:`crowdsync.synchronize` runs it for one
 character, so the two cannot disagree.
