@@ -5,7 +5,8 @@ This module is the synchronizer's public API: the phase algebra, clips, the crow
 the layered weights. The second audience has namespaces of its own:
 :mod:`crowdsync.motion` (files to clips), :mod:`crowdsync.pose` (posing, support
 constraints, foot-skating metrics), :mod:`crowdsync.tracks` (simulator tracks) and
-:mod:`crowdsync.export` (BVH, glTF, play tables); :mod:`crowdsync.plot` draws.
+:mod:`crowdsync.export` (BVH, glTF, play tables); :mod:`crowdsync.plot` draws, and
+:mod:`crowdsync.samples` finds the sample files that ship with the package.
 
 The names are listed, with the module each comes from, in ``crowdsync/__init__.pyi`` (what a
 type checker and the documentation read). Each loads on first use, so ``import
@@ -24,7 +25,7 @@ from . import _xla
 
 _xla.apply_flags()  # XLA reads its flags when JAX starts a backend: set them before anything computes
 
-__version__ = "0.3.0"
+from ._version import __version__ as __version__
 
 
 def _read_stub() -> dict[str, tuple[str, str]]:
@@ -39,7 +40,7 @@ def _read_stub() -> dict[str, tuple[str, str]]:
 
 
 _NAMES = _read_stub()
-__all__ = sorted(n for n in _NAMES if n not in ("export", "motion", "plot", "pose", "tracks"))
+__all__ = sorted(n for n in _NAMES if n not in ("export", "motion", "plot", "pose", "samples", "tracks"))
 
 # Names that lived at the top level until 0.2: they keep working, with a warning, for one
 # release (removed in 0.4).

@@ -5,6 +5,7 @@ from . import export as export
 from . import motion as motion
 from . import plot as plot
 from . import pose as pose
+from . import samples as samples
 from . import tracks as tracks
 from ._engine.algebra import (
     COMBINE_TABLE as COMBINE_TABLE,

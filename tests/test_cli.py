@@ -36,11 +36,11 @@ def _run(args, env, timeout=900):
 
 
 def demo_report(tmp_path_factory):
-    """``crowdsync demo --characters 50 --seconds 2`` once per session (shared by modules)."""
+    """``crowdsync demo --crowd 50 --seconds 2`` once per session (shared by modules)."""
     out = tmp_path_factory.getbasetemp() / "demo_report"
     done = out / "stdout.txt"
     if not done.exists():
-        r = _run(["demo", "--characters", "50", "--seconds", "2", "--out", str(out), "--sample", "8",
+        r = _run(["demo", "--crowd", "50", "--seconds", "2", "--out", str(out), "--sample", "8",
                   "--preview", "2", "--seed", "3"], _env(tmp_path_factory))
         assert r.returncode == 0, r.stderr
         done.write_text(r.stdout)
@@ -212,11 +212,36 @@ def test_cycle_warns_on_a_take_that_is_not_a_gait(mocap_dir, tmp_path_factory):
 
 
 def test_help_usage_and_argument_errors_answer_before_jax(tmp_path):
-    """``crowdsync --help``, usage errors and an existing output file never import JAX."""
+    """``crowdsync --help``, ``--version``, usage errors, an existing output file and a file of the
+    wrong type never import JAX; ``crowdsync samples`` copies the samples without it."""
+    import crowdsync
+
     existing = tmp_path / "report.html"
     existing.write_text("mine")
+    motion, tracks = tmp_path / "walk.bvh", tmp_path / "tracks.csv"
+    motion.write_text("not read: the extension is checked first")
+    tracks.write_text("agent,time,x,y\n")
+    wrong = tmp_path / "walk.txt"
+    wrong.write_text("x")
     cases = [(["--help"], 0, "COMMAND"), ([], _cli.EXIT_USAGE, "usage"),
-             (["demo", "--help"], 0, "--characters"), (["demo", "--bogus"], _cli.EXIT_USAGE, "--bogus"),
+             (["--version"], 0, f"crowdsync {crowdsync.__version__}"),
+             (["demo", "--help"], 0, "--crowd"), (["demo", "--bogus"], _cli.EXIT_USAGE, "--bogus"),
+             (["demo", "--crowd", "0"], _cli.EXIT_USAGE, "--crowd: must be at least 1, got 0"),
+             (["demo", "--characters", "5"], _cli.EXIT_USAGE, "--characters"),
+             (["phases", str(wrong)], _cli.EXIT_ERROR,
+              f"FILE: {str(wrong)!r} has '.txt'; expected a motion file (.bvh or .amc)"),
+             (["phases", str(motion), "--asf", str(wrong)], _cli.EXIT_ERROR, "--asf: "),
+             (["phases", str(motion), "--plot", str(tmp_path / "feet.jpg")], _cli.EXIT_ERROR,
+              "--plot: "),
+             (["bench", "--json", str(tmp_path / "bench.txt")], _cli.EXIT_ERROR,
+              "--json: " + repr(str(tmp_path / "bench.txt")) + " has '.txt'; expected a JSON file (.json)"),
+             (["bench", "--plot", str(tmp_path / "bench")], _cli.EXIT_ERROR, "has no extension"),
+             (["animate-tracks", str(wrong)], _cli.EXIT_ERROR,
+              f"TRACKS: {str(wrong)!r} has '.txt'; expected a tracks file"),
+             (["animate-tracks", str(tracks), "--out", str(existing)], _cli.EXIT_ERROR,
+              "exists and is not a folder"),
+             (["samples", "--out", str(existing)], _cli.EXIT_ERROR, "exists and is not a folder"),
+             (["samples", "--out", str(tmp_path / "samples")], 0, "walk.bvh"),
              (["demo", "--out", str(existing)], _cli.EXIT_ERROR, "exists and is not a folder"),
              (["phases", str(tmp_path / "gone.bvh")], _cli.EXIT_ERROR, "gone.bvh: no such file"),
              (["bench", "--json", str(tmp_path)], _cli.EXIT_ERROR, "is a folder"),
@@ -237,6 +262,53 @@ def test_help_usage_and_argument_errors_answer_before_jax(tmp_path):
                                          if not line.startswith("import time:"))
             assert expect in said, (argv, said)
     assert existing.read_text() == "mine"
+    copied = sorted(p.name for p in (tmp_path / "samples").iterdir())
+    assert copied == ["SAMPLES.md", "tracks.csv", "walk.bvh"], copied
+
+
+def test_version_is_the_package_version(capsys):
+    import crowdsync
+
+    with pytest.raises(SystemExit) as e:
+        _cli.main(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.strip() == f"crowdsync {crowdsync.__version__}"
+
+
+def test_one_meaning_per_option_name():
+    """An option name means the same in every command (``--crowd N`` a count, ``--characters I ...``
+    indices): same number of values, same type, same metavar."""
+    parser = _cli.build_parser()
+    commands = next(a for a in parser._actions if a.dest == "command").choices
+    seen = {}
+    for command, sub in commands.items():
+        for action in sub._actions:
+            for opt in action.option_strings:
+                if opt in ("-h", "--help"):
+                    continue
+                kind = (action.nargs, getattr(action.type, "__name__", action.type), action.metavar,
+                        type(action).__name__)
+                seen.setdefault(opt, {}).setdefault(kind, []).append(command)
+    differ = {opt: kinds for opt, kinds in seen.items() if len(kinds) > 1}
+    assert not differ, differ
+    assert set(seen["--crowd"][next(iter(seen["--crowd"]))]) == {"demo", "export"}
+    assert next(iter(seen["--characters"]))[0] == "+"
+
+
+def test_samples_copies_and_keeps_existing_files(tmp_path, capsys):
+    import crowdsync.samples as samples
+
+    out = tmp_path / "here"
+    assert _cli.main(["samples", "--out", str(out)]) == 0
+    for name, file in samples.FILES.items():
+        assert (out / file).read_bytes() == samples.path(name).read_bytes()
+    (out / "walk.bvh").write_text("mine")
+    assert _cli.main(["samples", "--out", str(out)]) == 0
+    assert "exists, kept" in capsys.readouterr().out and (out / "walk.bvh").read_text() == "mine"
+    assert _cli.main(["samples", "--out", str(out), "--force"]) == 0
+    assert (out / "walk.bvh").read_bytes() == samples.path("walk").read_bytes()
+    with pytest.raises(ValueError, match=r"name: unknown sample 'run' \(known: tracks, walk\)"):
+        samples.path("run")
 
 
 def test_bench_tiny(tmp_path_factory, tmp_path):
@@ -255,7 +327,7 @@ def test_bench_tiny(tmp_path_factory, tmp_path):
 
 
 @pytest.mark.parametrize("argv, expect", [
-    (["demo", "--characters", "0"], "--characters"),
+    (["demo", "--crowd", "0"], "--crowd"),
     (["demo", "--seconds", "-1"], "--seconds"),
     (["demo", "--seconds", "abc"], "--seconds"),
     (["demo", "--preview", "x"], "--preview"),
@@ -308,7 +380,7 @@ def test_malformed_file_in_a_subprocess_has_no_traceback(tmp_path, tmp_path_fact
     assert "truncated.bvh" in r.stderr
 
 
-@pytest.mark.parametrize("command", ["demo", "phases", "bench", "export"])
+@pytest.mark.parametrize("command", ["demo", "phases", "bench", "export", "animate-tracks", "samples"])
 def test_help_explains_every_option(command, capsys):
     parser = _cli.build_parser()
     sub = next(a for a in parser._actions if a.dest == "command").choices[command]
@@ -328,7 +400,7 @@ def test_top_level_help_lists_commands(capsys):
     with pytest.raises(SystemExit):
         _cli.main(["--help"])
     text = capsys.readouterr().out
-    for command in ("demo", "phases", "bench", "export"):
+    for command in ("demo", "phases", "bench", "export", "animate-tracks", "samples", "--version"):
         assert command in text
     assert _cli.main([]) == _cli.EXIT_USAGE
 

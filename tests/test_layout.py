@@ -21,6 +21,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "crowdsync"
 
 LAYERS = {  # folder (or module) -> layer; higher layers may import lower ones
     "crowdsync._xla": 0,
+    "crowdsync._version": 0,
+    "crowdsync.samples": 0,  # names the shipped sample files; imports nothing
     "crowdsync._engine": 1,
     "crowdsync._geometry": 1,
     "crowdsync.motion": 2,
@@ -140,7 +142,7 @@ def test_the_top_level_is_the_synchronizer():
 
     names = [n for n in dir(cs) if not n.startswith("_")]
     assert 45 <= len(names) <= 60, len(names)
-    assert {"motion", "pose", "tracks", "export", "plot"} <= set(names)
+    assert {"motion", "pose", "tracks", "export", "plot", "samples"} <= set(names)
     for n in cs.__all__:
         assert getattr(cs, n) is not None, n
 

@@ -470,7 +470,7 @@ def test_validate_helpers():
 # --- the command line -----------------------------------------------------------------------
 
 CLI_USAGE = [
-    (["demo", "--characters", "0"], "--characters", "0"),
+    (["demo", "--crowd", "0"], "--crowd", "0"),
     (["demo", "--seconds", "-1"], "--seconds", "-1"),
     (["demo", "--fps", "nan"], "--fps", "nan"),
     (["demo", "--seconds", "inf"], "--seconds", "inf"),

@@ -53,12 +53,26 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _version() -> str:
+    from .._version import __version__
+
+    return f"crowdsync {__version__}"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The ``crowdsync`` argument parser (``demo``, ``phases``, ``bench``, ``export``)."""
+    """The ``crowdsync`` argument parser (``demo``, ``phases``, ``bench``, ``export``,
+    ``animate-tracks``, ``samples``).
+
+    One option name means one thing in every command: ``--crowd N`` is the number of
+    characters in a crowd (``demo``, ``export``), ``--characters I ...`` a list of character
+    indices (``export``).
+    """
     p = _Parser(prog="crowdsync",
                 description="Support-phase synchronization of blended motions for crowds "
                             "(Ménardais et al., SCA 2004), on JAX.",
                 epilog="Run 'crowdsync COMMAND --help' for the options of each command.")
+    p.add_argument("--version", action="version", version=_version(),
+                   help="print the version (crowdsync X.Y.Z) and exit")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     d = sub.add_parser(
@@ -68,8 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "it frame by frame with the crowd engine, and compare its foot skating with a "
                     "naive crossfade of the same clips with the same weights. Prints a summary and "
                     "writes a report folder: index.html, metrics.json, PNG plots and preview.gif.")
-    d.add_argument("--characters", type=_positive_int, default=1000, metavar="N",
-                   help="number of characters (default 1000)")
+    d.add_argument("--crowd", type=_positive_int, default=1000, metavar="N",
+                   help="characters in the crowd (default 1000)")
     d.add_argument("--seconds", type=_positive_float, default=10.0, metavar="S",
                    help="simulated seconds (default 10)")
     d.add_argument("--fps", type=_positive_float, default=60.0,
@@ -164,21 +178,56 @@ def build_parser() -> argparse.ArgumentParser:
 
     from . import tracks as _cli_tracks
     _cli_tracks.add_parser(sub, _positive_float)
+
+    s = sub.add_parser(
+        "samples", help="copy the sample capture and tracks file that ship with crowdsync into a folder",
+        description="Copy the samples that ship with crowdsync into a folder: walk.bvh (a real CMU "
+                    "walk, 02_01; see SAMPLES.md for its credit) and tracks.csv (a few agents' "
+                    "tracks, agent,time,x,y,heading), so that 'crowdsync phases walk.bvh' and "
+                    "'crowdsync animate-tracks tracks.csv' run as written. Existing files of the same "
+                    "names are left alone unless --force.")
+    s.add_argument("--out", type=pathlib.Path, default=pathlib.Path("."), metavar="DIR",
+                   help="folder to copy them into, created if needed (default: the current folder)")
+    s.add_argument("--force", action="store_true", help="overwrite files that already exist")
     return p
 
 
 # --- checks that need no JAX ----------------------------------------------------------
 
-def _output_file_problem(option: str, path: pathlib.Path | None) -> str | None:
+MOTION_SUFFIXES = (".bvh", ".amc")
+"""Motion files ``phases`` reads (a folder: every such file in it)."""
+TRACKS_SUFFIXES = (".csv", ".sqlite", ".sqlite3", ".db")
+"""Tracks files ``animate-tracks`` reads: a tracks CSV, or a JuPedSim SQLite trajectory file."""
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+"""File types a ``--plot`` output may have (what matplotlib writes by the name's extension)."""
+
+
+def _suffix_problem(option: str, path: pathlib.Path | None, suffixes: tuple[str, ...],
+                    what: str) -> str | None:
+    """Why ``path`` (given to ``option``) has the wrong extension for ``what``, or None."""
+    if path is None or path.suffix.lower() in suffixes:
+        return None
+    got = repr(path.suffix) if path.suffix else "no extension"
+    return f"{option}: {str(path)!r} has {got}; expected {what} ({' or '.join(suffixes)})"
+
+
+def _output_file_problem(option: str, path: pathlib.Path | None, suffixes: tuple[str, ...],
+                         what: str) -> str | None:
     if path is not None and path.is_dir():
         return f"{option}: {str(path)!r} is a folder; give a file name"
+    return _suffix_problem(option, path, suffixes, what)
+
+
+def _output_folder_problem(path: pathlib.Path, what: str = "a folder") -> str | None:
+    if path.exists() and not path.is_dir():
+        return f"--out: {str(path)!r} exists and is not a folder; give {what} (created if needed)"
     return None
 
 
 def _check_demo(args) -> str | None:
-    if args.out.exists() and not args.out.is_dir():
-        return (f"--out: {str(args.out)!r} exists and is not a folder; give a folder for the "
-                "report (created if needed)")
+    problem = _output_folder_problem(args.out, "a folder for the report")
+    if problem:
+        return problem
     if args.clips is not None and not args.clips.is_dir():
         return f"--clips: {str(args.clips)!r} is not a folder"
     return None
@@ -188,16 +237,28 @@ def _check_phases(args) -> str | None:
     for path in args.files:
         if not path.exists():
             return f"{path}: no such file"
-    return _output_file_problem("--plot", args.plot)
+        if path.is_file():
+            problem = _suffix_problem("FILE", path, MOTION_SUFFIXES, "a motion file")
+            if problem:
+                return problem
+    if args.asf is not None:
+        if not args.asf.is_file():
+            return f"--asf: {str(args.asf)!r}: no such file"
+        problem = _suffix_problem("--asf", args.asf, (".asf",), "an ASF skeleton")
+        if problem:
+            return problem
+    return _output_file_problem("--plot", args.plot, PLOT_SUFFIXES, "a picture")
 
 
 def _check_bench(args) -> str | None:
-    return _output_file_problem("--json", args.json) or _output_file_problem("--plot", args.plot)
+    return (_output_file_problem("--json", args.json, (".json",), "a JSON file")
+            or _output_file_problem("--plot", args.plot, PLOT_SUFFIXES, "a picture"))
 
 
 def _check_export(args) -> str | None:
-    if args.out.exists() and not args.out.is_dir():
-        return f"--out: {str(args.out)!r} exists and is not a folder; give a folder (created if needed)"
+    problem = _output_folder_problem(args.out)
+    if problem:
+        return problem
     bad = [c for c in args.characters if c >= args.crowd]
     if bad:
         return f"--characters: expected indices in [0, {args.crowd}) (--crowd {args.crowd}), got {bad[0]}"
@@ -207,13 +268,20 @@ def _check_export(args) -> str | None:
 def _check_animate_tracks(args) -> str | None:
     if not args.tracks.is_file():
         return f"{args.tracks}: no such file"
-    if args.out.exists() and not args.out.is_dir():
-        return f"--out: {str(args.out)!r} exists and is not a folder; give a folder (created if needed)"
+    problem = (_suffix_problem("TRACKS", args.tracks, TRACKS_SUFFIXES, "a tracks file")
+               or _output_folder_problem(args.out))
+    if problem:
+        return problem
     if args.format is not None and "none" in args.format and len(args.format) > 1:
         return f"--format: 'none' cannot be combined with other formats, got {' '.join(args.format)}"
     return None
 
 
+def _check_samples(args) -> str | None:
+    return _output_folder_problem(args.out)
+
+
 EARLY_CHECKS = {"demo": _check_demo, "phases": _check_phases, "bench": _check_bench,
-                "export": _check_export, "animate-tracks": _check_animate_tracks}
+                "export": _check_export, "animate-tracks": _check_animate_tracks,
+                "samples": _check_samples}
 """Checks of the arguments that need no JAX: run before the command starts (one line, exit 1)."""

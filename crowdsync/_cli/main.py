@@ -1,13 +1,16 @@
-"""The ``crowdsync`` command line: ``demo``, ``phases``, ``bench`` and ``export``.
+"""The ``crowdsync`` command line: ``demo``, ``phases``, ``bench``, ``export``, ``animate-tracks``
+and ``samples``.
 
 Every error a user can cause (a bad option, a missing or malformed file) is reported as
 one line on stderr with a non-zero exit status, never a traceback; help, usage errors and
-the checks of the arguments (an output that is a file, a missing input) answer before JAX
-is imported (``args.py``). Compiled kernels are kept in ``~/.cache/crowdsync/jax``
+the checks of the arguments (an output that is a file, a missing input, a file of the
+wrong type) answer before JAX is imported (``args.py``), and so does ``--version``. Compiled kernels are kept in ``~/.cache/crowdsync/jax``
 between runs (``crowdsync._xla``; ``CROWDSYNC_NO_CACHE=1`` turns that off)::
 
     crowdsync demo                       # 1000 characters, report in ./crowdsync-report
+    crowdsync samples                    # walk.bvh and tracks.csv into this folder
     crowdsync phases walk.bvh --cycle    # support phases of a clip
+    crowdsync animate-tracks tracks.csv  # a simulator's tracks to a play table, BVH, glTF
     crowdsync bench --sizes 1000 10000   # crowd step cost per frame
     crowdsync export --characters 0 5 9  # BVH and glTF files of demo characters
 """
@@ -19,22 +22,19 @@ import pathlib
 import re
 import sys
 
-from .args import EARLY_CHECKS, EXIT_ERROR, EXIT_USAGE, build_parser
+from .args import EARLY_CHECKS, EXIT_ERROR, EXIT_USAGE, MOTION_SUFFIXES, build_parser
 
 # --- commands -----------------------------------------------------------------------------
 
 def _cmd_demo(args) -> int:
     from . import demo as _demo
 
-    res = _demo.run_demo(characters=args.characters, seconds=args.seconds, fps=args.fps,
+    res = _demo.run_demo(characters=args.crowd, seconds=args.seconds, fps=args.fps,
                          seed=args.seed, clips_dir=args.clips, out=args.out, sample=args.sample,
                          preview=args.preview, progress=not args.quiet)
     print(_demo.summary(res.metrics))
     print(f"  report          {res.out / 'index.html'}")
     return 0
-
-
-MOTION_SUFFIXES = (".bvh", ".amc")
 
 
 def _motion_files(paths) -> list[pathlib.Path]:
@@ -200,13 +200,21 @@ def _cmd_export(args) -> int:
     return 0
 
 
+def _cmd_samples(args) -> int:
+    from .. import samples
+
+    for path, copied in samples.copy(args.out, force=args.force):
+        print(f"{path}" + ("" if copied else "  (exists, kept; --force to overwrite)"))
+    return 0
+
+
 def _cmd_animate_tracks(args) -> int:
     from . import tracks as _cli_tracks
     return _cli_tracks.run(args)
 
 
 _COMMANDS = {"demo": _cmd_demo, "phases": _cmd_phases, "bench": _cmd_bench,
-             "animate-tracks": _cmd_animate_tracks, "export": _cmd_export}
+             "animate-tracks": _cmd_animate_tracks, "export": _cmd_export, "samples": _cmd_samples}
 
 
 def main(argv=None) -> int:
@@ -225,6 +233,12 @@ def main(argv=None) -> int:
     if message:
         print(f"crowdsync {args.command}: error: {message}", file=sys.stderr)
         return EXIT_ERROR
+    if args.command == "samples":  # copies two files: no JAX, no matplotlib
+        try:
+            return _cmd_samples(args)
+        except (ValueError, OSError) as e:
+            print(f"crowdsync samples: error: {e}", file=sys.stderr)
+            return EXIT_ERROR
     import matplotlib
 
     matplotlib.use("Agg")
