@@ -3,8 +3,9 @@
 import importlib.util
 
 CAPTURES = ("real motion captures from the CMU Graphics Lab Motion Capture Database "
-            "(mocap.cs.cmu.edu) in Bruce Hahne's (cgspeed) BVH conversions; the section "
-            "'Data' of README.md lists the files, the folder layout and where to download them")
+            "(mocap.cs.cmu.edu) in Bruce Hahne's (cgspeed) BVH conversions; the "
+            "documentation page 'Data and acknowledgement' (docs/pages/guide/data.md) lists the files, "
+            "the folder layout and where to download them")
 
 
 def missing_clip(path) -> SystemExit:

@@ -38,12 +38,8 @@ def naive_support(lib, tl, starts) -> np.ndarray:
     return out
 
 
-def main(argv=None) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    argv = sys.argv[1:] if argv is None else argv
-    out = pathlib.Path(argv[0]) if argv else DEFAULT_OUT
+def scene():
+    """``(library, timeline, starts)``: the walk (from 0 s) and the hop (from 0.55 s), equal priority."""
     walk = cs.make_clip("walk", ["DS", "RS", "DS", "LS"], [0.25] * 4, cyclic=True)
     hop = cs.make_clip("hop", ["FL", "LS"], [0.25, 0.25], cyclic=True)
     idle = cs.make_clip("idle", ["DS"], [1.0], cyclic=True)
@@ -52,6 +48,16 @@ def main(argv=None) -> int:
     tl = cs.synchronize(lib, [cs.Start(0.0, 0, "walk", priority=1.0, fade_in=0.0),
                               cs.Start(0.55, 1, "hop", priority=1.0, fade_in=0.0)],
                         duration=2.0, fps=60, window=2)
+    return lib, tl, starts
+
+
+def main(argv=None) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    argv = sys.argv[1:] if argv is None else argv
+    out = pathlib.Path(argv[0]) if argv else DEFAULT_OUT
+    lib, tl, starts = scene()
     fig = cs.plot.plot_timeline(tl, title="a walk joined by a hop at 0.55 s, half and half",
                                 compare={"naive crossfade": naive_support(lib, tl, starts)})
     fig.set_size_inches(8, 3.4)

@@ -31,7 +31,7 @@ def test_missing_capture_names_the_database_and_the_readme(tmp_path):
     assert r.returncode != 0
     err = r.stderr.strip()
     assert err.count("\n") == 0 and "Traceback" not in err, err
-    for word in ("missing clip", "nowhere/cmu_mb2/", "mocap.cs.cmu.edu", "cgspeed", "'Data' of README.md",
+    for word in ("missing clip", "nowhere/cmu_mb2/", "mocap.cs.cmu.edu", "cgspeed", "docs/pages/guide/data.md",
                  "--mocap DIR", "CROWDSYNC_MOCAP"):
         assert word in err, (word, err)
 

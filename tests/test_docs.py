@@ -51,3 +51,25 @@ def test_docs_build_strictly(tmp_path):
         assert f'id="{name}"' in api, name
     motion = (site / "api" / "motion" / "index.html").read_text(encoding="utf-8")
     assert 'id="crowdsync.motion.read_bvh"' in motion
+
+
+@pytest.mark.slow
+def test_readme_picture_shows_what_its_caption_says(tmp_path):
+    """The README's picture (examples/readme_picture.py): a naive crossfade of the walk and the hop
+    combines RS with LS (ERR) somewhere, and crowdsync's timeline holds an element and never shows ERR."""
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        import readme_picture
+    finally:
+        sys.path.pop(0)
+    import numpy as np
+
+    import crowdsync as cs
+
+    assert readme_picture.main([str(tmp_path / "walk_hop.png")]) == 0
+    assert (tmp_path / "walk_hop.png").stat().st_size > 5000
+    lib, tl, starts = readme_picture.scene()
+    naive = readme_picture.naive_support(lib, tl, starts)
+    assert (naive == int(cs.Phase.ERR)).any()
+    assert not (np.asarray(tl.support) == int(cs.Phase.ERR)).any()
+    assert np.asarray(tl.step_held).any()
