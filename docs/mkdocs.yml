@@ -45,6 +45,8 @@ plugins:
         python:
           paths: [..]
           options:
+            extensions:
+              - griffe_roles.py:SphinxRoles   # Sphinx roles in docstrings as inline code
             docstring_style: google
             # Types are written in the docstrings' text (float32[N, A]), not as annotations, and
             # related arguments share one entry ("fade_in, fade_out: ..."), which griffe cannot

@@ -652,12 +652,13 @@ def pose_frames(rig: RigLibrary, state: PoseState, frames, dt, *, scale=None, ro
                 slerp: bool = False, refine: int = 1) -> tuple[PoseState, RigPose]:
     """:func:`pose_frame` over ``F`` frames at once (a ``lax.scan``: offline, whole clips).
 
+    The arguments not listed are as for :func:`pose_frame`.
+
     Args:
       frames: frame fields with a leading ``F`` axis: ``clip int32[F, N, A]`` etc. (a
         stack of crowd :class:`~crowdsync.Frame` s), or ``[F, A]`` for one character (a
         :class:`~crowdsync.Timeline` has exactly those fields).
       root_xz, heading: ``float32[F, N, 2]`` and ``float32[F, N]`` (or ``[F, 2]``, ``[F]``).
-      The rest as for :func:`pose_frame`.
 
     Returns:
       ``(state, pose)``: the state after the last frame, every :class:`RigPose` field
