@@ -21,14 +21,14 @@ PAGES = pathlib.Path(__file__).resolve().parent / "pages" / "api"
 
 NAMESPACES = {  # page -> (dotted name, face file, title, one line)
     "crowdsync": ("crowdsync", "crowdsync/__init__.pyi", "crowdsync: the synchronizer",
-                  "The phase algebra, clips, the crowd engine, the one-character timeline, events, "
-                  "the warp and the layered weights."),
+                  ("The phase algebra, clips, the crowd engine, the one-character timeline, events, "
+                  "the warp and the layered weights.")),
     "motion": ("crowdsync.motion", "crowdsync/motion/__init__.py", "crowdsync.motion",
-               "Files to clips: BVH and ASF/AMC readers, skeletons, foot contacts and support "
-               "phases, the built-in clips."),
+               ("Files to clips: BVH and ASF/AMC readers, skeletons, foot contacts and support "
+               "phases, the built-in clips.")),
     "pose": ("crowdsync.pose", "crowdsync/pose/__init__.py", "crowdsync.pose",
-             "Posing: the rotation pose, the position blend, support constraints, leg IK and the "
-             "foot-skating metrics."),
+             ("Posing: the rotation pose, the position blend, support constraints, leg IK and the "
+             "foot-skating metrics.")),
     "tracks": ("crowdsync.tracks", "crowdsync/tracks/__init__.py", "crowdsync.tracks",
                "A crowd simulator's agent paths: read, write, play with the synchronized crowd."),
     "export": ("crowdsync.export", "crowdsync/export/__init__.py", "crowdsync.export",
@@ -55,7 +55,7 @@ def groups(face: pathlib.Path) -> list[tuple[str, list[str]]]:
 def page(key: str) -> str:
     dotted, face, title, line = NAMESPACES[key]
     lines = [f"# {title}", "", line, ""]
-    found = groups(ROOT / face) if face.endswith("__init__.py") or face.endswith(".pyi") else []
+    found = groups(ROOT / face) if face.endswith(("__init__.py", ".pyi")) else []
     if key == "samples" or not found:  # a plain module (plot, samples): its own members
         lines += [f"::: {dotted}", "    options:", "      show_root_heading: false", ""]
         return "\n".join(lines)

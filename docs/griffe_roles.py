@@ -28,9 +28,9 @@ def plain(text: str) -> str:
 class SphinxRoles(griffe.Extension):
     """Rewrites the docstring of every object as it is loaded."""
 
-    def on_object(self, *, obj, **kwargs) -> None:  # noqa: D102 - griffe hook
+    def on_object(self, *, obj, **kwargs) -> None:  # griffe hook
         if obj.docstring is not None:
             obj.docstring.value = plain(obj.docstring.value)
 
-    def on_package(self, *, pkg, **kwargs) -> None:  # noqa: D102 - griffe hook (the package itself)
+    def on_package(self, *, pkg, **kwargs) -> None:  # griffe hook: the package itself
         self.on_object(obj=pkg)

@@ -40,7 +40,7 @@ def test_every_page_is_in_the_navigation():
 
 @pytest.mark.slow
 def test_docs_build_strictly(tmp_path):
-    if importlib.util.find_spec("mkdocs") is None or importlib.util.find_spec("mkdocstrings_handlers") is None:
+    if any(importlib.util.find_spec(m) is None for m in ("mkdocs", "mkdocstrings_handlers")):
         pytest.skip('the docs extra is not installed (pip install -e ".[docs]")')
     site = tmp_path / "site"
     r = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-f", str(DOCS / "mkdocs.yml"),

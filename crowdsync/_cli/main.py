@@ -4,8 +4,9 @@ and ``samples``.
 Every error a user can cause (a bad option, a missing or malformed file) is reported as
 one line on stderr with a non-zero exit status, never a traceback; help, usage errors and
 the checks of the arguments (an output that is a file, a missing input, a file of the
-wrong type) answer before JAX is imported (``args.py``), and so does ``--version``. Compiled kernels are kept in ``~/.cache/crowdsync/jax``
-between runs (``crowdsync._xla``; ``CROWDSYNC_NO_CACHE=1`` turns that off)::
+wrong type) answer before JAX is imported (``args.py``), and so does ``--version``.
+Compiled kernels are kept in ``~/.cache/crowdsync/jax`` between runs (``crowdsync._xla``;
+``CROWDSYNC_NO_CACHE=1`` turns that off)::
 
     crowdsync demo                       # 1000 characters, report in ./crowdsync-report
     crowdsync samples                    # walk.bvh and tracks.csv into this folder
