@@ -109,9 +109,12 @@ def test_read_tracks(tmp_path):
     assert t.agent.tolist() == [3, 7]
     assert t.dt == pytest.approx(0.1) and t.num_frames == 4 and t.num_agents == 2
     np.testing.assert_allclose(t.time, [0.0, 0.1, 0.2, 0.3], atol=1e-12)
-    assert t.alive.tolist() == [[False, True], [True, True], [True, False], [False, True]]
+    # Agent 7 misses 0.2 s: a gap of one step, filled (linear), and reported.
+    assert t.alive.tolist() == [[False, True], [True, True], [True, True], [False, True]]
+    assert t.report.gaps_filled == 1 and t.report.gaps_split == 0 and len(t.report.messages) == 1
     # Ground (x, z = -y); held where absent (the first sample before entering, the last after).
-    np.testing.assert_allclose(t.position[:, 1], [[1.5, -2.0], [1.5, -2.13], [1.5, -2.13], [1.5, -2.4]], atol=ATOL)
+    np.testing.assert_allclose(t.position[:, 1], [[1.5, -2.0], [1.5, -2.13], [1.5, -2.265], [1.5, -2.4]],
+                               atol=ATOL)
     np.testing.assert_allclose(t.position[:, 0], [[0.0, 0.0], [0.0, 0.0], [0.1, 0.0], [0.1, 0.0]], atol=ATOL)
     # Heading π/2 from +x is the simulator's +y: crowdsync's π; 0 is +x: π/2; π is -x: -π/2.
     assert abs(abs(t.heading[0, 1]) - math.pi) < ATOL and np.isnan(t.heading[1, 1])
@@ -125,7 +128,9 @@ def test_tracks_round_trip(tmp_path):
     alive = rng.random((f, n)) < 0.7
     alive[0] = alive[-1] = True
     rows = np.argwhere(alive)
-    pos = rng.normal(size=(rows.shape[0], 2)) * 10
+    # Walkers (1-2 m/s), far apart; the missing samples are short gaps, filled on reading.
+    start, vel = rng.normal(size=(n, 2)) * 10, rng.uniform(-1.4, 1.4, (n, 2))
+    pos = start[rows[:, 1]] + vel[rows[:, 1]] * (rows[:, 0, None] / 30.0)
     head = rng.uniform(-3, 3, rows.shape[0])
     t = cs.tracks.tracks_from_samples(np.array([10, 20, 30])[rows[:, 1]], rows[:, 0] / 30.0,
                                pos[:, 0], pos[:, 1], head)
@@ -142,10 +147,12 @@ def test_tracks_round_trip(tmp_path):
     ("", r"t.csv:1: empty file"),
     ("agent,time,x\n", r"t.csv:1: header: missing column\(s\) y"),
     ("agent,time,x,y\n1,0.0,abc,2\n", r"t.csv:2: x: 'abc' is not a number"),
-    ("agent,time,x,y\n1,0.0,1,2\n1,0.1,1,nan\n", r"t.csv:3: y: 'nan' must be finite"),
+    ("agent,time,x,y\n1,0.0,1,2\n1,0.1,1,nan\n", r"t.csv: no agent has two samples"),
     ("agent,time,x,y\n1.5,0.0,1,2\n", r"t.csv:2: agent: '1.5' is not an integer id"),
-    ("agent,time,x,y\n1,0.0,1,2\n1,0.0,1,2\n", r"t.csv:3: time: agent 1 already has a sample at 0.0 s \(line 2\)"),
-    ("agent,time,x,y\n1,0.0,1,2\n1,0.1,1,2\n2,0.2,1,2\n2,0.33,1,2\n", r"t.csv:5: time: 0.33 is not on the grid"),
+    ("agent,time,x,y\n1,0.0,1,2\n1,0.0,1,3\n", r"t.csv:3: time: agent 1 already has a different sample at 0.0 s "
+                                          r"\(line 2\)"),
+    ("agent,time,x,y\n1,0.0,1,2\n1,0.1,1,2\n2,0.2,1,2\n2,0.33,1,2\n",
+     r"t.csv:5: time: 0.33 is 0.30 steps off the grid 0.0 \+ k × 0.1 s \(tolerance 0.25 steps"),
     ("agent,time,x,y\n1,0.0,1\n", r"t.csv:2: expected 4 fields, got 3"),
     ("agent,time,x,y,heading\n1,0.0,1,2,north\n", r"t.csv:2: heading: 'north' is not a number"),
     ("agent,time,x,y\n", r"t.csv:2: no samples"),
@@ -171,11 +178,13 @@ def _jupedsim_db(path, fps, rows):
 
 def test_read_jupedsim_schema(tmp_path):
     db = tmp_path / "traj.sqlite"
-    _jupedsim_db(db, 25.0, [(0, 5, 1.0, 2.0, 0.0, 1.0), (1, 5, 1.0, 2.04, 0.0, 1.0), (1, 9, 4.0, 4.0, 1.0, 0.0)])
+    _jupedsim_db(db, 25.0, [(0, 5, 1.0, 2.0, 0.0, 1.0), (1, 5, 1.0, 2.04, 0.0, 1.0), (1, 9, 4.0, 4.0, 1.0, 0.0),
+                            (2, 9, 4.04, 4.0, 1.0, 0.0), (2, 12, 0.0, 0.0, 1.0, 0.0)])
     t = cs.tracks.read_jupedsim(db)
     assert t.agent.tolist() == [5, 9] and t.dt == pytest.approx(0.04)
-    np.testing.assert_allclose(t.time, [0.0, 0.04])
-    assert t.alive.tolist() == [[True, False], [True, True]]
+    np.testing.assert_allclose(t.time, [0.0, 0.04, 0.08])
+    assert t.alive.tolist() == [[True, False], [True, True], [False, True]]
+    assert t.report.one_sample_dropped == 1 and "one sample dropped (first: agent 12" in t.report.messages[0]
     np.testing.assert_allclose(t.position[1], [[1.0, -2.04], [4.0, -4.0]], atol=ATOL)
     assert abs(abs(t.heading[0, 0]) - math.pi) < ATOL and t.heading[1, 1] == pytest.approx(math.pi / 2)
     bad = tmp_path / "bad.sqlite"

@@ -207,6 +207,12 @@ def _check_export(args) -> str | None:
 def _check_animate_tracks(args) -> str | None:
     if not args.tracks.is_file():
         return f"{args.tracks}: no such file"
+    if args.tracks.suffix.lower() in (".parquet", ".pq"):
+        import importlib.util
+
+        if importlib.util.find_spec("pyarrow") is None:
+            return (f'{args.tracks}: reading Parquet needs pyarrow: pip install "crowdsync[parquet]" '
+                    "(or pip install pyarrow); it is not read as text")
     if args.out.exists() and not args.out.is_dir():
         return f"--out: {str(args.out)!r} exists and is not a folder; give a folder (created if needed)"
     if args.format is not None and "none" in args.format and len(args.format) > 1:

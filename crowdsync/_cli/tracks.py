@@ -22,15 +22,31 @@ def add_parser(sub, positive_float) -> None:
                     "present) and one glTF file (crowd.glb), their roots on the tracks and their "
                     "planted feet held by the support constraints.")
     t.add_argument("tracks", type=pathlib.Path, metavar="TRACKS",
-                   help="a tracks .csv, or a JuPedSim .sqlite/.db trajectory file")
+                   help="a tracks table (.csv or any text table: comma, semicolon, tab or space separated; "
+                        ".parquet with pyarrow), or a JuPedSim .sqlite/.db trajectory file")
+    t.add_argument("--columns", default=None, metavar="ROLE=NAME,...",
+                   help="which columns hold what, e.g. agent=pedestrianId,time=simTime,x=startX,y=startY "
+                        "(roles: agent, time or frame, x, y, heading, heading_x, heading_y; default: "
+                        "agent,time,x,y,heading or the names JuPedSim, Vadere, Menge and PySocialForce "
+                        "dumps use)")
+    t.add_argument("--time-tolerance", type=float, default=0.25, metavar="STEPS",
+                   help="snap sample times to the grid when within this fraction of a step (default 0.25); "
+                        "a time further off is refused")
+    t.add_argument("--max-speed", type=positive_float, default=12.0, metavar="M/S",
+                   help="a jump faster than this between two samples splits the agent in two (default 12)")
+    t.add_argument("--fill-gap", type=float, default=0.25, metavar="S",
+                   help="fill missing samples inside a track over at most S seconds by interpolation; a "
+                        "longer gap splits the agent (default 0.25)")
     t.add_argument("--out", type=pathlib.Path, default=pathlib.Path("crowdsync-tracks"), metavar="DIR",
                    help="output folder, created if needed (default ./crowdsync-tracks)")
-    t.add_argument("--dt", type=positive_float, default=None, metavar="S",
-                   help="the tracks' time step in seconds (default: the smallest step in the file)")
+    t.add_argument("--dt", type=_seconds(positive_float), default=None, metavar="S",
+                   help="the tracks' time step in seconds, e.g. 0.04 or 1/25 (default: inferred from the "
+                        "median step between sample times; with a frame column, the seconds per frame)")
     t.add_argument("--use-headings", action="store_true",
                    help="face the file's headings instead of the direction of travel")
-    t.add_argument("--agents", type=int, nargs="+", default=None, metavar="ID",
-                   help="agent ids to export as animation files (default the three present the longest)")
+    t.add_argument("--agents", nargs="+", default=None, metavar="ID",
+                   help="agent ids to export as animation files, or all (default the three present the "
+                        "longest)")
     t.add_argument("--format", nargs="+", choices=("bvh", "gltf", "none"), default=None,
                    help="animation files to write (default bvh and gltf; gltf needs pygltflib, "
                         "pip install \"crowdsync[export]\"; none: only the table, metrics and plot)")
@@ -42,6 +58,53 @@ def add_parser(sub, positive_float) -> None:
     t.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
+def _seconds(positive_float):
+    """``--dt``'s type: seconds as a number or a fraction (``1/30``)."""
+    def parse(text: str) -> float:
+        num, slash, den = text.partition("/")
+        if slash:
+            return positive_float(num) / positive_float(den)
+        return positive_float(text)
+    parse.__name__ = "seconds"
+    return parse
+
+
+def _read(args):
+    from .. import tracks as T
+
+    path = args.tracks
+    checks = dict(time_tolerance=args.time_tolerance, max_speed=args.max_speed, fill_gap=args.fill_gap)
+    if path.suffix.lower() in (".sqlite", ".db", ".sqlite3"):
+        return T.read_jupedsim(path, **checks)
+    try:
+        return T.read_tracks(path, dt=args.dt, columns=args.columns, **checks)
+    except ImportError as e:
+        raise ValueError(str(e)) from None
+
+
+def _facing(tracks, play):
+    """Turn-per-frame and first-facing figures: the characters' headings against the tracks'."""
+    from ..tracks import plan_headings
+
+    alive = tracks.alive
+    h = play.heading
+    both = alive[1:] & alive[:-1]
+    turn = np.where(both, np.abs(np.mod(np.diff(h, axis=0) + np.pi, 2 * np.pi) - np.pi), 0.0)
+    step = np.degrees(turn.max(0)) if turn.size else np.zeros(tracks.num_agents)
+    # The first facing against the direction each agent first walks in (agents that move).
+    travel = plan_headings(tracks, use_headings=False)
+    first = np.argmax(alive, 0)
+    cols = np.arange(tracks.num_agents)
+    d = tracks.position[np.minimum(first + max(1, int(round(0.5 / tracks.dt))), tracks.num_frames - 1), cols] \
+        - tracks.position[first, cols]
+    moves = np.hypot(d[:, 0], d[:, 1]) > 0.15
+    err = np.degrees(np.abs(np.mod(h[first, cols] - travel[first, cols] + np.pi, 2 * np.pi) - np.pi))
+    return {"agents_turning_over_30deg_in_a_frame": int((step > 30.0).sum()),
+            "turn_max_deg_per_frame": float(step.max()) if step.size else 0.0,
+            "first_facing_error_p95_deg": float(np.percentile(err[moves], 95)) if moves.any() else 0.0,
+            "agents_moving_at_entry": int(moves.sum())}
+
+
 def run(args) -> int:
     from .. import export
     from .. import tracks as T
@@ -49,10 +112,14 @@ def run(args) -> int:
     from ..motion import builtin_library
 
     path = args.tracks
-    if path.suffix.lower() in (".sqlite", ".db", ".sqlite3"):
-        tracks = T.read_jupedsim(path)
-    else:
-        tracks = T.read_tracks(path, dt=args.dt)
+    tracks = _read(args)
+    report = tracks.report
+    for line in report.messages:
+        print(f"animate-tracks: {line}", file=sys.stderr)
+    if np.any(np.asarray(tracks.origin) != 0):
+        ox, oz = (float(v) for v in tracks.origin)
+        print(f"animate-tracks: coordinates re-centred on the origin x {ox:g}, y {-oz:g} (simulator frame) "
+              "before float32; the files add it back", file=sys.stderr)
 
     def progress(k, f):
         if not args.quiet and (k == f or k % max(1, f // 10) == 0):
@@ -62,8 +129,12 @@ def run(args) -> int:
     play = T.play_tracks(tracks, lib, use_headings=args.use_headings, progress=progress)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    rows = export.write_play_table(out / "play.csv", lib, play.frames, tracks.dt, agents=tracks.agent,
-                               alive=tracks.alive, start_time=float(tracks.time[0] - tracks.dt))
+    numeric = tracks.agent.dtype.kind in "iu"
+    # play.csv's agent column is an integer: the id where ids are integers, else the agent's
+    # row in agents.csv (which names it).
+    rows = export.write_play_table(out / "play.csv", lib, play.frames, tracks.dt,
+                                   agents=tracks.agent if numeric else np.arange(tracks.num_agents),
+                                   alive=tracks.alive, start_time=float(tracks.time[0] - tracks.dt))
     ctl = play.controller
     fr = play.frames
     clip = fr.clip.astype(np.int64)
@@ -83,7 +154,8 @@ def run(args) -> int:
         return float(x[m].mean()) if m.any() else 0.0
 
     metrics = {
-        "tracks": str(path), "agents": tracks.num_agents, "frames": tracks.num_frames, "dt": tracks.dt,
+        "tracks": str(path), "input": _input(report), "facing": _facing(tracks, play),
+        "agents": tracks.num_agents, "frames": tracks.num_frames, "dt": tracks.dt,
         "alive_agent_frames": int(alive.sum()), "play_table_rows": rows,
         "rate_at_limit_share": share(at_limit, plays), "rate_outside_band_share": share(outside, plays),
         "rate_range": list(ctl.rate_range), "rate_band": list(ctl.rate_band),
@@ -101,7 +173,7 @@ def run(args) -> int:
         ax.plot(t[a], play.speed[a, i], color="k", lw=1.2, label="agent speed (smoothed)")
         ax.plot(t[a], anim_v[a, i], color="tab:blue", lw=1.0, label="animation root speed (rate × blend)")
         ax.set_ylabel("m/s")
-        ax.set_title(f"agent {int(tracks.agent[i])}")
+        ax.set_title(f"agent {tracks.agent[i]}")
         ax.legend(fontsize="small")
     r = fr.rate[plays]
     axes[-1].hist(r, bins=60, range=(lo, hi), color="tab:gray")
@@ -120,6 +192,17 @@ def run(args) -> int:
     if written:
         print(f"  wrote {out}/: " + " ".join(p.name for p in written))
     return 0
+
+
+def _input(report) -> dict:
+    """metrics.json's record of what reading found and did."""
+    d = report.as_dict()
+    return {"rows": d["rows"], "agents_in_file": d["agents_in"], "agents": d["agents"], "dt": d["dt"],
+            "dt_from": d["dt_from"], "time_snap_max_steps": d["time_snap_max"], "origin": d["origin"],
+            "nonfinite_dropped": d["nonfinite_dropped"], "duplicates_dropped": d["duplicates_dropped"],
+            "teleports_split": d["teleports_split"], "gaps_filled": d["gaps_filled"],
+            "gaps_split": d["gaps_split"], "one_sample_dropped": d["one_sample_dropped"],
+            "columns": d["columns"], "messages": d["messages"]}
 
 
 def _export_formats(args) -> tuple[str, ...]:
@@ -144,12 +227,14 @@ def _export(args, lib, tracks, play, out) -> list[pathlib.Path]:
     if args.agents is None:
         present = alive.sum(0)
         cols = sorted(np.argsort(-present, kind="stable")[:3].tolist())
+    elif args.agents == ["all"]:
+        cols = list(range(tracks.num_agents))
     else:
-        index = {int(a): i for i, a in enumerate(tracks.agent)}
+        index = {str(a): i for i, a in enumerate(tracks.agent)}
         missing = [a for a in args.agents if a not in index]
         if missing:
             raise ValueError(f"--agents: no agent {missing[0]} in {args.tracks} (its ids run "
-                             f"{int(tracks.agent.min())}..{int(tracks.agent.max())})")
+                             f"{tracks.agent.min()}..{tracks.agent.max()}, {tracks.num_agents} agents)")
         cols = sorted({index[a] for a in args.agents})
     spans = []
     for c in cols:
@@ -160,8 +245,10 @@ def _export(args, lib, tracks, play, out) -> list[pathlib.Path]:
                                  for name in ("clip", "motion_time", "weight", "neutral", "neutral_time",
                                               "rate", "support")})()
     say = (lambda m: None) if args.quiet else (lambda m: print(f"animate-tracks: {m}", file=sys.stderr))
-    return export_characters(lib, chosen, tracks.dt, out, names=[f"agent_{int(tracks.agent[c])}" for c in cols],
+    return export_characters(lib, chosen, tracks.dt, out, names=[f"agent_{tracks.agent[c]}" for c in cols],
                              scale=play.scale[cols], root_xz=tracks.position[:, cols],
+                             origin=tracks.origin, start_time=float(tracks.time[0]),
+                             agents=[str(tracks.agent[c]) for c in cols],
                              heading=play.heading[:, cols], spans=spans, formats=formats,
                              constraints=not args.raw, slots=play.controller.slots,
                              root_tolerance=args.root_tolerance, say=say)

@@ -14,7 +14,9 @@ node of the scene, as the glTF specification recommends for skinned meshes.
 One animation (``crowd``) holds, for every chosen character, a rotation channel per joint
 (the pose's local rotations, quaternions ``(x, y, z, w)``, signs made continuous along
 frames) and a translation channel on the root joint (the world root position), sampled
-at the frame times ``k / fps`` with ``LINEAR`` interpolation. At those times the joints'
+at the frame times ``k / fps`` with ``LINEAR`` interpolation. With spans (a living
+population), a ``STEP`` scale channel on each character's node hides it (scale 0) before it
+enters and after it leaves; an origin goes into the character nodes' translations. At those times the joints'
 world positions equal the in-memory poses (the tests bound the difference by 1 mm, read
 back with pygltflib and checked with the Khronos glTF validator).
 
@@ -131,8 +133,30 @@ def _crowd_arrays(rig, pose, characters, scale):
     return rot[:, ids], pos[:, ids, rig.root], ids, sc[ids]
 
 
-def gltf_document(rig, pose, fps: float, *, characters=None, scale=None, names=None):
+def _visibility(spans, k, f):
+    """The per-character ``(key frames, scales)`` of a ``STEP`` scale channel, or None (always shown)."""
+    if spans is None:
+        return None
+    lo, hi = (int(v) for v in spans[k])
+    if not 0 <= lo < hi <= f:
+        raise ValueError(f"spans[{k}]: expected 0 <= first < stop <= {f}, got {(lo, hi)}")
+    if lo == 0 and hi == f:
+        return None
+    keys = [0] + ([lo] if lo > 0 else []) + ([hi] if hi < f else [])
+    vals = [1.0 if lo == 0 else 0.0] + ([1.0] if lo > 0 else []) + ([0.0] if hi < f else [])
+    return np.asarray(keys), np.asarray(vals)
+
+
+def gltf_document(rig, pose, fps: float, *, characters=None, scale=None, names=None, spans=None,
+                  origin=None):
     """The :class:`pygltflib.GLTF2` of :func:`write_gltf` (binary data in one buffer).
+
+    Args:
+      spans: ``(first, stop)`` frames per written character: outside them the character's
+        node is scaled to 0 (hidden), with ``STEP`` keys at the edges; default always shown.
+      origin: ``(x, z)`` metres: every character node's translation (float64 in the JSON),
+        the roots' animated positions relative to it; default 0.
+      (the rest: :func:`write_gltf`).
 
     Returns:
       ``(gltf, blob)``: the document and its buffer's bytes.
@@ -153,6 +177,11 @@ def gltf_document(rig, pose, fps: float, *, characters=None, scale=None, names=N
     times = blob.add((np.arange(f) / float(fps)).astype(np.float32)[:, None], _FLOAT, minmax=True)
     anim = g.Animation(name="crowd")
     scene_nodes = []
+    o = np.zeros(2) if origin is None else np.asarray(origin, np.float64)
+    if o.shape != (2,) or not np.isfinite(o).all():
+        raise ValueError(f"origin: expected (x, z): two finite numbers, got {origin!r}")
+    if spans is not None and len(spans) != len(ids):
+        raise ValueError(f"spans: expected {len(ids)} (first, stop) pairs (one per character), got {len(spans)}")
     for k, (name, s) in enumerate(zip(names, sc)):
         first = len(doc.nodes)
         rest = offsets * s
@@ -161,7 +190,17 @@ def gltf_document(rig, pose, fps: float, *, characters=None, scale=None, names=N
         for j, p in enumerate(parents):                       # parents come before children
             world[j] = rest[j] + (world[p] if p >= 0 else 0.0)
         joint_nodes = [first + 1 + j for j in range(jn)]
-        doc.nodes.append(g.Node(name=name, children=[joint_nodes[rig.root]]))
+        node = g.Node(name=name, children=[joint_nodes[rig.root]])
+        if o.any():
+            node.translation = [float(o[0]), 0.0, float(o[1])]
+        doc.nodes.append(node)
+        shown = _visibility(spans, k, f)
+        if shown is not None:
+            key_t = blob.add((shown[0] / float(fps)).astype(np.float32)[:, None], _FLOAT, minmax=True)
+            key_s = blob.add(np.repeat(shown[1][:, None], 3, axis=1).astype(np.float32), _FLOAT)
+            anim.samplers.append(g.AnimationSampler(input=key_t, output=key_s, interpolation="STEP"))
+            anim.channels.append(g.AnimationChannel(sampler=len(anim.samplers) - 1,
+                                                    target=g.AnimationChannelTarget(node=first, path="scale")))
         for j in range(jn):
             kids = [joint_nodes[i] for i, p in enumerate(parents) if p == j]
             node = g.Node(name=rig.joint_names[j], translation=rest[j].tolist(), rotation=[0.0, 0.0, 0.0, 1.0])
@@ -207,7 +246,8 @@ def gltf_document(rig, pose, fps: float, *, characters=None, scale=None, names=N
     return doc, bytes(blob.data)
 
 
-def write_gltf(path, rig, pose, fps: float, *, characters=None, scale=None, names=None) -> str:
+def write_gltf(path, rig, pose, fps: float, *, characters=None, scale=None, names=None, spans=None,
+               origin=None) -> str:
     """Writes posed characters as glTF 2.0: a skinned, animated skeleton each (module docstring).
 
     Args:
@@ -224,6 +264,10 @@ def write_gltf(path, rig, pose, fps: float, *, characters=None, scale=None, name
         (default the rig's), which sets the rest offsets.
       names: one name per written character for its node, skin and mesh (default
         ``character_<i>``, ``i`` its index into ``N``).
+      spans: ``(first, stop)`` frames per written character, the living population: the
+        character's node has scale 0 before ``first`` and from ``stop`` on (``STEP`` keys,
+        so it appears and vanishes at once); default always shown.
+      origin: ``(x, z)`` metres added to every character (its node's translation).
 
     Returns:
       ``path`` as a string.
@@ -237,7 +281,8 @@ def write_gltf(path, rig, pose, fps: float, *, characters=None, scale=None, name
     suffix = os.path.splitext(p)[1].lower()
     if suffix not in (".glb", ".gltf"):
         raise ValueError(f"path: expected a .glb or .gltf file, got {p!r}")
-    doc, data = gltf_document(rig, pose, fps, characters=characters, scale=scale, names=names)
+    doc, data = gltf_document(rig, pose, fps, characters=characters, scale=scale, names=names, spans=spans,
+                              origin=origin)
     doc.set_binary_blob(data)
     if suffix == ".glb":
         doc.save_binary(p)

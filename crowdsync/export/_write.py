@@ -52,7 +52,8 @@ def _frame_field(frames, name, f, k):
 def export_characters(library, frames, dt: float, out, *, names=None, scale=None, root_xz=None,
                       heading=None, spans=None, formats=FORMATS, constraints: bool = True,
                       slots: int | None = None, params=None,
-                      root_tolerance: float | None = None, say=None) -> list[pathlib.Path]:
+                      root_tolerance: float | None = None, say=None, origin=None,
+                      start_time: float = 0.0, agents=None) -> list[pathlib.Path]:
     """Poses a few characters' recorded frames and writes them as BVH and/or glTF.
 
     Args:
@@ -71,8 +72,9 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
         ground positions (crowdsync's frame: y up, ground (x, z)) and headings (radians,
         0 faces +Z), e.g. a simulator's tracks; default: integrate the blend's root motion
         from the origin facing +Z.
-      spans: ``(first, stop)`` frame range per character for its BVH file (default all
-        frames; the glTF file always holds all ``F`` frames).
+      spans: ``(first, stop)`` frame range per character: its BVH file holds those frames,
+        and in the glTF file (which holds all ``F`` frames) the character is hidden (scale
+        0, ``STEP`` keys) before ``first`` and from ``stop`` on; default all frames.
       formats: a subset of ``("bvh", "gltf")`` (glTF needs pygltflib).
       constraints: hold the planted feet (the support constraints driven by the frames'
         synchronized support); False writes the raw synchronized blend.
@@ -83,9 +85,17 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
         trajectory (``root_xz`` when given), the legs' IK absorbing the rest (sets
         ``params.max_drift`` per character from its leg length); None: ``params``' own.
       say: called with progress messages, or None.
+      origin: ``float[2]`` a ground point ``(x, z)`` added to every root position in the
+        files (in float64: the BVH text, the glTF characters' node translations), e.g.
+        :attr:`crowdsync.tracks.Tracks.origin`; default none.
+      start_time: the time of frame 0 in seconds, for the index.
+      agents: one id per character for the index (default its name).
 
     Returns:
-      The files written: ``<name>.bvh`` per character, then ``crowd.glb``.
+      The files written: ``<name>.bvh`` per character, then ``crowd.glb``, then the index
+      ``agents.csv`` (per character: agent, name, files, first and last frame, first and
+      last time in seconds; a BVH file's frame 0 is the first frame, crowd.glb's frame 0
+      is frame 0, at ``start_time``).
     """
     from ..pose import RigLibrary, init_pose_state, make_rig_library, pose_frames
     from ._bvh import write_bvh
@@ -129,15 +139,47 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
     out.mkdir(parents=True, exist_ok=True)
     fps = 1.0 / dt
     written = []
+    o = np.zeros(2) if origin is None else np.asarray(origin, np.float64)
+    if o.shape != (2,) or not np.isfinite(o).all():
+        raise ValueError(f"origin: expected (x, z): two finite numbers, got {origin!r}")
+    ranges = []
+    for i in range(k):
+        lo, hi = (0, f) if spans is None else (int(spans[i][0]), int(spans[i][1]))
+        if not 0 <= lo < hi <= f:
+            raise ValueError(f"spans[{i}]: expected 0 <= first < stop <= {f}, got {(lo, hi)}")
+        ranges.append((lo, hi))
+    files = [[] for _ in range(k)]
     if "bvh" in formats:
+        shift = np.array([o[0], 0.0, o[1]])
         for i, name in enumerate(names):
-            lo, hi = (0, f) if spans is None else (int(spans[i][0]), int(spans[i][1]))
-            if not 0 <= lo < hi <= f:
-                raise ValueError(f"spans[{i}]: expected 0 <= first < stop <= {f}, got {(lo, hi)}")
+            lo, hi = ranges[i]
             piece = type(pose)(*(None if x is None else np.asarray(x)[lo:hi] for x in pose))
+            if o.any():      # float64 from here on: the text keeps the far origin's millimetres
+                piece = piece._replace(positions=np.asarray(piece.positions, np.float64) + shift)
             written.append(pathlib.Path(write_bvh(out / f"{name}.bvh", rig, piece, fps, character=i,
                                                   scale=float(sc[i]))))
+            files[i].append(written[-1].name)
     if "gltf" in formats:
         from ._gltf import write_gltf
-        written.append(pathlib.Path(write_gltf(out / "crowd.glb", rig, pose, fps, scale=sc, names=names)))
+        written.append(pathlib.Path(write_gltf(out / "crowd.glb", rig, pose, fps, scale=sc, names=names,
+                                               spans=None if spans is None else ranges, origin=o)))
+        for i in range(k):
+            files[i].append(written[-1].name)
+    written.append(_write_index(out / "agents.csv", names, agents, files, ranges, dt, float(start_time)))
     return written
+
+
+def _write_index(path, names, agents, files, ranges, dt, start_time) -> pathlib.Path:
+    """``agents.csv``: where each character is and when (frame k is at ``start_time + k dt``)."""
+    import csv
+
+    agents = names if agents is None else [str(a) for a in agents]
+    if len(agents) != len(names):
+        raise ValueError(f"agents: expected {len(names)} ids (one per character), got {len(agents)}")
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["agent", "name", "files", "first_frame", "last_frame", "first_time", "last_time"])
+        for a, name, fl, (lo, hi) in zip(agents, names, files, ranges):
+            w.writerow([a, name, " ".join(fl), lo, hi - 1, f"{start_time + lo * dt:.6f}",
+                        f"{start_time + (hi - 1) * dt:.6f}"])
+    return pathlib.Path(path)

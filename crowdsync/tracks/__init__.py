@@ -1,18 +1,24 @@
 """Simulator tracks: a crowd simulator's agent paths, played by the synchronized crowd.
 
-Read ``agent,time,x,y[,heading]`` files (or JuPedSim's SQLite output), turn each agent's
+Read ``agent,time,x,y[,heading]`` files, other simulators' tables, Parquet (or JuPedSim's
+SQLite output), turn each agent's
 speed into stand / walk / run commands with :class:`crowdsync.LocomotionController`, and
 play them frame by frame; :mod:`crowdsync.export` writes the result.
 """
 
+from ._read import (
+    KNOWN as KNOWN,
+    TracksReport as TracksReport,
+    read_jupedsim as read_jupedsim,
+    read_tracks as read_tracks,
+    tracks_from_samples as tracks_from_samples,
+    write_tracks as write_tracks,
+)
 from ._tracks import (
     TrackPlay as TrackPlay,
     Tracks as Tracks,
     from_simulator as from_simulator,
+    plan_headings as plan_headings,
     play_tracks as play_tracks,
-    read_jupedsim as read_jupedsim,
-    read_tracks as read_tracks,
     to_simulator as to_simulator,
-    tracks_from_samples as tracks_from_samples,
-    write_tracks as write_tracks,
 )
