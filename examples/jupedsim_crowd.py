@@ -127,7 +127,9 @@ def simulate_living(seconds: float, fps: float, seed: int, *, inflow: float = 30
 
     Returns:
       ``dict(pos=float64[F, M, 2], alive=bool[F, M], speed=float64[F, M], desired=float64[M],
-      peak=int, wall_s=float)`` for the ``M`` agents ever seen (NaN positions while absent).
+      peak=int, wall_s=float, heading=float64[F, M])`` for the ``M`` agents ever seen (NaN
+      positions and headings while absent; headings counter-clockwise from +x, JuPedSim's
+      orientation vectors).
     """
     import jupedsim as jps
     import shapely
@@ -151,6 +153,7 @@ def simulate_living(seconds: float, fps: float, seed: int, *, inflow: float = 30
     pause_at = np.where(rng.random(m) < 0.5, t_arrive + rng.uniform(2.0, 10.0, m), np.inf)
     pause_len = rng.uniform(1.5, 4.0, m)
     pos = np.full((frames, m, 2), np.nan)
+    ori = np.full((frames, m, 2), np.nan)
     alive = np.zeros((frames, m), bool)
     target = np.zeros((m, 2))
     left = visits.copy()
@@ -183,6 +186,7 @@ def simulate_living(seconds: float, fps: float, seed: int, *, inflow: float = 30
             i = column[a.id]
             x, y = a.position
             pos[k, i] = (x, y)
+            ori[k, i] = a.orientation
             alive[k, i] = True
             if want[i] != paused[i]:
                 a.model.desired_speed = 0.0 if want[i] else float(desired[i])
@@ -200,12 +204,12 @@ def simulate_living(seconds: float, fps: float, seed: int, *, inflow: float = 30
             print(f"jupedsim: {100 * (k + 1) // frames:3d}%  {k + 1}/{frames}, {sim.agent_count()} agents",
                   file=sys.stderr)
     seen = alive.any(axis=0)
-    pos, alive, desired = pos[:, seen], alive[:, seen], desired[seen]
+    pos, ori, alive, desired = pos[:, seen], ori[:, seen], alive[:, seen], desired[seen]
     speed = np.zeros(alive.shape)
     both = alive[1:] & alive[:-1]
     speed[1:] = np.where(both, np.linalg.norm(np.nan_to_num(np.diff(pos, axis=0)), axis=-1) * fps, 0.0)
     return dict(pos=pos, alive=alive, speed=speed, desired=desired, peak=int(alive.sum(axis=1).max()),
-                wall_s=time.perf_counter() - t0)
+                wall_s=time.perf_counter() - t0, heading=np.arctan2(ori[..., 1], ori[..., 0]))
 
 
 def animate_living(sim: dict, fps: float, *, capacity: int | None = None, config=None, progress: bool = True):

@@ -84,21 +84,18 @@ def _read(args):
 
 def _facing(tracks, play):
     """Turn-per-frame and first-facing figures: the characters' headings against the tracks'."""
-    from ..tracks import plan_headings
-
     alive = tracks.alive
     h = play.heading
     both = alive[1:] & alive[:-1]
     turn = np.where(both, np.abs(np.mod(np.diff(h, axis=0) + np.pi, 2 * np.pi) - np.pi), 0.0)
     step = np.degrees(turn.max(0)) if turn.size else np.zeros(tracks.num_agents)
-    # The first facing against the direction each agent first walks in (agents that move).
-    travel = plan_headings(tracks, use_headings=False)
+    # The first facing against the direction of each agent's first 0.5 s (where it moves 15 cm).
     first = np.argmax(alive, 0)
     cols = np.arange(tracks.num_agents)
     d = tracks.position[np.minimum(first + max(1, int(round(0.5 / tracks.dt))), tracks.num_frames - 1), cols] \
         - tracks.position[first, cols]
     moves = np.hypot(d[:, 0], d[:, 1]) > 0.15
-    err = np.degrees(np.abs(np.mod(h[first, cols] - travel[first, cols] + np.pi, 2 * np.pi) - np.pi))
+    err = np.degrees(np.abs(np.mod(h[first, cols] - np.arctan2(d[:, 0], d[:, 1]) + np.pi, 2 * np.pi) - np.pi))
     return {"agents_turning_over_30deg_in_a_frame": int((step > 30.0).sum()),
             "turn_max_deg_per_frame": float(step.max()) if step.size else 0.0,
             "first_facing_error_p95_deg": float(np.percentile(err[moves], 95)) if moves.any() else 0.0,

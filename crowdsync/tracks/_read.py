@@ -138,10 +138,13 @@ def _infer_dt(times, given, tol):
     if steps.size == 0:
         return 1.0, "median step"
     med = float(np.median(steps))
+    # Each step in whole medians, so the span gives dt to the file's full precision (a 60 Hz
+    # file written with 3 decimals has steps of 0.016 and 0.017 s: the median alone is 2 % off).
+    fit = float((uniq[-1] - uniq[0]) / np.rint(steps / med).sum())
     cands = []
-    if 1.0 / med >= 0.5:
-        cands.append((1.0 / round(1.0 / med), "1/round(1/median step)"))
-    cands.append((med, "median step"))
+    if 1.0 / fit >= 0.5:
+        cands.append((1.0 / round(1.0 / fit), "1/round(1/median step)"))
+    cands += [(fit, "median step"), (med, "median step")]
     for dt, how in cands:
         k = (uniq - uniq[0]) / dt
         if np.all(np.abs(k - np.rint(k)) <= tol):
