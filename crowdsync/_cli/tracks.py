@@ -19,8 +19,15 @@ def add_parser(sub, positive_float) -> None:
                     "write play.csv (per agent and frame: clip, motion time, weight, rate, neutral "
                     "weight, support, footsteps), metrics.json and speeds.png into the output folder, "
                     "and the chosen agents as BVH files (agent_ID.bvh, each over the frames it is "
-                    "present) and one glTF file (crowd.glb), their roots on the tracks and their "
-                    "planted feet held by the support constraints.")
+                    "present) and one glTF file (crowd.glb, each agent hidden before it enters and "
+                    "after it leaves), their roots on the tracks and their planted feet held by the "
+                    "support constraints, with agents.csv giving each agent's files, first and last "
+                    "frame and time. Each character faces where its agent goes (planned from the "
+                    "whole track) and turns no faster than a person. What reading found is printed "
+                    "one line per treatment and counted in metrics.json (input): times snapped to the "
+                    "grid, jumps beyond --max-speed and gaps longer than --fill-gap split the agent, "
+                    "shorter gaps filled, one-sample agents, repeated rows and non-finite rows dropped, "
+                    "far coordinates re-centred (the files add the origin back).")
     t.add_argument("tracks", type=pathlib.Path, metavar="TRACKS",
                    help="a tracks table (.csv or any text table: comma, semicolon, tab or space separated; "
                         ".parquet with pyarrow), or a JuPedSim .sqlite/.db trajectory file")
@@ -115,7 +122,7 @@ def run(args) -> int:
         print(f"animate-tracks: {line}", file=sys.stderr)
     if np.any(np.asarray(tracks.origin) != 0):
         ox, oz = (float(v) for v in tracks.origin)
-        print(f"animate-tracks: coordinates re-centred on the origin x {ox:g}, y {-oz:g} (simulator frame) "
+        print(f"animate-tracks: coordinates re-centred on the origin x {ox:.3f}, y {-oz:.3f} (simulator frame) "
               "before float32; the files add it back", file=sys.stderr)
 
     def progress(k, f):
@@ -245,7 +252,7 @@ def _export(args, lib, tracks, play, out) -> list[pathlib.Path]:
     return export_characters(lib, chosen, tracks.dt, out, names=[f"agent_{tracks.agent[c]}" for c in cols],
                              scale=play.scale[cols], root_xz=tracks.position[:, cols],
                              origin=tracks.origin, start_time=float(tracks.time[0]),
-                             agents=[str(tracks.agent[c]) for c in cols],
+                             agents=[str(tracks.agent[c]) for c in cols], index=True,
                              heading=play.heading[:, cols], spans=spans, formats=formats,
                              constraints=not args.raw, slots=play.controller.slots,
                              root_tolerance=args.root_tolerance, say=say)

@@ -53,7 +53,7 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
                       heading=None, spans=None, formats=FORMATS, constraints: bool = True,
                       slots: int | None = None, params=None,
                       root_tolerance: float | None = None, say=None, origin=None,
-                      start_time: float = 0.0, agents=None) -> list[pathlib.Path]:
+                      start_time: float = 0.0, agents=None, index: bool = False) -> list[pathlib.Path]:
     """Poses a few characters' recorded frames and writes them as BVH and/or glTF.
 
     Args:
@@ -90,9 +90,10 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
         :attr:`crowdsync.tracks.Tracks.origin`; default none.
       start_time: the time of frame 0 in seconds, for the index.
       agents: one id per character for the index (default its name).
+      index: also write the index ``agents.csv``.
 
     Returns:
-      The files written: ``<name>.bvh`` per character, then ``crowd.glb``, then the index
+      The files written: ``<name>.bvh`` per character, then ``crowd.glb``, then (``index``)
       ``agents.csv`` (per character: agent, name, files, first and last frame, first and
       last time in seconds; a BVH file's frame 0 is the first frame, crowd.glb's frame 0
       is frame 0, at ``start_time``).
@@ -165,7 +166,8 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
                                                spans=None if spans is None else ranges, origin=o)))
         for i in range(k):
             files[i].append(written[-1].name)
-    written.append(_write_index(out / "agents.csv", names, agents, files, ranges, dt, float(start_time)))
+    if index:
+        written.append(_write_index(out / "agents.csv", names, agents, files, ranges, dt, float(start_time)))
     return written
 
 
