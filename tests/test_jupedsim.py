@@ -89,3 +89,38 @@ def test_living_hall_recycles_columns_without_recompiling():
         assert used.size == np.unique(used).size
     plays = (anim["clip"] >= 0).any(-1) | (anim["neutral"] > 0)          # [M, F]
     assert plays.T[alive].mean() > 0.99 and not (anim["clip"].transpose(1, 0, 2)[~alive] >= 0).any()
+
+
+def test_simulator_crowd_faces_where_it_goes(tmp_path):
+    """JuPedSim agents written as a simulator would (4-decimal times, orientations as headings)
+    are read on the 25 Hz grid and face where they walk: no turn above 30 deg in a frame."""
+    import importlib.util
+
+    import numpy as np
+
+    import crowdsync as cs
+    from crowdsync._cli.tracks import _facing
+
+    if int(jupedsim.__version__.split(".")[0]) >= 2:
+        pytest.skip(f"the example needs jupedsim<2 (1.x API), found {jupedsim.__version__}")
+    spec = importlib.util.spec_from_file_location("jupedsim_crowd", EXAMPLE)
+    ex = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ex)
+    fps = 25.0
+    sim = ex.simulate_living(12.0, fps, 5, inflow=4.0, progress=False)
+    src = tmp_path / "hall.csv"
+    with open(src, "w") as fh:
+        fh.write("agent,time,x,y,heading\n")
+        for k, i in zip(*np.nonzero(sim["alive"])):
+            p, h = sim["pos"][k, i], sim["heading"][k, i]
+            fh.write(f"ped_{i},{k / fps:.4f},{p[0]:.4f},{p[1]:.4f},{h:.4f}\n")
+    tracks = cs.tracks.read_tracks(src)
+    assert tracks.dt == pytest.approx(1 / fps) and tracks.report.teleports_split == 0
+    assert tracks.num_agents == sim["alive"].shape[1] > 5
+    late = np.argmax(tracks.alive, 0) > 0
+    assert late.sum() > 3                                  # agents enter during the run
+    planned = _facing(tracks, cs.tracks.play_tracks(tracks))
+    assert planned["agents_turning_over_30deg_in_a_frame"] == 0, planned
+    assert planned["first_facing_error_p95_deg"] < 20.0, planned
+    alone = _facing(tracks, cs.tracks.play_tracks(tracks, plan_facing=False))
+    assert alone["agents_turning_over_30deg_in_a_frame"] > 0      # what the plan prevents

@@ -367,3 +367,51 @@ def test_play_tracks_steps_only_the_agents_present(tmp_path):
     assert (play.frames.neutral[30:, 2] + play.frames.weight[30:, 2].sum(-1) > 0.99).all()
     with pytest.raises(ValueError, match="capacity: 2 columns, but 3 agents are alive at once"):
         cs.tracks.play_tracks(tracks, capacity=2)
+
+
+def _turns(play, tracks):
+    both = tracks.alive[1:] & tracks.alive[:-1]
+    d = np.abs(np.mod(np.diff(play.heading, axis=0) + np.pi, 2 * np.pi) - np.pi)
+    return np.degrees(np.where(both, d, 0.0))
+
+
+def test_characters_face_where_they_go_and_never_snap():
+    # A: stands 1 s facing the file's heading (the simulator's +y), then walks along +x.
+    # B: stands 1 s with no heading, then walks along -y. C: enters at 1 s walking along -x.
+    dt, f = 1 / 30, 90
+    rows = []
+    for k in range(f):
+        t = k * dt
+        walk = max(0.0, t - 1.0)
+        rows.append((1, t, 1.3 * walk, 0.0, math.pi / 2))
+        rows.append((2, t, 5.0, -1.3 * walk, math.nan))
+        if t >= 1.0:
+            rows.append((3, t, 10.0 - 1.3 * (t - 1.0), 4.0, math.nan))
+    a, t, x, y, h = (np.array(c) for c in zip(*rows))
+    tracks = cs.tracks.tracks_from_samples(a, t, x, y, h)
+    play = cs.tracks.play_tracks(tracks)
+    # First frames: A faces its file heading (+y: crowdsync π), B where it will walk (-y: 0),
+    # C its direction of travel (-x: -π/2).
+    assert abs(abs(play.heading[0, 0]) - math.pi) < 1e-6
+    assert play.heading[0, 1] == pytest.approx(0.0, abs=1e-6)
+    assert play.heading[30, 2] == pytest.approx(-math.pi / 2, abs=1e-6)
+    # Once walking, A turns to +x (π/2) no faster than the controller's rates allow.
+    assert play.heading[-1, 0] == pytest.approx(math.pi / 2, abs=1e-3)
+    turns = _turns(play, tracks)
+    limit = math.degrees(4.0 * dt) + 1e-6                      # max_turn_rate 4 rad/s
+    assert turns.max() <= limit and turns.max() > 0.5 * limit  # A's quarter turn at the rate limit
+    # The controller alone (no plan) faces +Z until the agent moves, then snaps round.
+    alone = cs.tracks.play_tracks(tracks, plan_facing=False)
+    assert (_turns(alone, tracks).max(0) > 30.0).sum() >= 2
+
+
+def test_plan_headings_holds_the_last_direction_while_standing():
+    dt = 0.1
+    # Walks +x for 1 s, stops 1 s, walks +y: the stop keeps facing +x (no file heading).
+    k = np.arange(30)
+    x = np.where(k < 10, 0.13 * k, 1.3)
+    y = np.where(k < 20, 0.0, 0.13 * (k - 20))
+    tracks = cs.tracks.tracks_from_samples(np.ones(30, np.int64), k * dt, x, y)
+    plan = cs.tracks.plan_headings(tracks)
+    assert plan[5, 0] == pytest.approx(math.pi / 2) and plan[15, 0] == pytest.approx(math.pi / 2)
+    assert abs(abs(plan[25, 0]) - math.pi) < 1e-9
