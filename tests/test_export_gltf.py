@@ -91,13 +91,16 @@ validator.validateBytes(data, {maxIssues: 100}).then(r => console.log(JSON.strin
 """
 
 
-@pytest.mark.parametrize("suffix", [".glb", ".gltf"])
-def test_khronos_validator_finds_no_issue(tmp_path, crowd_pose, suffix):
+@pytest.mark.parametrize("suffix, living", [(".glb", False), (".gltf", False), (".glb", True)])
+def test_khronos_validator_finds_no_issue(tmp_path, crowd_pose, suffix, living):
     pkg, why = validator_script()
     if pkg is None:
         pytest.skip(why)
     rig, pose, scale = crowd_pose
-    path = cs.export.write_gltf(tmp_path / f"crowd{suffix}", rig, pose, FPS, characters=[0, 1], scale=scale)
+    f = np.asarray(pose.rotations).shape[0]
+    # living: one character enters late and leaves early (STEP scale keys), far from 0 (an origin).
+    kw = dict(spans=[(0, f), (5, f - 3)], origin=(500000.0, -5600000.0)) if living else {}
+    path = cs.export.write_gltf(tmp_path / f"crowd{suffix}", rig, pose, FPS, characters=[0, 1], scale=scale, **kw)
     js = tmp_path / "validate.js"
     js.write_text(VALIDATE_JS)
     run = subprocess.run(["node", str(js), str(pkg), str(path)], capture_output=True, text=True, timeout=120)
@@ -126,3 +129,27 @@ def test_capture_skeleton_reads_back_and_validates(tmp_path, mocap_dir):
     run = subprocess.run(["node", str(js), str(pkg), str(path)], capture_output=True, text=True, timeout=120)
     issues = json.loads(run.stdout)["issues"]
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
+
+
+def test_living_population_keys_and_origin_read_back(tmp_path, crowd_pose):
+    import pygltflib
+
+    rig, pose, scale = crowd_pose
+    f = np.asarray(pose.rotations).shape[0]
+    path = cs.export.write_gltf(tmp_path / "crowd.glb", rig, pose, FPS, characters=[0, 1, 2], scale=scale,
+                                names=["a", "b", "c"], spans=[(0, f), (5, f), (0, f - 3)], origin=(12.5, -3.0))
+    g = pygltflib.GLTF2().load(path)
+    blob = g.binary_blob()
+    nodes = {n.name: i for i, n in enumerate(g.nodes)}
+    anim = g.animations[0]
+    keys = {ch.target.node: anim.samplers[ch.sampler] for ch in anim.channels if ch.target.path == "scale"}
+    assert nodes["a"] not in keys                                   # always there: no key
+    for name, times, shown in (("b", [0, 5], [0, 1]), ("c", [0, f - 3], [1, 0])):
+        s = keys[nodes[name]]
+        assert s.interpolation == "STEP"
+        np.testing.assert_allclose(accessor(g, blob, s.input).reshape(-1), np.array(times) / FPS, atol=1e-6)
+        np.testing.assert_array_equal(accessor(g, blob, s.output), np.repeat(np.array(shown, float)[:, None], 3, 1))
+    for name in "abc":
+        assert g.nodes[nodes[name]].translation == [12.5, 0.0, -3.0]
+    with pytest.raises(ValueError, match=r"spans\[1\]: expected 0 <= first < stop"):
+        cs.export.write_gltf(tmp_path / "x.glb", rig, pose, FPS, characters=[0, 1], spans=[(0, f), (4, 4)])

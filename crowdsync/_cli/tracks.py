@@ -238,7 +238,7 @@ def _export(args, lib, tracks, play, out) -> list[pathlib.Path]:
         missing = [a for a in args.agents if a not in index]
         if missing:
             raise ValueError(f"--agents: no agent {missing[0]} in {args.tracks} (its ids run "
-                             f"{tracks.agent.min()}..{tracks.agent.max()}, {tracks.num_agents} agents)")
+                             f"{tracks.agent[0]}..{tracks.agent[-1]}, {tracks.num_agents} agents)")
         cols = sorted({index[a] for a in args.agents})
     spans = []
     for c in cols:
