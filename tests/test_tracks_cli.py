@@ -61,7 +61,7 @@ def messy_run(tmp_path_factory):
 
 
 def test_every_treatment_is_printed_and_counted(messy_run):
-    src, out, code, err = messy_run
+    _, out, code, err = messy_run
     assert code == 0, err
     m = json.loads((out / "metrics.json").read_text())
     i = m["input"]
@@ -81,7 +81,7 @@ def test_every_treatment_is_printed_and_counted(messy_run):
 
 
 def test_the_index_and_the_origin_in_every_file(messy_run):
-    src, out, code, err = messy_run
+    src, out, _, _ = messy_run
     tracks = cs.tracks.read_tracks(src, columns="agent=pid,time=t_s,x=east,y=north,heading=yaw")
     with open(out / "agents.csv") as fh:
         index = {r["agent"]: r for r in csv.DictReader(fh)}
@@ -104,7 +104,7 @@ def test_the_index_and_the_origin_in_every_file(messy_run):
 
 def test_the_gltf_hides_agents_outside_their_span(messy_run):
     pygltflib = pytest.importorskip("pygltflib")
-    src, out, code, err = messy_run
+    _, out, _, _ = messy_run
     g = pygltflib.GLTF2().load(str(out / "crowd.glb"))
     blob = g.binary_blob()
 
@@ -133,7 +133,7 @@ def test_the_gltf_hides_agents_outside_their_span(messy_run):
         assert s.interpolation == "STEP"
         t, v = acc(s.input)[:, 0], acc(s.output)
 
-        def shown(frame):
+        def shown(frame, t=t, v=v):
             return float(v[np.searchsorted(t, frame / FPS + 1e-6, side="right") - 1, 0])
 
         assert shown(lo) == 1.0 and (hi == frames or shown(hi) == 0.0), name

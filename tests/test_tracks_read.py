@@ -22,7 +22,7 @@ def _write(tmp_path, text, name="t.csv"):
 def _walk_rows(fps=30.0, seconds=2.0, agents=(1, 2), speed=1.3, x0=0.0, y0=0.0):
     """``(agent, time, x, y)`` rows of agents walking along +x, 1 m apart in y."""
     rows = []
-    for k in range(int(round(seconds * fps))):
+    for k in range(round(seconds * fps)):
         t = k / fps
         for j, a in enumerate(agents):
             rows.append((a, t, x0 + speed * t, y0 + float(j)))
@@ -252,3 +252,12 @@ def test_the_sample_format_reads(tmp_path):
     t = cs.tracks.read_tracks(_write(tmp_path, text))
     assert t.num_agents == 2 and t.num_frames == 30
     np.testing.assert_allclose(t.heading, math.pi / 2, atol=1e-9)     # +x faces crowdsync's +X: π/2
+
+
+def test_a_one_sample_spike_is_dropped_not_split(tmp_path):
+    rows = [(a, t, x, y + (0.6 if (a == 1 and round(t * 30) == 20) else 0.0)) for a, t, x, y in _walk_rows()]
+    t = cs.tracks.read_tracks(_write(tmp_path, _csv(rows)))
+    r = t.report
+    assert r.spikes_dropped == 1 and r.gaps_filled == 1 and r.teleports_split == 0 and t.num_agents == 2
+    assert "1 spike(s) (one sample off the track faster than 12 m/s and back) dropped" in r.messages[0]
+    assert t.position[20, 0, 1] == pytest.approx(0.0, abs=1e-9)     # filled on the line, not the spike

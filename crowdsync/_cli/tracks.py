@@ -26,7 +26,8 @@ def add_parser(sub, positive_float) -> None:
                     "whole track) and turns no faster than a person. What reading found is printed "
                     "one line per treatment and counted in metrics.json (input): times snapped to the "
                     "grid, jumps beyond --max-speed and gaps longer than --fill-gap split the agent, "
-                    "shorter gaps filled, one-sample agents, repeated rows and non-finite rows dropped, "
+                    "shorter gaps filled, one-sample spikes, one-sample agents, repeated rows and non-finite "
+                    "rows dropped, "
                     "far coordinates re-centred (the files add the origin back).")
     t.add_argument("tracks", type=pathlib.Path, metavar="TRACKS",
                    help="a tracks table (.csv or any text table: comma, semicolon, tab or space separated; "
@@ -204,6 +205,7 @@ def _input(report) -> dict:
     return {"rows": d["rows"], "agents_in_file": d["agents_in"], "agents": d["agents"], "dt": d["dt"],
             "dt_from": d["dt_from"], "time_snap_max_steps": d["time_snap_max"], "origin": d["origin"],
             "nonfinite_dropped": d["nonfinite_dropped"], "duplicates_dropped": d["duplicates_dropped"],
+            "spikes_dropped": d["spikes_dropped"],
             "teleports_split": d["teleports_split"], "gaps_filled": d["gaps_filled"],
             "gaps_split": d["gaps_split"], "one_sample_dropped": d["one_sample_dropped"],
             "columns": d["columns"], "messages": d["messages"]}

@@ -8,11 +8,13 @@ play them frame by frame; :mod:`crowdsync.export` writes the result.
 
 from ._read import (
     KNOWN as KNOWN,
-    TracksReport as TracksReport,
     read_jupedsim as read_jupedsim,
     read_tracks as read_tracks,
-    tracks_from_samples as tracks_from_samples,
     write_tracks as write_tracks,
+)
+from ._samples import (
+    TracksReport as TracksReport,
+    tracks_from_samples as tracks_from_samples,
 )
 from ._tracks import (
     TrackPlay as TrackPlay,

@@ -30,7 +30,6 @@ limits (4 rad/s moving, 2 rad/s in place by default), so a character never snaps
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numpy as np
@@ -163,7 +162,7 @@ def plan_headings(tracks: Tracks, *, hold_speed: float = 0.3, window: float = 0.
     any_alive = alive.any(0)
     lo = np.where(any_alive, np.argmax(alive, 0), 0)[None, :]
     hi = np.where(any_alive, f - 1 - np.argmax(alive[::-1], 0), 0)[None, :]
-    w = max(1, int(round(window / tracks.dt / 2)))
+    w = max(1, round(window / tracks.dt / 2))
     kp, km = np.clip(k + w, lo, hi), np.clip(k - w, lo, hi)
     cols = np.arange(n)[None, :]
     disp = pos[kp, cols] - pos[km, cols]
