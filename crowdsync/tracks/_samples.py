@@ -107,6 +107,8 @@ def _infer_dt(times, given, tol):
         cands.append((1.0 / round(1.0 / fit), "1/round(1/median step)"))
     cands += [(fit, "median step"), (med, "median step")]
     for dt, how in cands:
+        if abs(dt - med) > 0.05 * med:     # a grid far from most steps fits only by chance
+            continue
         k = (uniq - uniq[0]) / dt
         if np.all(np.abs(k - np.rint(k)) <= tol):
             return dt, how
