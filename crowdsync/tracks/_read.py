@@ -300,6 +300,11 @@ def read_tracks(path, *, dt: float | None = None, columns=None, time_tolerance: 
             return np.char.strip(data[:, j].astype(str)) if table else [r[j].strip() for r in data]
 
         def floats(role, allow_empty=False):
+            if table and not comma:
+                try:                  # the common case, without the text copies of the checks
+                    return data[:, got[role]].astype(np.float64)
+                except ValueError:
+                    pass
             return _floats(where, texts(got[role]), lines, role, decimal_comma=comma, allow_empty=allow_empty)
 
         agent = _ids(where, texts(got["agent"]), lines)
