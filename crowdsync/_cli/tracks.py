@@ -51,7 +51,8 @@ def add_parser(sub, positive_float) -> None:
                    help="the tracks' time step in seconds, e.g. 0.04 or 1/25 (default: inferred from the "
                         "median step between sample times; with a frame column, the seconds per frame)")
     t.add_argument("--use-headings", action="store_true",
-                   help="face the file's headings instead of the direction of travel")
+                   help="face the file's headings while walking too, instead of the direction of travel "
+                        "(standing agents face them anyway, where given)")
     t.add_argument("--agents", nargs="+", default=None, metavar="ID",
                    help="agent ids to export as animation files, or all (default the three present the "
                         "longest)")

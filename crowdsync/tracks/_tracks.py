@@ -82,8 +82,9 @@ class Tracks(NamedTuple):
       agent: ``int64[N]`` or ``str[N]`` the agents' ids, sorted (column ``i`` is agent
         ``agent[i]``).
       time: ``float64[F]`` sample times, ``time[0] + k dt``.
-      position: ``float64[F, N, 2]`` ground positions (x, z) in metres (held at the last
-        known value where the agent is absent: before it enters, its first one).
+      position: ``float64[F, N, 2]`` ground positions (x, z) in metres, minus ``origin``
+        (held at the last known value where the agent is absent: before it enters, its
+        first one).
       heading: ``float64[F, N]`` headings (0 faces +Z), NaN where not given.
       alive: ``bool[F, N]`` where the agent has a sample (one contiguous span per agent
         when read by :func:`read_tracks`).
