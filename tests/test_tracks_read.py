@@ -261,3 +261,13 @@ def test_a_one_sample_spike_is_dropped_not_split(tmp_path):
     assert r.spikes_dropped == 1 and r.gaps_filled == 1 and r.teleports_split == 0 and t.num_agents == 2
     assert "1 spike(s) (one sample off the track faster than 12 m/s and back) dropped" in r.messages[0]
     assert t.position[20, 0, 1] == pytest.approx(0.0, abs=1e-9)     # filled on the line, not the spike
+
+
+def test_a_given_dt_written_short_reads_as_the_rate_it_means(tmp_path):
+    # 0.0333 s drifts 0.8 steps off a 30 Hz grid in 60 s; it is taken as 1/30 (and said so).
+    rows = _walk_rows(seconds=60.0, agents=(1,))
+    t = cs.tracks.read_tracks(_write(tmp_path, _csv(rows, decimals=4)), dt=0.0333)
+    assert t.dt == pytest.approx(1 / 30, abs=1e-12) and t.report.dt_from == "given, as 1/round(1/dt)"
+    assert t.num_frames == 1800 and "dt: 0.0333 s taken as 1/30 s" in t.report.messages[0]
+    with pytest.raises(ValueError, match=r"steps off the grid .* dt given\)"):
+        cs.tracks.read_tracks(tmp_path / "t.csv", dt=0.0340)

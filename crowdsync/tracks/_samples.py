@@ -91,9 +91,18 @@ class TracksReport:
 
 def _infer_dt(times, given, tol):
     """``(dt, how)``: the given dt, or the median step (as 1/round(1/step) where that fits)."""
-    if given is not None:
-        return float(given), "given"
     uniq = np.unique(times)
+
+    def fits(dt):
+        k = (uniq - uniq[0]) / dt
+        return bool(np.all(np.abs(k - np.rint(k)) <= tol))
+
+    if given is not None:
+        # A rate written short (0.0333 for 1/30 s) drifts off the grid over a long file.
+        exact = 1.0 / round(1.0 / given) if 1.0 / given >= 0.5 else given
+        if not fits(given) and abs(exact - given) <= 0.005 * given and fits(exact):
+            return exact, "given, as 1/round(1/dt)"
+        return float(given), "given"
     steps = np.diff(uniq)
     steps = steps[steps > 1e-9]
     if steps.size == 0:
@@ -109,8 +118,7 @@ def _infer_dt(times, given, tol):
     for dt, how in cands:
         if abs(dt - med) > 0.05 * med:     # a grid far from most steps fits only by chance
             continue
-        k = (uniq - uniq[0]) / dt
-        if np.all(np.abs(k - np.rint(k)) <= tol):
+        if fits(dt):
             return dt, how
     return cands[-1]
 
@@ -181,7 +189,11 @@ def tracks_from_samples(agent, time, x, y, heading=None, *, where: str = "tracks
 
     if dt is not None and not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"{where}: dt: {dt!r} must be finite and > 0")
+    given = dt
     dt, dt_from = _infer_dt(time, dt, time_tolerance)
+    if dt_from != "given" and given is not None:
+        messages.append(f"{where}: dt: {given!r} s taken as 1/{round(1 / dt)} s: the value given drifts off the "
+                        "samples' grid over the file")
     t0 = float(time.min())
     k = (time - t0) / dt
     ki = np.rint(k).astype(np.int64)
