@@ -196,8 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 MOTION_SUFFIXES = (".bvh", ".amc")
 """Motion files ``phases`` reads (a folder: every such file in it)."""
-TRACKS_SUFFIXES = (".csv", ".sqlite", ".sqlite3", ".db")
-"""Tracks files ``animate-tracks`` reads: a tracks CSV, or a JuPedSim SQLite trajectory file."""
+TRACKS_SUFFIXES = (".csv", ".tsv", ".txt", ".traj", ".dat", ".parquet", ".pq", ".sqlite", ".sqlite3", ".db")
+"""Tracks files ``animate-tracks`` reads: text tables (CSV, TSV, Vadere's ``.traj``, ...), Parquet, or a
+JuPedSim SQLite trajectory file."""
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 """File types a ``--plot`` output may have (what matplotlib writes by the name's extension)."""
 
@@ -272,6 +273,12 @@ def _check_animate_tracks(args) -> str | None:
                or _output_folder_problem(args.out))
     if problem:
         return problem
+    if args.tracks.suffix.lower() in (".parquet", ".pq"):
+        import importlib.util
+
+        if importlib.util.find_spec("pyarrow") is None:
+            return (f'{args.tracks}: reading Parquet needs pyarrow: pip install "crowdsync[parquet]" '
+                    "(or pip install pyarrow); it is not read as text")
     if args.format is not None and "none" in args.format and len(args.format) > 1:
         return f"--format: 'none' cannot be combined with other formats, got {' '.join(args.format)}"
     return None
