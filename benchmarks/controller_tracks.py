@@ -214,7 +214,6 @@ def living(args) -> dict:
     feet = cs.motion.builtin_motions()["walk"].feet
     norm = anim["library"].clips[0].poses
     legs = cs.pose.make_leg_joints(norm.feet, norm.parents)
-    from crowdsync._cli.main import demo as D
 
     variants = {}
     for track_name, (tp, th) in (("smoothed", (smooth_p, head)), ("raw", (raw_p, head))):
@@ -223,7 +222,7 @@ def living(args) -> dict:
                               ("max_drift 5 cm", cs.pose.ConstraintParams(max_drift=0.05 / float(ctl.scale[0])))):
             locks = cs.pose.compare_locks(posed["sync"], sub["support"], posed["naive"], legs, dt=1.0 / fps,
                                      scale=sub["scale"], feet=feet, params=prm)
-            table = D._constraint_table(locks)
+            table = cs.pose.lock_table(locks)
             con = locks["synchronized"]["lock"]["positions"]
             root = tp.transpose(1, 0, 2) + (con[:, :, 0] - posed["sync"][:, :, 0])[..., [0, 2]]
             d_follow = np.linalg.norm(root - tp.transpose(1, 0, 2), axis=-1)
