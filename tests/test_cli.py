@@ -13,6 +13,7 @@ import pathlib
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from crowdsync._cli import main as _cli
@@ -36,12 +37,16 @@ def _run(args, env, timeout=900):
 
 
 def demo_report(tmp_path_factory):
-    """``crowdsync demo --characters 50 --seconds 2`` once per session (shared by modules)."""
+    """``crowdsync demo --characters 50 --seconds 3`` once per session (shared by modules).
+
+    Seed 1 gives a sampled character whose naive crossfade blends RS with LS (as the
+    default run does, where 20 of the 32 sampled characters do): the report must show it.
+    """
     out = tmp_path_factory.getbasetemp() / "demo_report"
     done = out / "stdout.txt"
     if not done.exists():
-        r = _run(["demo", "--characters", "50", "--seconds", "2", "--out", str(out), "--sample", "8",
-                  "--preview", "2", "--seed", "3"], _env(tmp_path_factory))
+        r = _run(["demo", "--characters", "50", "--seconds", "3", "--out", str(out), "--sample", "8",
+                  "--preview", "2", "--seed", "1"], _env(tmp_path_factory))
         assert r.returncode == 0, r.stderr
         done.write_text(r.stdout)
         (out / "stderr.txt").write_text(r.stderr)
@@ -81,7 +86,7 @@ def test_demo_writes_every_report_file(report):
     assert len(nums) > 30
     for path, v in nums:
         assert math.isfinite(v), path
-    assert m["characters"] == 50 and m["frames"] == 120 and m["fps"] == 60
+    assert m["characters"] == 50 and m["frames"] == 180 and m["fps"] == 60
     assert m["ms_per_frame"]["median"] > 0 and m["compile_s"] > 0
     assert 0.0 <= m["skating"]["sync"]["ratio_mean"] <= 1.0
     assert 0.0 <= m["skating"]["naive"]["ratio_mean"] <= 1.0
@@ -108,11 +113,65 @@ def test_demo_compares_the_constraint_stage(report):
         assert f"{raw:<28} {m[raw]['ratio_y0']:.4f}" in stdout
 
 
-def test_demo_timeline_replays_the_crowd(report):
-    """The timeline plot replays one character's commands through synchronize: same weights."""
-    m = json.loads((report[0] / "metrics.json").read_text())
-    assert m["timeline"]["commands"] > 0 and m["timeline"]["steps"] > 2
-    assert m["timeline"]["max_weight_difference_vs_crowd"] < 1e-5
+def test_demo_shows_a_naive_conflict_and_what_crowdsync_does_instead(report):
+    """The report's character has naive RS + LS frames, none synchronized, and the picture shows them."""
+    from PIL import Image
+
+    out, stdout, _ = report
+    m = json.loads((out / "metrics.json").read_text())
+    tl = m["timeline"]
+    assert tl["naive_conflict"] and tl["naive_conflict_frames"] >= 1
+    assert tl["synchronized_conflict_frames"] == 0
+    assert tl["sampled_characters_with_naive_conflict"] >= 1
+    assert tl["window_s"][0] <= tl["moment_s"] < tl["window_s"][1]
+    assert tl["delayed_start_s"] is not None or tl["slowed_frames"] > 0
+    assert "plants the right foot of" in tl["shows"] and "the left of" in tl["shows"]
+    assert tl["shows"] in stdout and html.escape(tl["shows"]) in (out / "index.html").read_text()
+    # The ERR box is drawn (plot.PHASE_COLORS red), once: in the naive half of the figure.
+    with Image.open(out / "timeline.png") as im:
+        rgb = np.asarray(im.convert("RGB")).astype(int)
+    red = (np.abs(rgb - (0xDE, 0x2D, 0x26)).sum(-1) < 30)
+    rows = np.flatnonzero(red[:, 60:].sum(axis=1) > 20)
+    assert rows.size > 5 and rows.max() < rgb.shape[0] * 0.55, rows
+    # The preview's first row is that character, and its naive cell says ERR at some frame.
+    assert m["preview_characters"][0] == tl["character"]
+
+
+def _mechanism_case():
+    """Two characters, 3 slots, 120 frames at 60 fps: character 1 blends RS (slot 0, clip 5)
+    with LS (slot 1, clip 6) on frames 50-55 and slot 1's start was requested at frame 40 and
+    joined at 48; slot 2 (clip 7) had a longer delay, unrelated to the conflict."""
+    s, f, a = 2, 120, 3
+    conflict = np.zeros((s, f), bool)
+    conflict[1, 50:56] = True
+    requested = np.full((s, f, a), -1)
+    requested[1, 48, 1] = 40
+    requested[1, 100, 2] = 70
+    speed = np.ones((s, f, a))
+    weights = np.ones((s, f, a))
+    clip_ids = np.broadcast_to(np.array([5, 6, 7]), (s, f, a)).copy()
+    phases = np.zeros((s, f, a), np.int8)
+    phases[1, :, 0], phases[1, :, 1] = 1, 2            # RS in slot 0, LS in slot 1
+    return conflict, requested, speed, weights, phases, clip_ids
+
+
+def test_find_mechanism_picks_the_conflict_and_the_delay_of_its_clips():
+    from crowdsync._cli.demo.mechanism import find_mechanism
+
+    conflict, requested, speed, weights, phases, clip_ids = _mechanism_case()
+    m = find_mechanism(conflict, requested, speed, weights, phases, clip_ids, 60.0, window_s=1.0)
+    assert (m.index, m.frame, m.conflict, m.conflict_frames) == (1, 50, True, 6)
+    assert m.right == (0, 5) and m.left == (1, 6)
+    assert m.delay == (1, 40, 48)                      # not slot 2's longer, unrelated delay
+    assert m.window == (20, 80) and m.characters_with_conflict == 1 and m.slowed_frames == 0
+    # A clip slowed next to the conflict counts as its resolution too.
+    requested[1, 48, 1] = -1
+    speed[1, 45:60, 1] = 0.5
+    m = find_mechanism(conflict, requested, speed, weights, phases, clip_ids, 60.0, window_s=1.0)
+    assert m.delay is None and m.slowed_frames == 15
+    # No conflict anywhere: the longest delayed start, said to be no conflict.
+    m = find_mechanism(np.zeros_like(conflict), requested, speed, weights, phases, clip_ids, 60.0)
+    assert not m.conflict and m.delay == (2, 70, 100) and m.right is None
 
 
 def test_demo_says_how_its_pictures_were_chosen(report):
@@ -120,14 +179,11 @@ def test_demo_says_how_its_pictures_were_chosen(report):
     out, stdout, stderr = report
     m = json.loads((out / "metrics.json").read_text())
     assert "median" in m["feet_character_rule"] and "not a best case" in m["feet_character_rule"]
-    assert len(set(m["preview_characters"])) == 2        # --preview 2: two distinct quantiles
-    shows = m["timeline"]["shows"]
-    assert m["timeline"]["chosen_because"].startswith("chosen among")
-    assert shows["replayed_characters"] >= 1
-    if not shows["hold"]:
-        assert "no element was held" in m["timeline"]["chosen_because"]
+    assert len(set(m["preview_characters"])) == 2        # --preview 2: two distinct characters
     page = (out / "index.html").read_text()
-    assert "quantiles of the skating gain" in page and m["timeline"]["chosen_because"] in page
+    assert "quantiles of the skating gain" in page and "is picked first for a delayed start" in page
+    # Every figure names the datum its contact heights are measured from.
+    assert page.count("above y = 0") >= 4 and "the built-in clips" in page
     # Progress while compiling, with what to expect (the compiled CPU frame is built once
     # per machine; the XLA engine compiles, from the cache after the first run).
     if m["engine"] == "the compiled CPU frame":

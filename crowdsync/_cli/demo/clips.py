@@ -48,7 +48,7 @@ def builtin_demo_clips() -> DemoClips:
         library=lib, poses=P.make_pose_library(norms, [c.cyclic for c in lib.clips]),
         parents=tuple(norms[0].parents), feet=norms[0].feet,
         loops=(lib.index("walk"), lib.index("run")), shots=(lib.index("jump"), lib.index("punch")),
-        leg_length=float(norms[0].leg_length), floor=0.0, source="built-in clips")
+        leg_length=float(norms[0].leg_length), floor=0.0, source="the built-in clips")
 
 
 LOOP_MIN_SPEED = 0.5

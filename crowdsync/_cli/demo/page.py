@@ -17,14 +17,14 @@ def write_html(out, metrics, files):
     rows = [
         ("characters", f"{m['characters']:,}"),
         ("frames", f"{m['frames']} at {m['fps']:g} fps ({m['seconds']:g} s)"),
-        ("clips", html.escape(", ".join(m["clips"]))),
+        ("clips", html.escape(f"{m['source']}: " + ", ".join(m["clips"]))),
         ("crowd step, ms per frame (median / p90)", f"{ms['median']:.2f} / {ms['p90']:.2f}"),
         ("compile (apart)", f"{m['compile_s']:.1f} s"),
         ("crowd engine", m.get("engine", ENGINES[False])),
         ("character-frames per second", f"{m['character_frames_per_s']:,.0f}"),
-        (f"foot-skating ratio, synchronized ({sk['sample_characters']} characters)",
+        (f"foot-skating ratio above {sk['floor']}, synchronized ({sk['sample_characters']} characters)",
          f"{sk['sync']['ratio_mean']:.4f}"),
-        ("foot-skating ratio, naive crossfade", f"{sk['naive']['ratio_mean']:.4f}"),
+        (f"foot-skating ratio above {sk['floor']}, naive crossfade", f"{sk['naive']['ratio_mean']:.4f}"),
         ("sliding speed in contact, synchronized", f"{sk['sync']['sliding_cm_s']:.2f} cm/s"),
         ("sliding speed in contact, naive crossfade", f"{sk['naive']['sliding_cm_s']:.2f} cm/s"),
         *((f"{label}: GMD ratio at y = 0 / at the lowest toe, planted-foot slide"
@@ -43,37 +43,38 @@ def write_html(out, metrics, files):
     ]
     table = "\n".join(f"<tr><th>{html.escape(k)}</th><td>{v}</td></tr>" for k, v in rows)
     tlm = m.get("timeline", {})
-    why = tlm.get("chosen_because", "")
     win = tlm.get("window_s", [0.0, 0.0])
+    datum = sk["floor"]
+    who = tlm.get("character")
+    conflicts = (f"{tlm.get('sampled_characters_with_naive_conflict', 0)} of the "
+                 f"{tlm.get('sampled_characters', 0)} sampled characters have naive RS + LS frames")
     captions = {
-        "timeline.png": f"How synchronization works, on character {tlm.get('character')} ({why}). "
-                        "Each slot's actions step by step, coloured by the support phase they show "
-                        "(DS both feet, RS right, LS left, FL flight); hatched: an element held "
-                        "(enlarged) until the feet agree; arrow: a start delayed to a compatible step; "
-                        "black line: the blend weight. The crowdsync support row is what the "
-                        "synchronized blend stands on; the naive-crossfade row is what the same clips "
-                        "with the same weights would combine to, played at their own clocks: red ERR "
-                        "where one clip plants the right foot while another plants the left. "
-                        f"Shaded: the window of the next two figures ({win[0]:.1f}-{win[1]:.1f} s).",
-        "warp.png": "The time warp of the slot that held, over the shaded window: motion time "
-                    "against real time (knots at step boundaries, linear warp, smoothed warp, the "
-                    "clip's own clock), and below, its speed dτ/dt: below 1 the clip is slowed or "
-                    "held, above 1 hurried, so the hold shows as a dip (the paper's Figure 10).",
-        "footprints.png": "The same character's feet traced on the floor from above over the window, "
-                          "each version side by side: raw synchronized and naive crossfade, then "
-                          "synchronized with the support lock its synchronized support drives, and "
-                          "naive with the lock driven by contacts detected on its pose (left foot "
-                          "blue, right orange; a dot per frame in contact; ringed red where a foot "
-                          "in contact slides faster than 0.5 m/s).",
-        "feet.png": f"Foot heights and horizontal foot speed in contact of character "
+        "timeline.png": f"{tlm.get('shows', '')}. Each slot's clip ({win[0]:.1f}-{win[1]:.1f} s) "
+                        "coloured by the support phase it shows (DS both feet, RS right, LS left, FL "
+                        "flight), black line its blend weight, and the support the blend stands on. "
+                        "Above: the naive crossfade, every clip at its own clock from its request (red "
+                        "ERR: one clip plants the right foot while another plants the left). Below: "
+                        f"crowdsync with the same commands and weights. Of the moments where {conflicts}, "
+                        "this one is picked first for a delayed start of the clips involved, then for "
+                        "slowing them.",
+        "warp.png": f"Character {who}: the clip time of the slot involved against real time, as the naive "
+                    "crossfade plays it (its own clock, dashed) and as crowdsync plays it (warped); "
+                    "below, crowdsync's speed dτ/dt: a dip below 1 is the clip slowed (held) until "
+                    "the feet agree (the paper's Figure 10).",
+        "footprints.png": f"Character {who}'s feet on the floor from above over the same window, one panel "
+                          "per version: a planted foot leaves one dot per step, a sliding one a streak "
+                          f"ringed red (in contact: toe below 5 cm above {datum}; sliding: faster than "
+                          "0.5 m/s).",
+        "feet.png": f"Foot heights above {datum} and horizontal foot speed in contact of character "
                     f"{m.get('feet_character')}: {m.get('feet_character_rule', '')} (the paper's Figure 12).",
-        "skating.png": "GMD foot-skating ratio of every sampled character, every version.",
-        "preview.gif": "Stick figures seen from the side, one row per version; characters at evenly "
-                       "spaced quantiles of the skating gain (naive + contact lock minus synchronized "
-                       "+ support lock), so neither "
-                       "the best nor the worst case. Left leg blue, right leg orange; a foot dot "
-                       "turns red when it slides on the floor (below 5 cm, faster than 0.5 m/s).",
-        "delays.png": "Start delays: from each start request to its join.",
+        "skating.png": f"GMD foot-skating ratio (toe below 5 cm above {datum}, faster than 0.5 m/s) of "
+                       "every sampled character, every version.",
+        "preview.gif": f"Naive crossfade, synchronized and synchronized + support lock side by side: first "
+                       f"character {who} around the moment above, then characters at evenly spaced "
+                       "quantiles of the skating gain (neither the best nor the worst case). Under each "
+                       "figure its footprints from above (red: sliding); top right the support its blend "
+                       "stands on (red ERR: right and left foot planted at once).",
+        "delays.png": "Start delays of the whole crowd: from each start request to its join.",
     }
     order = ("timeline.png", "warp.png", "footprints.png", "preview.gif", "feet.png", "skating.png",
              "delays.png")
@@ -97,10 +98,11 @@ figcaption {{ font-size: 90%; color: #555; }}
 </head>
 <body>
 <h1>crowdsync demo</h1>
-<p>{m['characters']:,} characters switching between the clips at random, synchronized by
+<p>{m['characters']:,} characters switching at random between {html.escape(m['source'])}, synchronized by
 crowdsync's crowd engine, against a naive crossfade of the same clips with the same blend
 weights, each raw and with the support constraints (a planted foot held where it touched
-down, the root following the support, the other planted leg by two-bone IK). Machine: {html.escape(m['machine'])}. Figures are in <a href="metrics.json">metrics.json</a>.</p>
+down, the root following the support, the other planted leg by two-bone IK). Foot skating
+is measured above {html.escape(datum)}{'' if datum == 'y = 0' else ' (user clips have no common floor)'}. Machine: {html.escape(m['machine'])}. Figures are in <a href="metrics.json">metrics.json</a>.</p>
 <table>
 {table}
 </table>

@@ -187,8 +187,12 @@ class Version:
       heading: ``float32[S, F]`` heading, radians.
       ratio: ``float[S]`` GMD foot-skating ratio of each sampled character.
       motion_time: ``float32[S, F, A]`` the motion time each slot played.
-      support: ``int[S, F]`` the phase its weighted clips combine to per frame (None: the
-        synchronized support, taken from the timeline).
+      phases: ``int8[S, F, A]`` the phase each slot shows at that motion time.
+      support: ``int[S, F]`` the phase the weighted clips combine to (``ERR``: right and
+        left foot planted at once).
+      speed: ``float32[S, F, A]`` how fast each slot's motion time advances (``dτ/dt``).
+      clip_ids: ``int32[S, F, A]`` the clip of each slot (-1: nothing), the same for every version.
+      weights: ``float32[S, F, A]`` the blend weights, the same for every version.
     """
 
     positions: np.ndarray
@@ -196,4 +200,8 @@ class Version:
     heading: np.ndarray
     ratio: np.ndarray
     motion_time: np.ndarray
-    support: np.ndarray | None = None
+    phases: np.ndarray
+    support: np.ndarray
+    speed: np.ndarray
+    clip_ids: np.ndarray
+    weights: np.ndarray

@@ -19,9 +19,16 @@ from ..._engine.algebra import Phase
 from ..._engine.naive import naive_times
 from ...pose import CONSTRAINED, compare_locks, lock_table, make_leg_joints, skating_ratio, sliding_speed
 from .clips import builtin_demo_clips, user_demo_clips
-from .mechanism import MECHANISM_CANDIDATES
 from .page import write_html
-from .posing import Version, blended_support, incompatible_frames, pose_characters
+from .posing import (
+    Version,
+    blended_support,
+    cycle_lengths,
+    incompatible_frames,
+    motion_speed,
+    phases_at,
+    pose_characters,
+)
 from .progress import ENGINES, FIRST_COMPILE_S, Progress, cache_note, finite, machine, say, stats
 from .report import write_report
 from .traffic import DEMO_SLOTS, demo_crowd
@@ -38,7 +45,7 @@ class DemoResult:
 
 def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0, seed: int = 0,
              clips_dir=None, out="crowdsync-report", sample: int = 32, preview: int = 3,
-             preview_seconds: float = 6.0, progress: bool = True, report: bool = True) -> DemoResult:
+             preview_seconds: float = 4.0, progress: bool = True, report: bool = True) -> DemoResult:
     """Runs the demo crowd and writes its report (the package docstring says what it does).
 
     Args:
@@ -176,7 +183,7 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
         "character_frames_per_s": float(n / (np.median(run_ms) / 1e3)),
         "skating": {
             "sample_characters": len(sample_idx), "metric_fps": sk_s.fps,
-            "floor": "y = 0" if clips.floor is not None else "lowest foot height per character",
+            "floor": "y = 0" if clips.floor is not None else "each character's lowest foot",
             "sync": {"ratio_mean": float(sk_s.ratio.mean()), "ratio_max": float(sk_s.ratio.max()),
                      "sliding_cm_s": float(np.nanmean(sl_s.speed)) if np.isfinite(sl_s.speed).any() else 0.0},
             "naive": {"ratio_mean": float(sk_n.ratio.mean()), "ratio_max": float(sk_n.ratio.max()),
@@ -197,22 +204,26 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     if report:
         out_path = pathlib.Path(out)
         out_path.mkdir(parents=True, exist_ok=True)
-        say(f"writing the report in {out_path}: replaying up to {MECHANISM_CANDIDATES} sampled "
-            "characters through synchronize (its first call takes about 15 s to trace and "
-            "compile), plots, then preview.gif", progress)
+        say(f"writing the report in {out_path}: plots, then preview.gif", progress)
         t0 = time.perf_counter()
-        # The versions compared, in drawing order (each plot takes this list).
+        cycles = cycle_lengths(clips.poses)
+        sp_s = motion_speed(s_clip, s_tau, cycles, dt)
+        sp_n = np.ones_like(sp_s)
+        ph_s = phases_at(lib, s_clip, s_tau)
+        ph_n = phases_at(lib, s_clip, t_naive)
+        sup_s = s_sup.astype(np.int64)
+        # The versions compared, in drawing order (each plot takes this mapping).
         versions = {
-            "synchronized": Version(pos_s, root_s, head_s, sk_s.ratio, s_tau),
-            "naive crossfade": Version(pos_n, root_n, head_n, sk_n.ratio, t_naive, sup_n),
-            "synchronized + support lock": Version(con_s, _moved_root(root_s, pos_s, con_s), head_s,
-                                                   sk_cs.ratio, s_tau),
-            "naive + contact lock": Version(con_n, _moved_root(root_n, pos_n, con_n), head_n, sk_cn.ratio,
-                                            t_naive, sup_n),
+            "synchronized": Version(pos_s, root_s, head_s, sk_s.ratio, s_tau, ph_s, sup_s, sp_s, s_clip, s_w),
+            "naive crossfade": Version(pos_n, root_n, head_n, sk_n.ratio, t_naive, ph_n, sup_n, sp_n,
+                                       s_clip, s_w),
+            "synchronized + support lock": Version(con_s, moved_root(root_s, pos_s, con_s), head_s,
+                                                   sk_cs.ratio, s_tau, ph_s, sup_s, sp_s, s_clip, s_w),
+            "naive + contact lock": Version(con_n, moved_root(root_n, pos_n, con_n), head_n, sk_cn.ratio,
+                                            t_naive, ph_n, sup_n, sp_n, s_clip, s_w),
         }
-        files = write_report(out_path, clips, metrics, traffic, sample_idx, s_clip, s_w,
-                              versions, np.asarray(delays), frames, fps, seconds, preview,
-                              preview_seconds, progress)
+        files = write_report(out_path, clips, metrics, sample_idx, versions, s_req, np.asarray(delays), fps,
+                             seconds, preview, preview_seconds, progress)
         say(f"  written in {time.perf_counter() - t0:.1f} s", progress)
     metrics = finite(metrics)
     if report:
@@ -223,9 +234,7 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     return DemoResult(metrics=metrics, out=out_path, files=tuple(files))
 
 
-
-
-def _moved_root(root, raw, constrained):
+def moved_root(root, raw, constrained):
     """The root on the floor after the constraint stage moved the pose (``float32[S, F, 2]``)."""
     return root + (constrained[:, :, 0] - raw[:, :, 0])[..., [0, 2]]
 
@@ -244,7 +253,7 @@ def summary(metrics: dict) -> str:
         f"min {ms['min']:.2f}); compile {m['compile_s']:.1f} s apart; {m.get('engine', ENGINES[False])}",
         f"                  {m['character_frames_per_s']:,.0f} character-frames per second",
         f"  foot skating    on {sk['sample_characters']} characters, GMD ratio at {sk['metric_fps']:g} fps, "
-        f"floor {sk['floor']}",
+        f"feet measured above {sk['floor']}",
         f"                  synchronized    ratio {sk['sync']['ratio_mean']:.4f}  "
         f"sliding {sk['sync']['sliding_cm_s']:.2f} cm/s",
         f"                  naive crossfade ratio {sk['naive']['ratio_mean']:.4f}  "
@@ -253,12 +262,20 @@ def summary(metrics: dict) -> str:
         *(_constraint_line(label, metrics["constraints"][label]) for _, _, label in CONSTRAINED),
         f"  incompatible    blends of RS with LS: synchronized {100 * m['incompatible_blend_frames']['sync']:.2f} % "
         f"of frames, naive {100 * m['incompatible_blend_frames']['naive']:.2f} %",
+        *_mechanism_lines(m),
         f"  start delays    median {d['median']:.3f} s, p95 {d['p95']:.3f} s, max {d['max']:.3f} s "
         f"({d['count']} joins)",
         f"  commands        {c['starts']} starts, {c['stops']} stops; dropped starts {c['dropped_starts']}, "
         f"releases {c['releases']}, clamps {c['clamps']}, overflows {c['overflows']}",
     ]
     return "\n".join(lines)
+
+
+def _mechanism_lines(m: dict) -> list[str]:
+    tl = m.get("timeline")
+    if not tl:
+        return []
+    return [f"  the report      {tl['shows']}"]
 
 
 def _constraint_line(label: str, row: dict) -> str:
