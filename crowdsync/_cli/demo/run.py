@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import pathlib
 import time
 
@@ -77,6 +78,11 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     preview = V.check_int("--preview", preview, minimum=0)
     clips = builtin_demo_clips() if clips_dir is None else user_demo_clips(clips_dir)
     lib = clips.library
+    if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
+        # Cache the small kernels too: posing, the constraint stage and the crowd's set-up
+        # compile about 60 programs of well under a second each (JAX caches only those
+        # over 1 s by default), which a warm run would otherwise compile again.
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     frames = max(1, int(round(seconds * fps)))
     dt = 1.0 / fps
     slots = DEMO_SLOTS
