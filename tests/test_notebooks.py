@@ -1,4 +1,4 @@
-"""The notebooks run from top to bottom, are saved without outputs and use the public API.
+"""The notebooks run from top to bottom, are saved with their (small) outputs and use the public API.
 
 They are executed with nbclient in a ``python3`` kernel. jupyter_client starts a kernel
 spec whose command is ``python`` with the interpreter running the tests
@@ -27,15 +27,34 @@ def test_three_notebooks():
     assert [p.stem for p in NOTEBOOKS] == ["01_phase_algebra", "02_two_motions", "03_crowd_budget"]
 
 
+MAX_BYTES = 400_000
+"""A notebook's size with its stored outputs (figures are saved at 60 dpi)."""
+
+
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
-def test_saved_without_outputs_and_public_api_only(path):
+def test_saved_with_small_outputs_and_public_api_only(path):
+    """Stored as run top to bottom (``notebooks/README.md`` says how), without errors or local paths."""
     nb = nbformat.read(path, as_version=4)
     code = [c for c in nb.cells if c.cell_type == "code"]
     assert code and any(c.cell_type == "markdown" for c in nb.cells)
+    assert [c.execution_count for c in code] == list(range(1, len(code) + 1)), path.name
     for c in code:
-        assert c.outputs == [] and c.execution_count is None, path.name
         assert not PRIVATE.search(c.source), c.source
+        for o in c.outputs:
+            assert o.output_type != "error", (path.name, o)
+            text = o.get("text", "") + str(o.get("data", {}).get("text/plain", ""))
+            assert not re.search(r"/(work|tmp|root|home)/", text), (path.name, text[:200])
+    assert any("image/png" in o.get("data", {}) for c in code for o in c.outputs), path.name
+    assert path.stat().st_size < MAX_BYTES, (path.name, path.stat().st_size)
     assert "import crowdsync as cs" in code[0].source or any("import crowdsync as cs" in c.source for c in code)
+
+
+def test_the_constraint_stage_is_described_as_it_is():
+    """02 once ended saying crowdsync had no support constraints; it has them."""
+    nb = nbformat.read(ROOT / "notebooks" / "02_two_motions.ipynb", as_version=4)
+    text = "\n".join(c.source for c in nb.cells)
+    assert "does not have yet" not in text and "apply_support_constraints" in text
+    assert "cs.pose.constrain_clip(" in text
 
 
 def _env(tmp_path_factory):
