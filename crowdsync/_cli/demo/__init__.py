@@ -8,9 +8,10 @@ then posed twice with the same blend weights: synchronized (each slot at its war
 motion time) and as a *naive crossfade* (each clip at its own clock from the moment its
 start was requested, as a plain crossfade starts a clip when asked; no warp), and the two
 are compared with the GMD foot-skating ratio and the mean sliding speed of the feet. The
-report replays a sampled character whose naive crossfade plants the right foot in one
-clip while another plants the left through :func:`crowdsync.synchronize` (the same frame
-step) to show how synchronization avoids it. Everything lands in a report folder:
+report picks a sampled character whose naive crossfade plants the right foot in one clip
+while another plants the left, and shows from the crowd's own frames what crowdsync did
+with the same commands instead (a delayed start, a clip slowed until the feet agree).
+Everything lands in a report folder:
 ``index.html``, ``metrics.json``, PNG plots and an animated ``preview.gif``.
 
 One concept per file, each importing only the ones before it:

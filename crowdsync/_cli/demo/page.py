@@ -54,9 +54,9 @@ def write_html(out, metrics, files):
                         "flight), black line its blend weight, and the support the blend stands on. "
                         "Above: the naive crossfade, every clip at its own clock from its request (red "
                         "ERR: one clip plants the right foot while another plants the left). Below: "
-                        f"crowdsync with the same commands and weights. Of the moments where {conflicts}, "
-                        "this one is picked first for a delayed start of the clips involved, then for "
-                        "slowing them.",
+                        f"crowdsync with the same commands and weights. {conflicts[0].upper() + conflicts[1:]}; "
+                        "of their conflicts, this one is picked first for a delayed start of the clips "
+                        "involved, then for slowing them.",
         "warp.png": f"Character {who}: the clip time of the slot involved against real time, as the naive "
                     "crossfade plays it (its own clock, dashed) and as crowdsync plays it (warped); "
                     "below, crowdsync's speed dτ/dt: a dip below 1 is the clip slowed (held) until "
