@@ -48,15 +48,20 @@ def write_html(out, metrics, files):
     who = tlm.get("character")
     conflicts = (f"{tlm.get('sampled_characters_with_naive_conflict', 0)} of the "
                  f"{tlm.get('sampled_characters', 0)} sampled characters have naive RS + LS frames")
+    if tlm.get("naive_conflict"):
+        why = (f"{conflicts[0].upper() + conflicts[1:]}; of their conflicts, this one is picked first for "
+               "a delayed start of the clips involved, then for slowing them.")
+    else:
+        why = (f"None of the {tlm.get('sampled_characters', 0)} sampled characters' naive crossfades blends "
+               "RS with LS in this run (a longer run or a larger sample has them), so the longest "
+               "delayed start is shown instead.")
     captions = {
         "timeline.png": f"{tlm.get('shows', '')}. Each slot's clip ({win[0]:.1f}-{win[1]:.1f} s) "
                         "coloured by the support phase it shows (DS both feet, RS right, LS left, FL "
                         "flight), black line its blend weight, and the support the blend stands on. "
                         "Above: the naive crossfade, every clip at its own clock from its request (red "
                         "ERR: one clip plants the right foot while another plants the left). Below: "
-                        f"crowdsync with the same commands and weights. {conflicts[0].upper() + conflicts[1:]}; "
-                        "of their conflicts, this one is picked first for a delayed start of the clips "
-                        "involved, then for slowing them.",
+                        f"crowdsync with the same commands and weights. {why}",
         "warp.png": f"Character {who}: the clip time of the slot involved against real time, as the naive "
                     "crossfade plays it (its own clock, dashed) and as crowdsync plays it (warped); "
                     "below, crowdsync's speed dτ/dt: a dip below 1 is the clip slowed (held) until "

@@ -139,7 +139,8 @@ def plot_clock(lib, sync, naive, i: int, window, slot: int, fps: float, cycles: 
                     label=f"{lib.names[c]}, {label}" if a == next(x for x, _, cc in _runs(clip) if cc == c) else None)
         a1.plot(t[a:b], sync.speed[i, k0 + a:k0 + b, slot], color="#3182bd", lw=1.5)
     a0.set_ylabel("clip time (s from the clip's start)")
-    a0.legend(fontsize="small", loc="upper left")
+    if a0.get_legend_handles_labels()[0]:
+        a0.legend(fontsize="small", loc="upper left")
     a0.grid(alpha=0.3)
     a0.set_title(title, fontsize="medium")
     a1.axhline(1.0, color="0.5", lw=0.8, ls=":")
