@@ -435,6 +435,13 @@ def _metrics_tag(p, fps, idx, up_axis, datum):
     return f"skating {float(sr):.3f}, sliding {sl_txt}"
 
 
+def _datum_name(floor, up_axis: int) -> str:
+    """The height datum as a label says it: ``y = 0`` (or its axis), else the lowest foot."""
+    if floor is None:
+        return "each version's lowest foot"
+    return f"{'xyz'[up_axis]} = {float(floor):g}"
+
+
 FOOT_COLORS = ("tab:blue", "tab:orange")
 """Colour of the left and the right foot in :func:`plot_feet` and :func:`plot_footprints`."""
 
@@ -501,7 +508,7 @@ def plot_feet(positions_sync, positions_naive=None, fps=None, feet=None, ax=None
                       label=tag if k == 0 else None)
     if ax_h is not None:
         ax_h.axhline(GMD_HEIGHT, color="0.5", lw=0.8, ls=":")
-        ax_h.set_ylabel("foot height above the floor (m)")
+        ax_h.set_ylabel(f"foot height above {_datum_name(floor, up_axis)} (m)")
         ax_h.legend(fontsize="small", ncol=2, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         ax_h.set_title("foot heights (left blue, right orange); below the dotted 5 cm line a "
                        "foot is in contact", fontsize="medium")
@@ -602,7 +609,7 @@ def plot_footprints(positions: Mapping[str, np.ndarray], fps: float, feet, axes=
     handles = [Line2D([], [], color=FOOT_COLORS[0], marker="o", ms=4, lw=0.6, label="left foot"),
                Line2D([], [], color=FOOT_COLORS[1], marker="o", ms=4, lw=0.6, label="right foot"),
                Line2D([], [], color="0.4", marker="o", ls="", ms=3,
-                      label=f"in contact (below {100 * GMD_HEIGHT:g} cm)"),
+                      label=f"in contact (below {100 * GMD_HEIGHT:g} cm above {_datum_name(floor, up_axis)})"),
                Line2D([], [], marker="o", mfc="none", mec="#de2d26", ls="", ms=6,
                       label=f"sliding (in contact, faster than {GMD_SPEED:g} m/s, also over "
                             f"{GMD_WINDOW / GMD_RATE:g} s)")]

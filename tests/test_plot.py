@@ -172,7 +172,10 @@ def test_feet_legend_reports_the_metrics():
     dashed = [ln for ln in lines if ln.get_linestyle() == "--"]
     v = np.asarray(dashed[0].get_ydata(), float)
     np.testing.assert_allclose(v[np.isfinite(v)], 1.0, atol=1e-6)
-    assert heights.get_ylabel() == "foot height above the floor (m)"
+    assert heights.get_ylabel() == "foot height above y = 0 (m)"    # the datum it measures from
+    plt.close(fig)
+    fig = cp.plot_feet(sync, naive, 60, [1, 2], floor=None)
+    assert fig.axes[0].get_ylabel() == "foot height above each version's lowest foot (m)"
     plt.close(fig)
     # Any number of versions, by name, one line style each.
     fig = cp.plot_feet({"a": sync, "b": naive, "c": _feet_motion(0.5)}, fps=60, feet=[1, 2])
@@ -201,6 +204,7 @@ def test_footprints_from_above_side_by_side():
     step = np.hypot(np.diff(u), np.diff(w))
     np.testing.assert_allclose(step, 1.0 / 60, rtol=1e-9)
     assert fig.axes[1].get_xlabel().startswith("along the path (m)")
+    assert "in contact (below 5 cm above y = 0)" in [x.get_text() for x in fig.legends[0].get_texts()]
     plt.close(fig)
     fig = cp.plot_footprints(versions, 60, [1, 2], frames=(10, 20))
     assert len(fig.axes[0].get_lines()[1].get_xdata()) == 10
