@@ -19,11 +19,12 @@ def say(message: str, enabled: bool = True, stream=None) -> None:
         out.flush()
 
 
-FIRST_COMPILE_S = {"crowd": 40, "pose": 15, "fast": 5}
+FIRST_COMPILE_S = {"crowd": 40, "pose": 5, "constraints": 10, "fast": 5}
+"""Seconds the demo's kernels took to compile the first time on this project's 2-core
+machine (jax 0.10.2, CPU; posing 3.7 s and the constraint stage 12.7 s at a load of 14,
+with a fresh cache): the estimates printed before compiling."""
 ENGINES = {True: "the compiled CPU frame", False: "the XLA engine"}
 """How the demo names the crowd engine that ran (``Crowd.fast``)."""
-"""Seconds the demo's kernels took to compile the first time on this project's 2-core
-machine (jax 0.10.2, CPU, lightly loaded): the estimates printed before compiling."""
 
 
 def cache_note() -> str:

@@ -169,7 +169,8 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     say(f"  posed in {pose_s:.1f} s", progress)
 
     say("support constraints: synchronized with the lock its support drives, naive with the lock "
-        "contacts detected on its pose drive", progress)
+        f"contacts detected on its pose drive (first run: about {FIRST_COMPILE_S['constraints']} s to "
+        "compile)", progress)
     t0 = time.perf_counter()
     locks = compare_locks(pos_s, s_sup, pos_n, make_leg_joints(feet, clips.parents), dt=dt, scale=sc,
                           feet=feet)
