@@ -141,7 +141,7 @@ def _tangents(t0, tau0, t1, tau1, hp, pt, ptau, hn, nt, ntau, tension):
 @jit
 def _segment(S, n, i, tension):
     """Slot ``i``'s warp segment: ``(t0, h, tau0, tau1, m0, m1)`` (``h <= 0``: flat)."""
-    F, I, E, R, C = S[0], S[1], S[2], S[3], S[4]
+    F, I, R, C = S[0], S[1], S[3], S[4]
     t0, tau0 = F[n, i, SU0], F[n, i, STAU0]
     t1, tau1 = C[n, DD0], F[n, i, STAU0] + F[n, i, SLEN]
     h = t1 - t0
@@ -773,9 +773,10 @@ def compile_clock() -> float:
 
 def check_clock(n: int = 24, slots: int = 4, n_frames: int = 900, seed: int = 3, window: int = 5) -> bool:
     """The clock anchor against ``tests/reference.py`` frame by frame on ``n`` characters."""
-    import crowdsync as cs
     from crowd_budget import FPS, frame_events, make_traffic, ref_commands
     from reference import RefCharacter
+
+    import crowdsync as cs
 
     dt = 1.0 / FPS
     stand_r = cs.make_clip("stand_r", ["RS"], [1.0], cyclic=True)
@@ -831,13 +832,15 @@ def check_clock(n: int = 24, slots: int = 4, n_frames: int = 900, seed: int = 3,
 
 @jit
 def _pose(tab, rtab, nfr, fps, cyc, off, par, nid, clip, tau, weight, neutral, ntime, rate,
-          xz, head, pclip, ptau, pntime, started, dt, scale, pos, sc, rows):
+          xz, head, pclip, ptau, pntime, started, dt, scale, pos, sc, rows, bq):
     """Poses every character: samples, blend (hemisphere, one Markley step), root, FK."""
     n, a = clip.shape
     k = a + 1
     jn = off.shape[1]
     fmax = tab.shape[0] // nfr.shape[0]
-    w, f, sp, sgn, m = sc[0], sc[1], sc[2], sc[3], sc[4]
+    w, f, sp, sw = sc[0], sc[1], sc[2], sc[5]
+    srow, sh = rows[1], rows[2]
+    rows = rows[0]
     for c in range(n):
         # weights, speeds and the two frames of each clip (the slots', then the neutral clip's)
         total = 0.0
@@ -874,14 +877,20 @@ def _pose(tab, rtab, nfr, fps, cyc, off, par, nid, clip, tau, weight, neutral, n
                 w[s] = w[s] / total
             else:
                 w[s] = 1.0 if (s == a and nid >= 0) else 0.0
-        # the reference sample: the largest of the 2K weights w (1 - f), w f (the first of equal ones)
-        best, bw = 0, -1.0
+        # the 2K samples (each clip's two frames, weights w (1 - f) and w f), zero weights left out;
+        # the reference (hemisphere) sample is the largest, the first of equal ones
+        best, bw, ns = 0, -1.0, 0
         for h in range(2):
             for s in range(k):
                 v = w[s] * (1.0 - f[s]) if h == 0 else w[s] * f[s]
                 if v > bw:
-                    best, bw = h * k + s, v
-        rb, hb = rows[best % k], best // k
+                    best, bw = ns if v > 0.0 else best, v
+                if v > 0.0:
+                    sw[ns] = v
+                    srow[ns] = rows[s]
+                    sh[ns] = h
+                    ns += 1
+        rb, hb = srow[best], sh[best]
         # root: height, velocity and turn, each clip's at its speed
         height, vx, vz, turn = 0.0, 0.0, 0.0, 0.0
         for s in range(k):
@@ -891,34 +900,50 @@ def _pose(tab, rtab, nfr, fps, cyc, off, par, nid, clip, tau, weight, neutral, n
             vx += ws * (rtab[r, 0, 1] + f[s] * (rtab[r, 1, 1] - rtab[r, 0, 1]))
             vz += ws * (rtab[r, 0, 2] + f[s] * (rtab[r, 1, 2] - rtab[r, 0, 2]))
             turn += ws * (rtab[r, 0, 3] + f[s] * (rtab[r, 1, 3] - rtab[r, 0, 3]))
-        # blend and FK, joint by joint in depth order (a joint's parent comes before it)
+        # blend: the hemisphere-aligned weighted sum, normalized, then one power step
+        # sum_s w_s (q_s . m) q_s, normalized; each pass elementwise over the joints (float32 lanes)
+        for h in range(2):
+            for j in range(jn):
+                bq[h, 0, j] = 0.0
+                bq[h, 1, j] = 0.0
+                bq[h, 2, j] = 0.0
+                bq[h, 3, j] = 0.0
+        for s in range(ns):
+            r, h, wv = srow[s], sh[s], np.float32(sw[s])
+            for j in range(jn):
+                qx, qy, qz, qw = tab[r, h, 0, j], tab[r, h, 1, j], tab[r, h, 2, j], tab[r, h, 3, j]
+                d = qx * tab[rb, hb, 0, j] + qy * tab[rb, hb, 1, j] + qz * tab[rb, hb, 2, j] + qw * tab[rb, hb, 3, j]
+                g = -wv if d < 0 else wv
+                bq[0, 0, j] += g * qx
+                bq[0, 1, j] += g * qy
+                bq[0, 2, j] += g * qz
+                bq[0, 3, j] += g * qw
+        for it in range(2):
+            for j in range(jn):
+                mx, my, mz, mw = bq[it, 0, j], bq[it, 1, j], bq[it, 2, j], bq[it, 3, j]
+                nn = np.sqrt(mx * mx + my * my + mz * mz + mw * mw)
+                ok = nn > 1e-12
+                inv = np.float32(1.0) / nn if ok else np.float32(0.0)
+                bq[it, 0, j] = mx * inv
+                bq[it, 1, j] = my * inv
+                bq[it, 2, j] = mz * inv
+                bq[it, 3, j] = mw * inv if ok else np.float32(1.0)
+            if it == 1:
+                break
+            for s in range(ns):
+                r, h, wv = srow[s], sh[s], np.float32(sw[s])
+                for j in range(jn):
+                    qx, qy, qz, qw = tab[r, h, 0, j], tab[r, h, 1, j], tab[r, h, 2, j], tab[r, h, 3, j]
+                    g = wv * (qx * bq[0, 0, j] + qy * bq[0, 1, j] + qz * bq[0, 2, j] + qw * bq[0, 3, j])
+                    bq[1, 0, j] += g * qx
+                    bq[1, 1, j] += g * qy
+                    bq[1, 2, j] += g * qz
+                    bq[1, 3, j] += g * qw
+        # FK in depth order (a joint's parent comes before it)
         th = head[c]
         ch, shh = np.cos(0.5 * th), np.sin(0.5 * th)
         for j in range(jn):
-            for s in range(2 * k):
-                r, h = rows[s % k], s // k
-                d = (tab[r, h, 0, j] * tab[rb, hb, 0, j] + tab[r, h, 1, j] * tab[rb, hb, 1, j]
-                     + tab[r, h, 2, j] * tab[rb, hb, 2, j] + tab[r, h, 3, j] * tab[rb, hb, 3, j])
-                sgn[s] = -1.0 if d < 0.0 else 1.0
-            for it in range(2):  # the signed sum, then one power step
-                mx, my, mz, mw = 0.0, 0.0, 0.0, 0.0
-                for s in range(2 * k):
-                    ws = w[s % k] * (1.0 - f[s % k]) if s < k else w[s % k] * f[s % k]
-                    if ws == 0.0:
-                        continue
-                    r, h = rows[s % k], s // k
-                    qx, qy, qz, qw = tab[r, h, 0, j], tab[r, h, 1, j], tab[r, h, 2, j], tab[r, h, 3, j]
-                    g = sgn[s] * ws if it == 0 else ws * (qx * m[0] + qy * m[1] + qz * m[2] + qw * m[3])
-                    mx += g * qx
-                    my += g * qy
-                    mz += g * qz
-                    mw += g * qw
-                nn = np.sqrt(mx * mx + my * my + mz * mz + mw * mw)
-                if nn > 1e-12:
-                    m[0], m[1], m[2], m[3] = mx / nn, my / nn, mz / nn, mw / nn
-                else:
-                    m[0], m[1], m[2], m[3] = 0.0, 0.0, 0.0, 1.0
-            x, y, z, ww = m[0], m[1], m[2], m[3]
+            x, y, z, ww = bq[1, 0, j], bq[1, 1, j], bq[1, 2, j], bq[1, 3, j]
             p = par[j]
             if j == 0:  # the root: the heading's yaw times its rotation, at the ground place and blended height
                 x, y, z, ww = ch * x + shh * z, ch * y + shh * ww, ch * z - shh * x, ch * ww - shh * y
@@ -981,20 +1006,21 @@ class PoseAnchor:
         self.started = np.zeros(n, np.bool_)
         self.pos = np.zeros((n, self.off.shape[1], 3), np.float32)
         self.sc = np.zeros((8, max(4 * self.off.shape[1], 2 * (slots + 1))), np.float64)
-        self.rows = np.zeros(slots + 1, np.int64)
+        self.rows = np.zeros((3, 2 * (slots + 1)), np.int64)
+        self.bq = np.zeros((2, 4, self.off.shape[1]), np.float32)
 
     def step(self, clip, tau, weight, neutral, neutral_time, rate, dt):
         xz = self.xz.copy()  # the place this pose uses (the state moves on)
         _pose(self.tab, self.rtab, self.nfr, self.fps, self.cyc, self.off, self.par, self.nid, clip, tau, weight,
               neutral, neutral_time, rate, self.xz, self.head, self.pclip, self.ptau, self.pntime, self.started,
-              np.float32(dt), np.float32(self.scale), self.pos, self.sc, self.rows)
+              np.float32(dt), np.float32(self.scale), self.pos, self.sc, self.rows, self.bq)
         return self.pos[:, self.unorder], xz
 
     def step_raw(self, clip, tau, weight, neutral, neutral_time, rate, dt):
         """As :meth:`step`, the positions left in depth order (no copies: what the timing runs)."""
         _pose(self.tab, self.rtab, self.nfr, self.fps, self.cyc, self.off, self.par, self.nid, clip, tau, weight,
               neutral, neutral_time, rate, self.xz, self.head, self.pclip, self.ptau, self.pntime, self.started,
-              np.float32(dt), np.float32(self.scale), self.pos, self.sc, self.rows)
+              np.float32(dt), np.float32(self.scale), self.pos, self.sc, self.rows, self.bq)
         return self.pos
 
 
@@ -1013,8 +1039,9 @@ def compile_pose() -> float:
 def crowd_frames(n: int, n_frames: int, slots: int = 4, seed: int = 5):
     """Crowd frames from the clock anchor on the crowd benchmark's traffic (built-in library):
     ``(clip, tau, weight, neutral, neutral_time, rate)`` float32 host arrays per frame."""
-    import crowdsync as cs
     from crowd_budget import FPS, frame_events, make_traffic
+
+    import crowdsync as cs
     lib = cs.builtin_library()
     traffic = make_traffic(lib, n, slots, n_frames, seed=seed)
     anc = ClockAnchor(list(lib.clips), n, slots=slots)
@@ -1030,8 +1057,9 @@ def crowd_frames(n: int, n_frames: int, slots: int = 4, seed: int = 5):
 
 def check_pose(n: int = 64, n_frames: int = 240, slots: int = 4) -> bool:
     """The pose anchor against ``crowdsync.pose.pose_frame`` (refine 1) over ``n_frames`` crowd frames."""
-    import crowdsync as cs
     import jax
+
+    import crowdsync as cs
 
     rig = cs.pose.make_rig_library(cs.builtin_library())
     frames = crowd_frames(n, n_frames, slots)
@@ -1040,7 +1068,7 @@ def check_pose(n: int = 64, n_frames: int = 240, slots: int = 4) -> bool:
     worst_p, worst_r, blended = 0.0, 0.0, 0
     dt = 1 / 60
     for fr in frames:
-        clip, tau, weight, neutral, ntime, rate = fr
+        weight, neutral = fr[2], fr[3]
 
         class Frame:
             pass
@@ -1064,8 +1092,9 @@ def check_pose(n: int = 64, n_frames: int = 240, slots: int = 4) -> bool:
 
 def time_anchors(n: int, frames: int, warmup: int, slots: int = 4) -> dict:
     """Median wall and CPU ms per frame of each anchor at ``n`` characters (after ``warmup`` frames)."""
-    import crowdsync as cs
     from crowd_budget import FPS, frame_events, make_traffic
+
+    import crowdsync as cs
     lib = cs.builtin_library()
     traffic = make_traffic(lib, n, slots, warmup + frames)
     clock = ClockAnchor(list(lib.clips), n, slots=slots)

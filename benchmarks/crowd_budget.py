@@ -1,26 +1,23 @@
-"""Frame budget of the crowd engine beside three baselines, on the same command traffic.
+"""Frame budget of the crowd engine as ratios to the lean anchors, on the same command traffic.
 
-What it measures:
+What it measures, round-robin in one process (each frame, every method in turn, the order
+rotated frame by frame, so a shared machine's load falls on all of them alike):
 
-* ``jax``: ``cs.Crowd.step`` (one jitted call per frame for the whole crowd) for
-  N = 1 000 .. 1 000 000 characters and A = 2, 4, 8 action slots, window 5, 60 Hz, on
-  the built-in library. Compile time apart (the first call minus a steady frame), then
-  per-frame wall time with ``block_until_ready``: median and p95 ms, characters·frames
-  per second, bytes of state per character, share of a 16.7 ms frame.
-* ``jax_full`` (optional): the same with ``Crowd(buffer=0)``, every character running the
-  full frame step every frame (a plain ``vmap``; what the compaction of busy characters
-  saves).
-* ``python``: the plain-Python per-character reference (``tests/reference.py``,
-  ``RefCharacter``), small N only.
-* ``numpy``: the same algorithm vectorized over characters with NumPy
-  (``benchmarks/numpy_baseline.py``).
-* ``numba`` / ``numba_par``: an event-driven scalar implementation compiled with numba,
-  one thread / every core (``benchmarks/numba_baseline.py``), what an engine would write
-  by hand in C++: the full step only for the characters with an event this frame (a
-  command or a step boundary), a cached evaluation of warp, activations and weights for
-  the others.
-* ``numba_full`` / ``numba_par_full``: the same without the cache (every character
-  evaluates every output from its full state every frame; the previous baseline).
+* ``fast``: ``cs.Crowd.step`` on the compiled CPU frame (one custom call per frame);
+* ``jax``: ``cs.Crowd.step`` on the XLA engine (``backend="xla"``);
+* ``clock``: the clock anchor (``benchmarks/anchors.py``: an event-driven numba loop, one
+  thread) on the same traffic, which ``--check`` holds to ``tests/reference.py``;
+
+for N = 1 000, 10 000 and 100 000 characters (``-N 1000000`` adds a million), A = 4 action
+slots, window 5, 60 Hz, the built-in library. Per method and N: median wall time and median
+process CPU time (every thread) per frame, p95 wall time, the share of characters crossing
+a step boundary, and the ratios to the clock anchor (CPU to CPU, wall to wall). Compile time
+is the first call's minus a steady frame (numba: the anchors' compile or cache load).
+
+Then the posed crowd (``--pose-n``, default 10 000): ``Crowd.step`` (compiled CPU frame) +
+``crowdsync.pose.pose_frame`` + ``crowdsync.pose.apply_support_constraints`` (18-joint
+built-in rig), timed as one frame, against the pose anchor (sample each slot's two frames,
+blend, root, FK, numba, one thread) alone and with the clock anchor before it.
 
 Traffic: every character starts or stops an action every 1–3 s (uniform), on a random
 slot (a start if the host believes the slot free, else a stop), a random clip (walk,
@@ -30,24 +27,18 @@ quickly, each character starts A/2 actions during its first second. Events are g
 on the host, vectorized, before anything is timed; each frame's batch is built (and for
 JAX validated by ``Crowd.commands`` and copied to the device) before its timer starts.
 
-Boundary mix: characters walking in lock step, so that in a frame either no character,
-about 1, 6 or 25 % of them (or the rest), or all of them cross a step boundary; ms per
-frame in each case. An engine whose frame cost follows the number of characters crossing shows it here.
-
-``--check`` compares the baselines' per-frame element tables, supports, flags (exactly)
-and motion times and weights (to 1e-9) with the reference on a few characters.
-
 Usage::
 
-    python benchmarks/crowd_budget.py                 # full sweep (long: N = 10^6, A = 8)
-    python benchmarks/crowd_budget.py --quick         # N = 1 000, A = 4, 10 frames: under a minute
-    python benchmarks/crowd_budget.py --check         # baselines against the reference
-    python benchmarks/crowd_budget.py -N 100000 -A 8 --methods jax,numba_par --frames 30
+    python benchmarks/crowd_budget.py                 # N = 1k, 10k, 100k and the posed crowd at 10k
+    python benchmarks/crowd_budget.py --quick         # N = 1 000, 10 frames, the posed crowd at 1 000
+    python benchmarks/crowd_budget.py --check         # the anchors against the reference
+    python benchmarks/crowd_budget.py -N 1000000 --methods fast,clock --frames 20
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import pathlib
@@ -59,6 +50,7 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent / "tests"))
 
 import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from _data import BENCH_EXTRA, have  # noqa: E402
 
@@ -207,14 +199,12 @@ def ref_commands(ev: dict, n: int) -> list:
 
 
 # --- the methods -------------------------------------------------------------------------------
-# Each runner: ``setup()`` -> seconds of compile/first call; ``frame(f)`` runs frame f (its
-# input prepared by ``prepare(f)`` outside the timer); ``state_bytes()``; ``boundaries()`` of
-# the last frame (int[N]).
+# Each runner: ``prepare(f)`` builds frame f's input (untimed), ``frame(f)`` runs it (timed),
+# ``boundaries()`` of the last frame (int[N]), ``state_bytes()``.
 
 class JaxRunner:
-    name = "jax"
-
-    def __init__(self, lib, n, slots, traffic, window=5, **crowd_kw):
+    def __init__(self, name, lib, n, slots, traffic, window=5, **crowd_kw):
+        self.name = name
         self.crowd = cs.Crowd(lib, n, slots=slots, window=window, **crowd_kw)
         self.traffic = traffic
         self.state = self.crowd.init()
@@ -223,8 +213,8 @@ class JaxRunner:
         self.fr = None
 
     def prepare(self, f):
-        ev = frame_events(self.traffic, f) if self.traffic is not None else None
-        self.cmds = self.none if ev is None or not len(ev["char"]) else dense_commands(self.crowd, ev)
+        ev = frame_events(self.traffic, f)
+        self.cmds = self.none if not len(ev["char"]) else dense_commands(self.crowd, ev)
         jax.block_until_ready(self.cmds)
 
     def frame(self, f):
@@ -237,248 +227,157 @@ class JaxRunner:
     def boundaries(self):
         return np.asarray(self.fr.boundaries)
 
-    def cache_size(self):
-        fn = getattr(getattr(cs, "_crowd", None), "_crowd_step", None)
-        try:
-            return fn._cache_size()
-        except Exception:  # noqa: BLE001 - informational only
-            return None
 
+class ClockRunner:
+    name = "clock"
 
-class HostRunner:
-    """numpy / numba / python baselines share this driver."""
-
-    def __init__(self, name, impl, traffic, n):
-        self.name = name
-        self.impl = impl
+    def __init__(self, lib, n, slots, traffic, window=5):
+        from anchors import ClockAnchor, compile_clock
+        self.compile_s = compile_clock()
+        self.impl = ClockAnchor(list(lib.clips), n, slots=slots, window=window)
         self.traffic = traffic
-        self.n = n
-        self.rate = np.ones(n)
         self.ev = None
         self.out = None
 
     def prepare(self, f):
-        self.ev = frame_events(self.traffic, f) if self.traffic is not None else None
-        if self.ev is None:
-            from numba_baseline import empty_events
-            self.ev = empty_events()
-        if self.name == "python":
-            self.ev = ref_commands(self.ev, self.n)
+        self.ev = frame_events(self.traffic, f)
 
     def frame(self, f):
-        tk = f / FPS
-        if self.name == "python":
-            outs = [ch.step(c, DT, 1.0, time=tk) for ch, c in zip(self.impl, self.ev)]
-            self.out = dict(boundaries=np.array([o["boundaries"] for o in outs]))
-        else:
-            out = self.impl.step(self.ev, tk, DT, self.rate)
-            self.out = out if isinstance(out, dict) else out._asdict()
+        self.out = self.impl.step(self.ev, f / FPS, DT)
 
     def state_bytes(self):
-        if self.name == "python":
-            return None
         return self.impl.state_bytes()
 
     def boundaries(self):
-        return np.asarray(self.out["boundaries"])
+        return self.out["boundaries"]
 
 
 def make_runner(method, lib, n, slots, traffic, window=5):
-    if method == "jax":  # the XLA engine
-        return JaxRunner(lib, n, slots, traffic, window, backend="xla")
-    if method == "fast":  # Crowd.step on the compiled CPU frame (one custom call per frame)
-        r = JaxRunner(lib, n, slots, traffic, window, backend="cpu")
-        r.name = method
-        return r
-    if method == "jax_full":  # every character runs the full frame step (a plain vmap)
-        r = JaxRunner(lib, n, slots, traffic, window, buffer=0, backend="xla")
-        r.name = method
-        return r
-    if method == "numpy":
-        from numpy_baseline import NumpyCrowd
-        return HostRunner("numpy", NumpyCrowd(list(lib.clips), n, slots=slots, window=window), traffic, n)
-    if method in ("numba", "numba_par", "numba_full", "numba_par_full"):
-        from numba_baseline import NumbaCrowd
-        impl = NumbaCrowd(list(lib.clips), n, slots=slots, window=window, parallel=method.startswith("numba_par"),
-                          lean=not method.endswith("_full"))
-        r = HostRunner(method, impl, traffic, n)
-        r.compile_s = impl.compile()
-        return r
-    if method == "python":
-        from reference import RefCharacter
-        chars = [RefCharacter(list(lib.clips), window=window, slots=slots) for _ in range(n)]
-        return HostRunner("python", chars, traffic, n)
-    raise ValueError(f"method: unknown {method!r}")
+    if method == "jax":
+        return JaxRunner(method, lib, n, slots, traffic, window, backend="xla")
+    if method == "fast":
+        return JaxRunner(method, lib, n, slots, traffic, window, backend="cpu")
+    if method == "clock":
+        return ClockRunner(lib, n, slots, traffic, window)
+    raise ValueError(f"method: unknown {method!r} (fast, jax, clock)")
 
 
-def measure(method, lib, n, slots, *, frames, warmup, repeats, seed=0, window=5) -> dict:
-    total = warmup + frames * repeats
+def _clock():
+    return time.perf_counter(), time.process_time()
+
+
+def measure(methods, lib, n, slots, *, frames, warmup, seed=0, window=5) -> list:
+    """``methods`` at ``n`` characters, round-robin frame by frame on the same traffic."""
+    total = warmup + frames
     traffic = make_traffic(lib, n, slots, total, seed=seed)
-    r = make_runner(method, lib, n, slots, traffic, window)
-    # Frame 0 (the first call: compiles for jax), then the warm-up frames.
-    r.prepare(0)
-    t = time.perf_counter()
-    r.frame(0)
-    first = time.perf_counter() - t
-    for f in range(1, warmup):
-        r.prepare(f)
-        r.frame(f)
-    cache0 = r.cache_size() if hasattr(r, "cache_size") else None
-    times, crossing = [], []
-    for f in range(warmup, total):
-        r.prepare(f)
+    runs = []
+    for m in methods:
+        r = make_runner(m, lib, n, slots, traffic, window)
+        r.prepare(0)
         t = time.perf_counter()
-        r.frame(f)
-        times.append(time.perf_counter() - t)
-        crossing.append(float((r.boundaries() > 0).mean()))
-    cache1 = r.cache_size() if hasattr(r, "cache_size") else None
-    times = np.array(times)
-    med = float(np.median(times))
-    reps = times.reshape(repeats, frames).mean(1) if repeats > 1 else times[None].mean(1)
-    sb = r.state_bytes()
-    compile_s = getattr(r, "compile_s", None)
-    if compile_s is None:
-        compile_s = max(first - med, 0.0) if method.startswith(("jax", "fast")) else 0.0
-    return dict(method=method, N=n, A=slots, window=window, frames=int(len(times)), warmup=warmup,
-                median_ms=med * 1e3, p95_ms=float(np.percentile(times, 95)) * 1e3,
-                mean_ms=float(times.mean()) * 1e3, best_repeat_ms=float(reps.min()) * 1e3,
-                compile_s=float(compile_s), first_call_s=float(first),
-                bytes_per_char=None if sb is None else sb / n,
-                chars_frames_per_s=n / med, budget_share=med * 1e3 / BUDGET_MS,
-                crossing_mean=float(np.mean(crossing)),
-                recompiles_timed=None if cache0 is None or cache1 is None else int(cache1 - cache0))
-
-
-# --- boundary mix -------------------------------------------------------------------------------
-
-MIX_SETUPS = (("lockstep", 0, 0.0), ("split_1_99", 13, 0.01), ("split_6_94", 13, 0.06),
-              ("split_25_75", 13, 0.25))
-"""(name, frames the late share starts after the others, the late share)."""
-
-def boundary_mix(method, lib, n, slots, frames=150, window=5) -> list:
-    """Lock-step walkers: frames where none, ~1 / 6 / 25 % (and the rest) or all characters
-    cross a boundary (a share of them starts 13 frames late)."""
-    walk = lib.index("walk")
-    rows = []
-    for setup, offset, late in MIX_SETUPS:
-        n_late = int(round(late * n)) if offset else 0
-        ev_frames = {0: np.arange(n_late, n), offset: np.arange(n_late)} if offset else {0: np.arange(n)}
-        parts = []
-        for f in range(frames):
-            chars = ev_frames.get(f)
-            if chars is not None and len(chars):
-                parts.append(dict(frame=np.full(len(chars), f), char=chars.astype(np.int32),
-                                  kind=np.full(len(chars), START, np.int8), slot=np.zeros(len(chars), np.int32),
-                                  clip=np.full(len(chars), walk, np.int32), prio=np.ones(len(chars)),
-                                  fade_in=np.zeros(len(chars)), fade_out=np.full(len(chars), 0.2),
-                                  stop_fade=np.full(len(chars), -1.0), best=np.zeros(len(chars), bool)))
-        traffic = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-        traffic["offsets"] = np.searchsorted(traffic["frame"], np.arange(frames + 1)).astype(np.int64)
-        r = make_runner(method, lib, n, slots, traffic, window)
-        bins = {}
-        for f in range(frames):
+        r.frame(0)  # the first call (XLA compiles, the C++ frame may build)
+        r.first = time.perf_counter() - t
+        runs.append(r)
+    wall = {r.name: [] for r in runs}
+    cpu = {r.name: [] for r in runs}
+    crossing = {r.name: [] for r in runs}
+    for f in range(1, total):
+        k = f % len(runs)
+        for r in runs[k:] + runs[:k]:
             r.prepare(f)
-            t = time.perf_counter()
+            w0, c0 = _clock()
             r.frame(f)
-            dt = time.perf_counter() - t
-            if f < 20:  # the starts and the first steps (and for jax the compile)
-                continue
-            frac = float((r.boundaries() > 0).mean())
-            label = "none" if frac == 0 else ("all" if frac == 1 else f"{round(frac * 100):d}%")
-            bins.setdefault(label, []).append(dt)
-        for label, ts in sorted(bins.items()):
-            rows.append(dict(method=method, kind="boundary_mix", setup=setup, N=n, A=slots, crossing=label,
-                             frames=len(ts), median_ms=float(np.median(ts)) * 1e3,
-                             p95_ms=float(np.percentile(ts, 95)) * 1e3))
+            w1, c1 = _clock()
+            if f >= warmup:
+                wall[r.name].append(w1 - w0)
+                cpu[r.name].append(c1 - c0)
+                crossing[r.name].append(float((r.boundaries() > 0).mean()))
+    rows = []
+    for r in runs:
+        w = np.array(wall[r.name])
+        med = float(np.median(w))
+        compile_s = getattr(r, "compile_s", None)
+        rows.append(dict(kind="budget", method=r.name, N=n, A=slots, window=window, frames=len(w), warmup=warmup,
+                         median_ms=med * 1e3, p95_ms=float(np.percentile(w, 95)) * 1e3,
+                         cpu_ms=float(np.median(cpu[r.name])) * 1e3,
+                         compile_s=float(compile_s if compile_s is not None else max(r.first - med, 0.0)),
+                         bytes_per_char=r.state_bytes() / n, budget_share=med * 1e3 / BUDGET_MS,
+                         crossing_mean=float(np.mean(crossing[r.name])), load=os.getloadavg()[0]))
+    base = next((x for x in rows if x["method"] == "clock"), None)
+    for x in rows:
+        x["cpu_ratio"] = None if base is None else x["cpu_ms"] / base["cpu_ms"]
+        x["wall_ratio"] = None if base is None else x["median_ms"] / base["median_ms"]
     return rows
 
 
-# --- equivalence check of the baselines ------------------------------------------------------------
+# --- the posed crowd ------------------------------------------------------------------------
 
-def check(n=24, slots=4, n_frames=900, seed=3) -> bool:
-    """The baselines against ``tests/reference.py`` frame by frame (a few characters)."""
-    from numba_baseline import NumbaCrowd
-    from numpy_baseline import FLAG_NAMES, NumpyCrowd
-    from reference import RefCharacter
+def measure_posed(lib, n, slots, *, frames, warmup, seed=0, anchors=True) -> list:
+    """``Crowd.step`` + ``pose_frame`` + ``apply_support_constraints`` against the pose anchor."""
+    rig = cs.pose.make_rig_library(lib)
+    legs = cs.pose.make_leg_joints(rig.feet, rig.parents, rig.root)
+    total = warmup + frames
+    traffic = make_traffic(lib, n, slots, total, seed=seed)
+    eng = JaxRunner("posed", lib, n, slots, traffic, backend="cpu")
+    pst = cs.pose.init_pose_state(slots, n)
+    cst = None
+    scale = jnp.float32(rig.leg_length)
+    if anchors:
+        from anchors import ClockAnchor, PoseAnchor, compile_clock, compile_pose
+        compile_clock()
+        compile_pose()
+        clock = ClockAnchor(list(lib.clips), n, slots=slots)
+        pose = PoseAnchor(rig, n, slots)
+        ntime = np.zeros(n, np.float32)
+        period = lib.clips[lib.neutral].total if lib.neutral >= 0 else 1.0
+        ones = np.ones(n, np.float32)
+    times = {k: ([], []) for k in ("posed", "clock anchor", "pose anchor")}
 
-    stand_r = cs.make_clip("stand_r", ["RS"], [1.0], cyclic=True)
-    late_l = cs.make_clip("late_l", ["DS", "FL", "DS", "FL", "DS", "FL", "DS", "LS"], [0.1] * 8, cyclic=False)
-    lib = cs.ClipLibrary(list(cs.builtin_library().clips) + [stand_r, late_l], capacity=16, max_length=8,
-                         neutral="idle")
-    clips = list(lib.clips)
-    names = ("walk", "run", "hop_left", "hop_right", "idle", "jump", "punch", "stand_r", "late_l")
-    traffic = make_traffic(lib, n, slots, n_frames, seed=seed, gap=(0.2, 1.5), p_reset=0.03, clips=names)
-    rng = np.random.default_rng(seed)
-    rate = rng.uniform(0.5, 2.5, n)
-    rate[0] = 150.0  # overflows (2.5 s of character time per frame)
-    kw = dict(slots=slots, window=5, max_start_delay=4)
-    refs = [RefCharacter(clips, **kw) for _ in range(n)]
-    impls = dict(numpy=NumpyCrowd(clips, n, **kw), numba=NumbaCrowd(clips, n, **kw),
-                 numba_par=NumbaCrowd(clips, n, parallel=True, **kw),
-                 numba_full=NumbaCrowd(clips, n, lean=False, **kw),
-                 numba_par_full=NumbaCrowd(clips, n, parallel=True, lean=False, **kw))
-    tab = {k: v for k, v in zip(("n", "cyc"), (np.array([c.length for c in clips]), np.array([c.cyclic for c in clips])))}
-    bad = {k: 0 for k in impls}
-    worst = {k: 0.0 for k in impls}
-    stats = dict(boundaries=0, released=0, dropped=0, overflow=0, joined_slots=0)
-    first_bad = {}
-    for f in range(n_frames):
+    def engine_frame(f):
+        nonlocal pst, cst
+        eng.frame(f)
+        fr = eng.fr
+        pst, p = cs.pose.pose_frame(rig, pst, fr, DT)
+        if cst is None:
+            cst = cs.pose.init_constraints(p.positions, legs)
+        cst, pos, _ = cs.pose.apply_support_constraints(cst, p.positions, fr.support, legs, dt=DT, scale=scale)
+        jax.block_until_ready((pst, cst, pos))
+
+    first = None
+    for f in range(total):
+        eng.prepare(f)
         ev = frame_events(traffic, f)
-        per = ref_commands(ev, n)
-        tk = f / FPS
-        ro = [refs[c].step(per[c], DT, float(rate[c]), time=tk) for c in range(n)]
-        r_clip = np.array([o["clip"] for o in ro])
-        r_phase = np.array([o["phase"] for o in ro])
-        r_elem = np.array([o["element"] for o in ro])
-        safe = np.clip(r_clip, 0, None)
-        r_elem = np.where(r_elem < 0, -1, np.where(tab["cyc"][safe], r_elem % tab["n"][safe],
-                                                   np.minimum(r_elem, tab["n"][safe])))
-        r_tau = np.nan_to_num(np.array([o["tau"] for o in ro]))
-        r_w = np.array([o["weight"] for o in ro])
-        r_act = np.array([o["act"] for o in ro])
-        r_neu = np.array([o["neutral"] for o in ro])
-        r_sup = np.array([o["support"] for o in ro])
-        r_b = np.array([o["boundaries"] for o in ro])
-        r_fl = np.zeros(n, np.int64)
-        for name, bit in FLAG_NAMES.items():
-            r_fl |= np.array([bit if o[name] else 0 for o in ro])
-        stats["boundaries"] += int(r_b.sum())
-        stats["released"] += int(((r_fl & FLAG_NAMES["released"]) > 0).sum())
-        stats["dropped"] += int(((r_fl & FLAG_NAMES["dropped"]) > 0).sum())
-        stats["overflow"] += int(((r_fl & FLAG_NAMES["overflow"]) > 0).sum())
-        stats["joined_slots"] += int((r_clip >= 0).sum())
-        for name, impl in impls.items():
-            o = impl.step(ev, tk, DT, rate)
-            o = o if isinstance(o, dict) else o._asdict()
-            ok = (np.array_equal(o["clip"], r_clip) and np.array_equal(o["phase"], r_phase)
-                  and np.array_equal(o["elem"], r_elem)
-                  and np.array_equal(o["support"], r_sup) and np.array_equal(o["boundaries"], r_b)
-                  and np.array_equal(np.asarray(o["flags"], np.int64), r_fl))
-            played = r_clip >= 0
-            dt_ = np.abs(np.where(played, np.asarray(o["tau"]) - r_tau, 0.0))
-            for c_id in np.unique(r_clip[played]):
-                cl = clips[int(c_id)]
-                if cl.cyclic:
-                    m = r_clip == c_id
-                    dt_[m] = np.abs((np.asarray(o["tau"])[m] - r_tau[m] + cl.total / 2) % cl.total - cl.total / 2)
-            err = max(float(dt_.max()), float(np.abs(o["weight"] - r_w).max()),
-                      float(np.abs(o["act"] - r_act).max()), float(np.abs(o["neutral"] - r_neu).max()))
-            worst[name] = max(worst[name], err)
-            if not ok or err > 1e-9:
-                bad[name] += 1
-                if name not in first_bad:
-                    rows_bad = [c for c in range(n) if not (
-                        np.array_equal(o["clip"][c], r_clip[c]) and np.array_equal(o["phase"][c], r_phase[c])
-                        and np.array_equal(o["elem"][c], r_elem[c]) and o["support"][c] == r_sup[c]
-                        and o["boundaries"][c] == r_b[c] and int(o["flags"][c]) == int(r_fl[c]))]
-                    first_bad[name] = (f, rows_bad[:5], err)
-    print(f"check: {n} characters x {n_frames} frames against tests/reference.py; reference saw {stats}")
-    good = True
-    for name in impls:
-        status = "OK" if bad[name] == 0 else f"{bad[name]} frames differ, first {first_bad[name]}"
-        print(f"  {name:10s} {status}; max float error {worst[name]:.2e}")
-        good &= bad[name] == 0
-    return good
+        jobs = [("posed", functools.partial(engine_frame, f))]
+        if anchors:
+            ntime[:] = ((f + 1) / FPS) % period
+            box = {}
+
+            def run_clock(ev=ev, f=f, box=box):
+                box["o"] = clock.step(ev, f / FPS, DT)
+
+            def run_pose(box=box):
+                o = box["o"]
+                pose.step_raw(o["clip"], o["tau"].astype(np.float32), o["weight"].astype(np.float32),
+                              o["neutral"].astype(np.float32), ntime, ones, DT)
+            jobs += [("clock anchor", run_clock), ("pose anchor", run_pose)]
+        if f % 2:
+            jobs = jobs[1:] + jobs[:1]  # the anchors first every other frame
+        for name, job in jobs:
+            w0, c0 = _clock()
+            job()
+            w1, c1 = _clock()
+            if f == 0 and name == "posed":
+                first = w1 - w0
+            if f >= warmup:
+                times[name][0].append(w1 - w0)
+                times[name][1].append(c1 - c0)
+    rows = []
+    for name, (w, c) in times.items():
+        if w:
+            rows.append(dict(kind="posed", method=name, N=n, A=slots, frames=len(w), median_ms=float(np.median(w)) * 1e3,
+                             p95_ms=float(np.percentile(w, 95)) * 1e3, cpu_ms=float(np.median(c)) * 1e3,
+                             load=os.getloadavg()[0], first_call_s=first if name == "posed" else None))
+    return rows
 
 
 # --- reporting ----------------------------------------------------------------------------------------
@@ -488,108 +387,100 @@ def machine() -> str:
     return f"{machine_line()}, numpy {np.__version__}, load average {os.getloadavg()[0]:.2f}"
 
 
+def _ratio(x):
+    return "-" if x is None else f"{x:.2f}x"
+
+
 def print_table(rows):
-    head = f"{'method':10s} {'N':>9s} {'A':>2s} {'median ms':>10s} {'p95 ms':>9s} {'compile s':>9s} " \
-           f"{'B/char':>7s} {'chars*frames/s':>15s} {'of 16.7ms':>9s} {'crossing':>8s} {'recomp':>6s}"
+    head = (f"{'method':7s} {'N':>8s} {'wall ms':>9s} {'p95 ms':>8s} {'CPU ms':>8s} {'CPU/clock':>9s} "
+            f"{'wall/clock':>10s} {'ns/char CPU':>11s} {'compile s':>9s} {'B/char':>6s} {'crossing':>8s} {'load':>5s}")
     print(head)
     print("-" * len(head))
     for r in rows:
-        bpc = "-" if r["bytes_per_char"] is None else f"{r['bytes_per_char']:.0f}"
-        print(f"{r['method']:10s} {r['N']:>9d} {r['A']:>2d} {r['median_ms']:>10.3f} {r['p95_ms']:>9.3f} "
-              f"{r['compile_s']:>9.2f} {bpc:>7s} {r['chars_frames_per_s']:>15.3g} "
-              f"{r['budget_share']:>8.1%} {r['crossing_mean']:>8.1%} "
-              f"{'-' if r['recompiles_timed'] is None else r['recompiles_timed']:>6}")
+        print(f"{r['method']:7s} {r['N']:>8d} {r['median_ms']:>9.3f} {r['p95_ms']:>8.3f} {r['cpu_ms']:>8.3f} "
+              f"{_ratio(r['cpu_ratio']):>9s} {_ratio(r['wall_ratio']):>10s} {r['cpu_ms'] * 1e6 / r['N']:>11.0f} "
+              f"{r['compile_s']:>9.2f} {r['bytes_per_char']:>6.0f} {r['crossing_mean']:>8.1%} {r['load']:>5.2f}")
 
 
-def print_mix(rows):
-    print(f"{'method':10s} {'setup':12s} {'N':>8s} {'A':>2s} {'crossing':>8s} {'frames':>6s} {'median ms':>10s} {'p95 ms':>8s}")
+def print_posed(rows):
+    by = {r["method"]: r for r in rows}
+    pa, ca = by.get("pose anchor"), by.get("clock anchor")
+    print(f"{'posed crowd':14s} {'N':>7s} {'wall ms':>9s} {'p95 ms':>8s} {'CPU ms':>8s} {'CPU/pose anchor':>15s} "
+          f"{'CPU/both anchors':>16s} {'wall/both':>9s} {'load':>5s}")
     for r in rows:
-        print(f"{r['method']:10s} {r['setup']:12s} {r['N']:>8d} {r['A']:>2d} {r['crossing']:>8s} "
-              f"{r['frames']:>6d} {r['median_ms']:>10.3f} {r['p95_ms']:>8.3f}")
+        both = None if pa is None or ca is None else pa["cpu_ms"] + ca["cpu_ms"]
+        both_w = None if pa is None or ca is None else pa["median_ms"] + ca["median_ms"]
+        print(f"{r['method']:14s} {r['N']:>7d} {r['median_ms']:>9.3f} {r['p95_ms']:>8.3f} {r['cpu_ms']:>8.3f} "
+              f"{_ratio(None if pa is None else r['cpu_ms'] / pa['cpu_ms']):>15s} "
+              f"{_ratio(None if both is None else r['cpu_ms'] / both):>16s} "
+              f"{_ratio(None if both_w is None else r['median_ms'] / both_w):>9s} {r['load']:>5.2f}")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("-N", "--n", default="100,1000,10000,100000,1000000", help="comma-separated crowd sizes")
-    ap.add_argument("-A", "--slots", default="2,4,8", help="comma-separated slot counts")
-    ap.add_argument("--methods", default="fast,jax,numba,numba_par,numpy,python",
-                    help="comma-separated: jax (Crowd.step on the XLA engine), fast (Crowd.step "
-                         "on the compiled CPU frame), jax_full (XLA, buffer=0: the full step for every "
-                         "character), numba, numba_par (lean: the full step only at events), "
-                         "numba_full, numba_par_full (every character's outputs from its full "
-                         "state), numpy, python")
-    ap.add_argument("--frames", type=int, default=30, help="timed frames per repeat")
-    ap.add_argument("--warmup", type=int, default=90, help="untimed frames first (frame 0 compiles)")
-    ap.add_argument("--repeats", type=int, default=1, help="repeats of the timed frames")
-    ap.add_argument("--python-max-n", type=int, default=1000, help="largest N for the Python reference")
-    ap.add_argument("--numpy-max-n", type=int, default=100000, help="largest N for the NumPy baseline")
-    ap.add_argument("--mix-n", default="10000,100000", help="crowd sizes of the boundary-mix measurement ('' skips)")
-    ap.add_argument("--mix-methods", default="fast,jax,jax_full,numba,numba_par,numpy")
+    ap.add_argument("-N", "--n", default="1000,10000,100000", help="comma-separated crowd sizes")
+    ap.add_argument("-A", "--slots", type=int, default=4, help="action slots")
+    ap.add_argument("--methods", default="fast,jax,clock",
+                    help="comma-separated: fast (Crowd.step on the compiled CPU frame), jax (Crowd.step on "
+                         "the XLA engine), clock (the clock anchor, numba)")
+    ap.add_argument("--frames", type=int, default=60, help="timed frames (each method, round-robin)")
+    ap.add_argument("--warmup", type=int, default=60, help="untimed frames first (frame 0 compiles)")
+    ap.add_argument("--pose-n", type=int, default=10000, help="crowd size of the posed crowd (0 skips it)")
+    ap.add_argument("--pose-frames", type=int, default=30, help="timed frames of the posed crowd")
     ap.add_argument("--quick", action="store_true",
-                    help="a smoke run of about a minute: N = 1000, A = 4, 10 frames, fast, jax and "
-                         "numpy, no boundary mix (numba compiles for minutes the first time: add it "
-                         "with --methods fast,jax,numba,numpy)")
-    ap.add_argument("--check", action="store_true", help="only compare the baselines with the reference")
+                    help="a smoke run: N = 1 000, 10 frames, the posed crowd at 1 000 (the numba anchors "
+                         "compile for about two minutes unless numba's cache has them: --check first)")
+    ap.add_argument("--check", action="store_true", help="only hold the anchors to the reference")
     ap.add_argument("--out", default=str(HERE / "out" / "crowd_budget.json"))
     args = ap.parse_args(argv)
     if args.check:
         if not have("numba"):
-            raise SystemExit(f"--check compares the numba baselines too; numba is not installed: {BENCH_EXTRA}")
-        return 0 if check() else 1
+            raise SystemExit(f"--check holds the numba anchors to the reference; numba is not installed: {BENCH_EXTRA}")
+        from anchors import check_clock, check_pose
+        ok = check_clock()
+        ok &= check_pose()
+        return 0 if ok else 1
     ns = [int(x) for x in args.n.split(",") if x]
-    slots = [int(x) for x in args.slots.split(",") if x]
-    mix_n = [int(x) for x in args.mix_n.split(",") if x]
     methods = [m for m in args.methods.split(",") if m]
-    mix_methods = [m for m in args.mix_methods.split(",") if m]
+    pose_n, pose_frames, warmup, frames = args.pose_n, args.pose_frames, args.warmup, args.frames
     if args.quick:
-        ns, slots, mix_n = [1000], [4], []
-        args.frames, args.warmup = 10, 20
-        if args.methods == ap.get_default("methods"):
-            methods = ["fast", "jax", "numpy"]
-    if not have("numba") and any(m.startswith("numba") for m in methods + mix_methods):
-        print(f"numba is not installed, so the numba baselines are skipped: {BENCH_EXTRA} installs it",
+        ns, frames, warmup, pose_n, pose_frames = [1000], 10, 10, min(pose_n, 1000), 5
+    anchors = have("numba")
+    if not anchors and ("clock" in methods or pose_n):
+        print(f"numba is not installed, so the clock and pose anchors are skipped: {BENCH_EXTRA} installs it",
               file=sys.stderr)
-        methods = [m for m in methods if not m.startswith("numba")]
-        mix_methods = [m for m in mix_methods if not m.startswith("numba")]
-    if "fast" in methods + mix_methods and not cs.fast_path_available():
+        methods = [m for m in methods if m != "clock"]
+    if "fast" in methods and not cs.fast_path_available():
         print(f"the compiled CPU frame is not available, so 'fast' is skipped: {cs.fast_path_reason()}",
               file=sys.stderr)
         methods = [m for m in methods if m != "fast"]
-        mix_methods = [m for m in mix_methods if m != "fast"]
+    if pose_n and not cs.fast_path_available():
+        pose_n = 0
     print(f"machine: {machine()}")
-    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; window 5, {FPS:.0f} Hz, built-in library")
+    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; A = {args.slots}, window 5, {FPS:.0f} Hz, built-in library")
+    lib = cs.builtin_library()
     rows = []
-    for a in slots:
-        for n in ns:
-            for m in methods:
-                if m == "python" and n > args.python_max_n:
-                    continue
-                if m == "numpy" and n > args.numpy_max_n:
-                    continue
-                frames = args.frames
-                warmup = args.warmup
-                if m == "python":  # ~10-100 ms per character per second of game time
-                    frames, warmup = min(frames, 10), min(warmup, 70)
-                print(f"... {m} N={n} A={a}", flush=True)
-                rows.append(measure(m, cs.builtin_library(), n, a, frames=frames, warmup=warmup,
-                                    repeats=args.repeats))
-                print_table(rows[-1:])
-    mix = []
-    for n in mix_n:
-        for m in mix_methods:
-            if m:
-                print(f"... boundary mix {m} N={n}", flush=True)
-                mix.extend(boundary_mix(m, cs.builtin_library(), n, 4))
+    for n in ns:
+        if not methods:
+            break
+        print(f"... N={n}: {', '.join(methods)} round-robin, {frames} frames after {warmup}", flush=True)
+        rows.extend(measure(methods, lib, n, args.slots, frames=frames, warmup=warmup))
+        print_table(rows[-len(methods):])
+    posed = []
+    if pose_n:
+        print(f"... posed crowd N={pose_n}: {pose_frames} frames after {warmup}", flush=True)
+        posed = measure_posed(lib, pose_n, args.slots, frames=pose_frames, warmup=warmup, anchors=anchors)
     print()
     print(f"machine: {machine()}")
-    print_table(rows)
-    if mix:
+    if rows:
+        print_table(rows)
+    if posed:
         print()
-        print_mix(mix)
+        print_posed(posed)
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(rows + mix, indent=1))
+    out.write_text(json.dumps(rows + posed, indent=1))
     print(f"wrote {out}")
     return 0
 

@@ -39,11 +39,11 @@ def test_missing_capture_names_the_database_and_the_readme(tmp_path):
 def test_crowd_budget_without_numba_says_how_to_install_it(tmp_path):
     script = str(BENCH / "crowd_budget.py")
     out = tmp_path / "budget.json"
-    r = _run(["-c", NO_NUMBA.format(script=script, args=["--quick", "--methods", "numba,numba_par",
+    r = _run(["-c", NO_NUMBA.format(script=script, args=["--quick", "--methods", "clock", "--pose-n", "0",
                                                           "--out", str(out)])])
     assert r.returncode == 0, r.stderr[-2000:]
     said = [line for line in r.stderr.splitlines() if "numba" in line]
-    assert said == ['numba is not installed, so the numba baselines are skipped: '
+    assert said == ['numba is not installed, so the clock and pose anchors are skipped: '
                     'pip install -e ".[bench]" installs it'], r.stderr
     assert out.read_text().strip() == "[]"
     r = _run(["-c", NO_NUMBA.format(script=script, args=["--check"])])
@@ -53,7 +53,7 @@ def test_crowd_budget_without_numba_says_how_to_install_it(tmp_path):
 def test_crowd_budget_without_the_compiled_frame_says_why(tmp_path):
     out = tmp_path / "budget.json"
     r = subprocess.run([sys.executable, str(BENCH / "crowd_budget.py"), "--quick", "--methods", "fast",
-                        "--out", str(out)], capture_output=True, text=True, timeout=600, cwd=ROOT,
+                        "--pose-n", "0", "--out", str(out)], capture_output=True, text=True, timeout=600, cwd=ROOT,
                        env=dict(os.environ, CROWDSYNC_FAST="0"))
     assert r.returncode == 0, r.stderr[-2000:]
     said = [line for line in r.stderr.splitlines() if "compiled CPU frame" in line]
