@@ -20,14 +20,14 @@ reference by ``--check``:
 What the clock anchor implements, and so the traffic it is given: starts (``entry`` first
 or best, fades, priorities, cyclic and one-shot clips), stops (the action's own fade-out or
 another), ``max_start_delay``, ``idle_step``, ``min_step``, ``tension``, any window and slot
-count, one rate for every character. It has no reset, no ``entry="same"``, no
+count (at most 8 slots), every character at rate 1. It has no reset, no ``entry="same"``, no
 ``join_vote`` and no frame flags (released, clamped, dropped ...): the crowd benchmark's
 traffic has none of them. It computes the reference's clocks for that traffic: elements,
-supports and step boundaries exactly, motion times, activations and weights to
+supports, clips and step boundaries exactly, motion times, weights and the neutral weight to
 ``CLOCK_TOL`` (the warp is evaluated as a cubic's power form, the ramp as ``b + slope * t``,
 so the last bits differ).
 
-    python benchmarks/anchors.py --check    # both anchors against the reference (a minute)
+    python benchmarks/anchors.py --check    # both anchors against the reference (compiling: ~40 s of CPU)
     python benchmarks/anchors.py --quick    # compile both, time 10 frames at N = 1 000
     python benchmarks/anchors.py -N 100000 --frames 120
 """
@@ -97,31 +97,33 @@ def clip_tables(clips):
 jit = numba.njit(cache=True, _nrt=False)  # nothing is allocated inside: no reference counts
 
 
-# --- clip tables (bounded element indices: e mod n if cyclic, else min(e, n)) ------------------
+# --- clip tables (bounded element indices: in [0, n) if cyclic, else at most n) --------------
+# Every stored element index is bounded already, so no lookup needs an integer modulo.
 
 @jit
 def _phase(L, c, e):
-    n = L[3][c]
-    return L[0][c, e % n] if L[4][c] else L[0][c, min(e, n - 1)]
+    return L[0][c, min(e, L[3][c] - 1)]
 
 
 @jit
 def _length(L, c, e):
-    n = L[3][c]
-    if L[4][c]:
-        return L[1][c, e % n]
-    return L[1][c, e] if e < n else 0.0
+    return L[1][c, e] if e < L[3][c] else 0.0
 
 
 @jit
 def _start(L, c, e):
-    n = L[3][c]
-    return L[2][c, e % n] if L[4][c] else L[2][c, min(e, n)]
+    return L[2][c, min(e, L[3][c])]
 
 
 @jit
 def _offset(L, c, e, r):
-    return (e + r) % L[3][c] if L[4][c] else min(e + r, L[3][c])
+    n = L[3][c]
+    if not L[4][c]:
+        return min(e + r, n)
+    x = e + r
+    while x >= n:
+        x -= n
+    return x
 
 
 # --- warp and activation of the full step (the reference's formulas) ---------------------------
