@@ -33,14 +33,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import validate as V
-from .codes import anomaly_flags
+from .codes import Entry, anomaly_flags
 from .state import Commands, Frame
 
 MIN_CAPACITY = 64
 """Smallest capacity :meth:`crowdsync.Crowd.events` pads a list to (then powers of two)."""
 
 # What a dense batch from Crowd.commands holds where nothing is requested.
-_DEFAULTS = dict(clip=0, priority=1.0, fade_in=0.2, fade_out=0.2, entry=2, stop_fade=-1.0)
+_DEFAULTS = dict(clip=0, priority=1.0, fade_in=0.2, fade_out=0.2, entry=int(Entry.SAME), stop_fade=-1.0)
 
 
 class EventKind(enum.IntEnum):

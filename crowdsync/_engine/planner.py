@@ -14,14 +14,10 @@ import jax.numpy as jnp
 
 from .algebra import Phase, combine_jnp
 from .clips import LibraryArrays
+from .codes import Entry
 
 DS = jnp.int8(Phase.DS)
 ERR = jnp.int8(Phase.ERR)
-
-ENTRY_FIRST, ENTRY_BEST, ENTRY_SAME = 0, 1, 2
-ENTRIES = ("first", "best", "same")
-"""Entry rules by code (``int8``): the element a cyclic clip enters at (:func:`choose_entry`)."""
-
 
 # --- extended indexing -------------------------------------------------------
 
@@ -208,11 +204,11 @@ def can_join(lib, clip, e0, comb):
 def choose_entry(lib, clip, entry, comb):
     """The entry element of a clip joining a window whose rows combine to ``comb``.
 
-    ``entry`` (an ``ENTRY_*`` code) for a cyclic clip: ``ENTRY_FIRST`` (the paper's)
-    element 0; ``ENTRY_BEST`` the smallest ``e0`` that joins; ``ENTRY_SAME`` (same support)
+    ``entry`` (an :class:`Entry` code) for a cyclic clip: ``Entry.FIRST`` (the paper's)
+    element 0; ``Entry.BEST`` the smallest ``e0`` that joins; ``Entry.SAME`` (same support)
     the ``e0`` that joins whose phases equal the window's single supports (``RS``, ``LS``)
     in the most rows, ties to the smallest (so with no single support to match, it is
-    ``ENTRY_BEST``): a walk joining a run enters on the run's foot. A non-cyclic clip
+    ``Entry.BEST``): a walk joining a run enters on the run's foot. A non-cyclic clip
     always enters at 0.
 
     Args:
@@ -235,8 +231,8 @@ def choose_entry(lib, clip, entry, comb):
     foot = (comb == jnp.int8(Phase.RS)) | (comb == jnp.int8(Phase.LS))
     score = jnp.sum((rows == comb[None, :]) & foot[None, :], axis=1, dtype=jnp.int32)
     e_same = jnp.argmax(jnp.where(oks, score, -1)).astype(jnp.int32)
-    search = cyclic & (entry != ENTRY_FIRST)
-    e_pick = jnp.where(entry == ENTRY_SAME, e_same, e_best)
+    search = cyclic & (entry != jnp.int8(Entry.FIRST))
+    e_pick = jnp.where(entry == jnp.int8(Entry.SAME), e_same, e_best)
     e0 = jnp.where(search & any_ok, e_pick, 0).astype(jnp.int32)
     ok = jnp.where(search, any_ok, first_ok)
     return e0, ok

@@ -65,7 +65,7 @@ class CharState:
     priority: jax.Array  # float[A] blend and planning priority
     fade_in: jax.Array  # float[A] seconds
     fade_out: jax.Array  # float[A] seconds (also the end cap of a non-cyclic clip)
-    entry: jax.Array  # int8[A] the entry rule's code (_planner.ENTRY_*)
+    entry: jax.Array  # int8[A] the entry rule's code (codes.Entry)
     ramp: jax.Array  # float[A] activation ramp now
     slope: jax.Array  # float[A] the ramp's slope per real second
     tried: jax.Array  # bool[A] a pending request was tried once
@@ -113,7 +113,8 @@ class CharState:
 class Commands:
     """One frame's commands for one character (leading ``N`` in a crowd).
 
-    The entry rule's codes: 0 ``"first"``, 1 ``"best"``, 2 ``"same"``.
+    The entry rule's codes are :class:`~crowdsync._engine.codes.Entry`'s: 0 ``"first"``, 1 ``"best"``,
+    2 ``"same"``.
     """
 
     reset: jax.Array  # bool[]

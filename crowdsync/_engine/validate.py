@@ -7,7 +7,11 @@ import numbers
 
 import numpy as np
 
-from .planner import ENTRIES  # the entry rules by code
+from .codes import Entry
+
+ENTRIES = tuple(e.name.lower() for e in Entry)
+"""The ``entry=`` names by code: ``("first", "best", "same")``."""
+_ENTRY_CODES = ", ".join(f"{int(e)} {e.name.lower()}" for e in Entry)
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 """Largest finite float32: host values beyond it would become infinite on the device."""
@@ -56,15 +60,16 @@ def check_max_start_delay(value) -> int:
 
 def check_entry(value, cyclic: bool | None = None, clip_name: str | None = None,
                 name: str = "entry") -> int:
-    """The entry rule's code (0 ``"first"``, 1 ``"best"``, 2 ``"same"``).
+    """The entry rule's :class:`Entry` code (0 ``"first"``, 1 ``"best"``, 2 ``"same"``).
 
     ``"best"`` needs a cyclic clip; ``"same"`` on a non-cyclic clip enters at its start.
     """
     if not isinstance(value, str) or value not in ENTRIES:
-        raise ValueError(f"{name}: {value!r} must be 'first', 'best' or 'same'")
+        raise ValueError(f"{name}: {value!r} must be " + ", ".join(repr(e) for e in ENTRIES[:-1])
+                         + f" or {ENTRIES[-1]!r}")
     if value == "best" and cyclic is False:
         raise ValueError(f"{name}: 'best' needs a cyclic clip, but clip {clip_name!r} is not cyclic")
-    return ENTRIES.index(value)
+    return int(Entry[value.upper()])
 
 
 def check_array(name: str, value, shape: tuple[int, ...], kind: str):
@@ -202,16 +207,16 @@ def check_start_fields(lib, starts: np.ndarray, clip, priority, fade_in, fade_ou
     if isinstance(entry, str):
         code = np.full(starts.shape, check_entry(entry), np.int8)
     elif np.asarray(entry).dtype == np.bool_:
-        code = np.where(values("entry", entry, "bool"), 1, 0).astype(np.int8)
+        code = np.where(values("entry", entry, "bool"), Entry.BEST, Entry.FIRST).astype(np.int8)
     else:
         code = values("entry", entry, "int")
-        bad = (code < 0) | (code >= len(ENTRIES))
+        bad = (code < 0) | (code >= len(Entry))
         if bad.any():
             raise ValueError(f"{where('entry', bad)}: {int(code[first(bad)])} is not an entry code "
-                             "(0 first, 1 best, 2 same)")
+                             f"({_ENTRY_CODES})")
         code = code.astype(np.int8)
     cyclic = np.array([c.cyclic for c in lib.clips] + [True] * (lib.capacity - len(lib)), bool)
-    bad = starts & (code == 1) & ~cyclic[np.clip(clip, 0, lib.capacity - 1)]
+    bad = starts & (code == Entry.BEST) & ~cyclic[np.clip(clip, 0, lib.capacity - 1)]
     if bad.any():
         raise ValueError(f"{where('entry', bad)}: 'best' needs a cyclic clip, but clip "
                          f"{lib.clips[int(clip[first(bad)])].name!r} is not cyclic")
