@@ -41,13 +41,14 @@ def mocap_dir() -> pathlib.Path:
 def both_backends(request):
     """Runs a module's tests on both crowd engines: the XLA engine (``CROWDSYNC_FAST=0``:
     ``backend="auto"`` falls back to it) and the compiled CPU frame (skipped where it is not
-    available). Opt in with ``pytestmark = pytest.mark.usefixtures("both_backends")``."""
+    available; under ``CROWDSYNC_REQUIRE_FAST=1`` that fails instead, naming why). Opt in
+    with ``pytestmark = pytest.mark.usefixtures("both_backends")``."""
     from crowdsync._engine import fast as _fast
 
     with pytest.MonkeyPatch.context() as mp:
         if request.param == "xla":
             mp.setenv("CROWDSYNC_FAST", "0")
-        elif not _fast.available():
+        elif not _fast.available():  # (raises BuildError under CROWDSYNC_REQUIRE_FAST=1)
             pytest.skip(f"the compiled CPU frame is not available: {_fast.reason()}")
         yield request.param
 

@@ -19,8 +19,15 @@ from hypothesis import strategies as st
 import crowdsync as cs
 from crowdsync._engine import fast as F
 from crowdsync._engine import state as S
+from crowdsync._engine.codes import Entry
 
-pytestmark = pytest.mark.skipif(not F.available(), reason=f"the compiled CPU frame is not available: {F.reason()}")
+
+@pytest.fixture(scope="module", autouse=True)
+def _compiled_frame():
+    """Skips where the compiled frame is not available; fails under CROWDSYNC_REQUIRE_FAST=1
+    (``available()`` raises there, naming why)."""
+    if not F.available():
+        pytest.skip(f"the compiled CPU frame is not available: {F.reason()}")
 
 N, FRAMES, CAPACITY, MAX_LEN = 24, 96, 16, 4
 TOL = 1e-6
@@ -55,7 +62,7 @@ def random_commands(crowd: cs.Crowd, rng: np.random.Generator, frames: int, dens
     fades = np.array([0.0, 0.05, 0.2, 0.5])
     cyclic = np.array([c.cyclic for c in lib.clips])
     entry = rng.integers(0, 3, (m, a))
-    entry = np.where((entry == 1) & ~cyclic[clip], 2, entry)  # "best" needs a cyclic clip
+    entry = np.where((entry == Entry.BEST) & ~cyclic[clip], Entry.SAME, entry)  # "best" needs a cyclic clip
     spawn = despawn = None
     if population:
         spawn = event & (kind[:, 0] >= 0.9) & (kind[:, 0] < 0.95)

@@ -22,7 +22,13 @@ import crowdsync as cs
 from crowdsync._engine import fast as F
 from crowdsync._engine import state as S
 
-pytestmark = pytest.mark.skipif(not F.available(), reason=f"the compiled CPU frame is not available: {F.reason()}")
+
+@pytest.fixture(scope="module", autouse=True)
+def _compiled_frame():
+    """Skips where the compiled frame is not available; fails under CROWDSYNC_REQUIRE_FAST=1
+    (``available()`` raises there, naming why)."""
+    if not F.available():
+        pytest.skip(f"the compiled CPU frame is not available: {F.reason()}")
 
 
 def _library():

@@ -28,7 +28,7 @@
 //    stable_order(-priority) by priority descending, ties to the lower slot (a stable
 //    argsort: -0 == +0, NaN last).
 //  * _plan_row's rule 2 with no foot candidate takes ``pc[0]`` as the constraint
-//    (argmax of all -inf is 0): 3 - pc[0] is then a code that may hold nobody (or FL).
+//    (argmax of all -inf is 0): RS + LS - pc[0] is then a code that may hold nobody (or FL).
 //  * A reset keeps ``alive``; a despawned character's full step is discarded (fresh state,
 //    dead frame with ``dropped`` = the slots that were PENDING before the frame).
 //  * The quiet step reports last frame's support (support_prev) and no footstep; it does
@@ -287,7 +287,7 @@ void clip_info(const Ctx& x, const Char& c, Info& ci) {
 void init_state(const Ctx& x, Char& c) {
   for (int i = 0; i < x.A; ++i) {
     c.status[i] = FREE; c.clip[i] = 0; c.priority[i] = 0.0f; c.fade_in[i] = 0.0f; c.fade_out[i] = 0.0f;
-    c.entry[i] = 0; c.ramp[i] = 0.0f; c.slope[i] = 0.0f; c.tried[i] = false; c.retries[i] = 0; c.age[i] = 0;
+    c.entry[i] = ENTRY_FIRST; c.ramp[i] = 0.0f; c.slope[i] = 0.0f; c.tried[i] = false; c.retries[i] = 0; c.age[i] = 0;
     for (int r = 0; r < x.K; ++r) {
       c.elem(i, r) = 0; c.present(i, r) = false; c.adv(i, r) = false; c.released(i, r) = false;
     }
@@ -298,7 +298,7 @@ void init_state(const Ctx& x, Char& c) {
   c.dur[0] = x.idle_step; c.dur[1] = x.idle_step;
   c.voted[0] = c.voted[1] = false;
   c.clamped[0] = c.clamped[1] = false;
-  c.u = 0.0f; c.u_err = 0.0f; c.neutral_tau = 0.0f; c.support_prev = 0;
+  c.u = 0.0f; c.u_err = 0.0f; c.neutral_tau = 0.0f; c.support_prev = DS;
 }
 
 // --- the phase algebra (_algebra._combine_jnp, _planner.combine_slots) ----------------------------
@@ -306,7 +306,7 @@ void init_state(const Ctx& x, Char& c) {
 // _algebra._combine_jnp: FL if either is FL; else ERR if {a, b} = {RS, LS}; else max.
 inline int8_t _combine_jnp(int8_t a, int8_t b) {
   int8_t m = a > b ? a : b;
-  bool clash = static_cast<int8_t>(a * b) == 2;
+  bool clash = static_cast<int8_t>(a * b) == RS * LS;  // exactly {RS, LS} (the codes' arithmetic, as JAX)
   int8_t out = clash ? static_cast<int8_t>(ERR) : m;
   return (a == FL || b == FL) ? static_cast<int8_t>(FL) : out;
 }
@@ -584,7 +584,7 @@ void plan_row(const Ctx& x, const Char& c, const Info& ci, const int32_t* prev_e
         best_score = score;
       }
     }
-    int8_t opposite = static_cast<int8_t>(3 - pc[best]);  // RS <-> LS
+    int8_t opposite = static_cast<int8_t>(RS + LS - pc[best]);  // RS <-> LS
     bool hold2[MAX_A];
     int8_t p2[MAX_A];
     for (int i = 0; i < A; ++i) {
@@ -1233,9 +1233,9 @@ bool needs_full_step(const Ctx& x, const Char& c, const Cmd& cmd, float rate_in)
 void _dead_frame(const Ctx& x, Out& o, const bool* dropped) {
   for (int i = 0; i < x.A; ++i) {
     o.clip[i] = -1; o.motion_time[i] = 0.0f; o.weight[i] = 0.0f; o.activation[i] = 0.0f;
-    o.phase[i] = 0; o.status[i] = 0; o.joined[i] = false; o.dropped[i] = dropped ? dropped[i] : false;
+    o.phase[i] = DS; o.status[i] = FREE; o.joined[i] = false; o.dropped[i] = dropped ? dropped[i] : false;
   }
-  o.neutral = 0.0f; o.neutral_time = 0.0f; o.support = 0; o.rate = 0.0f; o.footsteps = 0; o.pending = false;
+  o.neutral = 0.0f; o.neutral_time = 0.0f; o.support = DS; o.rate = 0.0f; o.footsteps = 0; o.pending = false;
   o.released = false; o.clamped = false; o.overflow = false; o.cut = false; o.stop_ignored = false;
   o.rate_clamped = false; o.boundaries = 0;
 }

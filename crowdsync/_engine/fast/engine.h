@@ -14,16 +14,14 @@
 
 #include <cstdint>
 
-namespace cs {
+// The codes and limits (MAX_A, MAX_K, MAX_CROSSINGS, AGE_MAX, the SlotStatus, PhaseCode,
+// Entry, Footstep and Anomaly enums, and CS_CONSTANTS, their list) are not written here:
+// the build generates codes.h from the Python codes (crowdsync/_engine/codes.py,
+// algebra.Phase, state.py, fast/__init__.py's codes_header()) into its work folder, and
+// the loader checks the library's cs_constants() against Python before using it.
+#include "codes.h"
 
-constexpr int MAX_A = 16;  // action slots at most (scratch arrays are sized by these)
-constexpr int MAX_K = 16;  // window rows at most (window + 1)
-constexpr int MAX_CROSSINGS = 8;  // step boundaries crossed in one frame at most (_state.py)
-constexpr int32_t AGE_MAX = 1 << 30;
-enum SlotStatus : int8_t { FREE = 0, PENDING = 1, ACTIVE = 2, STOPPING = 3, LEAVING = 4 };
-enum PhaseCode : int8_t { DS = 0, RS = 1, LS = 2, FL = 3, ERR = 4 };
-enum Entry : int8_t { ENTRY_FIRST = 0, ENTRY_BEST = 1, ENTRY_SAME = 2 };
-enum Footstep : int8_t { LEFT_LANDED = 1, LEFT_LIFTED = 2, RIGHT_LANDED = 4, RIGHT_LIFTED = 8 };
+namespace cs {
 
 // X(name, C type, per-character shape) in the order the Python side passes the buffers
 // (crowdsync/_engine/fast/__init__.py checks it against cs_layout() at load).

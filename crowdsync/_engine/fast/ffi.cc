@@ -137,6 +137,20 @@ extern "C" {
 
 const char* cs_layout() { return kLayout; }
 
+// The codes and limits this library was compiled with, "NAME=value;..." (CS_CONSTANTS of
+// the generated codes.h, each value read from the compiled symbol): the loader compares
+// them with the Python codes and refuses a library whose values differ.
+const char* cs_constants() {
+  static const std::string text = [] {
+    std::string t;
+#define CS_CONSTANT_TEXT(name, symbol) t += std::string(name) + "=" + std::to_string(static_cast<long long>(symbol)) + ";";
+    CS_CONSTANTS(CS_CONSTANT_TEXT)
+#undef CS_CONSTANT_TEXT
+    return t;
+  }();
+  return text.c_str();
+}
+
 // The same frame on plain pointers (ctypes): ``dims`` = N, A, K, C, L; the state is
 // stepped in place in ``out`` (``out[i] == in[i]`` for the state fields).
 int cs_frame_ptrs(void* const* in, void* const* out, const int64_t* dims) {
