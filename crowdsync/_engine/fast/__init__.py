@@ -200,9 +200,9 @@ def source_folder() -> pathlib.Path:
     return pathlib.Path(other).resolve() if other else _HERE
 
 
-def _key(cxx: str, src: pathlib.Path) -> str:
+def _key(cxx: str, src: pathlib.Path, sources=SOURCES) -> str:
     h = hashlib.sha256()
-    for name in SOURCES:
+    for name in sources:
         h.update((src / name).read_bytes())
     h.update(codes_header().encode())
     h.update(" ".join(flags()).encode())
@@ -239,16 +239,23 @@ def build(force: bool = False) -> pathlib.Path:
     if path.exists() and not force:
         return path
     folder.mkdir(parents=True, exist_ok=True)
+    # ffi.cc (with XLA's headers, the slow one) does not read engine.cc: its object is kept
+    # and reused while ffi.cc, engine.h and the codes are the same (an engine.cc edit then
+    # recompiles engine.cc alone).
+    ffi_obj = folder / f"crowdsync_ffi_{_key(cxx, src, ('engine.h', 'ffi.cc'))}.o"
     with tempfile.TemporaryDirectory(dir=folder) as work:
         pathlib.Path(work, "codes.h").write_text(codes_header())
-        # The two sources compile in parallel (ffi.cc, with XLA's headers, is the slower).
-        objs = [os.path.join(work, f"{name}.o") for name in ("engine", "ffi")]
+        # The two sources compile in parallel.
+        objs = [os.path.join(work, "engine.o"), str(ffi_obj) if ffi_obj.exists() else os.path.join(work, "ffi.o")]
         fl = flags()
         jobs = [subprocess.Popen([cxx, *fl[:-1], "-c", "-I", work, "-I", str(src), "-I", jax.ffi.include_dir(),
                                   str(src / f"{name}.cc"), "-o", obj],
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                for name, obj in zip(("engine", "ffi"), objs)]
+                for name, obj in zip(("engine", "ffi"), objs) if obj.startswith(work)]
         results = [(job.args, *job.communicate(), job.returncode) for job in jobs]
+        if objs[1].startswith(work) and all(r[-1] == 0 for r in results):
+            shutil.copy(objs[1], objs[1] + ".keep")
+            os.replace(objs[1] + ".keep", ffi_obj)
         tmp = os.path.join(work, "crowdsync_fast.so")
         link = subprocess.run([cxx, *fl, *objs, "-o", tmp], capture_output=True, text=True)
         results.append((link.args, link.stdout, link.stderr, link.returncode))

@@ -1,0 +1,174 @@
+"""Mutation check of the compiled CPU frame: do the tests notice a one-line bug in engine.cc?
+
+Each mutant is one line of ``crowdsync/_engine/fast/engine.cc`` changed (a tie-break, a
+leave check, a clamp, a sign, a flag, an off-by-one). For each, this script copies the C++
+sources to a temporary folder, applies the change, and runs the guard tests in a fresh
+process with ``CROWDSYNC_FAST_SOURCES`` pointing the build at the copy and
+``CROWDSYNC_REQUIRE_FAST=1`` (a mutant that does not build fails loudly instead of
+skipping). A mutant is *killed* when a guard test fails; the first failing test is
+reported. The mutant libraries are built into a temporary cache folder (JAX's compile
+cache is kept, so the XLA engine is not recompiled per mutant).
+
+Usage (from the checkout; each mutant costs a C++ build and the guard tests up to their
+first failure)::
+
+    python tests/mutants.py                 # every mutant, the default guard
+    python tests/mutants.py --list          # the mutants, numbered
+    python tests/mutants.py --only 3,7      # some of them
+    python tests/mutants.py --tests "tests/test_fast.py tests/test_oracle.py"
+
+This is not a test module (pytest does not collect it): it is the tool that showed the
+tests kill every mutant below; each mutant the first guard missed got a test of its own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import pathlib
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+SOURCES = ROOT / "crowdsync" / "_engine" / "fast"
+FILES = ("engine.h", "engine.cc", "ffi.cc")
+GUARD = ("tests/test_oracle.py::test_fast_path_matches_reference_over_parameters",
+         "tests/test_fast_params.py", "tests/test_fast_engine.py", "tests/test_fast.py")
+
+
+@dataclasses.dataclass(frozen=True)
+class Mutant:
+    what: str  # what the bug is
+    old: str  # the text of the line changed (must occur once in engine.cc)
+    new: str
+
+
+MUTANTS = (
+    Mutant("rule 2's foot candidate: last maximum instead of the first (tie-break)",
+           "return v > best || (isnan_(v) && !isnan_(best));", "return v >= best || (isnan_(v) && !isnan_(best));"),
+    Mutant("leave pass: row 1's compatibility not checked",
+           "bool ok = combine_slots(A, ph0, keep0) != ERR && combine_slots(A, ph1, keep1) != ERR;",
+           "bool ok = combine_slots(A, ph0, keep0) != ERR;"),
+    Mutant("min_step ignored (the clamped flag still set)",
+           "  dur = fmax_(dur, x.min_step);", "  dur = fmax_(dur, 0.0f);"),
+    Mutant("planning after a leave starts one row late (window off by one)",
+           "  for (int j = 2; j < K; ++j) {", "  for (int j = 3; j < K; ++j) {"),
+    Mutant("a bad rate clamped to 100 instead of 1000 (wrong clamp)",
+           "clip_(rate, 1e-3f, 1e3f)", "clip_(rate, 1e-3f, 1e2f)"),
+    Mutant("a stop's fade-out slope positive (sign)",
+           "c.slope[i] = instant ? 0.0f : -1.0f / safe_fo;", "c.slope[i] = instant ? 0.0f : 1.0f / safe_fo;"),
+    Mutant("the boundary's cut flag lost (missed flag)", "  fl.cut = cut;", "  fl.cut = false;"),
+    Mutant("max_start_delay: one retry more than asked (off by one)",
+           "(rd >= x.max_start_delay);", "(rd > x.max_start_delay);"),
+    Mutant("join_vote ignored at a boundary's joins",
+           "bool redo = (!c.voted[0] || idle || x.join_vote) && any_joined;",
+           "bool redo = (!c.voted[0] || idle) && any_joined;"),
+    Mutant("a step without a vote lasts the default 0.25 s, not idle_step",
+           "return *voted ? vd / safe : idle_step;", "return *voted ? vd / safe : 0.25f;"),
+    Mutant("tension ignored in the cardinal tangents",
+           "float m = (1.0f - tension) * _safe_div(dy, span, span > 0.0f);",
+           "float m = _safe_div(dy, span, span > 0.0f);"),
+    Mutant("a right foot lifting reported as landing (footstep bit)",
+           "(pr && !nr ? RIGHT_LIFTED : 0));", "(pr && !nr ? RIGHT_LANDED : 0));"),
+    Mutant("rule 3's priority order: ties to the higher slot",
+           "auto lt = [&](int a, int b) { return key[a] < key[b] || (isnan_(key[b]) && !isnan_(key[a])); };",
+           "auto lt = [&](int a, int b) { return key[a] <= key[b] || (isnan_(key[b]) && !isnan_(key[a])); };"),
+    Mutant("the quiet step taken when a boundary falls exactly at the frame's end",
+           "return has_cmd || (c.dur[0] - c.u <= left);", "return has_cmd || (c.dur[0] - c.u < left);"),
+    Mutant("evaluate reads u past the step's end (no clamp)",
+           "float u = fmin_(c.u, c.dur[0]);", "float u = c.u;"),
+    Mutant("one boundary fewer per frame before overflow",
+           "while (cut || (count < MAX_CROSSINGS && c.dur[0] - c.u <= left)) {",
+           "while (cut || (count < MAX_CROSSINGS - 1 && c.dur[0] - c.u <= left)) {"),
+    Mutant("entry 'same': ties to the largest element",
+           "    if (score > best_score) {", "    if (score >= best_score) {"),
+    Mutant("rule 3's released flag lost", "rel_out[i] = released[i] && part[i];", "rel_out[i] = false;"),
+    Mutant("a stop's fade of 0 taken as 'the action's own'",
+           "float fo = cmd.stop_fade[i] >= 0.0f ? cmd.stop_fade[i] : c.fade_out[i];",
+           "float fo = cmd.stop_fade[i] > 0.0f ? cmd.stop_fade[i] : c.fade_out[i];"),
+    Mutant("the pending queue: the youngest first",
+           "while (j > 0 && c.age[i] > c.age[order[j - 1]]) {", "while (j > 0 && c.age[i] < c.age[order[j - 1]]) {"),
+    Mutant("the rate_clamped flag lost", "  o.rate_clamped = rate_bad;", "  o.rate_clamped = false;"),
+    Mutant("a despawn drops the active slots instead of the pending ones",
+           "for (int i = 0; i < d.A; ++i) dropped[i] = c.status[i] == PENDING;",
+           "for (int i = 0; i < d.A; ++i) dropped[i] = c.status[i] == ACTIVE;"),
+    Mutant("the cycle wrap: a time equal to the cycle's length not wrapped",
+           "float t = neg ? tau + safe : (tau >= safe ? tau - safe : tau);",
+           "float t = neg ? tau + safe : (tau > safe ? tau - safe : tau);"),
+    Mutant("a step at exactly min_step reported clamped",
+           "bool clamped = dur < x.min_step;", "bool clamped = dur <= x.min_step;"),
+)
+
+
+def line_of(text: str, old: str) -> int:
+    n = text.count(old)
+    if n != 1:
+        raise SystemExit(f"mutant text found {n} times in engine.cc (must be once): {old!r}")
+    return text[:text.index(old)].count("\n") + 1
+
+
+def run(mutant: Mutant, tests: list[str], work: pathlib.Path, timeout: float) -> tuple[str, str, float]:
+    """``(verdict, detail, seconds)``: killed / survived / build failed / timeout."""
+    src = work / "src"
+    shutil.rmtree(src, ignore_errors=True)
+    src.mkdir(parents=True)
+    for name in FILES:
+        shutil.copy(SOURCES / name, src / name)
+    text = (src / "engine.cc").read_text()
+    (src / "engine.cc").write_text(text.replace(mutant.old, mutant.new))
+    env = dict(os.environ, CROWDSYNC_FAST_SOURCES=str(src), CROWDSYNC_REQUIRE_FAST="1",
+               XDG_CACHE_HOME=str(work / "cache"), PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    import jax  # noqa: F401  (the compile cache folder, kept across mutants)
+    from crowdsync import _xla
+    env.setdefault("JAX_COMPILATION_CACHE_DIR", str(_xla.cache_folder()))
+    t0 = time.perf_counter()
+    try:
+        done = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-rf", "-p", "no:cacheprovider", *tests],
+                              env=env, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return "timeout", "", time.perf_counter() - t0
+    seconds = time.perf_counter() - t0
+    out = done.stdout + done.stderr
+    if "BuildError" in out and "CROWDSYNC_REQUIRE_FAST" in out:
+        return "build failed", out[-600:], seconds
+    if done.returncode == 0:
+        return "survived", "", seconds
+    failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", out, re.M)
+    return "killed", failed[0] if failed else out[-300:], seconds
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    ap.add_argument("--only", default="", help="comma-separated mutant numbers (default: all)")
+    ap.add_argument("--tests", default=" ".join(GUARD), help="the guard: pytest node ids, space-separated")
+    ap.add_argument("--timeout", type=float, default=3600.0, help="seconds per mutant")
+    args = ap.parse_args()
+    text = (SOURCES / "engine.cc").read_text()
+    picked = [int(k) for k in args.only.split(",") if k] or list(range(1, len(MUTANTS) + 1))
+    for k in picked:
+        m = MUTANTS[k - 1]
+        line = line_of(text, m.old)
+        if args.list:
+            print(f"{k:2d}  engine.cc:{line:<5d} {m.what}\n      - {m.old.strip()}\n      + {m.new.strip()}")
+    if args.list:
+        return 0
+    killed = 0
+    with tempfile.TemporaryDirectory(prefix="crowdsync_mutants_") as tmp:
+        for k in picked:
+            m = MUTANTS[k - 1]
+            verdict, detail, seconds = run(m, args.tests.split(), pathlib.Path(tmp), args.timeout)
+            killed += verdict == "killed"
+            print(f"{k:2d}  engine.cc:{line_of(text, m.old):<5d} {verdict:12s} {seconds:6.0f} s  {m.what}"
+                  f"{'  <- ' + detail.strip() if detail else ''}", flush=True)
+    print(f"{killed} of {len(picked)} mutants killed")
+    return 0 if killed == len(picked) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
