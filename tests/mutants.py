@@ -37,8 +37,14 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SOURCES = ROOT / "crowdsync" / "_engine" / "fast"
 FILES = ("engine.h", "engine.cc", "ffi.cc")
-GUARD = ("tests/test_oracle.py::test_fast_path_matches_reference_over_parameters",
-         "tests/test_fast_params.py", "tests/test_fast_engine.py", "tests/test_fast.py")
+# The guard, cheapest killers first (pytest -x stops at the first failure): the targeted
+# tests, then the C++-only sweep against the reference, then the bit-for-bit comparisons
+# with the XLA engine (which compile it once per shape, from JAX's cache when warm).
+GUARD = ("tests/test_oracle.py::test_rule_2_ties_go_to_the_lower_slot",
+         "tests/test_oracle.py::test_a_leaver_stays_while_its_flight_keeps_row_1_compatible",
+         "tests/test_fast_params.py::test_bad_rates_inside_jit_are_clamped_alike",
+         "tests/test_oracle.py::test_fast_path_matches_reference_over_parameters",
+         "tests/test_fast_engine.py", "tests/test_fast_params.py", "tests/test_fast.py")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,7 +140,7 @@ def run(mutant: Mutant, tests: list[str], work: pathlib.Path, timeout: float) ->
         return "timeout", "", time.perf_counter() - t0
     seconds = time.perf_counter() - t0
     out = done.stdout + done.stderr
-    if "BuildError" in out and "CROWDSYNC_REQUIRE_FAST" in out:
+    if "CROWDSYNC_REQUIRE_FAST=1, but the compiled CPU frame is not available" in out:
         return "build failed", out[-600:], seconds
     if done.returncode == 0:
         return "survived", "", seconds

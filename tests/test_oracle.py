@@ -18,7 +18,8 @@ of the run is such a tie, with no frame to show it). Everything discrete is comp
 
 import jax.numpy as jnp
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+import pytest
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from reference import ref_synchronize
 from strategies import libraries, schedules
@@ -53,9 +54,9 @@ def _as_dicts(sched):
     return out
 
 
-def tie_frames(boundaries, n_frames):
-    """Frames (reported at their end ``(f + 1) / FPS``) with a boundary within ``TIE`` of their end."""
-    ends = np.arange(1, n_frames + 1) / FPS
+def tie_frames(boundaries, n_frames, fps=FPS):
+    """Frames (reported at their end ``(f + 1) / fps``) with a boundary within ``TIE`` of their end."""
+    ends = np.arange(1, n_frames + 1) / fps
     b = np.asarray(boundaries, np.float64)
     if b.size == 0:
         return set()
@@ -63,17 +64,17 @@ def tie_frames(boundaries, n_frames):
     return {int(f) for f in np.flatnonzero(near < TIE)}
 
 
-def fast_frames(lib, sched, window, **kw):
+def fast_frames(lib, sched, window, slots=4, fps=FPS, **kw):
     """The schedule's frames on the compiled CPU frame (None where it is not available):
     the command arrays ``synchronize`` builds, played by ``Crowd(backend="cpu").run``."""
-    if not F.available():
+    if not F.available():  # (raises BuildError under CROWDSYNC_REQUIRE_FAST=1)
         return None
-    crowd = cs.Crowd(lib, 1, slots=4, window=window, backend="cpu", **kw)
-    n_frames = int(np.ceil(DURATION * FPS - 1e-9))
+    crowd = cs.Crowd(lib, 1, slots=slots, window=window, backend="cpu", **kw)
+    n_frames = int(np.ceil(DURATION * fps - 1e-9))
     cmds = [T._coerce(c, i) for i, c in enumerate(sched)]
-    arrays, _, _ = T._command_arrays(lib, cmds, crowd.config.slots, FPS, DURATION, n_frames)
+    arrays, _, _ = T._command_arrays(lib, cmds, crowd.config.slots, fps, DURATION, n_frames)
     batch = S.Commands(**{k: jnp.asarray(v[:, None]) for k, v in arrays.items()})
-    _, fr = crowd.run(crowd.init(), batch, dt=1.0 / FPS)
+    _, fr = crowd.run(crowd.init(), batch, dt=1.0 / fps)
     return {k: np.asarray(getattr(fr, k))[:, 0] for k in ("support", "clip", "motion_time", "weight")}
 
 
@@ -190,6 +191,48 @@ def test_boundary_ties_are_rare():
 
 
 def test_engine_matches_reference_on_busy_walk_run_schedule():
+    lib, sched = _busy_walk_run()
+    assert compare(lib, sched, 5) == ([], [])
+
+
+# The compiled CPU frame alone against the reference, over the parameters the test above
+# holds at their defaults: slots 1-16, window 2-9, the frame rate (dt), idle_step,
+# min_step, tension, max_start_delay and join_vote. The C++ compiles nothing per shape (a
+# new slot count or window only re-traces the small scan around the custom call), so this
+# sweeps shapes the XLA comparisons cannot afford. Frame rates avoid the schedules' round
+# times as FPS does (30.7, 61.3 and 13.3 fps: frame ends at least 1e-4 s from the 0.05 s grid).
+PARAMETERS = dict(
+    slots=st.sampled_from([1, 2, 3, 4, 16]), window=st.integers(2, 9), fps=st.sampled_from([FPS, 61.3, 13.3]),
+    idle_step=st.sampled_from([0.25, 0.1, 0.6]), min_step=st.sampled_from([0.02, 0.001, 0.12, 0.35]),
+    tension=st.sampled_from([0.0, 0.5, 0.9]), max_start_delay=st.sampled_from([16, None, 0, 1, 3]),
+    join_vote=st.booleans())
+
+
+@settings(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(data=st.data(), **PARAMETERS)
+@example(data=None, slots=4, window=5, fps=FPS, idle_step=0.25, min_step=0.35, tension=0.0, max_start_delay=16,
+         join_vote=False)
+def test_fast_path_matches_reference_over_parameters(data, slots, window, fps, idle_step, min_step, tension,
+                                                     max_start_delay, join_vote):
+    if not F.available():  # (raises BuildError under CROWDSYNC_REQUIRE_FAST=1)
+        pytest.skip(f"the compiled CPU frame is not available: {F.reason()}")
+    if data is None:  # min_step above every element: each step is clamped (the walk/run schedule)
+        lib, sched = _busy_walk_run()
+    else:
+        lib = data.draw(libraries())
+        sched = data.draw(schedules(lib, slots=slots))
+    kw = dict(idle_step=idle_step, min_step=min_step, tension=tension, max_start_delay=max_start_delay,
+              join_vote=join_vote)
+    ref = ref_synchronize(list(lib.clips), _as_dicts(sched), duration=DURATION, fps=fps, window=window,
+                          slots=slots, **kw)
+    fast = fast_frames(lib, sched, window, slots=slots, fps=fps, **kw)
+    starts = np.asarray([r["t_real"] for r in ref.steps])
+    ties = tie_frames(starts[1:], fast["support"].shape[0], fps)
+    problems, _ = frame_problems(lib, ref.arrays(), fast, ties)
+    assert not problems, f"{problems[:3]}\n{lib!r}\n{sched}\nslots={slots} window={window} fps={fps} {kw}"
+
+
+def _busy_walk_run():
     walk = cs.make_clip("walk", ["RS", "DS", "LS", "DS"], [0.41, 0.13, 0.43, 0.12], cyclic=True)
     run = cs.make_clip("run", ["LS", "FL", "RS", "FL"], [0.26, 0.09, 0.24, 0.11], cyclic=True)
     jump = cs.make_clip("jump", ["DS", "FL", "DS"], [0.31, 0.37, 0.29], cyclic=False)
@@ -200,4 +243,51 @@ def test_engine_matches_reference_on_busy_walk_run_schedule():
              cs.Start(1.3, 2, 4, priority=3.0, fade_in=0.1, fade_out=0.2), cs.Stop(1.9, 2),
              cs.Start(2.2, 3, 3, priority=4.0, fade_out=0.1), cs.Stop(3.0, 1, fade_out=0.5),
              cs.Start(3.3, 2, 2, priority=1.5, entry="best"), cs.Stop(4.2, 0)]
-    assert compare(lib, sched, 5) == ([], [])
+    return lib, sched
+
+
+def _fast_against_reference(lib, sched, window=5, **kw):
+    """The compiled CPU frame's frames against the reference's (support, clips, times, weights)."""
+    if not F.available():  # (raises BuildError under CROWDSYNC_REQUIRE_FAST=1)
+        pytest.skip(f"the compiled CPU frame is not available: {F.reason()}")
+    ref = ref_synchronize(list(lib.clips), _as_dicts(sched), duration=DURATION, fps=FPS, window=window, **kw)
+    fast = fast_frames(lib, sched, window, **kw)
+    ties = tie_frames(np.asarray([r["t_real"] for r in ref.steps])[1:], fast["support"].shape[0])
+    return frame_problems(lib, ref.arrays(), fast, ties)[0], ref
+
+
+def test_rule_2_ties_go_to_the_lower_slot():
+    # Two walks of equal priority, cycles of 4 and 3 elements: their feet drift apart and
+    # rule 1 fails again and again; rule 2's constraint is the first slot's foot (the
+    # first maximum), so the second slot holds.
+    walk4 = cs.make_clip("walk4", ["RS", "DS", "LS", "DS"], [0.3, 0.1, 0.3, 0.1], cyclic=True)
+    walk3 = cs.make_clip("walk3", ["LS", "DS", "RS"], [0.25, 0.1, 0.25], cyclic=True)
+    lib = cs.ClipLibrary([cs.make_clip("idle", ["DS"], [1.0], cyclic=True), walk4, walk3],
+                         capacity=6, max_length=12, neutral="idle")
+    sched = [cs.Start(0.0, 0, 1, priority=1.0, fade_in=0.0), cs.Start(0.2, 1, 2, priority=1.0, fade_in=0.0)]
+    problems, ref = _fast_against_reference(lib, sched)
+    assert not problems, problems[:3]
+    held = np.asarray(ref.arrays()["steps.held"], bool)
+    assert held[:, 1].any(), "rule 2 never held the second slot"
+    assert compare(lib, sched, 5)[0] == []
+
+
+def test_a_leaver_stays_while_its_flight_keeps_row_1_compatible():
+    # A flight (FL absorbs RS + LS) holds two walks in opposite phase together: every
+    # other row is RS + LS. Stopped, the flight becomes leaving; it leaves rows 0 and 1
+    # only once both stay compatible without it (row 0 alone is not enough), while the
+    # rows planned after it resynchronize the walks (rule 2 holds one).
+    fly = cs.make_clip("fly", ["FL"], [0.5], cyclic=True)
+    walk = cs.make_clip("walk", ["RS", "DS", "LS", "DS"], [0.3, 0.1, 0.3, 0.1], cyclic=True)
+    klaw = cs.make_clip("klaw", ["LS", "DS", "RS", "DS"], [0.3, 0.1, 0.3, 0.1], cyclic=True)
+    lib = cs.ClipLibrary([cs.make_clip("idle", ["DS"], [1.0], cyclic=True), fly, walk, klaw],
+                         capacity=6, max_length=12, neutral="idle")
+    for stop in (1.5, 1.7, 2.0, 2.3):
+        sched = [cs.Start(0.0, 0, 1, priority=3.0, fade_in=0.0),
+                 cs.Start(0.1, 1, 2, priority=1.0, fade_in=0.0, entry="first"),
+                 cs.Start(0.1, 2, 3, priority=2.0, fade_in=0.0, entry="first"), cs.Stop(stop, 0, fade_out=0.0)]
+        problems, ref = _fast_against_reference(lib, sched)
+        assert not problems, (stop, problems[:3])
+        support = np.asarray(ref.arrays()["frames.support"])
+        assert (support[:40] == int(cs.Phase.FL)).all() and (support[-20:] != int(cs.Phase.FL)).any()
+        assert not (support == int(cs.Phase.ERR)).any()
