@@ -44,7 +44,8 @@ GUARD = ("tests/test_oracle.py::test_rule_2_ties_go_to_the_lower_slot",
          "tests/test_oracle.py::test_a_leaver_stays_while_its_flight_keeps_row_1_compatible",
          "tests/test_fast_params.py::test_bad_rates_inside_jit_are_clamped_alike",
          "tests/test_oracle.py::test_fast_path_matches_reference_over_parameters",
-         "tests/test_fast_engine.py", "tests/test_fast_params.py", "tests/test_fast.py")
+         "tests/test_fast_engine.py", "tests/test_fast_params.py::test_fast_frame_is_the_xla_engine_over_parameters",
+         "tests/test_fast.py")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,19 +134,19 @@ def run(mutant: Mutant, tests: list[str], work: pathlib.Path, timeout: float) ->
     from crowdsync import _xla
     env.setdefault("JAX_COMPILATION_CACHE_DIR", str(_xla.cache_folder()))
     t0 = time.perf_counter()
-    try:
-        done = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-rf", "-p", "no:cacheprovider", *tests],
-                              env=env, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
-    except subprocess.TimeoutExpired:
-        return "timeout", "", time.perf_counter() - t0
-    seconds = time.perf_counter() - t0
-    out = done.stdout + done.stderr
-    if "CROWDSYNC_REQUIRE_FAST=1, but the compiled CPU frame is not available" in out:
-        return "build failed", out[-600:], seconds
-    if done.returncode == 0:
-        return "survived", "", seconds
-    failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", out, re.M)
-    return "killed", failed[0] if failed else out[-300:], seconds
+    for test in tests:  # one process each, in the guard's order, up to the first failure
+        try:
+            done = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-rfE", "-p", "no:cacheprovider", test],
+                                  env=env, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return "timeout", test, time.perf_counter() - t0
+        out = done.stdout + done.stderr
+        if "CROWDSYNC_REQUIRE_FAST=1, but the compiled CPU frame is not available" in out:
+            return "build failed", out[-600:], time.perf_counter() - t0
+        if done.returncode != 0:
+            failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", out, re.M)
+            return "killed", failed[0] if failed else f"{test}: {out[-300:]}", time.perf_counter() - t0
+    return "survived", "", time.perf_counter() - t0
 
 
 def main() -> int:

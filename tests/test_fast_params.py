@@ -50,7 +50,8 @@ def libraries(draw):
 
 PARAMETERS = dict(
     dt=st.sampled_from([1 / 60, 1 / 24, 1 / 144, 0.1]), idle_step=st.sampled_from([0.25, 0.1, 0.6]),
-    min_step=st.sampled_from([0.02, 0.001, 0.1, 0.3]),  # 0.1: steps of exactly min_step (not clamped) tension=st.sampled_from([0.0, 0.5, 0.9]),
+    min_step=st.sampled_from([0.02, 0.001, 0.1, 0.3]),  # 0.1: steps of exactly min_step (not clamped)
+    tension=st.sampled_from([0.0, 0.5, 0.9]),
     max_start_delay=st.sampled_from([16, None, 0, 1, 3]), join_vote=st.booleans())
 
 
