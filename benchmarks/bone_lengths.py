@@ -193,7 +193,10 @@ def main(argv=None):
     ap.add_argument("--mocap", type=pathlib.Path, default=FS.DEFAULT_MOCAP)
     ap.add_argument("--out", type=pathlib.Path, default=HERE / "out")
     ap.add_argument("--skip-mocap", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="the built-in walk -> run only (--skip-mocap)")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.skip_mocap = True
     t0 = time.time()
     res = dict(machine=machine(), builtin=builtin_suite())
     show("builtin walk -> run (8 request times, crowdsync timing):", res["builtin"])

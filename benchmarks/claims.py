@@ -114,9 +114,13 @@ def hlo_collectives(n: int = 256, slots: int = 4) -> dict:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--state", action="store_true", help="state sizes only")
+    ap.add_argument("--quick", action="store_true",
+                    help="state sizes only (--state; tests/test_sharding.py holds the sharded step)")
     ap.add_argument("-N", type=int, default=256, help="characters in the HLO part (even)")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.quick:
+        args.state = True
     if args.worker:
         print("RESULT " + json.dumps(hlo_collectives(args.N)))
         return 0

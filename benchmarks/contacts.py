@@ -59,8 +59,11 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--lr", type=float, default=0.05, help="Adam learning rate")
     ap.add_argument("--sharpness", type=float, default=10.0)
+    ap.add_argument("--quick", action="store_true", help="5 Adam steps, no extra clips")
     ap.add_argument("--out", type=pathlib.Path, default=HERE / "out" / "contacts.json")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.steps, args.extra = 5, []
 
     names = list(dict.fromkeys(args.train + args.held_out + args.extra))
     motions, labels = {}, {}

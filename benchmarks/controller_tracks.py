@@ -214,8 +214,6 @@ def living(args) -> dict:
     feet = cs.motion.builtin_motions()["walk"].feet
     norm = anim["library"].clips[0].poses
     legs = cs.pose.make_leg_joints(norm.feet, norm.parents)
-    from crowdsync._cli.main import demo as D
-
     variants = {}
     for track_name, (tp, th) in (("smoothed", (smooth_p, head)), ("raw", (raw_p, head))):
         posed = {v: ex.pose_on_tracks(sub, (tp, th), ids, fps, naive=(v == "naive")) for v in ("sync", "naive")}
@@ -223,7 +221,7 @@ def living(args) -> dict:
                               ("max_drift 5 cm", cs.pose.ConstraintParams(max_drift=0.05 / float(ctl.scale[0])))):
             locks = cs.pose.compare_locks(posed["sync"], sub["support"], posed["naive"], legs, dt=1.0 / fps,
                                      scale=sub["scale"], feet=feet, params=prm)
-            table = D._constraint_table(locks)
+            table = cs.pose.lock_table(locks)
             con = locks["synchronized"]["lock"]["positions"]
             root = tp.transpose(1, 0, 2) + (con[:, :, 0] - posed["sync"][:, :, 0])[..., [0, 2]]
             d_follow = np.linalg.norm(root - tp.transpose(1, 0, 2), axis=-1)
@@ -250,7 +248,13 @@ def main(argv=None) -> int:
     p.add_argument("--inflow", type=float, default=30.0, help="--living: agents entering per second (default 30)")
     p.add_argument("--sample", type=int, default=24, help="--living: agents posed (default 24)")
     p.add_argument("--window", type=float, default=8.0, help="--living: seconds posed per agent (default 8)")
+    p.add_argument("--quick", action="store_true",
+                   help="20 agents for 4 s; --living: 4 agents/s for 12 s, 4 posed over 4 s")
     args = p.parse_args(argv)
+    if args.quick:
+        args.agents, args.seconds = 20, 4.0
+        if args.living:
+            args.inflow, args.seconds, args.sample, args.window = 4.0, 12.0, 4, 4.0
     try:
         import jupedsim  # noqa: F401
     except ImportError:

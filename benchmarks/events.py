@@ -86,7 +86,10 @@ def main(argv=None):
     ap.add_argument("--alloc-n", type=int, nargs="*", default=[100_000, 1_000_000],
                     help="also time writing a frame's outputs alone, fresh vs donated, at these N")
     ap.add_argument("--alloc-repeats", type=int, default=30)
+    ap.add_argument("--quick", action="store_true", help="N = 1000, 10 frames after 20, outputs timed at N = 1000 only")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.n, args.frames, args.warmup, args.alloc_n, args.alloc_repeats = 1000, 10, 20, [1000], 3
     n, a = args.n, args.slots
     lib = cs.builtin_library()
     total = args.warmup + args.frames

@@ -121,7 +121,10 @@ def main(argv=None):
     ap.add_argument("--warmup", type=int, default=30)
     ap.add_argument("--backend", default="auto", choices=("auto", "xla", "cpu"),
                     help="the crowd engine (Crowd(backend=)): auto runs the compiled CPU frame where it can")
+    ap.add_argument("--quick", action="store_true", help="N = 1000, one round of 5 frames after 10")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.N, args.frames, args.rounds, args.warmup = [1000], 5, 1, 10
     print(machine_line(), "| load", " ".join(f"{x:.2f}" for x in os.getloadavg()))
     for n in args.N:
         total = args.warmup + args.frames * args.rounds + 1

@@ -177,7 +177,10 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--refine", type=int, default=1)
     ap.add_argument("--no-stages", action="store_true", help="leave the stage table out")
+    ap.add_argument("--quick", action="store_true", help="N = 100, 3 repeats")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.n, args.repeats = [100], 3
     print(machine())
     lib = cs.builtin_library()
     rig = cs.pose.make_rig_library(lib)

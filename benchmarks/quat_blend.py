@@ -45,7 +45,10 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sets", type=int, default=20000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quick", action="store_true", help="200 sets per spread")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.sets = 200
     rng = np.random.default_rng(args.seed)
     f32 = {r: jax.jit(lambda q, w, r=r: Q.quat_blend(q, w, refine=r)) for r in (0, 1, 2)}
     print(f"{args.sets} sets per spread, K in 2..8; geodesic error in radians (max / p99)")

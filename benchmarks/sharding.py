@@ -19,7 +19,7 @@ Usage::
 
     python benchmarks/sharding.py                       # N = 100 000 and 1 000 000, A = 4
     python benchmarks/sharding.py -N 100000 -A 8 --frames 30
-    python benchmarks/sharding.py --quick               # N = 10 000, a few frames
+    python benchmarks/sharding.py --quick               # N = 1000, a few frames
 """
 
 from __future__ import annotations
@@ -98,7 +98,7 @@ def main(argv=None):
     ap.add_argument("-A", "--slots", type=int, default=4)
     ap.add_argument("--frames", type=int, default=30, help="timed frames")
     ap.add_argument("--warmup", type=int, default=60, help="untimed frames first (frame 0 compiles)")
-    ap.add_argument("--quick", action="store_true", help="N = 10 000, 10 frames after 20")
+    ap.add_argument("--quick", action="store_true", help="N = 1000, 10 frames after 20")
     ap.add_argument("--timeout", type=float, default=3600.0, help="seconds per subprocess")
     ap.add_argument("--out", default=str(HERE / "out" / "sharding.json"))
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -109,7 +109,7 @@ def main(argv=None):
         return 0
     ns = [int(x) for x in args.n.split(",") if x]
     if args.quick:
-        ns, args.frames, args.warmup = [10000], 10, 20
+        ns, args.frames, args.warmup = [1000], 10, 20
     sys.path.insert(0, str(HERE))
     from crowd_budget import machine
     print(f"machine: {machine()}")

@@ -417,7 +417,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=pathlib.Path, default=HERE / "out" / "soak.json")
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="32 characters for 20 s (tests/test_soak.py runs 300 s)")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.characters, args.seconds = 32, 20.0
     for name in ("characters", "chunk"):
         if getattr(args, name) < 1:
             ap.error(f"--{name}: {getattr(args, name)} must be >= 1")

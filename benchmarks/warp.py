@@ -236,8 +236,13 @@ def main(argv=None):
                     help="refine these timelines instead (.npz with times, taus, valid of shape [B, K])")
     ap.add_argument("--skip-step", action="store_true", help="only run the refinement part")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quick", action="store_true",
+                    help="N = 1000, 2 rounds of 3 calls; refinement of 64 timelines, 8 checked exactly, once")
     ap.add_argument("--out", type=pathlib.Path, default=HERE / "out" / "warp.json")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.n, args.rounds, args.calls = [1000], 2, 3
+        args.refine_timelines, args.refine_exact, args.refine_repeats = 64, 8, 1
 
     info = machine()
     print(f"machine: {info['cpu']}, {info['cores']} cores, jax {info['jax']} ({info['backend']})")

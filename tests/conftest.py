@@ -7,7 +7,28 @@ Profiles (property tests set no ``max_examples`` or ``derandomize`` of their own
 - ``explore``: random and long (1000 examples per test, or ``CROWDSYNC_EXPLORE_EXAMPLES``),
   to search for new failures before a change lands
   (``pytest tests/test_oracle.py --hypothesis-profile explore --hypothesis-show-statistics``).
-  Keep every failure it finds as an ``@example`` or an explicit test.
+  Keep every failure it finds as an ``@example`` or an explicit test. To run every
+  property test (marker ``property``, given here to each ``@given`` test) that way::
+
+      HYPOTHESIS_PROFILE=explore python -m pytest -m property
+      HYPOTHESIS_PROFILE=explore CROWDSYNC_EXPLORE_EXAMPLES=200 python -m pytest -m property tests/test_oracle.py
+
+Running the suite (pyproject.toml's ``[tool.pytest.ini_options]``):
+
+- ``python -m pytest`` is the whole suite, on two workers (pytest-xdist, ``-n 2``; ``-n 0``
+  runs in one process, for a debugger or ``-x``). ``--dist loadgroup``: each test module runs
+  on one worker (its module fixtures and compiled kernels built once), the slowest modules
+  first (:data:`SLOW_FIRST`) so that the two workers end together.
+- Marker ``heavy``: tests that need a large tool or package installed beside the Python
+  dependencies (Blender, Chromium, the Khronos glTF validator, JuPedSim, numba); each skips
+  with a message where its tool is missing. CI (``.ci/run``) installs those tools in the
+  background while it runs ``python -m pytest -m "not heavy"``, then runs
+  ``python -m pytest -m heavy``: the two lanes are the whole suite.
+- JAX's persistent compilation cache is one folder for the whole session, its workers and
+  the subprocesses the tests start (``JAX_COMPILATION_CACHE_DIR``, kept if already set;
+  else crowdsync's folder, ``$XDG_CACHE_HOME/crowdsync/jax``), and keeps every kernel that
+  took 0.1 s or more to compile: a kernel compiled by one test module is loaded by the next
+  one that needs it, on either worker, and by the next run.
 """
 
 import os
@@ -25,6 +46,41 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_numpy_dtype_promotion", "strict")
+
+
+def _compilation_cache() -> str:
+    """The session's compile-cache folder, set for this process and the subprocesses it starts."""
+    from crowdsync import _xla
+
+    folder = os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(_xla.cache_folder())
+    pathlib.Path(folder).mkdir(parents=True, exist_ok=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = folder
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                      float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+    return folder
+
+
+COMPILATION_CACHE = _compilation_cache()
+
+# Test modules that take a minute or more (mostly compiling crowd steps), started first.
+SLOW_FIRST = ("test_crowd", "test_synchronize", "test_state_storage", "test_fast_engine", "test_population",
+              "test_cli", "test_engine_paths", "test_fast_fallback", "test_fast", "test_rigpose", "test_readme",
+              "test_determinism", "test_benchmarks", "test_oracle", "test_notebooks", "test_sharding",
+              "test_constraints", "test_baselines")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Marks ``@given`` tests ``property``, gives each module its own ``xdist_group`` (unless a
+    test names one) and puts the :data:`SLOW_FIRST` modules first, in that order."""
+    for item in items:
+        if getattr(getattr(item, "obj", None), "is_hypothesis_test", False):
+            item.add_marker(pytest.mark.property)
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.path.stem))
+    rank = {name: k for k, name in enumerate(SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.stem, len(rank)))  # stable: collection order within
 
 MOCAP = pathlib.Path(os.environ.get("CROWDSYNC_MOCAP", pathlib.Path(__file__).resolve().parents[2] / "shared" / "mocap"))
 

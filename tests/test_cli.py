@@ -1,10 +1,11 @@
 """The ``crowdsync`` command line: demo report, phases, bench, help and one-line errors.
 
 The demo, phases and bench run as the user runs them, in a subprocess
-(``python -m crowdsync._cli.main``), with strict numerics and a JAX compilation cache private
-to the test session; help and usage errors run in-process.
+(``python -m crowdsync._cli.main``), with strict numerics and the test session's JAX
+compilation cache; help and usage errors run in-process.
 """
 
+import fcntl
 import html.parser
 import json
 import math
@@ -22,12 +23,8 @@ REPORT_FILES = ("index.html", "metrics.json", "timeline.png", "warp.png", "footp
 
 
 def _env(tmp_path_factory):
-    env = dict(os.environ)
-    cache = tmp_path_factory.getbasetemp() / "jax_cache"
-    cache.mkdir(exist_ok=True)
-    env.update(JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-               JAX_NUMPY_RANK_PROMOTION="raise", JAX_NUMPY_DTYPE_PROMOTION="strict")
-    return env
+    # (JAX_COMPILATION_CACHE_DIR: the session's cache, which tests/conftest.py sets.)
+    return dict(os.environ, JAX_NUMPY_RANK_PROMOTION="raise", JAX_NUMPY_DTYPE_PROMOTION="strict")
 
 
 def _run(args, env, timeout=900):
@@ -36,15 +33,21 @@ def _run(args, env, timeout=900):
 
 
 def demo_report(tmp_path_factory):
-    """``crowdsync demo --characters 50 --seconds 2`` once per session (shared by modules)."""
-    out = tmp_path_factory.getbasetemp() / "demo_report"
+    """``crowdsync demo --characters 50 --seconds 2`` once per session (shared by modules, and
+    by pytest-xdist's workers: the first to ask makes it while the other waits)."""
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        base = base.parent  # the run's folder, above each worker's own
+    out = base / "demo_report"
     done = out / "stdout.txt"
-    if not done.exists():
-        r = _run(["demo", "--characters", "50", "--seconds", "2", "--out", str(out), "--sample", "8",
-                  "--preview", "2", "--seed", "3"], _env(tmp_path_factory))
-        assert r.returncode == 0, r.stderr
-        done.write_text(r.stdout)
-        (out / "stderr.txt").write_text(r.stderr)
+    with open(base / "demo_report.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            r = _run(["demo", "--characters", "50", "--seconds", "2", "--out", str(out), "--sample", "8",
+                      "--preview", "2", "--seed", "3"], _env(tmp_path_factory))
+            assert r.returncode == 0, r.stderr
+            (out / "stderr.txt").write_text(r.stderr)
+            done.write_text(r.stdout)
     return out, done.read_text(), (out / "stderr.txt").read_text()
 
 

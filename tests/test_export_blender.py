@@ -72,8 +72,9 @@ def from_blender_z_up(p):
     return np.stack([p[..., 0], p[..., 2], -p[..., 1]], axis=-1)
 
 
-pytestmark = pytest.mark.skipif(shutil.which("blender") is None,
-                                reason="blender is not on PATH (Debian: apt-get install blender)")
+pytestmark = [pytest.mark.heavy,  # CI's heavy lane, once .ci/run has installed Blender
+              pytest.mark.skipif(shutil.which("blender") is None,
+                                 reason="blender is not on PATH (Debian: apt-get install blender)")]
 
 
 @pytest.fixture(scope="module")

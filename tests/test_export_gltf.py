@@ -91,6 +91,7 @@ validator.validateBytes(data, {maxIssues: 100}).then(r => console.log(JSON.strin
 """
 
 
+@pytest.mark.heavy  # the validator: CI's heavy lane, once .ci/run has installed it
 @pytest.mark.parametrize("suffix", [".glb", ".gltf"])
 def test_khronos_validator_finds_no_issue(tmp_path, crowd_pose, suffix):
     pkg, why = validator_script()
@@ -111,6 +112,7 @@ def test_khronos_validator_finds_no_issue(tmp_path, crowd_pose, suffix):
     assert info["animationCount"] == 1 and info["hasSkins"] and info["drawCallCount"] == 2
 
 
+@pytest.mark.heavy
 @pytest.mark.mocap
 def test_capture_skeleton_reads_back_and_validates(tmp_path, mocap_dir):
     """A CMU capture's skeleton (31 joints, End Sites as joints) through glTF."""

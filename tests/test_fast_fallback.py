@@ -27,7 +27,9 @@ SCRIPT = textwrap.dedent("""
 
 
 def _run(tmp_path, **env):
-    full = dict(os.environ, XDG_CACHE_HOME=str(tmp_path), CROWDSYNC_NO_CACHE="1", **env)
+    # XDG_CACHE_HOME: no compiled CPU frame built before; the XLA engine's kernels come from
+    # the session's JAX compilation cache (JAX_COMPILATION_CACHE_DIR, tests/conftest.py).
+    full = dict(os.environ, XDG_CACHE_HOME=str(tmp_path), **env)
     done = subprocess.run([sys.executable, "-c", SCRIPT], env=full, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     return done.stdout

@@ -15,6 +15,8 @@ import pytest
 jupedsim = pytest.importorskip(
     "jupedsim", reason="jupedsim is not installed: pip install --no-deps 'jupedsim<2' shapely deprecated")
 
+pytestmark = pytest.mark.heavy  # CI's heavy lane
+
 EXAMPLE = pathlib.Path(__file__).resolve().parents[1] / "examples" / "jupedsim_crowd.py"
 
 
@@ -26,13 +28,10 @@ def _numbers(obj, path="metrics"):
         yield path, obj
 
 
-def test_jupedsim_crowd_small(tmp_path, tmp_path_factory):
+def test_jupedsim_crowd_small(tmp_path):
     if int(jupedsim.__version__.split(".")[0]) >= 2:
         pytest.skip(f"the example needs jupedsim<2 (1.x API), found {jupedsim.__version__}")
-    env = dict(os.environ)
-    cache = tmp_path_factory.getbasetemp() / "jax_cache"
-    cache.mkdir(exist_ok=True)
-    env.update(JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    env = dict(os.environ)  # (with the session's JAX compilation cache: tests/conftest.py)
     out = tmp_path / "report"
     r = subprocess.run([sys.executable, str(EXAMPLE), "--agents", "24", "--seconds", "6", "--sample", "6",
                         "--out", str(out), "--quiet"], capture_output=True, text=True, env=env, timeout=900)

@@ -39,10 +39,7 @@ def test_saved_without_outputs_and_public_api_only(path):
 
 
 def _env(tmp_path_factory):
-    env = dict(os.environ)
-    cache = tmp_path_factory.getbasetemp() / "jax_cache"
-    cache.mkdir(exist_ok=True)
-    env.update(JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    env = dict(os.environ)  # (with the session's JAX compilation cache: tests/conftest.py)
     env.pop("MPLBACKEND", None)    # the kernel's inline backend captures the figures
     return env
 

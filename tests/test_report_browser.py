@@ -13,7 +13,8 @@ from test_cli import demo_report
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or (
     "/usr/bin/chromium" if pathlib.Path("/usr/bin/chromium").exists() else None)
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no chromium binary (apt-get install chromium)")
+pytestmark = [pytest.mark.heavy,  # CI's heavy lane, once .ci/run has installed Chromium
+              pytest.mark.skipif(CHROMIUM is None, reason="no chromium binary (apt-get install chromium)")]
 
 
 def _screenshot(page: pathlib.Path, tmp: pathlib.Path) -> np.ndarray:
