@@ -193,13 +193,14 @@ def main(argv=None):
     ap.add_argument("--mocap", type=pathlib.Path, default=FS.DEFAULT_MOCAP)
     ap.add_argument("--out", type=pathlib.Path, default=HERE / "out")
     ap.add_argument("--skip-mocap", action="store_true")
-    ap.add_argument("--quick", action="store_true", help="the built-in walk -> run only (--skip-mocap)")
+    ap.add_argument("--quick", action="store_true", help="the built-in walk -> run only, at 2 request times (--skip-mocap)")
     args = ap.parse_args(argv)
     if args.quick:
         args.skip_mocap = True
     t0 = time.time()
-    res = dict(machine=machine(), builtin=builtin_suite())
-    show("builtin walk -> run (8 request times, crowdsync timing):", res["builtin"])
+    k = 2 if args.quick else 8
+    res = dict(machine=machine(), builtin=builtin_suite(k))
+    show(f"builtin walk -> run ({k} request times, crowdsync timing):", res["builtin"])
     if not args.skip_mocap:
         res["mocap"] = mocap_suite(args.mocap, args.offsets)
         show(f"foot-skating transitions on mb2 (14 transitions x {args.offsets} request times x 4 methods):",

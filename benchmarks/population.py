@@ -45,6 +45,8 @@ import numpy as np  # noqa: E402
 from crowd_budget import DT, dense_commands, frame_events, make_traffic  # noqa: E402
 
 import crowdsync as cs  # noqa: E402
+from crowdsync._engine import crowd as _crowd  # noqa: E402
+from crowdsync._engine import population as _population  # noqa: E402
 from crowdsync._xla import machine_line  # noqa: E402
 
 
@@ -59,7 +61,7 @@ class Scenario:
             self.state = dataclasses.replace(self.state.unpack(), alive=None)
         self.churn = churn
         self.rng = np.random.default_rng(seed)
-        self.alive = np.ones(n, bool) if alive is None else cs._population.alive_mask(alive, n)
+        self.alive = np.ones(n, bool) if alive is None else _population.alive_mask(alive, n)
         self.times = []
         self.cmds = None
 
@@ -135,13 +137,13 @@ def main(argv=None):
             for s in sc:
                 s.prepare(f)
                 s.frame()
-        cache0 = cs._crowd._crowd_step._cache_size()
+        cache0 = _crowd._crowd_step._cache_size()
         for r in range(args.rounds):
             for s in sc:
                 for k in range(args.frames):
                     s.prepare(args.warmup + r * args.frames + k)
                     s.times.append(s.frame())
-        compiled = cs._crowd._crowd_step._cache_size() - cache0
+        compiled = _crowd._crowd_step._cache_size() - cache0
         ideal = {s.share: float(np.median(s.times)) for s in sc if s.name.startswith("only")}
         full = next(s for s in sc if s.name.startswith(("no population", "contiguous 100")))
         ideal[1.0] = float(np.median(full.times))

@@ -59,7 +59,9 @@ def _param(name):
 def _run(args, tmp_path, timeout=900):
     from conftest import MOCAP
 
-    env = dict(os.environ, CROWDSYNC_MOCAP=str(MOCAP))
+    # PYTHONPATH: this checkout's crowdsync, whatever the environment installed.
+    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
+    env = dict(os.environ, CROWDSYNC_MOCAP=str(MOCAP), PYTHONPATH=path)
     return subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT,
                           env=env)
 
