@@ -21,9 +21,9 @@ Running the suite (pyproject.toml's ``[tool.pytest.ini_options]``):
   first (:data:`SLOW_FIRST`) so that the two workers end together.
 - Marker ``heavy``: tests that need a large tool or package installed beside the Python
   dependencies (Blender, Chromium, the Khronos glTF validator, JuPedSim, numba); each skips
-  with a message where its tool is missing. CI (``.ci/run``) installs those tools in the
-  background while it runs ``python -m pytest -m "not heavy"``, then runs
-  ``python -m pytest -m heavy``: the two lanes are the whole suite.
+  with a message where its tool is missing. CI (``.ci/run``) installs Blender, Chromium and
+  the validator in the background while it runs ``python -m pytest -m "not heavy"``, then
+  runs ``python -m pytest -m heavy``: the two lanes are the whole suite.
 - JAX's persistent compilation cache is one folder for the whole session, its workers and
   the subprocesses the tests start (``JAX_COMPILATION_CACHE_DIR``, kept if already set;
   else crowdsync's folder, ``$XDG_CACHE_HOME/crowdsync/jax``), and keeps every kernel that
@@ -71,14 +71,24 @@ SLOW_FIRST = ("test_crowd", "test_synchronize", "test_state_storage", "test_fast
               "test_constraints", "test_baselines")
 
 
+# Modules that play the same compiled crowd steps run one after the other on one worker (the
+# first compiles, the next load from the cache), not side by side each compiling its own.
+SAME_WORKER = {
+    "test_oracle": "test_synchronize", "test_plot": "test_synchronize",   # the 6-clip library scans
+    "test_fast_engine": "test_fast",                                       # 24 characters, 96 frames
+    "test_soak": "test_determinism", "test_fuzz": "test_determinism",      # built-in library, 32 x 600
+}
+
+
 def pytest_collection_modifyitems(config, items):
-    """Marks ``@given`` tests ``property``, gives each module its own ``xdist_group`` (unless a
-    test names one) and puts the :data:`SLOW_FIRST` modules first, in that order."""
+    """Marks ``@given`` tests ``property``, gives each module its ``xdist_group`` (its own, or
+    :data:`SAME_WORKER`'s; unless a test names one) and puts the :data:`SLOW_FIRST` modules
+    first, in that order."""
     for item in items:
         if getattr(getattr(item, "obj", None), "is_hypothesis_test", False):
             item.add_marker(pytest.mark.property)
         if item.get_closest_marker("xdist_group") is None:
-            item.add_marker(pytest.mark.xdist_group(item.path.stem))
+            item.add_marker(pytest.mark.xdist_group(SAME_WORKER.get(item.path.stem, item.path.stem)))
     rank = {name: k for k, name in enumerate(SLOW_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.stem, len(rank)))  # stable: collection order within
 

@@ -16,7 +16,7 @@ import pathlib
 import jax
 import numpy as np
 import pytest
-from test_fast import play
+from test_fast import CAPACITY, MAX_LEN, play
 
 import crowdsync as cs
 from crowdsync._engine import fast as F
@@ -26,12 +26,14 @@ pytestmark = pytest.mark.skipif(not F.available(), reason=f"the compiled CPU fra
 
 
 def _library():
+    # test_fast.py's library shapes (and crowd and frame counts): the 24-character runs here
+    # play the Crowd.run scans that test_fast.py compiled.
     return cs.ClipLibrary([cs.make_clip("idle", ["DS"], [1.0], cyclic=True),
                            cs.make_clip("walk", ["RS", "DS", "LS", "DS"], [0.3, 0.1, 0.3, 0.1], cyclic=True),
                            cs.make_clip("hop", ["LS", "FL", "LS"], [0.2, 0.1, 0.2], cyclic=False),
                            cs.make_clip("run", ["RS", "FL", "LS", "FL"], [0.2, 0.1, 0.2, 0.1], cyclic=True),
                            cs.make_clip("wave", ["DS", "RS"], [0.4, 0.03], cyclic=False)],
-                          capacity=8, max_length=4, neutral="idle")
+                          capacity=CAPACITY, max_length=MAX_LEN, neutral="idle")
 
 
 def _identical(got, want, where: str):

@@ -21,7 +21,8 @@ def timeline():
     hop = cs.make_clip("hop", ["FL", "LS"], [0.25, 0.25], cyclic=True)
     idle = cs.make_clip("idle", ["DS"], [1.0], cyclic=True)
     jump = cs.make_clip("jump", ["DS", "FL", "DS"], [0.3, 0.4, 0.3], cyclic=False)
-    lib = cs.ClipLibrary([idle, walk, hop, jump], neutral="idle", capacity=6, max_length=6)
+    # (the property tests' library shapes, tests/strategies.py: test_synchronize.py compiled this scan)
+    lib = cs.ClipLibrary([idle, walk, hop, jump], neutral="idle", capacity=6, max_length=12)
     sched = [cs.Start(0.0, 0, "walk", priority=1.0, fade_in=0.0),
              cs.Start(0.55, 1, "hop", priority=2.0, fade_in=0.0),
              cs.Start(1.3, 2, "jump", priority=3.0, fade_in=0.1),

@@ -10,7 +10,7 @@ from checks import check_timeline
 from compiles import no_compiles
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from strategies import libraries, schedules
+from strategies import CAPACITY, MAX_LEN, libraries, schedules
 from test_oracle import compare
 
 import crowdsync as cs
@@ -19,11 +19,18 @@ from crowdsync import Phase
 DS, RS, LS, FL, ERR = (int(p) for p in Phase)
 
 
+def _library(clips, **kw) -> cs.ClipLibrary:
+    """A library of the property tests' shapes (tests/strategies.py), so that every
+    synchronize here and in test_oracle.py plays one compiled crowd scan per window (the
+    capacity and max_length pad the clips; no result depends on them)."""
+    return cs.ClipLibrary(clips, capacity=CAPACITY, max_length=MAX_LEN, **kw)
+
+
 def _fig8_library():
     walk = cs.make_clip("walk", ["DS", "RS", "DS", "LS"], [0.25] * 4, cyclic=True)
     hop = cs.make_clip("hop", ["FL", "LS"], [0.25, 0.25], cyclic=True)
     idle = cs.make_clip("idle", ["DS"], [1.0], cyclic=True)
-    return cs.ClipLibrary([idle, walk, hop], neutral="idle", capacity=6, max_length=6)
+    return _library([idle, walk, hop], neutral="idle")
 
 
 @pytest.mark.parametrize("hop_wins", [True, False])
@@ -54,7 +61,7 @@ def test_walk_then_run_timeline_is_sane():
     walk = cs.make_clip("walk", ["RS", "DS", "LS", "DS"], [0.4, 0.15, 0.4, 0.15], cyclic=True)
     run = cs.make_clip("run", ["LS", "FL", "RS", "FL"], [0.25, 0.1, 0.25, 0.1], cyclic=True)
     idle = cs.make_clip("idle", ["DS"], [1.0], cyclic=True)
-    lib = cs.ClipLibrary([idle, walk, run], neutral="idle")
+    lib = _library([idle, walk, run], neutral="idle")
     sched = [cs.Start(0.0, 0, "walk", priority=1.0, fade_in=0.3),
              cs.Start(1.0, 1, "run", priority=2.0, fade_in=0.5), cs.Stop(2.5, 0)]
     tl = cs.synchronize(lib, sched, duration=4.0, fps=60)
@@ -85,7 +92,7 @@ def test_max_start_delay_drops_and_reports():
     walk = cs.make_clip("walk", ["DS", "RS", "DS", "LS"], [0.25] * 4, cyclic=True)
     stand_r = cs.make_clip("stand_r", ["RS"], [1.0], cyclic=True)
     idle = cs.make_clip("idle", ["DS"], [1.0], cyclic=True)
-    lib = cs.ClipLibrary([idle, walk, stand_r], neutral="idle")
+    lib = _library([idle, walk, stand_r], neutral="idle")
     for delay, want_dropped in ((0, True), (3, True), (None, False)):
         sched = [cs.Start(0.0, 0, "walk"), cs.Start(0.5, 1, "stand_r")]
         tl = cs.synchronize(lib, sched, duration=3.0, fps=60, max_start_delay=delay)
@@ -128,7 +135,7 @@ def test_entry_best_shortens_the_delay():
     walk = cs.make_clip("walk", ["RS", "DS", "LS", "DS"], [0.3, 0.1, 0.3, 0.1], cyclic=True)
     hop_r = cs.make_clip("hop_r", ["RS", "FL"], [0.2, 0.2], cyclic=True)
     idle = cs.make_clip("idle", ["DS"], [1.0], cyclic=True)
-    lib = cs.ClipLibrary([idle, walk, hop_r], neutral="idle")
+    lib = _library([idle, walk, hop_r], neutral="idle")
     delays = {}
     for entry in ("first", "best"):
         sched = [cs.Start(0.0, 0, "walk", priority=1.0), cs.Start(0.45, 1, "walk", priority=1.0, entry=entry)]
@@ -178,7 +185,7 @@ def test_rule_record_survives_a_join_into_a_slot_that_left():
              cs.make_clip("c2", "DS LS DS RS DS RS DS RS DS RS LS".split(),
                           [0.05, 0.05, 0.05, 0.05, 0.15, 0.2, 0.2, 0.2, 0.2, 0.3, 0.3], cyclic=False),
              cs.make_clip("c3", ["DS"], [0.05], cyclic=False)]
-    lib = cs.ClipLibrary(clips, capacity=6, max_length=12, neutral="idle")
+    lib = _library(clips, neutral="idle")
 
     def start(t, slot, clip):
         return cs.Start(t=t, slot=slot, clip=clip, priority=0.0, fade_in=0.0, fade_out=0.0, entry="first")
@@ -223,7 +230,7 @@ def test_neutral_time_follows_the_character_clock_and_restarts_at_a_reset(rate):
     wrapped to its cycle, its tau0 included, from 0 again after a reset."""
     walk = cs.make_clip("walk", ["DS", "RS", "DS", "LS"], [0.25] * 4, cyclic=True)
     stand = cs.make_clip("stand", ["DS"], [0.8], cyclic=True, tau0=0.5)
-    lib = cs.ClipLibrary([walk, stand], neutral="stand")
+    lib = _library([walk, stand], neutral="stand")
     fps, reset_frame = 50, 60
     sched = [cs.Start(0.0, 0, "walk", fade_in=0.2), cs.Reset(reset_frame / fps)]
     tl = cs.synchronize(lib, sched, duration=2.0, fps=fps, rate=rate)
@@ -233,7 +240,7 @@ def test_neutral_time_follows_the_character_clock_and_restarts_at_a_reset(rate):
     err = np.abs(tl.neutral_time - want)
     err = np.minimum(err, 0.8 - err)  # the wrap may land on either side of 0.8
     assert err.max() < NEUTRAL_TOL
-    no_neutral = cs.ClipLibrary([walk, stand])
+    no_neutral = _library([walk, stand])
     tl2 = cs.synchronize(no_neutral, sched, duration=2.0, fps=fps)
     assert np.all(tl2.neutral_time == 0.0)
 
@@ -242,7 +249,7 @@ def _walk_run_library():
     walk = cs.make_clip("walk", ["DS", "RS", "DS", "LS"], [0.25] * 4, cyclic=True)
     run = cs.make_clip("run", ["LS", "FL", "RS", "FL"], [0.2, 0.1, 0.2, 0.1], cyclic=True)
     idle = cs.make_clip("idle", ["DS"], [1.0], cyclic=True)
-    return cs.ClipLibrary([idle, walk, run], neutral="idle")
+    return _library([idle, walk, run], neutral="idle")
 
 
 @pytest.mark.parametrize("entry, e0", [("first", None), ("best", 1), ("same", 2)])
@@ -273,7 +280,7 @@ def test_same_support_entry_without_a_single_support_is_best():
     joins, 0, as ``first`` and ``best`` do; a non-cyclic clip enters at 0."""
     lib = _walk_run_library()
     jump = cs.make_clip("jump", ["DS", "FL", "DS"], [0.2, 0.3, 0.2], cyclic=False)
-    lib = cs.ClipLibrary(list(lib.clips) + [jump], neutral="idle")
+    lib = _library(list(lib.clips) + [jump], neutral="idle")
     for clip in ("run", "jump"):
         tl = cs.synchronize(lib, [cs.Start(0.0, 0, clip, entry="same")], duration=1.0, fps=60)
         assert tl.step_element[0, 0] == 0
@@ -301,7 +308,7 @@ def _walk_punch_library():
     walk = cs.make_clip("walk", ["DS", "RS", "DS", "LS"], [0.1, 0.4, 0.1, 0.4], cyclic=True)
     punch = cs.make_clip("punch", ["DS", "RS", "DS"], [0.9, 0.2, 0.5], cyclic=False)
     idle = cs.make_clip("idle", ["DS"], [1.0], cyclic=True)
-    return cs.ClipLibrary([idle, walk, punch], neutral="idle")
+    return _library([idle, walk, punch], neutral="idle")
 
 
 @pytest.mark.parametrize("join_vote", [False, True])
