@@ -123,10 +123,10 @@ def main(argv=None) -> int:
                     help="also time copying the whole state of N characters once")
     ap.add_argument("--dispatch", action="store_true", help="also time Crowd.step at N = 10 per backend")
     ap.add_argument("--skip-profile", action="store_true", help="only --copy-floor / --dispatch")
-    ap.add_argument("--quick", action="store_true", help="N = 1000, 5 frames after 10, with --dispatch")
+    ap.add_argument("--quick", action="store_true", help="N = 1000, 5 frames after 10")
     args = ap.parse_args(argv)
     if args.quick:
-        args.n, args.frames, args.warmup, args.dispatch = 1000, 5, 10, True
+        args.n, args.frames, args.warmup = 1000, 5, 10
     print(f"machine: {machine()}; load {os.getloadavg()[0]:.1f}")
     if args.copy_floor:
         r = copy_floor(args.copy_floor)

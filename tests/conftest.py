@@ -18,7 +18,8 @@ Running the suite (pyproject.toml's ``[tool.pytest.ini_options]``):
 - ``python -m pytest`` is the whole suite, on two workers (pytest-xdist, ``-n 2``; ``-n 0``
   runs in one process, for a debugger or ``-x``). ``--dist loadgroup``: each test module runs
   on one worker (its module fixtures and compiled kernels built once), the slowest modules
-  first (:data:`SLOW_FIRST`) so that the two workers end together.
+  first (:data:`SLOW_FIRST`; ``--no-loadscope-reorder`` keeps that order, where xdist would
+  start the modules with the most tests) so that the two workers end together.
 - Marker ``heavy``: tests that need a large tool or package installed beside the Python
   dependencies (Blender, Chromium, the Khronos glTF validator, JuPedSim, numba); each skips
   with a message where its tool is missing. CI (``.ci/run``) installs Blender, Chromium and
