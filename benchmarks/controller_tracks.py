@@ -214,7 +214,6 @@ def living(args) -> dict:
     feet = cs.motion.builtin_motions()["walk"].feet
     norm = anim["library"].clips[0].poses
     legs = cs.pose.make_leg_joints(norm.feet, norm.parents)
-
     variants = {}
     for track_name, (tp, th) in (("smoothed", (smooth_p, head)), ("raw", (raw_p, head))):
         posed = {v: ex.pose_on_tracks(sub, (tp, th), ids, fps, naive=(v == "naive")) for v in ("sync", "naive")}
@@ -249,7 +248,13 @@ def main(argv=None) -> int:
     p.add_argument("--inflow", type=float, default=30.0, help="--living: agents entering per second (default 30)")
     p.add_argument("--sample", type=int, default=24, help="--living: agents posed (default 24)")
     p.add_argument("--window", type=float, default=8.0, help="--living: seconds posed per agent (default 8)")
+    p.add_argument("--quick", action="store_true",
+                   help="20 agents for 4 s; --living: 4 agents/s for 12 s, 4 posed over 4 s")
     args = p.parse_args(argv)
+    if args.quick:
+        args.agents, args.seconds = 20, 4.0
+        if args.living:
+            args.inflow, args.seconds, args.sample, args.window = 4.0, 12.0, 4, 4.0
     try:
         import jupedsim  # noqa: F401
     except ImportError:

@@ -45,6 +45,8 @@ import numpy as np  # noqa: E402
 from crowd_budget import DT, dense_commands, frame_events, make_traffic  # noqa: E402
 
 import crowdsync as cs  # noqa: E402
+from crowdsync._engine import crowd as _crowd  # noqa: E402
+from crowdsync._engine import population as _population  # noqa: E402
 from crowdsync._xla import machine_line  # noqa: E402
 
 
@@ -59,7 +61,7 @@ class Scenario:
             self.state = dataclasses.replace(self.state.unpack(), alive=None)
         self.churn = churn
         self.rng = np.random.default_rng(seed)
-        self.alive = np.ones(n, bool) if alive is None else cs._population.alive_mask(alive, n)
+        self.alive = np.ones(n, bool) if alive is None else _population.alive_mask(alive, n)
         self.times = []
         self.cmds = None
 
@@ -121,7 +123,10 @@ def main(argv=None):
     ap.add_argument("--warmup", type=int, default=30)
     ap.add_argument("--backend", default="auto", choices=("auto", "xla", "cpu"),
                     help="the crowd engine (Crowd(backend=)): auto runs the compiled CPU frame where it can")
+    ap.add_argument("--quick", action="store_true", help="N = 1000, one round of 5 frames after 10")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.N, args.frames, args.rounds, args.warmup = [1000], 5, 1, 10
     print(machine_line(), "| load", " ".join(f"{x:.2f}" for x in os.getloadavg()))
     for n in args.N:
         total = args.warmup + args.frames * args.rounds + 1
@@ -132,13 +137,13 @@ def main(argv=None):
             for s in sc:
                 s.prepare(f)
                 s.frame()
-        cache0 = cs._crowd._crowd_step._cache_size()
+        cache0 = _crowd._crowd_step._cache_size()
         for r in range(args.rounds):
             for s in sc:
                 for k in range(args.frames):
                     s.prepare(args.warmup + r * args.frames + k)
                     s.times.append(s.frame())
-        compiled = cs._crowd._crowd_step._cache_size() - cache0
+        compiled = _crowd._crowd_step._cache_size() - cache0
         ideal = {s.share: float(np.median(s.times)) for s in sc if s.name.startswith("only")}
         full = next(s for s in sc if s.name.startswith(("no population", "contiguous 100")))
         ideal[1.0] = float(np.median(full.times))

@@ -34,7 +34,9 @@ SCRIPT = textwrap.dedent("""
 
 def _run(tmp_path, script=SCRIPT, args=("-c",), ok=True, **env):
     full = {k: v for k, v in os.environ.items() if k not in ("CROWDSYNC_REQUIRE_FAST", "CROWDSYNC_FAST")}
-    full.update(XDG_CACHE_HOME=str(tmp_path), CROWDSYNC_NO_CACHE="1", **env)
+    # XDG_CACHE_HOME: no compiled CPU frame built before; the XLA engine's kernels come from
+    # the session's JAX compilation cache (JAX_COMPILATION_CACHE_DIR, tests/conftest.py).
+    full.update(XDG_CACHE_HOME=str(tmp_path), **env)
     done = subprocess.run([sys.executable, *args, *([script] if script else [])], env=full, capture_output=True,
                           text=True, timeout=900, cwd=TESTS.parent)
     if ok:

@@ -58,10 +58,7 @@ def test_the_constraint_stage_is_described_as_it_is():
 
 
 def _env(tmp_path_factory):
-    env = dict(os.environ)
-    cache = tmp_path_factory.getbasetemp() / "jax_cache"
-    cache.mkdir(exist_ok=True)
-    env.update(JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    env = dict(os.environ)  # (with the session's JAX compilation cache: tests/conftest.py)
     env.pop("MPLBACKEND", None)    # the kernel's inline backend captures the figures
     return env
 
