@@ -79,8 +79,11 @@ def _reached(out):
         "cut": bool(np.asarray(f.cut).any()), "stop ignored": bool(np.asarray(f.stop_ignored).any()),
         "dropped": bool(np.asarray(f.dropped).any()),
         "pending": bool((status == SlotStatus.PENDING).any()), "stopping": bool((status == SlotStatus.STOPPING).any()),
-        "leaving": bool((status == SlotStatus.LEAVING).any()), "dead": bool((np.asarray(f.clip) == -1).all(-1).any()),
+        "dead": bool((np.asarray(f.clip) == -1).all(-1).any()),
     }
+    # (A slot is LEAVING at a frame's end only while a leave waits, which these examples never
+    # show: tests/test_oracle.py's test_a_leaver_stays_while_its_flight_keeps_row_1_compatible
+    # holds that state.)
     for name, hit in seen.items():
         REACHED[name] = REACHED.get(name, 0) + hit
 
