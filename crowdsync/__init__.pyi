@@ -16,6 +16,7 @@ from ._engine.algebra import (
 )
 from ._engine.codes import (
     Anomaly as Anomaly,
+    Entry as Entry,
     Footstep as Footstep,
     SlotStatus as SlotStatus,
     anomaly_flags as anomaly_flags,
@@ -39,6 +40,7 @@ from ._engine.crowd import (
     CrowdConfig as CrowdConfig,
 )
 from ._engine.fast import (
+    FastPathWarning as FastPathWarning,
     available as fast_path_available,
     reason as fast_path_reason,
 )

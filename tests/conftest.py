@@ -66,7 +66,7 @@ def _compilation_cache() -> str:
 COMPILATION_CACHE = _compilation_cache()
 
 # Test modules that take a minute or more (mostly compiling crowd steps), started first.
-SLOW_FIRST = ("test_crowd", "test_synchronize", "test_state_storage", "test_fast_engine", "test_population",
+SLOW_FIRST = ("test_fast_params", "test_crowd", "test_synchronize", "test_state_storage", "test_fast_engine", "test_population",
               "test_cli", "test_engine_paths", "test_fast_fallback", "test_fast", "test_rigpose", "test_readme",
               "test_determinism", "test_benchmarks", "test_oracle", "test_notebooks", "test_sharding",
               "test_constraints", "test_baselines")

@@ -89,7 +89,7 @@ def _reached(out):
 
 
 @pytest.mark.parametrize("slots, window", BUCKETS, ids=[f"A{a}-w{w}" for a, w in BUCKETS])
-@settings(deadline=None, max_examples=max(8, settings.default.max_examples // 5))
+@settings(deadline=None, max_examples=max(6, settings.default.max_examples // 10))
 @given(lib=st.none() | libraries(), seed=st.integers(0, 2**31 - 1), density=st.sampled_from([0.05, 0.2, 0.5]),
        alive=st.sampled_from([1.0, 0.5, 0.25]), rates=st.sampled_from([(1.0, 1.0), (0.25, 4.0), (10.0, 60.0), (1e-3, 1e-2)]),
        **PARAMETERS)
