@@ -141,8 +141,11 @@ def test_fast_frame_matches_the_xla_engine_on_random_traffic(lib, seed, density,
 
 
 def test_step_runs_in_place_and_equals_the_xla_step():
+    # (test_crowd.py's library shapes and crowd size: the XLA step here is the one its
+    # 64-character crowd compiled)
     lib = cs.ClipLibrary([cs.make_clip("walk", ["RS", "DS", "LS", "DS"], [0.3, 0.1, 0.3, 0.1], cyclic=True),
-                          cs.make_clip("wave", ["DS", "RS", "DS"], [0.4, 0.2, 0.4], cyclic=False)])
+                          cs.make_clip("wave", ["DS", "RS", "DS"], [0.4, 0.2, 0.4], cyclic=False)],
+                         capacity=16, max_length=8)
     n = 64
     fast, xla = cs.Crowd(lib, n, backend="cpu"), cs.Crowd(lib, n, backend="xla")
     assert fast.fast and not xla.fast
