@@ -21,6 +21,7 @@ nav:
       - Bad input: guide/bad-input.md
       - Departures from the paper: guide/paper.md
       - Data and acknowledgement: guide/data.md
+      - Working on crowdsync: guide/developing.md
   - API:
       - Overview: api/index.md
       - crowdsync (the synchronizer): api/crowdsync.md

@@ -161,11 +161,18 @@ def _cmd_phases(args) -> int:
                                  constrained_layout=True)
         for ax, (motion, clip) in zip(axes[:, 0], done):
             M.plot_phases(motion, clip, ax=ax)
-        args.plot.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(args.plot, dpi=90)
-        plt.close(fig)
-        print(f"plot: {args.plot}")
+        _save_plot(fig, args.plot)
     return 0
+
+
+def _save_plot(fig, path) -> None:
+    """Writes a figure (creating its folder), closes it and says where it went."""
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    print(f"plot: {path}")
 
 
 def _cmd_bench(args) -> int:
@@ -179,15 +186,9 @@ def _cmd_bench(args) -> int:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
         print(f"json: {args.json}")
     if args.plot is not None:
-        import matplotlib.pyplot as plt
-
         from ..plot import plot_budget
 
-        fig = plot_budget(results)
-        args.plot.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(args.plot, dpi=90)
-        plt.close(fig)
-        print(f"plot: {args.plot}")
+        _save_plot(plot_budget(results), args.plot)
     return 0
 
 
