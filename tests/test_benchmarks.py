@@ -23,6 +23,7 @@ BENCH = ROOT / "benchmarks"
 # script -> (extra arguments, {"mocap", "jupedsim", "numba"}: what it needs). "{tmp}" is the
 # test's folder. Scripts needing JuPedSim or numba run in the heavy lane (.ci/run).
 RUNS = {
+    "anchors": ([], {"numba"}),
     "bone_lengths": (["--out", "{tmp}"], set()),
     "claims": ([], set()),
     "constraints": (["--out", "{tmp}"], set()),
