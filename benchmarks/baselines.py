@@ -56,13 +56,15 @@ at their own clock from their start, as an Unreal montage or a separate
 Unity/Godot state would. The library's neutral clip (``timeline.neutral`` of the weight)
 plays at its own clock from time 0 in every method.
 
-:func:`pose` then animates the character with crowdsync's pose sampling and blending
-(the neutral clip is one more slot). By default each slot's root velocity and turn rate
-are scaled by its time-warp speed ``dτ/dt`` before they are blended, so a clip played at
-half speed also moves its root at half speed; :func:`crowdsync.pose.animate_library` itself
-moves the root at the clips' own speeds whatever the warp (``warp_root=False``), which
-slides the feet of every time-warped clip (normalized-time and marker followers, and
-crowdsync's warped actions) by the difference. :func:`measure` applies
+:func:`pose` then poses the character with crowdsync's rotation pose stage
+(:func:`crowdsync.pose.pose_frames` on the :func:`make_rig` of the clips; the neutral clip is
+one more slot): every slot's local joint rotations blended with the frame's weights, forward
+kinematics on one skeleton, so every method is the same rotation blend with its own clock,
+the one every exported file comes from. The stage scales each slot's root velocity and turn
+rate by its time-warp speed ``dτ/dt`` (from the motion-time increments), so a clip played at
+half speed also moves its root at half speed; ``warp_root=False`` places the root on the
+path the clips' own speeds give instead (the ablation: a time-warped clip's feet then slide
+by the difference). :func:`measure` applies
 :func:`crowdsync.pose.skating_ratio` and :func:`crowdsync.pose.sliding_speed` above a given floor.
 :func:`clip_from_motion` turns a captured take into a clip on the common joint set, its
 floor at height 0.
@@ -80,8 +82,10 @@ import numpy as np
 
 import crowdsync as cs
 from crowdsync._engine.weights import layered_weights
+from crowdsync._geometry.rig import local_rotations_from_positions
 from crowdsync.motion._contacts import foot_features
-from crowdsync.pose._positions import COMMON_FEET
+from crowdsync.pose import _positions as _P
+from crowdsync.pose._positions import COMMON_FEET, COMMON_PARENTS
 
 METHODS = ("naive", "normalized", "marker", "crowdsync")
 """The methods, in the order they are reported."""
@@ -496,8 +500,20 @@ def play_all(library: cs.ClipLibrary, schedule: Sequence, *, duration: float, fp
 
 # --- posing and measuring --------------------------------------------------------------------
 
-def make_poses(library: cs.ClipLibrary) -> cs.pose.PoseLibrary:
-    """The clips' poses as a :class:`crowdsync.pose.PoseLibrary`, by clip id.
+def make_rig(library: cs.ClipLibrary, skeleton: str | int | None = None) -> cs.pose.RigLibrary:
+    """The clips as a :class:`crowdsync.pose.RigLibrary` (rotations), by clip id.
+
+    Clips that carry local rotations (BVH, ASF/AMC, the built-in generator) are used as
+    they are (:func:`crowdsync.pose.make_rig_library` on the ``skeleton`` clip's skeleton).
+    Clips reduced to the common joint set (:func:`clip_from_motion`: captures of different
+    skeletons, whose rotations do not carry over) get rotations on that set, retargeted to
+    the ``skeleton`` clip (name or id; default the neutral clip, else clip 0): the rest
+    offsets are that clip's bone vectors at its first frame; every clip's rotations are
+    fitted to its own joint positions (``local_rotations_from_positions``) and its heights
+    raised by how much lower its hips hang below its root than the skeleton's do (median
+    over frames), so that a clip of another subject keeps its feet at the floor's height
+    on that skeleton. Its other proportions (thigh against shin, hip width) are those of
+    the skeleton, as on any rig that plays one subject's rotations on another.
 
     Raises:
       ValueError: a clip without poses, or clips of different skeletons.
@@ -505,7 +521,41 @@ def make_poses(library: cs.ClipLibrary) -> cs.pose.PoseLibrary:
     for c in library.clips:
         if not isinstance(c.poses, cs.motion.NormalizedMotion):
             raise ValueError(f"library: clip {c.name!r} has no NormalizedMotion poses")
-    return cs.pose.make_pose_library([c.poses for c in library.clips], [c.cyclic for c in library.clips])
+    if all(c.poses.rotations is not None for c in library.clips):
+        return cs.pose.make_rig_library(library, skeleton=skeleton)
+    bad = [c.name for c in library.clips if c.poses.parents != COMMON_PARENTS]
+    if bad:
+        raise ValueError(f"library: clip {bad[0]!r} has no rotations and is not on the common joint set "
+                         "(clip_from_motion); give every clip rotations or none")
+    ref_id = (library.neutral if library.neutral >= 0 else 0) if skeleton is None else library.index(skeleton)
+    parents = np.asarray(COMMON_PARENTS)
+    hips = [COMMON_FEET.left_hip, COMMON_FEET.right_hip]
+
+    def drop(n):
+        loc = np.asarray(n.local, np.float64)
+        return float(np.median(loc[:, 0, 1] - loc[:, hips, 1].mean(1)))
+
+    ref = library.clips[ref_id].poses
+    first = np.asarray(ref.local[0], np.float64)
+    offsets = first - first[np.maximum(parents, 0)]
+    offsets[parents < 0] = first[parents < 0]
+    ref_drop = drop(ref)
+
+    def rig_pose(n):
+        loc = np.array(n.local, np.float64)
+        loc[..., 1] += ref_drop - drop(n)
+        rot = local_rotations_from_positions(loc, COMMON_PARENTS, offsets)
+        return dataclasses.replace(n, local=loc.astype(np.float32), rotations=rot, offsets=offsets.astype(np.float32))
+
+    fitted = {}
+    clips = []
+    for c in library.clips:   # a rotated copy of a cycle (foot_skating.rotated) shares its poses
+        if id(c.poses) not in fitted:
+            fitted[id(c.poses)] = rig_pose(c.poses)
+        clips.append(dataclasses.replace(c, poses=fitted[id(c.poses)]))
+    neutral = library.clips[library.neutral].name if library.neutral >= 0 else None
+    return cs.pose.make_rig_library(cs.ClipLibrary(clips, capacity=library.capacity, neutral=neutral),
+                                    skeleton=library.clips[ref_id].name)
 
 
 def warp_speed(pb: Playback, periods) -> np.ndarray:
@@ -536,22 +586,63 @@ def warp_speed(pb: Playback, periods) -> np.ndarray:
     return np.where(clip >= 0, speed, 0.0)
 
 
-def pose(pb: Playback, poses: cs.pose.PoseLibrary, library: cs.ClipLibrary, *, scale: float,
+class _Frames:
+    """Frame fields for :func:`crowdsync.pose.pose_frames` (one character, ``[F, A]``)."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+
+def frames_of(pb: Playback, library: cs.ClipLibrary) -> _Frames:
+    """A playback's frames as :func:`crowdsync.pose.pose_frames` reads them: the slots, the
+    neutral clip at its own clock from time 0 (the end of frame 0 is ``1/fps``), and as
+    ``rate`` (the speed the stage gives a clip on the frame it starts in its slot, having no
+    previous motion time) the :func:`warp_speed` of the clips starting on that frame
+    (weighted by their weights; 1 where none starts)."""
+    nid = library.neutral
+    period = library.clips[nid].total if nid >= 0 else 1.0
+    clip = np.asarray(pb.clip, np.int32)
+    speed = warp_speed(pb, [c.total if c.cyclic else np.inf for c in library.clips])
+    starts = (clip >= 0) & np.concatenate([np.ones((1, clip.shape[1]), bool), clip[1:] != clip[:-1]], 0)
+    w = np.where(starts, np.asarray(pb.weight, np.float64) + 1e-6, 0.0)
+    rate = np.where(w.sum(1) > 0, np.sum(w * speed, 1) / np.maximum(w.sum(1), 1e-12), 1.0)
+    return _Frames(clip=clip, motion_time=np.where(clip >= 0, pb.motion_time, 0.0).astype(np.float32),
+                   weight=np.where(clip >= 0, pb.weight, 0.0).astype(np.float32),
+                   neutral=np.asarray(pb.neutral, np.float32),
+                   neutral_time=np.mod(pb.frame_time, period).astype(np.float32), rate=rate.astype(np.float32))
+
+
+@jax.jit
+def _own_speed_root(rig, clip, tau, weight, neutral, neutral_time, dt, scale):
+    """The root path at the clips' own speeds: the rotation stage's root blend with every
+    slot's speed 1 (its frame interpolation, normalized weights, midpoint integration)."""
+    nid = jnp.maximum(rig.neutral, 0)
+    ids = jnp.concatenate([jnp.maximum(clip, 0), jnp.broadcast_to(nid, clip.shape[:1] + (1,))], 1)
+    taus = jnp.concatenate([tau, neutral_time[:, None]], 1)
+    w = jnp.concatenate([jnp.where(clip >= 0, weight, 0.0),
+                         jnp.where(rig.neutral >= 0, neutral, 0.0)[:, None]], 1)
+    take = lambda x: jnp.take(x, ids, mode="clip")  # noqa: E731
+    i0, i1, f = _P.frame_weights(taus, take(rig.num_frames), take(rig.fps), take(rig.cyclic))
+    vel = _P.lerp(rig.root_velocity[ids, i0], rig.root_velocity[ids, i1], f[..., None])
+    rate = _P.lerp(rig.heading_rate[ids, i0], rig.heading_rate[ids, i1], f)
+    vel, rate = _P.blend_root(vel, rate, w)
+    return _P.root_path(vel, rate, dt, scale)
+
+
+def pose(pb: Playback, rig: cs.pose.RigLibrary, library: cs.ClipLibrary, *, scale: float,
          warp_root: bool = True) -> np.ndarray:
-    """World joint positions of the character a playback describes.
+    """World joint positions of the character a playback describes (the rotation stage).
 
-    The neutral clip is one more slot, at its own clock from time 0 (the end of frame 0
-    is ``1/fps``), with the weight ``pb.neutral``.
-
-    With ``warp_root`` (the default), each slot's root velocity and heading rate are
-    multiplied by its motion-time speed :func:`warp_speed` before blending: a clip played
-    at half speed moves its root at half speed, as its feet do. Without it this is
-    :func:`crowdsync.pose.animate_library`, whose root moves at the clips' own speeds
-    whatever the warp (a time-warped clip's feet then slide by the difference).
+    :func:`crowdsync.pose.pose_frames` on :func:`frames_of` the playback: the neutral clip
+    is one more slot, at its own clock from time 0, with the weight ``pb.neutral``. The
+    stage scales each slot's root velocity and heading rate by its motion-time speed
+    ``dτ/dt`` (a clip played at half speed moves its root at half speed, as its feet do).
+    ``warp_root=False`` gives the stage the root path of the clips' own speeds instead
+    (``root_xz``/``heading``): a time-warped clip's feet then slide by the difference.
 
     Args:
       pb: the playback.
-      poses: :func:`make_poses` of ``library``.
+      rig: :func:`make_rig` of ``library``.
       library: the clips (for the neutral clip).
       scale: the character's leg length in metres.
       warp_root: scale root motion by the warp speed.
@@ -559,20 +650,16 @@ def pose(pb: Playback, poses: cs.pose.PoseLibrary, library: cs.ClipLibrary, *, s
     Returns:
       ``float32[F, J, 3]`` in metres, Y up.
     """
-    ids = np.where(pb.clip >= 0, pb.clip, 0).astype(np.int32)
-    taus = np.where(pb.clip >= 0, pb.motion_time, 0.0)
-    weights = np.where(pb.clip >= 0, pb.weight, 0.0)
-    speeds = warp_speed(pb, [c.total if c.cyclic else np.inf for c in library.clips])
-    nid = library.neutral
-    if nid >= 0:
-        period = library.clips[nid].total
-        ids = np.concatenate([ids, np.full((ids.shape[0], 1), nid, np.int32)], 1)
-        taus = np.concatenate([taus, np.mod(pb.frame_time, period)[:, None]], 1)
-        weights = np.concatenate([weights, pb.neutral[:, None]], 1)
-        speeds = np.concatenate([speeds, np.ones((ids.shape[0], 1))], 1)
-    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    sp = f32(speeds) if warp_root else jnp.ones(ids.shape, jnp.float32)
-    return np.asarray(cs.pose.animate_library(poses, ids, f32(taus), f32(weights), 1.0 / pb.fps, scale, speeds=sp))
+    fr = frames_of(pb, library)
+    kw = {}
+    if not warp_root:
+        xz, heading = _own_speed_root(rig, *(jnp.asarray(getattr(fr, k)) for k in
+                                             ("clip", "motion_time", "weight", "neutral", "neutral_time")),
+                                      jnp.float32(1.0 / pb.fps), jnp.float32(scale))
+        kw = dict(root_xz=xz, heading=heading)
+    _, out = cs.pose.pose_frames(rig, cs.pose.init_pose_state(pb.clip.shape[1]), fr, 1.0 / pb.fps,
+                                 scale=scale, **kw)
+    return np.asarray(out.positions)
 
 
 def measure(positions: np.ndarray, fps: float, *, frames: slice | None = None, floor: float = 0.0,
@@ -592,6 +679,57 @@ def measure(positions: np.ndarray, fps: float, *, frames: slice | None = None, f
     return dict(ratio=float(r.ratio), skating=int(r.skating.sum()), intervals=int(r.skating.size),
                 speed=float(s.speed), contact=int(s.contact), fps=r.fps, floor=float(r.floor),
                 datum=r.datum)
+
+
+ENGINE_CONTACT = dict(height=0.04, speed=0.15, release_height=0.06, release_speed=0.3)
+"""The engine-like contact rule of :func:`engine_contacts` (metres, metres per second): a
+foot lands when its lowest joint is within 4 cm of the floor and moves slower than
+15 cm/s, and stays down until it rises above 6 cm or moves faster than 30 cm/s (the
+hysteresis). The constraint stage's own rule (:func:`crowdsync.pose.contact_support`, 0.2 and
+1.3 leg lengths: about 17 cm and 1.1 m/s, no hysteresis) is the loose one."""
+
+
+def engine_contacts(positions: np.ndarray, fps: float, *, legs, floor: float = 0.0, height: float = 0.04,
+                    speed: float = 0.15, release_height: float = 0.06, release_speed: float = 0.3) -> np.ndarray:
+    """The support an engine's foot-contact rule detects on a posed character (causal, NumPy).
+
+    Per foot, its lowest joint (ankle or toe) is measured: its height above ``floor`` and
+    its 3-D speed since the previous frame (0 at frame 0). A foot lands when the height is
+    below ``height`` and the speed below ``speed``; a landed foot stays down while the
+    height stays below ``release_height`` and the speed below ``release_speed``.
+
+    Args:
+      positions: ``float[F, J, 3]`` world positions, metres.
+      fps: frames per second.
+      legs: :func:`crowdsync.pose.make_leg_joints` of the skeleton.
+      floor, height, speed, release_height, release_speed: metres, metres per second.
+
+    Returns:
+      ``int8[F]`` support codes (``DS``, ``LS``, ``RS``, ``FL``) for
+      :func:`crowdsync.pose.constrain_clip`'s ``support``.
+
+    Raises:
+      ValueError: bad shapes, or release thresholds below the landing ones.
+    """
+    p = np.asarray(positions, np.float64)
+    if p.ndim != 3 or p.shape[-1] != 3:
+        raise ValueError(f"positions: expected shape [F, J, 3], got {p.shape}")
+    if not (0 < height <= release_height and 0 < speed <= release_speed):
+        raise ValueError(f"release_height, release_speed: {release_height}, {release_speed} must be >= "
+                         f"height, speed ({height}, {speed}) > 0")
+    feet = np.stack([p[:, [legs.ankle[s], legs.toe[s]]] for s in (0, 1)], 1)       # [F, 2 feet, 2 joints, 3]
+    h = feet[..., 1] - floor
+    v = np.zeros(h.shape)
+    v[1:] = np.linalg.norm(np.diff(feet, axis=0), axis=-1) * fps
+    low = np.argmin(h, axis=-1)[..., None]
+    h, v = np.take_along_axis(h, low, -1)[..., 0], np.take_along_axis(v, low, -1)[..., 0]   # [F, 2]
+    land = (h < height) & (v < speed)
+    keep = (h < release_height) & (v < release_speed)
+    down = np.zeros(h.shape, bool)
+    for k in range(h.shape[0]):   # the hysteresis: one pass over frames, both feet at once
+        down[k] = land[k] | (keep[k] & down[k - 1]) if k else land[k]
+    return np.where(down[:, 0] & down[:, 1], int(cs.Phase.DS), np.where(
+        down[:, 1], int(cs.Phase.RS), np.where(down[:, 0], int(cs.Phase.LS), int(cs.Phase.FL)))).astype(np.int8)
 
 
 def blending_frames(pb: Playback, eps: float = 1e-6) -> np.ndarray:

@@ -3,10 +3,10 @@
 Both stages pose the same playbacks (same clips, motion times and weights, the neutral
 clip included) on the clips' whole skeleton:
 
-* **positions**: :func:`crowdsync.pose.animate_library` (heading-frame joint positions blended
-  linearly, ``baselines.pose``);
+* **positions**: a blend of heading-frame joint positions, linearly (:func:`position_pose`,
+  the library's private position blend, which crowdsync no longer offers as a pose stage);
 * **rotations**: :func:`crowdsync.pose.pose_frames` (local rotations blended, FK on the rig
-  skeleton's rest offsets).
+  skeleton's rest offsets: ``baselines.pose``, the pose every method and export uses).
 
 Error of a bone in a frame: its length minus its reference length, in millimetres and in
 per cent of the reference. For the rotation stage the reference is the rig skeleton's
@@ -49,6 +49,7 @@ import foot_skating as FS  # noqa: E402
 
 import crowdsync as cs  # noqa: E402
 from crowdsync._xla import machine  # noqa: E402
+from crowdsync.pose import _positions as P  # noqa: E402  (the position blend is private)
 
 
 def bone_table(parents):
@@ -66,28 +67,31 @@ def stats(err, ref):
                 max_pct=float(r.max() * 100), p95_pct=float(np.quantile(r, 0.95) * 100), n=int(a.size))
 
 
-def frames_of(pb):
-    """The frame fields of a playback as :func:`crowdsync.pose.pose_frames` reads them (one character)."""
-    return dict(clip=pb.clip, motion_time=np.where(pb.clip >= 0, pb.motion_time, 0.0).astype(np.float32),
-                weight=np.where(pb.clip >= 0, pb.weight, 0.0).astype(np.float32),
-                neutral=pb.neutral.astype(np.float32))
+def position_library(lib):
+    """The clips' poses for the position blend (by clip id)."""
+    return P.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
 
 
-class _Frames:
-    def __init__(self, **kw):
-        self.__dict__.update(kw)
+def position_pose(pb, poses, library, scale):
+    """World positions of a playback by the position blend: the slots and the neutral clip (at
+    its own clock) sampled, their heading-frame joint positions blended linearly, the root
+    moved by each slot's root velocity times its warp speed (``baselines.warp_speed``)."""
+    fr = B.frames_of(pb, library)
+    n = pb.clip.shape[0]
+    ids = np.concatenate([np.maximum(fr.clip, 0), np.full((n, 1), library.neutral)], 1).astype(np.int32)
+    taus = np.concatenate([fr.motion_time, fr.neutral_time[:, None]], 1)
+    w = np.concatenate([fr.weight, fr.neutral[:, None]], 1)
+    speeds = B.warp_speed(pb, [c.total if c.cyclic else np.inf for c in library.clips])
+    speeds = np.concatenate([speeds, np.ones((n, 1))], 1).astype(np.float32)
+    return np.asarray(P.animate_library(poses, ids, taus, w, 1.0 / pb.fps, scale, speeds=speeds))
 
 
 def measure_playback(pb, library, poses, rig, scale, k0):
     """Bone errors of one playback from frame ``k0``: ``{stage: (err, ref, blending mask)}``."""
     kids, pars = bone_table(rig.parents)
     nid = library.neutral
-    period = library.clips[nid].total
-    neutral_time = np.mod(pb.frame_time, period).astype(np.float32)  # baselines.pose's neutral clock
-    pos_p = B.pose(pb, poses, library, scale=scale)
-    fr = _Frames(**frames_of(pb), neutral_time=neutral_time)
-    _, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(pb.clip.shape[1]), fr, 1.0 / pb.fps, scale=scale)
-    pos_r = np.asarray(pose.positions)
+    pos_p = position_pose(pb, poses, library, scale)
+    pos_r = B.pose(pb, rig, library, scale=scale)
     # Position stage reference: the weighted mean of the blended clips' own bone lengths.
     own = np.stack([np.median(lengths(np.asarray(c.poses.local), kids, pars), axis=0) for c in library.clips])
     ids = np.concatenate([np.maximum(pb.clip, 0), np.full((pb.clip.shape[0], 1), nid)], 1)
@@ -113,7 +117,7 @@ def summarize(rows):
 
 def builtin_suite(offsets=8):
     lib = cs.builtin_library()
-    poses = B.make_poses(lib)
+    poses = position_library(lib)
     rig = cs.pose.make_rig_library(lib)
     walk = lib["walk"]
     rows = []
@@ -156,7 +160,7 @@ def mocap_suite(mocap, offsets):
     clips = mocap_clips(mocap, names)
     order = ["stand"] + sorted(n for n in clips if n != "stand")
     lib = cs.ClipLibrary([clips[n] for n in order], neutral="stand")
-    poses = B.make_poses(lib)
+    poses = position_library(lib)
     rig = cs.pose.make_rig_library(lib)
     per = {}
     rows_all = []

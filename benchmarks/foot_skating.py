@@ -4,9 +4,13 @@ Each transition of the suite is one character's schedule of starts and stops ove
 captures (``/work/shared/mocap``), played by four methods that differ only in timing
 (``benchmarks/baselines.py``): a naive crossfade, normalized-time sync (Unity blend
 trees, Godot ``CYCLIC_MUTABLE``), marker sync (Unreal sync markers, EMotionFX sync
-tracks) and crowdsync's :func:`crowdsync.synchronize`. The character is posed from the
-clips' normalized poses on the common joint set and measured with the GMD foot-skating
-ratio and the mean contact sliding speed.
+tracks) and crowdsync's :func:`crowdsync.synchronize`. Every method poses the character
+with the same rotation blend, the one every exported file comes from
+(:func:`crowdsync.pose.pose_frames`: local joint rotations blended, forward kinematics, bones
+at their rest lengths), on the common joint set (``baselines.make_rig``: each transition on
+the skeleton of its first clip, the character whose leg length is the scale, every other
+clip's rotations fitted to its own joints and played on that skeleton), and is measured
+with the GMD foot-skating ratio and the mean contact sliding speed.
 
 **Clips.** Every take is read with :func:`crowdsync.motion.read_bvh` and moved down by the
 contact detector's floor estimate of the whole take, so every clip's floor is y = 0. Walks
@@ -63,8 +67,9 @@ methods. The toes are measured. The window runs from the request to 0.5 s after 
 frame where, in any method or mode, more than one motion (the stand included) has
 weight; every method and mode is measured on the same window. Root motion: each slot's
 root velocity and turn rate are scaled by its time-warp speed dτ/dt before blending (a
-clip played slower moves slower; ``baselines.pose``, ``cs.pose.animate_library(speeds=)``); the
-ablation with the root at the clips' own speeds (``speeds`` = 1) is in the JSON.
+clip played slower moves slower; the rotation stage does it from the motion-time
+increments, ``baselines.pose``); the ablation with the root on the path of the clips' own
+speeds (given to the stage as ``root_xz``/``heading``) is in the JSON.
 Every 20 fps interval is also put in one frame category by what its frames blend
 (``blend, other phase``: two actions with weight whose support phases differ; ``blend,
 same phase``; ``with the stand``; ``one motion``), per method, so the skating can be
@@ -72,8 +77,12 @@ traced to shifted steps.
 
 **The constraint stage** (:func:`crowdsync.pose.constrain_clip`, the same parameters for every
 method): each method's posed character also goes through the support constraints after
-blending. The baselines' locks come from contacts detected on their own blended pose
-(:func:`crowdsync.pose.contact_support`: what an engine without phase synchronization can do);
+blending. The baselines' locks come from contacts detected on their own blended pose (what
+an engine without phase synchronization can do), by two rules, both reported (the targets
+take the better baseline figure of each cell): the stage's own
+(:func:`crowdsync.pose.contact_support`, about 17 cm and 1.1 m/s: loose, which flatters them)
+and an engine-like one (``baselines.engine_contacts``: 4 cm and 15 cm/s to land, 6 cm and
+30 cm/s to lift);
 crowdsync's from its synchronized support (``Timeline.support``), contacts filling in
 where the support is ``FL`` and (as ``"union"``) on frames where the neutral stand is blended
 in, since the stand is not part of the synchronized support (``--no-stand-contacts``: only
@@ -85,7 +94,14 @@ stand transitions), raw and with the stage: GMD at y = 0 and at the window datum
 lowest toe in the window), the locked toe's slide (cm/s; raw: the same frames before the
 stage), every release's gap (what the ease-out gives back: mean, p95, count above 5 cm, so a
 lock that pins a foot far from its pose cannot hide), IK misses (locked foot-frames more
-than 2 cm short), lengthened legs, and the root's drift from its intended trajectory.
+than 2 cm short), lengthened legs, the root's drift from its intended trajectory, the
+ease-out lag (a released foot's distance from its blended one while the lock still has
+weight: mean, p95), and what a lock does to the knees, raw and with the stage: the share of
+leg-frames with the knee above 178 deg (``straight_knee_share``) and with the knee more
+than 5 mm behind the hip-ankle line (``hyperextension_share``). ``rates``: per method and
+group, the time-warp rates dτ/dt of the blended slot-frames (``warp_rates.slot_rates``):
+the share within [0.67, 1.5], the extremes, and the slot-frames the rules hold (outside
+both).
 
 **Measured** (``--join-vote``, 64 runs, 2-core shared machine at load 9 to 10, 82 s; GMD at
 y = 0 / window datum; pops: release gaps above 5 cm; IK misses; drift mean / max; the
@@ -475,30 +491,111 @@ where the neutral stand is blended in: the stand stands in double support but is
 of the synchronized support (``--no-stand-contacts``: the support alone there)."""
 
 
+RULES = ("loose", "engine")
+"""The baselines' contact rules: the stage's own (``loose``: :func:`crowdsync.pose.contact_support`,
+about 17 cm and 1.1 m/s) and an engine-like one (``engine``: :func:`baselines.engine_contacts`,
+4 cm and 15 cm/s to land, 6 cm and 30 cm/s to lift)."""
+
+STRAIGHT_DEG = 178.0
+"""A knee above this angle (degrees between thigh and shin) is straight."""
+
+HYPER_M = 0.005
+"""A knee more than this behind the hip-ankle line (metres, against the foot's forward) is hyperextended."""
+
+
+def knee_counts(p, frames: slice) -> dict:
+    """Straight and hyperextended leg-frames of a posed character over ``frames``.
+
+    Per leg and frame: the knee angle between thigh (knee to hip) and shin (knee to ankle),
+    straight above :data:`STRAIGHT_DEG`; the knee's offset from the hip-ankle line along the
+    foot's forward (ankle to toe, made perpendicular to that line), hyperextended below
+    ``-HYPER_M`` (the knee bent backwards).
+    """
+    q = np.asarray(p, np.float64)[frames]
+    straight = hyper = 0
+    for s_ in (0, 1):
+        hip, knee, ankle, toe = (q[:, getattr(LEGS, j)[s_]] for j in ("hip", "knee", "ankle", "toe"))
+        a, b = hip - knee, ankle - knee
+        cos = np.sum(a * b, -1) / np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
+        straight += int((np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))) > STRAIGHT_DEG).sum())
+        axis = ankle - hip
+        axis /= np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), 1e-12)
+        off = (knee - hip) - np.sum((knee - hip) * axis, -1, keepdims=True) * axis
+        fwd = toe - ankle
+        fwd -= np.sum(fwd * axis, -1, keepdims=True) * axis
+        fwd /= np.maximum(np.linalg.norm(fwd, axis=-1, keepdims=True), 1e-12)
+        hyper += int((np.sum(off * fwd, -1) < -HYPER_M).sum())
+    return dict(straight=straight, hyper=hyper, leg_frames=2 * q.shape[0])
+
+
+def ease_lags(raw, out, rep, frames: slice) -> list:
+    """The ease-out lag (metres) of every foot-frame easing out on ``frames``: the largest
+    horizontal distance (ankle or toe) between the constrained foot and its blended one at
+    the moved root, where the lock has let go but still has weight."""
+    r, o = np.asarray(raw, np.float64)[frames], np.asarray(out, np.float64)[frames]
+    w, hold = np.asarray(rep.weight)[frames], np.asarray(rep.holding)[frames]
+    off = np.asarray(rep.offset, np.float64)[frames]
+    lags = []
+    for s_ in (0, 1):
+        j = [LEGS.ankle[s_], LEGS.toe[s_]]
+        d = (o[:, j] - r[:, j] - off[:, None])[..., [0, 2]]
+        lag = np.linalg.norm(d, axis=-1).max(-1)
+        easing = (w[:, s_] > 1e-6) & ~hold[:, s_]
+        lags += [float(x) for x in lag[easing]]
+    return lags
+
+
 def locked(pb: B.Playback, positions, frames: slice, scale: float, params=None,
-           contacts: str = SUPPORT_CONTACTS) -> dict:
+           contacts: str = SUPPORT_CONTACTS, rule: str = "loose") -> dict:
     """The constraint stage on one playback: crowdsync's locks driven by its synchronized
     support (``Timeline.support``; ``contacts`` says where detected contacts add to it), a
-    baseline's by contacts detected on its blended pose (:func:`crowdsync.pose.contact_support`).
-    Measured on ``frames``: GMD at both datums and :func:`crowdsync.pose.constraint_metrics`."""
+    baseline's by contacts detected on its blended pose, by the stage's own rule
+    (``rule="loose"``: :func:`crowdsync.pose.contact_support`) or the engine-like one
+    (``"engine"``: :func:`baselines.engine_contacts`). Measured on ``frames``: GMD at both
+    datums, :func:`crowdsync.pose.constraint_metrics`, :func:`knee_counts` of the output and
+    the :func:`ease_lags`."""
     tl = pb.timeline
     kw = dict(support=np.asarray(tl.support), contacts=contacts) if tl is not None else {}
     if tl is not None and STAND_CONTACTS:
         kw["union"] = np.asarray(pb.neutral) > 1e-3
+    if tl is None and rule == "engine":
+        kw = dict(support=B.engine_contacts(positions, FPS, legs=LEGS, floor=0.0), contacts="none")
     params = LOCK_PARAMS if params is None else params
     out, rep = cs.pose.constrain_clip(positions, LEGS, dt=1.0 / FPS, scale=scale, params=params, **kw)
     out = np.asarray(out)
+    driver = "support" if tl is not None else ("contacts" if rule == "loose" else "engine contacts")
     return dict(B.measure(out, FPS, frames=frames), window=B.measure(out, FPS, frames=frames, floor=None),
-                driver="support" if tl is not None else "contacts",
+                driver=driver, knees=knee_counts(out, frames), lags_m=ease_lags(positions, out, rep, frames),
                 **cs.pose.constraint_metrics(positions, out, rep, FPS, LEGS, frames))
 
 
-def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: str = "first",
+def rate_cells(pb: B.Playback, periods, k0: int) -> dict:
+    """The time-warp rates of one playback's blend (``warp_rates.slot_rates`` from the request
+    to the last blended frame): the rates of its free slot-frames and how many the rules held."""
+    import warp_rates as WR  # it imports this module
+
+    r = WR.slot_rates(pb, periods, WR.blend_frames(pb, k0))
+    return dict(rates=r["rate"][~r["forced"]], held=int(r["forced"].sum()))
+
+
+def character_rig(library, rigs: dict, tr: Transition):
+    """The rig a transition is posed on: the common joint set on the skeleton of its first clip
+    (the outgoing one, else the incoming one: the character whose leg length is the scale),
+    every clip retargeted to it (:func:`baselines.make_rig`), cached in ``rigs`` by name."""
+    name = tr.a or tr.b
+    if name not in rigs:
+        rigs[name] = B.make_rig(library, skeleton=name)
+    return rigs[name]
+
+
+def run_transition(tr: Transition, library, rigs: dict, clips, offsets: int, entry: str = "first",
                    primary: str = "stop_on_join", sync_kw: dict | None = None):
     """Every method and crowdsync variant on one transition at ``offsets`` request times
-    (``sync_kw`` go to :func:`crowdsync.synchronize`, e.g. ``join_vote``)."""
+    (``sync_kw`` go to :func:`crowdsync.synchronize`, e.g. ``join_vote``; ``rigs``: the
+    :func:`character_rig` cache)."""
     period = clips[tr.a].total if tr.a else clips["stand"].total
     scale = clips[tr.a or tr.b].poses.leg_length
+    rig = character_rig(library, rigs, tr)
     periods = [c.total if c.cyclic else np.inf for c in library.clips]
     runs = []
     for j in range(offsets):
@@ -515,15 +612,19 @@ def run_transition(tr: Transition, library, poses, clips, offsets: int, entry: s
         run = dict(t=t, window_s=[k0 / FPS, k1 / FPS], clipped=k1 >= pbs["naive"].clip.shape[0])
 
         def measured(pb):
-            pos = B.pose(pb, poses, library, scale=scale)
+            pos = B.pose(pb, rig, library, scale=scale)
             out = B.measure(pos, FPS, frames=frames, floor=FLOOR)
             out["window"] = B.measure(pos, FPS, frames=frames, floor=None)
+            out["knees"] = knee_counts(pos, frames)
             out["lock"] = locked(pb, pos, frames, scale)
             if pb.timeline is not None:
                 out["lock_union"] = locked(pb, pos, frames, scale, contacts="union")
+            else:
+                out["lock_engine"] = locked(pb, pos, frames, scale, rule="engine")
             out["by_frame"] = skating_by_frame(pb, library, pos, frames)
-            out["clip_speed_root"] = B.measure(B.pose(pb, poses, library, scale=scale, warp_root=False), FPS,
+            out["clip_speed_root"] = B.measure(B.pose(pb, rig, library, scale=scale, warp_root=False), FPS,
                                                frames=frames, floor=FLOOR)
+            out["rate"] = rate_cells(pb, periods, k0)
             return out
 
         for m, pb in pbs.items():
@@ -580,7 +681,10 @@ def group_of(result) -> str:
 def pool_stage(rows, lock: bool) -> dict:
     """GMD at both datums and the lock's costs, pooled over runs (``rows``: measured dicts).
 
-    ``lock`` False: the raw blend (its slide over the frames its lock driver plants)."""
+    ``lock`` False: the raw blend (its slide over the frames its lock driver plants, its
+    knees). The costs (item by item): ``straight_knee_share`` and ``hyperextension_share``
+    of leg-frames (:func:`knee_counts`), and with the lock the release gaps (``pops`` above
+    5 cm), the ease-out lag (:func:`ease_lags`: mean, p95), IK misses and the root's drift."""
     def gmd(key):
         cells = [(r["lock"] if lock else r) if key is None else (r["lock"] if lock else r)[key] for r in rows]
         sk, n = sum(c["skating"] for c in cells), sum(c["intervals"] for c in cells)
@@ -590,23 +694,33 @@ def pool_stage(rows, lock: bool) -> dict:
     n = sum(x["locked"] for x in lk)
     slide_key = "slide_cm_s" if lock else "slide_raw_cm_s"
     slide = sum(x[slide_key] * x["locked"] for x in lk if x["locked"]) / n if n else float("nan")
-    out = dict(y0=gmd(None), window=gmd("window"), slide_cm_s=slide, runs=len(rows))
+    knees = [(r["lock"] if lock else r)["knees"] for r in rows]
+    legs = sum(k["leg_frames"] for k in knees)
+    out = dict(y0=gmd(None), window=gmd("window"), slide_cm_s=slide, runs=len(rows),
+               straight_knee_share=sum(k["straight"] for k in knees) / legs if legs else 0.0,
+               hyperextension_share=sum(k["hyper"] for k in knees) / legs if legs else 0.0)
     if lock:
         gaps = np.asarray([g for x in lk for g in x["gaps_m"]])
+        lags = np.asarray([g for x in lk for g in x["lags_m"]])
         out.update(
             releases=int(gaps.size), pop_mean_cm=float(100 * gaps.mean()) if gaps.size else 0.0,
             pop_p95_cm=float(100 * np.percentile(gaps, 95)) if gaps.size else 0.0,
             pops=int(sum(x["pops"] for x in lk)), locked=n,
+            ease_lag_mean_cm=float(100 * lags.mean()) if lags.size else 0.0,
+            ease_lag_p95_cm=float(100 * np.percentile(lags, 95)) if lags.size else 0.0,
             miss_share=sum(x["misses"] for x in lk) / n if n else 0.0,
             stretch_share=sum(x["stretched"] for x in lk) / n if n else 0.0,
             max_stretch=max(x["max_stretch"] for x in lk),
             drift_mean_cm=float(100 * np.mean([x["drift_mean_m"] for x in lk])),
             drift_max_cm=float(100 * max(x["drift_max_m"] for x in lk)))
+    else:
+        out.update(drift_mean_cm=0.0, drift_max_cm=0.0)
     return out
 
 
 def stage_summary(results, primary):
-    """``{method: {raw|lock: {group|overall: pooled}}}`` for the baselines and crowdsync (its
+    """``{method: {raw|lock|lock_engine: {group|overall: pooled}}}`` for the baselines (``lock``:
+    the stage's own contact rule; ``lock_engine``: the engine-like one) and crowdsync (its
     primary mode; ``crowdsync_union``: its lock from the support or detected contacts;
     ``cs_same``: the same-support-entry counterfactual, not a library method)."""
     out = {}
@@ -615,60 +729,107 @@ def stage_summary(results, primary):
 
     for m in list(BASELINES) + ["crowdsync", "crowdsync_union", "cs_same"]:
         out[m] = {}
-        for lock in (False, True) if m != "crowdsync_union" else (True,):
+        kinds = ["raw", "lock"] if m != "crowdsync_union" else ["lock"]
+        if m in BASELINES:
+            kinds.append("lock_engine")
+        for kind in kinds:
             cells = {}
             for g in GROUPS + ("overall",):
                 rows = [cell(run, m) for r in results if g == "overall" or group_of(r) == g for run in r["runs"]]
                 if m == "crowdsync_union":
                     rows = [dict(row, lock=row["lock_union"]) for row in rows]
+                if kind == "lock_engine":
+                    rows = [dict(row, lock=row["lock_engine"]) for row in rows]
                 if rows:
-                    cells[g] = pool_stage(rows, lock)
-            out[m]["lock" if lock else "raw"] = cells
+                    cells[g] = pool_stage(rows, kind != "raw")
+            out[m][kind] = cells
     return out
 
 
+def best_baseline(summary, kinds=("lock", "lock_engine")) -> dict:
+    """``{group: {y0, window: (figure, method, kind)}}``: the best baseline figure of each cell
+    over the baselines and the given kinds (both contact rules by default)."""
+    groups = summary["crowdsync"]["lock"]
+    return {g: {d: min(((summary[m][k][g][d], m, k) for m in BASELINES for k in kinds if g in summary[m][k]),
+                       key=lambda x: x[0]) for d in ("y0", "window")} for g in groups}
+
+
 def stage_targets(summary) -> dict:
-    """The issue's targets for crowdsync + constraints against the best baseline + lock."""
+    """Issue 21's targets for crowdsync + constraints against the best baseline + lock (each cell
+    the better of the two contact rules), and raw crowdsync against the best raw baseline."""
     cs_ = summary["crowdsync"]["lock"]
-    best = {g: {d: min(summary[m]["lock"][g][d] for m in BASELINES) for d in ("y0", "window")}
-            for g in cs_}
+    best_of = best_baseline(summary)
+    best = {g: {d: v[0] for d, v in c.items()} for g, c in best_of.items()}
+    raw = summary["crowdsync"]["raw"]["overall"]
+    best_raw = min(summary[m]["raw"]["overall"]["y0"] for m in BASELINES)
     t = {}
-    if "gait switches" in cs_:
-        g = cs_["gait switches"]
-        t["gait switches y0 <= 0.015"] = bool(g["y0"] <= 0.015)
-        t["gait switches window <= 0.065"] = bool(g["window"] <= 0.065)
-        t["gait switches: no pop above 5 cm"] = bool(g["pops"] == 0)
     o = cs_["overall"]
     t["overall y0 <= 0.8 x best baseline + lock"] = bool(o["y0"] <= 0.8 * best["overall"]["y0"])
     t["overall window <= 0.8 x best baseline + lock"] = bool(o["window"] <= 0.8 * best["overall"]["window"])
-    t["pops above 5 cm <= 25"] = bool(o["pops"] <= 25)
-    t["IK misses above 2 cm <= 3 % of locked frames"] = bool(o["miss_share"] <= 0.03)
-    if "one-shots" in cs_:
-        g = cs_["one-shots"]
-        t["one-shots no worse than the best baseline + lock (both datums)"] = bool(
-            g["y0"] <= best["one-shots"]["y0"] and g["window"] <= best["one-shots"]["window"])
-    return dict(targets=t, best_baseline_lock=best)
+    t["root drift max <= 5.5 cm"] = bool(o["drift_max_cm"] <= 5.5)
+    t["pops above 5 cm <= 15"] = bool(o["pops"] <= 15)
+    if "gait switches" in cs_:
+        t["gait switches: no pop above 5 cm"] = bool(cs_["gait switches"]["pops"] == 0)
+    t["IK misses above 2 cm <= 2 % of locked frames"] = bool(o["miss_share"] <= 0.02)
+    t["straight knees <= raw + 5 points"] = bool(
+        o["straight_knee_share"] <= summary["crowdsync"]["raw"]["overall"]["straight_knee_share"] + 0.05)
+    t["hyperextension <= raw"] = bool(
+        o["hyperextension_share"] <= summary["crowdsync"]["raw"]["overall"]["hyperextension_share"])
+    t["raw crowdsync y0 <= best raw baseline"] = bool(raw["y0"] <= best_raw)
+    return dict(targets=t, best_baseline_lock=best,
+                best_baseline_lock_from={g: {d: f"{v[1]} {v[2]}" for d, v in c.items()} for g, c in best_of.items()},
+                ratios=dict(y0=o["y0"] / best["overall"]["y0"] if best["overall"]["y0"] else float("nan"),
+                            window=o["window"] / best["overall"]["window"] if best["overall"]["window"] else float("nan"),
+                            raw_y0=raw["y0"] / best_raw if best_raw else float("nan")),
+                best_raw_baseline_y0=best_raw)
 
 
 def stage_table(summary) -> str:
-    head = (f"{'method':<19}{'group':<19}{'GMD y=0':>8}{'window':>8}{'slide':>7}{'rel.':>5}{'pop':>6}{'p95':>6}"
-            f"{'>5cm':>5}{'IK miss':>8}{'stretch':>8}{'drift':>6}{'max':>6}")
-    lines = [head, f"{'':<38}{'(ratio)':>8}{'(ratio)':>8}{'cm/s':>7}{'':>5}{'cm':>6}{'cm':>6}{'':>5}"
-             f"{'%':>8}{'%':>8}{'cm':>6}{'cm':>6}"]
+    head = (f"{'method':<22}{'group':<19}{'GMD y=0':>8}{'window':>8}{'slide':>7}{'rel.':>5}{'pop':>6}{'p95':>6}"
+            f"{'>5cm':>5}{'lag95':>6}{'IK miss':>8}{'drift':>6}{'max':>6}{'straight':>9}{'hyper':>7}")
+    lines = [head, f"{'':<41}{'(ratio)':>8}{'(ratio)':>8}{'cm/s':>7}{'':>5}{'cm':>6}{'cm':>6}{'':>5}{'cm':>6}"
+             f"{'%':>8}{'cm':>6}{'cm':>6}{'%':>9}{'%':>7}"]
+    suffix = {"raw": " raw", "lock": " + lock", "lock_engine": " + eng. lock"}
     for m, d in summary.items():
-        for kind in ("raw", "lock"):
+        for kind in ("raw", "lock", "lock_engine"):
             if kind not in d:
                 continue
-            label = f"{m.replace('_union', ' U').replace('cs_same', 'cs:same')}{' + lock' if kind == 'lock' else ' raw'}"
+            label = f"{m.replace('_union', ' U').replace('cs_same', 'cs:same')}{suffix[kind]}"
             for g, c in d[kind].items():
-                row = f"{label:<19}{g:<19}{c['y0']:>8.3f}{c['window']:>8.3f}{c['slide_cm_s']:>7.1f}"
-                if kind == "lock":
+                row = f"{label:<22}{g:<19}{c['y0']:>8.3f}{c['window']:>8.3f}{c['slide_cm_s']:>7.1f}"
+                if kind != "raw":
                     row += (f"{c['releases']:>5}{c['pop_mean_cm']:>6.1f}{c['pop_p95_cm']:>6.1f}{c['pops']:>5}"
-                            f"{100 * c['miss_share']:>8.2f}{100 * c['stretch_share']:>8.2f}"
+                            f"{c['ease_lag_p95_cm']:>6.1f}{100 * c['miss_share']:>8.2f}"
                             f"{c['drift_mean_cm']:>6.1f}{c['drift_max_cm']:>6.1f}")
+                else:
+                    row += " " * 53
+                row += f"{100 * c['straight_knee_share']:>9.1f}{100 * c['hyperextension_share']:>7.1f}"
                 lines.append(row)
                 label = ""
     return "\n".join(lines)
+
+
+def rates_summary(results, primary, lo: float = 0.67, hi: float = 1.5) -> dict:
+    """``{method: {group|overall: dict(in_range_share, max, min, held, slot_frames)}}``: the
+    time-warp rates dτ/dt of the blended slot-frames (``warp_rates.slot_rates``; held: the
+    slot-frames the rules hold, not in the share nor the extremes)."""
+    def cell(run, m):
+        return run["crowdsync_modes"][primary] if m == "crowdsync" else run[m]
+
+    out = {}
+    for m in list(BASELINES) + ["crowdsync"]:
+        out[m] = {}
+        for g in GROUPS + ("overall",):
+            cells = [cell(run, m)["rate"] for r in results if g == "overall" or group_of(r) == g
+                     for run in r["runs"]]
+            if not cells:
+                continue
+            r = np.concatenate([c["rates"] for c in cells])
+            out[m][g] = dict(in_range_share=float(np.mean((r >= lo) & (r <= hi))) if r.size else float("nan"),
+                             max=float(r.max()) if r.size else float("nan"),
+                             min=float(r.min()) if r.size else float("nan"),
+                             held=int(sum(c["held"] for c in cells)), slot_frames=int(r.size))
+    return out
 
 
 # --- reporting --------------------------------------------------------------------------------
@@ -793,13 +954,13 @@ def main(argv=None):
 
     t_start = time.perf_counter()
     library, clips, info = load_library(args.mocap, suite)
-    poses = B.make_poses(library)
+    rigs = {}
     t_load = time.perf_counter() - t_start
 
     results = []
     for tr in suite:
         t0 = time.perf_counter()
-        results.append(run_transition(tr, library, poses, clips, offsets, args.entry, primary,
+        results.append(run_transition(tr, library, rigs, clips, offsets, args.entry, primary,
                                       dict(join_vote=args.join_vote)))
         print(f"  {tr.name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     every_run = [run for r in results for run in r["runs"]]
@@ -867,6 +1028,10 @@ def main(argv=None):
               f"{t['below_normalized']}; below marker: {t['below_marker']}")
     stage = stage_summary(results, primary)
     stage_t = stage_targets(stage)
+    rates = rates_summary(results, primary)
+    for run in every_run:  # the rates' arrays are summarized, not written
+        for cell in [run[m] for m in BASELINES] + list(run["crowdsync_modes"].values()):
+            cell["rate"] = dict(held=cell["rate"]["held"], slot_frames=int(cell["rate"]["rates"].size))
     print(f"\nconstraint stage (every method the same stage; baselines' locks from contacts detected on "
           f"their blended pose, crowdsync's ({LABEL[primary]}) from its synchronized support, contacts filling in "
           f"only where it is FL; crowdsync U: support or contacts; cs:same: the same-support-entry counterfactual "
@@ -874,11 +1039,28 @@ def main(argv=None):
           f"and at the window datum (lowest toe in the window); slide: toe speed on locked frames (raw: the "
           f"same frames before the stage); rel.: releases; pop: release gap (mean, p95, count above 5 cm); "
           f"IK miss: locked foot-frames more than 2 cm short; stretch: locked foot-frames with lengthened "
-          f"bones; drift: root from its intended trajectory (mean, max):")
+          f"bones; drift: root from its intended trajectory (mean, max); lag95: p95 of the ease-out lag (a released "
+          f"foot's distance from its blended one while the lock still has weight); straight: leg-frames with the "
+          f"knee above {STRAIGHT_DEG:g} deg; hyper: knee more than {1000 * HYPER_M:g} mm behind the hip-ankle line; "
+          f"'+ lock': the baselines' contacts by the stage's own rule (about 17 cm, 1.1 m/s), '+ eng. lock': by "
+          f"the engine-like rule ({B.ENGINE_CONTACT}):")
     print(stage_table(stage))
-    print("targets (crowdsync + constraints):")
+    print("\ntime-warp rates dtau/dt of blended slot-frames (request to the last blended frame; held: "
+          "slot-frames the rules hold, outside the share and the extremes):")
+    print(f"{'method':<12}{'group':<19}{'in [0.67, 1.5]':>15}{'min':>7}{'max':>7}{'held':>6}{'slot-fr':>9}")
+    for m, cells in rates.items():
+        for i, (g, c) in enumerate(cells.items()):
+            print(f"{m if i == 0 else '':<12}{g:<19}"
+                  f"{100 * c['in_range_share']:>14.1f}%{c['min']:>7.2f}{c['max']:>7.2f}{c['held']:>6}{c['slot_frames']:>9}")
+    print("\ntargets (issue 21; crowdsync + its stage against the best baseline + lock, each cell the better of "
+          "the two contact rules):")
     for k, v in stage_t["targets"].items():
         print(f"  {k}: {v}")
+    r = stage_t["ratios"]
+    print(f"  ratios: y0 {r['y0']:.2f}x, window {r['window']:.2f}x of the best baseline + lock "
+          f"({stage_t['best_baseline_lock_from']['overall']}); raw crowdsync y0 {r['raw_y0']:.2f}x the best raw "
+          f"baseline; rates in range {100 * rates['crowdsync']['overall']['in_range_share']:.1f} %, "
+          f"max {rates['crowdsync']['overall']['max']:.2f}")
     print(f"run time {elapsed:.1f} s (clips {t_load:.1f} s)")
 
     args.out.mkdir(parents=True, exist_ok=True)
@@ -889,6 +1071,11 @@ def main(argv=None):
                     tail_s=TAIL, slots=SLOTS, height_datum="y = 0: each clip's floor (contact floor "
                     "estimate of its whole take) moved to 0 before normalization; same for all methods",
                     measured_joints="toes (common joint set)", root="warp-aware (velocity x dtau/dt)",
+                    pose="rotations", rig="crowdsync.pose.pose_frames on the common joint set, each transition on "
+                    "the skeleton of its first clip, every clip retargeted to it (baselines.make_rig)", contact_rules=dict(
+                        loose="crowdsync.pose.contact_support (ConstraintParams.contact_height, contact_speed)",
+                        engine=dict(B.ENGINE_CONTACT, what="baselines.engine_contacts, metres and m/s, "
+                                    "land below height and speed, lift above release_height or release_speed")),
                     window="request to 0.5 s after the last frame where any method or variant blends",
                     lock=dict((a.split('=', 1) for a in args.lock)), stand_contacts=args.stand_contacts,
                     crowdsync=dict(entry=args.entry, join_vote=args.join_vote, window=5, max_start_delay=16, mode=primary),
@@ -899,7 +1086,7 @@ def main(argv=None):
         skating_by_frame=by_frame, targets=targets, targets_modes=targets_modes,
         by_crowdsync_join=by_join_modes[primary], by_crowdsync_join_modes=by_join_modes,
         crowdsync_delays=delays_modes[primary], crowdsync_delays_modes=delays_modes,
-        constraint_stage=stage, constraint_targets=stage_t,
+        constraint_stage=stage, constraint_targets=stage_t, rates=rates,
         constraint_params=dataclasses.asdict(cs.pose.ConstraintParams()),
         run_time_s=elapsed, load_time_s=t_load, machine=machine())
     (args.out / "foot_skating.json").write_text(json.dumps(doc, indent=1, default=float))

@@ -38,12 +38,41 @@ from crowdsync._xla import machine  # noqa: E402
 EPS_W = 1e-6  # a slot "has weight" above this
 
 
+def slot_rates(pb, periods, frames) -> dict:
+    """Rates of every weighted slot-frame of one playback over ``frames`` (an index array).
+
+    Returns:
+      ``dict(rate float[n], forced bool[n], clip int[n], fresh bool[n], time float[n])``;
+      ``forced``/``fresh`` come from crowdsync's timeline (its steps' ``held`` and
+      ``fresh``), all False for an engine baseline (it holds nothing).
+    """
+    speed = B.warp_speed(pb, periods)[frames]
+    w = pb.weight[frames] > EPS_W
+    f_i, s_i = np.nonzero(w)
+    tl = pb.timeline
+    if tl is not None:
+        mid = tl.frame_time[frames] - 0.5 / tl.fps
+        step = np.clip(np.searchsorted(tl.step_start, mid, side="right") - 1, 0, tl.num_steps - 1)
+        held, fresh = tl.step_held[step][f_i, s_i], tl.step_fresh[step][f_i, s_i]
+    else:
+        held = fresh = np.zeros(f_i.shape, bool)
+    return dict(rate=speed[f_i, s_i], forced=np.asarray(held, bool), clip=pb.clip[frames][f_i, s_i],
+                fresh=np.asarray(fresh, bool), time=pb.frame_time[frames][f_i])
+
+
+def blend_frames(pb, k0):
+    """The frames of a run's rates: the request frame ``k0`` to the last frame where more than
+    one motion (the stand included) has weight."""
+    blend = B.blending_frames(pb)
+    last = int(np.flatnonzero(blend)[-1]) if blend.any() else k0
+    return np.arange(k0, max(last + 1, k0 + 1))
+
+
 def run_rates(library, clips, tr, offsets, entry, mode, **kw):
     """Rates of every weighted slot-frame of one transition's crowdsync runs.
 
     Returns:
-      list of dicts per run: ``t``, ``rate`` float[n], ``forced`` bool[n], ``clip`` int[n],
-      ``fresh`` bool[n] (the slot joined in that step), ``time`` float[n].
+      list of dicts per run: ``t`` and :func:`slot_rates`' fields.
     """
     period = clips[tr.a].total if tr.a else clips["stand"].total
     periods = [c.total if c.cyclic else np.inf for c in library.clips]
@@ -51,20 +80,8 @@ def run_rates(library, clips, tr, offsets, entry, mode, **kw):
     for j in range(offsets):
         t = round(fs.LEAD + j * period / offsets, 4)  # the request times of foot_skating.run_transition
         pb, _, _ = fs.crowdsync_playback(library, tr, t, entry, mode, **kw)
-        tl = pb.timeline
         k0 = int(math.ceil(t * fs.FPS - 1e-6))
-        blend = B.blending_frames(pb)
-        last = int(np.flatnonzero(blend)[-1]) if blend.any() else k0
-        frames = np.arange(k0, max(last + 1, k0 + 1))
-        speed = B.warp_speed(pb, periods)[frames]
-        w = pb.weight[frames] > EPS_W
-        mid = tl.frame_time[frames] - 0.5 / tl.fps
-        step = np.clip(np.searchsorted(tl.step_start, mid, side="right") - 1, 0, tl.num_steps - 1)
-        held = tl.step_held[step]
-        fresh = tl.step_fresh[step]
-        f_i, s_i = np.nonzero(w)
-        out.append(dict(t=t, rate=speed[f_i, s_i], forced=held[f_i, s_i], clip=pb.clip[frames][f_i, s_i],
-                        fresh=fresh[f_i, s_i], time=tl.frame_time[frames][f_i]))
+        out.append(dict(t=t, **slot_rates(pb, periods, blend_frames(pb, k0))))
     return out
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import crowdsync as cs
+from crowdsync.pose import _positions as _P
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("baselines", ROOT / "benchmarks" / "baselines.py")
@@ -256,20 +257,133 @@ def test_pose_root_follows_the_warp_speed(lib):
     sched = [cs.Start(0.0, 0, "walk", fade_in=0.0)]
     acts = B.schedule_weights(lib, sched, duration=2.0, fps=FPS)
     pb = B.naive_timing(acts)
-    poses = B.make_poses(lib)
-    full = B.pose(pb, poses, lib, scale=0.9)
-    np.testing.assert_allclose(full, B.pose(pb, poses, lib, scale=0.9, warp_root=False), atol=1e-5)
+    rig = B.make_rig(lib)
+    full = B.pose(pb, rig, lib, scale=0.9)
+    np.testing.assert_allclose(full, B.pose(pb, rig, lib, scale=0.9, warp_root=False), atol=1e-4)
     tau0 = lib["walk"].tau0
     slow = B.Playback(**{**pb.__dict__, "motion_time": tau0 + 0.5 * (pb.motion_time - tau0)})
-    half = B.pose(slow, poses, lib, scale=0.9)
-    raw = B.pose(slow, poses, lib, scale=0.9, warp_root=False)
+    half = B.pose(slow, rig, lib, scale=0.9)
+    raw = B.pose(slow, rig, lib, scale=0.9, warp_root=False)
     travel = lambda p, k: float(np.linalg.norm(p[k, 0, [0, 2]] - p[0, 0, [0, 2]]))  # noqa: E731
     k = 60  # one second: the slowed walk covers half a second of its own motion
     assert travel(half, k) == pytest.approx(travel(full, k // 2), rel=0.03)
     assert travel(raw, k) == pytest.approx(travel(full, k), rel=0.03)
-    # Slowed down with its root, the walk's planted feet stay planted.
-    assert B.measure(half, FPS)["ratio"] == 0.0
+    # Slowed down with its root, the walk's planted feet stay planted (one 20 fps interval of
+    # 39 at the edge of the thresholds: the rotation stage interpolates between the clip's
+    # frames in rotations); at the clip's own root speed they slide.
+    assert B.measure(half, FPS)["ratio"] < 0.03
     assert B.measure(raw, FPS)["ratio"] > 0.2
+
+
+def test_pose_is_the_rotation_stage(lib):
+    # B.pose is crowdsync.pose.pose_frames on the playback's frames, the neutral clip a slot.
+    acts = B.schedule_weights(lib, _walk_to_run(), duration=3.0, fps=FPS)
+    pb = B.normalized_timing(acts)
+    rig = B.make_rig(lib)
+    fr = B.frames_of(pb, lib)
+    _, ref = cs.pose.pose_frames(rig, cs.pose.init_pose_state(pb.clip.shape[1]), fr, DT, scale=0.9)
+    np.testing.assert_array_equal(B.pose(pb, rig, lib, scale=0.9), np.asarray(ref.positions))
+    np.testing.assert_allclose(fr.neutral_time, np.mod(pb.frame_time, lib.clips[lib.neutral].total), atol=1e-6)
+
+
+def _common(lib):
+    """The built-in clips reduced to the common joint set (their rotations dropped)."""
+    import dataclasses
+    return cs.ClipLibrary([dataclasses.replace(c, poses=_P.common_joints(c.poses)) for c in lib.clips],
+                          neutral=lib.clips[lib.neutral].name)
+
+
+def test_make_rig_fits_common_joint_clips_on_one_skeleton(lib):
+    common = _common(lib)
+    assert all(c.poses.rotations is None for c in common.clips)
+    legs = cs.pose.make_leg_joints(B.COMMON_FEET, B.COMMON_PARENTS)
+    acts = B.schedule_weights(common, [cs.Start(0.0, 0, "walk", fade_in=0.0)], duration=2.0, fps=FPS)
+    pb = B.naive_timing(acts)
+    walk = common["walk"].poses
+    # On its own skeleton a clip alone is reproduced: the position blend (an independent
+    # sampler) of the same playback, up to how the two interpolate between frames (< 1 mm).
+    rig = B.make_rig(common, skeleton="walk")
+    got = B.pose(pb, rig, common, scale=walk.leg_length)
+    plib = _P.make_pose_library([c.poses for c in common.clips], [c.cyclic for c in common.clips])
+    ids = np.concatenate([np.maximum(pb.clip, 0), np.full((pb.clip.shape[0], 1), common.neutral)], 1)
+    taus = np.concatenate([np.where(pb.clip >= 0, pb.motion_time, 0.0),
+                           np.mod(pb.frame_time, common.clips[common.neutral].total)[:, None]], 1)
+    w = np.concatenate([np.where(pb.clip >= 0, pb.weight, 0.0), pb.neutral[:, None]], 1)
+    want = np.asarray(_P.animate_library(plib, ids.astype(np.int32), taus.astype(np.float32),
+                                         w.astype(np.float32), DT, walk.leg_length))
+    np.testing.assert_allclose(got, want, atol=1e-3)
+    # Every bone keeps the skeleton's length, on any other clip's skeleton too.
+    for name in ("walk", "run", "idle"):
+        r = B.make_rig(common, skeleton=name)
+        p = B.pose(pb, r, common, scale=1.0)
+        kids = [j for j, q in enumerate(B.COMMON_PARENTS) if q >= 0]
+        bones = np.linalg.norm(p[:, kids] - p[:, [B.COMMON_PARENTS[j] for j in kids]], axis=-1)
+        np.testing.assert_allclose(bones, np.broadcast_to(np.linalg.norm(np.asarray(r.offsets)[kids], axis=-1),
+                                                          bones.shape), atol=1e-4)
+    assert legs.knee == (2, 6)
+    with pytest.raises(ValueError, match="common joint set"):
+        import dataclasses
+        mixed = cs.ClipLibrary([common.clips[0], lib.clips[1]])
+        B.make_rig(mixed)
+    with pytest.raises(ValueError, match="NormalizedMotion"):
+        import dataclasses
+        B.make_rig(cs.ClipLibrary([dataclasses.replace(common.clips[0], poses=None)]))
+
+
+def _foot_track(heights, xs):
+    """A one-character ``[F, 9, 3]`` track on the common joints: both feet's ankle and toe at
+    ``(x, height)`` (the left foot), the right foot high in the air."""
+    f = len(heights)
+    p = np.zeros((f, 9, 3))
+    p[:, 0, 1] = 1.0
+    for j in (3, 4):  # left ankle, toe
+        p[:, j, 0] = xs
+        p[:, j, 1] = heights
+    p[:, [7, 8], 1] = 0.5
+    return p
+
+
+def test_engine_contacts_land_slow_and_lift_with_hysteresis():
+    legs = cs.pose.make_leg_joints(B.COMMON_FEET, B.COMMON_PARENTS)
+    f = 12
+    h = np.full(f, 0.02)
+    v = np.array([0.0, 0.0, 0.2, 0.2, 0.2, 0.5, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0])  # m/s, frame by frame
+    x = np.cumsum(v / FPS)
+    sup = B.engine_contacts(_foot_track(h, x), FPS, legs=legs)
+    left = np.isin(sup, [int(cs.Phase.LS), int(cs.Phase.DS)])
+    assert not np.isin(sup, [int(cs.Phase.RS), int(cs.Phase.DS)]).any()   # the right foot is in the air
+    # Down at rest; 20 cm/s keeps it down (below the 30 cm/s release), 50 cm/s lifts it; at rest it lands again.
+    assert left.tolist() == [True] * 5 + [False] * 2 + [True] * 5
+    # Rising at 24 cm/s (4 mm a frame) from 2 cm: down until it passes 6 cm (the release height) ...
+    rise = 0.02 + 0.004 * np.arange(f)
+    up = B.engine_contacts(_foot_track(rise, np.zeros(f)), FPS, legs=legs)
+    assert (up == int(cs.Phase.LS)).tolist() == [True] * 10 + [False] * 2
+    # ... while a foot that was never down does not land at that speed (above the 15 cm/s landing speed).
+    drop = np.where(np.arange(f) == 0, 0.1, 0.02)
+    x2 = np.cumsum(np.full(f, 0.2) / FPS)
+    assert not (B.engine_contacts(_foot_track(drop, x2), FPS, legs=legs) == int(cs.Phase.LS)).any()
+    # A foot resting at 5 cm never lands (above the 4 cm landing height, below the release height).
+    assert not (B.engine_contacts(_foot_track(np.full(f, 0.05), np.zeros(f)), FPS, legs=legs) == int(cs.Phase.LS)).any()
+    with pytest.raises(ValueError, match="release_height"):
+        B.engine_contacts(_foot_track(h, x), FPS, legs=legs, release_height=0.01)
+    with pytest.raises(ValueError, match="positions"):
+        B.engine_contacts(np.zeros((3, 9)), FPS, legs=legs)
+
+
+def test_knee_counts_by_hand():
+    f = 3
+    p = np.zeros((f, 9, 3))
+    for side, x in ((0, 0.1), (1, -0.1)):
+        hip, knee, ankle, toe = (1, 2, 3, 4) if side == 0 else (5, 6, 7, 8)
+        p[:, hip] = [x, 0.9, 0.0]
+        p[:, ankle] = [x, 0.1, 0.0]
+        p[:, toe] = [x, 0.05, 0.15]            # the foot points +z: forward
+    p[:, 2] = [0.1, 0.5, 0.0]                  # left knee on the hip-ankle line: straight
+    p[0, 6] = [-0.1, 0.5, 0.05]                # right knee bent forward: neither
+    p[1, 6] = [-0.1, 0.5, -0.01]               # 1 cm behind the line: hyperextended (and 177 deg: bent)
+    p[2, 6] = [-0.1, 0.5, -0.004]              # 4 mm behind: straight (178.9 deg), not hyperextended
+    c = FS.knee_counts(p, slice(None))
+    assert c == dict(straight=3 + 1, hyper=1, leg_frames=6)
 
 
 # --- the suite's schedule modes (builtin clips; two slots and a window of 2, as above) -------------------
@@ -389,17 +503,62 @@ def test_foot_skating_quick_writes_finite_figures(mocap_dir, tmp_path):
     # The constraint stage: every method raw and locked, per group; the lock's bookkeeping adds up.
     stage = doc["constraint_stage"]
     assert set(stage) == {"naive", "normalized", "marker", "crowdsync", "crowdsync_union", "cs_same"}
+    assert doc["config"]["pose"] == "rotations"
+    assert doc["config"]["contact_rules"]["engine"]["speed"] == B.ENGINE_CONTACT["speed"]
     for m, cells in stage.items():
+        # The baselines are locked by both contact rules, crowdsync by its support.
+        assert set(cells) == ({"raw", "lock", "lock_engine"} if m in FS.BASELINES else
+                              {"lock"} if m == "crowdsync_union" else {"raw", "lock"})
         for kind, groups in cells.items():
             assert set(groups) == {"gait switches", "stand transitions", "overall"}
             for c in groups.values():
                 assert 0.0 <= c["y0"] <= 1.0 and 0.0 <= c["window"] <= 1.0
-                if kind == "lock":
+                assert 0.0 <= c["straight_knee_share"] <= 1.0 and 0.0 <= c["hyperextension_share"] <= 1.0
+                if kind != "raw":
                     assert 0 <= c["pops"] <= c["releases"] and 0.0 <= c["miss_share"] <= 1.0
+                    assert 0.0 <= c["ease_lag_mean_cm"] <= c["ease_lag_p95_cm"] or c["ease_lag_p95_cm"] == 0.0
+                    assert 0.0 <= c["drift_mean_cm"] <= c["drift_max_cm"]
+                else:
+                    assert c["drift_max_cm"] == 0.0
+    # The targets take the better baseline figure of the two rules in every cell.
+    best = doc["constraint_targets"]["best_baseline_lock"]
+    for g, cell in best.items():
+        for d in ("y0", "window"):
+            assert cell[d] == min(stage[m][k][g][d] for m in FS.BASELINES for k in ("lock", "lock_engine"))
+    # Rates: per method and group, the share within [0.67, 1.5] and the extremes; naive time never warps.
+    rates = doc["rates"]
+    assert set(rates) == set(FS.BASELINES) | {"crowdsync"}
+    for m, groups in rates.items():
+        assert set(groups) == {"gait switches", "stand transitions", "overall"}
+        for c in groups.values():
+            assert 0.0 <= c["in_range_share"] <= 1.0 and c["min"] <= c["max"] and c["held"] >= 0
+    assert rates["naive"]["overall"]["min"] == pytest.approx(1.0, abs=1e-4) == rates["naive"]["overall"]["max"]
+    assert rates["naive"]["overall"]["slot_frames"] == sum(
+        run["naive"]["rate"]["slot_frames"] for tr in doc["transitions"] for run in tr["runs"])
     for tr in doc["transitions"]:
         for run in tr["runs"]:
             assert run["naive"]["lock"]["driver"] == "contacts" and run["crowdsync"]["lock"]["driver"] == "support"
             lk = run["crowdsync"]["lock"]
             assert lk["pops"] == sum(g > 0.05 for g in lk["gaps_m"]) and lk["misses"] <= lk["locked"]
-    assert set(doc["constraint_targets"]["targets"]) >= {"pops above 5 cm <= 25"}
+    assert set(doc["constraint_targets"]["targets"]) >= {"pops above 5 cm <= 15", "root drift max <= 5.5 cm",
+                                                         "raw crowdsync y0 <= best raw baseline"}
     assert "constraint stage" in proc.stdout
+
+
+def test_slot_rates_of_a_baseline_and_of_crowdsync(lib, walk_run):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import warp_rates as WR
+
+    _, pbs = walk_run
+    periods = [c.total if c.cyclic else np.inf for c in lib.clips]
+    pb = pbs["normalized"]
+    frames = WR.blend_frames(pb, 78)
+    r = WR.slot_rates(pb, periods, frames)
+    speed = B.warp_speed(pb, periods)[frames]
+    w = pb.weight[frames] > WR.EPS_W
+    np.testing.assert_array_equal(r["rate"], speed[w])    # every weighted slot-frame, in order
+    assert not r["forced"].any() and r["rate"].size == w.sum()
+    assert B.blending_frames(pb)[frames].all() and not B.blending_frames(pb)[frames[-1] + 1:].any()
+    cs_pb = B.crowdsync_timing(lib, _walk_to_run(), duration=3.0, fps=FPS, slots=2, **SYNC)
+    rc = WR.slot_rates(cs_pb, periods, WR.blend_frames(cs_pb, 78))
+    assert rc["forced"].dtype == bool and rc["rate"].size == rc["forced"].size
