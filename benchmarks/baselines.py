@@ -82,7 +82,6 @@ import numpy as np
 
 import crowdsync as cs
 from crowdsync._engine.weights import layered_weights
-from crowdsync._geometry.rig import local_rotations_from_positions
 from crowdsync.motion._contacts import foot_features
 from crowdsync.pose import _positions as _P
 from crowdsync.pose._positions import COMMON_FEET, COMMON_PARENTS
@@ -501,19 +500,13 @@ def play_all(library: cs.ClipLibrary, schedule: Sequence, *, duration: float, fp
 # --- posing and measuring --------------------------------------------------------------------
 
 def make_rig(library: cs.ClipLibrary, skeleton: str | int | None = None) -> cs.pose.RigLibrary:
-    """The clips as a :class:`crowdsync.pose.RigLibrary` (rotations), by clip id.
+    """The clips as a :class:`crowdsync.pose.RigLibrary` (rotations), by clip id, on the
+    ``skeleton`` clip's skeleton (name or id; default the neutral clip, else clip 0).
 
     Clips that carry local rotations (BVH, ASF/AMC, the built-in generator) are used as
-    they are (:func:`crowdsync.pose.make_rig_library` on the ``skeleton`` clip's skeleton).
-    Clips reduced to the common joint set (:func:`clip_from_motion`: captures of different
-    skeletons, whose rotations do not carry over) get rotations on that set, retargeted to
-    the ``skeleton`` clip (name or id; default the neutral clip, else clip 0): the rest
-    offsets are that clip's bone vectors at its first frame; every clip's rotations are
-    fitted to its own joint positions (``local_rotations_from_positions``) and its heights
-    raised by how much lower its hips hang below its root than the skeleton's do (median
-    over frames), so that a clip of another subject keeps its feet at the floor's height
-    on that skeleton. Its other proportions (thigh against shin, hip width) are those of
-    the skeleton, as on any rig that plays one subject's rotations on another.
+    they are; clips reduced to the common joint set (:func:`clip_from_motion`: captures of
+    different skeletons) are played on that set (:func:`crowdsync.pose.make_rig_library`
+    with ``common=True``: rotations fitted to each clip's joints on the skeleton's bones).
 
     Raises:
       ValueError: a clip without poses, or clips of different skeletons.
@@ -521,41 +514,8 @@ def make_rig(library: cs.ClipLibrary, skeleton: str | int | None = None) -> cs.p
     for c in library.clips:
         if not isinstance(c.poses, cs.motion.NormalizedMotion):
             raise ValueError(f"library: clip {c.name!r} has no NormalizedMotion poses")
-    if all(c.poses.rotations is not None for c in library.clips):
-        return cs.pose.make_rig_library(library, skeleton=skeleton)
-    bad = [c.name for c in library.clips if c.poses.parents != COMMON_PARENTS]
-    if bad:
-        raise ValueError(f"library: clip {bad[0]!r} has no rotations and is not on the common joint set "
-                         "(clip_from_motion); give every clip rotations or none")
-    ref_id = (library.neutral if library.neutral >= 0 else 0) if skeleton is None else library.index(skeleton)
-    parents = np.asarray(COMMON_PARENTS)
-    hips = [COMMON_FEET.left_hip, COMMON_FEET.right_hip]
-
-    def drop(n):
-        loc = np.asarray(n.local, np.float64)
-        return float(np.median(loc[:, 0, 1] - loc[:, hips, 1].mean(1)))
-
-    ref = library.clips[ref_id].poses
-    first = np.asarray(ref.local[0], np.float64)
-    offsets = first - first[np.maximum(parents, 0)]
-    offsets[parents < 0] = first[parents < 0]
-    ref_drop = drop(ref)
-
-    def rig_pose(n):
-        loc = np.array(n.local, np.float64)
-        loc[..., 1] += ref_drop - drop(n)
-        rot = local_rotations_from_positions(loc, COMMON_PARENTS, offsets)
-        return dataclasses.replace(n, local=loc.astype(np.float32), rotations=rot, offsets=offsets.astype(np.float32))
-
-    fitted = {}
-    clips = []
-    for c in library.clips:   # a rotated copy of a cycle (foot_skating.rotated) shares its poses
-        if id(c.poses) not in fitted:
-            fitted[id(c.poses)] = rig_pose(c.poses)
-        clips.append(dataclasses.replace(c, poses=fitted[id(c.poses)]))
-    neutral = library.clips[library.neutral].name if library.neutral >= 0 else None
-    return cs.pose.make_rig_library(cs.ClipLibrary(clips, capacity=library.capacity, neutral=neutral),
-                                    skeleton=library.clips[ref_id].name)
+    common = not all(c.poses.rotations is not None for c in library.clips)
+    return cs.pose.make_rig_library(library, skeleton=skeleton, common=common)
 
 
 def warp_speed(pb: Playback, periods) -> np.ndarray:

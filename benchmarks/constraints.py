@@ -1,9 +1,9 @@
 """The cost of the support constraints per crowd frame, beside the posing they follow.
 
-One jitted call per frame for ``N`` characters: posing (sample each of ``A`` action slots
-and the neutral clip of the built-in library at its motion time, blend the poses, advance
-the root by the blended velocity, place the pose in the world; the position pipeline of
-:func:`crowdsync.pose.animate_library`, one frame at a time) and then
+One jitted call per frame for ``N`` characters: posing (:func:`crowdsync.pose.pose_frame`, the
+rotation pose stage: sample each of ``A`` action slots and the neutral clip of the built-in
+library at its motion time, blend the local rotations, advance the root by the blended
+velocity, forward kinematics) and then
 :func:`crowdsync.pose.apply_support_constraints` (support-driven, contacts filling ``FL``; the
 two-bone leg IK on both legs of every character every frame: under ``vmap`` nothing is
 skipped). Reported: compile time apart, then the median of ``--repeats`` timed frames after
@@ -21,6 +21,7 @@ import json
 import pathlib
 import sys
 import time
+import types
 
 import jax
 import jax.numpy as jnp
@@ -31,7 +32,6 @@ sys.path.insert(0, str(HERE))
 
 import crowdsync as cs  # noqa: E402
 from crowdsync._xla import machine  # noqa: E402
-from crowdsync.pose import _positions as P  # noqa: E402
 
 SLOTS = 2
 FPS = 60.0
@@ -39,32 +39,30 @@ FPS = 60.0
 
 def setup(n: int, seed: int = 0):
     lib = cs.builtin_library()
-    plib = cs.pose.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
+    rig = cs.pose.make_rig_library(lib)
     rng = np.random.default_rng(seed)
     c = len(lib.clips)
-    ids = np.concatenate([rng.integers(0, c, (n, SLOTS)), np.full((n, 1), lib.neutral)], 1).astype(np.int32)
-    taus = rng.uniform(0, 2, ids.shape).astype(np.float32)
-    w = rng.uniform(0, 1, ids.shape).astype(np.float32)
-    norm = lib.clips[0].poses
-    legs = cs.pose.make_leg_joints(norm.feet, norm.parents)
+    clip = rng.integers(0, c, (n, SLOTS)).astype(np.int32)
+    taus = rng.uniform(0, 2, clip.shape).astype(np.float32)
+    w = rng.uniform(0, 1, clip.shape).astype(np.float32)
+    neutral = rng.uniform(0, 1, (n,)).astype(np.float32)
+    neutral_time = rng.uniform(0, 2, (n,)).astype(np.float32)
+    legs = cs.pose.make_leg_joints(rig.feet, rig.parents)
     scale = rng.uniform(0.8, 1.0, (n,)).astype(np.float32)
     support = rng.integers(0, 4, (n,)).astype(np.int8)
-    root = np.zeros((n, 2), np.float32)
-    heading = rng.uniform(-3, 3, (n,)).astype(np.float32)
-    return plib, legs, [jnp.asarray(x) for x in (ids, taus, w, scale, support, root, heading)]
+    state = cs.pose.init_pose_state(SLOTS, n, heading=rng.uniform(-3, 3, (n,)).astype(np.float32))
+    return rig, legs, state, [jnp.asarray(x) for x in (clip, taus, w, neutral, neutral_time, scale, support)]
 
 
-def pose_frame(plib, ids, taus, w, scale, root, heading, dt):
-    pose = P.sample_library(plib, ids, taus)
-    local = P.blend_poses(pose.local, w)
-    vel, rate = P.blend_root(pose.root_velocity, pose.heading_rate, w)
-    root, heading = P.integrate_root(root, heading, vel, rate, dt, scale)
-    return P.to_world(local, root, heading, scale), root, heading
+def pose_frame(rig, pstate, clip, taus, w, neutral, neutral_time, scale, dt):
+    frame = types.SimpleNamespace(clip=clip, motion_time=taus, weight=w, neutral=neutral, neutral_time=neutral_time)
+    pstate, pose = cs.pose.pose_frame(rig, pstate, frame, dt, scale=scale)
+    return pose.positions, pstate
 
 
-@functools.partial(jax.jit, static_argnames=("legs",))
-def posed(plib, ids, taus, w, scale, root, heading, dt, legs):
-    return pose_frame(plib, ids, taus, w, scale, root, heading, dt)[0]
+@jax.jit
+def posed(rig, pstate, clip, taus, w, neutral, neutral_time, scale, dt):
+    return pose_frame(rig, pstate, clip, taus, w, neutral, neutral_time, scale, dt)[0]
 
 
 @functools.partial(jax.jit, static_argnames=("legs",))
@@ -73,10 +71,10 @@ def stage(state, pos, support, scale, dt, prm, legs):
 
 
 @functools.partial(jax.jit, static_argnames=("legs",))
-def both(plib, ids, taus, w, scale, root, heading, support, state, dt, prm, legs):
-    pos, root, heading = pose_frame(plib, ids, taus, w, scale, root, heading, dt)
+def both(rig, pstate, clip, taus, w, neutral, neutral_time, scale, support, state, dt, prm, legs):
+    pos, pstate = pose_frame(rig, pstate, clip, taus, w, neutral, neutral_time, scale, dt)
     state, out, _ = C._crowd_step(state, pos, support, legs, prm, dt, scale, "flight")
-    return out, state, root, heading
+    return out, state, pstate
 
 
 from crowdsync.pose import _constraints as C  # noqa: E402
@@ -106,15 +104,16 @@ def main(argv=None):
     rows = []
     print(f"{'N':>7} {'compile s':>10} {'pose ms':>9} {'stage ms':>9} {'both ms':>9} {'char-frames/s':>14}")
     for n in ns:
-        plib, legs, (ids, taus, w, scale, support, root, heading) = setup(n)
-        pos = posed(plib, ids, taus, w, scale, root, heading, dt, legs)
+        rig, legs, pstate, (clip, taus, w, neutral, ntime, scale, support) = setup(n)
+        frame = (clip, taus, w, neutral, ntime, scale)
+        pos = posed(rig, pstate, *frame, dt)
         state = cs.pose.init_constraints(pos, legs)
         t0 = time.perf_counter()
-        both.lower(plib, ids, taus, w, scale, root, heading, support, state, dt, prm, legs).compile()
+        both.lower(rig, pstate, *frame, support, state, dt, prm, legs).compile()
         compile_s = time.perf_counter() - t0
-        tp = timed(lambda: posed(plib, ids, taus, w, scale, root, heading, dt, legs), reps)
+        tp = timed(lambda: posed(rig, pstate, *frame, dt), reps)
         ts = timed(lambda: stage(state, pos, support, scale, dt, prm, legs), reps)
-        tb = timed(lambda: both(plib, ids, taus, w, scale, root, heading, support, state, dt, prm, legs), reps)
+        tb = timed(lambda: both(rig, pstate, *frame, support, state, dt, prm, legs), reps)
         rows.append(dict(n=n, compile_s=compile_s, pose_ms=1e3 * tp, stage_ms=1e3 * ts, both_ms=1e3 * tb,
                          char_frames_per_s=n / tb))
         print(f"{n:>7} {compile_s:>10.2f} {1e3 * tp:>9.3f} {1e3 * ts:>9.3f} {1e3 * tb:>9.3f} {n / tb:>14.3g}")

@@ -53,8 +53,7 @@ _MOVED = {
         "builtin_motions"),
     "pose": (
         "PoseState RigLibrary RigPose init_pose_state make_rig_library pose_frame pose_frames COMMON_JOINTS "
-        "Pose PoseLibrary animate animate_library blend_poses common_joints integrate_root "
-        "make_pose_library sample_library sample_pose to_world ConstraintParams ConstraintReport "
+        "ConstraintParams ConstraintReport "
         "ConstraintState LegJoints apply_support_constraints compare_locks constrain_clip "
         "constraint_metrics contact_support init_constraints lock_table make_leg_joints LegSolution "
         "two_bone_ik SkatingRatio SlidingSpeed skating_ratio sliding_speed "
@@ -65,6 +64,11 @@ _MOVED = {
     "export": "write_bvh write_gltf export_characters read_play_table write_play_table",
 }
 _MOVED_TO = {name: space for space, names in _MOVED.items() for name in names.split()}
+
+# The position blend's names, top level until 0.2: no longer public (crowdsync poses in
+# rotations, crowdsync.pose.pose_frames); they keep working, with a warning, for one release.
+_PRIVATE = ("Pose PoseLibrary animate animate_library blend_poses common_joints integrate_root "
+            "make_pose_library sample_library sample_pose to_world").split()
 
 
 def __getattr__(name: str):
@@ -81,6 +85,11 @@ def __getattr__(name: str):
         _warnings.warn(f"crowdsync.{name} is now crowdsync.{space}.{name}; the top-level name is "
                        "removed in crowdsync 0.4", DeprecationWarning, stacklevel=2)
         return getattr(_importlib.import_module(f"{__name__}.{space}"), name)
+    if name in _PRIVATE:
+        _warnings.warn(f"crowdsync.{name} (the position blend) is no longer public: pose with "
+                       "crowdsync.pose.make_rig_library and crowdsync.pose.pose_frames; the top-level name is "
+                       "removed in crowdsync 0.4", DeprecationWarning, stacklevel=2)
+        return getattr(_importlib.import_module(f"{__name__}.pose._positions"), name)
     raise AttributeError(f"module 'crowdsync' has no attribute {name!r}")
 
 

@@ -399,18 +399,17 @@ def smooth_tracks(pos: np.ndarray, heading: np.ndarray, fps: float, time_constan
 def pose_on_tracks(anim: dict, tracks, agents: np.ndarray, fps: float, *, naive: bool):
     """World joint positions of ``agents`` on tracks (``float32[S, F, J, 3]``).
 
-    The legs come from the blended clips (synchronized motion times, or each clip at its
-    own clock at the same rates when ``naive``); the root follows ``tracks``, a pair
+    The legs come from the blended clips in rotations (:func:`crowdsync.pose.pose_frames`;
+    synchronized motion times, or each clip at its own clock at the same rates when
+    ``naive``); the root follows ``tracks``, a pair
     ``(pos float[F, N, 2], heading float[F, N])`` (the simulator's, raw or smoothed).
     """
-    import jax
-    import jax.numpy as jnp
+    import types
 
     import crowdsync as cs
 
     lib = anim["library"]
-    norms = [c.poses for c in lib.clips]
-    poses = cs.pose.make_pose_library(norms, [c.cyclic for c in lib.clips])
+    rig = cs.pose.make_rig_library(lib)   # the rotation pose, the one the exported files use
     dt = 1.0 / fps
     ids = anim["clip"][agents]
     rate = anim["rate"][agents]
@@ -419,24 +418,18 @@ def pose_on_tracks(anim: dict, tracks, agents: np.ndarray, fps: float, *, naive:
         taus = cs.naive_times(ids, dt, rate, anim["requested"][agents])
     else:
         taus = anim["motion_time"][agents]
-    nid = lib.neutral
-    idle_cycle = float(lib.clips[nid].total)
-    t_idle = np.mod(np.cumsum(rate * dt, axis=1), idle_cycle)
-    all_ids = np.concatenate([np.maximum(ids, 0), np.full(ids.shape[:2] + (1,), nid)], -1)
-    all_taus = np.concatenate([taus, t_idle[..., None]], -1)
-    w = np.concatenate([np.where(ids >= 0, anim["weight"][agents], 0.0), anim["neutral"][agents][..., None]], -1)
-
-    @jax.jit
-    def local_pose(ids, taus, w):
-        pose = cs.pose.sample_library(poses, ids, taus)
-        return cs.pose.blend_poses(pose.local, w)
-
-    local = local_pose(jnp.asarray(all_ids, jnp.int32), jnp.asarray(all_taus, jnp.float32),
-                       jnp.asarray(w, jnp.float32))
-    root = jnp.asarray(np.transpose(tracks[0][:f, agents], (1, 0, 2)), jnp.float32)
-    heading = jnp.asarray(np.transpose(tracks[1][:f, agents], (1, 0)), jnp.float32)
-    scale = jnp.asarray(anim.get("scale", anim["controller"].scale)[agents], jnp.float32)
-    return np.asarray(cs.pose.to_world(local, root, heading, scale[:, None]))
+    t_idle = np.mod(np.cumsum(rate * dt, axis=1), float(lib.clips[lib.neutral].total))
+    by_frame = lambda x, dtype: np.ascontiguousarray(np.swapaxes(np.asarray(x), 0, 1), dtype)  # noqa: E731
+    frames = types.SimpleNamespace(
+        clip=by_frame(ids, np.int32), motion_time=by_frame(taus, np.float32),
+        weight=by_frame(np.where(ids >= 0, anim["weight"][agents], 0.0), np.float32),
+        neutral=by_frame(anim["neutral"][agents], np.float32), neutral_time=by_frame(t_idle, np.float32),
+        rate=by_frame(rate, np.float32))
+    scale = np.asarray(anim.get("scale", anim["controller"].scale)[agents], np.float32)
+    _, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(ids.shape[-1], len(agents)), frames, dt,
+                                  scale=scale, root_xz=np.asarray(tracks[0][:f, agents], np.float32),
+                                  heading=np.asarray(tracks[1][:f, agents], np.float32))
+    return np.swapaxes(np.asarray(pose.positions), 0, 1)
 
 
 def main(argv=None) -> int:

@@ -22,9 +22,7 @@ print("character 0: clips", frame.clip[0], "weights", frame.weight[0], "support"
 # One character's whole synchronized timeline, and its world joint positions.
 tl = cs.synchronize(lib, [cs.Start(0.0, 0, "walk"), cs.Start(1.0, 1, "run", priority=2.0)], duration=3.0)
 print(tl.to_text(max_steps=12))
-norms, cyclic = [c.poses for c in lib.clips], [c.cyclic for c in lib.clips]
-ids = np.concatenate([np.maximum(tl.clip, 0), np.full((len(tl.clip), 1), lib.neutral)], 1)
-taus = np.concatenate([tl.motion_time, (tl.frame_time % lib["idle"].total)[:, None]], 1)
-weights = np.concatenate([np.where(tl.clip >= 0, tl.weight, 0.0), tl.neutral[:, None]], 1)
-positions = cs.pose.animate(norms, ids, taus, weights, 1 / 60, 0.86, cyclic=cyclic)   # float32[F, J, 3], metres
-print("foot-skating ratio:", float(cs.pose.skating_ratio(positions, 60, norms[0].feet, floor=0.0).ratio))
+rig = cs.pose.make_rig_library(lib)          # the clips as rotations, the pose every export uses
+_, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(tl.slots), tl, 1 / 60, scale=0.86)
+positions = np.asarray(pose.positions)       # float32[F, J, 3], metres
+print("foot-skating ratio:", float(cs.pose.skating_ratio(positions, 60, rig.feet, floor=0.0).ratio))

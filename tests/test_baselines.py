@@ -321,10 +321,9 @@ def test_make_rig_fits_common_joint_clips_on_one_skeleton(lib):
         np.testing.assert_allclose(bones, np.broadcast_to(np.linalg.norm(np.asarray(r.offsets)[kids], axis=-1),
                                                           bones.shape), atol=1e-4)
     assert legs.knee == (2, 6)
-    with pytest.raises(ValueError, match="common joint set"):
-        import dataclasses
-        mixed = cs.ClipLibrary([common.clips[0], lib.clips[1]])
-        B.make_rig(mixed)
+    # A clip with rotations among clips without: all are played on the common joint set.
+    mixed = B.make_rig(cs.ClipLibrary([common.clips[0], lib.clips[1]]))
+    assert mixed.parents == B.COMMON_PARENTS
     with pytest.raises(ValueError, match="NormalizedMotion"):
         import dataclasses
         B.make_rig(cs.ClipLibrary([dataclasses.replace(common.clips[0], poses=None)]))

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import crowdsync as cs
+from crowdsync.pose import _positions as _P  # the position blend (private), the reference here
 from crowdsync.pose import _constraints as C
 
 FPS = 60.0
@@ -25,7 +26,7 @@ def walk_run():
     """World positions of a character synchronized from walk to run (built-in clips, neutral
     clip as one more slot), its support, and its skeleton's legs."""
     lib = cs.builtin_library()
-    poses = cs.pose.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
+    poses = _P.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
     tl = cs.synchronize(lib, [cs.Start(0.0, 0, "walk", fade_in=0.0, fade_out=0.3), cs.Stop(1.5, 0),
                               cs.Start(1.5, 1, "run", fade_in=0.3, fade_out=0.3)],
                         duration=4.0, fps=FPS, max_actions=2)
@@ -36,7 +37,7 @@ def walk_run():
     w = np.concatenate([np.where(clip >= 0, tl.weight, 0.0), np.asarray(tl.neutral)[:, None]], 1)
     norm = lib.clips[0].poses
     scale = 0.9
-    pos = np.asarray(cs.pose.animate_library(poses, ids, jnp.asarray(taus, jnp.float32), jnp.asarray(w, jnp.float32),
+    pos = np.asarray(_P.animate_library(poses, ids, jnp.asarray(taus, jnp.float32), jnp.asarray(w, jnp.float32),
                                         DT, scale))
     legs = cs.pose.make_leg_joints(norm.feet, norm.parents, root=0)
     return pos, np.asarray(tl.support), legs, scale

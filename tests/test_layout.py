@@ -155,6 +155,11 @@ def test_old_top_level_names_warn_and_still_work():
         with pytest.warns(DeprecationWarning, match=rf"crowdsync\.{space}\.{old}"):
             value = getattr(cs, old)
         assert value is getattr(getattr(cs, space), old)
+    # The position blend's old top-level names point at its private module, which says so.
+    from crowdsync.pose import _positions
+    with pytest.warns(DeprecationWarning, match="no longer public"):
+        assert cs.animate is _positions.animate
+    assert not hasattr(cs.pose, "animate") and not hasattr(cs.pose, "PoseLibrary")
     with pytest.raises(AttributeError, match="no attribute 'nonsense'"):
         cs.nonsense  # noqa: B018
 

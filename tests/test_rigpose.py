@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import crowdsync as cs
+from crowdsync.pose import _positions as _P  # the position blend (private), the reference here
 from crowdsync.motion import _skeleton as SK
 
 FK_TOL = 1e-4      # metres: a clip played alone reproduces its positions
@@ -95,11 +96,11 @@ def test_bone_lengths_exact_through_a_walk_to_run(lib, rig):
     assert both.sum() >= 10  # the blend is in there (walk, run and the neutral)
     assert bone_errors(rig, np.asarray(pose.positions), rig.leg_length).max() <= BONE_TOL
     # The position blend of the same frames shortens bones by centimetres.
-    poses = cs.pose.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
+    poses = _P.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
     ids = np.concatenate([np.maximum(tl.clip, 0), np.full((tl.clip.shape[0], 1), lib.neutral)], 1)
     taus = np.concatenate([tl.motion_time, tl.neutral_time[:, None]], 1).astype(np.float32)
     w = np.concatenate([np.where(tl.clip >= 0, tl.weight, 0), tl.neutral[:, None]], 1).astype(np.float32)
-    pos = np.asarray(cs.pose.animate_library(poses, ids.astype(np.int32), taus, w, 1.0 / FPS, rig.leg_length))
+    pos = np.asarray(_P.animate_library(poses, ids.astype(np.int32), taus, w, 1.0 / FPS, rig.leg_length))
     assert bone_errors(rig, pos[both], rig.leg_length).max() > 0.01
 
 
@@ -196,18 +197,18 @@ def test_given_roots_are_followed(rig, lib):
 def test_integrated_root_matches_the_position_stage(rig, lib):
     tl = walk_to_run(lib)
     _, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(2), tl, 1.0 / FPS)
-    poses = cs.pose.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
+    poses = _P.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
     ids = np.concatenate([np.maximum(tl.clip, 0), np.full((tl.clip.shape[0], 1), lib.neutral)], 1).astype(np.int32)
     taus = np.concatenate([tl.motion_time, tl.neutral_time[:, None]], 1).astype(np.float32)
     w = np.concatenate([np.where(tl.clip >= 0, tl.weight, 0), tl.neutral[:, None]], 1).astype(np.float32)
-    pos = np.asarray(cs.pose.animate_library(poses, ids, taus, w, 1.0 / FPS, rig.leg_length))
+    pos = np.asarray(_P.animate_library(poses, ids, taus, w, 1.0 / FPS, rig.leg_length))
     # Same root velocities, same integration; the speeds differ only on a slot's first frame.
     drift = np.abs(np.asarray(pose.positions[:, 0, [0, 2]]) - pos[:, 0, [0, 2]]).max()
     assert drift < 0.02
 
 
 def test_errors_name_the_field(rig, lib):
-    bad = cs.ClipLibrary([dataclasses.replace(c, poses=cs.pose.common_joints(c.poses)) for c in lib.clips])
+    bad = cs.ClipLibrary([dataclasses.replace(c, poses=_P.common_joints(c.poses)) for c in lib.clips])
     with pytest.raises(ValueError, match="library clip 'walk': poses.rotations"):
         cs.pose.make_rig_library(bad)
     with pytest.raises(TypeError, match="library: expected a crowdsync.ClipLibrary"):
@@ -272,3 +273,27 @@ def test_batch_kernel_equals_the_vmapped_one(rig, lib, given, slerp, refine):
     dots = np.abs(np.sum(np.asarray(pose_a.rotations) * np.asarray(pose_b.rotations), -1))
     assert np.all(dots > 1 - 1e-6)
     assert bone_errors(rig, np.asarray(pose_a.positions), np.asarray(sc)[:, None]).max() <= BONE_TOL
+
+
+def test_common_rig_plays_any_skeletons_on_the_leg_joints(lib):
+    # The built-in clips (rotations, 18 joints) and the same clips reduced to the common joints
+    # (no rotations): with common=True both give one rig on the 9 leg joints, the same one.
+    reduced = cs.ClipLibrary([dataclasses.replace(c, poses=_P.common_joints(c.poses)) for c in lib.clips],
+                             capacity=lib.capacity, neutral=lib.clips[lib.neutral].name)
+    full, small = cs.pose.make_rig_library(lib, common=True), cs.pose.make_rig_library(reduced, common=True)
+    assert full.parents == small.parents == cs.pose.COMMON_PARENTS
+    assert full.joint_names == cs.pose.COMMON_JOINTS and full.feet == cs.pose.COMMON_FEET
+    np.testing.assert_allclose(np.asarray(full.rotations), np.asarray(small.rotations), atol=1e-6)
+    # The rest offsets are the skeleton clip's bones at its first frame; FK of a clip's fitted
+    # rotations on them gives back that clip's leg joints.
+    walk = reduced["walk"].poses
+    rig = cs.pose.make_rig_library(reduced, skeleton="walk", common=True)
+    loc = np.asarray(walk.local, np.float64)
+    par = np.asarray(cs.pose.COMMON_PARENTS)
+    np.testing.assert_allclose(np.asarray(rig.offsets)[1:], loc[0, 1:] - loc[0, par[1:]], atol=1e-6)
+    i = reduced.index("walk")
+    fk = cs.pose.rotations_fk(np.asarray(rig.rotations[i, :walk.num_frames]), np.asarray(rig.offsets),
+                              loc[:, 0], cs.pose.COMMON_PARENTS)
+    np.testing.assert_allclose(fk, loc, atol=1e-5)
+    with pytest.raises(ValueError, match="poses: expected a NormalizedMotion"):
+        cs.pose.make_rig_library(cs.ClipLibrary([dataclasses.replace(lib.clips[0], poses=None)]), common=True)

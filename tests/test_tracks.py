@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 
 import crowdsync as cs
+from crowdsync.pose import _positions as _P  # the position blend (private), the reference here
 from crowdsync.motion._generate import FEET, builtin_clips, builtin_contacts
 
 ATOL = 1e-9   # float64 coordinate round trips
@@ -28,7 +29,7 @@ def _first_strike_side(direction_sim, mapping):
     d = d / np.linalg.norm(d)
     root_sim = np.array([3.0, -2.0])
     root_cs, heading = mapping(root_sim, d)
-    world = np.asarray(cs.pose.to_world(walk.poses.local[first], root_cs, heading, walk.poses.leg_length),
+    world = np.asarray(_P.to_world(walk.poses.local[first], root_cs, heading, walk.poses.leg_length),
                        np.float64)
     right_ankle = world[FEET.right_ankle]
     root = world[0]

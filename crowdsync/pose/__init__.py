@@ -1,12 +1,11 @@
 """Posing a crowd: what a synchronized frame looks like on a skeleton.
 
-The rotation pose (sample each slot's local joint rotations, blend them with the frame's
-weights, integrate the root, forward kinematics), the support constraints that plant a
-foot while the synchronized support says it stands (two-bone IK, releases eased out),
-and the foot-skating metrics that measure both.
-
-A position blend of joint positions (:class:`Pose`, :func:`animate`) is kept for contact
-probes and the measurements that compare against it.
+One pose model, in rotations (sample each slot's local joint rotations, blend them with
+the frame's weights, integrate the root, forward kinematics: bones at their rest lengths),
+the one every exported file comes from; clips of different skeletons play together on the
+common leg joint set (:func:`make_rig_library` with ``common=True``). Then the support
+constraints that plant a foot while the synchronized support says it stands (two-bone IK,
+releases eased out), and the foot-skating metrics that measure both.
 """
 
 from ._rigpose import (
@@ -22,19 +21,6 @@ from ._positions import (
     COMMON_FEET as COMMON_FEET,
     COMMON_JOINTS as COMMON_JOINTS,
     COMMON_PARENTS as COMMON_PARENTS,
-    Pose as Pose,
-    PoseLibrary as PoseLibrary,
-    animate as animate,
-    animate_library as animate_library,
-    blend_poses as blend_poses,
-    blend_root as blend_root,
-    common_joints as common_joints,
-    integrate_root as integrate_root,
-    make_pose_library as make_pose_library,
-    root_path as root_path,
-    sample_library as sample_library,
-    sample_pose as sample_pose,
-    to_world as to_world,
 )
 from ._constraints import (
     CONSTRAINED as CONSTRAINED,

@@ -5,15 +5,15 @@ slot's clip is sampled at its ``motion_time`` and the neutral clip at ``neutral_
 the local joint rotations (the root's relative to the heading frame) are blended with
 the normalized weights (the slots' ``weight`` and the ``neutral`` weight), the root
 height is blended linearly, and the root moves with the blended root velocity turned by
-the blended heading rate, each slot's scaled by its motion-time speed ``dτ/dt`` (as
-:func:`crowdsync.pose.animate_library` does), or follows root positions and headings given per
-character (from a crowd simulator). Forward kinematics on the skeleton's rest offsets
+the blended heading rate, each slot's scaled by its motion-time speed ``dτ/dt`` (a clip
+played at half speed moves its root at half speed), or follows root positions and headings
+given per character (from a crowd simulator). Forward kinematics on the skeleton's rest offsets
 times the character's leg length then gives world positions in metres: every bone has
 exactly its rest length, whatever the blend (a blend of positions shortens bones where the
 blended clips disagree; ``benchmarks/bone_lengths.py`` measures by how much).
 
 **Sampling and blending.** Between two frames of a clip the rotation is interpolated
-like the positions are (:func:`crowdsync.pose.sample_pose`: cyclic clips wrap, others clamp).
+linearly in the blend weights (cyclic clips wrap, others clamp).
 By default the frame interpolation is folded into the blend: each slot contributes its
 two frames with weights ``w (1 - f)`` and ``w f`` to one
 :func:`~crowdsync._geometry.quat.quat_blend` per joint (hemisphere-aligned normalized sum and
@@ -56,9 +56,9 @@ import numpy as np
 from .._engine.clips import ClipLibrary
 from .._geometry import fk as _fk
 from .._geometry import quat as Q
-from .._geometry.rig import yaw_quat
+from .._geometry.rig import local_rotations_from_positions, yaw_quat
 from ..motion import FootJoints, NormalizedMotion
-from ._positions import frame_weights, integrate_root, lerp
+from ._positions import COMMON_FEET, COMMON_PARENTS, common_joints, frame_weights, integrate_root, lerp
 
 
 @jax.tree_util.register_dataclass
@@ -125,26 +125,38 @@ class RigLibrary:
         return len(self.parents)
 
 
-def make_rig_library(library, *, skeleton: str | int | None = None) -> RigLibrary:
+def make_rig_library(library, *, skeleton: str | int | None = None, common: bool = False) -> RigLibrary:
     """Builds the :class:`RigLibrary` of a :class:`~crowdsync.ClipLibrary` (host-side).
 
     Args:
       library: the clips; each clip's ``poses`` must be a
         :class:`~crowdsync.motion.NormalizedMotion` with rotations (clips made from BVH, ASF/AMC
-        or the built-in generator have them; :func:`crowdsync.pose.common_joints` drops them),
-        all on one skeleton (the same joint names).
+        or the built-in generator have them), all on one skeleton (the same joint names),
+        unless ``common``.
       skeleton: the clip (name or id) whose rest offsets and leg length the characters
         get; default the neutral clip, else clip 0. Other clips' rotations are played on
         that skeleton.
+      common: play clips of any skeletons together on the common leg joint set
+        (:data:`crowdsync.pose.COMMON_JOINTS`: root, then hip, knee, ankle and toe of each
+        leg). Every clip is reduced to those joints, its rotations are fitted to its own
+        joint positions on the ``skeleton`` clip's bones (that clip's bone vectors at its
+        first frame are the rest offsets), and its heights are raised by how much lower
+        its hips hang below its root than that skeleton's do (median over frames), so a
+        clip of another subject keeps its feet at the floor's height; its other proportions
+        (thigh against shin, hip width) become the skeleton's, as on any rig that plays one
+        subject's rotations on another.
 
     Raises:
-      ValueError: a clip without rotations, on another skeleton, or an unknown ``skeleton``.
+      ValueError: a clip without rotations (and not ``common``), on another skeleton, or an
+        unknown ``skeleton``.
     """
     if not isinstance(library, ClipLibrary):
         raise TypeError(f"library: expected a crowdsync.ClipLibrary, got {type(library).__name__}")
     clips = library.clips
     if not clips:
         raise ValueError("library: expected at least one clip, got none")
+    if common:
+        return make_rig_library(_common_library(library, skeleton), skeleton=skeleton)
     for i, c in enumerate(clips):
         n = c.poses
         if not isinstance(n, NormalizedMotion):
@@ -218,6 +230,42 @@ def make_rig_library(library, *, skeleton: str | int | None = None) -> RigLibrar
         offsets_ordered=jnp.asarray(np.ascontiguousarray(offsets[order].T)), leg_length=float(base.leg_length),
         parents=tuple(int(p) for p in base.parents), joint_names=tuple(base.joint_names), feet=base.feet,
         order=tuple(order), unorder=tuple(unorder), level_spans=tuple(spans), level_parents=tuple(level_parents))
+
+
+def _common_library(library, skeleton):
+    """The library's clips on the common joint set with rotations fitted on one skeleton
+    (:func:`make_rig_library` with ``common``)."""
+    for c in library.clips:
+        if not isinstance(c.poses, NormalizedMotion):
+            raise ValueError(f"library clip {c.name!r}: poses: expected a NormalizedMotion, got "
+                             f"{type(c.poses).__name__}")
+    ref_id = (library.neutral if library.neutral >= 0 else 0) if skeleton is None else library.index(skeleton)
+    parents = np.asarray(COMMON_PARENTS)
+    hips = [COMMON_FEET.left_hip, COMMON_FEET.right_hip]
+    reduced = {}
+    for c in library.clips:   # clips that share their poses (rotated copies of a cycle) are fitted once
+        if id(c.poses) not in reduced:
+            reduced[id(c.poses)] = common_joints(c.poses)
+
+    def drop(n):
+        loc = np.asarray(n.local, np.float64)
+        return float(np.median(loc[:, 0, 1] - loc[:, hips, 1].mean(1)))
+
+    ref = reduced[id(library.clips[ref_id].poses)]
+    first = np.asarray(ref.local[0], np.float64)
+    offsets = first - first[np.maximum(parents, 0)]
+    offsets[parents < 0] = first[parents < 0]
+    ref_drop = drop(ref)
+    fitted = {}
+    for key, n in reduced.items():
+        loc = np.array(n.local, np.float64)
+        loc[..., 1] += ref_drop - drop(n)
+        rot = local_rotations_from_positions(loc, COMMON_PARENTS, offsets)
+        fitted[key] = dataclasses.replace(n, local=loc.astype(np.float32), rotations=rot,
+                                          offsets=offsets.astype(np.float32))
+    out = [dataclasses.replace(c, poses=fitted[id(c.poses)]) for c in library.clips]
+    neutral = library.clips[library.neutral].name if library.neutral >= 0 else None
+    return ClipLibrary(out, capacity=library.capacity, neutral=neutral)
 
 
 class PoseState(NamedTuple):

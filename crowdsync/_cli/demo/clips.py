@@ -19,7 +19,7 @@ class DemoClips:
 
     Attributes:
       library: the :class:`ClipLibrary` (with a neutral clip).
-      poses: the clips' poses padded into a :class:`crowdsync.pose.PoseLibrary` (row = clip id).
+      rig: the clips as rotations, a :class:`crowdsync.pose.RigLibrary` (row = clip id).
       parents: parent of each pose joint (for drawing).
       feet: the pose skeleton's feet.
       loops: ids of the cyclic clips characters switch between (walk, run).
@@ -30,7 +30,7 @@ class DemoClips:
     """
 
     library: ClipLibrary
-    poses: P.PoseLibrary
+    rig: P.RigLibrary
     parents: tuple[int, ...]
     feet: FootJoints
     loops: tuple[int, ...]
@@ -45,7 +45,7 @@ def builtin_demo_clips() -> DemoClips:
     lib = builtin_library()
     norms = [c.poses for c in lib.clips]
     return DemoClips(
-        library=lib, poses=P.make_pose_library(norms, [c.cyclic for c in lib.clips]),
+        library=lib, rig=P.make_rig_library(lib),
         parents=tuple(norms[0].parents), feet=norms[0].feet,
         loops=(lib.index("walk"), lib.index("run")), shots=(lib.index("jump"), lib.index("punch")),
         leg_length=float(norms[0].leg_length), floor=0.0, source="the built-in clips")
@@ -80,8 +80,9 @@ def load_clip(path) -> Clip:  # noqa: F821
 def user_demo_clips(folder) -> DemoClips:
     """The user's ``*.bvh`` files in ``folder`` (cyclic ones loop, the others are one-shots).
 
-    Clips are brought to the common leg skeleton (:func:`crowdsync.pose.common_joints`) so that
-    any skeletons can blend; the built-in stand is the neutral clip.
+    Clips are played on the common leg joint set (:func:`crowdsync.pose.make_rig_library` with
+    ``common=True``, on the built-in stand's bones) so that any skeletons can blend; the
+    built-in stand is the neutral clip.
 
     Raises:
       ValueError: no ``.bvh`` file, or no file usable as a loop or a one-shot.
@@ -99,14 +100,13 @@ def user_demo_clips(folder) -> DemoClips:
     neutral = "idle" if "idle" not in names else "crowdsync_idle"
     idle = dataclasses.replace(idle, name=neutral)
     lib = ClipLibrary(clips + [idle], capacity=len(clips) + 2, neutral=neutral)
-    norms = [P.common_joints(c.poses) for c in lib.clips]
     loops = tuple(i for i, c in enumerate(clips) if c.cyclic)
     shots = tuple(i for i, c in enumerate(clips) if not c.cyclic)
     if not loops and not shots:  # pragma: no cover - clips is never empty here
         raise ValueError(f"--clips: no usable clip in {str(folder)!r}")
     legs = [c.poses.leg_length for c in clips]
     return DemoClips(
-        library=lib, poses=P.make_pose_library(norms, [c.cyclic for c in lib.clips]),
+        library=lib, rig=P.make_rig_library(lib, common=True),
         parents=P.COMMON_PARENTS, feet=P.COMMON_FEET, loops=loops, shots=shots,
         leg_length=float(np.median(legs)), floor=None,
         source=f"{len(clips)} BVH files from {folder} ({len(loops)} loops, {len(shots)} one-shots)")

@@ -1,18 +1,20 @@
 """Posing the sampled characters from crowd frames, synchronized or as a naive crossfade.
 
-Each slot's pose is sampled at its motion time and blended with the frame's weights (the
-library's neutral clip, the stand, fills the rest). The root moves by the blended root
-velocity, each clip's velocity multiplied by the speed at which its motion time advances
-(``dτ/dt``, from consecutive frames): a warped or rate-scaled clip moves its root as fast
-as it moves its legs, so a planted foot stays planted. The support the weighted clips
-combine to is read on the host from the clips' phase sequences.
+Both ways go through the rotation pose stage that exports use (:func:`crowdsync.pose.pose_frames`
+on the demo's :class:`crowdsync.pose.RigLibrary`): each slot's local joint rotations are
+sampled at its motion time and blended with the frame's weights (the library's neutral
+clip, the stand, fills the rest), and the root moves by the blended root velocity, each
+clip's velocity multiplied by the speed at which its motion time advances (``dτ/dt``, from
+consecutive frames): a warped or rate-scaled clip moves its root as fast as it moves its
+legs, so a planted foot stays planted. The support the weighted clips combine to is read
+on the host from the clips' phase sequences.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import types
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -23,31 +25,8 @@ from ..._engine.naive import naive_times
 from .clips import DemoClips
 
 
-@jax.jit
-def _pose_batch(plib, clip_ids, taus, speed, weights, dt, scale):
-    """World positions of ``S`` characters over ``F`` frames.
-
-    Args:
-      plib: the :class:`PoseLibrary`.
-      clip_ids: ``int32[S, F, A]`` clip of each slot (the neutral included as a slot).
-      taus: ``float32[S, F, A]`` motion times.
-      speed: ``float32[S, F, A]`` motion-time speed ``dτ/dt`` of each slot.
-      weights: ``float32[S, F, A]`` blend weights.
-      dt: ``float32[]`` seconds per frame.
-      scale: ``float32[S]`` leg lengths in metres.
-
-    Returns:
-      ``(float32[S, F, J, 3] positions, float32[S, F, 2] root, float32[S, F] heading)``.
-    """
-    pose = P.sample_library(plib, clip_ids, taus)
-    local = P.blend_poses(pose.local, weights)
-    vel, rate = P.blend_root(pose.root_velocity * speed[..., None], pose.heading_rate * speed, weights)
-    root, heading = jax.vmap(P.root_path, in_axes=(0, 0, None, 0))(vel, rate, dt, scale)
-    return P.to_world(local, root, heading, scale[:, None]), root, heading
-
-
-def cycle_lengths(plib: P.PoseLibrary) -> np.ndarray:
-    """Seconds of one loop of each pose row (``inf`` for a non-cyclic clip)."""
+def cycle_lengths(plib: P.RigLibrary) -> np.ndarray:
+    """Seconds of one loop of each rig row (``inf`` for a non-cyclic clip)."""
     n = np.asarray(plib.num_frames, np.float64)
     fps = np.asarray(plib.fps, np.float64)
     return np.where(np.asarray(plib.cyclic), n / fps, np.inf)
@@ -99,24 +78,21 @@ def pose_characters(clips: DemoClips, clip_ids, taus, weights, neutral, dt: floa
     clip_ids = np.asarray(clip_ids)
     s, f, a = clip_ids.shape
     r = np.ones((s, f), np.float32) if rate is None else np.asarray(rate, np.float32)
-    cycles = cycle_lengths(clips.poses)
-    if naive:
-        t = naive_times(clip_ids, dt, r, requested)
-        sp = np.broadcast_to(r[..., None], t.shape).astype(np.float32)
-    else:
-        t = np.asarray(taus, np.float32)
-        sp = motion_speed(clip_ids, t, cycles, dt)
+    cycles = cycle_lengths(clips.rig)
+    t = naive_times(clip_ids, dt, r, requested) if naive else np.asarray(taus, np.float32)
     nid = clips.library.neutral
     if nid < 0:
         raise ValueError("clips: the library has no neutral clip to fill the remaining weight")
     t_idle = np.mod(np.cumsum(np.broadcast_to(r, (s, f)) * dt, axis=1), cycles[nid] if np.isfinite(cycles[nid]) else 1e9)
-    ids = np.concatenate([np.maximum(clip_ids, 0), np.full((s, f, 1), nid)], -1).astype(np.int32)
-    taus_all = np.concatenate([t, t_idle[..., None]], -1).astype(np.float32)
-    speed = np.concatenate([sp, r[..., None]], -1).astype(np.float32)
-    w = np.concatenate([np.where(clip_ids >= 0, weights, 0.0), np.asarray(neutral)[..., None]], -1)
-    out = _pose_batch(clips.poses, jnp.asarray(ids), jnp.asarray(taus_all), jnp.asarray(speed),
-                      jnp.asarray(w, jnp.float32), jnp.float32(dt), jnp.asarray(scale, jnp.float32))
-    return tuple(np.asarray(x) for x in out)
+    w = np.where(clip_ids >= 0, weights, 0.0)
+    by_frame = lambda x, dtype: jnp.asarray(np.swapaxes(np.asarray(x), 0, 1), dtype)  # noqa: E731  [F, S, ...]
+    frames = types.SimpleNamespace(clip=by_frame(clip_ids, jnp.int32), motion_time=by_frame(t, jnp.float32),
+                                   weight=by_frame(w, jnp.float32), neutral=by_frame(neutral, jnp.float32),
+                                   neutral_time=by_frame(t_idle, jnp.float32), rate=by_frame(r, jnp.float32))
+    _, pose = P.pose_frames(clips.rig, P.init_pose_state(a, s), frames, dt,
+                            scale=jnp.asarray(scale, jnp.float32))
+    back = lambda x: np.swapaxes(np.asarray(x), 0, 1)  # noqa: E731  [S, F, ...]
+    return back(pose.positions), back(pose.root_xz), back(pose.heading)
 
 
 def phases_at(library: ClipLibrary, clip_ids, taus) -> np.ndarray:

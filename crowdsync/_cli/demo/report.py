@@ -230,7 +230,7 @@ def write_report(out, clips, metrics, sample_idx, versions, requested, delays, f
     }
     save(plot_mechanism(lib, sync, naive, i, m.window, requested, fps, line), "timeline.png")
     slot = m.delay[0] if m.delay is not None else _slowest(sync, m, fps)
-    save(plot_clock(lib, sync, naive, i, m.window, slot, fps, cycle_lengths(clips.poses),
+    save(plot_clock(lib, sync, naive, i, m.window, slot, fps, cycle_lengths(clips.rig),
                     f"character {who}, slot {slot}: clip time, {k0 / fps:.1f}-{k1 / fps:.1f} s"), "warp.png")
     save(cp.plot_footprints({label: v.positions[i] for label, v in versions.items()}, fps, clips.feet,
                             floor=clips.floor, frames=(k0, k1),

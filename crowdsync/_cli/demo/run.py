@@ -213,7 +213,7 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
         out_path.mkdir(parents=True, exist_ok=True)
         say(f"writing the report in {out_path}: plots, then preview.gif", progress)
         t0 = time.perf_counter()
-        cycles = cycle_lengths(clips.poses)
+        cycles = cycle_lengths(clips.rig)
         sp_s = motion_speed(s_clip, s_tau, cycles, dt)
         sp_n = np.ones_like(sp_s)
         ph_s = phases_at(lib, s_clip, s_tau)
