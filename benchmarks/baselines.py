@@ -744,4 +744,4 @@ def clip_from_motion(motion: cs.motion.Motion, *, name: str, cyclic: bool, cycle
     if cycle:
         motion = cs.motion.extract_cycle(motion, floor=0.0, **(cycle_kw or {}))
     clip = cs.motion.detect_phases(motion, cyclic=cyclic, floor=0.0, name=name)
-    return dataclasses.replace(clip, poses=cs.pose.common_joints(clip.poses))
+    return dataclasses.replace(clip, poses=_P.common_joints(clip.poses))

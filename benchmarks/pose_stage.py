@@ -9,9 +9,9 @@ for both), in one jitted call each:
 * ``pose_frame``: the same through :func:`crowdsync.pose.pose_frame` from host arrays (its
   argument checks and conversions included; ``rotations`` is its jitted core on device
   arrays);
-* ``positions``: the position stage per frame (``sample_library``, ``blend_poses``,
-  ``blend_root``, ``integrate_root``, ``to_world``), what :func:`crowdsync.pose.animate_library`
-  does per frame.
+* ``positions``: the position blend per frame (the library's private position stage:
+  ``sample_library``, ``blend_poses``, ``blend_root``, ``integrate_root``, ``to_world``), the
+  pose crowdsync offered before it posed in rotations only.
 
 Compile time apart; run time the median of ``--repeats`` calls after a warm-up, with
 ``block_until_ready``, the stages taking turns call by call (a shared machine's load
@@ -184,7 +184,7 @@ def main(argv=None):
     print(machine())
     lib = cs.builtin_library()
     rig = cs.pose.make_rig_library(lib)
-    plib = cs.pose.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
+    plib = P.make_pose_library([c.poses for c in lib.clips], [c.cyclic for c in lib.clips])
     rng = np.random.default_rng(0)
     a = 4
     print(f"{'N':>7} {'stage':>10} {'compile s':>10} {'ms/frame':>10} {'chars*frames/s':>15} {'ratio':>7}")
