@@ -103,28 +103,27 @@ group, the time-warp rates dτ/dt of the blended slot-frames (``warp_rates.slot_
 the share within [0.67, 1.5], the extremes, and the slot-frames the rules hold (outside
 both).
 
-**Measured** (``--join-vote``, 64 runs, 2-core shared machine at load 9 to 10, 82 s; GMD at
-y = 0 / window datum; pops: release gaps above 5 cm; IK misses; drift mean / max; the
-stage's defaults):
+**Measured** (library defaults, 64 runs, 2-core shared machine at load 9.8 to 13.1, 154 s;
+GMD at y = 0 / window datum; pops: release gaps above 5 cm; IK misses; drift mean / max; the
+stage's defaults; the baselines' lock by the stage's contact rule, the better of the two in
+every cell):
 
 ================== ============= ============= ============= ============= ==== ====== =============
 method             gait switches one-shots     stand         overall       pops IK     drift (cm)
 ================== ============= ============= ============= ============= ==== ====== =============
-naive + lock       0.041 / 0.156 0.009 / 0.050 0.025 / 0.025 0.021 / 0.085 72   5.55 % 13.2 / 38.8
-normalized + lock  0.019 / 0.111 0.009 / 0.050 0.025 / 0.025 0.014 / 0.069 69   4.07 % 14.1 / 34.0
-marker + lock      0.022 / 0.080 0.009 / 0.050 0.025 / 0.025 0.015 / 0.058 59   2.62 % 14.7 / 34.1
-crowdsync + lock   0.011 / 0.065 0.008 / 0.033 0.025 / 0.033 0.010 / 0.044 34   2.16 % 19.1 / 41.9
-crowdsync raw      0.031 / 0.115 0.115 / 0.185 0.117 / 0.117 0.086 / 0.155
+naive + lock       0.052 / 0.165 0.013 / 0.029 0.100 / 0.117 0.033 / 0.084 68   4.23 % 12.6 / 39.0
+normalized + lock  0.024 / 0.091 0.013 / 0.029 0.100 / 0.117 0.024 / 0.058 64   3.81 % 13.3 / 35.5
+marker + lock      0.019 / 0.076 0.013 / 0.029 0.100 / 0.117 0.022 / 0.052 57   2.28 % 13.8 / 35.5
+crowdsync + lock   0.007 / 0.057 0.032 / 0.030 0.117 / 0.117 0.030 / 0.046 45   3.04 % 19.2 / 41.9
+crowdsync raw      0.033 / 0.117 0.130 / 0.133 0.200 / 0.200 0.101 / 0.133
 ================== ============= ============= ============= ============= ==== ====== =============
 
-Met: gait switches <= 0.015 / 0.065, overall <= 0.8x the best baseline + lock at both
-datums, one-shots no worse, IK misses <= 3 %. Not met: pops <= 25 (34; 8 in gait
-switches), raw crowdsync <= 0.060 (0.086; 0.072 without ``join_vote``). Before the
-slack (``ConstraintParams.slack``: the root's held return no longer builds a planted
-foot's gap past it) and the stand-frame contacts that no longer re-plant a foot easing
-out, crowdsync had 55 pops (15 in gait switches) at 0.010 / 0.041 and the baselines 71-80;
-the gaps left are mostly stance changes under a double support (the jump 12, the kick 7),
-see ``benchmarks/README.md``.
+Issue 21's targets are not met: crowdsync + lock is 1.39x / 0.89x the best baseline + lock
+(target 0.8x), raw crowdsync 1.01x the best raw baseline (0.101, marker); the one-shots are
+what loses (raw 0.130 against 0.100; the jump, hops and punch join late or are squeezed: dτ/dt
+up to 9.4, 90.4 % of blended slot-frames within [0.67, 1.5]); the gait switches win (0.007 /
+0.057 against 0.019 / 0.076). The lock's costs: straight knees 1.9 % raw to 18.5 %,
+hyperextension 0.6 % to 5.6 %, ease-out lag p95 21.9 cm; see ``benchmarks/README.md``.
 
     python benchmarks/foot_skating.py [--quick] [--offsets K] [--entry first|best|same] [--join-vote]
         [--lock NAME=VALUE ...] [--no-stand-contacts] [--datum floor|window]
