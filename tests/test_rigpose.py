@@ -297,3 +297,24 @@ def test_common_rig_plays_any_skeletons_on_the_leg_joints(lib):
     np.testing.assert_allclose(fk, loc, atol=1e-5)
     with pytest.raises(ValueError, match="poses: expected a NormalizedMotion"):
         cs.pose.make_rig_library(cs.ClipLibrary([dataclasses.replace(lib.clips[0], poses=None)]), common=True)
+
+
+def test_the_demo_poses_in_rotations(lib):
+    # The demo's sampled characters (synchronized and naive) go through the rotation stage: every
+    # bone keeps the rig's length times the character's scale, and the root it reports is the
+    # posed root joint's ground position.
+    from crowdsync._cli.demo.clips import builtin_demo_clips
+    from crowdsync._cli.demo.posing import pose_characters
+
+    clips = builtin_demo_clips()
+    tl = walk_to_run(lib)
+    f = tl.clip.shape[0]
+    ids, taus = np.stack([tl.clip, tl.clip]), np.stack([tl.motion_time, tl.motion_time])
+    w, neutral = np.stack([tl.weight, tl.weight]), np.stack([tl.neutral, tl.neutral])
+    scale = np.array([0.8, 1.1], np.float32)
+    for naive in (False, True):
+        pos, root, heading = pose_characters(clips, ids, taus, w, neutral, 1.0 / FPS, scale, naive=naive)
+        assert pos.shape == (2, f, clips.rig.num_joints, 3) and heading.shape == (2, f)
+        for k in range(2):
+            assert bone_errors(clips.rig, pos[k], float(scale[k])).max() <= BONE_TOL
+        np.testing.assert_allclose(root, pos[:, :, clips.rig.root][..., [0, 2]], atol=1e-5)
