@@ -84,7 +84,7 @@ import crowdsync as cs
 from crowdsync._engine.weights import layered_weights
 from crowdsync.motion._contacts import foot_features
 from crowdsync.pose import _positions as _P
-from crowdsync.pose._positions import COMMON_FEET, COMMON_PARENTS
+from crowdsync.pose._positions import COMMON_FEET, COMMON_PARENTS  # noqa: F401  (the suite and tests read them here)
 
 METHODS = ("naive", "normalized", "marker", "crowdsync")
 """The methods, in the order they are reported."""
