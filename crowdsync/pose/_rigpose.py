@@ -53,6 +53,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._engine import fast as _fast
 from .._engine.clips import ClipLibrary
 from .._geometry import fk as _fk
 from .._geometry import quat as Q
@@ -541,9 +542,8 @@ def _output_stage(rig, q, root_q, wq, wp, xz, th):
                    orientations=_unorder(_matrices(wq), rig).reshape(n, -1, 3, 3), root_xz=xz, heading=th)
 
 
-@functools.partial(jax.jit, static_argnames=("given", "slerp", "refine"))
-def _pose_crowd(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
-                given_heading, *, given, slerp, refine):
+def _pose_stages(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
+                 given_heading, *, given, slerp, refine):
     """The crowd frame, batch-first (``clip``/``tau``/``weight`` ``[N, A]``, the rest ``[N]``):
     the sampling, blend, root, FK and output stages."""
     smp = _sample_stage(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, slerp=slerp)
@@ -555,6 +555,77 @@ def _pose_crowd(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, 
                     motion_time=tau.astype(jnp.float32), neutral_time=neutral_time.astype(jnp.float32),
                     started=jnp.ones(clip.shape[:1], bool))
     return new, _output_stage(rig, q, root_q, wq, wp, xz, th)
+
+
+def _depth_parents(rig) -> np.ndarray:
+    """Each joint's parent in depth order (-1 for the roots), as the compiled stage reads it."""
+    at = {j: d for d, j in enumerate(rig.order)}
+    return np.asarray([at[rig.parents[j]] if rig.parents[j] >= 0 else -1 for j in rig.order], np.int32)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(12, 13))
+def _pose_compiled(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz, given_heading,
+                   given, refine):
+    """:func:`_pose_stages` (slerp=False) as one custom call of the compiled CPU pose stage
+    (``crowdsync/_engine/fast/pose.cc``); its gradient is the JAX stages' (recomputed)."""
+    out = _fast.pose(
+        dict(table=rig.table, root_table=rig.root_table, num_frames=rig.num_frames, fps=rig.fps, cyclic=rig.cyclic,
+             neutral=rig.neutral, offsets=rig.offsets_ordered, parent=_depth_parents(rig),
+             unorder=np.asarray(rig.unorder, np.int32)),
+        dict(root_xz=state.root_xz, heading=state.heading, prev_clip=state.clip, prev_tau=state.motion_time,
+             prev_neutral_time=state.neutral_time, started=state.started, clip=clip, motion_time=tau, weight=weight,
+             neutral_weight=neutral, neutral_time=neutral_time, rate=rate, dt=dt, scale=scale, given_xz=given_xz,
+             given_heading=given_heading),
+        refine=refine, given=given)
+    xz, th = (given_xz, given_heading) if given else (state.root_xz, state.heading)
+    new = PoseState(root_xz=out["next_xz"], heading=out["next_heading"], clip=clip.astype(jnp.int32),
+                    motion_time=tau.astype(jnp.float32), neutral_time=neutral_time.astype(jnp.float32),
+                    started=jnp.ones(clip.shape[:1], bool))
+    return new, RigPose(positions=out["positions"], rotations=out["rotations"], orientations=out["orientations"],
+                        root_xz=xz, heading=th)
+
+
+def _pose_compiled_fwd(*args):
+    return _pose_compiled(*args), args[:12]
+
+
+def _pose_compiled_bwd(given, refine, primals, cotangent):
+    _, vjp = jax.vjp(lambda *a: _pose_stages(*a, given=given, slerp=False, refine=refine), *primals)
+    return vjp(cotangent)
+
+
+_pose_compiled.defvjp(_pose_compiled_fwd, _pose_compiled_bwd)
+
+
+@functools.partial(jax.jit, static_argnames=("given", "slerp", "refine", "compiled"))
+def _pose_crowd(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
+                given_heading, *, given, slerp, refine, compiled=False):
+    """The crowd frame: the JAX stages, or (``compiled``) the compiled CPU stage."""
+    if compiled:
+        return _pose_compiled(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
+                              given_heading, given, refine)
+    return _pose_stages(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
+                        given_heading, given=given, slerp=slerp, refine=refine)
+
+
+BACKENDS = ("auto", "xla", "cpu")
+
+
+def _compiled_for(backend: str, rig, slots: int, slerp: bool) -> bool:
+    """Whether a frame runs the compiled CPU pose stage (``backend`` as :class:`crowdsync.Crowd`'s)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: {backend!r} is not one of {BACKENDS}")
+    if backend == "xla":
+        return False
+    why = "slerp=True runs the JAX stage" if slerp else _fast.pose_supports(slots, rig.num_joints)
+    if backend == "cpu":
+        if not _fast.available():
+            raise _fast.BuildError(f"backend: 'cpu' asked for, but the compiled CPU pose stage is not available: "
+                                   f"{_fast.reason()}")
+        if why is not None:
+            raise ValueError(f"backend: 'cpu' cannot pose this frame: {why}")
+        return True
+    return why is None and jax.default_backend() == "cpu" and _fast.available()
 
 
 def _frame_arrays(frame: Any, lead: int):
@@ -594,7 +665,7 @@ def _check(rig, state, clip, root_xz, heading):
 
 
 def pose_frame(rig: RigLibrary, state: PoseState, frame, dt, *, scale=None, root_xz=None, heading=None,
-               slerp: bool = False, refine: int = 1) -> tuple[PoseState, RigPose]:
+               slerp: bool = False, refine: int = 1, backend: str = "auto") -> tuple[PoseState, RigPose]:
     """Poses a crowd frame in rotation space (one jitted call; see the module docstring).
 
     Args:
@@ -613,6 +684,12 @@ def pose_frame(rig: RigLibrary, state: PoseState, frame, dt, *, scale=None, root
         (``float32[N]``, radians). The state then continues from them.
       slerp: interpolate each clip's two frames with slerp before blending.
       refine: Markley power steps of the blend (static).
+      backend: ``"auto"`` (default): the compiled CPU pose stage where it is available
+        (JAX on the CPU, the crowd's compiled frame built; not with ``slerp``), else the
+        JAX stages; ``"xla"``: always the JAX stages (accelerators); ``"cpu"``: the
+        compiled stage, or an error when it cannot run. The two agree to float32 rounding
+        (the compiled one uses libm's sin / cos and no fused multiply-adds); gradients
+        through the compiled stage are the JAX stages' (recomputed in the backward pass).
 
     Returns:
       ``(state, pose)``: the next :class:`PoseState` and the :class:`RigPose`.
@@ -631,25 +708,27 @@ def pose_frame(rig: RigLibrary, state: PoseState, frame, dt, *, scale=None, root
     given = root_xz is not None
     gx = jnp.broadcast_to(jnp.asarray(root_xz, jnp.float32), (n, 2)) if given else jnp.zeros((n, 2), jnp.float32)
     gh = jnp.broadcast_to(jnp.asarray(heading, jnp.float32), (n,)) if given else jnp.zeros((n,), jnp.float32)
+    compiled = _compiled_for(backend, rig, fr[0].shape[1], bool(slerp))
     new, pose = _pose_crowd(rig, state, *fr, jnp.asarray(dt, jnp.float32), sc, gx, gh,
-                            given=given, slerp=bool(slerp), refine=int(refine))
+                            given=given, slerp=bool(slerp), refine=int(refine), compiled=compiled)
     if single:
         new, pose = (jax.tree_util.tree_map(lambda x: x[0], t) for t in (new, pose))
     return new, pose
 
 
-@functools.partial(jax.jit, static_argnames=("given", "slerp", "refine"))
+@functools.partial(jax.jit, static_argnames=("given", "slerp", "refine", "compiled"))
 def _pose_scan(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
-               given_heading, *, given, slerp, refine):
+               given_heading, *, given, slerp, refine, compiled):
     def body(s, xs):
         c, t, w, nw, nt, r, gx, gh = xs
-        return _pose_crowd(rig, s, c, t, w, nw, nt, r, dt, scale, gx, gh, given=given, slerp=slerp, refine=refine)
+        return _pose_crowd(rig, s, c, t, w, nw, nt, r, dt, scale, gx, gh, given=given, slerp=slerp, refine=refine,
+                           compiled=compiled)
 
     return jax.lax.scan(body, state, (clip, tau, weight, neutral, neutral_time, rate, given_xz, given_heading))
 
 
 def pose_frames(rig: RigLibrary, state: PoseState, frames, dt, *, scale=None, root_xz=None, heading=None,
-                slerp: bool = False, refine: int = 1) -> tuple[PoseState, RigPose]:
+                slerp: bool = False, refine: int = 1, backend: str = "auto") -> tuple[PoseState, RigPose]:
     """:func:`pose_frame` over ``F`` frames at once (a ``lax.scan``: offline, whole clips).
 
     The arguments not listed are as for :func:`pose_frame`.
@@ -678,8 +757,9 @@ def pose_frames(rig: RigLibrary, state: PoseState, frames, dt, *, scale=None, ro
     given = root_xz is not None
     gx = jnp.broadcast_to(jnp.asarray(root_xz, jnp.float32), (f, n, 2)) if given else jnp.zeros((f, n, 2), jnp.float32)
     gh = jnp.broadcast_to(jnp.asarray(heading, jnp.float32), (f, n)) if given else jnp.zeros((f, n), jnp.float32)
+    compiled = _compiled_for(backend, rig, fr[0].shape[2], bool(slerp))
     new, pose = _pose_scan(rig, state, *fr, jnp.asarray(dt, jnp.float32), sc, gx, gh,
-                           given=given, slerp=bool(slerp), refine=int(refine))
+                           given=given, slerp=bool(slerp), refine=int(refine), compiled=compiled)
     if single:
         new = jax.tree_util.tree_map(lambda x: x[0], new)
         pose = jax.tree_util.tree_map(lambda x: x[:, 0], pose)

@@ -58,10 +58,15 @@ from ..algebra import Phase
 from ..codes import Anomaly, Entry, Footstep, SlotStatus
 
 _HERE = pathlib.Path(__file__).resolve().parent
-SOURCES = ("engine.h", "engine.cc", "ffi.cc")
+SOURCES = ("engine.h", "engine.cc", "ffi.cc", "pose.h", "pose.cc")
+UNITS = ("engine", "ffi", "pose")  # the sources compiled, each to its object
+UNIT_FLAGS = {"pose": ("-O3", "-fno-trapping-math")}
+"""Flags one unit adds to :func:`flags`: the pose stage's joint loops are vectorized (-O3;
+no trapping math lets the normalization's guarded divisions be computed in every lane and
+selected). Neither changes a rounding: -ffp-contract=off still holds, nothing is
+reassociated."""
 SOURCES_ENV = "CROWDSYNC_FAST_SOURCES"
-"""A folder holding other ``engine.h``, ``engine.cc`` and ``ffi.cc`` to build instead of the
-package's (for developing the engine, and for ``tests/mutants.py``, which builds altered
+"""A folder holding other :data:`SOURCES` to build instead of the package's (for developing the engine, and for ``tests/mutants.py``, which builds altered
 copies to check that the tests notice)."""
 REQUIRE_ENV = "CROWDSYNC_REQUIRE_FAST"
 """``CROWDSYNC_REQUIRE_FAST=1``: a fast path that cannot be built or loaded raises
@@ -69,6 +74,7 @@ REQUIRE_ENV = "CROWDSYNC_REQUIRE_FAST"
 instead of falling back to the XLA engine, so a test suite fails rather than skips
 (``CROWDSYNC_FAST=0``, the deliberate opt-out, still turns it off)."""
 TARGET = "crowdsync_frame"
+POSE_TARGET = "crowdsync_pose"
 FLAGS = ("-std=c++17", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fno-strict-aliasing", "-fPIC",
          "-shared")
 """Compiler flags: IEEE float32 in the sources' order (no implicit FMA contraction, no
@@ -206,6 +212,7 @@ def _key(cxx: str, src: pathlib.Path, sources=SOURCES) -> str:
         h.update((src / name).read_bytes())
     h.update(codes_header().encode())
     h.update(" ".join(flags()).encode())
+    h.update(repr(sorted(UNIT_FLAGS.items())).encode())
     h.update(cxx.encode())
     h.update(jax.__version__.encode())
     import jaxlib
@@ -239,23 +246,25 @@ def build(force: bool = False) -> pathlib.Path:
     if path.exists() and not force:
         return path
     folder.mkdir(parents=True, exist_ok=True)
-    # ffi.cc (with XLA's headers, the slow one) does not read engine.cc: its object is kept
-    # and reused while ffi.cc, engine.h and the codes are the same (an engine.cc edit then
-    # recompiles engine.cc alone).
-    ffi_obj = folder / f"crowdsync_ffi_{_key(cxx, src, ('engine.h', 'ffi.cc'))}.o"
+    # ffi.cc (with XLA's headers, the slow one) does not read engine.cc or pose.cc: its
+    # object is kept and reused while ffi.cc, the headers and the codes are the same (an
+    # engine.cc or pose.cc edit then recompiles that file alone).
+    ffi_obj = folder / f"crowdsync_ffi_{_key(cxx, src, ('engine.h', 'pose.h', 'ffi.cc'))}.o"
     with tempfile.TemporaryDirectory(dir=folder) as work:
         pathlib.Path(work, "codes.h").write_text(codes_header())
-        # The two sources compile in parallel.
-        objs = [os.path.join(work, "engine.o"), str(ffi_obj) if ffi_obj.exists() else os.path.join(work, "ffi.o")]
+        # The sources compile in parallel.
+        objs = [str(ffi_obj) if name == "ffi" and ffi_obj.exists() else os.path.join(work, f"{name}.o")
+                for name in UNITS]
         fl = flags()
-        jobs = [subprocess.Popen([cxx, *fl[:-1], "-c", "-I", work, "-I", str(src), "-I", jax.ffi.include_dir(),
+        jobs = [subprocess.Popen([cxx, *fl[:-1], *UNIT_FLAGS.get(name, ()), "-c", "-I", work, "-I", str(src), "-I", jax.ffi.include_dir(),
                                   str(src / f"{name}.cc"), "-o", obj],
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                for name, obj in zip(("engine", "ffi"), objs) if obj.startswith(work)]
+                for name, obj in zip(UNITS, objs) if obj.startswith(work)]
         results = [(job.args, *job.communicate(), job.returncode) for job in jobs]
-        if objs[1].startswith(work) and all(r[-1] == 0 for r in results):
-            shutil.copy(objs[1], objs[1] + ".keep")
-            os.replace(objs[1] + ".keep", ffi_obj)
+        new_ffi = objs[UNITS.index("ffi")]
+        if new_ffi.startswith(work) and all(r[-1] == 0 for r in results):
+            shutil.copy(new_ffi, new_ffi + ".keep")
+            os.replace(new_ffi + ".keep", ffi_obj)
         tmp = os.path.join(work, "crowdsync_fast.so")
         link = subprocess.run([cxx, *fl, *objs, "-o", tmp], capture_output=True, text=True)
         results.append((link.args, link.stdout, link.stderr, link.returncode))
@@ -279,7 +288,12 @@ class _Loaded:
         self.dll.cs_constants.restype = ctypes.c_char_p
         check_constants(self.dll.cs_constants().decode())
         self.layout = _parse(self.dll.cs_layout().decode())
+        if not hasattr(self.dll, "cs_pose_layout"):
+            raise BuildError(f"{path}: no cs_pose_layout() (a library from an older source)")
+        self.dll.cs_pose_layout.restype = ctypes.c_char_p
+        self.pose_layout = _parse_pose(self.dll.cs_pose_layout().decode())
         jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(self.dll.cs_frame), platform="cpu")
+        jax.ffi.register_ffi_target(POSE_TARGET, jax.ffi.pycapsule(self.dll.cs_pose), platform="cpu")
 
 
 def _parse(text: str) -> dict[str, tuple[Field, ...]]:
@@ -469,3 +483,61 @@ def frame_numpy(lib, prm, clip_tau0, state: S.CrowdState, cmds: S.Commands, dt, 
         raise ValueError(f"cs_frame_ptrs: error code {code}")
     return (S.CrowdState(**{f.name: x for f, x in zip(lay["state"], ins[:ns])}),
             {f.name: x for f, x in zip(lay["frame"], frame_out)})
+
+
+# --- the pose stage ------------------------------------------------------------------------------
+
+POSE_MAX_SLOTS, POSE_MAX_JOINTS = 16, 256  # pose.h's POSE_MAX_K - 1 and POSE_MAX_J (its scratch sizes)
+POSE_RIG = ("table", "root_table", "num_frames", "fps", "cyclic", "neutral", "offsets", "parent", "unorder")
+POSE_INPUTS = ("root_xz", "heading", "prev_clip", "prev_tau", "prev_neutral_time", "started", "clip",
+               "motion_time", "weight", "neutral_weight", "neutral_time", "rate", "dt", "scale", "given_xz",
+               "given_heading")
+POSE_OUTPUTS = ("positions", "rotations", "orientations", "next_xz", "next_heading")
+
+
+def _parse_pose(text: str) -> dict[str, tuple[tuple[str, np.dtype], ...]]:
+    """``cs_pose_layout()``'s groups, checked against :data:`POSE_RIG`, :data:`POSE_INPUTS`
+    and :data:`POSE_OUTPUTS` (the order the Python side passes the buffers in)."""
+    groups = {}
+    for part in text.split(";"):
+        group, fields = part.split("=")
+        groups[group] = tuple((n, np.dtype(_CTYPES[t])) for n, t in (f.split(":") for f in fields.split(",") if f))
+    for group, want in (("rig", POSE_RIG), ("inputs", POSE_INPUTS), ("outputs", POSE_OUTPUTS)):
+        got = tuple(n for n, _ in groups.get(group, ()))
+        if got != want:
+            raise BuildError(f"cs_pose_layout: {group} {got}, expected {want} (pose.h and fast/__init__.py "
+                             "must list the same buffers)")
+    return groups
+
+
+def pose_supports(slots: int, joints: int) -> str | None:
+    """Why a rig of ``joints`` joints posed with ``slots`` slots cannot run on the compiled
+    pose stage (None when it can)."""
+    if slots > POSE_MAX_SLOTS:
+        return f"slots {slots}: the compiled pose stage holds at most {POSE_MAX_SLOTS}"
+    if joints > POSE_MAX_JOINTS:
+        return f"joints {joints}: the compiled pose stage holds at most {POSE_MAX_JOINTS}"
+    return None
+
+
+def pose(rig: dict, inputs: dict, *, refine: int, given: bool) -> dict:
+    """The pose stage of a crowd frame on the compiled CPU path (inside jit): one custom call.
+
+    Args:
+      rig: the :data:`POSE_RIG` arrays by name (see ``pose.h``).
+      inputs: the :data:`POSE_INPUTS` arrays by name (``[N, ...]``, ``dt`` a scalar).
+      refine: the blend's power steps; given: the root placed at ``given_xz`` /
+        ``given_heading`` instead of the state's.
+
+    Returns:
+      The :data:`POSE_OUTPUTS` by name.
+    """
+    lay = _load().pose_layout
+    args = [jnp.asarray(rig[n], t) for n, t in lay["rig"]] + [jnp.asarray(inputs[n], t) for n, t in lay["inputs"]]
+    n = args[len(lay["rig"]) + POSE_INPUTS.index("clip")].shape[0]
+    j = args[POSE_RIG.index("offsets")].shape[1]
+    shapes = {"positions": (n, j, 3), "rotations": (n, j, 4), "orientations": (n, j, 3, 3), "next_xz": (n, 2),
+              "next_heading": (n,)}
+    outs = [jax.ShapeDtypeStruct(shapes[nm], t) for nm, t in lay["outputs"]]
+    res = jax.ffi.ffi_call(POSE_TARGET, outs)(*args, refine=np.int32(refine), given=np.int32(bool(given)))
+    return dict(zip(POSE_OUTPUTS, res))

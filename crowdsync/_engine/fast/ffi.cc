@@ -1,7 +1,8 @@
 // Entry points of the compiled CPU frame: the XLA FFI custom call ``cs_frame`` (one call
 // per frame, inside jit, in place on the donated state) and ``cs_frame_ptrs`` (the same
 // frame on plain pointers, for ctypes), plus ``cs_layout`` (the buffer order, which the
-// Python side reads instead of repeating it).
+// Python side reads instead of repeating it); and the pose stage's custom call ``cs_pose``
+// (pose.cc) with ``cs_pose_layout``.
 #include <algorithm>
 #include <atomic>
 #include <cstring>
@@ -9,6 +10,7 @@
 #include <thread>
 
 #include "engine.h"
+#include "pose.h"
 #include "xla/ffi/api/ffi.h"
 
 namespace ffi = xla::ffi;
@@ -128,14 +130,98 @@ ffi::Error FrameImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Remaini
   return ffi::Error::Success();
 }
 
+
+// --- the pose stage ---------------------------------------------------------------------------
+
+#define CS_POSE_COUNT(name, T) +1
+constexpr int kPoseRig = 0 CS_POSE_RIG(CS_POSE_COUNT);
+constexpr int kPoseArgs = kPoseRig + 0 CS_POSE_INPUTS(CS_POSE_COUNT);
+constexpr int kPoseRets = 0 CS_POSE_OUTPUTS(CS_POSE_COUNT);
+#define CS_POSE_NAME(name, T) #name ":" #T ","
+const char kPoseLayout[] = "rig=" CS_POSE_RIG(CS_POSE_NAME) ";inputs=" CS_POSE_INPUTS(CS_POSE_NAME)
+    ";outputs=" CS_POSE_OUTPUTS(CS_POSE_NAME);
+#define CS_POSE_ASSIGN(name, T) v.name = static_cast<const T*>(p[i++]);
+#define CS_POSE_ASSIGN_OUT(name, T) v.name = static_cast<T*>(p[i++]);
+void PoseRig_(cs::PoseRig& v, void* const* p) { int i = 0; CS_POSE_RIG(CS_POSE_ASSIGN) }
+void PoseInputs_(cs::PoseInputs& v, void* const* p) { int i = 0; CS_POSE_INPUTS(CS_POSE_ASSIGN) }
+void PoseOutputs_(cs::PoseOutputs& v, void* const* p) { int i = 0; CS_POSE_OUTPUTS(CS_POSE_ASSIGN_OUT) }
+
+// Characters per task of the pose stage (a character costs about a microsecond).
+constexpr int64_t kPosePerTask = 512;
+
+ffi::Error PoseImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::RemainingRets rets, int32_t refine,
+                    int32_t given) {
+  if (args.size() != kPoseArgs || rets.size() != kPoseRets)
+    return ffi::Error::InvalidArgument("cs_pose: " + std::to_string(args.size()) + " arguments and " +
+                                       std::to_string(rets.size()) + " results, expected " +
+                                       std::to_string(kPoseArgs) + " and " + std::to_string(kPoseRets));
+  void* in[kPoseArgs];
+  void* out[kPoseRets];
+  int64_t dim[kPoseArgs][2] = {};
+  for (int i = 0; i < kPoseArgs; ++i) {
+    auto b = args.get<ffi::AnyBuffer>(i);
+    if (b.has_error()) return b.error();
+    in[i] = b->untyped_data();
+    auto dims = b->dimensions();
+    for (size_t k = 0; k < dims.size() && k < 2; ++k) dim[i][k] = dims[k];
+  }
+  for (int i = 0; i < kPoseRets; ++i) {
+    auto r = rets.get<ffi::AnyBuffer>(i);
+    if (r.has_error()) return r.error();
+    out[i] = (*r)->untyped_data();
+  }
+  // N, A from clip [N, A]; C from num_frames [C]; R from table [R, 2, 4, J]; J from offsets [3, J].
+  constexpr int kClip = kPoseRig + 6, kTable = 0, kFrames = 2, kOffsets = 6;
+  cs::PoseDims d{dim[kClip][0], static_cast<int>(dim[kClip][1]), static_cast<int>(dim[kOffsets][1]),
+                 dim[kFrames][0], dim[kFrames][0] > 0 ? dim[kTable][0] / dim[kFrames][0] : 0, refine, given != 0};
+  if (d.A + 1 > cs::POSE_MAX_K || d.J > cs::POSE_MAX_J || d.J < 1 || d.C < 1 || d.Fmax * d.C != dim[kTable][0] ||
+      refine < 0)
+    return ffi::Error::InvalidArgument("cs_pose: slots " + std::to_string(d.A) + ", joints " + std::to_string(d.J) +
+                                       ", clips " + std::to_string(d.C) + ", table rows " +
+                                       std::to_string(dim[kTable][0]) + ", refine " + std::to_string(refine) +
+                                       ": the compiled pose holds at most " + std::to_string(cs::POSE_MAX_K - 1) +
+                                       " slots and " + std::to_string(cs::POSE_MAX_J) + " joints");
+  cs::PoseRig rig; cs::PoseInputs pin; cs::PoseOutputs pout;
+  PoseRig_(rig, in);
+  PoseInputs_(pin, in + kPoseRig);
+  PoseOutputs_(pout, out);
+  int64_t tasks = std::min<int64_t>(pool.num_threads(), d.N / kPosePerTask);
+  if (tasks <= 1) {
+    cs::pose_range(d, rig, pin, pout, 0, d.N);
+    return ffi::Error::Success();
+  }
+  std::atomic<int64_t> left{tasks - 1};
+  const int64_t per = (d.N + tasks - 1) / tasks;
+  for (int64_t t = 1; t < tasks; ++t) {
+    int64_t n0 = t * per, n1 = std::min(d.N, n0 + per);
+    pool.Schedule([&, n0, n1] {
+      cs::pose_range(d, rig, pin, pout, n0, n1);
+      left.fetch_sub(1, std::memory_order_release);
+    });
+  }
+  cs::pose_range(d, rig, pin, pout, 0, std::min(d.N, per));
+  while (left.load(std::memory_order_acquire) > 0) std::this_thread::yield();
+  return ffi::Error::Success();
+}
+
 }  // namespace
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(cs_frame, FrameImpl,
                               ffi::Ffi::Bind().Ctx<ffi::ThreadPool>().RemainingArgs().RemainingRets());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(cs_pose, PoseImpl,
+                              ffi::Ffi::Bind()
+                                  .Ctx<ffi::ThreadPool>()
+                                  .RemainingArgs()
+                                  .RemainingRets()
+                                  .Attr<int32_t>("refine")
+                                  .Attr<int32_t>("given"));
 
 extern "C" {
 
 const char* cs_layout() { return kLayout; }
+
+// The pose call's buffer order (pose.h's X-macros), which the Python side reads.
+const char* cs_pose_layout() { return kPoseLayout; }
 
 // The codes and limits this library was compiled with, "NAME=value;..." (CS_CONSTANTS of
 // the generated codes.h, each value read from the compiled symbol): the loader compares
