@@ -1,7 +1,8 @@
-"""Mutation check of the compiled CPU frame: do the tests notice a one-line bug in engine.cc?
+"""Mutation check of the compiled CPU path: do the tests notice a one-line bug in engine.cc or pose.cc?
 
-Each mutant is one line of ``crowdsync/_engine/fast/engine.cc`` changed (a tie-break, a
-leave check, a clamp, a sign, a flag, an off-by-one). For each, this script copies the C++
+Each mutant is one line of ``crowdsync/_engine/fast/engine.cc`` (the crowd frame) or
+``pose.cc`` (the pose stage) changed (a tie-break, a leave check, a clamp, a sign, a flag,
+an off-by-one). For each, this script copies the C++
 sources to a temporary folder, applies the change, and runs the guard tests in a fresh
 process with ``CROWDSYNC_FAST_SOURCES`` pointing the build at the copy and
 ``CROWDSYNC_REQUIRE_FAST=1`` (a mutant that does not build fails loudly instead of
@@ -16,6 +17,7 @@ first failure)::
     python tests/mutants.py --list          # the mutants, numbered
     python tests/mutants.py --only 3,7      # some of them
     python tests/mutants.py --tests "tests/test_fast.py tests/test_oracle.py"
+    python tests/mutants.py --file pose.cc  # the pose stage's mutants (their guard: POSE_GUARD)
 
 This is not a test module (pytest does not collect it): it is the tool that showed the
 tests kill every mutant below; each mutant the first guard missed got a test of its own.
@@ -36,7 +38,7 @@ import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SOURCES = ROOT / "crowdsync" / "_engine" / "fast"
-FILES = ("engine.h", "engine.cc", "ffi.cc")
+FILES = ("engine.h", "engine.cc", "ffi.cc", "pose.h", "pose.cc")
 # The guard, cheapest killers first (pytest -x stops at the first failure): the targeted
 # tests, then the C++-only sweep against the reference, then the bit-for-bit comparisons
 # with the XLA engine (which compile it once per shape, from JAX's cache when warm).
@@ -48,11 +50,16 @@ GUARD = ("tests/test_oracle.py::test_rule_2_ties_go_to_the_lower_slot",
          "tests/test_fast.py")
 
 
+# The pose stage's guard: its edge cases first (cheap), then the random tables and frames.
+POSE_GUARD = ("tests/test_pose_kernel.py::test_edge_cases", "tests/test_pose_kernel.py")
+
+
 @dataclasses.dataclass(frozen=True)
 class Mutant:
     what: str  # what the bug is
-    old: str  # the text of the line changed (must occur once in engine.cc)
+    old: str  # the text of the line changed (must occur once in the file)
     new: str
+    file: str = "engine.cc"
 
 
 MUTANTS = (
@@ -112,10 +119,44 @@ MUTANTS = (
 )
 
 
-def line_of(text: str, old: str) -> int:
+POSE_MUTANTS = tuple(Mutant(what, old, new, "pose.cc") for what, old, new in (
+    ("the blend's hemisphere alignment dropped (every sample added with its own sign)",
+     "float g = dot < 0.0f ? -wv : wv;", "float g = wv;"),
+    ("a clip's two frames get swapped interpolation weights",
+     "ws[K + k] = w[k] * f[k];", "ws[K + k] = w[k] * (1.0f - f[k]);"),
+    ("the reference sample: the last of equal weights instead of the first (tie-break)",
+     "if (ws[s] > ws[best] || (isnan_(ws[s]) && !isnan_(ws[best]))) best = s;",
+     "if (ws[s] >= ws[best] || (isnan_(ws[s]) && !isnan_(ws[best]))) best = s;"),
+    ("a cyclic clip's wrap subtracted from the speed instead of added (sign)",
+     "if (same && dtau < -0.5f * period) dtau = dtau + period;",
+     "if (same && dtau < -0.5f * period) dtau = dtau - period;"),
+    ("speeds clamped at 100 instead of 10 (wrong clamp)",
+     "speed[k] = clip_(same ? dtau / dt : in.rate[c], 0.0f, 10.0f);",
+     "speed[k] = clip_(same ? dtau / dt : in.rate[c], 0.0f, 100.0f);"),
+    ("a cyclic clip's last frame reads its last frame again instead of wrapping to frame 0",
+     "i1 = c0 + 1 >= n ? 0 : c0 + 1;", "i1 = c0 + 1 >= n ? n - 1 : c0 + 1;"),
+    ("the rotation of a bone offset: one cross-product term's sign",
+     "r[1] = vy + q.w * ty + (q.z * tx - q.x * tz);", "r[1] = vy + q.w * ty + (q.x * tz - q.z * tx);"),
+    ("the next heading not wrapped into [-pi, pi)",
+     "out.next_heading[c] = mod_(th + turn * dt + kPi, kTwoPi) - kPi;", "out.next_heading[c] = th + turn * dt;"),
+    ("the root moves along the heading at the step's end, not its middle",
+     "const float mid = th + 0.5f * turn * dt;", "const float mid = th + turn * dt;"),
+    ("no weight: the neutral slot gets weight 1 even where the rig has no neutral clip",
+     "float fallback = (k == A && has_neutral) ? 1.0f : 0.0f;", "float fallback = (k == A) ? 1.0f : 0.0f;"),
+    ("one refinement step fewer (off by one)",
+     "for (int it = 0; it < d.refine; ++it) {", "for (int it = 0; it + 1 < d.refine; ++it) {"),
+    ("the given heading ignored (the state's used)",
+     "const float th = d.given ? in.given_heading[c] : in.heading[c];", "const float th = in.heading[c];"),
+    ("an unstarted character's speed taken from its last frame (the started check lost)",
+     "same = started && prev_id >= 0;", "same = prev_id >= 0;"),
+))
+MUTANTS = MUTANTS + POSE_MUTANTS
+
+
+def line_of(text: str, old: str, file: str = "engine.cc") -> int:
     n = text.count(old)
     if n != 1:
-        raise SystemExit(f"mutant text found {n} times in engine.cc (must be once): {old!r}")
+        raise SystemExit(f"mutant text found {n} times in {file} (must be once): {old!r}")
     return text[:text.index(old)].count("\n") + 1
 
 
@@ -126,8 +167,8 @@ def run(mutant: Mutant, tests: list[str], work: pathlib.Path, timeout: float) ->
     src.mkdir(parents=True)
     for name in FILES:
         shutil.copy(SOURCES / name, src / name)
-    text = (src / "engine.cc").read_text()
-    (src / "engine.cc").write_text(text.replace(mutant.old, mutant.new))
+    text = (src / mutant.file).read_text()
+    (src / mutant.file).write_text(text.replace(mutant.old, mutant.new))
     env = dict(os.environ, CROWDSYNC_FAST_SOURCES=str(src), CROWDSYNC_REQUIRE_FAST="1",
                XDG_CACHE_HOME=str(work / "cache"), PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     import jax  # noqa: F401  (the compile cache folder, kept across mutants)
@@ -153,25 +194,32 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--list", action="store_true", help="list the mutants and exit")
     ap.add_argument("--only", default="", help="comma-separated mutant numbers (default: all)")
-    ap.add_argument("--tests", default=" ".join(GUARD), help="the guard: pytest node ids, space-separated")
+    ap.add_argument("--tests", default="", help="the guard: pytest node ids, space-separated (default GUARD for "
+                    "engine.cc's mutants, POSE_GUARD for pose.cc's)")
+    ap.add_argument("--file", default="", help="only the mutants of this file (engine.cc or pose.cc)")
     ap.add_argument("--timeout", type=float, default=3600.0, help="seconds per mutant")
     args = ap.parse_args()
-    text = (SOURCES / "engine.cc").read_text()
+    texts = {f: (SOURCES / f).read_text() for f in ("engine.cc", "pose.cc")}
     picked = [int(k) for k in args.only.split(",") if k] or list(range(1, len(MUTANTS) + 1))
+    picked = [k for k in picked if not args.file or MUTANTS[k - 1].file == args.file]
+
+    def where(m):
+        return f"{m.file}:{line_of(texts[m.file], m.old, m.file):<5d}"
+
     for k in picked:
         m = MUTANTS[k - 1]
-        line = line_of(text, m.old)
         if args.list:
-            print(f"{k:2d}  engine.cc:{line:<5d} {m.what}\n      - {m.old.strip()}\n      + {m.new.strip()}")
+            print(f"{k:2d}  {where(m)} {m.what}\n      - {m.old.strip()}\n      + {m.new.strip()}")
     if args.list:
         return 0
     killed = 0
     with tempfile.TemporaryDirectory(prefix="crowdsync_mutants_") as tmp:
         for k in picked:
             m = MUTANTS[k - 1]
-            verdict, detail, seconds = run(m, args.tests.split(), pathlib.Path(tmp), args.timeout)
+            tests = args.tests.split() or list(POSE_GUARD if m.file == "pose.cc" else GUARD)
+            verdict, detail, seconds = run(m, tests, pathlib.Path(tmp), args.timeout)
             killed += verdict == "killed"
-            print(f"{k:2d}  engine.cc:{line_of(text, m.old):<5d} {verdict:12s} {seconds:6.0f} s  {m.what}"
+            print(f"{k:2d}  {where(m)} {verdict:12s} {seconds:6.0f} s  {m.what}"
                   f"{'  <- ' + detail.strip() if detail else ''}", flush=True)
     print(f"{killed} of {len(picked)} mutants killed")
     return 0 if killed == len(picked) else 1
