@@ -14,10 +14,13 @@ process CPU time (every thread) per frame, p95 wall time, the share of character
 a step boundary, and the ratios to the clock anchor (CPU to CPU, wall to wall). Compile time
 is the first call's minus a steady frame (numba: the anchors' compile or cache load).
 
-Then the posed crowd (``--pose-n``, default 10 000): ``Crowd.step`` (compiled CPU frame) +
-``crowdsync.pose.pose_frame`` + ``crowdsync.pose.apply_support_constraints`` (18-joint
-built-in rig), timed as one frame, against the pose anchor (sample each slot's two frames,
-blend, root, FK, numba, one thread) alone and with the clock anchor before it.
+Then the posed crowd (``--pose-n``, default 1 000 and 10 000): ``Crowd.step`` (compiled CPU
+frame) + ``crowdsync.pose.pose_frame`` (the compiled CPU pose stage, ``backend="auto"``) +
+``crowdsync.pose.apply_support_constraints`` (18-joint built-in rig), timed as one frame
+and part by part (``step``, ``pose``, ``constraints``), against the pose anchor (sample each
+slot's two frames, blend, root, FK, numba, one thread) alone and with the clock anchor
+before it; beside them ``pose (JAX)``: ``pose_frame(backend="xla")``, the JAX stages, on the
+same crowd frames (``--no-pose-xla`` leaves it out).
 
 Traffic: every character starts or stops an action every 1–3 s (uniform), on a random
 slot (a start if the host believes the slot free, else a stop), a random clip (walk,
@@ -29,7 +32,7 @@ JAX validated by ``Crowd.commands`` and copied to the device) before its timer s
 
 Usage::
 
-    python benchmarks/crowd_budget.py                 # N = 1k, 10k, 100k and the posed crowd at 10k
+    python benchmarks/crowd_budget.py                 # N = 1k, 10k, 100k and the posed crowd at 1k, 10k
     python benchmarks/crowd_budget.py --quick         # N = 1 000, 10 frames, the posed crowd at 1 000
     python benchmarks/crowd_budget.py --check         # the anchors against the reference
     python benchmarks/crowd_budget.py -N 1000000 --methods fast,clock --frames 20
@@ -312,8 +315,9 @@ def measure(methods, lib, n, slots, *, frames, warmup, seed=0, window=5) -> list
 
 # --- the posed crowd ------------------------------------------------------------------------
 
-def measure_posed(lib, n, slots, *, frames, warmup, seed=0, anchors=True) -> list:
-    """``Crowd.step`` + ``pose_frame`` + ``apply_support_constraints`` against the pose anchor."""
+def measure_posed(lib, n, slots, *, frames, warmup, seed=0, anchors=True, pose_xla=True) -> list:
+    """``Crowd.step`` + ``pose_frame`` + ``apply_support_constraints`` against the pose anchor
+    (and, with ``pose_xla``, the JAX pose stage on the same frames)."""
     rig = cs.pose.make_rig_library(lib)
     legs = cs.pose.make_leg_joints(rig.feet, rig.parents, rig.root)
     total = warmup + frames
@@ -331,17 +335,32 @@ def measure_posed(lib, n, slots, *, frames, warmup, seed=0, anchors=True) -> lis
         ntime = np.zeros(n, np.float32)
         period = lib.clips[lib.neutral].total if lib.neutral >= 0 else 1.0
         ones = np.ones(n, np.float32)
-    times = {k: ([], []) for k in ("posed", "clock anchor", "pose anchor")}
+    names = ("posed", "  step", "  pose", "  constraints", "pose (JAX)", "clock anchor", "pose anchor")
+    times = {k: ([], []) for k in names}
+    parts = {}
+    xst = cs.pose.init_pose_state(slots, n)
 
     def engine_frame(f):
         nonlocal pst, cst
+        c0 = _clock()
         eng.frame(f)
         fr = eng.fr
+        c1 = _clock()
         pst, p = cs.pose.pose_frame(rig, pst, fr, DT)
+        jax.block_until_ready((pst, p))
+        c2 = _clock()
         if cst is None:
             cst = cs.pose.init_constraints(p.positions, legs)
         cst, pos, _ = cs.pose.apply_support_constraints(cst, p.positions, fr.support, legs, dt=DT, scale=scale)
         jax.block_until_ready((pst, cst, pos))
+        c3 = _clock()
+        for name, a, b in (("  step", c0, c1), ("  pose", c1, c2), ("  constraints", c2, c3)):
+            parts[name] = (b[0] - a[0], b[1] - a[1])
+
+    def xla_pose_frame():
+        nonlocal xst
+        xst, p = cs.pose.pose_frame(rig, xst, eng.fr, DT, backend="xla")
+        jax.block_until_ready((xst, p))
 
     first = None
     for f in range(total):
@@ -362,6 +381,8 @@ def measure_posed(lib, n, slots, *, frames, warmup, seed=0, anchors=True) -> lis
             jobs += [("clock anchor", run_clock), ("pose anchor", run_pose)]
         if f % 2:
             jobs = jobs[1:] + jobs[:1]  # the anchors first every other frame
+        if pose_xla:  # right after the engine's step, whose crowd frame it poses
+            jobs.insert([nm for nm, _ in jobs].index("posed") + 1, ("pose (JAX)", xla_pose_frame))
         for name, job in jobs:
             w0, c0 = _clock()
             job()
@@ -371,6 +392,10 @@ def measure_posed(lib, n, slots, *, frames, warmup, seed=0, anchors=True) -> lis
             if f >= warmup:
                 times[name][0].append(w1 - w0)
                 times[name][1].append(c1 - c0)
+                if name == "posed":
+                    for part, (w, c) in parts.items():
+                        times[part][0].append(w)
+                        times[part][1].append(c)
     rows = []
     for name, (w, c) in times.items():
         if w:
@@ -426,7 +451,8 @@ def main(argv=None):
                          "the XLA engine), clock (the clock anchor, numba)")
     ap.add_argument("--frames", type=int, default=60, help="timed frames (each method, round-robin)")
     ap.add_argument("--warmup", type=int, default=60, help="untimed frames first (frame 0 compiles)")
-    ap.add_argument("--pose-n", type=int, default=10000, help="crowd size of the posed crowd (0 skips it)")
+    ap.add_argument("--pose-n", default="1000,10000", help="comma-separated crowd sizes of the posed crowd (0 skips it)")
+    ap.add_argument("--no-pose-xla", action="store_true", help="leave the JAX pose stage out of the posed crowd")
     ap.add_argument("--pose-frames", type=int, default=30, help="timed frames of the posed crowd")
     ap.add_argument("--quick", action="store_true",
                     help="a smoke run: N = 1 000, 10 frames, the posed crowd at 1 000 (the numba anchors "
@@ -443,11 +469,12 @@ def main(argv=None):
         return 0 if ok else 1
     ns = [int(x) for x in args.n.split(",") if x]
     methods = [m for m in args.methods.split(",") if m]
-    pose_n, pose_frames, warmup, frames = args.pose_n, args.pose_frames, args.warmup, args.frames
+    pose_ns = [int(x) for x in str(args.pose_n).split(",") if x and int(x) > 0]
+    pose_frames, warmup, frames = args.pose_frames, args.warmup, args.frames
     if args.quick:
-        ns, frames, warmup, pose_n, pose_frames = [1000], 10, 10, min(pose_n, 1000), 5
+        ns, frames, warmup, pose_ns, pose_frames = [1000], 10, 10, [min(x, 1000) for x in pose_ns[:1]], 5
     anchors = have("numba")
-    if not anchors and ("clock" in methods or pose_n):
+    if not anchors and ("clock" in methods or pose_ns):
         print(f"numba is not installed, so the clock and pose anchors are skipped: {BENCH_EXTRA} installs it",
               file=sys.stderr)
         methods = [m for m in methods if m != "clock"]
@@ -455,8 +482,8 @@ def main(argv=None):
         print(f"the compiled CPU frame is not available, so 'fast' is skipped: {cs.fast_path_reason()}",
               file=sys.stderr)
         methods = [m for m in methods if m != "fast"]
-    if pose_n and not cs.fast_path_available():
-        pose_n = 0
+    if pose_ns and not cs.fast_path_available():
+        pose_ns = []
     print(f"machine: {machine()}")
     print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; A = {args.slots}, window 5, {FPS:.0f} Hz, built-in library")
     lib = cs.builtin_library()
@@ -468,16 +495,19 @@ def main(argv=None):
         rows.extend(measure(methods, lib, n, args.slots, frames=frames, warmup=warmup))
         print_table(rows[-len(methods):])
     posed = []
-    if pose_n:
+    for pose_n in pose_ns:
         print(f"... posed crowd N={pose_n}: {pose_frames} frames after {warmup}", flush=True)
-        posed = measure_posed(lib, pose_n, args.slots, frames=pose_frames, warmup=warmup, anchors=anchors)
+        rows_n = measure_posed(lib, pose_n, args.slots, frames=pose_frames, warmup=warmup, anchors=anchors,
+                               pose_xla=not args.no_pose_xla)
+        print_posed(rows_n)
+        posed += rows_n
     print()
     print(f"machine: {machine()}")
     if rows:
         print_table(rows)
-    if posed:
+    for pose_n in pose_ns:
         print()
-        print_posed(posed)
+        print_posed([r for r in posed if r["N"] == pose_n])
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(rows + posed, indent=1))

@@ -8,7 +8,8 @@ for both), in one jitted call each:
   local rotations with ``refine`` Markley steps, root integration, FK);
 * ``pose_frame``: the same through :func:`crowdsync.pose.pose_frame` from host arrays (its
   argument checks and conversions included; ``rotations`` is its jitted core on device
-  arrays);
+  arrays), with ``backend="xla"``: the JAX stages this script measures (on the CPU
+  ``pose_frame`` runs the compiled pose stage by default, which ``crowd_budget.py`` times);
 * ``positions``: the position stage per frame (``sample_library``, ``blend_poses``,
   ``blend_root``, ``integrate_root``, ``to_world``), what :func:`crowdsync.pose.animate_library`
   does per frame.
@@ -192,7 +193,7 @@ def main(argv=None):
         fr = crowd_frame(rng, n, a, lib)
         state = cs.pose.init_pose_state(a, n)
         t = time.perf_counter()
-        jax.block_until_ready(cs.pose.pose_frame(rig, state, fr, 1 / 60, refine=args.refine))
+        jax.block_until_ready(cs.pose.pose_frame(rig, state, fr, 1 / 60, refine=args.refine, backend="xla"))
         c_rot = time.perf_counter() - t
         ids = jnp.asarray(np.concatenate([np.maximum(fr.clip, 0), np.full((n, 1), lib.neutral)], 1), jnp.int32)
         taus = jnp.asarray(np.concatenate([fr.motion_time, fr.neutral_time[:, None]], 1))
@@ -207,7 +208,7 @@ def main(argv=None):
                                       refine=args.refine),
                lambda: position_stage(plib, ids, taus, w, xz, th, jnp.float32(1 / 60), sc)]
         rows = [("rotations", c_rot), ("positions", c_pos), ("pose_frame", c_rot)]
-        fns.append(lambda: cs.pose.pose_frame(rig, state, fr, 1 / 60, refine=args.refine))
+        fns.append(lambda: cs.pose.pose_frame(rig, state, fr, 1 / 60, refine=args.refine, backend="xla"))
         med = timed_together(fns, args.repeats)
         pos = med[1]
         for (name, c), r in zip(rows, med):

@@ -102,3 +102,37 @@ def test_require_fast_turns_the_skips_into_failures(tmp_path):
     assert failed.returncode != 0 and re.search(r"\b2 errors?\b", failed.stdout), failed.stdout[-3000:]
     assert len(re.findall(r"^ERROR tests/", failed.stdout, re.M)) == 2, failed.stdout[-3000:]
     assert "CROWDSYNC_REQUIRE_FAST=1, but the compiled CPU frame is not available" in failed.stdout
+
+
+POSE_SCRIPT = textwrap.dedent("""
+    import types
+    import numpy as np
+    import crowdsync as cs
+    from crowdsync._engine import fast as _fast
+    rig = cs.pose.make_rig_library(cs.builtin_library())
+    fr = types.SimpleNamespace(clip=np.full((2, 4), -1, np.int32), motion_time=np.zeros((2, 4), np.float32),
+                               weight=np.zeros((2, 4), np.float32), neutral=np.ones(2, np.float32),
+                               neutral_time=np.zeros(2, np.float32))
+    st, pose = cs.pose.pose_frame(rig, cs.pose.init_pose_state(4, 2), fr, 1 / 60)
+    st, pose = cs.pose.pose_frame(rig, st, fr, 1 / 60)
+    print("posed", pose.positions.shape)
+    try:
+        cs.pose.pose_frame(rig, st, fr, 1 / 60, backend="cpu")
+    except _fast.BuildError as e:
+        print("cpu refused:", e)
+""")
+
+
+def test_the_pose_stage_falls_back_as_the_frame_does(tmp_path):
+    """Without a compiler ``pose_frame`` runs the JAX stages, with the one warning of the
+    process; ``backend="cpu"`` refuses, and under ``CROWDSYNC_REQUIRE_FAST=1`` it raises."""
+    env = dict(CXX="", PATH=str(tmp_path / "empty"))
+    done = _run(tmp_path, POSE_SCRIPT, **env)
+    assert "posed (2, 18, 3)" in done.stdout
+    assert ("cpu refused: backend: 'cpu' asked for, but the compiled CPU pose stage is not available: no C++ "
+            "compiler") in done.stdout
+    lines = _warnings(done.stderr)
+    assert len(lines) == 1 and "no C++ compiler found" in lines[0], done.stderr
+    failed = _run(tmp_path, POSE_SCRIPT, ok=False, CROWDSYNC_REQUIRE_FAST="1", **env)
+    assert failed.returncode != 0
+    assert "BuildError: CROWDSYNC_REQUIRE_FAST=1, but the compiled CPU frame is not available" in failed.stderr

@@ -30,7 +30,15 @@ times of the last frame). A slot's speed is the increment of its motion time sin
 last frame (a cyclic clip's wrap removed) over ``dt``; on the frame a clip starts in a
 slot, the character's ``rate``.
 
-Everything is pure JAX: one jitted call poses a crowd frame, :func:`pose_frames` scans a
+**The compiled CPU stage.** On the CPU (``backend="auto"``, where the crowd's compiled
+frame is built) a frame is posed by one C++ custom call instead
+(``crowdsync/_engine/fast/pose.cc``): the same sampling, blend with its refinement, root and
+FK, fused per character, so no gathered sample is ever stored; it agrees with the JAX
+stages to float32 rounding (``tests/test_pose_kernel.py`` states the tolerances) and
+differentiates through them. ``slerp=True``, accelerators and ``backend="xla"`` run the JAX
+stages, which stay the reference.
+
+Everything else is pure JAX: one jitted call poses a crowd frame, :func:`pose_frames` scans a
 whole timeline. The crowd kernel is written batch-first over the characters (no ``vmap``),
 in named stages: *sample* (weights, speeds, and each clip's two frames gathered as
 ``[N, 4, J]`` blocks of :attr:`RigLibrary.table`, which stores every (clip, frame) with
