@@ -39,7 +39,8 @@ def test_the_generated_header_holds_every_constant():
     want = F.constants()
     assert want["MAX_A"] == F.MAX_SLOTS and want["MAX_CROSSINGS"] == S.MAX_CROSSINGS
     assert want["AGE_MAX"] == S.AGE_MAX and want["PhaseCode.ERR"] == Phase.ERR and want["Entry.SAME"] == Entry.SAME
-    assert len(want) == 4 + len(SlotStatus) + len(Phase) + len(Entry) + len(Footstep) + len(Anomaly)
+    assert want["POSE_MAX_J"] == F.POSE_MAX_JOINTS
+    assert len(want) == 5 + len(SlotStatus) + len(Phase) + len(Entry) + len(Footstep) + len(Anomaly)
     listed = dict(re.findall(r'X\("([\w.]+)", cs::(\w+)\)', text))
     assert set(listed) == set(want)
     for name, symbol in listed.items():  # each symbol is defined with the Python value
@@ -51,7 +52,7 @@ def test_the_sources_retype_no_code():
         text = (F.source_folder() / name).read_text()
         for enum_ in ("SlotStatus", "PhaseCode", "Entry", "Footstep", "Anomaly"):
             assert not re.search(rf"\benum\s+{enum_}\b", text), f"{name} defines enum {enum_}: it is generated"
-        for limit in ("MAX_A", "MAX_K", "MAX_CROSSINGS", "AGE_MAX"):
+        for limit in ("MAX_A", "MAX_K", "MAX_CROSSINGS", "AGE_MAX", "POSE_MAX_J"):
             assert not re.search(rf"constexpr\s+\w+\s+{limit}\s*=", text), f"{name} defines {limit}: it is generated"
 
 

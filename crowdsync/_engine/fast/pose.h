@@ -9,10 +9,13 @@
 
 #include <cstdint>
 
+// MAX_A (slots) and POSE_MAX_J (joints at most: the per-character scratch is sized by it) are
+// generated from the Python side into codes.h (fast/__init__.py's codes_header()).
+#include "codes.h"
+
 namespace cs {
 
-constexpr int POSE_MAX_K = 17;   // clips sampled per character at most (MAX_A slots + the neutral)
-constexpr int POSE_MAX_J = 256;  // joints at most (the per-character scratch is sized by it)
+constexpr int POSE_MAX_K = MAX_A + 1;  // clips sampled per character at most (the slots and the neutral)
 
 // X(name, C type) in the order the Python side passes the inputs (cs_pose_layout()).
 #define CS_POSE_RIG(X)                                                                      \
