@@ -11,6 +11,11 @@ to identical integers and floats within 1e-6 under hypothesis). An ``XLA_FLAGS``
 changes XLA's CPU code generation (e.g. ``--xla_cpu_max_isa`` below AVX2) can move the
 XLA engine's last bits away from the fast path's.
 
+The same library holds the pose stage (``pose.cc``, :func:`pose`: sampling, the rotation
+blend, the root and FK fused per character, one custom call ``crowdsync_pose``), which
+:func:`crowdsync.pose.pose_frame` runs on the CPU; it agrees with the JAX stages to float32
+rounding, not bit for bit (``tests/test_pose_kernel.py`` states the tolerances).
+
 **Toolchain.** C++17 against the XLA FFI headers that jaxlib ships
 (:func:`jax.ffi.include_dir`), compiled with the system's C++ compiler (``$CXX``, else
 ``c++`` / ``g++`` / ``clang++``) the first time a process needs it, into
