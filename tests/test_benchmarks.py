@@ -31,6 +31,7 @@ RUNS = {
     "controller_tracks --living": (["--living", "--json", "{tmp}/living.json"], {"jupedsim"}),
     "crowd_budget": (["--out", "{tmp}/crowd_budget.json"], set()),
     "events": ([], set()),
+    "export_hall": (["--json", "{tmp}/hall.json"], {"jupedsim"}),
     "population": ([], set()),
     "pose_stage": ([], set()),
     "profile_frame": ([], set()),

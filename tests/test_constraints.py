@@ -157,7 +157,7 @@ def test_held_foot_follows_past_the_slack_no_faster_than_follow_speed():
     slack = cs.pose.ConstraintParams().slack * scale
     runs = {}
     for speed in (0.0, v):
-        prm = cs.pose.ConstraintParams(restore_speed_held=0.0, follow_speed=speed)
+        prm = cs.pose.ConstraintParams(restore_speed_held=0.0, follow_speed=speed, root_tolerance=np.inf)
         out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=prm)
         runs[speed] = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
     (out0, rep0), (out1, rep1) = runs[0.0], runs[v]
@@ -195,7 +195,7 @@ def test_held_return_stops_at_the_slack():
     scale = 0.9
     gaps, drift = {}, {}
     for slack in (10.0, 0.05):
-        prm = cs.pose.ConstraintParams(restore_speed_held=0.5, slack=slack)
+        prm = cs.pose.ConstraintParams(restore_speed_held=0.5, slack=slack, root_tolerance=np.inf)
         out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=prm)
         out, rep = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
         assert rep.holding[:, 1].all() and not rep.released.any()
@@ -379,3 +379,59 @@ def test_compare_locks_on_a_small_crowd():
     assert raw > res["synchronized"]["lock"]["slide_cm_s"]   # the lock slows the planted feet
     with pytest.raises(ValueError, match="synchronized, naive, support"):
         cs.pose.compare_locks(crowd, sup, naive, legs, dt=DT, scale=scale, feet=feet)
+
+
+@pytest.mark.parametrize("contacts", ["none", "flight"])
+def test_offline_crowd_equals_the_online_stage_frame_by_frame(contacts):
+    # constrain_crowd scans the crowd stage over frames: the same results as stepping the
+    # per-frame crowd call (apply_support_constraints on [N, J, 3]) frame after frame,
+    # including the frames where the detected contacts join the support (union).
+    pos, sup, legs, scale = walk_run()
+    f, n = 24, 3
+    shift = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, -2.0], [-3.0, 0.0, 0.5]], np.float32)
+    crowd_pos = np.stack([pos[k:k + f] + shift[i] for i, k in enumerate((0, 20, 45))], 1)  # [F, N, J, 3]
+    crowd_sup = np.stack([sup[k:k + f] for k in (0, 20, 45)], 1)
+    scales = np.array([scale, scale * 1.1, scale * 0.9], np.float32)
+    union = np.zeros((f, n), bool)
+    union[10:18] = True
+    out, rep = cs.pose.constrain_crowd(crowd_pos, legs, dt=DT, scale=scales, support=crowd_sup,
+                                       contacts=contacts, union=union)
+    assert np.asarray(out).shape == crowd_pos.shape and np.asarray(rep.holding).shape == (f, n, 2)
+    state = cs.pose.init_constraints(crowd_pos[0], legs)
+    for k in range(f):
+        state, o, r = cs.pose.apply_support_constraints(state, crowd_pos[k], crowd_sup[k], legs, dt=DT,
+                                                        scale=scales, contacts="union" if union[k, 0] else contacts)
+        np.testing.assert_allclose(np.asarray(out)[k], np.asarray(o), atol=SAME)
+        np.testing.assert_array_equal(np.asarray(rep.holding)[k], np.asarray(r.holding))
+        np.testing.assert_array_equal(np.asarray(rep.support)[k], np.asarray(r.support))
+    # One character's clip is the crowd of one.
+    one, _ = cs.pose.constrain_clip(crowd_pos[:, 1], legs, dt=DT, scale=scales[1], support=crowd_sup[:, 1],
+                                    contacts=contacts, union=union[:, 1])
+    np.testing.assert_allclose(np.asarray(one), np.asarray(out)[:, 1], atol=BATCH)
+    with pytest.raises(ValueError, match=r"support: expected shape \(24, 3\)"):
+        cs.pose.constrain_crowd(crowd_pos, legs, dt=DT, scale=scales, support=crowd_sup[:, :2])
+    with pytest.raises(ValueError, match=r"positions: expected shape \[F, N, J, 3\]"):
+        cs.pose.constrain_crowd(crowd_pos[:, 0], legs, dt=DT, scale=scales)
+
+
+def test_the_root_stays_within_5_cm_of_its_trajectory_by_default():
+    # The right foot alone is planted while its blend slides back 0.3 m/s: the support-
+    # anchored root follows the slide, away from its trajectory.
+    pos, _, legs = synthetic()
+    pos = pos.copy()
+    f = pos.shape[0]
+    pos[:, 7:9, 2] -= 0.3 * np.arange(f)[:, None] * DT
+    sup = np.full((f,), cs.Phase.RS, np.int8)
+    assert cs.pose.ConstraintParams().root_tolerance == 0.05
+    drift = {}
+    for tol in (None, 0.02, float("inf")):
+        prm = None if tol is None else cs.pose.ConstraintParams(root_tolerance=tol)
+        out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=0.9, support=sup, params=prm)
+        drift[tol] = np.linalg.norm(np.asarray(rep.offset), axis=-1)
+        # The report's offset is the root's: the output root is the blended one moved by it.
+        np.testing.assert_allclose(np.asarray(out)[:, 0] - pos[:, 0], np.asarray(rep.offset), atol=SAME)
+    # Free, the root leaves its trajectory by more than the bound; by default it stays
+    # within 5 cm of it (the legs' IK takes up the rest), with a tighter bound within that.
+    assert drift[float("inf")].max() > 0.1, drift[float("inf")].max()
+    assert 0.05 - 1e-3 < drift[None].max() <= 0.05 + 1e-6
+    assert 0.02 - 1e-3 < drift[0.02].max() <= 0.02 + 1e-6

@@ -154,3 +154,39 @@ def test_export_characters_errors(tmp_path, walk_run, kw, match):
     frames, _ = _two_characters(tl)
     with pytest.raises(ValueError, match=match):
         cs.export.export_characters(rig, frames, 1.0 / FPS, tmp_path, **{"formats": ("bvh",), **kw})
+
+
+def test_export_characters_in_chunks_refits_the_rotations_to_the_constrained_joints(tmp_path, walk_run):
+    # The export runs the constraint stage over each chunk of characters at once
+    # (constrain_crowd), then refits the local rotations: the BVH files read back give the
+    # constrained joints (to the IK's stretch of at most 3 % of the leg bones, which rest-
+    # length bones cannot show) and do not depend on the chunk size.
+    rig, tl = walk_run
+    frames, f = _two_characters(tl)
+    scale = np.array([0.8, 1.0], np.float32)
+    seen = []
+    paths = {}
+    for chunk in (1, 2):
+        paths[chunk] = cs.export.export_characters(
+            rig, frames, 1.0 / FPS, tmp_path / str(chunk), scale=scale, formats=("bvh",), chunk=chunk,
+            progress=lambda *a: seen.append((chunk,) + a))
+    assert seen[:6] == [(1, "pose", 1, 2), (1, "lock", 1, 2), (1, "write", 1, 2),
+                        (1, "pose", 2, 2), (1, "lock", 2, 2), (1, "write", 2, 2)]
+    assert seen[6:] == [(2, s, 2, 2) for s in cs.export.STAGES]
+    _, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(2, 2), frames, 1.0 / FPS, scale=scale)
+    legs = cs.pose.make_leg_joints(rig.feet, rig.parents)
+    want, rep = cs.pose.constrain_crowd(pose.positions, legs, dt=1.0 / FPS, scale=scale, support=frames.support,
+                                        contacts="flight", union=np.asarray(frames.neutral) > 0)
+    want, stretch = np.asarray(want), np.asarray(rep.stretch)
+    for k in range(2):
+        one = read_back(paths[1][k], rig)[1]
+        two = read_back(paths[2][k], rig)[1]
+        assert np.abs(one - two).max() <= READ_BACK
+        err = np.linalg.norm(two - want[:, k], axis=-1)   # [F, J]
+        unstretched = (stretch[:, k] <= 1.0 + 1e-6).all(-1)
+        assert unstretched.sum() > f // 2
+        assert err[unstretched].max() <= READ_BACK, err[unstretched].max()
+        leg = 0.03 * float(scale[k]) * 1.1   # a stretched leg's ankle: at most its stretch short
+        assert err.max() <= leg, err.max()
+    with pytest.raises(ValueError, match="chunk: expected a number of characters >= 1, got 0"):
+        cs.export.export_characters(rig, frames, 1.0 / FPS, tmp_path, formats=("bvh",), chunk=0)

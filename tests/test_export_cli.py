@@ -56,3 +56,48 @@ def test_export_holds_the_planted_feet(tmp_path, capsys):
     slide = {k: float(cs.pose.sliding_speed(m.positions, FPS, feet, floor=0.0).speed) for k, m in files.items()}
     assert slide["held"] <= slide["raw"] + 1e-6, slide
     assert np.abs(held.positions - raw.positions).max() > 1e-3   # the stage did something
+
+
+class _Terminal:
+    """A stream that says it is a terminal, keeping what is written."""
+
+    def __init__(self, tty=True):
+        self.text, self.tty = "", tty
+
+    def write(self, s):
+        self.text += s
+
+    def flush(self):
+        pass
+
+    def isatty(self):
+        return self.tty
+
+
+def test_one_progress_line_over_the_stages_with_an_eta(monkeypatch):
+    from crowdsync._cli.demo import progress as P
+
+    clock = iter(float(t) for t in range(100))
+    monkeypatch.setattr(P.time, "perf_counter", lambda: next(clock))
+    term = _Terminal()
+    bar = P.StageProgress("export", {"sync": 100, "pose": 50, "lock": 50, "write": 0}, stream=term)
+    bar.update("sync", 50, 100)        # a quarter of the work after 1 s: 3 s left
+    assert term.text.endswith("export sync  [" + "#" * 7 + " " * 23 + "]  25%     1 s,    3 s left")
+    bar.update("sync", 100, 100)
+    bar.message("a note")              # above the line, which is drawn again
+    assert "\x1b[Ka note\n" in term.text and term.text.endswith("   2 s,    2 s left")
+    bar.update("pose", 1, 1)
+    bar.update("lock", 1, 1)
+    bar.update("write", 3, 3)
+    assert term.text.count("\r") == 6 and term.text.endswith("100%     5 s,    0 s left")
+    bar.close()
+    assert term.text.endswith("\n")
+    with pytest.raises(ValueError, match="stage: expected one of"):
+        bar.update("fly", 1, 1)
+    # Not a terminal (a log, a pipe): no progress line, the notes only.
+    log = _Terminal(tty=False)
+    quiet = P.StageProgress("export", {"sync": 1}, stream=log)
+    quiet.update("sync", 1, 1)
+    quiet.message("a note")
+    quiet.close()
+    assert log.text == "a note\n"

@@ -55,7 +55,7 @@ def messy_run(tmp_path_factory):
 
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        code = main(["animate-tracks", str(src), "--out", str(out), "--quiet", "--agents", "all",
+        code = main(["animate-tracks", str(src), "--out", str(out), "--quiet",   # every agent by default
                      "--columns", "agent=pid,time=t_s,x=east,y=north,heading=yaw"])
     return src, out, code, err.getvalue()
 

@@ -53,9 +53,9 @@ def add_parser(sub, positive_float) -> None:
     t.add_argument("--use-headings", action="store_true",
                    help="face the file's headings while walking too, instead of the direction of travel "
                         "(standing agents face them anyway, where given)")
-    t.add_argument("--agents", nargs="+", default=None, metavar="ID",
-                   help="agent ids to export as animation files, or all (default the three present the "
-                        "longest)")
+    t.add_argument("--agents", nargs="+", default=["all"], metavar="ID",
+                   help="agent ids to export as animation files, or all (default all; they are posed "
+                        "and written in chunks, so memory stays bounded)")
     t.add_argument("--format", nargs="+", choices=("bvh", "gltf", "none"), default=None,
                    help="animation files to write (default bvh and gltf; gltf needs pygltflib, "
                         "pip install \"crowdsync[export]\"; none: only the table, metrics and plot)")
@@ -64,7 +64,8 @@ def add_parser(sub, positive_float) -> None:
     t.add_argument("--root-tolerance", type=float, default=0.05, metavar="M",
                    help="keep each exported root within M metres of its track while the planted "
                         "feet are held (the legs' IK absorbs the rest; default 0.05)")
-    t.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    t.add_argument("--quiet", action="store_true",
+                   help="no progress on stderr (the progress line shows on a terminal only)")
 
 
 def _seconds(positive_float):
@@ -127,12 +128,17 @@ def run(args) -> int:
         print(f"animate-tracks: coordinates re-centred on the origin x {ox:.3f}, y {-oz:.3f} (simulator frame) "
               "before float32; the files add it back", file=sys.stderr)
 
-    def progress(k, f):
-        if not args.quiet and (k == f or k % max(1, f // 10) == 0):
-            print(f"animate-tracks: {100 * k // f:3d}%  {k}/{f}", file=sys.stderr)
+    from .demo.progress import StageProgress
 
+    cols = _chosen(args, tracks)
+    formats = _export_formats(args)
+    work = tracks.num_frames * (len(cols) if formats else 0)
+    bar = StageProgress("animate-tracks", {"sync": tracks.num_frames * tracks.num_agents, "pose": work,
+                                           "lock": work if not args.raw else 0, "write": work},
+                        enabled=not args.quiet)
     lib = builtin_library()
-    play = T.play_tracks(tracks, lib, use_headings=args.use_headings, progress=progress)
+    play = T.play_tracks(tracks, lib, use_headings=args.use_headings,
+                         progress=lambda k, f: bar.update("sync", k, f))
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     numeric = tracks.agent.dtype.kind in "iu"
@@ -194,7 +200,10 @@ def run(args) -> int:
           f"[{blo:g}, {bhi:g}] on {100 * metrics['rate_outside_band_share']:.1f} %; root speed within 10 % on "
           f"{100 * metrics['root_speed_within_10pct_share']:.1f} % of the moving frames")
     print(f"  wrote {out}/: play.csv ({rows} rows) metrics.json speeds.png")
-    written = _export(args, lib, tracks, play, out)
+    try:
+        written = _export(args, lib, tracks, play, out, cols, formats, bar)
+    finally:
+        bar.close()
     if written:
         print(f"  wrote {out}/: " + " ".join(p.name for p in written))
     return 0
@@ -223,26 +232,25 @@ def _export_formats(args) -> tuple[str, ...]:
     return ("bvh", "gltf")
 
 
-def _export(args, lib, tracks, play, out) -> list[pathlib.Path]:
+def _chosen(args, tracks) -> list[int]:
+    """The columns of the agents ``--agents`` names (all by default)."""
+    if args.agents == ["all"]:
+        return list(range(tracks.num_agents))
+    index = {str(a): i for i, a in enumerate(tracks.agent)}
+    missing = [a for a in args.agents if a not in index]
+    if missing:
+        raise ValueError(f"--agents: no agent {missing[0]} in {args.tracks} (its ids run "
+                         f"{tracks.agent[0]}..{tracks.agent[-1]}, {tracks.num_agents} agents)")
+    return sorted({index[a] for a in args.agents})
+
+
+def _export(args, lib, tracks, play, out, cols, formats, bar) -> list[pathlib.Path]:
     """The chosen agents as BVH/glTF files, roots on their tracks, planted feet held."""
     from ..export import export_characters
 
-    formats = _export_formats(args)
     if not formats:
         return []
     alive = tracks.alive
-    if args.agents is None:
-        present = alive.sum(0)
-        cols = sorted(np.argsort(-present, kind="stable")[:3].tolist())
-    elif args.agents == ["all"]:
-        cols = list(range(tracks.num_agents))
-    else:
-        index = {str(a): i for i, a in enumerate(tracks.agent)}
-        missing = [a for a in args.agents if a not in index]
-        if missing:
-            raise ValueError(f"--agents: no agent {missing[0]} in {args.tracks} (its ids run "
-                             f"{tracks.agent[0]}..{tracks.agent[-1]}, {tracks.num_agents} agents)")
-        cols = sorted({index[a] for a in args.agents})
     spans = []
     for c in cols:
         k = np.flatnonzero(alive[:, c])
@@ -251,11 +259,11 @@ def _export(args, lib, tracks, play, out) -> list[pathlib.Path]:
     chosen = type("Frames", (), {name: np.asarray(getattr(fr, name))[:, cols]
                                  for name in ("clip", "motion_time", "weight", "neutral", "neutral_time",
                                               "rate", "support")})()
-    say = (lambda m: None) if args.quiet else (lambda m: print(f"animate-tracks: {m}", file=sys.stderr))
+    say = (lambda m: None) if args.quiet else (lambda m: bar.message(f"animate-tracks: {m}"))
     return export_characters(lib, chosen, tracks.dt, out, names=[f"agent_{tracks.agent[c]}" for c in cols],
                              scale=play.scale[cols], root_xz=tracks.position[:, cols],
                              origin=tracks.origin, start_time=float(tracks.time[0]),
                              agents=[str(tracks.agent[c]) for c in cols], index=True,
                              heading=play.heading[:, cols], spans=spans, formats=formats,
                              constraints=not args.raw, slots=play.controller.slots,
-                             root_tolerance=args.root_tolerance, say=say)
+                             root_tolerance=args.root_tolerance, say=say, progress=bar.update)

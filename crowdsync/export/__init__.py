@@ -7,7 +7,9 @@ itself (per frame and slot: clip, motion time, weight).
 """
 
 from ._write import (
+    CHUNK as CHUNK,
     FORMATS as FORMATS,
+    STAGES as STAGES,
     export_characters as export_characters,
 )
 from ._bvh import (

@@ -109,8 +109,10 @@ def bone_mesh(rest_world: np.ndarray, parents) -> tuple[np.ndarray, np.ndarray, 
 
 
 def _crowd_arrays(rig, pose, characters, scale):
-    """``(rotations float64[F, K, J, 4], root positions float64[F, K, 3], ids, scales float64[K])``."""
-    rot = np.asarray(pose.rotations, np.float64)
+    """``(rotations float[F, K, J, 4], root positions float64[F, K, 3], ids, scales float64[K])``."""
+    rot = np.asarray(pose.rotations)   # float32 as posed: a crowd's rotations are not copied
+    if not np.issubdtype(rot.dtype, np.floating):
+        rot = rot.astype(np.float64)
     pos = np.asarray(pose.positions, np.float64)
     jn = rig.num_joints
     if rot.ndim == 3:
@@ -130,7 +132,7 @@ def _crowd_arrays(rig, pose, characters, scale):
     sc = np.broadcast_to(np.asarray(rig.leg_length if scale is None else scale, np.float64), (n,))
     if not (np.isfinite(sc).all() and (sc > 0).all()):
         raise ValueError(f"scale: expected leg lengths > 0, got {np.asarray(scale)!r}")
-    return rot[:, ids], pos[:, ids, rig.root], ids, sc[ids]
+    return (rot if ids == list(range(n)) else rot[:, ids]), pos[:, ids, rig.root], ids, sc[ids]
 
 
 def _visibility(spans, k, f):

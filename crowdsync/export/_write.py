@@ -5,39 +5,102 @@ simulator's tracks) and :func:`crowdsync.export.export_characters`: the frames o
 characters are posed by the rotation pose stage (bones at their rest lengths), their
 planted feet held by the support constraints, local rotations refitted to the
 constrained joints (which keeps every bone's length), and written in metres, y up.
+
+The characters go through in chunks of :data:`CHUNK` (posing, the constraint stage over the
+whole chunk at once, the refit), and each chunk is handed to every format's writer: one
+call ``add(first, pose)`` per chunk, ``pose`` a :class:`crowdsync.pose.RigPose` of NumPy
+arrays ``[F, C, ...]`` (all ``F`` frames of characters ``first .. first + C``; the
+writers know the names, leg lengths, frame spans and origin from the start), then
+``close()``, which gives the files written per character.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 
 import numpy as np
 
 FORMATS = ("bvh", "gltf")
 _FIELDS = ("clip", "motion_time", "weight", "neutral", "neutral_time", "rate", "support")
+CHUNK = 64
+"""Characters posed, constrained and handed to the writers at a time (the memory bound)."""
+STAGES = ("pose", "lock", "write")
+"""The stages :func:`export_characters` reports progress for, in order, per chunk."""
 
 
-def _constrain(rig, pose, support, neutral, dt, scale, params, root_tolerance, say):
-    """The support constraints on a few posed characters (offline), rotations refitted."""
-    import dataclasses
-
+def _constrain(rig, pose, support, neutral, dt, scale, params):
+    """The support constraints on a chunk of posed characters at once (offline: the crowd
+    stage scanned over frames), local rotations refitted to the constrained joints."""
+    from .._geometry import quat as Q
     from .._geometry.rig import local_rotations_from_positions
-    from ..pose import ConstraintParams, constrain_clip, make_leg_joints
+    from ..pose import constrain_crowd, make_leg_joints
 
     legs = make_leg_joints(rig.feet, rig.parents)
-    pos = np.array(pose.positions, np.float32)
-    rot = np.array(pose.rotations, np.float32)
-    say(f"holding the planted feet of {pos.shape[1]} characters (support constraints)")
-    params = ConstraintParams() if params is None else params
-    for k in range(pos.shape[1]):   # the few exported characters, one clip each (offline)
-        prm = params if root_tolerance is None else dataclasses.replace(
-            params, max_drift=float(root_tolerance) / float(scale[k]))
-        p, _ = constrain_clip(pos[:, k], legs, dt=dt, scale=float(scale[k]), support=support[:, k],
-                              contacts="flight", union=neutral[:, k] > 0, params=prm)
-        pos[:, k] = np.asarray(p)
-        rot[:, k] = local_rotations_from_positions(pos[:, k].astype(np.float64), rig.parents,
-                                                   np.asarray(rig.offsets, np.float64) * float(scale[k]))
+    pos, _ = constrain_crowd(pose.positions, legs, dt=dt, scale=scale, support=support, contacts="flight",
+                             union=neutral > 0, params=params)
+    pos = np.asarray(pos)
+    f, c, j = pos.shape[:3]
+    # The local rotations do not depend on the bone lengths' common scale: one refit of all
+    # the chunk's frames on the rig's offsets, signs made continuous per character.
+    rot = local_rotations_from_positions(pos.reshape(f * c, j, 3).astype(np.float64), rig.parents,
+                                         np.asarray(rig.offsets, np.float64))
+    rot = Q.quat_continuous(rot.reshape(f, c, j, 4), axis=0).astype(np.float32)
     return pose._replace(positions=pos, rotations=rot)
+
+
+class _BvhWriter:
+    """``<name>.bvh`` per character, each written as soon as its chunk is posed."""
+
+    def __init__(self, out, rig, fps, names, scale, ranges, origin):
+        self.out, self.rig, self.fps, self.names, self.scale, self.ranges = out, rig, fps, names, scale, ranges
+        self.shift = np.array([origin[0], 0.0, origin[1]])
+        self.files = {}
+
+    def add(self, first: int, pose) -> None:
+        from ._bvh import write_bvh
+
+        for c in range(np.asarray(pose.rotations).shape[1]):   # one file per character
+            i = first + c
+            lo, hi = self.ranges[i]
+            piece = type(pose)(*(None if x is None else np.asarray(x)[lo:hi, c] for x in pose))
+            if self.shift.any():   # float64 from here on: the text keeps the far origin's millimetres
+                piece = piece._replace(positions=np.asarray(piece.positions, np.float64) + self.shift)
+            self.files[i] = [pathlib.Path(write_bvh(self.out / f"{self.names[i]}.bvh", self.rig, piece, self.fps,
+                                                    scale=float(self.scale[i])))]
+
+    def close(self) -> dict:
+        return self.files
+
+
+class _GltfWriter:
+    """One ``crowd.glb`` for all characters: keeps what it needs of each chunk (local
+    rotations, root positions), writes at the end."""
+
+    def __init__(self, out, rig, fps, names, scale, ranges, origin, frames):
+        self.out, self.rig, self.fps, self.names, self.scale, self.origin = out, rig, fps, names, scale, origin
+        self.ranges = ranges
+        k, j = len(names), rig.num_joints
+        self.rot = np.zeros((frames, k, j, 4), np.float32)
+        self.root = np.zeros((frames, k, 3), np.float64)
+
+    def add(self, first: int, pose) -> None:
+        rot = np.asarray(pose.rotations)
+        c = rot.shape[1]
+        self.rot[:, first:first + c] = rot
+        self.root[:, first:first + c] = np.asarray(pose.positions)[:, :, self.rig.root]
+
+    def close(self) -> dict:
+        from ._gltf import write_gltf
+
+        f, k, j = self.rot.shape[:3]
+        # write_gltf reads the root joint's positions only: a broadcast view, no copy.
+        pos = np.broadcast_to(self.root[:, :, None, :], (f, k, j, 3))
+        pose = type("Pose", (), {"rotations": self.rot, "positions": pos})()
+        path = pathlib.Path(write_gltf(self.out / "crowd.glb", self.rig, pose, self.fps, scale=self.scale,
+                                       names=self.names, spans=self.ranges, origin=self.origin))
+        self.rot = self.root = None
+        return {i: [path] for i in range(k)}
 
 
 def _frame_field(frames, name, f, k):
@@ -53,7 +116,8 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
                       heading=None, spans=None, formats=FORMATS, constraints: bool = True,
                       slots: int | None = None, params=None,
                       root_tolerance: float | None = None, say=None, origin=None,
-                      start_time: float = 0.0, agents=None, index: bool = False) -> list[pathlib.Path]:
+                      start_time: float = 0.0, agents=None, index: bool = False, chunk: int | None = None,
+                      progress=None) -> list[pathlib.Path]:
     """Poses a few characters' recorded frames and writes them as BVH and/or glTF.
 
     Args:
@@ -83,7 +147,7 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
         its defaults).
       root_tolerance: metres: keep each root within this distance of its intended
         trajectory (``root_xz`` when given), the legs' IK absorbing the rest (sets
-        ``params.max_drift`` per character from its leg length); None: ``params``' own.
+        ``params.root_tolerance``); None: ``params``' own (5 cm by default).
       say: called with progress messages, or None.
       origin: ``float[2]`` a ground point ``(x, z)`` added to every root position in the
         files (in float64: the BVH text, the glTF characters' node translations), e.g.
@@ -91,6 +155,13 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
       start_time: the time of frame 0 in seconds, for the index.
       agents: one id per character for the index (default its name).
       index: also write the index ``agents.csv``.
+      chunk: characters posed, constrained and handed to the writers at a time (default
+        64): memory grows with it, not with ``K`` (the BVH files are written chunk by
+        chunk; the glTF file keeps each character's local rotations and root path until
+        it is written at the end).
+      progress: called as ``progress(stage, done, total)`` after each chunk's stage
+        (``stage`` one of :data:`STAGES`: ``"pose"``, ``"lock"``, ``"write"``; ``done``
+        of ``total`` characters), or None.
 
     Returns:
       The files written: ``<name>.bvh`` per character, then ``crowd.glb``, then (``index``)
@@ -99,7 +170,6 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
       is frame 0, at ``start_time``).
     """
     from ..pose import RigLibrary, init_pose_state, make_rig_library, pose_frames
-    from ._bvh import write_bvh
 
     say = say or (lambda message: None)
     formats = tuple(formats)
@@ -130,16 +200,10 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
         if hd.shape != (f, k):
             raise ValueError(f"heading: expected shape {(f, k)} (frames, characters), got {hd.shape}")
         kw = dict(root_xz=rx, heading=hd)
-    say(f"posing {k} characters over {f} frames")
-    _, pose = pose_frames(rig, init_pose_state(slots or a, k), fr, dt, scale=sc, **kw)
-    if constraints:
-        if root_tolerance is not None and not (np.isfinite(root_tolerance) and root_tolerance >= 0):
-            raise ValueError(f"root_tolerance: expected metres >= 0, got {root_tolerance!r}")
-        pose = _constrain(rig, pose, fr.support, fr.neutral, dt, sc, params, root_tolerance, say)
-    out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    fps = 1.0 / dt
-    written = []
+    if constraints and root_tolerance is not None and not (np.isfinite(root_tolerance) and root_tolerance >= 0):
+        raise ValueError(f"root_tolerance: expected metres >= 0, got {root_tolerance!r}")
+    if chunk is not None and (int(chunk) != chunk or chunk < 1):
+        raise ValueError(f"chunk: expected a number of characters >= 1, got {chunk!r}")
     o = np.zeros(2) if origin is None else np.asarray(origin, np.float64)
     if o.shape != (2,) or not np.isfinite(o).all():
         raise ValueError(f"origin: expected (x, z): two finite numbers, got {origin!r}")
@@ -149,23 +213,52 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
         if not 0 <= lo < hi <= f:
             raise ValueError(f"spans[{i}]: expected 0 <= first < stop <= {f}, got {(lo, hi)}")
         ranges.append((lo, hi))
-    files = [[] for _ in range(k)]
+    from ..pose import ConstraintParams
+
+    prm = ConstraintParams() if params is None else params
+    if root_tolerance is not None:
+        prm = dataclasses.replace(prm, root_tolerance=float(root_tolerance))
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    fps = 1.0 / dt
+    writers = {}
     if "bvh" in formats:
-        shift = np.array([o[0], 0.0, o[1]])
-        for i, name in enumerate(names):
-            lo, hi = ranges[i]
-            piece = type(pose)(*(None if x is None else np.asarray(x)[lo:hi] for x in pose))
-            if o.any():      # float64 from here on: the text keeps the far origin's millimetres
-                piece = piece._replace(positions=np.asarray(piece.positions, np.float64) + shift)
-            written.append(pathlib.Path(write_bvh(out / f"{name}.bvh", rig, piece, fps, character=i,
-                                                  scale=float(sc[i]))))
-            files[i].append(written[-1].name)
+        writers["bvh"] = _BvhWriter(out, rig, fps, names, sc, ranges, o)
     if "gltf" in formats:
-        from ._gltf import write_gltf
-        written.append(pathlib.Path(write_gltf(out / "crowd.glb", rig, pose, fps, scale=sc, names=names,
-                                               spans=None if spans is None else ranges, origin=o)))
+        writers["gltf"] = _GltfWriter(out, rig, fps, names, sc, ranges if spans is not None else None, o, f)
+    size = min(k, CHUNK if chunk is None else int(chunk))
+    step = progress or (lambda stage, done, total: None)
+    say(f"posing {k} characters over {f} frames, {size} at a time"
+        + (" (support constraints)" if constraints else ""))
+    for first in range(0, k, size):
+        # Every chunk has the same shape (the last one padded with its last character), so
+        # posing and the constraint stage compile once.
+        cols = np.minimum(np.arange(first, first + size), k - 1)
+        got = min(size, k - first)
+        part = type("Frames", (), {name: getattr(fr, name)[:, cols] for name in _FIELDS})()
+        pkw = {key: v[:, cols] for key, v in kw.items()}
+        _, pose = pose_frames(rig, init_pose_state(slots or a, size), part, dt, scale=sc[cols], **pkw)
+        pose = type(pose)(*(np.asarray(x) for x in pose))
+        step("pose", first + got, k)
+        if constraints:
+            pose = _constrain(rig, pose, part.support, part.neutral, dt, sc[cols], prm)
+        step("lock", first + got, k)
+        pose = type(pose)(*(x[:, :got] for x in pose))
+        for w in writers.values():
+            w.add(first, pose)
+        del pose
+        step("write", first + got, k)
+    files = [[] for _ in range(k)]
+    written = []
+    for name in formats:
+        got = writers[name].close()
+        paths = []
         for i in range(k):
-            files[i].append(written[-1].name)
+            for pth in got.get(i, []):
+                files[i].append(pth.name)
+                if pth not in paths:
+                    paths.append(pth)
+        written += paths
     if index:
         written.append(_write_index(out / "agents.csv", names, agents, files, ranges, dt, float(start_time)))
     return written

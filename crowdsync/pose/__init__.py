@@ -47,6 +47,7 @@ from ._constraints import (
     apply_support_constraints as apply_support_constraints,
     compare_locks as compare_locks,
     constrain_clip as constrain_clip,
+    constrain_crowd as constrain_crowd,
     constraint_metrics as constraint_metrics,
     contact_support as contact_support,
     init_constraints as init_constraints,

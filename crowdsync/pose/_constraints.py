@@ -158,6 +158,10 @@ class ConstraintParams:
       restore_speed: fastest return while no foot anchors the root, leg lengths per second.
       restore_speed_held: fastest return while one does (its leg's IK absorbs it).
       max_drift: largest distance of the root from its intended trajectory, leg lengths.
+      root_tolerance: largest distance of the root from its intended trajectory in
+        **metres** (the smaller of this and ``max_drift`` holds): 5 cm by default, so a
+        character that must follow a simulator's track stays on it and the legs' IK takes
+        up the rest; ``float("inf")`` leaves only ``max_drift``.
       slack: a gap (leg lengths, ground plane) between a held foot and the blended one:
         the root's return to its trajectory while feet anchor fades out as an anchored
         foot's gap nears it (so the stage does not build gaps past it), and past it a held
@@ -181,6 +185,7 @@ class ConstraintParams:
     restore_speed: float = 0.5
     restore_speed_held: float = 0.05
     max_drift: float = 0.5
+    root_tolerance: float = 0.05
     slack: float = 0.05
     follow_speed: float = 0.0
     contact_height: float = 0.2
@@ -353,7 +358,7 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
                     jnp.asarray(prm.restore_speed_held, f32) * room) * scale * dt
     back = back * jnp.minimum(1.0, cap / jnp.maximum(_norm(back), 1e-12))
     off = off - back
-    lim = jnp.asarray(prm.max_drift, f32) * scale
+    lim = jnp.minimum(jnp.asarray(prm.max_drift, f32) * scale, jnp.asarray(prm.root_tolerance, f32))
     off = off * jnp.minimum(1.0, lim / jnp.maximum(_norm(off), 1e-12))
     offset = jnp.stack([off[0], jnp.zeros((), f32), off[1]])
     q = p + offset[None, :]  # the pose at the moved root
@@ -429,11 +434,27 @@ def _contact_support(state: ConstraintState, p, legs: LegJoints, prm: Constraint
                      jnp.where(c[0], jnp.int8(Phase.LS), jnp.int8(Phase.FL))))
 
 
-def _frame(state, p, support, legs, prm, dt, scale, contacts):
-    if contacts != "none":
+def _frame(state, p, support, legs, prm, dt, scale, contacts, union=None):
+    """One character's frame: the support the stage follows (``contacts``, and where ``union``
+    the detected contacts joined as ``"union"`` does), then :func:`_step`. ``contacts="all"``:
+    the detected contacts alone."""
+    if contacts == "all":
+        return _step(state, p, _contact_support(state, p, legs, prm, dt, scale), legs, prm, dt, scale)
+    if contacts != "none" or union is not None:
         detected = _contact_support(state, p, legs, prm, dt, scale)
-        support = _fill(support, _settled(state, detected) if contacts == "union" else detected, contacts)
+        given = support
+        support = _fill(given, _settled(state, detected) if contacts == "union" else detected, contacts)
+        if union is not None:
+            support = jnp.where(union, _fill(given, _settled(state, detected), "union"), support)
     return _step(state, p, support, legs, prm, dt, scale)
+
+
+def _crowd_frame(state, p, support, legs, prm, dt, scale, contacts, union=None):
+    """The crowd stage: :func:`_frame` vmapped over the leading ``N`` axis (the one
+    implementation, per frame online and under :func:`_scan` offline)."""
+    u = jnp.zeros(support.shape, bool) if union is None else union
+    return jax.vmap(lambda st, q, s, sc, un: _frame(st, q, s, legs, prm, dt, sc, contacts,
+                                                     None if union is None else un))(state, p, support, scale, u)
 
 
 @functools.partial(jax.jit, static_argnames=("legs", "contacts"))
@@ -443,8 +464,7 @@ def _step_jit(state, p, support, legs, prm, dt, scale, contacts):
 
 @functools.partial(jax.jit, static_argnames=("legs", "contacts"))
 def _crowd_step(state, p, support, legs, prm, dt, scale, contacts):
-    return jax.vmap(_frame, in_axes=(0, 0, 0, None, None, None, 0, None))(
-        state, p, support, legs, prm, dt, scale, contacts)
+    return _crowd_frame(state, p, support, legs, prm, dt, scale, contacts)
 
 
 @functools.partial(jax.jit, static_argnames=("legs",))
@@ -559,33 +579,94 @@ def _check_mode(contacts):
     return contacts
 
 
-@functools.partial(jax.jit, static_argnames=("legs", "contacts"))
-def _clip(positions, support, union, legs, prm, dt, scale, contacts):
+@functools.partial(jax.jit, static_argnames=("legs", "contacts", "unions"))
+def _scan(positions, support, union, legs, prm, dt, scale, contacts, unions=True):
+    """The stage over ``F`` frames: a ``lax.scan`` of the per-frame stage, the crowd's
+    (:func:`_crowd_frame`) for positions ``[F, N, J, 3]`` (support and union ``[F, N]``,
+    scale ``[N]``), one character's (:func:`_frame`) for ``[F, J, 3]``."""
+    crowd = positions.ndim == 4
+    frame = _crowd_frame if crowd else _frame
+
     def body(state, x):
         p, sup, uni = x
-        if contacts == "all":
-            sup = _contact_support(state, p, legs, prm, dt, scale)
-        else:
-            detected = _contact_support(state, p, legs, prm, dt, scale)
-            sup = jnp.where(uni, _fill(sup, _settled(state, detected), "union"), _fill(sup, detected, contacts))
-        state, out, rep = _step(state, p, sup, legs, prm, dt, scale)
+        state, out, rep = frame(state, p, sup, legs, prm, dt, scale, contacts, uni if unions else None)
         return state, (out, rep)
 
     _, (out, rep) = jax.lax.scan(body, init_constraints(positions[0], legs), (positions, support, union))
     return out, rep
 
 
-@functools.partial(jax.jit, static_argnames=("legs", "contacts"))
+def _check_support(support, shape):
+    sup = np.asarray(support)
+    if sup.shape != shape:
+        raise ValueError(f"support: expected shape {shape}, got {sup.shape}")
+    if not np.issubdtype(sup.dtype, np.integer):
+        raise TypeError(f"support: phase codes must be integers, got dtype {sup.dtype}")
+    if sup.size and (sup.min() < 0 or sup.max() > int(Phase.ERR)):
+        bad = sup[(sup < 0) | (sup > int(Phase.ERR))][0]
+        raise ValueError(f"support: phase code {int(bad)} out of range [0, 5)")
+    return sup
+
+
+def constrain_crowd(positions, legs: LegJoints, *, dt, scale, support=None, contacts: str = "none",
+                    params: ConstraintParams | None = None, union=None):
+    """The stage over a whole crowd's clips at once (offline): a scan over frames of the
+    crowd stage, the same as calling :func:`apply_support_constraints` with the crowd's
+    frame after frame.
+
+    Args:
+      positions: ``float32[F, N, J, 3]`` the blended poses of ``N`` characters, world metres.
+      legs: :func:`make_leg_joints` of the skeleton.
+      dt: seconds per frame.
+      scale: ``float32[N]`` (or one float) leg lengths in metres.
+      support: ``int[F, N]`` the synchronized support, or None to drive the locks from
+        contacts detected on ``positions`` (:func:`contact_support`).
+      contacts: as for :func:`apply_support_constraints` (ignored without a support).
+      params: :class:`ConstraintParams` (one for the crowd).
+      union: ``bool[F, N]`` or None: frames where the detected contacts add to ``support``
+        as ``contacts="union"`` does whatever ``contacts`` says (e.g. where the neutral
+        stand is blended in).
+
+    Returns:
+      ``(positions float32[F, N, J, 3], report ConstraintReport with leading [F, N] axes)``.
+
+    Raises:
+      ValueError: bad shapes or phase codes.
+    """
+    if not isinstance(legs, LegJoints):
+        raise TypeError(f"legs: expected a LegJoints (make_leg_joints), got {type(legs).__name__}")
+    p = jnp.asarray(positions, jnp.float32)
+    if p.ndim != 4 or p.shape[-1] != 3 or p.shape[0] < 1:
+        raise ValueError(f"positions: expected shape [F, N, J, 3] with F >= 1, got {p.shape}")
+    f, n = p.shape[:2]
+    sc = np.broadcast_to(np.asarray(scale, np.float32), (n,))
+    return _run(p, (f, n), legs, dt, sc, support, contacts, params, union)
+
+
+def _run(p, shape, legs, dt, scale, support, contacts, params, union):
+    prm = ConstraintParams() if params is None else params
+    contacts = "all" if support is None else _check_mode(contacts)
+    sup = np.zeros(shape, np.int8) if support is None else _check_support(support, shape)
+    uni = np.zeros(shape, bool) if union is None else np.asarray(union)
+    if uni.shape != shape or uni.dtype != bool:
+        raise ValueError(f"union: expected bool{list(shape)}, got {uni.dtype}{list(uni.shape)}")
+    return _scan(p, jnp.asarray(sup, jnp.int8), jnp.asarray(uni), legs, prm, jnp.float32(dt),
+                 jnp.asarray(scale, jnp.float32), contacts, unions=union is not None)
+
+
 def _crowd_clip(positions, support, legs, prm, dt, scale, contacts):
-    """:func:`_clip` vmapped over ``S`` characters (``[S, F, J, 3]``, ``[S, F]``, ``[S]``; no union)."""
-    union = jnp.zeros(support.shape[1:], bool)
-    return jax.vmap(lambda p, s, sc: _clip(p, s, union, legs, prm, dt, sc, contacts))(positions, support, scale)
+    """:func:`_scan` of the crowd stage with characters first (``[S, F, J, 3]``, ``[S, F]``,
+    ``[S]``; no union), outputs characters first."""
+    out, rep = _scan(jnp.swapaxes(positions, 0, 1), jnp.swapaxes(support, 0, 1),
+                     jnp.zeros(support.shape[::-1], bool), legs, prm, dt, scale, contacts, unions=False)
+    return jnp.swapaxes(out, 0, 1), jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), rep)
 
 
 def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, contacts: str = "none",
                    params: ConstraintParams | None = None, union=None):
-    """The stage over a whole clip, frame after frame (offline; the same as calling
-    :func:`apply_support_constraints` on every frame).
+    """The stage over one character's whole clip, frame after frame (offline; the same as
+    calling :func:`apply_support_constraints` on every frame, and as :func:`constrain_crowd`
+    for a crowd of one).
 
     Args:
       positions: ``float32[F, J, 3]`` the blended poses, world metres.
@@ -612,26 +693,7 @@ def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, conta
     p = jnp.asarray(positions, jnp.float32)
     if p.ndim != 3 or p.shape[-1] != 3 or p.shape[0] < 1:
         raise ValueError(f"positions: expected shape [F, J, 3] with F >= 1, got {p.shape}")
-    f = p.shape[0]
-    prm = ConstraintParams() if params is None else params
-    contacts = "all" if support is None else _check_mode(contacts)
-    if support is None:
-        sup = np.zeros((f,), np.int8)
-    else:
-        sup = np.asarray(support)
-        if sup.shape != (f,):
-            raise ValueError(f"support: expected shape ({f},), got {sup.shape}")
-        if not np.issubdtype(sup.dtype, np.integer):
-            raise TypeError(f"support: phase codes must be integers, got dtype {sup.dtype}")
-        if sup.size and (sup.min() < 0 or sup.max() > int(Phase.ERR)):
-            bad = sup[(sup < 0) | (sup > int(Phase.ERR))][0]
-            raise ValueError(f"support: phase code {int(bad)} out of range [0, 5)")
-    uni = np.zeros((f,), bool) if union is None else np.asarray(union)
-    if uni.shape != (f,) or uni.dtype != bool:
-        raise ValueError(f"union: expected bool[{f}], got {uni.dtype}{list(uni.shape)}")
-    return _clip(p, jnp.asarray(sup, jnp.int8), jnp.asarray(uni), legs, prm, jnp.float32(dt),
-                 jnp.asarray(scale, jnp.float32),
-                 contacts)
+    return _run(p, (p.shape[0],), legs, dt, scale, support, contacts, params, union)
 
 
 # --- measuring the stage (host-side) ----------------------------------------------------------

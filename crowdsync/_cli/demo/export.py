@@ -9,7 +9,7 @@ import numpy as np
 
 from ...export import FORMATS as EXPORT_FORMATS
 from .clips import builtin_demo_clips
-from .progress import FIRST_COMPILE_S, Progress, say
+from .progress import FIRST_COMPILE_S, StageProgress, say
 from .traffic import DEMO_SLOTS, demo_crowd
 
 
@@ -70,7 +70,9 @@ def export_demo_crowd(picks, *, crowd: int = 1000, seconds: float = 10.0, fps: f
     state = crowd_.init()
     status = np.zeros((n, slots), np.int8)
     joined = None
-    bar = Progress(frames, "crowd", enabled=progress)
+    work = frames * len(picks)
+    bar = StageProgress("export", {"crowd": frames * n, "pose": work, "lock": work if constraints else 0,
+                                   "write": work}, enabled=progress)
     for k in range(frames):
         kw = traffic.frame(k, status, joined)
         state, fr = crowd_.step(state, crowd_.commands(**kw) if kw is not None else None, dt)
@@ -79,9 +81,11 @@ def export_demo_crowd(picks, *, crowd: int = 1000, seconds: float = 10.0, fps: f
         traffic.issued[(joined & (traffic.issued >= 0)) | got["dropped"]] = -1
         for f in keep:
             rec[f].append(got[f][picks])
-        bar.update(k + 1)
-    bar.close()
+        bar.update("crowd", k + 1, frames)
     frames_ = type("Frames", (), {f: np.stack(v) for f, v in rec.items()})()
-    return export_characters(clips.library, frames_, dt, out, names=[f"character_{c}" for c in picks],
-                             scale=scale[picks], formats=formats, constraints=constraints, slots=slots,
-                             say=lambda m: say(m, progress))
+    try:
+        return export_characters(clips.library, frames_, dt, out, names=[f"character_{c}" for c in picks],
+                                 scale=scale[picks], formats=formats, constraints=constraints, slots=slots,
+                                 say=(lambda m: bar.message(m)) if progress else None, progress=bar.update)
+    finally:
+        bar.close()

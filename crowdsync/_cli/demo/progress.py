@@ -67,6 +67,62 @@ class Progress:
             self.stream.flush()
 
 
+class StageProgress:
+    """One progress line with an ETA over the stages of a whole export (e.g. sync, pose,
+    lock, write), on a terminal only (quiet when the stream is not a TTY, or not enabled).
+
+    Each stage has a size in work units (agent-frames); :meth:`update` gives a stage's
+    progress as ``done`` of ``total``; the line shows the stage, the share of all units
+    done, the time so far and the remaining time at the pace so far.
+    """
+
+    def __init__(self, label: str, stages: dict, *, enabled: bool = True, stream=None):
+        self.label = label
+        self.units = {k: max(float(v), 0.0) for k, v in stages.items()}
+        self.total = max(sum(self.units.values()), 1.0)
+        self.done = dict.fromkeys(self.units, 0.0)
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = enabled and bool(getattr(self.stream, "isatty", lambda: False)())
+        self.t0 = time.perf_counter()
+        self.shown = -1.0
+        self.line = ""
+
+    def fraction(self) -> float:
+        return min(sum(self.done.values()) / self.total, 1.0)
+
+    def update(self, stage: str, done, total) -> None:
+        if stage not in self.units:
+            raise ValueError(f"stage: expected one of {list(self.units)}, got {stage!r}")
+        self.done[stage] = self.units[stage] * min(max(float(done) / max(float(total), 1.0), 0.0), 1.0)
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        frac = self.fraction()
+        if now - self.shown < 0.2 and frac < 1.0:
+            return
+        self.shown = now
+        el = now - self.t0
+        eta = f"{el * (1.0 - frac) / frac:4.0f} s left" if frac > 0.0 else "   ? s left"
+        self.line = (f"{self.label} {stage:<6}[{'#' * int(frac * 30):<30}] {100 * frac:3.0f}%  "
+                     f"{el:4.0f} s, {eta}")
+        self.stream.write("\r\x1b[K" + self.line)
+        self.stream.flush()
+
+    def message(self, text: str) -> None:
+        """A line above the bar (the bar is drawn again below it)."""
+        if self.enabled:
+            self.stream.write("\r\x1b[K" + text + "\n" + self.line)
+            self.stream.flush()
+        else:
+            self.stream.write(text + "\n")
+            self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled and self.line:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
 def stats(x) -> dict:
     x = np.asarray(x, np.float64)
     x = x[np.isfinite(x)]
