@@ -435,3 +435,65 @@ def test_the_root_stays_within_5_cm_of_its_trajectory_by_default():
     assert drift[float("inf")].max() > 0.1, drift[float("inf")].max()
     assert 0.05 - 1e-3 < drift[None].max() <= 0.05 + 1e-6
     assert 0.02 - 1e-3 < drift[0.02].max() <= 0.02 + 1e-6
+
+
+def test_adjust_hips_lowers_the_body_so_locked_legs_do_not_overstretch():
+    pos, sup, legs, scale = walk_run()
+    runs = {}
+    for drop in (0.0, 0.1):
+        prm = cs.pose.ConstraintParams(hip_drop=drop)
+        out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="flight", params=prm)
+        runs[drop] = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
+    (out0, rep0), (out1, rep1) = runs[0.0], runs[0.1]
+    assert (rep0.drop == 0).all()
+    d = rep1.drop
+    assert d.max() > 0.005                                         # the walk's locked legs ask for it
+    assert d.max() <= 0.1 * scale + 1e-6 and d.min() >= 0.0        # at most hip_drop leg lengths
+    assert np.abs(np.diff(d)).max() <= 0.5 * scale * DT + 1e-6     # at most hip_speed
+    # The whole body but the locked feet goes down by the drop; the root's ground offset is
+    # the same bound as without.
+    np.testing.assert_allclose(out1[:, 0, 1], pos[:, 0, 1] - d, atol=SAME)
+    assert np.linalg.norm(rep1.offset, axis=-1).max() <= 0.05 + 1e-6
+    # Fewer straight knees and fewer misses; bone lengths still kept where nothing stretched.
+    straight = {k: (cs.pose.knee_angles(o, legs) > cs.pose.STRAIGHT_KNEE_DEG).mean() for k, (o, _) in runs.items()}
+    assert straight[0.1] < straight[0.0], straight
+    assert (rep1.miss > cs.pose.MISS_LIMIT).sum() <= (rep0.miss > cs.pose.MISS_LIMIT).sum()
+    ok = (rep1.stretch == 1.0).all(-1)
+    for a, b in ((legs.hip[0], legs.knee[0]), (legs.knee[0], legs.ankle[0])):
+        np.testing.assert_allclose(np.linalg.norm(out1[ok, a] - out1[ok, b], axis=-1),
+                                   np.linalg.norm(pos[ok, a] - pos[ok, b], axis=-1), rtol=EXACT, atol=1e-6)
+
+
+def test_knee_damping_keeps_knees_off_straight_and_reports_the_shortfall():
+    pos, sup, legs, scale = walk_run()
+    prm = cs.pose.ConstraintParams(knee_soft=0.05, max_stretch=0.0)
+    out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="flight", params=prm)
+    out, rep = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
+    hard, hrep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="flight",
+                                        params=cs.pose.ConstraintParams(max_stretch=0.0))
+    ang = cs.pose.knee_angles(out, legs)
+    active = rep.weight > 0
+    assert (cs.pose.knee_angles(np.asarray(hard), legs)[active] > 179.9).any()   # without: locked legs snap straight
+    assert ang[active].max() < 179.9
+    # The ankle stops short of its target by what the damping takes (reported as the miss).
+    got = out[:, list(legs.ankle)]
+    np.testing.assert_allclose(np.linalg.norm(got - rep.target, axis=-1)[active], rep.miss[active], atol=1e-5)
+    assert rep.miss.max() <= 0.05 * 2 * scale
+
+
+def test_lock_costs_on_hand_made_legs():
+    # One frame, three characters' left legs: straight, bent forwards, bent backwards 1 cm.
+    _, _, legs = synthetic()
+    hip, knee, ankle, toe = legs.hip[0], legs.knee[0], legs.ankle[0], legs.toe[0]
+    j = 1 + max(max(legs.foot[0]), max(legs.foot[1]), legs.hip[1], legs.knee[1])
+    p = np.zeros((1, 3, j, 3))
+    p[:, :, hip] = [0.0, 1.0, 0.0]
+    p[:, :, ankle] = [0.0, 0.1, 0.0]
+    p[:, :, toe] = [0.0, 0.0, 0.15]            # the foot points +Z: forwards
+    p[0, 0, knee] = [0.0, 0.55, 0.0]
+    p[0, 1, knee] = [0.0, 0.55, 0.1]
+    p[0, 2, knee] = [0.0, 0.55, -0.01]
+    ang = cs.pose.knee_angles(p, legs)[0, :, 0]
+    assert ang[0] == pytest.approx(180.0) and ang[1] < 170.0 and 177.0 < ang[2] < 178.0
+    behind = cs.pose.knee_behind(p, legs)[0, :, 0]
+    np.testing.assert_allclose(behind, [0.0, -0.1, 0.01], atol=1e-9)

@@ -38,8 +38,10 @@ from ._positions import (
 )
 from ._constraints import (
     CONSTRAINED as CONSTRAINED,
+    HYPEREXTENSION_M as HYPEREXTENSION_M,
     MISS_LIMIT as MISS_LIMIT,
     POP_LIMIT as POP_LIMIT,
+    STRAIGHT_KNEE_DEG as STRAIGHT_KNEE_DEG,
     ConstraintParams as ConstraintParams,
     ConstraintReport as ConstraintReport,
     ConstraintState as ConstraintState,
@@ -51,6 +53,9 @@ from ._constraints import (
     constraint_metrics as constraint_metrics,
     contact_support as contact_support,
     init_constraints as init_constraints,
+    knee_angles as knee_angles,
+    knee_behind as knee_behind,
+    lock_costs as lock_costs,
     lock_table as lock_table,
     make_leg_joints as make_leg_joints,
 )

@@ -44,7 +44,14 @@ support plants:
   foot anchors (at most ``restore_speed_held``: the planted legs' IK takes up the
   difference, fading out as their gap nears the slack, so the return does not build the
   gaps it would give back at the release), so that a long walk does not wander off; it
-  never exceeds ``max_drift``.
+  never exceeds ``max_drift`` leg lengths nor ``root_tolerance`` metres (5 cm by default:
+  a character that follows a simulator's track stays on it).
+* **The hips and the knees.** With the root bound, a locked leg is often asked to reach
+  farther than the blend's: ``hip_drop`` lowers the body (all but the locked feet) while a
+  locked ankle is farther from its hip than ``hip_reach`` of the leg's length, at most
+  ``hip_speed`` per second, so the leg keeps a bend (Houdini's crowd solver "adjusts the
+  hips", UE5's foot placement adjusts the pelvis); ``knee_soft`` damps the reach near full
+  extension (the knee straightens gradually, the ankle stopping that much short).
 * **A driver without synchronization.** An engine that does not synchronize support
   phases has no support to trust; it can only detect contacts on the blended pose.
   :func:`contact_support` applies the project's contact rule causally (the lowest foot
@@ -57,6 +64,9 @@ support plants:
 
 Lengths are relative to the character's leg length ``scale`` (metres), like the contact
 rule's. Pure JAX; one character per call, or a leading ``N`` axis (``vmap``) for a crowd.
+The per-frame crowd stage is the one implementation: :func:`constrain_crowd` scans it over
+a whole crowd's frames at once (offline, e.g. for export), :func:`constrain_clip` over one
+character's.
 """
 
 from __future__ import annotations
@@ -171,6 +181,17 @@ class ConstraintParams:
         carries the weight: the release gap shrinks by a slide this slow, and every plant
         that stays within the slack stays exactly put (0, the default: never; a locked
         foot moves only where its leg cannot reach).
+      hip_drop: largest lowering of the pelvis (the whole body but the locked feet), leg
+        lengths, so that locked legs do not overstretch: while a lock pulls an ankle
+        farther from its hip than ``hip_reach`` of the leg's length, the body goes down
+        until it is not (at most ``hip_speed`` leg lengths per second either way); 0: off.
+      hip_reach: the share of a leg's length (thigh + shin) a locked leg may reach before
+        the pelvis is lowered.
+      hip_speed: fastest change of the pelvis lowering, leg lengths per second.
+      knee_soft: softens the reach near a straight knee (the "soft IK" damping): a target
+        within ``knee_soft`` of a leg's length from full extension is approached
+        exponentially, so the knee straightens gradually instead of snapping; the ankle
+        then stops short by what is softened (reported as ``miss``). 0: off.
       contact_height: :func:`contact_support`'s height threshold, leg lengths above ``floor``.
       contact_speed: its speed threshold, leg lengths per second.
       floor: the floor height in metres.
@@ -188,6 +209,10 @@ class ConstraintParams:
     root_tolerance: float = 0.05
     slack: float = 0.05
     follow_speed: float = 0.0
+    hip_drop: float = 0.0
+    hip_reach: float = 0.97
+    hip_speed: float = 0.5
+    knee_soft: float = 0.0
     contact_height: float = 0.2
     contact_speed: float = 1.3
     floor: float = 0.0
@@ -208,6 +233,7 @@ class ConstraintState(NamedTuple):
     heel_min: jax.Array  # float32[2] lowest blended ankle height since the landing (m)
     low_min: jax.Array  # float32[2] lowest blended foot height (ankle or toe) since the landing (m)
     prev_feet: jax.Array  # float32[2, 2, 3] last frame's blended ankle and toe (world)
+    drop: jax.Array  # float32[] how far the pelvis is lowered (m, >= 0)
 
 
 class ConstraintReport(NamedTuple):
@@ -229,6 +255,7 @@ class ConstraintReport(NamedTuple):
         ease-out has to absorb. 0 elsewhere.
       offset: ``float32[3]`` the root's offset from its intended trajectory (m).
       support: ``int8[]`` the support that drove the frame.
+      drop: ``float32[]`` how far the pelvis was lowered (m).
     """
 
     weight: jax.Array
@@ -242,6 +269,7 @@ class ConstraintReport(NamedTuple):
     release_gap: jax.Array
     offset: jax.Array
     support: jax.Array
+    drop: jax.Array
 
 
 # --- the stage ------------------------------------------------------------------------------
@@ -280,7 +308,7 @@ def init_constraints(positions, legs: LegJoints) -> ConstraintState:
     return ConstraintState(
         offset=jnp.zeros((3,), jnp.float32), weight=z2, planted=jnp.zeros((2,), bool),
         held=_xz(feet), lock_yaw=yaw_of(feet[:, 1] - feet[:, 0]), roll=z2, heel_min=feet[:, 0, 1],
-        low_min=jnp.min(feet[..., 1], axis=-1), prev_feet=feet)
+        low_min=jnp.min(feet[..., 1], axis=-1), prev_feet=feet, drop=jnp.zeros((), jnp.float32))
 
 
 def _planted(support):
@@ -384,11 +412,34 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     locked = place(held, lock_yaw, jnp.ones_like(s))  # the fully locked foot: next frame's hold
     placed = place(held, lock_yaw, s)
 
-    # The legs: IK where a lock has weight; a free leg keeps its blended pose exactly.
+    # Adjust the hips: while a lock pulls an ankle beyond hip_reach of its leg's length, the
+    # body (all but the locked feet) goes down until it no longer does, at a bounded speed.
     hip = _rows(q, legs.hip)
     knee = _rows(q, legs.knee)
+    length = _norm(knee - hip) + _norm(foot[:, 0] - knee)
+    reach = jnp.asarray(prm.hip_reach, f32) * length
+    across = _norm(_xz(placed[:, 0] - hip))
+    above = hip[:, 1] - placed[:, 0, 1]
+    need = jnp.where(reach > across, above - jnp.sqrt(jnp.maximum(reach * reach - across * across, 0.0)), above)
+    want = jnp.minimum(jnp.max(jnp.maximum(need, 0.0) * s), jnp.asarray(prm.hip_drop, f32) * scale)
+    rate = jnp.asarray(prm.hip_speed, f32) * scale * dt
+    drop = jnp.maximum(state.drop + jnp.clip(want - state.drop, -rate, rate), 0.0)
+    down = jnp.stack([jnp.zeros((), f32), -drop, jnp.zeros((), f32)])
+    q = q + down[None, :]
+    hip, knee, foot = hip + down[None, :], knee + down[None, :], foot + down[None, None, :]
+    placed = placed + ((1.0 - s) * -drop)[:, None, None] * jnp.asarray([0.0, 1.0, 0.0], f32)[None, None, :]
+
+    # The legs: IK where a lock has weight; a free leg keeps its blended pose exactly.
     target = placed[:, 0]
-    sol = two_bone_ik(hip, knee, foot[:, 0], target, hint=foot[:, 1] - foot[:, 0], max_stretch=prm.max_stretch)
+    # Knee damping: the reach approaches full extension exponentially within knee_soft of it.
+    soft = jnp.asarray(prm.knee_soft, f32) * length
+    to, dist = target - hip, _norm(target - hip)
+    start = length - soft
+    eased = start + soft * (1.0 - jnp.exp(-(dist - start) / jnp.maximum(soft, 1e-9)))
+    dist2 = jnp.where((soft > 0) & (dist > start), eased, dist)
+    aim = hip + to * (dist2 / jnp.maximum(dist, 1e-12))[:, None]
+    sol = two_bone_ik(hip, knee, foot[:, 0], aim, hint=foot[:, 1] - foot[:, 0], max_stretch=prm.max_stretch)
+    sol = sol._replace(miss=_norm(sol.ankle - target))
     active = s > 0
     new_knee = jnp.where(active[:, None], sol.knee, knee)
     new_foot = jnp.where(active[:, None, None], placed + (sol.ankle - target)[:, None, :], foot)
@@ -412,11 +463,12 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     new_state = ConstraintState(
         offset=offset, weight=weight, planted=holding,
         held=_xz(locked[:, :2]) + drag[:, None, :], lock_yaw=lock_yaw, roll=roll, heel_min=heel_min, low_min=low_min,
-        prev_feet=feet)
+        prev_feet=feet, drop=drop)
     report = ConstraintReport(
         weight=s, planted=planted, holding=holding, roll=roll, target=target,
         miss=jnp.where(active, sol.miss, 0.0), stretch=jnp.where(active, sol.stretch, 1.0),
-        released=released, release_gap=jnp.where(released, release_gap, 0.0), offset=offset, support=support)
+        released=released, release_gap=jnp.where(released, release_gap, 0.0), offset=offset, support=support,
+        drop=drop)
     return new_state, out, report
 
 
@@ -868,3 +920,78 @@ def lock_table(locks: dict) -> dict:
                      f"{100 * POP_LIMIT:g} cm; misses: locked foot-frames the IK left more than "
                      f"{100 * MISS_LIMIT:g} cm short")
     return table
+
+
+# --- what a lock costs the legs (host-side) ---------------------------------------------------
+
+STRAIGHT_KNEE_DEG = 178.0
+"""A knee opened beyond this (degrees between thigh and shin: 180 is straight) counts as straight."""
+HYPEREXTENSION_M = 0.005
+"""A knee more than this (metres) behind its hip-ankle line counts as hyperextended."""
+
+
+def knee_angles(positions, legs: LegJoints) -> np.ndarray:
+    """``float64[..., 2]``: the (left, right) knee angles in degrees (180: a straight leg)
+    of poses ``float[..., J, 3]``."""
+    p = np.asarray(positions, np.float64)
+    hip, knee, ankle = (p[..., list(j), :] for j in (legs.hip, legs.knee, legs.ankle))
+    a, b = hip - knee, ankle - knee
+    c = np.sum(a * b, -1) / np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def knee_behind(positions, legs: LegJoints) -> np.ndarray:
+    """``float64[..., 2]``: how far (metres) each knee is *behind* its hip-ankle line
+    (negative: in front, where a knee bends), "forwards" being the foot's direction (ankle
+    to toe) made perpendicular to that line. 0 where the foot has no toe."""
+    p = np.asarray(positions, np.float64)
+    hip, knee, ankle, toe = (p[..., list(j), :] for j in (legs.hip, legs.knee, legs.ankle, legs.toe))
+    u = ankle - hip
+    u = u / np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-12)
+    fwd = toe - ankle
+    fwd = fwd - np.sum(fwd * u, -1, keepdims=True) * u
+    n = np.linalg.norm(fwd, axis=-1, keepdims=True)
+    fwd = np.where(n > 1e-9, fwd / np.maximum(n, 1e-12), 0.0)
+    off = knee - hip
+    off = off - np.sum(off * u, -1, keepdims=True) * u
+    return -np.sum(off * fwd, -1)
+
+
+def lock_costs(raw, constrained, report: ConstraintReport, legs: LegJoints, *, fps: float) -> dict:
+    """What the stage cost the legs and the root, pooled over characters (NumPy).
+
+    Args:
+      raw: ``float[F, N, J, 3]`` (or ``[F, J, 3]``) the blended poses.
+      constrained: the same shape: the stage's output (or a refitted pose's joints).
+      report: the stage's :class:`ConstraintReport` (leading ``[F, N]`` or ``[F]``).
+      legs: the skeleton's :class:`LegJoints`.
+      fps: frames per second.
+
+    Returns:
+      ``dict``: ``straight_knee_share`` / ``straight_knee_share_raw`` (leg-frames with the
+      knee above :data:`STRAIGHT_KNEE_DEG`), ``hyperextension_share`` /
+      ``hyperextension_share_raw`` (knee behind its hip-ankle line by more than
+      :data:`HYPEREXTENSION_M`), ``drift_mean_m`` / ``drift_max_m`` (the root's distance
+      from its trajectory), ``releases`` and ``pops`` (release gaps above
+      :data:`POP_LIMIT`), ``locked`` foot-frames and ``miss_share`` (of them, the IK left
+      more than :data:`MISS_LIMIT` short), ``max_stretch``.
+    """
+    r = np.asarray(raw, np.float64)
+    c = np.asarray(constrained, np.float64)
+    if r.shape != c.shape or r.ndim not in (3, 4):
+        raise ValueError(f"raw, constrained: expected one shape [F, N, J, 3] (or [F, J, 3]), got {r.shape}, {c.shape}")
+    rep = jax.tree_util.tree_map(np.asarray, report)
+    del fps  # (kept in the signature: per-second figures join here)
+    locked = rep.holding & (rep.weight >= 1.0 - 1e-6)
+    gaps = rep.release_gap[rep.released]
+    drift = np.linalg.norm(rep.offset, axis=-1)
+    n = int(locked.sum())
+    return dict(
+        straight_knee_share=float((knee_angles(c, legs) > STRAIGHT_KNEE_DEG).mean()),
+        straight_knee_share_raw=float((knee_angles(r, legs) > STRAIGHT_KNEE_DEG).mean()),
+        hyperextension_share=float((knee_behind(c, legs) > HYPEREXTENSION_M).mean()),
+        hyperextension_share_raw=float((knee_behind(r, legs) > HYPEREXTENSION_M).mean()),
+        drift_mean_m=float(drift.mean()), drift_max_m=float(drift.max()),
+        releases=int(gaps.size), pops=int((gaps > POP_LIMIT).sum()), locked=n,
+        miss_share=float((rep.miss[locked] > MISS_LIMIT).mean()) if n else 0.0,
+        max_stretch=float(rep.stretch[locked].max()) if n else 1.0)
