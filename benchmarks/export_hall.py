@@ -7,7 +7,7 @@ user runs it (every agent exported as BVH and, with ``--gltf``, one ``crowd.glb`
 ``/usr/bin/time -v``: wall and CPU seconds and the peak resident memory of the whole
 command (reading, synchronizing, posing, locking, writing), with the machine's load.
 
-    python benchmarks/export_hall.py [--quick] [--seconds 60] [--inflow 25] [--gltf]
+    python benchmarks/export_hall.py [--quick] [--seconds 60] [--inflow 30] [--width 60] [--depth 30] [--gltf]
 
 Needs jupedsim (``pip install --no-deps "jupedsim<2" shapely deprecated wrapt``).
 """
@@ -32,13 +32,14 @@ HERE = pathlib.Path(__file__).resolve().parent
 ROOT = HERE.parent
 
 
-def hall(path: pathlib.Path, seconds: float, fps: float, inflow: float, seed: int) -> dict:
+def hall(path: pathlib.Path, seconds: float, fps: float, inflow: float, seed: int, width: float = 40.0,
+         depth: float = 20.0) -> dict:
     """Simulates the hall and writes its tracks CSV; returns what it holds."""
     spec = importlib.util.spec_from_file_location("jupedsim_crowd", ROOT / "examples" / "jupedsim_crowd.py")
     ex = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(ex)
     t0 = time.perf_counter()
-    sim = ex.simulate_living(seconds, fps, seed, inflow=inflow, progress=False)
+    sim = ex.simulate_living(seconds, fps, seed, inflow=inflow, width=width, depth=depth, progress=False)
     sim_s = time.perf_counter() - t0
     pos, alive = sim["pos"], sim["alive"]          # [F, M, 2], [F, M]
     f, m = alive.shape
@@ -72,7 +73,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="a 12 s hall of a few dozen agents")
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--fps", type=float, default=25.0, help="sampling rate (must divide 100)")
-    ap.add_argument("--inflow", type=float, default=25.0, help="arrivals per second")
+    ap.add_argument("--inflow", type=float, default=30.0, help="arrivals per second")
+    ap.add_argument("--width", type=float, default=60.0, help="the hall's width (m)")
+    ap.add_argument("--depth", type=float, default=30.0, help="the hall's depth (m)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--gltf", action="store_true", help="also write crowd.glb (default: BVH files only)")
     ap.add_argument("--json", type=pathlib.Path, default=None)
@@ -88,7 +91,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = pathlib.Path(tmp)
         src = tmp / "hall.csv"
-        info = hall(src, args.seconds, args.fps, args.inflow, args.seed)
+        info = hall(src, args.seconds, args.fps, args.inflow, args.seed, args.width, args.depth)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
         cmd = [sys.executable, "-m", "crowdsync", "animate-tracks", str(src), "--out", str(tmp / "out"), "--quiet",
                "--format", "bvh", *(["gltf"] if args.gltf else [])]

@@ -100,9 +100,11 @@ def test_upper_body_moves_rigidly_with_the_root():
     pos, out, rep, legs = run()
     moved = {j for s in (0, 1) for j in legs.foot[s]} | set(legs.knee)
     rest = [j for j in range(pos.shape[1]) if j not in moved]
-    np.testing.assert_allclose(out[:, rest] - pos[:, rest], np.broadcast_to(rep.offset[:, None], out[:, rest].shape),
+    # Moved by the root's ground offset and down by the lowered hips.
+    shift = rep.offset - rep.drop[:, None] * np.array([0.0, 1.0, 0.0], np.float32)
+    np.testing.assert_allclose(out[:, rest] - pos[:, rest], np.broadcast_to(shift[:, None], out[:, rest].shape),
                                atol=SAME)
-    assert np.all(rep.offset[:, 1] == 0)
+    assert np.all(rep.offset[:, 1] == 0) and rep.drop.max() > 0
     assert np.max(np.linalg.norm(rep.offset, axis=-1)) <= cs.pose.ConstraintParams().max_drift * walk_run()[3] + 1e-6
 
 
@@ -428,8 +430,10 @@ def test_the_root_stays_within_5_cm_of_its_trajectory_by_default():
         prm = None if tol is None else cs.pose.ConstraintParams(root_tolerance=tol)
         out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=0.9, support=sup, params=prm)
         drift[tol] = np.linalg.norm(np.asarray(rep.offset), axis=-1)
-        # The report's offset is the root's: the output root is the blended one moved by it.
-        np.testing.assert_allclose(np.asarray(out)[:, 0] - pos[:, 0], np.asarray(rep.offset), atol=SAME)
+        # The report's offset is the root's: the output root is the blended one moved by it
+        # (and lowered by the hips' drop).
+        down = np.asarray(rep.drop)[:, None] * np.array([0.0, 1.0, 0.0], np.float32)
+        np.testing.assert_allclose(np.asarray(out)[:, 0] - pos[:, 0], np.asarray(rep.offset) - down, atol=SAME)
     # Free, the root leaves its trajectory by more than the bound; by default it stays
     # within 5 cm of it (the legs' IK takes up the rest), with a tighter bound within that.
     assert drift[float("inf")].max() > 0.1, drift[float("inf")].max()
@@ -441,7 +445,7 @@ def test_adjust_hips_lowers_the_body_so_locked_legs_do_not_overstretch():
     pos, sup, legs, scale = walk_run()
     runs = {}
     for drop in (0.0, 0.1):
-        prm = cs.pose.ConstraintParams(hip_drop=drop)
+        prm = cs.pose.ConstraintParams(hip_drop=drop, knee_soft=0.0)
         out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="flight", params=prm)
         runs[drop] = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
     (out0, rep0), (out1, rep1) = runs[0.0], runs[0.1]
@@ -466,11 +470,11 @@ def test_adjust_hips_lowers_the_body_so_locked_legs_do_not_overstretch():
 
 def test_knee_damping_keeps_knees_off_straight_and_reports_the_shortfall():
     pos, sup, legs, scale = walk_run()
-    prm = cs.pose.ConstraintParams(knee_soft=0.05, max_stretch=0.0)
+    prm = cs.pose.ConstraintParams(knee_soft=0.05, max_stretch=0.0, hip_drop=0.0)
     out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="flight", params=prm)
     out, rep = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
     hard, hrep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="flight",
-                                        params=cs.pose.ConstraintParams(max_stretch=0.0))
+                                        params=cs.pose.ConstraintParams(max_stretch=0.0, hip_drop=0.0, knee_soft=0.0))
     ang = cs.pose.knee_angles(out, legs)
     active = rep.weight > 0
     assert (cs.pose.knee_angles(np.asarray(hard), legs)[active] > 179.9).any()   # without: locked legs snap straight

@@ -54,7 +54,8 @@ def _horn(s: np.ndarray) -> np.ndarray:
 
 
 def local_rotations_from_positions(positions: np.ndarray, parents: Sequence[int],
-                                   offsets: np.ndarray) -> np.ndarray:
+                                   offsets: np.ndarray, *, rotations: np.ndarray | None = None,
+                                   joints: Sequence[int] | None = None) -> np.ndarray:
     """Local joint rotations whose forward kinematics reproduces ``positions`` (host, float64).
 
     Args:
@@ -64,6 +65,9 @@ def local_rotations_from_positions(positions: np.ndarray, parents: Sequence[int]
         their lengths should be the bone lengths of ``positions``. Children with a zero
         offset carry no direction and are ignored; a joint without such children (a leaf,
         an End Site) gets the identity.
+      rotations, joints: refit only ``joints`` and keep the other joints' local rotations
+        from ``rotations`` (``float[F, J, 4]``), e.g. after a stage that moved only the legs
+        (both or neither).
 
     Returns:
       ``float32[F, J, 4]`` local rotations ``(x, y, z, w)``, a root's relative to the world,
@@ -76,12 +80,21 @@ def local_rotations_from_positions(positions: np.ndarray, parents: Sequence[int]
     if offsets.shape != (j, 3):
         raise ValueError(f"offsets: expected shape ({j}, 3), got {offsets.shape}")
     _fk.depth_levels(parents)  # validates the order
+    if (rotations is None) != (joints is None):
+        raise ValueError("rotations, joints: give both (the rotations kept and the joints refitted) or neither")
+    refit = set(range(j)) if joints is None else {int(x) for x in joints}
+    if rotations is not None:
+        rotations = np.asarray(rotations, np.float64)
+        if rotations.shape != (f, j, 4):
+            raise ValueError(f"rotations: expected shape ({f}, {j}, 4), got {rotations.shape}")
     kids = [[c for c in range(j) if parents[c] == k and np.linalg.norm(offsets[c]) > 1e-12] for k in range(j)]
     world = np.broadcast_to(Q.identity((), np.float64), (f, j, 4)).copy()
     local = world.copy()
     for k in range(j):
         par = world[:, parents[k]] if parents[k] >= 0 else Q.identity((f,), np.float64)
-        if kids[k]:
+        if k not in refit:
+            local[:, k] = rotations[:, k]
+        elif kids[k]:
             a = offsets[kids[k]]                                      # [C, 3] rest, in k's frame
             d = p[:, kids[k]] - p[:, k:k + 1]                         # [F, C, 3] world
             b = Q.quat_rotate(Q.quat_conjugate(par)[:, None], d)      # in the parent's frame

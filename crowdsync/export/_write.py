@@ -41,10 +41,14 @@ def _constrain(rig, pose, support, neutral, dt, scale, params):
                              union=neutral > 0, params=params)
     pos = np.asarray(pos)
     f, c, j = pos.shape[:3]
-    # The local rotations do not depend on the bone lengths' common scale: one refit of all
-    # the chunk's frames on the rig's offsets, signs made continuous per character.
+    # The stage moves the body rigidly (the root's offset, the lowered hips) and the legs:
+    # only the legs' joints (hips, knees, feet) are refitted; the local rotations do not
+    # depend on the bone lengths' common scale: one refit of all the chunk's frames on the
+    # rig's offsets, signs made continuous per character.
+    leg = sorted({*legs.hip, *legs.knee, *(i for side in legs.foot for i in side)})
     rot = local_rotations_from_positions(pos.reshape(f * c, j, 3).astype(np.float64), rig.parents,
-                                         np.asarray(rig.offsets, np.float64))
+                                         np.asarray(rig.offsets, np.float64),
+                                         rotations=np.asarray(pose.rotations).reshape(f * c, j, 4), joints=leg)
     rot = Q.quat_continuous(rot.reshape(f, c, j, 4), axis=0).astype(np.float32)
     return pose._replace(positions=pos, rotations=rot)
 

@@ -184,14 +184,19 @@ class ConstraintParams:
       hip_drop: largest lowering of the pelvis (the whole body but the locked feet), leg
         lengths, so that locked legs do not overstretch: while a lock pulls an ankle
         farther from its hip than ``hip_reach`` of the leg's length, the body goes down
-        until it is not (at most ``hip_speed`` leg lengths per second either way); 0: off.
+        until it is not (at most ``hip_speed`` leg lengths per second either way); a free
+        leg keeps its blended foot and bends its knee; 0: off. On by default (0.1): with the
+        root bound, it halves the locked legs' misses and takes straight knees from about a
+        quarter of the leg-frames to a tenth (benchmarks/constraints.py ``--quality``).
       hip_reach: the share of a leg's length (thigh + shin) a locked leg may reach before
         the pelvis is lowered.
       hip_speed: fastest change of the pelvis lowering, leg lengths per second.
       knee_soft: softens the reach near a straight knee (the "soft IK" damping): a target
         within ``knee_soft`` of a leg's length from full extension is approached
         exponentially, so the knee straightens gradually instead of snapping; the ankle
-        then stops short by what is softened (reported as ``miss``). 0: off.
+        then stops short by what is softened (reported as ``miss``, and a lock the leg
+        does not reach is dragged along). 0: off; 0.02 by default (straight knees from
+        about a tenth of the leg-frames to almost none, with the hips adjusted).
       contact_height: :func:`contact_support`'s height threshold, leg lengths above ``floor``.
       contact_speed: its speed threshold, leg lengths per second.
       floor: the floor height in metres.
@@ -209,10 +214,10 @@ class ConstraintParams:
     root_tolerance: float = 0.05
     slack: float = 0.05
     follow_speed: float = 0.0
-    hip_drop: float = 0.0
+    hip_drop: float = 0.1
     hip_reach: float = 0.97
     hip_speed: float = 0.5
-    knee_soft: float = 0.0
+    knee_soft: float = 0.02
     contact_height: float = 0.2
     contact_speed: float = 1.3
     floor: float = 0.0
@@ -426,10 +431,10 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     drop = jnp.maximum(state.drop + jnp.clip(want - state.drop, -rate, rate), 0.0)
     down = jnp.stack([jnp.zeros((), f32), -drop, jnp.zeros((), f32)])
     q = q + down[None, :]
-    hip, knee, foot = hip + down[None, :], knee + down[None, :], foot + down[None, None, :]
-    placed = placed + ((1.0 - s) * -drop)[:, None, None] * jnp.asarray([0.0, 1.0, 0.0], f32)[None, None, :]
+    hip, knee = hip + down[None, :], knee + down[None, :]
 
-    # The legs: IK where a lock has weight; a free leg keeps its blended pose exactly.
+    # The legs: IK where a lock has weight; a free leg keeps its blended foot exactly (and,
+    # under lowered hips, bends its knee to reach it: a swinging foot is not lowered).
     target = placed[:, 0]
     # Knee damping: the reach approaches full extension exponentially within knee_soft of it.
     soft = jnp.asarray(prm.knee_soft, f32) * length
@@ -438,11 +443,13 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     eased = start + soft * (1.0 - jnp.exp(-(dist - start) / jnp.maximum(soft, 1e-9)))
     dist2 = jnp.where((soft > 0) & (dist > start), eased, dist)
     aim = hip + to * (dist2 / jnp.maximum(dist, 1e-12))[:, None]
-    sol = two_bone_ik(hip, knee, foot[:, 0], aim, hint=foot[:, 1] - foot[:, 0], max_stretch=prm.max_stretch)
+    sol = two_bone_ik(hip, knee, foot[:, 0] + down[None, :], aim, hint=foot[:, 1] - foot[:, 0],
+                      max_stretch=prm.max_stretch)
     sol = sol._replace(miss=_norm(sol.ankle - target))
     active = s > 0
-    new_knee = jnp.where(active[:, None], sol.knee, knee)
-    new_foot = jnp.where(active[:, None, None], placed + (sol.ankle - target)[:, None, :], foot)
+    bent = active | (drop > 0)
+    new_knee = jnp.where(bent[:, None], sol.knee, knee)
+    new_foot = jnp.where(bent[:, None, None], placed + (sol.ankle - target)[:, None, :], foot)
     new = {j: new_knee[s] for s, j in enumerate(legs.knee)}
     new.update({j: new_foot[s, i] for s in (0, 1) for i, j in enumerate(legs.foot[s])})
     out = jnp.stack([new[j] if j in new else q[j] for j in range(q.shape[0])])
