@@ -101,9 +101,11 @@ def test_upper_body_moves_rigidly_with_the_root():
     pos, out, rep, legs = run()
     moved = {j for s in (0, 1) for j in legs.foot[s]} | set(legs.knee)
     rest = [j for j in range(pos.shape[1]) if j not in moved]
-    np.testing.assert_allclose(out[:, rest] - pos[:, rest], np.broadcast_to(rep.offset[:, None], out[:, rest].shape),
+    # Moved by the root's ground offset and down by the lowered hips.
+    shift = rep.offset - rep.drop[:, None] * np.array([0.0, 1.0, 0.0], np.float32)
+    np.testing.assert_allclose(out[:, rest] - pos[:, rest], np.broadcast_to(shift[:, None], out[:, rest].shape),
                                atol=SAME)
-    assert np.all(rep.offset[:, 1] == 0)
+    assert np.all(rep.offset[:, 1] == 0) and rep.drop.max() > 0
     assert np.max(np.linalg.norm(rep.offset, axis=-1)) <= cs.pose.ConstraintParams().max_drift * walk_run()[3] + 1e-6
 
 
@@ -158,7 +160,7 @@ def test_held_foot_follows_past_the_slack_no_faster_than_follow_speed():
     slack = cs.pose.ConstraintParams().slack * scale
     runs = {}
     for speed in (0.0, v):
-        prm = cs.pose.ConstraintParams(restore_speed_held=0.0, follow_speed=speed)
+        prm = cs.pose.ConstraintParams(restore_speed_held=0.0, follow_speed=speed, root_tolerance=np.inf)
         out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=prm)
         runs[speed] = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
     (out0, rep0), (out1, rep1) = runs[0.0], runs[v]
@@ -196,7 +198,7 @@ def test_held_return_stops_at_the_slack():
     scale = 0.9
     gaps, drift = {}, {}
     for slack in (10.0, 0.05):
-        prm = cs.pose.ConstraintParams(restore_speed_held=0.5, slack=slack)
+        prm = cs.pose.ConstraintParams(restore_speed_held=0.5, slack=slack, root_tolerance=np.inf)
         out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, params=prm)
         out, rep = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
         assert rep.holding[:, 1].all() and not rep.released.any()
@@ -380,3 +382,123 @@ def test_compare_locks_on_a_small_crowd():
     assert raw > res["synchronized"]["lock"]["slide_cm_s"]   # the lock slows the planted feet
     with pytest.raises(ValueError, match="synchronized, naive, support"):
         cs.pose.compare_locks(crowd, sup, naive, legs, dt=DT, scale=scale, feet=feet)
+
+
+@pytest.mark.parametrize("contacts", ["none", "flight"])
+def test_offline_crowd_equals_the_online_stage_frame_by_frame(contacts):
+    # constrain_crowd scans the crowd stage over frames: the same results as stepping the
+    # per-frame crowd call (apply_support_constraints on [N, J, 3]) frame after frame,
+    # including the frames where the detected contacts join the support (union).
+    pos, sup, legs, scale = walk_run()
+    f, n = 24, 3
+    shift = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, -2.0], [-3.0, 0.0, 0.5]], np.float32)
+    crowd_pos = np.stack([pos[k:k + f] + shift[i] for i, k in enumerate((0, 20, 45))], 1)  # [F, N, J, 3]
+    crowd_sup = np.stack([sup[k:k + f] for k in (0, 20, 45)], 1)
+    scales = np.array([scale, scale * 1.1, scale * 0.9], np.float32)
+    union = np.zeros((f, n), bool)
+    union[10:18] = True
+    out, rep = cs.pose.constrain_crowd(crowd_pos, legs, dt=DT, scale=scales, support=crowd_sup,
+                                       contacts=contacts, union=union)
+    assert np.asarray(out).shape == crowd_pos.shape and np.asarray(rep.holding).shape == (f, n, 2)
+    state = cs.pose.init_constraints(crowd_pos[0], legs)
+    for k in range(f):
+        state, o, r = cs.pose.apply_support_constraints(state, crowd_pos[k], crowd_sup[k], legs, dt=DT,
+                                                        scale=scales, contacts="union" if union[k, 0] else contacts)
+        np.testing.assert_allclose(np.asarray(out)[k], np.asarray(o), atol=SAME)
+        np.testing.assert_array_equal(np.asarray(rep.holding)[k], np.asarray(r.holding))
+        np.testing.assert_array_equal(np.asarray(rep.support)[k], np.asarray(r.support))
+    # One character's clip is the crowd of one.
+    one, _ = cs.pose.constrain_clip(crowd_pos[:, 1], legs, dt=DT, scale=scales[1], support=crowd_sup[:, 1],
+                                    contacts=contacts, union=union[:, 1])
+    np.testing.assert_allclose(np.asarray(one), np.asarray(out)[:, 1], atol=BATCH)
+    with pytest.raises(ValueError, match=r"support: expected shape \(24, 3\)"):
+        cs.pose.constrain_crowd(crowd_pos, legs, dt=DT, scale=scales, support=crowd_sup[:, :2])
+    with pytest.raises(ValueError, match=r"positions: expected shape \[F, N, J, 3\]"):
+        cs.pose.constrain_crowd(crowd_pos[:, 0], legs, dt=DT, scale=scales)
+
+
+def test_the_root_stays_within_5_cm_of_its_trajectory_by_default():
+    # The right foot alone is planted while its blend slides back 0.3 m/s: the support-
+    # anchored root follows the slide, away from its trajectory.
+    pos, _, legs = synthetic()
+    pos = pos.copy()
+    f = pos.shape[0]
+    pos[:, 7:9, 2] -= 0.3 * np.arange(f)[:, None] * DT
+    sup = np.full((f,), cs.Phase.RS, np.int8)
+    assert cs.pose.ConstraintParams().root_tolerance == 0.05
+    drift = {}
+    for tol in (None, 0.02, float("inf")):
+        prm = None if tol is None else cs.pose.ConstraintParams(root_tolerance=tol)
+        out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=0.9, support=sup, params=prm)
+        drift[tol] = np.linalg.norm(np.asarray(rep.offset), axis=-1)
+        # The report's offset is the root's: the output root is the blended one moved by it
+        # (and lowered by the hips' drop).
+        down = np.asarray(rep.drop)[:, None] * np.array([0.0, 1.0, 0.0], np.float32)
+        np.testing.assert_allclose(np.asarray(out)[:, 0] - pos[:, 0], np.asarray(rep.offset) - down, atol=SAME)
+    # Free, the root leaves its trajectory by more than the bound; by default it stays
+    # within 5 cm of it (the legs' IK takes up the rest), with a tighter bound within that.
+    assert drift[float("inf")].max() > 0.1, drift[float("inf")].max()
+    assert 0.05 - 1e-3 < drift[None].max() <= 0.05 + 1e-6
+    assert 0.02 - 1e-3 < drift[0.02].max() <= 0.02 + 1e-6
+
+
+def test_adjust_hips_lowers_the_body_so_locked_legs_do_not_overstretch():
+    pos, sup, legs, scale = walk_run()
+    runs = {}
+    for drop in (0.0, 0.1):
+        prm = cs.pose.ConstraintParams(hip_drop=drop, knee_soft=0.0)
+        out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="flight", params=prm)
+        runs[drop] = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
+    (out0, rep0), (out1, rep1) = runs[0.0], runs[0.1]
+    assert (rep0.drop == 0).all()
+    d = rep1.drop
+    assert d.max() > 0.005                                         # the walk's locked legs ask for it
+    assert d.max() <= 0.1 * scale + 1e-6 and d.min() >= 0.0        # at most hip_drop leg lengths
+    assert np.abs(np.diff(d)).max() <= 0.5 * scale * DT + 1e-6     # at most hip_speed
+    # The whole body but the locked feet goes down by the drop; the root's ground offset is
+    # the same bound as without.
+    np.testing.assert_allclose(out1[:, 0, 1], pos[:, 0, 1] - d, atol=SAME)
+    assert np.linalg.norm(rep1.offset, axis=-1).max() <= 0.05 + 1e-6
+    # Fewer straight knees and fewer misses; bone lengths still kept where nothing stretched.
+    straight = {k: (cs.pose.knee_angles(o, legs) > cs.pose.STRAIGHT_KNEE_DEG).mean() for k, (o, _) in runs.items()}
+    assert straight[0.1] < straight[0.0], straight
+    assert (rep1.miss > cs.pose.MISS_LIMIT).sum() <= (rep0.miss > cs.pose.MISS_LIMIT).sum()
+    ok = (rep1.stretch == 1.0).all(-1)
+    for a, b in ((legs.hip[0], legs.knee[0]), (legs.knee[0], legs.ankle[0])):
+        np.testing.assert_allclose(np.linalg.norm(out1[ok, a] - out1[ok, b], axis=-1),
+                                   np.linalg.norm(pos[ok, a] - pos[ok, b], axis=-1), rtol=EXACT, atol=1e-6)
+
+
+def test_knee_damping_keeps_knees_off_straight_and_reports_the_shortfall():
+    pos, sup, legs, scale = walk_run()
+    prm = cs.pose.ConstraintParams(knee_soft=0.05, max_stretch=0.0, hip_drop=0.0)
+    out, rep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="flight", params=prm)
+    out, rep = np.asarray(out), jax.tree_util.tree_map(np.asarray, rep)
+    hard, hrep = cs.pose.constrain_clip(pos, legs, dt=DT, scale=scale, support=sup, contacts="flight",
+                                        params=cs.pose.ConstraintParams(max_stretch=0.0, hip_drop=0.0, knee_soft=0.0))
+    ang = cs.pose.knee_angles(out, legs)
+    active = rep.weight > 0
+    assert (cs.pose.knee_angles(np.asarray(hard), legs)[active] > 179.9).any()   # without: locked legs snap straight
+    assert ang[active].max() < 179.9
+    # The ankle stops short of its target by what the damping takes (reported as the miss).
+    got = out[:, list(legs.ankle)]
+    np.testing.assert_allclose(np.linalg.norm(got - rep.target, axis=-1)[active], rep.miss[active], atol=1e-5)
+    assert rep.miss.max() <= 0.05 * 2 * scale
+
+
+def test_lock_costs_on_hand_made_legs():
+    # One frame, three characters' left legs: straight, bent forwards, bent backwards 1 cm.
+    _, _, legs = synthetic()
+    hip, knee, ankle, toe = legs.hip[0], legs.knee[0], legs.ankle[0], legs.toe[0]
+    j = 1 + max(max(legs.foot[0]), max(legs.foot[1]), legs.hip[1], legs.knee[1])
+    p = np.zeros((1, 3, j, 3))
+    p[:, :, hip] = [0.0, 1.0, 0.0]
+    p[:, :, ankle] = [0.0, 0.1, 0.0]
+    p[:, :, toe] = [0.0, 0.0, 0.15]            # the foot points +Z: forwards
+    p[0, 0, knee] = [0.0, 0.55, 0.0]
+    p[0, 1, knee] = [0.0, 0.55, 0.1]
+    p[0, 2, knee] = [0.0, 0.55, -0.01]
+    ang = cs.pose.knee_angles(p, legs)[0, :, 0]
+    assert ang[0] == pytest.approx(180.0) and ang[1] < 170.0 and 177.0 < ang[2] < 178.0
+    behind = cs.pose.knee_behind(p, legs)[0, :, 0]
+    np.testing.assert_allclose(behind, [0.0, -0.1, 0.01], atol=1e-9)
