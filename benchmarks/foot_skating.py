@@ -495,36 +495,24 @@ RULES = ("loose", "engine")
 about 17 cm and 1.1 m/s) and an engine-like one (``engine``: :func:`baselines.engine_contacts`,
 4 cm and 15 cm/s to land, 6 cm and 30 cm/s to lift)."""
 
-STRAIGHT_DEG = 178.0
+STRAIGHT_DEG = cs.pose.STRAIGHT_KNEE_DEG
 """A knee above this angle (degrees between thigh and shin) is straight."""
 
-HYPER_M = 0.005
+HYPER_M = cs.pose.HYPEREXTENSION_M
 """A knee more than this behind the hip-ankle line (metres, against the foot's forward) is hyperextended."""
 
 
 def knee_counts(p, frames: slice) -> dict:
     """Straight and hyperextended leg-frames of a posed character over ``frames``.
 
-    Per leg and frame: the knee angle between thigh (knee to hip) and shin (knee to ankle),
-    straight above :data:`STRAIGHT_DEG`; the knee's offset from the hip-ankle line along the
-    foot's forward (ankle to toe, made perpendicular to that line), hyperextended below
-    ``-HYPER_M`` (the knee bent backwards).
+    Per leg and frame: the knee angle between thigh and shin (:func:`crowdsync.pose.knee_angles`),
+    straight above :data:`STRAIGHT_DEG`; the knee's distance behind the hip-ankle line
+    along the foot's forward (:func:`crowdsync.pose.knee_behind`), hyperextended above
+    :data:`HYPER_M` (the knee bent backwards).
     """
     q = np.asarray(p, np.float64)[frames]
-    straight = hyper = 0
-    for s_ in (0, 1):
-        hip, knee, ankle, toe = (q[:, getattr(LEGS, j)[s_]] for j in ("hip", "knee", "ankle", "toe"))
-        a, b = hip - knee, ankle - knee
-        cos = np.sum(a * b, -1) / np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
-        straight += int((np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))) > STRAIGHT_DEG).sum())
-        axis = ankle - hip
-        axis /= np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), 1e-12)
-        off = (knee - hip) - np.sum((knee - hip) * axis, -1, keepdims=True) * axis
-        fwd = toe - ankle
-        fwd -= np.sum(fwd * axis, -1, keepdims=True) * axis
-        fwd /= np.maximum(np.linalg.norm(fwd, axis=-1, keepdims=True), 1e-12)
-        hyper += int((np.sum(off * fwd, -1) < -HYPER_M).sum())
-    return dict(straight=straight, hyper=hyper, leg_frames=2 * q.shape[0])
+    return dict(straight=int((cs.pose.knee_angles(q, LEGS) > STRAIGHT_DEG).sum()),
+                hyper=int((cs.pose.knee_behind(q, LEGS) > HYPER_M).sum()), leg_frames=2 * q.shape[0])
 
 
 def ease_lags(raw, out, rep, frames: slice) -> list:
