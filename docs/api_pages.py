@@ -32,7 +32,7 @@ NAMESPACES = {  # page -> (dotted name, face file, title, one line)
     "tracks": ("crowdsync.tracks", "crowdsync/tracks/__init__.py", "crowdsync.tracks",
                "A crowd simulator's agent paths: read, write, play with the synchronized crowd."),
     "export": ("crowdsync.export", "crowdsync/export/__init__.py", "crowdsync.export",
-               "Files out: BVH, glTF and the play table."),
+               "Files out: BVH, glTF, USD and the play table."),
     "samples": ("crowdsync.samples", "crowdsync/samples/__init__.py", "crowdsync.samples",
                 "The sample files that ship with crowdsync."),
     "plot": ("crowdsync.plot", "crowdsync/plot.py", "crowdsync.plot",

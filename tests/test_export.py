@@ -141,7 +141,7 @@ def test_export_characters_holds_the_root_within_its_tolerance(tmp_path, walk_ru
 
 
 @pytest.mark.parametrize("kw, match", [
-    (dict(formats=("fbx",)), "formats: expected bvh or gltf, got 'fbx'"),
+    (dict(formats=("fbx",)), "formats: expected bvh, gltf or usd, got 'fbx'"),
     (dict(formats=()), "formats: expected at least one"),
     (dict(names=["only"]), "names: expected 2 names"),
     (dict(root_xz=np.zeros((3, 2, 2))), "root_xz, heading: give both"),

@@ -1,9 +1,12 @@
 """``crowdsync animate-tracks`` on a messy simulator file: every treatment printed and counted, the
-origin back in every file, characters facing where they go, the living population in the glTF."""
+origin back in every file, characters facing where they go, the living population in the glTF
+and (where usd-core is installed) in the USD stage."""
 
 import csv
 import json
 import math
+
+import importlib.util
 
 import numpy as np
 import pytest
@@ -13,6 +16,8 @@ from crowdsync._cli.main import main
 
 FPS = 25.0
 X0, Y0 = 500000.0, 5600000.0        # UTM-like: float32 steps are 3 cm and 0.5 m there
+USD = importlib.util.find_spec("pxr") is not None
+FORMATS = ["bvh", "gltf"] + (["usd"] if USD else [])
 
 
 def _messy(path):
@@ -56,7 +61,7 @@ def messy_run(tmp_path_factory):
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
         code = main(["animate-tracks", str(src), "--out", str(out), "--quiet", "--agents", "all",
-                     "--columns", "agent=pid,time=t_s,x=east,y=north,heading=yaw"])
+                     "--columns", "agent=pid,time=t_s,x=east,y=north,heading=yaw", "--format", *FORMATS])
     return src, out, code, err.getvalue()
 
 
@@ -89,7 +94,7 @@ def test_the_index_and_the_origin_in_every_file(messy_run):
     r = index["ped_3"]
     assert (int(r["first_frame"]), int(r["last_frame"])) == (25, 74)
     assert float(r["first_time"]) == pytest.approx(1.0) and float(r["last_time"]) == pytest.approx(2.96)
-    assert r["files"] == "agent_ped_3.bvh crowd.glb"
+    assert r["files"] == "agent_ped_3.bvh crowd.glb" + (" crowd.usd" if USD else "")
     world = tracks.position + np.asarray(tracks.origin)
     for agent in ("ped_1", "ped_3", "ped_4~2"):
         col = int(np.flatnonzero(tracks.agent == agent)[0])
@@ -139,6 +144,32 @@ def test_the_gltf_hides_agents_outside_their_span(messy_run):
         assert shown(lo) == 1.0 and (hi == frames or shown(hi) == 0.0), name
         assert lo == 0 or shown(lo - 1) == 0.0, name
     assert index["agent_ped_3"]["first_frame"] == "25"      # a late agent: hidden before 1 s
+
+
+@pytest.mark.skipif(not USD, reason='usd-core missing: pip install -e ".[usd]"')
+def test_the_usd_hides_agents_outside_their_span(messy_run):
+    from pxr import Usd, UsdGeom
+
+    _, out, _, _ = messy_run
+    stage = Usd.Stage.Open(str(out / "crowd.usd"))
+    m = json.loads((out / "metrics.json").read_text())
+    ox, oz = m["input"]["origin"]
+    frames = m["frames"]
+    assert stage.GetTimeCodesPerSecond() == pytest.approx(FPS)
+    with open(out / "agents.csv") as fh:
+        index = {r["name"]: r for r in csv.DictReader(fh)}
+    # A name USD does not take ("agent_ped_4~2") is the prim's displayName ("agent_ped_4_2" its path).
+    prims = {p.GetDisplayName() or p.GetName(): p for p in stage.GetPrimAtPath("/Crowd").GetChildren()}
+    assert sorted(prims) == sorted(index)
+    assert prims["agent_ped_4~2"].GetName() == "agent_ped_4_2"
+    for name, r in index.items():
+        prim = prims[name]
+        # The far origin in float64 on each character's root transform.
+        assert tuple(prim.GetAttribute("xformOp:translate").Get()) == (ox, 0.0, oz)
+        lo, hi = int(r["first_frame"]), int(r["last_frame"]) + 1
+        seen = [UsdGeom.Imageable(prim).ComputeVisibility(Usd.TimeCode(k)) == "inherited" for k in range(frames)]
+        assert seen == [lo <= k < hi for k in range(frames)], name
+    assert index["agent_ped_3"]["first_frame"] == "25"      # a late agent: invisible before 1 s
 
 
 def test_a_dt_that_leaves_agents_absent_is_refused(tmp_path, capsys):

@@ -158,12 +158,15 @@ def build_parser() -> argparse.ArgumentParser:
                     "with the same --crowd, --fps and --seed), pose the chosen characters with "
                     "bones at their rest lengths, and write them in metres, y up, facing +z: "
                     "character_I.bvh each (centimetres in the file) and crowd.glb (glTF 2.0, one "
-                    "skinned and animated skeleton per character; needs pygltflib). The planted feet are "
+                    "skinned and animated skeleton per character; needs pygltflib), and with --format usd "
+                    "crowd.usd (UsdSkel: one shared skeleton, an animation per character; needs "
+                    "usd-core). The planted feet are "
                     "held by the support constraints unless --raw.")
     x.add_argument("--characters", type=_nonnegative_int, nargs="+", default=[0, 1, 2], metavar="I",
                    help="indices of the characters to write, in [0, --crowd) (default 0 1 2)")
-    x.add_argument("--format", nargs="+", choices=("bvh", "gltf"), default=["bvh", "gltf"],
-                   help="file formats (default both)")
+    x.add_argument("--format", nargs="+", choices=("bvh", "gltf", "usd"), default=["bvh", "gltf"],
+                   help="file formats (default bvh and gltf; usd writes crowd.usd, UsdSkel with one shared "
+                        "skeleton, and needs usd-core: pip install \"crowdsync[usd]\")")
     x.add_argument("--out", type=pathlib.Path, default=pathlib.Path("crowdsync-export"), metavar="DIR",
                    help="output folder, created if needed (default ./crowdsync-export)")
     x.add_argument("--crowd", type=_positive_int, default=1000, metavar="N",

@@ -20,7 +20,7 @@ def add_parser(sub, positive_float) -> None:
                     "weight, support, footsteps), metrics.json and speeds.png into the output folder, "
                     "and the chosen agents as BVH files (agent_ID.bvh, each over the frames it is "
                     "present) and one glTF file (crowd.glb, each agent hidden before it enters and "
-                    "after it leaves), their roots on the tracks and their planted feet held by the "
+                    "after it leaves; with --format usd also crowd.usd, the same in USD), their roots on the tracks and their planted feet held by the "
                     "support constraints, with agents.csv giving each agent's files, first and last "
                     "frame and time. Each character faces where its agent goes (planned from the "
                     "whole track) and turns no faster than a person. What reading found is printed "
@@ -56,9 +56,11 @@ def add_parser(sub, positive_float) -> None:
     t.add_argument("--agents", nargs="+", default=None, metavar="ID",
                    help="agent ids to export as animation files, or all (default the three present the "
                         "longest)")
-    t.add_argument("--format", nargs="+", choices=("bvh", "gltf", "none"), default=None,
+    t.add_argument("--format", nargs="+", choices=("bvh", "gltf", "usd", "none"), default=None,
                    help="animation files to write (default bvh and gltf; gltf needs pygltflib, "
-                        "pip install \"crowdsync[export]\"; none: only the table, metrics and plot)")
+                        "pip install \"crowdsync[export]\"; usd writes crowd.usd, UsdSkel with one shared "
+                        "skeleton and each agent invisible outside its span, and needs usd-core, "
+                        "pip install \"crowdsync[usd]\"; none: only the table, metrics and plot)")
     t.add_argument("--raw", action="store_true",
                    help="export the synchronized blend without the support constraints (planted feet)")
     t.add_argument("--root-tolerance", type=float, default=0.05, metavar="M",

@@ -1,4 +1,4 @@
-"""Files out: posed characters as BVH or glTF, and the synchronized play table.
+"""Files out: posed characters as BVH, glTF or USD, and the synchronized play table.
 
 :func:`export_characters` poses chosen characters with the rotation stage, plants their
 feet with the support constraints, and writes one file per character;
@@ -15,6 +15,9 @@ from ._bvh import (
 )
 from ._gltf import (
     write_gltf as write_gltf,
+)
+from ._usd import (
+    write_usd as write_usd,
 )
 from ._table import (
     read_play_table as read_play_table,

@@ -108,7 +108,7 @@ def bone_mesh(rest_world: np.ndarray, parents) -> tuple[np.ndarray, np.ndarray, 
             np.asarray(tri, np.uint32).reshape(-1, 3))
 
 
-def _crowd_arrays(rig, pose, characters, scale):
+def crowd_arrays(rig, pose, characters, scale):
     """``(rotations float64[F, K, J, 4], root positions float64[F, K, 3], ids, scales float64[K])``."""
     rot = np.asarray(pose.rotations, np.float64)
     pos = np.asarray(pose.positions, np.float64)
@@ -133,7 +133,7 @@ def _crowd_arrays(rig, pose, characters, scale):
     return rot[:, ids], pos[:, ids, rig.root], ids, sc[ids]
 
 
-def _visibility(spans, k, f):
+def visibility_keys(spans, k, f):
     """The per-character ``(key frames, scales)`` of a ``STEP`` scale channel, or None (always shown)."""
     if spans is None:
         return None
@@ -164,7 +164,7 @@ def gltf_document(rig, pose, fps: float, *, characters=None, scale=None, names=N
     g = _pygltflib()
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps: expected > 0, got {fps!r}")
-    rot, root_pos, ids, sc = _crowd_arrays(rig, pose, characters, scale)
+    rot, root_pos, ids, sc = crowd_arrays(rig, pose, characters, scale)
     names = [f"character_{c}" for c in ids] if names is None else [str(x) for x in names]
     if len(names) != len(ids):
         raise ValueError(f"names: expected {len(ids)} names (one per character written), got {len(names)}")
@@ -194,7 +194,7 @@ def gltf_document(rig, pose, fps: float, *, characters=None, scale=None, names=N
         if o.any():
             node.translation = [float(o[0]), 0.0, float(o[1])]
         doc.nodes.append(node)
-        shown = _visibility(spans, k, f)
+        shown = visibility_keys(spans, k, f)
         if shown is not None:
             key_t = blob.add((shown[0] / float(fps)).astype(np.float32)[:, None], _FLOAT, minmax=True)
             key_s = blob.add(np.repeat(shown[1][:, None], 3, axis=1).astype(np.float32), _FLOAT)

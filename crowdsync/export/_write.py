@@ -1,4 +1,4 @@
-"""Posed characters of a crowd out to files: BVH each and one glTF, planted feet held.
+"""Posed characters of a crowd out to files: BVH each, one glTF and one USD, planted feet held.
 
 Shared by ``crowdsync export`` (the demo's crowd), ``crowdsync animate-tracks`` (a
 simulator's tracks) and :func:`crowdsync.export.export_characters`: the frames of the chosen
@@ -13,7 +13,7 @@ import pathlib
 
 import numpy as np
 
-FORMATS = ("bvh", "gltf")
+FORMATS = ("bvh", "gltf", "usd")
 _FIELDS = ("clip", "motion_time", "weight", "neutral", "neutral_time", "rate", "support")
 
 
@@ -50,11 +50,11 @@ def _frame_field(frames, name, f, k):
 
 
 def export_characters(library, frames, dt: float, out, *, names=None, scale=None, root_xz=None,
-                      heading=None, spans=None, formats=FORMATS, constraints: bool = True,
+                      heading=None, spans=None, formats=("bvh", "gltf"), constraints: bool = True,
                       slots: int | None = None, params=None,
                       root_tolerance: float | None = None, say=None, origin=None,
                       start_time: float = 0.0, agents=None, index: bool = False) -> list[pathlib.Path]:
-    """Poses a few characters' recorded frames and writes them as BVH and/or glTF.
+    """Poses a few characters' recorded frames and writes them as BVH, glTF and/or USD.
 
     Args:
       library: the :class:`crowdsync.ClipLibrary` the crowd played (or a
@@ -75,7 +75,9 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
       spans: ``(first, stop)`` frame range per character: its BVH file holds those frames,
         and in the glTF file (which holds all ``F`` frames) the character is hidden (scale
         0, ``STEP`` keys) before ``first`` and from ``stop`` on; default all frames.
-      formats: a subset of ``("bvh", "gltf")`` (glTF needs pygltflib).
+      formats: a subset of :data:`FORMATS` ``("bvh", "gltf", "usd")`` (default bvh and
+        gltf; glTF needs pygltflib, USD usd-core: ``crowd.usd``, UsdSkel with one shared
+        skeleton, see :func:`crowdsync.export.write_usd`).
       constraints: hold the planted feet (the support constraints driven by the frames'
         synchronized support); False writes the raw synchronized blend.
       slots: ``A`` (default the frames' slot axis).
@@ -93,10 +95,10 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
       index: also write the index ``agents.csv``.
 
     Returns:
-      The files written: ``<name>.bvh`` per character, then ``crowd.glb``, then (``index``)
+      The files written: ``<name>.bvh`` per character, then ``crowd.glb``, ``crowd.usd``, then (``index``)
       ``agents.csv`` (per character: agent, name, files, first and last frame, first and
-      last time in seconds; a BVH file's frame 0 is the first frame, crowd.glb's frame 0
-      is frame 0, at ``start_time``).
+      last time in seconds; a BVH file's frame 0 is the first frame, crowd.glb's and
+      crowd.usd's frame 0 is frame 0, at ``start_time``).
     """
     from ..pose import RigLibrary, init_pose_state, make_rig_library, pose_frames
     from ._bvh import write_bvh
@@ -105,9 +107,9 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
     formats = tuple(formats)
     for fmt in formats:
         if fmt not in FORMATS:
-            raise ValueError(f"formats: expected bvh or gltf, got {fmt!r}")
+            raise ValueError(f"formats: expected bvh, gltf or usd, got {fmt!r}")
     if not formats:
-        raise ValueError("formats: expected at least one of bvh, gltf, got none")
+        raise ValueError("formats: expected at least one of bvh, gltf, usd, got none")
     clip = np.asarray(getattr(frames, "clip", None)) if hasattr(frames, "clip") else None
     if clip is None or clip.ndim != 3:
         raise ValueError("frames.clip: expected int[F, K, A] (frames stacked over the chosen characters), "
@@ -164,6 +166,12 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
         from ._gltf import write_gltf
         written.append(pathlib.Path(write_gltf(out / "crowd.glb", rig, pose, fps, scale=sc, names=names,
                                                spans=None if spans is None else ranges, origin=o)))
+        for i in range(k):
+            files[i].append(written[-1].name)
+    if "usd" in formats:
+        from ._usd import write_usd
+        written.append(pathlib.Path(write_usd(out / "crowd.usd", rig, pose, fps, scale=sc, names=names,
+                                              spans=None if spans is None else ranges, origin=o)))
         for i in range(k):
             files[i].append(written[-1].name)
     if index:
