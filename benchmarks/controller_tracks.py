@@ -40,10 +40,20 @@ contact lock (``compare_locks``) and how far the constrained root strays from th
 it follows (max and p95 over the posed frames, and from the raw simulator track, which the
 smoothed one lags).
 
+Feet that keep pace (``--stride``): a JuPedSim hall (``--agents``), a social-force corridor
+(``social_force``: ``--agents / 5`` agents in two opposing flows, runners to 3.4 m/s, late
+entries, early leavers, stops dead at goals) and the shipped sample tracks, each played by
+``crowdsync.tracks.play_tracks`` without and with ``pace``; printed, the share of moving 2 s
+windows in which the toes' path is within 10 % of the track's (``stride_share``), the toes'
+path measured two ways: the clips' root advance ``scale × Σ w V Δτ`` (a captured gait's toes
+cover what its root does) and the posed characters' toes (the rotation stage, the blend's own
+root motion, each toe's ground path per frame, the two averaged).
+
 Run::
 
     python benchmarks/controller_tracks.py --agents 300 --seconds 20 --fps 50
     python benchmarks/controller_tracks.py --living --inflow 25 --seconds 100 --fps 25
+    python benchmarks/controller_tracks.py --stride --agents 120 --seconds 30 --fps 25
 """
 
 from __future__ import annotations
@@ -234,6 +244,96 @@ def living(args) -> dict:
     return r
 
 
+def social_force(seconds, fps, seed, *, agents=60):
+    """A second simulator: a social-force corridor (Helbing-Molnar forces, NumPy).
+
+    Two opposing flows along a 40 m x 8 m corridor, a tenth of the agents runners (2.6 to
+    3.4 m/s desired), the rest walkers (0.9 to 1.5 m/s); agents enter over the first half
+    (late entries), a third stop dead at a goal mid-way for a few seconds, a quarter leave
+    early (their track ends at a random time). Returns ``(agent, time, x, y)`` sample rows
+    in the simulator's frame (z up), as a simulator's CSV holds them.
+    """
+    rng = np.random.default_rng(seed)
+    dt = 1.0 / fps
+    frames = int(round(seconds * fps))
+    side = rng.integers(0, 2, agents) * 2 - 1                        # +1 walks +x, -1 walks -x
+    runner = rng.random(agents) < 0.1
+    v0 = np.where(runner, rng.uniform(2.6, 3.4, agents), rng.uniform(0.9, 1.5, agents))
+    enter = rng.uniform(0.0, seconds / 2, agents)
+    leave = np.where(rng.random(agents) < 0.25, enter + rng.uniform(0.3, 0.8, agents) * seconds, np.inf)
+    stop_at = np.where(rng.random(agents) < 1 / 3, rng.uniform(-5.0, 5.0, agents), np.nan)
+    stop_for = rng.uniform(2.0, 5.0, agents)
+    pos = np.stack([-20.0 * side, rng.uniform(-3.5, 3.5, agents)], axis=1)
+    vel = np.zeros((agents, 2))
+    stopped_until = np.full(agents, -np.inf)
+    rows = []
+    for k in range(frames):
+        t = k * dt
+        live = (t >= enter) & (t < leave) & (np.abs(pos[:, 0]) <= 20.5)
+        goal_dir = np.stack([side.astype(float), -0.3 * pos[:, 1] / 4.0], axis=1)
+        goal_dir /= np.linalg.norm(goal_dir, axis=1, keepdims=True)
+        reach = np.isfinite(stop_at) & (np.abs(pos[:, 0] - stop_at) < 0.2) & (stopped_until == -np.inf)
+        stopped_until[reach] = t + stop_for[reach]
+        holding = t < stopped_until
+        desired = np.where(holding[:, None], 0.0, v0[:, None] * goal_dir)
+        force = (desired - vel) / 0.5
+        d = pos[:, None] - pos[None, :]
+        dist = np.linalg.norm(d, axis=-1) + np.eye(agents) * 1e9
+        push = 2.0 * np.exp((0.6 - dist) / 0.3)[..., None] * d / dist[..., None]
+        force += np.where((live[:, None] & live[None, :])[..., None], push, 0.0).sum(1)
+        force[:, 1] += 2.0 * (np.exp((-4.0 - pos[:, 1]) / 0.3) - np.exp((pos[:, 1] - 4.0) / 0.3))
+        vel = np.where(live[:, None], vel + force * dt, 0.0)
+        vel = np.where(holding[:, None], 0.0, vel)               # stopping dead at the goal
+        sp = np.linalg.norm(vel, axis=1, keepdims=True)
+        vel = np.where(sp > 1.3 * v0[:, None], vel * 1.3 * v0[:, None] / np.maximum(sp, 1e-9), vel)
+        pos = np.where(live[:, None], pos + vel * dt, pos)
+        for i in np.flatnonzero(live):
+            rows.append((i, round(t, 6), pos[i, 0], pos[i, 1]))
+    a = np.array(rows)
+    return a[:, 0].astype(np.int64), a[:, 1], a[:, 2], a[:, 3]
+
+
+def stride(args) -> dict:
+    """``--stride``: feet that keep pace, on two simulators' crowds, before and after ``pace``."""
+    import crowdsync as cs
+    from crowdsync.tracks import stride_advance, stride_share
+
+    fps = args.fps
+    sim = _example().simulate(args.agents, args.seconds, fps, args.seed, progress=False)
+    f, n = sim["pos"].shape[:2]
+    grid = np.repeat(np.arange(f)[:, None] / fps, n, axis=1)
+    ids = np.repeat(np.arange(n)[None, :], f, axis=0)
+    crowds = {"JuPedSim hall": cs.tracks.tracks_from_samples(ids.ravel(), grid.ravel(), sim["pos"][..., 0].ravel(),
+                                                             sim["pos"][..., 1].ravel(), where="jupedsim")}
+    crowds["social-force corridor"] = cs.tracks.tracks_from_samples(
+        *social_force(args.seconds, fps, args.seed, agents=max(20, args.agents // 5)), where="social force")
+    crowds["shipped sample"] = cs.tracks.read_tracks(cs.samples.path("tracks"))     # 25 Hz, whatever --fps
+    rig = cs.pose.make_rig_library(cs.builtin_library())
+    out = {}
+    for name, tracks in crowds.items():
+        r = {"agents": tracks.num_agents, "frames": tracks.num_frames, "dt": tracks.dt}
+        for pace in (False, True):
+            t0, c0 = time.perf_counter(), time.process_time()
+            play = cs.tracks.play_tracks(tracks, pace=pace)
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            ctl = play.controller
+            adv = stride_advance(play.frames, ctl.clip_speed, ctl.clip_cycle, play.scale)
+            # The posed toes (rotation stage, the blend's own root motion): each toe's ground path.
+            _, pose = cs.pose.pose_frames(rig, cs.pose.init_pose_state(ctl.slots, tracks.num_agents), play.frames,
+                                          tracks.dt, scale=play.scale.astype(np.float32))
+            toes = np.asarray(pose.positions, np.float64)[:, :, [rig.feet.left_toe, rig.feet.right_toe]][..., [0, 2]]
+            step = np.linalg.norm(np.diff(toes, axis=0), axis=-1).mean(-1)
+            posed = np.concatenate([np.zeros((1, step.shape[1])), step])
+            lo, hi = ctl.rate_range
+            plays = tracks.alive & (play.frames.clip >= 0).any(-1)
+            r["pace" if pace else "before"] = dict(
+                clip_advance=stride_share(tracks, adv), posed_toes=stride_share(tracks, posed),
+                at_rate_limit=float(((play.frames.rate <= lo * (1 + 1e-4)) | (play.frames.rate >= hi * (1 - 1e-4)))[plays].mean()),
+                track_speed_max=float(play.speed.max()), play_wall_s=wall, play_cpu_s=cpu)
+        out[name] = r
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--agents", type=int, default=300, help="pedestrians (default 300)")
@@ -248,13 +348,19 @@ def main(argv=None) -> int:
     p.add_argument("--inflow", type=float, default=30.0, help="--living: agents entering per second (default 30)")
     p.add_argument("--sample", type=int, default=24, help="--living: agents posed (default 24)")
     p.add_argument("--window", type=float, default=8.0, help="--living: seconds posed per agent (default 8)")
+    p.add_argument("--stride", action="store_true",
+                   help="feet that keep pace: the toes' path over 2 s against the track's, on a JuPedSim hall "
+                        "(--agents) and a social-force corridor (--agents / 5), without and with play_tracks' pace")
     p.add_argument("--quick", action="store_true",
-                   help="20 agents for 4 s; --living: 4 agents/s for 12 s, 4 posed over 4 s")
+                   help="20 agents for 4 s; --living: 4 agents/s for 12 s, 4 posed over 4 s; --stride: 20 "
+                        "agents for 12 s")
     args = p.parse_args(argv)
     if args.quick:
         args.agents, args.seconds = 20, 4.0
         if args.living:
             args.inflow, args.seconds, args.sample, args.window = 4.0, 12.0, 4, 4.0
+        if args.stride:
+            args.seconds = 12.0
     try:
         import jupedsim  # noqa: F401
     except ImportError:
@@ -266,6 +372,24 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from crowdsync._xla import machine
 
+    if args.stride:
+        r = stride(args)
+        print(f"controller_tracks --stride: {args.seconds:g} s at {args.fps:g} fps (seed {args.seed}); share of "
+              f"moving 2 s windows whose toes' path is within 10 % of the track's (clip root advance | posed toes), "
+              f"before -> with pace:")
+        for name, v in r.items():
+            b, a = v["before"], v["pace"]
+            print(f"  {name}: {v['agents']} agents; {100 * b['clip_advance']['share']:.1f} % | "
+                  f"{100 * b['posed_toes']['share']:.1f} % -> {100 * a['clip_advance']['share']:.1f} % | "
+                  f"{100 * a['posed_toes']['share']:.1f} % of {a['clip_advance']['windows']} windows; rate at a "
+                  f"limit {100 * a['at_rate_limit']:.2f} % of the locomotion frames; track speed up to "
+                  f"{a['track_speed_max']:.2f} m/s; play_tracks {a['play_wall_s']:.1f} s wall, {a['play_cpu_s']:.1f} s CPU")
+            for band, x in a["posed_toes"]["by_speed"].items():
+                print(f"    {band} m/s: posed toes within 10 % on {100 * x['share']:.1f} % of {x['windows']} windows")
+        r["machine"] = machine()
+        if args.json:
+            args.json.write_text(json.dumps(r, indent=2, default=float) + "\n")
+        return 0
     if args.living:
         r = living(args)
         r["machine"] = machine()

@@ -29,6 +29,7 @@ RUNS = {
     "contacts": (["--out", "{tmp}/contacts.json"], {"mocap"}),
     "controller_tracks": (["--json", "{tmp}/tracks.json"], {"jupedsim"}),
     "controller_tracks --living": (["--living", "--json", "{tmp}/living.json"], {"jupedsim"}),
+    "controller_tracks --stride": (["--stride", "--json", "{tmp}/stride.json"], {"jupedsim"}),
     "crowd_budget": (["--out", "{tmp}/crowd_budget.json"], set()),
     "events": ([], set()),
     "population": ([], set()),

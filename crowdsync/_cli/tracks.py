@@ -169,6 +169,9 @@ def run(args) -> int:
         "rate_range": list(ctl.rate_range), "rate_band": list(ctl.rate_band),
         "root_speed_within_10pct_share": share(within, moving),
         "state_share": {name: share(play.state == i, alive) for i, name in enumerate(ctl.state_names)},
+        # Feet that keep pace: moving 2 s windows whose strides (the clips' root advance) go
+        # within 10 % of the track's path.
+        "stride": T.stride_share(tracks, T.stride_advance(fr, ctl.clip_speed, ctl.clip_cycle, play.scale)),
     }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     import matplotlib.pyplot as plt
@@ -194,7 +197,9 @@ def run(args) -> int:
     print(f"animate-tracks: {tracks.num_agents} agents, {tracks.num_frames} frames of {tracks.dt:g} s; "
           f"rate at a limit on {100 * metrics['rate_at_limit_share']:.1f} % of the locomotion frames, outside "
           f"[{blo:g}, {bhi:g}] on {100 * metrics['rate_outside_band_share']:.1f} %; root speed within 10 % on "
-          f"{100 * metrics['root_speed_within_10pct_share']:.1f} % of the moving frames")
+          f"{100 * metrics['root_speed_within_10pct_share']:.1f} % of the moving frames; strides within 10 % of "
+          f"the track over 2 s on {100 * (metrics['stride']['share'] or 0):.1f} % of {metrics['stride']['windows']} "
+          "moving windows")
     print(f"  wrote {out}/: play.csv ({rows} rows) metrics.json speeds.png")
     written = _export(args, lib, tracks, play, out)
     if written:

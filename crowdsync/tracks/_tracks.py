@@ -185,7 +185,8 @@ def plan_headings(tracks: Tracks, *, hold_speed: float = 0.3, window: float = 0.
 
 
 def play_tracks(tracks: Tracks, library=None, *, use_headings: bool = False, progress=None,
-                capacity: int | None = None, plan_facing: bool = True, **controller) -> TrackPlay:
+                capacity: int | None = None, plan_facing: bool = True, pace: bool = True,
+                catch_up: float = 1.0, **controller) -> TrackPlay:
     """Drives a :class:`crowdsync.LocomotionController` and a :class:`crowdsync.Crowd` with tracks.
 
     The crowd is a living population: ``capacity`` columns (default the most agents alive
@@ -201,6 +202,14 @@ def play_tracks(tracks: Tracks, library=None, *, use_headings: bool = False, pro
       plan_facing: face the headings of :func:`plan_headings` (each agent's facing known
         ahead from its whole track); False: the controller's own, from the travel so far
         (a character faces +Z until it first moves, then snaps to its direction).
+      pace: keep the strides in pace with the tracks (:mod:`crowdsync.tracks` ``stride_share``
+        measures it): the controller is given each agent's speed from its whole track,
+        smoothed without lag (:func:`pace_speeds`; its own smoothing and despiking are then
+        off), plus the distance the strides have fallen behind the track (or run ahead)
+        over ``catch_up`` seconds while the agent moves (at most half its speed either
+        way; standing forgets it). False: the controller's own speeds from the positions
+        so far (smoothed, a quarter second behind).
+      catch_up: seconds over which ``pace`` makes up the strides' distance to the track.
       progress: called with ``(frame, frames)`` after each frame, or None.
       capacity: the crowd's columns (at least the most agents alive at once).
       **controller: keyword arguments of :class:`crowdsync.LocomotionController` (per-agent
@@ -227,7 +236,17 @@ def play_tracks(tracks: Tracks, library=None, *, use_headings: bool = False, pro
     cap = peak if capacity is None else int(capacity)
     if cap < peak:
         raise ValueError(f"capacity: {cap} columns, but {peak} agents are alive at once in the tracks")
+    if not (np.isfinite(catch_up) and catch_up > 0):
+        raise ValueError(f"catch_up: expected seconds > 0, got {catch_up!r}")
+    if pace:
+        controller = {"smoothing": 0.0, "despike": False, **controller}
     ctl = LocomotionController(lib, cap, alive=False, **controller)
+    if pace:
+        from ._pace import pace_speeds, stride_advance, track_path
+
+        want = pace_speeds(tracks)
+        target = track_path(tracks)
+        played = np.zeros(n)
     if plan_facing:
         planned = plan_headings(tracks, hold_speed=ctl.hold_speed, use_headings=use_headings)
     crowd = Crowd(lib, cap, slots=ctl.slots)
@@ -254,7 +273,17 @@ def play_tracks(tracks: Tracks, library=None, *, use_headings: bool = False, pro
             if given.all():
                 head = np.zeros(cap)
                 head[col] = tracks.heading[k, live]
-        cmds, rate = ctl.update(None, tracks.dt, fr, positions=pos, headings=head, spawn=spawn, despawn=despawn)
+        speeds = None
+        if pace:
+            entering = live & ~(alive[k - 1] if k > 0 else np.zeros(n, bool))
+            played[entering] = target[k, entering]
+            v = want[k, live]
+            go = v >= ctl.hold_speed
+            gap = np.where(go, (target[k, live] - played[live]) / catch_up, 0.0)
+            speeds = np.zeros(cap)
+            speeds[col] = np.maximum(v + np.clip(gap, -0.5 * v, 0.5 * v), 0.0)
+            played[live] = np.where(go, played[live], target[k, live])
+        cmds, rate = ctl.update(speeds, tracks.dt, fr, positions=pos, headings=head, spawn=spawn, despawn=despawn)
         state, fr = crowd.step(state, cmds, tracks.dt, rate)
         host = jax.device_get({name: getattr(fr, name) for name in fields if getattr(fr, name) is not None})
         for name, x in host.items():
@@ -263,6 +292,10 @@ def play_tracks(tracks: Tracks, library=None, *, use_headings: bool = False, pro
                 if name == "clip":
                     out[name][:] = -1
             out[name][k, live] = x[col]
+        if pace and k > 0:
+            played[live] += stride_advance(type("F", (), {name: out[name][k - 1:k + 1, live] for name in
+                                                          ("clip", "motion_time", "weight")})(),
+                                           ctl.clip_speed, ctl.clip_cycle, ctl.scale[col])[1]
         heading[k, live], speed[k, live], states[k, live] = ctl.heading[col], ctl.smoothed[col], ctl.state[col]
         scale[live] = ctl.scale[col]
         if progress is not None:
