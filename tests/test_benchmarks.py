@@ -20,8 +20,8 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks"
 
-# script -> (extra arguments, {"mocap", "jupedsim", "numba"}: what it needs). "{tmp}" is the
-# test's folder. Scripts needing JuPedSim or numba run in the heavy lane (.ci/run).
+# script -> (extra arguments, {"mocap", "jupedsim", "numba", "usd", "bpy"}: what it needs). "{tmp}" is the
+# test's folder. Scripts needing JuPedSim, numba or bpy run in the heavy lane (.ci/run).
 RUNS = {
     "bone_lengths": (["--out", "{tmp}"], set()),
     "claims": ([], set()),
@@ -41,6 +41,7 @@ RUNS = {
     "soak": (["--json", "{tmp}/soak.json", "--quiet"], set()),
     "warp": (["--out", "{tmp}/warp.json"], set()),
     "warp_rates": ([], {"mocap"}),
+    "usd_import": (["--json", "{tmp}/usd_import.json"], {"usd", "bpy"}),
 }
 # Scripts whose --quick run another test makes (with assertions on what it writes).
 ELSEWHERE = {"foot_skating": "tests/test_baselines.py::test_foot_skating_quick_writes_finite_figures"}
@@ -52,7 +53,7 @@ def scripts() -> set[str]:
 
 def _param(name):
     marks = [pytest.mark.xdist_group(f"benchmark {name}")]  # spread over the workers
-    if RUNS[name][1] & {"jupedsim", "numba"}:
+    if RUNS[name][1] & {"jupedsim", "numba", "bpy"}:
         marks.append(pytest.mark.heavy)
     return pytest.param(name, marks=marks, id=name.replace(" --", "-"))
 
@@ -80,6 +81,8 @@ def test_quick_run(name, tmp_path, request):
         request.getfixturevalue("mocap_dir")
     if "jupedsim" in needs and importlib.util.find_spec("jupedsim") is None:
         pytest.skip("jupedsim is not installed (.ci/run installs it: pip install --no-deps 'jupedsim<2')")
+    if "usd" in needs and importlib.util.find_spec("pxr") is None:
+        pytest.skip('usd-core is not installed: pip install -e ".[usd]"')
     script = BENCH / f"{name.split()[0]}.py"
     r = _run([str(script), "--quick", *(a.replace("{tmp}", str(tmp_path)) for a in extra)], tmp_path)
     assert r.returncode == 0, f"{script.name} --quick {' '.join(extra)} failed:\n{r.stdout[-2000:]}\n{r.stderr[-4000:]}"
