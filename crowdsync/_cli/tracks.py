@@ -20,7 +20,7 @@ def add_parser(sub, positive_float) -> None:
                     "weight, support, footsteps), metrics.json and speeds.png into the output folder, "
                     "and the chosen agents as BVH files (agent_ID.bvh, each over the frames it is "
                     "present) and one glTF file (crowd.glb, each agent hidden before it enters and "
-                    "after it leaves), their roots on the tracks and their planted feet held by the "
+                    "after it leaves; with --format usd also crowd.usd, the same in USD), their roots on the tracks and their planted feet held by the "
                     "support constraints, with agents.csv giving each agent's files, first and last "
                     "frame and time. Each character faces where its agent goes (planned from the "
                     "whole track) and turns no faster than a person. What reading found is printed "
@@ -56,9 +56,11 @@ def add_parser(sub, positive_float) -> None:
     t.add_argument("--agents", nargs="+", default=["all"], metavar="ID",
                    help="agent ids to export as animation files, or all (default all; they are posed "
                         "and written in chunks, so memory stays bounded)")
-    t.add_argument("--format", nargs="+", choices=("bvh", "gltf", "none"), default=None,
+    t.add_argument("--format", nargs="+", choices=("bvh", "gltf", "usd", "none"), default=None,
                    help="animation files to write (default bvh and gltf; gltf needs pygltflib, "
-                        "pip install \"crowdsync[export]\"; none: only the table, metrics and plot)")
+                        "pip install \"crowdsync[export]\"; usd writes crowd.usd, UsdSkel with one shared "
+                        "skeleton and each agent invisible outside its span, and needs usd-core, "
+                        "pip install \"crowdsync[usd]\"; none: only the table, metrics and plot)")
     t.add_argument("--raw", action="store_true",
                    help="export the synchronized blend without the support constraints (planted feet)")
     t.add_argument("--root-tolerance", type=float, default=0.05, metavar="M",
@@ -173,6 +175,9 @@ def run(args) -> int:
         "rate_range": list(ctl.rate_range), "rate_band": list(ctl.rate_band),
         "root_speed_within_10pct_share": share(within, moving),
         "state_share": {name: share(play.state == i, alive) for i, name in enumerate(ctl.state_names)},
+        # Feet that keep pace: moving 2 s windows whose strides (the clips' root advance) go
+        # within 10 % of the track's path.
+        "stride": T.stride_share(tracks, T.stride_advance(fr, ctl.clip_speed, ctl.clip_cycle, play.scale)),
     }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     import matplotlib.pyplot as plt
@@ -198,7 +203,9 @@ def run(args) -> int:
     print(f"animate-tracks: {tracks.num_agents} agents, {tracks.num_frames} frames of {tracks.dt:g} s; "
           f"rate at a limit on {100 * metrics['rate_at_limit_share']:.1f} % of the locomotion frames, outside "
           f"[{blo:g}, {bhi:g}] on {100 * metrics['rate_outside_band_share']:.1f} %; root speed within 10 % on "
-          f"{100 * metrics['root_speed_within_10pct_share']:.1f} % of the moving frames")
+          f"{100 * metrics['root_speed_within_10pct_share']:.1f} % of the moving frames; strides within 10 % of "
+          f"the track over 2 s on {100 * (metrics['stride']['share'] or 0):.1f} % of {metrics['stride']['windows']} "
+          "moving windows")
     print(f"  wrote {out}/: play.csv ({rows} rows) metrics.json speeds.png")
     try:
         written = _export(args, lib, tracks, play, out, cols, formats, bar)

@@ -108,7 +108,15 @@ def bone_mesh(rest_world: np.ndarray, parents) -> tuple[np.ndarray, np.ndarray, 
             np.asarray(tri, np.uint32).reshape(-1, 3))
 
 
-def _crowd_arrays(rig, pose, characters, scale):
+def leg_lengths(rig, scale, n: int) -> np.ndarray:
+    """``float64[n]``: ``scale`` (a float or one per character; default the rig's) checked > 0."""
+    sc = np.broadcast_to(np.asarray(rig.leg_length if scale is None else scale, np.float64), (n,))
+    if not (np.isfinite(sc).all() and (sc > 0).all()):
+        raise ValueError(f"scale: expected leg lengths > 0, got {np.asarray(scale)!r}")
+    return sc
+
+
+def crowd_arrays(rig, pose, characters, scale):
     """``(rotations float[F, K, J, 4], root positions float64[F, K, 3], ids, scales float64[K])``."""
     rot = np.asarray(pose.rotations)   # float32 as posed: a crowd's rotations are not copied
     if not np.issubdtype(rot.dtype, np.floating):
@@ -129,13 +137,27 @@ def _crowd_arrays(rig, pose, characters, scale):
             raise ValueError(f"characters: expected indices in [0, {n}), got {c}")
     if len(set(ids)) != len(ids):
         raise ValueError(f"characters: expected distinct indices, got {ids}")
-    sc = np.broadcast_to(np.asarray(rig.leg_length if scale is None else scale, np.float64), (n,))
-    if not (np.isfinite(sc).all() and (sc > 0).all()):
-        raise ValueError(f"scale: expected leg lengths > 0, got {np.asarray(scale)!r}")
+    sc = leg_lengths(rig, scale, n)
     return (rot if ids == list(range(n)) else rot[:, ids]), pos[:, ids, rig.root], ids, sc[ids]
 
 
-def _visibility(spans, k, f):
+def character_names(names, ids) -> list[str]:
+    """One name per written character (default ``character_<i>``, ``i`` its index)."""
+    names = [f"character_{c}" for c in ids] if names is None else [str(x) for x in names]
+    if len(names) != len(ids):
+        raise ValueError(f"names: expected {len(ids)} names (one per character written), got {len(names)}")
+    return names
+
+
+def ground_origin(origin) -> np.ndarray:
+    """``float64[2]``: the ``(x, z)`` origin checked (default 0)."""
+    o = np.zeros(2) if origin is None else np.asarray(origin, np.float64)
+    if o.shape != (2,) or not np.isfinite(o).all():
+        raise ValueError(f"origin: expected (x, z): two finite numbers, got {origin!r}")
+    return o
+
+
+def visibility_keys(spans, k, f):
     """The per-character ``(key frames, scales)`` of a ``STEP`` scale channel, or None (always shown)."""
     if spans is None:
         return None
@@ -166,10 +188,8 @@ def gltf_document(rig, pose, fps: float, *, characters=None, scale=None, names=N
     g = _pygltflib()
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps: expected > 0, got {fps!r}")
-    rot, root_pos, ids, sc = _crowd_arrays(rig, pose, characters, scale)
-    names = [f"character_{c}" for c in ids] if names is None else [str(x) for x in names]
-    if len(names) != len(ids):
-        raise ValueError(f"names: expected {len(ids)} names (one per character written), got {len(names)}")
+    rot, root_pos, ids, sc = crowd_arrays(rig, pose, characters, scale)
+    names = character_names(names, ids)
     f = rot.shape[0]
     parents = list(rig.parents)
     jn = len(parents)
@@ -179,9 +199,7 @@ def gltf_document(rig, pose, fps: float, *, characters=None, scale=None, names=N
     times = blob.add((np.arange(f) / float(fps)).astype(np.float32)[:, None], _FLOAT, minmax=True)
     anim = g.Animation(name="crowd")
     scene_nodes = []
-    o = np.zeros(2) if origin is None else np.asarray(origin, np.float64)
-    if o.shape != (2,) or not np.isfinite(o).all():
-        raise ValueError(f"origin: expected (x, z): two finite numbers, got {origin!r}")
+    o = ground_origin(origin)
     if spans is not None and len(spans) != len(ids):
         raise ValueError(f"spans: expected {len(ids)} (first, stop) pairs (one per character), got {len(spans)}")
     for k, (name, s) in enumerate(zip(names, sc)):
@@ -196,7 +214,7 @@ def gltf_document(rig, pose, fps: float, *, characters=None, scale=None, names=N
         if o.any():
             node.translation = [float(o[0]), 0.0, float(o[1])]
         doc.nodes.append(node)
-        shown = _visibility(spans, k, f)
+        shown = visibility_keys(spans, k, f)
         if shown is not None:
             key_t = blob.add((shown[0] / float(fps)).astype(np.float32)[:, None], _FLOAT, minmax=True)
             key_s = blob.add(np.repeat(shown[1][:, None], 3, axis=1).astype(np.float32), _FLOAT)

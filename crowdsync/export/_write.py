@@ -1,4 +1,4 @@
-"""Posed characters of a crowd out to files: BVH each and one glTF, planted feet held.
+"""Posed characters of a crowd out to files: BVH each, one glTF and one USD, planted feet held.
 
 Shared by ``crowdsync export`` (the demo's crowd), ``crowdsync animate-tracks`` (a
 simulator's tracks) and :func:`crowdsync.export.export_characters`: the frames of the chosen
@@ -21,7 +21,7 @@ import pathlib
 
 import numpy as np
 
-FORMATS = ("bvh", "gltf")
+FORMATS = ("bvh", "gltf", "usd")
 _FIELDS = ("clip", "motion_time", "weight", "neutral", "neutral_time", "rate", "support")
 CHUNK = 64
 """Characters posed, constrained and handed to the writers at a time (the memory bound)."""
@@ -107,6 +107,34 @@ class _GltfWriter:
         return {i: [path] for i in range(k)}
 
 
+class _UsdWriter:
+    """One ``crowd.usd`` for all characters: each chunk's characters go into the in-memory
+    stage as they come (the stage keeps their samples, nothing else is kept), saved at the end."""
+
+    def __init__(self, out, rig, fps, names, scale, ranges, origin, frames):
+        from ._gltf import leg_lengths
+        from ._usd import CrowdStage, prim_names
+
+        self.path, self.rig, self.names, self.ranges, self.frames = out / "crowd.usd", rig, names, ranges, frames
+        self.prims = prim_names(names)      # refused before anything is posed
+        self.scale = leg_lengths(rig, scale, len(names))
+        self.stage = CrowdStage(rig, fps, frames, origin)
+
+    def add(self, first: int, pose) -> None:
+        from ._gltf import visibility_keys
+
+        rot, pos = np.asarray(pose.rotations), np.asarray(pose.positions)
+        for c in range(rot.shape[1]):
+            i = first + c
+            self.stage.add(self.prims[i], self.names[i], float(self.scale[i]), rot[:, c], pos[:, c, self.rig.root],
+                           visibility_keys(self.ranges, i, self.frames))
+
+    def close(self) -> dict:
+        path = pathlib.Path(self.stage.save(self.path))
+        self.stage = None
+        return {i: [path] for i in range(len(self.names))}
+
+
 def _frame_field(frames, name, f, k):
     x = getattr(frames, name, None)
     if x is None:
@@ -117,12 +145,12 @@ def _frame_field(frames, name, f, k):
 
 
 def export_characters(library, frames, dt: float, out, *, names=None, scale=None, root_xz=None,
-                      heading=None, spans=None, formats=FORMATS, constraints: bool = True,
+                      heading=None, spans=None, formats=("bvh", "gltf"), constraints: bool = True,
                       slots: int | None = None, params=None,
                       root_tolerance: float | None = None, say=None, origin=None,
                       start_time: float = 0.0, agents=None, index: bool = False, chunk: int | None = None,
                       progress=None) -> list[pathlib.Path]:
-    """Poses a few characters' recorded frames and writes them as BVH and/or glTF.
+    """Poses a few characters' recorded frames and writes them as BVH, glTF and/or USD.
 
     Args:
       library: the :class:`crowdsync.ClipLibrary` the crowd played (or a
@@ -143,7 +171,9 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
       spans: ``(first, stop)`` frame range per character: its BVH file holds those frames,
         and in the glTF file (which holds all ``F`` frames) the character is hidden (scale
         0, ``STEP`` keys) before ``first`` and from ``stop`` on; default all frames.
-      formats: a subset of ``("bvh", "gltf")`` (glTF needs pygltflib).
+      formats: a subset of :data:`FORMATS` ``("bvh", "gltf", "usd")`` (default bvh and
+        gltf; glTF needs pygltflib, USD usd-core: ``crowd.usd``, UsdSkel with one shared
+        skeleton, see :func:`crowdsync.export.write_usd`).
       constraints: hold the planted feet (the support constraints driven by the frames'
         synchronized support); False writes the raw synchronized blend.
       slots: ``A`` (default the frames' slot axis).
@@ -162,16 +192,17 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
       chunk: characters posed, constrained and handed to the writers at a time (default
         64): memory grows with it, not with ``K`` (the BVH files are written chunk by
         chunk; the glTF file keeps each character's local rotations and root path until
-        it is written at the end).
+        it is written at the end, the USD stage each chunk's samples as they come until it
+        is saved at the end).
       progress: called as ``progress(stage, done, total)`` after each chunk's stage
         (``stage`` one of :data:`STAGES`: ``"pose"``, ``"lock"``, ``"write"``; ``done``
         of ``total`` characters), or None.
 
     Returns:
-      The files written: ``<name>.bvh`` per character, then ``crowd.glb``, then (``index``)
+      The files written: ``<name>.bvh`` per character, then ``crowd.glb``, ``crowd.usd``, then (``index``)
       ``agents.csv`` (per character: agent, name, files, first and last frame, first and
-      last time in seconds; a BVH file's frame 0 is the first frame, crowd.glb's frame 0
-      is frame 0, at ``start_time``).
+      last time in seconds; a BVH file's frame 0 is the first frame, crowd.glb's and
+      crowd.usd's frame 0 is frame 0, at ``start_time``).
     """
     from ..pose import RigLibrary, init_pose_state, make_rig_library, pose_frames
 
@@ -179,9 +210,9 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
     formats = tuple(formats)
     for fmt in formats:
         if fmt not in FORMATS:
-            raise ValueError(f"formats: expected bvh or gltf, got {fmt!r}")
+            raise ValueError(f"formats: expected bvh, gltf or usd, got {fmt!r}")
     if not formats:
-        raise ValueError("formats: expected at least one of bvh, gltf, got none")
+        raise ValueError("formats: expected at least one of bvh, gltf, usd, got none")
     clip = np.asarray(getattr(frames, "clip", None)) if hasattr(frames, "clip") else None
     if clip is None or clip.ndim != 3:
         raise ValueError("frames.clip: expected int[F, K, A] (frames stacked over the chosen characters), "
@@ -208,9 +239,9 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
         raise ValueError(f"root_tolerance: expected metres >= 0, got {root_tolerance!r}")
     if chunk is not None and (int(chunk) != chunk or chunk < 1):
         raise ValueError(f"chunk: expected a number of characters >= 1, got {chunk!r}")
-    o = np.zeros(2) if origin is None else np.asarray(origin, np.float64)
-    if o.shape != (2,) or not np.isfinite(o).all():
-        raise ValueError(f"origin: expected (x, z): two finite numbers, got {origin!r}")
+    from ._gltf import ground_origin
+
+    o = ground_origin(origin)
     ranges = []
     for i in range(k):
         lo, hi = (0, f) if spans is None else (int(spans[i][0]), int(spans[i][1]))
@@ -230,6 +261,8 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
         writers["bvh"] = _BvhWriter(out, rig, fps, names, sc, ranges, o)
     if "gltf" in formats:
         writers["gltf"] = _GltfWriter(out, rig, fps, names, sc, ranges if spans is not None else None, o, f)
+    if "usd" in formats:
+        writers["usd"] = _UsdWriter(out, rig, fps, names, sc, ranges if spans is not None else None, o, f)
     size = min(k, CHUNK if chunk is None else int(chunk))
     step = progress or (lambda stage, done, total: None)
     say(f"posing {k} characters over {f} frames, {size} at a time"
