@@ -264,10 +264,11 @@ def test_animate_tracks_cli(tmp_path):
     assert "walk" in set(table["clip"][late & (table["agent"] == 1)])
     assert "run" in set(table["clip"][late & (table["agent"] == 2)])
     assert m["rate_at_limit_share"] < 0.2
-    # The three agents present the longest (1 and 2 always, 3 from frame 20) as BVH files over
-    # the frames each is present, and one glTF file.
-    assert sorted(p.name for p in out.glob("agent_*.bvh")) == ["agent_1.bvh", "agent_2.bvh", "agent_3.bvh"]
+    # Every agent by default (1 and 2 always, 3 from frame 20, 4 up to frame 39) as BVH files
+    # over the frames each is present, and one glTF file.
+    assert sorted(p.name for p in out.glob("agent_*.bvh")) == [f"agent_{a}.bvh" for a in (1, 2, 3, 4)]
     assert cs.motion.read_bvh(out / "agent_3.bvh").num_frames == f - 20
+    assert cs.motion.read_bvh(out / "agent_4.bvh").num_frames == 40
     assert (out / "crowd.glb").stat().st_size > 1000
 
 
