@@ -13,11 +13,16 @@ XLA engine's last bits away from the fast path's.
 
 **Toolchain.** C++17 against the XLA FFI headers that jaxlib ships
 (:func:`jax.ffi.include_dir`), compiled with the system's C++ compiler (``$CXX``, else
-``c++`` / ``g++`` / ``clang++``) the first time a process needs it, into
-``$XDG_CACHE_HOME/crowdsync/fast`` (by default ``~/.cache/crowdsync/fast``; a few seconds,
-once per source version and jaxlib), then loaded with :mod:`ctypes`. Nothing is built at
-install, so ``pip install`` needs no compiler; where there is none (or the build or the
-load fails) :func:`available` is False, one :class:`FastPathWarning` per process says why
+``c++`` / ``g++`` / ``clang++``). Where a compiler is present at install time, ``setup.py``
+builds the library into this package (:func:`packaged_path`, named by the sources, the
+codes, the CPU's flags and the jax / jaxlib versions), so a first ``Crowd`` builds nothing
+and the machine needs no compiler afterwards. Otherwise (no compiler at install, another
+jaxlib or CPU since, or the sources of ``$CROWDSYNC_FAST_SOURCES``) the first process that
+needs it builds it into ``$XDG_CACHE_HOME/crowdsync/fast`` (by default
+``~/.cache/crowdsync/fast``; a few seconds, once per source version and jaxlib), then
+loads it with :mod:`ctypes`. ``pip install`` never needs a compiler; where there is none
+at run time either (or the build or the load fails) :func:`available` is False, one
+:class:`FastPathWarning` per process says why
 (:func:`reason` has the whole message), and the crowd runs the XLA engine; under
 ``CROWDSYNC_REQUIRE_FAST=1`` (a CI that must test the compiled path) it raises
 :class:`BuildError` instead. ``CROWDSYNC_FAST=0`` turns the fast path off quietly.
@@ -213,27 +218,52 @@ def _key(cxx: str, src: pathlib.Path, sources=SOURCES) -> str:
     return h.hexdigest()[:16]
 
 
-def build(force: bool = False) -> pathlib.Path:
+PACKAGED = "prebuilt"
+"""The compiler name in the cache key of the library built at install time (``setup.py``):
+the packaged library does not depend on which compiler built it, only on the sources, the
+codes, the flags (the CPU's) and the jax / jaxlib versions."""
+
+
+def packaged_path() -> pathlib.Path:
+    """Where the library built at install time sits: in this package, named by its key (a
+    different jaxlib, CPU or source version names another file, so it is never loaded)."""
+    return _HERE / f"crowdsync_fast_{_key(PACKAGED, _HERE)}.so"
+
+
+def build(force: bool = False, *, out: pathlib.Path | str | None = None) -> pathlib.Path:
     """Compiles the fast path (once per source version) and returns the library's path.
 
     The sources are read from :func:`source_folder`; ``codes.h`` is generated into the
     build's work folder from the Python codes (:func:`codes_header`), so the C++ never
-    retypes a code or a limit.
+    retypes a code or a limit. With the package's own sources, a library built at install
+    time (:func:`packaged_path`, by ``setup.py`` where a compiler was present) is used as it
+    is: no compiler is needed at run time. Else the library is built into
+    :func:`cache_folder` on first use.
+
+    Args:
+      force: build even if the library exists.
+      out: build into this file instead (the install-time build; nothing is cached).
 
     Raises:
       BuildError: no C++ compiler, a source missing, or the compiler failed (its output
         is in the message).
     """
+    src = source_folder()
+    if out is None and not force and src == _HERE and packaged_path().exists():
+        return packaged_path()
     cxx = _compiler()
     if cxx is None:
         raise BuildError("no C++ compiler found (set CXX, or install g++ or clang++)")
-    src = source_folder()
     missing = [name for name in SOURCES if not (src / name).is_file()]
     if missing:
         raise BuildError(f"{SOURCES_ENV if src != _HERE else 'the package'}: {src} has no {', '.join(missing)}")
     if (src / "codes.h").exists():
         raise BuildError(f"{src / 'codes.h'}: a codes.h beside the sources would shadow the generated one "
                          "(the codes are generated from crowdsync/_engine/codes.py at build time)")
+    if out is not None:
+        with tempfile.TemporaryDirectory() as tmp:
+            _compile(cxx, src, pathlib.Path(tmp), pathlib.Path(out), None)
+        return pathlib.Path(out)
     folder = cache_folder()
     path = folder / f"crowdsync_fast_{_key(cxx, src)}.so"
     if path.exists() and not force:
@@ -243,19 +273,29 @@ def build(force: bool = False) -> pathlib.Path:
     # and reused while ffi.cc, engine.h and the codes are the same (an engine.cc edit then
     # recompiles engine.cc alone).
     ffi_obj = folder / f"crowdsync_ffi_{_key(cxx, src, ('engine.h', 'ffi.cc'))}.o"
+    _compile(cxx, src, folder, path, ffi_obj)
+    return path
+
+
+def _compile(cxx: str, src: pathlib.Path, folder: pathlib.Path, path: pathlib.Path,
+             ffi_obj: pathlib.Path | None) -> None:
+    """Compiles ``src``'s engine.cc and ffi.cc (in parallel) and links them into ``path``,
+    in a work folder inside ``folder``; ``ffi_obj``: where ffi.cc's object is kept and reused
+    (None: not kept)."""
     with tempfile.TemporaryDirectory(dir=folder) as work:
         pathlib.Path(work, "codes.h").write_text(codes_header())
-        # The two sources compile in parallel.
-        objs = [os.path.join(work, "engine.o"), str(ffi_obj) if ffi_obj.exists() else os.path.join(work, "ffi.o")]
+        keep = ffi_obj is not None and not ffi_obj.exists()
+        objs = [os.path.join(work, "engine.o"),
+                str(ffi_obj) if ffi_obj is not None and ffi_obj.exists() else os.path.join(work, "ffi.o")]
         fl = flags()
         jobs = [subprocess.Popen([cxx, *fl[:-1], "-c", "-I", work, "-I", str(src), "-I", jax.ffi.include_dir(),
                                   str(src / f"{name}.cc"), "-o", obj],
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
                 for name, obj in zip(("engine", "ffi"), objs) if obj.startswith(work)]
         results = [(job.args, *job.communicate(), job.returncode) for job in jobs]
-        if objs[1].startswith(work) and all(r[-1] == 0 for r in results):
-            shutil.copy(objs[1], objs[1] + ".keep")
-            os.replace(objs[1] + ".keep", ffi_obj)
+        if keep and all(r[-1] == 0 for r in results):
+            shutil.copy(objs[1], str(ffi_obj) + ".keep")
+            os.replace(str(ffi_obj) + ".keep", ffi_obj)
         tmp = os.path.join(work, "crowdsync_fast.so")
         link = subprocess.run([cxx, *fl, *objs, "-o", tmp], capture_output=True, text=True)
         results.append((link.args, link.stdout, link.stderr, link.returncode))
@@ -263,8 +303,10 @@ def build(force: bool = False) -> pathlib.Path:
             if code != 0:
                 first = next((line.strip() for line in err.splitlines() if "error" in line), f"exit code {code}")
                 raise BuildError(f"the C++ build failed: {first}\n{' '.join(args)} failed ({code}):\n{err[-4000:]}")
-        os.replace(tmp, path)  # atomic: a concurrent process sees the old file or the new one
-    return path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        part = f"{path}.{os.getpid()}.tmp"
+        shutil.copy(tmp, part)
+        os.replace(part, path)  # atomic: a concurrent process sees the old file or the new one
 
 
 class _Loaded:
