@@ -21,6 +21,7 @@ from . import state as S
 from . import validate as V
 from .algebra import Phase
 from .clips import ClipLibrary
+from . import fast as F
 from .crowd import Crowd, crowd_run
 
 _CHUNK = 240  # frames per compiled scan: every duration reuses the same executable
@@ -289,7 +290,7 @@ def _coerce(cmd, i: int) -> Command:
 def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fps: float = 60.0,
                 window: int = 5, max_actions: int = 4, idle_step: float = 0.25,
                 min_step: float = 0.02, max_start_delay: int | None = 16, tension: float = 0.0,
-                rate: float = 1.0, join_vote: bool = False) -> Timeline:
+                rate: float = 1.0, join_vote: bool = False, backend: str = "auto") -> Timeline:
     """Synchronizes one character's schedule of commands.
 
     Args:
@@ -302,6 +303,11 @@ def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fp
       max_actions: action slots ``A``.
       idle_step, min_step, max_start_delay, tension, join_vote: see :class:`Crowd`.
       rate: playback rate (> 0).
+      backend: ``"auto"`` (default): the compiled CPU frame where it is available (the
+        crowd's, see :class:`Crowd`), stepped frame by frame with nothing to compile, else
+        the XLA engine (its first call compiles for tens of seconds); ``"xla"``: always the
+        XLA engine; ``"cpu"``: the compiled frame, or an error when it is not available.
+        Both give the same timeline.
 
     Returns:
       A :class:`Timeline`.
@@ -323,11 +329,15 @@ def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fp
         raise TypeError(f"schedule: expected a sequence of Start, Stop and Reset commands, "
                         f"got {type(schedule).__name__}") from None
     crowd = Crowd(library, 1, slots=max_actions, window=window, idle_step=idle_step,
-                  min_step=min_step, max_start_delay=max_start_delay, tension=tension, join_vote=join_vote)
+                  min_step=min_step, max_start_delay=max_start_delay, tension=tension, join_vote=join_vote,
+                  backend=backend)
     a = crowd.config.slots
     n_frames = max(1, int(math.ceil(duration * fps - 1e-9)))
     cmds = [_coerce(c, i) for i, c in enumerate(schedule)]
     arrays, host_dropped, effect = _command_arrays(library, cmds, a, fps, duration, n_frames)
+    if _compiled(crowd):
+        frames, current = _run_compiled(crowd, arrays, fps, rate)
+        return _build(library, crowd, cmds, arrays, host_dropped, effect, frames, current, fps, n_frames)
 
     state = crowd.init(record=True)
     prm = crowd.config.params()
@@ -351,6 +361,30 @@ def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fp
         np.asarray, B.step_record(jax.tree_util.tree_map(jnp.asarray, last), lib,
                                   jnp.asarray(last.u), jnp.zeros((), bool)))
     return _build(library, crowd, cmds, arrays, host_dropped, effect, frames, current, fps, n_frames)
+
+
+def _compiled(crowd: Crowd) -> bool:
+    """Whether the timeline is recorded on the compiled CPU frame (``crowd.backend``)."""
+    if crowd.backend == "xla":
+        return False
+    why = F.supports(crowd.init()) if crowd.fast else F.reason()
+    if why is None and not F.records_available():
+        why = "the compiled frame's library cannot record"
+    if crowd.backend == "cpu" and why is not None:
+        raise ValueError(f"backend: 'cpu' cannot record this timeline: {why}")
+    return why is None
+
+
+def _run_compiled(crowd: Crowd, arrays, fps, rate):
+    """The frames and the current step's record of one character on the compiled frame."""
+    cmds = {k: v[:, None] for k, v in arrays.items()}
+    frames, records, current = F.run_recorded(crowd.library.arrays, crowd.config.params(), crowd.clip_tau0,
+                                              crowd.init(), cmds, np.float32(1.0 / fps),
+                                              np.full((1,), rate, np.float32))
+    rec = S.StepRecord(**{k: v[:, 0] for k, v in records.items()})
+    fr = S.Frame(**{k: v[:, 0] for k, v in frames.items() if k not in ("join_offset", "join_failed")},
+                 records=rec, join_offset=frames["join_offset"][:, 0], join_failed=frames["join_failed"][:, 0])
+    return fr, S.StepRecord(**{k: v[0] for k, v in current.items()})
 
 
 def _command_arrays(library, cmds, a, fps, duration, n_frames):

@@ -321,6 +321,13 @@ class _Loaded:
         self.dll.cs_constants.restype = ctypes.c_char_p
         check_constants(self.dll.cs_constants().decode())
         self.layout = _parse(self.dll.cs_layout().decode())
+        self.record_layout = None
+        if hasattr(self.dll, "cs_record_layout"):  # recording (synchronize): a library from these sources has it
+            self.dll.cs_record_layout.restype = ctypes.c_char_p
+            self.record_layout = _parse_record(self.dll.cs_record_layout().decode())
+            self.dll.cs_frame_record_ptrs.restype = self.dll.cs_current_record.restype = ctypes.c_int
+            self.dll.cs_frame_record_ptrs.argtypes = [ctypes.c_void_p] * 5
+            self.dll.cs_current_record.argtypes = [ctypes.c_void_p] * 4
         jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(self.dll.cs_frame), platform="cpu")
 
 
@@ -341,6 +348,24 @@ def _parse(text: str) -> dict[str, tuple[Field, ...]]:
         raise BuildError(f"cs_layout: groups {tuple(groups)}, expected {_GROUPS}")
     if tuple(f.name for f in groups["state"]) != S.BLOCKS + ("alive",):
         raise BuildError(f"cs_layout: state blocks {[f.name for f in groups['state']]}, expected {S.BLOCKS}")
+    return groups
+
+
+def _parse_record(text: str) -> dict[str, tuple[Field, ...]]:
+    """``cs_record_layout()``: the recording fields and the record's, checked against
+    CharState's recording fields and StepRecord (same names, same order)."""
+    groups = {}
+    for part in text.split(";"):
+        group, fields = part.split("=")
+        groups[group] = tuple(Field(n, np.dtype(_CTYPES[t]), s)
+                              for n, t, s in (f.split(":") for f in fields.split(",") if f))
+    want = {"record_state": tuple(f.name for f in dataclasses.fields(S.CharState))[-11:-1],
+            "records": S.StepRecord._fields}
+    for group, names in want.items():
+        got = tuple(f.name for f in groups.get(group, ()))
+        if got != names:
+            raise BuildError(f"cs_record_layout: {group} {got}, expected {names} (engine.h and "
+                             f"crowdsync/_engine/state.py must list the same fields)")
     return groups
 
 
@@ -446,8 +471,9 @@ def _shape(code: str, n: int, a: int, k: int) -> tuple[int, ...]:
     return (n,) + tuple(dims[c] for c in code)
 
 
-def _inputs(lib, prm, clip_tau0, state: S.CrowdState, cmds, dt, rate):
-    """The argument list in the layout's order (commands and parameters cast to their C types)."""
+def _inputs(lib, prm, clip_tau0, state: S.CrowdState, cmds, dt, rate, xp=jnp):
+    """The argument list in the layout's order (commands and parameters cast to their C types;
+    ``xp``: jax.numpy inside jit, NumPy for the ctypes calls)."""
     lay = layout()
     n = rate.shape[0]
     args = []
@@ -458,16 +484,16 @@ def _inputs(lib, prm, clip_tau0, state: S.CrowdState, cmds, dt, rate):
         if x.dtype != f.dtype:
             raise TypeError(f"state.{f.name}: dtype {x.dtype}, the fast path needs {f.dtype}")
         args.append(x)
-    none = jnp.zeros((n,), bool)
+    none = xp.zeros((n,), bool)
     for f in lay["commands"]:
         x = getattr(cmds, f.name)
-        args.append(none if x is None else jnp.asarray(x, f.dtype))
+        args.append(none if x is None else xp.asarray(x, f.dtype))
     for f in lay["library"]:
         x = clip_tau0 if f.name == "clip_tau0" else getattr(lib, f.name)
-        args.append(jnp.asarray(x, f.dtype))
+        args.append(xp.asarray(x, f.dtype))
     for f in lay["params"]:
         x = {"dt": dt, "rate": rate}.get(f.name)
-        args.append(jnp.asarray(getattr(prm, f.name) if x is None else x, f.dtype))
+        args.append(xp.asarray(getattr(prm, f.name) if x is None else x, f.dtype))
     return args
 
 
@@ -511,3 +537,74 @@ def frame_numpy(lib, prm, clip_tau0, state: S.CrowdState, cmds: S.Commands, dt, 
         raise ValueError(f"cs_frame_ptrs: error code {code}")
     return (S.CrowdState(**{f.name: x for f, x in zip(lay["state"], ins[:ns])}),
             {f.name: x for f, x in zip(lay["frame"], frame_out)})
+
+
+# --- recording (synchronize) ------------------------------------------------------------
+
+def records_available() -> bool:
+    """Whether the loaded library can record (every library built from these sources can)."""
+    return available() and _load().record_layout is not None
+
+
+def _ptrs(xs):
+    return (ctypes.c_void_p * len(xs))(*[x.ctypes.data for x in xs])
+
+
+def run_recorded(lib, prm, clip_tau0, state: S.CrowdState, cmds: dict, dt, rate):
+    """``F`` frames of a recording crowd on the compiled frame (through ctypes, no jit).
+
+    What the XLA engine's recording frames give (``Crowd.step(..., record=True)`` from
+    ``init(record=True)``), for the timelines of :func:`crowdsync.synchronize`.
+
+    Args:
+      lib, prm, clip_tau0: as :func:`frame`.
+      state: a :class:`CrowdState` (from ``Crowd.init()``).
+      cmds: the commands by field name, ``[F, N, ...]`` arrays (``spawn`` / ``despawn``
+        may be left out).
+      dt: the frames' ``dt`` (one value); rate: ``float32[N]``.
+
+    Returns:
+      ``(frames, records, current)``: the frames' fields by name ``[F, N, ...]`` (with
+      ``join_offset`` and ``join_failed``), the step records by :class:`StepRecord` field
+      ``[F, N, MAX_CROSSINGS + 1, ...]``, and the record of each character's step still
+      running at the end ``[N, ...]`` (its duration ``u``).
+    """
+    loaded = _load()
+    lay, rlay = loaded.layout, loaded.record_layout
+    if rlay is None:
+        raise BuildError(f"{loaded.path}: no cs_record_layout() (a library from an older source)")
+    first = S.Commands(**{f.name: (cmds[f.name][0] if f.name in cmds else None) for f in lay["commands"]})
+    rate = np.asarray(rate, np.float32)
+    ins = [np.ascontiguousarray(np.array(x)) for x in _inputs(lib, prm, clip_tau0, state, first, dt, rate, xp=np)]
+    n, a, k = _dims(state)
+    f_count = next(iter(cmds.values())).shape[0]
+    ns, nc = len(lay["state"]), len(lay["commands"])
+    rows = S.MAX_CROSSINGS + 1
+    dims_ = {"A": a, "K": k, "2": 2}
+    per = lambda code, lead: lead + tuple(dims_[c] for c in code)  # noqa: E731
+    commands = [np.ascontiguousarray(cmds[f.name], f.dtype) if f.name in cmds
+                else np.zeros((f_count, n), f.dtype) for f in lay["commands"]]
+    frames = [np.zeros(per(f.shape, (f_count, n)), f.dtype) for f in lay["frame"]]
+    records = [np.zeros(per(f.shape, (f_count, n, rows)), f.dtype) for f in rlay["records"]]
+    rstate = [np.zeros(per(f.shape, (n,)), f.dtype) for f in rlay["record_state"]]
+    join_offset = np.zeros((f_count, n, a), np.float32)
+    join_failed = np.zeros((f_count, n, a), np.int32)
+    dims = np.array([n, a, k, *lib.phases.shape], np.int64)
+    rs_p = _ptrs(rstate)
+    ro = {f.name: x for f, x in zip(rlay["record_state"], rstate)}
+    for i in range(f_count):
+        ins[ns:ns + nc] = [c[i] for c in commands]
+        outs = ins[:ns] + [x[i] for x in frames]
+        code = loaded.dll.cs_frame_record_ptrs(_ptrs(ins), _ptrs(outs), rs_p, _ptrs([x[i] for x in records]),
+                                               dims.ctypes.data)
+        if code != 0:
+            raise ValueError(f"cs_frame_record_ptrs: error code {code}")
+        join_offset[i], join_failed[i] = ro["join_offset"], ro["join_failed"]
+    current = [np.zeros(per(f.shape, (n, 1)), f.dtype) for f in rlay["records"]]
+    code = loaded.dll.cs_current_record(_ptrs(ins), rs_p, _ptrs(current), dims.ctypes.data)
+    if code != 0:
+        raise ValueError(f"cs_current_record: error code {code}")
+    out = {f.name: x for f, x in zip(lay["frame"], frames)}
+    out.update(join_offset=join_offset, join_failed=join_failed)
+    return (out, {f.name: x for f, x in zip(rlay["records"], records)},
+            {f.name: x[:, 0] for f, x in zip(rlay["records"], current)})

@@ -46,6 +46,7 @@
 //    the fast path is bit-identical to the XLA engine on the tests' random traffic.
 #include "engine.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <string>
@@ -184,6 +185,8 @@ template <class T> inline T* field_at(const State& s, const Layout& L, int f, in
   }
 }
 
+struct RC;
+
 // Character n's fields in the state's blocks (written in place).
 struct Char {
   int A, K, KB;
@@ -195,6 +198,7 @@ struct Char {
   float* dur; bool* voted; bool* clamped;
   float* t_prev; float* share_prev; bool* has_prev; float* rem; float* tau0; float* seg0;
   float& u; float& u_err; float& neutral_tau; int8_t& support_prev; bool& alive;
+  RC* rec = nullptr;  // recording only: its recording fields and the frame's step records
 
   Char(State& s, const Layout& L, const Dims& d, int64_t n)
       : A(d.A), K(d.K), KB((d.K + 7) / 8),
@@ -247,6 +251,42 @@ struct Out {
         rate_clamped(f.rate_clamped[n]), boundaries(f.boundaries[n]) {}
 };
 
+// Character n's recording fields (RecordState) and its rows of the frame's step records.
+struct RC {
+  int A, K, R;
+  bool* planned_; float* vote_; float* w_start; float* a_start; bool* fresh; float* join_offset;
+  int32_t* join_failed; int8_t* plan_cand_; int8_t* plan_rule; int8_t* plan_x;
+  const Records& out;
+  int64_t row0;  // the character's first record row
+  RC(RecordState& s, const Records& rec, const Dims& d, int64_t n, int rows)
+      : A(d.A), K(d.K), R(rows), planned_(s.planned + n * d.A * d.K), vote_(s.vote + n * d.A * 2),
+        w_start(s.w_start + n * d.A), a_start(s.a_start + n * d.A), fresh(s.fresh + n * d.A),
+        join_offset(s.join_offset + n * d.A), join_failed(s.join_failed + n * d.A),
+        plan_cand_(s.plan_cand + n * d.A * d.K), plan_rule(s.plan_rule + n * d.K), plan_x(s.plan_x + n * d.K),
+        out(rec), row0(n * rows) {}
+  bool& planned(int i, int r) const { return planned_[i * K + r]; }
+  float& vote(int i, int j) const { return vote_[i * 2 + j]; }
+  int8_t& plan_cand(int i, int r) const { return plan_cand_[i * K + r]; }
+  // _state.init_state's recording fields.
+  void zeros() const {
+    for (int i = 0; i < A; ++i) {
+      for (int r = 0; r < K; ++r) planned(i, r) = false, plan_cand(i, r) = 0;
+      vote(i, 0) = vote(i, 1) = 0.0f;
+      w_start[i] = a_start[i] = join_offset[i] = 0.0f;
+      fresh[i] = false;
+      join_failed[i] = 0;
+    }
+    for (int r = 0; r < K; ++r) plan_rule[r] = plan_x[r] = 0;
+  }
+  // The frame's record rows, empty (invalid, zeros).
+  void clear_rows() const {
+#define CS_CLEAR_ROWS(name, T, shape) \
+    std::fill(out.name + row0 * (*shape ? A : 1), out.name + (row0 + R) * (*shape ? A : 1), T{});
+    CS_RECORD_FIELDS(CS_CLEAR_ROWS)
+#undef CS_CLEAR_ROWS
+  }
+};
+
 // _state._Flags
 struct Flags {
   bool joined[MAX_A];
@@ -296,6 +336,7 @@ void init_state(const Ctx& x, Char& c) {
     c.tau0[i] = 0.0f; c.seg0[i] = 0.0f;
   }
   c.dur[0] = x.idle_step; c.dur[1] = x.idle_step;
+  if (c.rec) c.rec->zeros();
   c.voted[0] = c.voted[1] = false;
   c.clamped[0] = c.clamped[1] = false;
   c.u = 0.0f; c.u_err = 0.0f; c.neutral_tau = 0.0f; c.support_prev = DS;
@@ -558,9 +599,27 @@ void priority_order(int A, const float* priority, int* order) {
   }
 }
 
+// _planner.plan_row's rule 2: the slot of the highest-priority foot candidate (the first
+// among equals; slot 0 when there is none, as argmax of all -inf).
+int rule2_best(int A, const Char& c, const int8_t* pc, const bool* part) {
+  int best = 0;
+  float best_score = 0.0f;
+  for (int i = 0; i < A; ++i) {
+    bool foot = part[i] && (pc[i] == RS || pc[i] == LS);
+    float score = foot ? c.priority[i] : -INFINITY;
+    if (i == 0 || argmax_beats(score, best_score)) {
+      best = i;
+      best_score = score;
+    }
+  }
+  return best;
+}
+
 // _planner.plan_row: row j + 1 from row j (prev_e) for the participants; rules 1-3.
+// ``info`` (recording, may be null): the rule used, rule 2's constraint phase and the
+// candidates' phases (DS outside the participants), ``info = {rule, constraint}``.
 void plan_row(const Ctx& x, const Char& c, const Info& ci, const int32_t* prev_e, const bool* part,
-              int32_t* e_out, bool* adv_out, bool* rel_out) {
+              int32_t* e_out, bool* adv_out, bool* rel_out, int8_t* info = nullptr, int8_t* cand_out = nullptr) {
   const int A = x.A;
   int32_t cand[MAX_A];
   int8_t pc[MAX_A], ph[MAX_A];
@@ -572,18 +631,11 @@ void plan_row(const Ctx& x, const Char& c, const Info& ci, const int32_t* prev_e
   bool ok1 = combine_slots(A, pc, part) != ERR;
   bool hold[MAX_A], released[MAX_A];
   for (int i = 0; i < A; ++i) hold[i] = released[i] = false;
+  int8_t rule = 1;
+  if (info) info[1] = pc[rule2_best(A, c, pc, part)];  // recorded for every row, as the XLA engine's
   if (!ok1) {  // (select: rules 2 and 3 only matter when rule 1 fails)
     // Rule 2: the highest-priority foot candidate sets the constraint.
-    int best = 0;
-    float best_score = 0.0f;
-    for (int i = 0; i < A; ++i) {
-      bool foot = part[i] && (pc[i] == RS || pc[i] == LS);
-      float score = foot ? c.priority[i] : -INFINITY;
-      if (i == 0 || argmax_beats(score, best_score)) {
-        best = i;
-        best_score = score;
-      }
-    }
+    int best = rule2_best(A, c, pc, part);
     int8_t opposite = static_cast<int8_t>(RS + LS - pc[best]);  // RS <-> LS
     bool hold2[MAX_A];
     int8_t p2[MAX_A];
@@ -592,6 +644,7 @@ void plan_row(const Ctx& x, const Char& c, const Info& ci, const int32_t* prev_e
       p2[i] = hold2[i] ? ph[i] : pc[i];
     }
     bool ok2 = combine_slots(A, p2, part) != ERR;
+    rule = ok2 ? 2 : 3;
     if (ok2) {
       for (int i = 0; i < A; ++i) hold[i] = hold2[i];
     } else {
@@ -617,7 +670,9 @@ void plan_row(const Ctx& x, const Char& c, const Info& ci, const int32_t* prev_e
     e_out[i] = hold[i] ? prev_e[i] : cand[i];
     adv_out[i] = part[i] && !hold[i];
     rel_out[i] = released[i] && part[i];
+    if (cand_out) cand_out[i] = part[i] ? pc[i] : static_cast<int8_t>(DS);
   }
+  if (info) info[0] = rule;
 }
 
 // _planner.row_combination: each window row's combined support (released count as DS).
@@ -738,6 +793,8 @@ bool _freeze_row(const Ctx& x, Char& c, const Info& ci, int j, const float* eff,
     v_act[i] = _vote_activation(c, i, eff[i], cap[i]);
   }
   layered_weights(A, c.priority, v_act, voters, v, nullptr);
+  if (c.rec)
+    for (int i = 0; i < A; ++i) c.rec->vote(i, j) = v[i];
   bool voted;
   float dur = weighted_duration(A, v, d, x.idle_step, &voted);
   bool clamped = dur < x.min_step;
@@ -784,6 +841,7 @@ void _join(const Ctx& x, Char& c, int i, int32_t e0, float f, float uj) {
   c.share(i, 1) = l1;
   c.rem[i] = 0.0f;
   c.share_prev[i] = 0.0f;
+  if (c.rec) c.rec->vote(i, 0) = c.rec->vote(i, 1) = 0.0f;
 }
 
 // _boundary._try_pending: the eligible pending requests in queue order (age descending,
@@ -813,6 +871,10 @@ void _try_pending(const Ctx& x, Char& c, const bool* eligible, float f, float uj
     int32_t rd = c.tried[i] ? c.retries[i] + 1 : 0;
     bool drop = fail && (x.max_start_delay >= 0) && (rd >= x.max_start_delay);
     if (join) _join(x, c, i, e0, f, uj);
+    if (join && c.rec) {
+      c.rec->fresh[i] = true;
+      c.rec->join_failed[i] = rd;
+    }
     c.tried[i] = true;
     if (fail) c.retries[i] = rd;
     if (drop) c.status[i] = FREE;
@@ -821,13 +883,63 @@ void _try_pending(const Ctx& x, Char& c, const bool* eligible, float f, float uj
   }
 }
 
+// The weights and activations at a step's start (recording): w_start, a_start.
+void _record_start(const Ctx& x, const Char& c, const float* eff) {
+  bool m[MAX_A];
+  for (int i = 0; i < x.A; ++i) m[i] = _joined(c.status[i]) && c.present(i, 0);
+  layered_weights(x.A, c.priority, eff, m, c.rec->w_start, nullptr);
+  for (int i = 0; i < x.A; ++i) c.rec->a_start[i] = eff[i];
+}
+
+// _boundary.step_record: the record of the current step (row 0) as it stands, into the
+// character's record row ``row`` (recording only).
+void step_record(const Ctx& x, const Char& c, int row, float duration, bool cut, bool reset, float offset) {
+  const RC& r = *c.rec;
+  if (row >= r.R) return;  // (beyond the rows: dropped, as a scatter out of bounds)
+  const Records& o = r.out;
+  const int A = x.A;
+  const int64_t k = r.row0 + row;
+  int8_t ph[MAX_A];
+  bool m[MAX_A];
+  for (int i = 0; i < A; ++i) {
+    ph[i] = x.lib.phase_at(c.clip[i], c.elem(i, 0));
+    m[i] = c.present(i, 0) && !c.released(i, 0);
+  }
+  o.valid[k] = true; o.offset[k] = offset; o.duration[k] = duration; o.cut[k] = cut; o.reset[k] = reset;
+  o.clamped[k] = c.clamped[0]; o.voted[k] = c.voted[0]; o.support[k] = combine_slots(A, ph, m);
+  o.rule[k] = r.plan_rule[0]; o.constraint[k] = r.plan_x[0];
+  for (int i = 0; i < A; ++i) {
+    const int64_t ki = k * A + i;
+    o.present[ki] = c.present(i, 0); o.adv[ki] = c.adv(i, 0); o.released[ki] = c.released(i, 0);
+    o.planned[ki] = r.planned(i, 0); o.clip[ki] = c.clip[i]; o.elem[ki] = c.elem(i, 0); o.phase[ki] = ph[i];
+    o.tau0[ki] = c.tau0[i]; o.seg0[ki] = c.seg0[i]; o.share[ki] = c.share(i, 0); o.vote[ki] = r.vote(i, 0);
+    o.weight[ki] = r.w_start[i]; o.activation[ki] = r.a_start[i]; o.fresh[ki] = r.fresh[i];
+    o.priority[ki] = c.priority[i]; o.candidate[ki] = r.plan_cand(i, 0);
+  }
+}
+
 // _boundary.boundary: ends step c (at u = D_c, or at u when cut) and enters step c + 1.
-void boundary(const Ctx& x, Char& c, bool cut, Flags& fl) {
+// Recording: the step that ends goes to record row ``row``, ``offset`` real seconds into the frame.
+void boundary(const Ctx& x, Char& c, bool cut, Flags& fl, int row = 0, float offset = 0.0f) {
   const int A = x.A, K = x.K;
   Info ci;
   clip_info(x, c, ci);
   float dc = c.dur[0];
   float d_actual = cut ? fmin_(c.u, dc) : dc;
+  if (c.rec) {  // the record, then its fields shift with the window
+    step_record(x, c, row, d_actual, cut, false, offset);
+    RC& r = *c.rec;
+    for (int i = 0; i < A; ++i) {
+      for (int q = 0; q + 1 < K; ++q) r.planned(i, q) = r.planned(i, q + 1), r.plan_cand(i, q) = r.plan_cand(i, q + 1);
+      r.planned(i, K - 1) = false;
+      r.plan_cand(i, K - 1) = 0;
+      r.vote(i, 0) = r.vote(i, 1);
+      r.vote(i, 1) = 0.0f;
+      r.fresh[i] = false;
+    }
+    for (int q = 0; q + 1 < K; ++q) r.plan_rule[q] = r.plan_rule[q + 1], r.plan_x[q] = r.plan_x[q + 1];
+    r.plan_rule[K - 1] = r.plan_x[K - 1] = 0;
+  }
   // Motion time reached at the boundary (a cut ends the linear segment early).
   for (int i = 0; i < A; ++i) {
     float seg0 = c.seg0[i];
@@ -901,7 +1013,13 @@ void boundary(const Ctx& x, Char& c, bool cut, Flags& fl) {
       part[i] = c.present(i, j - 1) && !leaving[i];
       prev_e[i] = c.elem(i, j - 1);
     }
-    plan_row(x, c, ci, prev_e, part, e, advj, rel);
+    int8_t info[2], cand[MAX_A];
+    plan_row(x, c, ci, prev_e, part, e, advj, rel, c.rec ? info : nullptr, c.rec ? cand : nullptr);
+    if (c.rec) {
+      for (int i = 0; i < A; ++i) c.rec->planned(i, j) = part[i], c.rec->plan_cand(i, j) = cand[i];
+      c.rec->plan_rule[j] = info[0];
+      c.rec->plan_x[j] = info[1];
+    }
     for (int i = 0; i < A; ++i) {
       c.elem(i, j) = static_cast<int16_t>(part[i] ? e[i] : 0);
       c.present(i, j) = part[i];
@@ -932,6 +1050,7 @@ void boundary(const Ctx& x, Char& c, bool cut, Flags& fl) {
   if (redo) _refreeze(x, c, ci, 0, 0, eff, cap);
   bool clamped = _freeze_row(x, c, ci, 1, eff, cap, true);
   bool clamped_now = clamped || (c.clamped[0] && redo);
+  if (c.rec) _record_start(x, c, eff);
   for (int i = 0; i < A; ++i) {
     fl.joined[i] = joined[i];
     fl.dropped[i] = dropped[i];
@@ -953,7 +1072,9 @@ inline float sanitize_rate(float rate, bool* bad) {
 
 // _advance._advance_neutral: the neutral clip's sequence time h_char = rate * dt later
 // (wrapped). XLA fuses the product into the add here (its copy of rate * dt has no
-// other use in that fusion): neutral_tau + rate * dt = fma(rate, dt, neutral_tau).
+// other use in that fusion): neutral_tau + rate * dt = fma(rate, dt, neutral_tau). In the
+// recording frame (``c.rec``) XLA keeps the product, which the advance loop reads too, and
+// adds it: two roundings there.
 void _advance_neutral(const Ctx& x, Char& c, float rate, float dt) {
   int32_t neutral = *x.lib.l.neutral;
   if (neutral < 0) {  // (select: without a neutral clip its time is 0)
@@ -962,7 +1083,7 @@ void _advance_neutral(const Ctx& x, Char& c, float rate, float dt) {
   }
   bool cyclic = x.lib.cyclic(neutral);
   float total = x.lib.total(neutral);
-  float t = fma_(rate, dt, c.neutral_tau);
+  float t = c.rec ? c.neutral_tau + rate * dt : fma_(rate, dt, c.neutral_tau);
   float safe = total > 0.0f ? total : 1.0f;
   c.neutral_tau = cyclic ? mod_(t, safe) : fmin_(t, total);
 }
@@ -986,16 +1107,23 @@ inline void age_one(const Ctx& x, Char& c) {
 
 // _advance.advance: one frame of time, crossing up to MAX_CROSSINGS boundaries (the idle
 // cut first, at zero time). Returns the crossings; overflow: time left for another.
-int32_t advance(const Ctx& x, Char& c, float rate, bool cut, Flags& flags, bool* overflow) {
+// Recording: the records start at row ``first``; a join's join_offset is the real time
+// into the frame of its boundary.
+int32_t advance(const Ctx& x, Char& c, float rate, bool cut, Flags& flags, bool* overflow, int first = 0) {
   float left = rate * x.dt;
   _advance_neutral(x, c, rate, x.dt);
   int32_t count = 0;
+  float elapsed = 0.0f;
   flags.zeros(x.A);
   while (cut || (count < MAX_CROSSINGS && c.dur[0] - c.u <= left)) {
     float h = cut ? 0.0f : fmax_(c.dur[0] - c.u, 0.0f);
     _advance_time(x, c, h + c.u_err, h / rate);
     Flags fl;
-    boundary(x, c, cut, fl);
+    elapsed = elapsed + h / rate;
+    boundary(x, c, cut, fl, first + count + ((!cut && flags.cut) ? 1 : 0), elapsed);
+    if (c.rec)
+      for (int i = 0; i < x.A; ++i)
+        if (fl.joined[i]) c.rec->join_offset[i] = elapsed;
     left = left - h;
     count += cut ? 0 : 1;
     flags.merge(fl, x.A);
@@ -1017,6 +1145,7 @@ bool apply_commands(const Ctx& x, Char& c, const Cmd& cmd, Flags& flags) {
   bool dropped[MAX_A];
   // Resets (_commands._reset: a fresh state, alive kept; the pending starts dropped).
   for (int i = 0; i < A; ++i) dropped[i] = cmd.reset && c.status[i] == PENDING;
+  if (cmd.reset && c.rec) step_record(x, c, 0, fmin_(c.u, c.dur[0]), false, true, 0.0f);  // the step it ends
   if (cmd.reset) init_state(x, c);
 
   // Stops (the activation from the state before any stop: slot i's depends on slot i only).
@@ -1103,6 +1232,19 @@ bool apply_commands(const Ctx& x, Char& c, const Cmd& cmd, Flags& flags) {
     _refreeze(x, c, ci, 0, 1, eff2, cap2);
     for (int i = 0; i < A; ++i)
       if (joined[i]) c.rem[i] = 0.0f;
+  }
+  if (c.rec && any_new) {  // an idle step starting now starts with these weights; a joiner's are 0
+    float eff2[MAX_A], w[MAX_A];
+    bool m[MAX_A];
+    for (int i = 0; i < A; ++i) {
+      eff2[i] = _effective(c, ci, i, c.tau0[i], nullptr);
+      m[i] = _joined(c.status[i]) && c.present(i, 0);
+    }
+    layered_weights(A, c.priority, eff2, m, w, nullptr);
+    for (int i = 0; i < A; ++i) {
+      if (at_start) c.rec->w_start[i] = w[i], c.rec->a_start[i] = eff2[i];
+      else if (joined[i]) c.rec->w_start[i] = c.rec->a_start[i] = 0.0f;
+    }
   }
   for (int i = 0; i < A; ++i) {
     flags.joined[i] = joined[i];
@@ -1200,8 +1342,10 @@ void frame_step(const Ctx& x, Char& c, const Cmd& cmd, float rate_in, Out& o) {
   float rate = sanitize_rate(rate_in, &rate_bad);
   Flags flags, aflags;
   bool cut = apply_commands(x, c, cmd, flags);
+  if (c.rec)
+    for (int i = 0; i < x.A; ++i) c.rec->join_offset[i] = 0.0f;
   bool overflow;
-  int32_t count = advance(x, c, rate, cut, aflags, &overflow);
+  int32_t count = advance(x, c, rate, cut, aflags, &overflow, cmd.reset ? 1 : 0);
   flags.merge(aflags, x.A);
   _finish(x, c, o, rate, rate_bad, flags, count, overflow, false);
 }
@@ -1262,36 +1406,72 @@ Layout make_layout(int A, int K) {
   return L;
 }
 
+namespace {
+
+// _population.frame for character n (``rec``: recording, the full step for every live one).
+void frame_one(const Ctx& x, const Layout& L, const Dims& d, State& s, const Commands& cmd, Frame& out,
+               const Params& prm, int64_t n, RC* rec) {
+  Char c(s, L, d, n);
+  c.rec = rec;
+  if (rec) rec->clear_rows();
+  Out o(out, d, n);
+  bool spawn = cmd.spawn ? cmd.spawn[n] : false;
+  bool gone = (cmd.despawn ? cmd.despawn[n] : false) && !spawn;
+  bool live = (c.alive || spawn) && !gone;
+  if (gone) {  // cleared, a dead frame that reports the dropped starts
+    bool dropped[MAX_A];
+    for (int i = 0; i < d.A; ++i) dropped[i] = c.status[i] == PENDING;
+    init_state(x, c);
+    _dead_frame(x, o, dropped);
+    c.alive = false;
+    return;
+  }
+  if (!live) {  // dead: the state does not change, the frame reports nothing
+    _dead_frame(x, o, nullptr);
+    return;
+  }
+  Cmd k(cmd, d, n, spawn);
+  float rate = prm.rate[n];
+  if (rec || needs_full_step(x, c, k, rate))
+    frame_step(x, c, k, rate, o);
+  else
+    quiet_step(x, c, rate, o);
+  c.alive = true;
+}
+
+Ctx make_ctx(const Dims& d, const Library& lib, const Params& prm) {
+  return Ctx{Lib{lib, d.C, d.L}, d.A, d.K, *prm.idle_step, *prm.min_step, *prm.tension, *prm.dt,
+             *prm.max_start_delay, *prm.join_vote};
+}
+
+}  // namespace
+
 void frame_range(const Dims& d, const Library& lib, const Params& prm, State& s, const Commands& cmd,
                  Frame& out, int64_t n0, int64_t n1) {
-  const Ctx x{Lib{lib, d.C, d.L}, d.A, d.K, *prm.idle_step, *prm.min_step, *prm.tension, *prm.dt,
-              *prm.max_start_delay, *prm.join_vote};
+  const Ctx x = make_ctx(d, lib, prm);
+  const Layout L = make_layout(d.A, d.K);
+  for (int64_t n = n0; n < n1; ++n) frame_one(x, L, d, s, cmd, out, prm, n, nullptr);
+}
+
+void frame_range_record(const Dims& d, const Library& lib, const Params& prm, State& s, const Commands& cmd,
+                        Frame& out, RecordState& rs, Records& rec, int64_t n0, int64_t n1) {
+  const Ctx x = make_ctx(d, lib, prm);
   const Layout L = make_layout(d.A, d.K);
   for (int64_t n = n0; n < n1; ++n) {
+    RC r(rs, rec, d, n, MAX_CROSSINGS + 1);
+    frame_one(x, L, d, s, cmd, out, prm, n, &r);
+  }
+}
+
+void current_record(const Dims& d, const Library& lib, State& s, RecordState& rs, Records& rec) {
+  const Ctx x{Lib{lib, d.C, d.L}, d.A, d.K, 0.0f, 0.0f, 0.0f, 0.0f, 0, false};
+  const Layout L = make_layout(d.A, d.K);
+  for (int64_t n = 0; n < d.N; ++n) {
+    RC r(rs, rec, d, n, 1);
     Char c(s, L, d, n);
-    Out o(out, d, n);
-    bool spawn = cmd.spawn ? cmd.spawn[n] : false;
-    bool gone = (cmd.despawn ? cmd.despawn[n] : false) && !spawn;
-    bool live = (c.alive || spawn) && !gone;
-    if (gone) {  // cleared, a dead frame that reports the dropped starts
-      bool dropped[MAX_A];
-      for (int i = 0; i < d.A; ++i) dropped[i] = c.status[i] == PENDING;
-      init_state(x, c);
-      _dead_frame(x, o, dropped);
-      c.alive = false;
-      continue;
-    }
-    if (!live) {  // dead: the state does not change, the frame reports nothing
-      _dead_frame(x, o, nullptr);
-      continue;
-    }
-    Cmd k(cmd, d, n, spawn);
-    float rate = prm.rate[n];
-    if (needs_full_step(x, c, k, rate))
-      frame_step(x, c, k, rate, o);
-    else
-      quiet_step(x, c, rate, o);
-    c.alive = true;
+    c.rec = &r;
+    r.clear_rows();
+    step_record(x, c, 0, c.u, false, false, 0.0f);
   }
 }
 

@@ -100,10 +100,43 @@ struct Dims {
   int L;      // padded sequence length
 };
 
+// Recording (crowdsync.synchronize's timelines): the fields only a recording state carries
+// (crowdsync/_engine/state.py's CharState, "recording only"; per character, characters
+// first: [N], [N, A], [N, A, K], [N, A, 2], [N, K]) and each frame's step records
+// (StepRecord, [N, R] and [N, R, A] with R = MAX_CROSSINGS + 1 rows), in those classes'
+// field order (the loader checks it against them).
+#define CS_RECORD_STATE_FIELDS(X)                                                           \
+  X(planned, bool, "AK") X(vote, float, "A2") X(w_start, float, "A") X(a_start, float, "A") \
+  X(fresh, bool, "A") X(join_offset, float, "A") X(join_failed, int32_t, "A")               \
+  X(plan_cand, int8_t, "AK") X(plan_rule, int8_t, "K") X(plan_x, int8_t, "K")
+
+#define CS_RECORD_FIELDS(X)                                                                 \
+  X(valid, bool, "") X(offset, float, "") X(duration, float, "") X(cut, bool, "")           \
+  X(reset, bool, "") X(clamped, bool, "") X(voted, bool, "") X(support, int8_t, "")         \
+  X(present, bool, "A") X(adv, bool, "A") X(released, bool, "A") X(planned, bool, "A")      \
+  X(clip, int32_t, "A") X(elem, int32_t, "A") X(phase, int8_t, "A") X(tau0, float, "A")     \
+  X(seg0, float, "A") X(share, float, "A") X(vote, float, "A") X(weight, float, "A")        \
+  X(activation, float, "A") X(fresh, bool, "A") X(priority, float, "A") X(rule, int8_t, "") \
+  X(constraint, int8_t, "") X(candidate, int8_t, "A")
+
+struct RecordState { CS_RECORD_STATE_FIELDS(CS_POINTER) };
+struct Records { CS_RECORD_FIELDS(CS_POINTER) };
+
 // One frame for characters [n0, n1): the population (spawn, despawn, dead columns), then
 // per live character the full frame step (commands or a step boundary this frame) or the
 // quiet step, exactly as crowdsync/_engine/population.py's frame() with the default buffer.
 void frame_range(const Dims& d, const Library& lib, const Params& prm, State& s,
                  const Commands& cmd, Frame& out, int64_t n0, int64_t n1);
+
+// frame_range with recording: every live character takes the full frame step (as the XLA
+// engine's recording frame), its recording fields are kept in ``rs`` and the steps that
+// ended this frame are written to ``rec`` (rows past the frame's last are zero, invalid).
+void frame_range_record(const Dims& d, const Library& lib, const Params& prm, State& s,
+                        const Commands& cmd, Frame& out, RecordState& rs, Records& rec, int64_t n0,
+                        int64_t n1);
+
+// The record of each character's current step as it stands (boundary.step_record with
+// duration u), into row 0 of ``rec`` (``rec`` then has R = 1 row).
+void current_record(const Dims& d, const Library& lib, State& s, RecordState& rs, Records& rec);
 
 }  // namespace cs

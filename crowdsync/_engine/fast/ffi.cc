@@ -52,6 +52,15 @@ template <class V> void Commands_(V& v, void* const* p) { int i = 0; CS_COMMAND_
 template <class V> void Library_(V& v, void* const* p) { int i = 0; CS_LIBRARY_FIELDS(CS_ASSIGN) }
 template <class V> void Params_(V& v, void* const* p) { int i = 0; CS_PARAM_FIELDS(CS_ASSIGN) }
 template <class V> void Frame_(V& v, void* const* p) { int i = 0; CS_FRAME_FIELDS(CS_ASSIGN) }
+template <class V> void RecordState_(V& v, void* const* p) { int i = 0; CS_RECORD_STATE_FIELDS(CS_ASSIGN) }
+template <class V> void Records_(V& v, void* const* p) { int i = 0; CS_RECORD_FIELDS(CS_ASSIGN) }
+
+const char kRecordLayout[] = "record_state=" CS_RECORD_STATE_FIELDS(CS_NAME) ";records=" CS_RECORD_FIELDS(CS_NAME);
+
+cs::Dims DimsOf(const int64_t* dims) {
+  return cs::Dims{dims[0], static_cast<int>(dims[1]), static_cast<int>(dims[2]), static_cast<int>(dims[3]),
+                  static_cast<int>(dims[4])};
+}
 
 // Characters per task when the frame is split over XLA's intra-op threads: below this a
 // thread's start costs more than it saves. Characters are independent, so the split does
@@ -154,8 +163,7 @@ const char* cs_constants() {
 // The same frame on plain pointers (ctypes): ``dims`` = N, A, K, C, L; the state is
 // stepped in place in ``out`` (``out[i] == in[i]`` for the state fields).
 int cs_frame_ptrs(void* const* in, void* const* out, const int64_t* dims) {
-  cs::Dims d{dims[0], static_cast<int>(dims[1]), static_cast<int>(dims[2]), static_cast<int>(dims[3]),
-             static_cast<int>(dims[4])};
+  cs::Dims d = DimsOf(dims);
   if (d.A > cs::MAX_A || d.K > cs::MAX_K) return 1;
   size_t bytes[kState] = {};
   for (int i = 0; i < kState; ++i)
@@ -164,4 +172,42 @@ int cs_frame_ptrs(void* const* in, void* const* out, const int64_t* dims) {
   return 0;
 }
 
+
+// Recording (synchronize's timelines): the order of the recording fields and the records.
+const char* cs_record_layout() { return kRecordLayout; }
+
+// cs_frame_ptrs with recording: ``rs`` the recording fields (cs_record_layout's
+// record_state, stepped in place), ``rec`` the frame's step records ([N, R] and [N, R, A],
+// R = MAX_CROSSINGS + 1). One thread.
+int cs_frame_record_ptrs(void* const* in, void* const* out, void* const* rs, void* const* rec,
+                         const int64_t* dims) {
+  cs::Dims d = DimsOf(dims);
+  if (d.A > cs::MAX_A || d.K > cs::MAX_K) return 1;
+  for (int i = 0; i < kState; ++i)
+    if (in[i] != out[i]) return 2;
+  cs::State s; cs::Commands c; cs::Library l; cs::Params p; cs::Frame f; cs::RecordState r; cs::Records o;
+  State_(s, out);
+  Commands_(c, in + kState);
+  Library_(l, in + kState + kCommands);
+  Params_(p, in + kState + kCommands + kLibrary);
+  Frame_(f, out + kState);
+  RecordState_(r, rs);
+  Records_(o, rec);
+  cs::frame_range_record(d, l, p, s, c, f, r, o, 0, d.N);
+  return 0;
+}
+
+// The record of each character's current step as it stands (duration u) into ``rec``
+// (one row: [N, 1], [N, 1, A]); ``in`` as cs_frame_ptrs's (the commands and parameters unread).
+int cs_current_record(void* const* in, void* const* rs, void* const* rec, const int64_t* dims) {
+  cs::Dims d = DimsOf(dims);
+  if (d.A > cs::MAX_A || d.K > cs::MAX_K) return 1;
+  cs::State s; cs::Library l; cs::RecordState r; cs::Records o;
+  State_(s, const_cast<void* const*>(in));
+  Library_(l, in + kState + kCommands);
+  RecordState_(r, rs);
+  Records_(o, rec);
+  cs::current_record(d, l, s, r, o);
+  return 0;
+}
 }
