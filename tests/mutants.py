@@ -38,12 +38,15 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 SOURCES = ROOT / "crowdsync" / "_engine" / "fast"
 FILES = ("engine.h", "engine.cc", "ffi.cc")
 # The guard, cheapest killers first (pytest -x stops at the first failure): the targeted
-# tests, then the C++-only sweep against the reference, then the bit-for-bit comparisons
-# with the XLA engine (which compile it once per shape, from JAX's cache when warm).
+# tests, then the C++-only sweep against the reference, then synchronize's timelines on the
+# compiled frame (every field against the XLA engine's, and test_oracle's against the
+# reference), then the bit-for-bit comparisons of the crowd frame with the XLA engine (which
+# compile it once per shape, from JAX's cache when warm).
 GUARD = ("tests/test_oracle.py::test_rule_2_ties_go_to_the_lower_slot",
          "tests/test_oracle.py::test_a_leaver_stays_while_its_flight_keeps_row_1_compatible",
          "tests/test_fast_params.py::test_bad_rates_inside_jit_are_clamped_alike",
          "tests/test_oracle.py::test_fast_path_matches_reference_over_parameters",
+         "tests/test_synchronize_fast.py", "tests/test_oracle.py",
          "tests/test_fast_engine.py", "tests/test_fast_params.py::test_fast_frame_is_the_xla_engine_over_parameters",
          "tests/test_fast.py")
 
@@ -109,6 +112,16 @@ MUTANTS = (
            "float t = neg ? tau + safe : (tau > safe ? tau - safe : tau);"),
     Mutant("a step at exactly min_step reported clamped",
            "bool clamped = dur < x.min_step;", "bool clamped = dur <= x.min_step;"),
+    # The recording (synchronize's timelines on the compiled frame).
+    Mutant("recording: a boundary's offset into the frame lost",
+           "o.valid[k] = true; o.offset[k] = offset;", "o.valid[k] = true; o.offset[k] = 0.0f;"),
+    Mutant("recording: a join's failed tries not recorded",
+           "      c.rec->join_failed[i] = rd;", "      c.rec->join_failed[i] = 0;"),
+    Mutant("recording: the planned rows not shifted with the window",
+           "r.planned(i, q) = r.planned(i, q + 1), r.plan_cand(i, q) = r.plan_cand(i, q + 1);",
+           "r.plan_cand(i, q) = r.plan_cand(i, q + 1);"),
+    Mutant("recording: rule 2 recorded as rule 3",
+           "    rule = ok2 ? 2 : 3;", "    rule = 3;"),
 )
 
 
@@ -119,13 +132,15 @@ def line_of(text: str, old: str) -> int:
     return text[:text.index(old)].count("\n") + 1
 
 
-def run(mutant: Mutant, tests: list[str], work: pathlib.Path, timeout: float) -> tuple[str, str, float]:
-    """``(verdict, detail, seconds)``: killed / survived / build failed / timeout."""
+def run(mutant: Mutant, tests: list[str], work: pathlib.Path, timeout: float,
+        original: dict[str, str]) -> tuple[str, str, float]:
+    """``(verdict, detail, seconds)``: killed / survived / build failed / timeout.
+    ``original``: the sources as they were when the run began (edits made meanwhile do not leak in)."""
     src = work / "src"
     shutil.rmtree(src, ignore_errors=True)
     src.mkdir(parents=True)
     for name in FILES:
-        shutil.copy(SOURCES / name, src / name)
+        (src / name).write_text(original[name])
     text = (src / "engine.cc").read_text()
     (src / "engine.cc").write_text(text.replace(mutant.old, mutant.new))
     env = dict(os.environ, CROWDSYNC_FAST_SOURCES=str(src), CROWDSYNC_REQUIRE_FAST="1",
@@ -156,7 +171,8 @@ def main() -> int:
     ap.add_argument("--tests", default=" ".join(GUARD), help="the guard: pytest node ids, space-separated")
     ap.add_argument("--timeout", type=float, default=3600.0, help="seconds per mutant")
     args = ap.parse_args()
-    text = (SOURCES / "engine.cc").read_text()
+    original = {name: (SOURCES / name).read_text() for name in FILES}
+    text = original["engine.cc"]
     picked = [int(k) for k in args.only.split(",") if k] or list(range(1, len(MUTANTS) + 1))
     for k in picked:
         m = MUTANTS[k - 1]
@@ -169,7 +185,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="crowdsync_mutants_") as tmp:
         for k in picked:
             m = MUTANTS[k - 1]
-            verdict, detail, seconds = run(m, args.tests.split(), pathlib.Path(tmp), args.timeout)
+            verdict, detail, seconds = run(m, args.tests.split(), pathlib.Path(tmp), args.timeout, original)
             killed += verdict == "killed"
             print(f"{k:2d}  engine.cc:{line_of(text, m.old):<5d} {verdict:12s} {seconds:6.0f} s  {m.what}"
                   f"{'  <- ' + detail.strip() if detail else ''}", flush=True)
