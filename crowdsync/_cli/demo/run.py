@@ -89,8 +89,9 @@ def run_demo(*, characters: int = 1000, seconds: float = 10.0, fps: float = 60.0
     crowd, sample_idx, scale, traffic = demo_crowd(clips, n, fps, seed, sample)
 
     if crowd.fast:
-        say(f"preparing the crowd step for {n:,} characters: the compiled CPU frame "
-            f"(built once per machine, about {FIRST_COMPILE_S['fast']} s, in {_fast.cache_folder()})", progress)
+        where = ("installed with the package" if _fast.packaged_path().exists() else
+                 f"built once per machine, about {FIRST_COMPILE_S['fast']} s, in {_fast.cache_folder()}")
+        say(f"preparing the crowd step for {n:,} characters: the compiled CPU frame ({where})", progress)
     else:
         say(f"compiling the crowd step for {n:,} characters (first run: about "
             f"{FIRST_COMPILE_S['crowd']} s on an idle 2-core machine, more when it is busy; "

@@ -37,7 +37,9 @@ refusing a library that differs and naming the constant; it checks the buffer la
 compile of a kernel this size takes minutes on this machine against seconds for g++.
 
 The fast path covers what a game loop runs: float32 state, one device, no recording
-(``record=True`` and sharded crowds run the XLA engine).
+(``init(record=True)`` states and sharded crowds run the XLA engine). ``synchronize``'s
+one-character timelines record on it through ctypes (:func:`run_recorded`: the C++ keeps
+the recording fields and writes each frame's step records, nothing is compiled).
 """
 
 from __future__ import annotations
