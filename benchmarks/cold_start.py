@@ -16,7 +16,7 @@ with nothing compiled yet, except what the package shipped); "warm" runs again w
 caches kept. The machine's load (``uptime``) is printed beside every figure.
 
     python benchmarks/cold_start.py              # every scenario, 3 rounds (medians)
-    python benchmarks/cold_start.py --quick      # one round, N = 100
+    python benchmarks/cold_start.py --quick      # one round, N = 100, the compiled path's scenarios
     pip wheel . --no-deps -w dist && unzip -q -d /tmp/cs dist/crowdsync-*.whl
     python benchmarks/cold_start.py --package /tmp/cs   # the installed wheel (its packaged library)
 """
@@ -71,16 +71,21 @@ def run(code: str, env: dict, cwd: pathlib.Path) -> tuple[float, float, str]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="one round, N = 100")
+    ap.add_argument("--quick", action="store_true",
+                    help="one round, N = 100, only import, crowd and synchronize (no XLA compile)")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--n", type=int, default=1000, help="characters of the first Crowd")
-    ap.add_argument("--only", default=",".join(SCENARIOS), help="comma-separated scenarios")
+    ap.add_argument("--only", default="", help="comma-separated scenarios (default: all)")
     ap.add_argument("--package", default=str(ROOT),
                     help="the folder crowdsync is imported from (default: this checkout; an unpacked wheel "
                          "to measure an install)")
     args = ap.parse_args()
     rounds, n = (1, 100) if args.quick else (args.rounds, args.n)
-    names = [s for s in args.only.split(",") if s]
+    names = [s for s in args.only.split(",") if s] or (["import", "crowd", "synchronize"] if args.quick
+                                                         else list(SCENARIOS))
+    unknown = sorted(set(names) - set(SCENARIOS))
+    if unknown:
+        raise SystemExit(f"--only: {unknown[0]!r} is not one of {sorted(SCENARIOS)}")
     package = pathlib.Path(args.package).resolve()
     print(f"cold start: fresh processes, N = {n} for the crowd, {rounds} round(s), medians; "
           f"CPU = user + system of the whole process; crowdsync from {package}")

@@ -25,6 +25,7 @@ BENCH = ROOT / "benchmarks"
 RUNS = {
     "bone_lengths": (["--out", "{tmp}"], set()),
     "claims": ([], set()),
+    "cold_start": ([], set()),
     "constraints": (["--out", "{tmp}"], set()),
     "contacts": (["--out", "{tmp}/contacts.json"], {"mocap"}),
     "controller_tracks": (["--json", "{tmp}/tracks.json"], {"jupedsim"}),
