@@ -25,8 +25,10 @@ class BuildPyWithFastPath(build_py):
             sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
             from crowdsync._engine import fast
 
-            name = fast.packaged_path().name
-            out = pathlib.Path(self.build_lib, "crowdsync", "_engine", "fast", name)
+            # An editable install (pip install -e .) imports the package from the checkout:
+            # the library goes beside the sources there (git ignores it).
+            out = fast.packaged_path() if getattr(self, "editable_mode", False) else pathlib.Path(
+                self.build_lib, "crowdsync", "_engine", "fast", fast.packaged_path().name)
             fast.build(out=out)
             print(f"crowdsync: built the compiled CPU frame into {out}")
         except Exception as e:  # noqa: BLE001 - the first-use build is the fallback

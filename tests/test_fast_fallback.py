@@ -37,6 +37,14 @@ def _run(tmp_path, script=SCRIPT, args=("-c",), ok=True, **env):
     # XDG_CACHE_HOME: no compiled CPU frame built before; the XLA engine's kernels come from
     # the session's JAX compilation cache (JAX_COMPILATION_CACHE_DIR, tests/conftest.py).
     full.update(XDG_CACHE_HOME=str(tmp_path), **env)
+    # The sources from a copy: a library installed in the package (an editable install's)
+    # would otherwise run without a compiler, and these cases are about building one.
+    src = tmp_path / "sources"
+    src.mkdir(exist_ok=True)
+    here = TESTS.parent / "crowdsync" / "_engine" / "fast"
+    for name in (p.name for p in here.iterdir() if p.suffix in (".h", ".cc")):
+        (src / name).write_text((here / name).read_text())
+    full.setdefault("CROWDSYNC_FAST_SOURCES", str(src))
     done = subprocess.run([sys.executable, *args, *([script] if script else [])], env=full, capture_output=True,
                           text=True, timeout=900, cwd=TESTS.parent)
     if ok:
