@@ -26,6 +26,7 @@ RUNS = {
     "anchors": ([], {"numba"}),
     "bone_lengths": (["--out", "{tmp}"], set()),
     "claims": ([], set()),
+    "cold_start": ([], set()),
     "constraints": (["--out", "{tmp}"], set()),
     "contacts": (["--out", "{tmp}/contacts.json"], {"mocap"}),
     "controller_tracks": (["--json", "{tmp}/tracks.json"], {"jupedsim"}),

@@ -18,11 +18,16 @@ rounding, not bit for bit (``tests/test_pose_kernel.py`` states the tolerances).
 
 **Toolchain.** C++17 against the XLA FFI headers that jaxlib ships
 (:func:`jax.ffi.include_dir`), compiled with the system's C++ compiler (``$CXX``, else
-``c++`` / ``g++`` / ``clang++``) the first time a process needs it, into
-``$XDG_CACHE_HOME/crowdsync/fast`` (by default ``~/.cache/crowdsync/fast``; a few seconds,
-once per source version and jaxlib), then loaded with :mod:`ctypes`. Nothing is built at
-install, so ``pip install`` needs no compiler; where there is none (or the build or the
-load fails) :func:`available` is False, one :class:`FastPathWarning` per process says why
+``c++`` / ``g++`` / ``clang++``). Where a compiler is present at install time, ``setup.py``
+builds the library into this package (:func:`packaged_path`, named by the sources, the
+codes, the CPU's flags and the jax / jaxlib versions), so a first ``Crowd`` builds nothing
+and the machine needs no compiler afterwards. Otherwise (no compiler at install, another
+jaxlib or CPU since, or the sources of ``$CROWDSYNC_FAST_SOURCES``) the first process that
+needs it builds it into ``$XDG_CACHE_HOME/crowdsync/fast`` (by default
+``~/.cache/crowdsync/fast``; a few seconds, once per source version and jaxlib), then
+loads it with :mod:`ctypes`. ``pip install`` never needs a compiler; where there is none
+at run time either (or the build or the load fails) :func:`available` is False, one
+:class:`FastPathWarning` per process says why
 (:func:`reason` has the whole message), and the crowd runs the XLA engine; under
 ``CROWDSYNC_REQUIRE_FAST=1`` (a CI that must test the compiled path) it raises
 :class:`BuildError` instead. ``CROWDSYNC_FAST=0`` turns the fast path off quietly.
@@ -37,7 +42,9 @@ refusing a library that differs and naming the constant; it checks the buffer la
 compile of a kernel this size takes minutes on this machine against seconds for g++.
 
 The fast path covers what a game loop runs: float32 state, one device, no recording
-(``record=True`` and sharded crowds run the XLA engine).
+(``init(record=True)`` states and sharded crowds run the XLA engine). ``synchronize``'s
+one-character timelines record on it through ctypes (:func:`run_recorded`: the C++ keeps
+the recording fields and writes each frame's step records, nothing is compiled).
 """
 
 from __future__ import annotations
@@ -228,27 +235,52 @@ def _key(cxx: str, src: pathlib.Path, sources=SOURCES) -> str:
     return h.hexdigest()[:16]
 
 
-def build(force: bool = False) -> pathlib.Path:
+PACKAGED = "prebuilt"
+"""The compiler name in the cache key of the library built at install time (``setup.py``):
+the packaged library does not depend on which compiler built it, only on the sources, the
+codes, the flags (the CPU's) and the jax / jaxlib versions."""
+
+
+def packaged_path() -> pathlib.Path:
+    """Where the library built at install time sits: in this package, named by its key (a
+    different jaxlib, CPU or source version names another file, so it is never loaded)."""
+    return _HERE / f"crowdsync_fast_{_key(PACKAGED, _HERE)}.so"
+
+
+def build(force: bool = False, *, out: pathlib.Path | str | None = None) -> pathlib.Path:
     """Compiles the fast path (once per source version) and returns the library's path.
 
     The sources are read from :func:`source_folder`; ``codes.h`` is generated into the
     build's work folder from the Python codes (:func:`codes_header`), so the C++ never
-    retypes a code or a limit.
+    retypes a code or a limit. With the package's own sources, a library built at install
+    time (:func:`packaged_path`, by ``setup.py`` where a compiler was present) is used as it
+    is: no compiler is needed at run time. Else the library is built into
+    :func:`cache_folder` on first use.
+
+    Args:
+      force: build even if the library exists.
+      out: build into this file instead (the install-time build; nothing is cached).
 
     Raises:
       BuildError: no C++ compiler, a source missing, or the compiler failed (its output
         is in the message).
     """
+    src = source_folder()
+    if out is None and not force and src == _HERE and packaged_path().exists():
+        return packaged_path()
     cxx = _compiler()
     if cxx is None:
         raise BuildError("no C++ compiler found (set CXX, or install g++ or clang++)")
-    src = source_folder()
     missing = [name for name in SOURCES if not (src / name).is_file()]
     if missing:
         raise BuildError(f"{SOURCES_ENV if src != _HERE else 'the package'}: {src} has no {', '.join(missing)}")
     if (src / "codes.h").exists():
         raise BuildError(f"{src / 'codes.h'}: a codes.h beside the sources would shadow the generated one "
                          "(the codes are generated from crowdsync/_engine/codes.py at build time)")
+    if out is not None:
+        with tempfile.TemporaryDirectory() as tmp:
+            _compile(cxx, src, pathlib.Path(tmp), pathlib.Path(out), None)
+        return pathlib.Path(out)
     folder = cache_folder()
     path = folder / f"crowdsync_fast_{_key(cxx, src)}.so"
     if path.exists() and not force:
@@ -258,11 +290,19 @@ def build(force: bool = False) -> pathlib.Path:
     # object is kept and reused while ffi.cc, the headers and the codes are the same (an
     # engine.cc or pose.cc edit then recompiles that file alone).
     ffi_obj = folder / f"crowdsync_ffi_{_key(cxx, src, ('engine.h', 'pose.h', 'ffi.cc'))}.o"
+    _compile(cxx, src, folder, path, ffi_obj)
+    return path
+
+
+def _compile(cxx: str, src: pathlib.Path, folder: pathlib.Path, path: pathlib.Path,
+             ffi_obj: pathlib.Path | None) -> None:
+    """Compiles ``src``'s :data:`UNITS` (in parallel) and links them into ``path``, in a work
+    folder inside ``folder``; ``ffi_obj``: where ffi.cc's object is kept and reused (None:
+    not kept)."""
     with tempfile.TemporaryDirectory(dir=folder) as work:
         pathlib.Path(work, "codes.h").write_text(codes_header())
-        # The sources compile in parallel.
-        objs = [str(ffi_obj) if name == "ffi" and ffi_obj.exists() else os.path.join(work, f"{name}.o")
-                for name in UNITS]
+        objs = [str(ffi_obj) if name == "ffi" and ffi_obj is not None and ffi_obj.exists()
+                else os.path.join(work, f"{name}.o") for name in UNITS]
         fl = flags()
         jobs = [subprocess.Popen([cxx, *fl[:-1], *UNIT_FLAGS.get(name, ()), "-c", "-I", work, "-I", str(src), "-I", jax.ffi.include_dir(),
                                   str(src / f"{name}.cc"), "-o", obj],
@@ -270,7 +310,7 @@ def build(force: bool = False) -> pathlib.Path:
                 for name, obj in zip(UNITS, objs) if obj.startswith(work)]
         results = [(job.args, *job.communicate(), job.returncode) for job in jobs]
         new_ffi = objs[UNITS.index("ffi")]
-        if new_ffi.startswith(work) and all(r[-1] == 0 for r in results):
+        if ffi_obj is not None and new_ffi.startswith(work) and all(r[-1] == 0 for r in results):
             shutil.copy(new_ffi, new_ffi + ".keep")
             os.replace(new_ffi + ".keep", ffi_obj)
         tmp = os.path.join(work, "crowdsync_fast.so")
@@ -280,8 +320,10 @@ def build(force: bool = False) -> pathlib.Path:
             if code != 0:
                 first = next((line.strip() for line in err.splitlines() if "error" in line), f"exit code {code}")
                 raise BuildError(f"the C++ build failed: {first}\n{' '.join(args)} failed ({code}):\n{err[-4000:]}")
-        os.replace(tmp, path)  # atomic: a concurrent process sees the old file or the new one
-    return path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        part = f"{path}.{os.getpid()}.tmp"
+        shutil.copy(tmp, part)
+        os.replace(part, path)  # atomic: a concurrent process sees the old file or the new one
 
 
 class _Loaded:
@@ -300,6 +342,13 @@ class _Loaded:
             raise BuildError(f"{path}: no cs_pose_layout() (a library from an older source)")
         self.dll.cs_pose_layout.restype = ctypes.c_char_p
         self.pose_layout = _parse_pose(self.dll.cs_pose_layout().decode())
+        self.record_layout = None
+        if hasattr(self.dll, "cs_record_layout"):  # recording (synchronize): a library from these sources has it
+            self.dll.cs_record_layout.restype = ctypes.c_char_p
+            self.record_layout = _parse_record(self.dll.cs_record_layout().decode())
+            self.dll.cs_frame_record_ptrs.restype = self.dll.cs_current_record.restype = ctypes.c_int
+            self.dll.cs_frame_record_ptrs.argtypes = [ctypes.c_void_p] * 5
+            self.dll.cs_current_record.argtypes = [ctypes.c_void_p] * 4
         jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(self.dll.cs_frame), platform="cpu")
         jax.ffi.register_ffi_target(POSE_TARGET, jax.ffi.pycapsule(self.dll.cs_pose), platform="cpu")
 
@@ -321,6 +370,24 @@ def _parse(text: str) -> dict[str, tuple[Field, ...]]:
         raise BuildError(f"cs_layout: groups {tuple(groups)}, expected {_GROUPS}")
     if tuple(f.name for f in groups["state"]) != S.BLOCKS + ("alive",):
         raise BuildError(f"cs_layout: state blocks {[f.name for f in groups['state']]}, expected {S.BLOCKS}")
+    return groups
+
+
+def _parse_record(text: str) -> dict[str, tuple[Field, ...]]:
+    """``cs_record_layout()``: the recording fields and the record's, checked against
+    CharState's recording fields and StepRecord (same names, same order)."""
+    groups = {}
+    for part in text.split(";"):
+        group, fields = part.split("=")
+        groups[group] = tuple(Field(n, np.dtype(_CTYPES[t]), s)
+                              for n, t, s in (f.split(":") for f in fields.split(",") if f))
+    want = {"record_state": tuple(f.name for f in dataclasses.fields(S.CharState))[-11:-1],
+            "records": S.StepRecord._fields}
+    for group, names in want.items():
+        got = tuple(f.name for f in groups.get(group, ()))
+        if got != names:
+            raise BuildError(f"cs_record_layout: {group} {got}, expected {names} (engine.h and "
+                             f"crowdsync/_engine/state.py must list the same fields)")
     return groups
 
 
@@ -426,8 +493,9 @@ def _shape(code: str, n: int, a: int, k: int) -> tuple[int, ...]:
     return (n,) + tuple(dims[c] for c in code)
 
 
-def _inputs(lib, prm, clip_tau0, state: S.CrowdState, cmds, dt, rate):
-    """The argument list in the layout's order (commands and parameters cast to their C types)."""
+def _inputs(lib, prm, clip_tau0, state: S.CrowdState, cmds, dt, rate, xp=jnp):
+    """The argument list in the layout's order (commands and parameters cast to their C types;
+    ``xp``: jax.numpy inside jit, NumPy for the ctypes calls)."""
     lay = layout()
     n = rate.shape[0]
     args = []
@@ -438,16 +506,16 @@ def _inputs(lib, prm, clip_tau0, state: S.CrowdState, cmds, dt, rate):
         if x.dtype != f.dtype:
             raise TypeError(f"state.{f.name}: dtype {x.dtype}, the fast path needs {f.dtype}")
         args.append(x)
-    none = jnp.zeros((n,), bool)
+    none = xp.zeros((n,), bool)
     for f in lay["commands"]:
         x = getattr(cmds, f.name)
-        args.append(none if x is None else jnp.asarray(x, f.dtype))
+        args.append(none if x is None else xp.asarray(x, f.dtype))
     for f in lay["library"]:
         x = clip_tau0 if f.name == "clip_tau0" else getattr(lib, f.name)
-        args.append(jnp.asarray(x, f.dtype))
+        args.append(xp.asarray(x, f.dtype))
     for f in lay["params"]:
         x = {"dt": dt, "rate": rate}.get(f.name)
-        args.append(jnp.asarray(getattr(prm, f.name) if x is None else x, f.dtype))
+        args.append(xp.asarray(getattr(prm, f.name) if x is None else x, f.dtype))
     return args
 
 
@@ -491,6 +559,77 @@ def frame_numpy(lib, prm, clip_tau0, state: S.CrowdState, cmds: S.Commands, dt, 
         raise ValueError(f"cs_frame_ptrs: error code {code}")
     return (S.CrowdState(**{f.name: x for f, x in zip(lay["state"], ins[:ns])}),
             {f.name: x for f, x in zip(lay["frame"], frame_out)})
+
+
+# --- recording (synchronize) ------------------------------------------------------------
+
+def records_available() -> bool:
+    """Whether the loaded library can record (every library built from these sources can)."""
+    return available() and _load().record_layout is not None
+
+
+def _ptrs(xs):
+    return (ctypes.c_void_p * len(xs))(*[x.ctypes.data for x in xs])
+
+
+def run_recorded(lib, prm, clip_tau0, state: S.CrowdState, cmds: dict, dt, rate):
+    """``F`` frames of a recording crowd on the compiled frame (through ctypes, no jit).
+
+    What the XLA engine's recording frames give (``Crowd.step(..., record=True)`` from
+    ``init(record=True)``), for the timelines of :func:`crowdsync.synchronize`.
+
+    Args:
+      lib, prm, clip_tau0: as :func:`frame`.
+      state: a :class:`CrowdState` (from ``Crowd.init()``).
+      cmds: the commands by field name, ``[F, N, ...]`` arrays (``spawn`` / ``despawn``
+        may be left out).
+      dt: the frames' ``dt`` (one value); rate: ``float32[N]``.
+
+    Returns:
+      ``(frames, records, current)``: the frames' fields by name ``[F, N, ...]`` (with
+      ``join_offset`` and ``join_failed``), the step records by :class:`StepRecord` field
+      ``[F, N, MAX_CROSSINGS + 1, ...]``, and the record of each character's step still
+      running at the end ``[N, ...]`` (its duration ``u``).
+    """
+    loaded = _load()
+    lay, rlay = loaded.layout, loaded.record_layout
+    if rlay is None:
+        raise BuildError(f"{loaded.path}: no cs_record_layout() (a library from an older source)")
+    first = S.Commands(**{f.name: (cmds[f.name][0] if f.name in cmds else None) for f in lay["commands"]})
+    rate = np.asarray(rate, np.float32)
+    ins = [np.ascontiguousarray(np.array(x)) for x in _inputs(lib, prm, clip_tau0, state, first, dt, rate, xp=np)]
+    n, a, k = _dims(state)
+    f_count = next(iter(cmds.values())).shape[0]
+    ns, nc = len(lay["state"]), len(lay["commands"])
+    rows = S.MAX_CROSSINGS + 1
+    dims_ = {"A": a, "K": k, "2": 2}
+    per = lambda code, lead: lead + tuple(dims_[c] for c in code)  # noqa: E731
+    commands = [np.ascontiguousarray(cmds[f.name], f.dtype) if f.name in cmds
+                else np.zeros((f_count, n), f.dtype) for f in lay["commands"]]
+    frames = [np.zeros(per(f.shape, (f_count, n)), f.dtype) for f in lay["frame"]]
+    records = [np.zeros(per(f.shape, (f_count, n, rows)), f.dtype) for f in rlay["records"]]
+    rstate = [np.zeros(per(f.shape, (n,)), f.dtype) for f in rlay["record_state"]]
+    join_offset = np.zeros((f_count, n, a), np.float32)
+    join_failed = np.zeros((f_count, n, a), np.int32)
+    dims = np.array([n, a, k, *lib.phases.shape], np.int64)
+    rs_p = _ptrs(rstate)
+    ro = {f.name: x for f, x in zip(rlay["record_state"], rstate)}
+    for i in range(f_count):
+        ins[ns:ns + nc] = [c[i] for c in commands]
+        outs = ins[:ns] + [x[i] for x in frames]
+        code = loaded.dll.cs_frame_record_ptrs(_ptrs(ins), _ptrs(outs), rs_p, _ptrs([x[i] for x in records]),
+                                               dims.ctypes.data)
+        if code != 0:
+            raise ValueError(f"cs_frame_record_ptrs: error code {code}")
+        join_offset[i], join_failed[i] = ro["join_offset"], ro["join_failed"]
+    current = [np.zeros(per(f.shape, (n, 1)), f.dtype) for f in rlay["records"]]
+    code = loaded.dll.cs_current_record(_ptrs(ins), rs_p, _ptrs(current), dims.ctypes.data)
+    if code != 0:
+        raise ValueError(f"cs_current_record: error code {code}")
+    out = {f.name: x for f, x in zip(lay["frame"], frames)}
+    out.update(join_offset=join_offset, join_failed=join_failed)
+    return (out, {f.name: x for f, x in zip(rlay["records"], records)},
+            {f.name: x[:, 0] for f, x in zip(rlay["records"], current)})
 
 
 # --- the pose stage ------------------------------------------------------------------------------
