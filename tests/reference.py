@@ -322,6 +322,11 @@ class RefCharacter:
       check: assert the window invariants after every change (slow; for tests).
       join_vote: an action that joins at a step's start votes on that step (re-frozen);
         False (the paper's): only a step without a vote, or whose voters all leave, is.
+      join_rate: beyond the paper: a join at a step's start whose frozen duration ``D_c``
+        stays (no re-freeze) shows its entry element in ``m`` rows, ``m`` one plus the
+        number of ``k`` in ``1 .. window`` with ``L[e0] > k · join_rate · D_c`` (held
+        ``m - 1`` times; each row plays ``L[e0] / m``); None: never (``m = 1``). A held
+        element casts no vote on its step (rules 2-3 holds too).
 
     Commands (``step``'s ``commands``) are dicts ``{"kind": "start" | "stop" | "reset",
     "slot": int, "clip": int, "priority": float, "fade_in": float, "fade_out": float,
@@ -332,7 +337,8 @@ class RefCharacter:
     def __init__(self, clips: Sequence[Clip], *, window: int = 5, slots: int = 4,
                  idle_step: float = 0.25, min_step: float = 0.02,
                  max_start_delay: int | None = 16, tension: float = 0.0,
-                 virtual_join_knot: bool = False, check: bool = False, join_vote: bool = False):
+                 virtual_join_knot: bool = False, check: bool = False, join_vote: bool = False,
+                 join_rate: float | None = 1.5):
         clips = list(clips)
         if not clips:
             raise ValueError("clips: at least one clip is needed")
@@ -363,6 +369,7 @@ class RefCharacter:
         self.virtual_join_knot = bool(virtual_join_knot)
         self.check = bool(check)
         self.join_vote = bool(join_vote)
+        self.join_rate = math.inf if join_rate is None else float(join_rate)
 
         self.t = 0.0  # real time of the next frame
         self.frame = 0  # index of the next frame
@@ -554,8 +561,9 @@ class RefCharacter:
     def _votes(self, j: int, t: float):
         """Votes and duration of row ``j`` from its (already set) shares."""
         row = self.rows[j]
+        # A held element (adv False) casts no vote.
         voters = [i for i in range(self.A)
-                  if row.present[i] and self.slots[i].status != LEAVING
+                  if row.present[i] and row.adv[i] and self.slots[i].status != LEAVING
                   and not self._clip(i).past_end(row.e[i])]
         row.v = [0.0] * self.A
         if voters:
@@ -610,14 +618,30 @@ class RefCharacter:
                    delay_steps=req.fails)
         self._ev["dropped"] = True
 
-    def _try(self, req: _Request, f: float, t: float, boundary: bool) -> bool:
-        """One try of a pending request on row 0 at progress ``f``; joins if it can."""
+    def _holds(self, clip: _ClipInfo, e0: int, hold_ok: bool) -> int:
+        """Rows the entry element ``e0`` is shown in (``join_rate``, see the class)."""
+        if not hold_ok:
+            return 1
+        lim = self.join_rate * self.rows[0].D
+        return 1 + sum(1 for k in range(1, self.nk + 1) if clip.length(e0) > k * lim)
+
+    @staticmethod
+    def _entry_e(e0: int, r: int, m: int) -> int:
+        return e0 + max(0, r - (m - 1))
+
+    def _try(self, req: _Request, f: float, t: float, boundary: bool, hold_ok: bool = False) -> bool:
+        """One try of a pending request on row 0 at progress ``f``; joins if it can.
+
+        ``hold_ok``: the try is at the step's start and ``D_c`` stays frozen (no re-freeze
+        follows), so a long entry element is held (``join_rate``)."""
         clip = self.clips[req.clip]
         search = req.entry in ("best", "same") and clip.cyclic
         entries = range(clip.n) if search else (0,)
         support = [self._row_support(self.rows[r]) for r in range(self.nk + 1)]
+        holds = {e0: self._holds(clip, e0, hold_ok) for e0 in entries}
         ok = [e0 for e0 in entries
-              if all(combine2(support[r], clip.phase(e0 + r)) != ERR for r in range(self.nk + 1))]
+              if all(combine2(support[r], clip.phase(self._entry_e(e0, r, holds[e0]))) != ERR
+                     for r in range(self.nk + 1))]
         if ok:
             e0 = ok[0]
             if req.entry == "same" and search:
@@ -625,9 +649,10 @@ class RefCharacter:
                 # single supports (RS, LS) most often; ties to the smallest.
                 def score(e):
                     return sum(1 for r in range(self.nk + 1)
-                               if support[r] in (RS, LS) and clip.phase(e + r) == support[r])
+                               if support[r] in (RS, LS)
+                               and clip.phase(self._entry_e(e, r, holds[e])) == support[r])
                 e0 = max(ok, key=lambda e: (score(e), -e))
-            self._join(req, e0, f, t, boundary)
+            self._join(req, e0, f, t, boundary, holds[e0])
             return True
         # READING: every failed try counts, the first included (`delay_steps` is the
         # number of failed tries before joining); the request is dropped when the count
@@ -639,7 +664,7 @@ class RefCharacter:
             self._drop(req, "max_start_delay", t)
         return False
 
-    def _join(self, req: _Request, e0: int, f: float, t: float, boundary: bool):
+    def _join(self, req: _Request, e0: int, f: float, t: float, boundary: bool, m: int = 1):
         i = req.slot
         s = self.slots[i]
         clip = self.clips[req.clip]
@@ -654,8 +679,8 @@ class RefCharacter:
         for r in range(self.nk + 1):
             row = self.rows[r]
             row.present[i] = True
-            row.e[i] = e0 + r
-            row.adv[i] = True
+            row.e[i] = self._entry_e(e0, r, m)
+            row.adv[i] = r == 0 or r >= m
             row.released[i] = False
             row.planned[i] = False
         tau_join = clip.start(e0) + f * clip.length(e0)
@@ -667,7 +692,18 @@ class RefCharacter:
         s.prev_span_t = s.prev_span_tau = 0.0
         self.rows[0].d[i] = clip.length(e0)
         self.rows[0].v[i] = 0.0
-        if not boundary:
+        if m > 1:
+            # Held: every row showing e0 plays an equal part; row 1's share is frozen
+            # here (a first try) or by the boundary's freeze from what is left.
+            self.rows[0].d[i] = clip.length(e0) / m
+            rest = clip.length(e0) - self.rows[0].d[i]
+            s.seg_len = self.rows[0].d[i]
+            s.rem = rest
+            if not boundary:
+                self.rows[1].d[i] = rest / (m - 1)
+                self.rows[1].v[i] = 0.0
+                s.rem = rest - self.rows[1].d[i]
+        elif not boundary:
             # Row 1 is frozen already: its share is its whole next element, no vote.
             self.rows[1].d[i] = clip.length(e0 + 1)
             self.rows[1].v[i] = 0.0
@@ -802,8 +838,9 @@ class RefCharacter:
         # e. pending starts in queue order
         joined = False
         idle_before = self._idle()
+        hold_ok = self.rows[0].voted and not idle_before and not self.join_vote
         for req in self._queue():
-            if self._try(req, 0.0, tb, boundary=True):
+            if self._try(req, 0.0, tb, boundary=True, hold_ok=hold_ok):
                 joined = True
         # f. freeze (re-freeze row 0 if it had no vote, or every action in it is leaving,
         # and someone joined at f = 0: beyond SPEC, whose rule names only the first case;
@@ -968,9 +1005,10 @@ class RefCharacter:
             # READING: f is clamped to [0, 1] (u can exceed D_c after an overflow).
             f = min(max(self.u / d0, 0.0), 1.0)
             joined = False
+            hold_ok = self.u <= 0.0 and self.rows[0].voted and not self.join_vote
             for r in new:
                 if self.clips[r.clip].cyclic:
-                    if self._try(r, f, tk, boundary=False):
+                    if self._try(r, f, tk, boundary=False, hold_ok=hold_ok):
                         joined = True
             if joined and self.u == 0.0:
                 if not self.rows[0].voted or self.join_vote:
@@ -1179,7 +1217,8 @@ def ref_synchronize(clips: Sequence[Clip], schedule: Sequence[dict], *, duration
                     fps: float, window: int = 5, slots: int = 4, idle_step: float = 0.25,
                     min_step: float = 0.02, max_start_delay: int | None = 16,
                     tension: float = 0.0, rate: float = 1.0, virtual_join_knot: bool = False,
-                    check: bool = False, join_vote: bool = False) -> RefTimeline:
+                    check: bool = False, join_vote: bool = False,
+                    join_rate: float | None = 1.5) -> RefTimeline:
     """One character's schedule in, its whole timeline out (the oracle of ``synchronize``).
 
     Frames are at ``t_k = k / fps`` for ``k = 0 .. ceil(duration·fps) - 1``, each run by
@@ -1192,7 +1231,7 @@ def ref_synchronize(clips: Sequence[Clip], schedule: Sequence[dict], *, duration
       duration: seconds of real time (> 0).
       fps: frames per second (> 0).
       window, slots, idle_step, min_step, max_start_delay, tension, virtual_join_knot,
-        check, join_vote: as :class:`RefCharacter`.
+        check, join_vote, join_rate: as :class:`RefCharacter`.
       rate: the character's constant playback rate.
 
     Returns:
@@ -1207,7 +1246,8 @@ def ref_synchronize(clips: Sequence[Clip], schedule: Sequence[dict], *, duration
         raise ValueError(f"fps: {fps!r} must be finite and > 0")
     ch = RefCharacter(clips, window=window, slots=slots, idle_step=idle_step,
                       min_step=min_step, max_start_delay=max_start_delay, tension=tension,
-                      virtual_join_knot=virtual_join_knot, check=check, join_vote=join_vote)
+                      virtual_join_knot=virtual_join_knot, check=check, join_vote=join_vote,
+                      join_rate=join_rate)
     nframes = int(math.ceil(float(duration) * float(fps)))
     by_frame: dict[int, list] = {}
     for n, c in enumerate(schedule):

@@ -2,7 +2,7 @@
 
 tests/test_fast.py and tests/test_fast_engine.py hold slots 4, window 5 (and 9), dt 1/60
 and idle_step / min_step at their defaults; here every example draws them: dt, idle_step,
-min_step, tension, max_start_delay, join_vote, a living population (alive masks, spawns,
+min_step, tension, max_start_delay, join_vote, join_rate, a living population (alive masks, spawns,
 despawns), rates (bad ones too: zero, negative, infinite, NaN), in a few fixed shape
 buckets (slots, window) so that the XLA engine compiles once per bucket (the parameters
 are traced; the C++ compiles nothing per shape). A coverage check at the end asserts the
@@ -52,7 +52,8 @@ PARAMETERS = dict(
     dt=st.sampled_from([1 / 60, 1 / 24, 1 / 144, 0.1]), idle_step=st.sampled_from([0.25, 0.1, 0.6]),
     min_step=st.sampled_from([0.02, 0.001, 0.1, 0.3]),  # 0.1: steps of exactly min_step (not clamped)
     tension=st.sampled_from([0.0, 0.5, 0.9]),
-    max_start_delay=st.sampled_from([16, None, 0, 1, 3]), join_vote=st.booleans())
+    max_start_delay=st.sampled_from([16, None, 0, 1, 3]), join_vote=st.booleans(),
+    join_rate=st.sampled_from([1.5, None, 1.0, 2.0]))
 
 
 def play(lib, slots, window, seed, density, alive, rates, dt, **kw):
@@ -94,7 +95,8 @@ def _reached(out):
        alive=st.sampled_from([1.0, 0.5, 0.25]), rates=st.sampled_from([(1.0, 1.0), (0.25, 4.0), (10.0, 60.0), (1e-3, 1e-2)]),
        **PARAMETERS)
 def test_fast_frame_is_the_xla_engine_over_parameters(slots, window, lib, seed, density, alive, rates, dt,
-                                                      idle_step, min_step, tension, max_start_delay, join_vote):
+                                                      idle_step, min_step, tension, max_start_delay, join_vote,
+                                                      join_rate):
     if lib is None:
         lib = cs.ClipLibrary([cs.make_clip("idle", ["DS"], [1.0], cyclic=True),
                               cs.make_clip("walk", ["RS", "DS", "LS", "DS"], [0.3, 0.1, 0.3, 0.1], cyclic=True),
@@ -103,7 +105,7 @@ def test_fast_frame_is_the_xla_engine_over_parameters(slots, window, lib, seed, 
                               cs.make_clip("wave", ["DS", "RS"], [0.4, 0.03], cyclic=False)],
                              capacity=CAPACITY, max_length=MAX_LEN, neutral="idle")
     out = play(lib, slots, window, seed, density, alive, rates, dt, idle_step=idle_step, min_step=min_step,
-               tension=tension, max_start_delay=max_start_delay, join_vote=join_vote)
+               tension=tension, max_start_delay=max_start_delay, join_vote=join_vote, join_rate=join_rate)
     _reached(out)
     _bit_identical(out)
 

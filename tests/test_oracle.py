@@ -197,7 +197,7 @@ def test_engine_matches_reference_on_busy_walk_run_schedule():
 
 # The compiled CPU frame alone against the reference, over the parameters the test above
 # holds at their defaults: slots 1-16, window 2-9, the frame rate (dt), idle_step,
-# min_step, tension, max_start_delay and join_vote. The C++ compiles nothing per shape (a
+# min_step, tension, max_start_delay, join_vote and join_rate. The C++ compiles nothing per shape (a
 # new slot count or window only re-traces the small scan around the custom call), so this
 # sweeps shapes the XLA comparisons cannot afford. Frame rates avoid the schedules' round
 # times as FPS does (30.7, 61.3 and 13.3 fps: frame ends at least 1e-4 s from the 0.05 s grid).
@@ -205,15 +205,15 @@ PARAMETERS = dict(
     slots=st.sampled_from([1, 2, 3, 4, 16]), window=st.integers(2, 9), fps=st.sampled_from([FPS, 61.3, 13.3]),
     idle_step=st.sampled_from([0.25, 0.1, 0.6]), min_step=st.sampled_from([0.02, 0.001, 0.12, 0.35]),
     tension=st.sampled_from([0.0, 0.5, 0.9]), max_start_delay=st.sampled_from([16, None, 0, 1, 3]),
-    join_vote=st.booleans())
+    join_vote=st.booleans(), join_rate=st.sampled_from([1.5, None, 1.0, 2.0]))
 
 
 @settings(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(data=st.data(), **PARAMETERS)
 @example(data=None, slots=4, window=5, fps=FPS, idle_step=0.25, min_step=0.35, tension=0.0, max_start_delay=16,
-         join_vote=False)
+         join_vote=False, join_rate=1.5)
 def test_fast_path_matches_reference_over_parameters(data, slots, window, fps, idle_step, min_step, tension,
-                                                     max_start_delay, join_vote):
+                                                     max_start_delay, join_vote, join_rate):
     if not F.available():  # (raises BuildError under CROWDSYNC_REQUIRE_FAST=1)
         pytest.skip(f"the compiled CPU frame is not available: {F.reason()}")
     if data is None:  # min_step above every element: each step is clamped (the walk/run schedule)
@@ -222,7 +222,7 @@ def test_fast_path_matches_reference_over_parameters(data, slots, window, fps, i
         lib = data.draw(libraries())
         sched = data.draw(schedules(lib, slots=slots))
     kw = dict(idle_step=idle_step, min_step=min_step, tension=tension, max_start_delay=max_start_delay,
-              join_vote=join_vote)
+              join_vote=join_vote, join_rate=join_rate)
     ref = ref_synchronize(list(lib.clips), _as_dicts(sched), duration=DURATION, fps=fps, window=window,
                           slots=slots, **kw)
     fast = fast_frames(lib, sched, window, slots=slots, fps=fps, **kw)

@@ -313,16 +313,16 @@ def _walk_punch_library():
 
 @pytest.mark.parametrize("join_vote", [False, True])
 def test_one_shot_joining_at_a_boundary_plays_its_own_durations_with_join_vote(join_vote):
-    """A punch (priority 2 over the walk, whose vote it outweighs) requested at 0.3 s waits
-    for a boundary (non-cyclic). At 0.5 s (walk DS LS DS RS .. ahead) its RS would meet the
-    walk's LS; at 0.6 s (walk LS DS RS DS ..) it joins, in the walk's LS (0.4 s). With
-    ``join_vote`` that step is re-frozen with the punch's vote: it lasts the punch's own
-    0.9 s and the punch plays at rate 1; without it the step keeps the walk's 0.4 s and the
-    punch's 0.9 s element is squeezed 2.25x into it (the paper's frozen durations). Either
-    way the next steps follow the punch: 0.2 s, 0.5 s."""
+    """With no rate limit (``join_rate=None``): a punch (priority 2 over the walk, whose
+    vote it outweighs) requested at 0.3 s waits for a boundary (non-cyclic). At 0.5 s (walk
+    DS LS DS RS .. ahead) its RS would meet the walk's LS; at 0.6 s (walk LS DS RS DS ..) it
+    joins, in the walk's LS (0.4 s). With ``join_vote`` that step is re-frozen with the
+    punch's vote: it lasts the punch's own 0.9 s and the punch plays at rate 1; without it
+    the step keeps the walk's 0.4 s and the punch's 0.9 s element is squeezed 2.25x into it
+    (the paper's frozen durations). Either way the next steps follow the punch: 0.2 s, 0.5 s."""
     lib = _walk_punch_library()
     sched = [cs.Start(0.0, 0, "walk", fade_in=0.0), cs.Start(0.3, 1, "punch", priority=2.0, fade_in=0.2)]
-    tl = cs.synchronize(lib, sched, duration=3.0, fps=50, join_vote=join_vote)
+    tl = cs.synchronize(lib, sched, duration=3.0, fps=50, join_vote=join_vote, join_rate=None)
     assert tl.commands[1].join_time == pytest.approx(0.6, abs=1e-6)
     s = int(np.searchsorted(tl.step_start, 0.6 + 1e-6) - 1)
     assert tl.step_element[s, 1] == 0 and tl.step_element[s, 0] == 3
@@ -336,6 +336,72 @@ def test_one_shot_joining_at_a_boundary_plays_its_own_durations_with_join_vote(j
     if join_vote:
         assert np.all(np.abs(rate - 1.0) < 0.35) and abs(rate.mean() - 1.0) < 0.1
     check_timeline(lib, tl, sched)
+
+
+def _hold_count(length, dc, join_rate, window):
+    """The rows a joiner's entry element takes (written out: ceil(L / (rate D)) in 1 .. K)."""
+    return int(min(window + 1, max(1, math.ceil(length / (join_rate * dc) - 1e-9))))
+
+
+def test_one_shot_joining_a_short_frozen_step_is_held_with_the_defaults():
+    """The defaults (``join_rate=1.5``): the punch of the test above now joins at the first
+    boundary, 0.5 s, in the walk's 0.1 s DS (its 0.9 s DS fits every row once held). The
+    step keeps its frozen 0.1 s, so the punch's element is shown in ceil(0.9 / 0.15) = 6
+    steps (the whole window), 0.15 s in each: 1.5x in the join step, where it was squeezed
+    9x before, then held 5 times. A held element casts no vote: the held steps last the
+    walk's own elements (0.4, 0.1, 0.4, 0.1, 0.4), and the punch's RS meets the walk's DS
+    at 2.0 s."""
+    lib = _walk_punch_library()
+    sched = [cs.Start(0.0, 0, "walk", fade_in=0.0), cs.Start(0.3, 1, "punch", priority=2.0, fade_in=0.2)]
+    tl = cs.synchronize(lib, sched, duration=3.0, fps=50)
+    assert tl.commands[1].join_time == pytest.approx(0.5, abs=1e-6)
+    s = int(np.searchsorted(tl.step_start, 0.5 + 1e-6) - 1)
+    m = _hold_count(0.9, 0.1, 1.5, 5)
+    assert m == 6
+    shown = slice(s, s + m)
+    np.testing.assert_array_equal(tl.step_element[shown, 1], 0)
+    np.testing.assert_array_equal(tl.step_held[shown, 1], [False] + [True] * (m - 1))
+    assert tl.step_fresh[s, 1] and not tl.step_held[:, 1][tl.step_element[:, 1] != 0].any()
+    np.testing.assert_allclose(tl.step_share[shown, 1], 0.9 / m, atol=DUR_TOL)
+    np.testing.assert_allclose(tl.step_duration[shown], [0.1, 0.4, 0.1, 0.4, 0.1, 0.4], atol=DUR_TOL)
+    np.testing.assert_allclose(tl.step_vote[shown, 1], 0.0)  # held: no vote
+    assert tl.step_share[s, 1] / tl.step_duration[s] <= 1.5 + 1e-4
+    assert tl.step_element[s + m, 1] == 1 and tl.step_phase[s + m, 1] == RS
+    assert tl.step_start[s + m] == pytest.approx(2.0, abs=1e-5)
+    assert int(np.asarray(tl.step_held).sum()) == m - 1  # the only holds of the run
+    check_timeline(lib, tl, sched)
+
+
+@settings(deadline=None, max_examples=40, suppress_health_check=[HealthCheck.too_slow])
+@given(walk=st.lists(st.floats(0.1, 0.5), min_size=4, max_size=4),
+       shot=st.lists(st.floats(0.1, 0.9), min_size=3, max_size=3), t=st.floats(0.0, 1.5),
+       join_rate=st.sampled_from([1.5, 2.0]))
+def test_a_one_shot_never_joins_faster_than_join_rate(walk, shot, t, join_rate):
+    """Any walk and any one-shot requested at any time, with the library's rules: the step a
+    one-shot joins at a boundary of the walk's frozen steps plays at most ``join_rate`` times
+    its pace (a secant: share / duration), its entry element shown in as many steps as the
+    formula says (each an equal share), and those are the one-shot's only held steps (its
+    priority sets rule 2's constraint, so rule 2 holds the walk, never the one-shot)."""
+    w = cs.make_clip("walk", ["DS", "RS", "DS", "LS"], walk, cyclic=True)
+    p = cs.make_clip("punch", ["DS", "RS", "DS"], shot, cyclic=False)
+    idle = cs.make_clip("idle", ["DS"], [1.0], cyclic=True)
+    lib = _library([idle, w, p], neutral="idle")
+    sched = [cs.Start(0.0, 0, "walk", fade_in=0.0), cs.Start(0.01 + t, 1, "punch", priority=2.0, fade_in=0.2)]
+    tl = cs.synchronize(lib, sched, duration=3.0, fps=50, join_rate=join_rate)
+    jt = tl.commands[1].join_time
+    if jt is None or jt > 2.5:
+        return
+    s = int(np.searchsorted(tl.step_start, jt + 1e-6) - 1)
+    dc = float(tl.step_duration[s])
+    m = _hold_count(float(p.durations[0]), dc, join_rate, 5)
+    if abs(float(p.durations[0]) / (join_rate * dc) - round(float(p.durations[0]) / (join_rate * dc))) < 1e-4:
+        return  # a float32 tie at an integer: either count is right
+    n_shown = int(np.sum((tl.step_element[s:, 1] == 0) & (tl.step_clip[s:, 1] >= 0)))
+    assert n_shown == min(m, tl.num_steps - s)
+    np.testing.assert_allclose(tl.step_share[s:s + n_shown, 1], float(p.durations[0]) / m, rtol=1e-4)
+    if m < 6:
+        assert tl.step_share[s, 1] / dc <= join_rate * (1 + 1e-4)
+    assert int(np.asarray(tl.step_held[:, 1]).sum()) == n_shown - 1  # (the one-shot is never held by rule 2)
 
 
 def test_one_shot_plays_to_its_end_at_its_own_pace():

@@ -46,7 +46,9 @@ def freeze_row(s: CharState, lib: LibraryArrays, prm: Params, j: int, eff, cap,
     else:
         d = s.share[:, j]
         rem_out = s.rem
-    voters = present & (s.status != LEAVING) & joined_mask(s) & ~pl.past_end(e, n, cyclic)
+    # A held element (rules 2-3, a join's hold) casts no vote: it plays its share in the
+    # step the advancing actions' elements set.
+    voters = present & s.adv[:, j] & (s.status != LEAVING) & joined_mask(s) & ~pl.past_end(e, n, cyclic)
     v, _ = layered_weights(s.priority, _vote_activation(s, eff, cap), voters)
     dur, voted = weighted_duration(v, d, prm.idle_step)
     clamped = dur < prm.min_step
@@ -60,13 +62,19 @@ def _set_col(x, j, col):
 
 # --- joins -------------------------------------------------------------------------------
 
-def try_pending(s: CharState, lib: LibraryArrays, prm: Params, eligible, f, uj):
+def try_pending(s: CharState, lib: LibraryArrays, prm: Params, eligible, f, uj, hold_ok,
+                row1_frozen: bool):
     """Tries the eligible pending requests in queue order, each seeing the previous joins.
 
     Args:
       eligible: ``bool[A]`` requests to try now.
       f: ``float[]`` progress in step c at which they would join.
       uj: ``float[]`` step-relative join time.
+      hold_ok: ``bool[]`` the joins are at the step's start and its frozen duration stays:
+        a joiner's entry element longer than ``prm.join_rate`` times it is held
+        (:func:`crowdsync._engine.planner.hold_count`).
+      row1_frozen (static): row 1's shares are frozen already (a first try), else they
+        are frozen after the tries (boundary work).
 
     Returns:
       ``(state, joined bool[A], dropped bool[A])``.
@@ -79,12 +87,14 @@ def try_pending(s: CharState, lib: LibraryArrays, prm: Params, eligible, f, uj):
         i = order[q]
         go = eligible[i] & (s.status[i] == PENDING)
         comb = pl.row_combination(slot_phases(s, lib), s.present, s.released)
-        e0, ok = pl.choose_entry(lib, s.clip[i], s.entry[i], comb)
+        dc = s.dur[0]
+        e0, ok = pl.choose_entry(lib, s.clip[i], s.entry[i], comb, dc, prm.join_rate, hold_ok)
+        m = pl.hold_count(lib, s.clip[i], e0, dc, prm.join_rate, hold_ok, k)
         join = go & ok
         fail = go & ~ok
         rd = jnp.where(s.tried[i], s.retries[i] + 1, 0)
         drop = fail & (prm.max_start_delay >= 0) & (rd >= prm.max_start_delay)
-        s = join_slot(s, lib, i, e0, f, uj, join)
+        s = join_slot(s, lib, i, e0, f, uj, join, m, row1_frozen)
         if s.fresh is not None:
             failed = jnp.where(s.tried[i], s.retries[i] + 1, 0)
             s = dataclasses.replace(
@@ -101,15 +111,28 @@ def try_pending(s: CharState, lib: LibraryArrays, prm: Params, eligible, f, uj):
     return jax.lax.fori_loop(0, a, one, (s, z, z))
 
 
-def join_slot(s: CharState, lib: LibraryArrays, i, e0, f, uj, do):
-    """Slot ``i`` joins at element ``e0`` and progress ``f`` (no-op where not ``do``)."""
+def join_slot(s: CharState, lib: LibraryArrays, i, e0, f, uj, do, m=1, row1_frozen: bool = True):
+    """Slot ``i`` joins at element ``e0`` and progress ``f`` (no-op where not ``do``).
+
+    ``m``: the rows its entry element is shown in (``m - 1`` holds, a join at ``f = 0``):
+    each of them plays ``L[e0] / m`` (row 0 exactly, the next as the share rule divides what
+    is left); ``row1_frozen`` (static): row 1's share is set here (else boundary work
+    freezes it from ``rem``).
+    """
     k = s.elem.shape[1]
     clip = s.clip[i]
     n, cyclic, _ = pl.clip_info(lib, clip)
-    rows = pl.entry_rows(lib, clip, e0, k)
-    l0 = pl.duration_at(lib, clip, rows[0], n, cyclic)
-    l1 = pl.duration_at(lib, clip, rows[1], n, cyclic)
-    tau = pl.start_at(lib, clip, e0) + f * l0
+    m = jnp.asarray(m, jnp.int32)
+    rows = pl.entry_rows(lib, clip, e0, k, m)
+    adv = (jnp.arange(k) == 0) | (jnp.arange(k) >= m)
+    full0 = pl.duration_at(lib, clip, rows[0], n, cyclic)
+    held = m > 1
+    l0 = jnp.where(held, full0 / m.astype(full0.dtype), full0)
+    rest = full0 - l0
+    l1 = jnp.where(held, rest / jnp.maximum(m - 1, 1).astype(full0.dtype),
+                   pl.duration_at(lib, clip, rows[1], n, cyclic))
+    rem = jnp.where(held, rest - l1 if row1_frozen else rest, 0.0)
+    tau = pl.start_at(lib, clip, e0) + f * full0
     fi = s.fade_in[i]
     instant = fi <= 0
     safe_fi = jnp.where(instant, 1.0, fi)
@@ -118,7 +141,7 @@ def join_slot(s: CharState, lib: LibraryArrays, i, e0, f, uj, do):
     return dataclasses.replace(
         s,
         status=upd(s.status, jnp.int8(ACTIVE)),
-        elem=upd(s.elem, rows.astype(ELEM)), present=upd(s.present, ones), adv=upd(s.adv, ones),
+        elem=upd(s.elem, rows.astype(ELEM)), present=upd(s.present, ones), adv=upd(s.adv, adv),
         released=upd(s.released, ~ones),
         # (``planned`` is kept: it records which slots took part in planning each row,
         # and the candidates, rule and constraint recorded with it describe that planning.)
@@ -128,7 +151,7 @@ def join_slot(s: CharState, lib: LibraryArrays, i, e0, f, uj, do):
         has_prev=upd(s.has_prev, jnp.zeros((), bool)),
         share=upd(s.share, jnp.stack([l0, l1]).astype(s.share.dtype)),
         vote=None if s.vote is None else upd(s.vote, jnp.zeros((2,), s.vote.dtype)),
-        rem=upd(s.rem, jnp.zeros((), s.rem.dtype)),
+        rem=upd(s.rem, rem.astype(s.rem.dtype)),
         share_prev=upd(s.share_prev, jnp.zeros((), s.share_prev.dtype)))
 
 
@@ -269,8 +292,10 @@ def boundary(s: CharState, lib: LibraryArrays, prm: Params, cut, record: bool, p
     # Pending starts, queue order, at f = 0.
     if pending:
         idle = ~jnp.any(s.present[:, 0] & (s.status != LEAVING) & joined_mask(s))
+        # A joiner is held (prm.join_rate) where the step keeps its frozen duration.
+        hold_ok = s.voted[0] & ~idle & ~prm.join_vote
         s, joined, dropped = try_pending(s, lib, prm, s.status == PENDING, jnp.zeros((), dtype),
-                                          jnp.zeros((), dtype))
+                                          jnp.zeros((), dtype), hold_ok, row1_frozen=False)
     else:
         joined = dropped = jnp.zeros((a,), bool)
     eff, cap = effective(s, lib, s.tau0)

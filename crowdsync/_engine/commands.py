@@ -94,7 +94,10 @@ def apply_commands(s: CharState, cmd: Commands, lib: LibraryArrays, prm: Params,
     eligible = new & ~do_cut & (at_start | cyclic)
     dc = s.dur[0]
     f = jnp.where(at_start, 0.0, jnp.clip(s.u / jnp.where(dc > 0, dc, 1.0), 0.0, 1.0)).astype(dtype)
-    s2, joined, dropped_t = try_pending(s, lib, prm, eligible, f, jnp.where(at_start, 0.0, s.u).astype(dtype))
+    # At u = 0 on a busy step that keeps its frozen duration, a joiner is held (prm.join_rate).
+    hold_ok = ~at_start & (s.u <= 0) & s.voted[0] & ~prm.join_vote
+    s2, joined, dropped_t = try_pending(s, lib, prm, eligible, f, jnp.where(at_start, 0.0, s.u).astype(dtype),
+                                        hold_ok, row1_frozen=True)
     eff2, cap2 = effective(s2, lib, s2.tau0)
     # A join at u = 0 re-freezes the step and the next with its vote if the step had
     # none (or with ``join_vote``).

@@ -36,6 +36,9 @@ class CrowdConfig:
       tension: cardinal spline tension in ``[0, 1)``.
       join_vote: an action joining at a step's start votes on that step (a one-shot
         plays its own element durations); False: the paper's frozen durations.
+      join_rate: the fastest a joiner plays the step it joins at its start (its
+        duration frozen before the join): a longer entry element is held over the next
+        steps instead; None: no limit.
     """
 
     slots: int = 4
@@ -45,6 +48,7 @@ class CrowdConfig:
     max_start_delay: int | None = 16
     tension: float = 0.0
     join_vote: bool = False
+    join_rate: float | None = 1.5
 
     def __post_init__(self):
         V.check_int("slots", self.slots, minimum=1)
@@ -55,13 +59,15 @@ class CrowdConfig:
         V.check_tension(self.tension)
         if not isinstance(self.join_vote, (bool, np.bool_)):
             raise TypeError(f"join_vote: expected a bool, got {self.join_vote!r}")
+        V.check_join_rate(self.join_rate)
 
     def params(self, dtype=jnp.float32) -> S.Params:
         return S.Params(idle_step=jnp.asarray(self.idle_step, dtype),
                         min_step=jnp.asarray(self.min_step, dtype),
                         max_start_delay=jnp.asarray(V.check_max_start_delay(self.max_start_delay), jnp.int32),
                         tension=jnp.asarray(self.tension, dtype),
-                        join_vote=jnp.asarray(bool(self.join_vote)))
+                        join_vote=jnp.asarray(bool(self.join_vote)),
+                        join_rate=jnp.asarray(V.check_join_rate(self.join_rate), dtype))
 
 
 def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk=None, fast=False):
@@ -174,6 +180,11 @@ class Crowd:
       tension: warp spline tension in ``[0, 1)`` (default 0).
       join_vote: an action joining at a step's start votes on that step, so a one-shot
         plays its own element durations (default False: the paper's frozen durations).
+      join_rate: the fastest an action joining at a step's start plays that step (default
+        1.5): where the step keeps the duration frozen before the join, an entry element
+        longer than ``join_rate`` times it is held over the following steps (at most the
+        window), each playing an equal part; None: no limit (the element is squeezed into
+        the step, as in the paper).
       buffer: how many characters one round of the XLA engine's busy work handles at most
         (those crossing a step boundary; the others take a cheap path; the ones with
         commands or a start pending go in rounds a quarter that size). Default
@@ -207,7 +218,8 @@ class Crowd:
     def __init__(self, library: ClipLibrary, num_characters: int, *, slots: int = 4,
                  window: int = 5, idle_step: float = 0.25, min_step: float = 0.02,
                  max_start_delay: int | None = 16, tension: float = 0.0, buffer: int | None = None,
-                 join_vote: bool = False, chunk: int | None = None, backend: str = "auto"):
+                 join_vote: bool = False, chunk: int | None = None, backend: str = "auto",
+                 join_rate: float | None = 1.5):
         if backend not in BACKENDS:
             raise ValueError(f"backend: {backend!r} is not one of {BACKENDS}")
         if backend == "cpu" and not F.available():
@@ -216,7 +228,8 @@ class Crowd:
         if not isinstance(library, ClipLibrary):
             raise TypeError(f"library: expected a crowdsync.ClipLibrary, got {type(library).__name__}")
         self.num_characters = V.check_int("num_characters", num_characters, minimum=1)
-        self.config = CrowdConfig(slots, window, idle_step, min_step, max_start_delay, tension, join_vote)
+        self.config = CrowdConfig(slots, window, idle_step, min_step, max_start_delay, tension, join_vote,
+                                  join_rate)
         self._library = library
         self._clip_tau0 = None
         self._cache: dict = {}  # per-frame arguments built once: params, no commands, unit rates
@@ -259,7 +272,7 @@ class Crowd:
         self._clip_tau0 = None
 
     def set_params(self, **kw) -> None:
-        """Changes ``idle_step``, ``min_step``, ``max_start_delay``, ``tension`` or ``join_vote`` (traced:
+        """Changes ``idle_step``, ``min_step``, ``max_start_delay``, ``tension``, ``join_vote`` or ``join_rate`` (traced:
         nothing recompiles)."""
         self.config = dataclasses.replace(self.config, **kw)
         self._cache.pop("params", None)

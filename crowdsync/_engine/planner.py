@@ -187,21 +187,40 @@ def row_combination(phases, present, released):
     return combine_slots(phases, present & ~released, axis=0)
 
 
-def entry_rows(lib, clip, e0, k_rows):
-    """Bounded indices ``e0 .. e0 + K - 1`` of a clip entering at ``e0`` (``int32[K]``)."""
+def hold_count(lib, clip, e0, dc, join_rate, hold_ok, k_rows):
+    """``int32[]``: the rows a joiner's entry element ``e0`` is shown in (held ``m - 1`` times).
+
+    A join at a step's start whose duration ``dc`` stays frozen plays its whole entry
+    element in that step unless it is held: where ``hold_ok``, ``m`` is one plus the number
+    of ``k`` in ``1 .. k_rows - 1`` with ``L[e0] > k · join_rate · dc`` (``ceil(L[e0] /
+    (join_rate · dc))`` capped at ``k_rows``, computed without a division), else 1, so the
+    joiner plays at most ``join_rate`` times its own pace there (while ``m < k_rows``).
+    """
+    n, cyclic, _ = clip_info(lib, clip)
+    l0 = duration_at(lib, clip, e0, n, cyclic)
+    lim = join_rate * dc
+    m = 1 + sum((l0 > float(k) * lim).astype(jnp.int32) for k in range(1, k_rows))
+    return jnp.where(hold_ok, m, 1).astype(jnp.int32)
+
+
+def entry_rows(lib, clip, e0, k_rows, m=1):
+    """Bounded indices of a clip entering at ``e0`` (``int32[K]``): ``e0`` in the first ``m``
+    rows (held), then ``e0 + 1``, ``e0 + 2`` ... (``m = 1``: ``e0 .. e0 + K - 1``)."""
     n, cyclic, _ = clip_info(lib, clip)
     r = jnp.arange(k_rows, dtype=e0.dtype)
-    return offset_index(e0 + jnp.zeros_like(r), r, n, cyclic)
+    step = jnp.maximum(r - (jnp.asarray(m, e0.dtype) - 1), 0).astype(e0.dtype)
+    return offset_index(e0 + jnp.zeros_like(r), step, n, cyclic)
 
 
-def can_join(lib, clip, e0, comb):
-    """Whether a clip entering at ``e0`` keeps every row of ``comb`` (``int8[K]``) compatible."""
-    e = entry_rows(lib, clip, e0, comb.shape[0])
+def can_join(lib, clip, e0, comb, m=1):
+    """Whether a clip entering at ``e0`` (held over ``m`` rows) keeps every row of ``comb``
+    (``int8[K]``) compatible."""
+    e = entry_rows(lib, clip, e0, comb.shape[0], m)
     p = phase_at(lib, clip, e)
     return jnp.all(combine_jnp(comb, p) != ERR)
 
 
-def choose_entry(lib, clip, entry, comb):
+def choose_entry(lib, clip, entry, comb, dc=None, join_rate=None, hold_ok=None):
     """The entry element of a clip joining a window whose rows combine to ``comb``.
 
     ``entry`` (an :class:`Entry` code) for a cyclic clip: ``Entry.FIRST`` (the paper's)
@@ -216,18 +235,25 @@ def choose_entry(lib, clip, entry, comb):
       clip: ``int32[]`` the clip.
       entry: ``int8[]`` the rule.
       comb: ``int8[K]`` each window row's combined support.
+      dc, join_rate, hold_ok: ``float[]``, ``float[]``, ``bool[]``: the step's frozen
+        duration, the rate limit and whether it applies (:func:`hold_count`); None: no hold.
 
     Returns:
       ``(e0 int32[], ok bool[])``.
     """
     n, cyclic, _ = clip_info(lib, clip)
     width = lib.phases.shape[1]
+    k_rows = comb.shape[0]
     cands = jnp.arange(width, dtype=jnp.int32)
-    oks = jax.vmap(lambda e0: can_join(lib, clip, e0, comb))(cands) & (cands < n)
+    if hold_ok is None:
+        holds = jnp.ones_like(cands)
+    else:
+        holds = jax.vmap(lambda e0: hold_count(lib, clip, e0, dc, join_rate, hold_ok, k_rows))(cands)
+    oks = jax.vmap(lambda e0, m: can_join(lib, clip, e0, comb, m))(cands, holds) & (cands < n)
     first_ok = oks[0]
     any_ok = jnp.any(oks)
     e_best = jnp.argmax(oks).astype(jnp.int32)
-    rows = jax.vmap(lambda e0: phase_at(lib, clip, entry_rows(lib, clip, e0, comb.shape[0])))(cands)
+    rows = jax.vmap(lambda e0, m: phase_at(lib, clip, entry_rows(lib, clip, e0, k_rows, m)))(cands, holds)
     foot = (comb == jnp.int8(Phase.RS)) | (comb == jnp.int8(Phase.LS))
     score = jnp.sum((rows == comb[None, :]) & foot[None, :], axis=1, dtype=jnp.int32)
     e_same = jnp.argmax(jnp.where(oks, score, -1)).astype(jnp.int32)

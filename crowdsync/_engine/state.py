@@ -39,6 +39,10 @@ class Params:
         own element durations); False (the paper's): the step keeps the duration frozen
         before the join (unless it had no vote or all its voters are leaving), and the
         joiner's vote first counts in the next one.
+      join_rate: ``float[]`` the fastest an action that joins at a step's start plays that
+        step when its frozen duration stays (no re-freeze): an entry element longer than
+        ``join_rate`` times the step is held over as many steps as that needs (at most the
+        window); ``inf``: never held (the paper's squeeze).
     """
 
     idle_step: jax.Array
@@ -46,6 +50,7 @@ class Params:
     max_start_delay: jax.Array
     tension: jax.Array
     join_vote: jax.Array
+    join_rate: jax.Array
 
 
 @jax.tree_util.register_dataclass

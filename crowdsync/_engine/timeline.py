@@ -289,7 +289,7 @@ def _coerce(cmd, i: int) -> Command:
 def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fps: float = 60.0,
                 window: int = 5, max_actions: int = 4, idle_step: float = 0.25,
                 min_step: float = 0.02, max_start_delay: int | None = 16, tension: float = 0.0,
-                rate: float = 1.0, join_vote: bool = False) -> Timeline:
+                rate: float = 1.0, join_vote: bool = False, join_rate: float | None = 1.5) -> Timeline:
     """Synchronizes one character's schedule of commands.
 
     Args:
@@ -300,7 +300,7 @@ def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fp
       fps: frames per second (> 0).
       window: planned steps after the current one (>= 2).
       max_actions: action slots ``A``.
-      idle_step, min_step, max_start_delay, tension, join_vote: see :class:`Crowd`.
+      idle_step, min_step, max_start_delay, tension, join_vote, join_rate: see :class:`Crowd`.
       rate: playback rate (> 0).
 
     Returns:
@@ -323,7 +323,8 @@ def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fp
         raise TypeError(f"schedule: expected a sequence of Start, Stop and Reset commands, "
                         f"got {type(schedule).__name__}") from None
     crowd = Crowd(library, 1, slots=max_actions, window=window, idle_step=idle_step,
-                  min_step=min_step, max_start_delay=max_start_delay, tension=tension, join_vote=join_vote)
+                  min_step=min_step, max_start_delay=max_start_delay, tension=tension, join_vote=join_vote,
+                  join_rate=join_rate)
     a = crowd.config.slots
     n_frames = max(1, int(math.ceil(duration * fps - 1e-9)))
     cmds = [_coerce(c, i) for i, c in enumerate(schedule)]

@@ -42,6 +42,16 @@ def check_float(name: str, value, *, positive: bool = False, nonnegative: bool =
     return v
 
 
+def check_join_rate(value) -> float:
+    """``join_rate``: None (no limit: ``inf``) or a finite number >= 1."""
+    if value is None:
+        return math.inf
+    v = check_float("join_rate", value)
+    if not v >= 1.0:
+        raise ValueError(f"join_rate: {value!r} must be >= 1 (or None: no limit)")
+    return v
+
+
 def check_tension(value) -> float:
     v = check_float("tension", value)
     if not 0.0 <= v < 1.0:

@@ -150,6 +150,7 @@ struct Ctx {
   float idle_step, min_step, tension, dt;
   int32_t max_start_delay;
   bool join_vote;
+  float join_rate;
 };
 
 // --- one character's views -------------------------------------------------------------------
@@ -345,11 +346,25 @@ inline int32_t offset_index(int32_t e0, int32_t r, int32_t n, bool cyclic) {
 
 inline bool past_end(int32_t e, int32_t n, bool cyclic) { return !cyclic && e >= n; }
 
-// _planner.entry_rows: bounded indices e0 .. e0 + K - 1.
-void entry_rows(const Ctx& x, int32_t clip, int32_t e0, int32_t* rows) {
+// _planner.entry_rows: bounded indices of a clip entering at e0, e0 in the first m rows
+// (held), then e0 + 1, e0 + 2 ... (m = 1: e0 .. e0 + K - 1).
+void entry_rows(const Ctx& x, int32_t clip, int32_t e0, int32_t* rows, int32_t m = 1) {
   int32_t n = x.lib.length(clip);
   bool cyclic = x.lib.cyclic(clip);
-  for (int r = 0; r < x.K; ++r) rows[r] = offset_index(e0, r, n, cyclic);
+  for (int r = 0; r < x.K; ++r) rows[r] = offset_index(e0, r - (m - 1) > 0 ? r - (m - 1) : 0, n, cyclic);
+}
+
+// _planner.hold_count: the rows a joiner's entry element is shown in where hold_ok:
+// 1 + #{k in 1 .. K-1 : L[e0] > k * (join_rate * dc)}, else 1.
+int32_t hold_count(const Ctx& x, int32_t clip, int32_t e0, float dc, bool hold_ok) {
+  if (!hold_ok) return 1;
+  int32_t n = x.lib.length(clip);
+  bool cyclic = x.lib.cyclic(clip);
+  float l0 = x.lib.duration_at(clip, e0, n, cyclic);
+  float lim = x.join_rate * dc;
+  int32_t m = 1;
+  for (int k = 1; k < x.K; ++k) m += l0 > static_cast<float>(k) * lim ? 1 : 0;
+  return m;
 }
 
 // --- the warp (_warp.py's 4-knot step kernel) -------------------------------------------------
@@ -634,9 +649,9 @@ void row_combination(const Ctx& x, const Char& c, int8_t* comb) {
 }
 
 // _planner.can_join (with the phases of the entry rows, for choose_entry's score)
-bool can_join(const Ctx& x, int32_t clip, int32_t e0, const int8_t* comb, int8_t* p) {
+bool can_join(const Ctx& x, int32_t clip, int32_t e0, const int8_t* comb, int8_t* p, int32_t m) {
   int32_t e[MAX_K];
-  entry_rows(x, clip, e0, e);
+  entry_rows(x, clip, e0, e, m);
   bool ok = true;
   for (int r = 0; r < x.K; ++r) {
     p[r] = x.lib.phase_at(clip, e[r]);
@@ -647,20 +662,21 @@ bool can_join(const Ctx& x, int32_t clip, int32_t e0, const int8_t* comb, int8_t
 
 // _planner.choose_entry: (e0, ok). Only the candidates e0 < n can join (oks is False
 // beyond), and without a search only e0 = 0 is looked at (select).
-int32_t choose_entry(const Ctx& x, int32_t clip, int8_t entry, const int8_t* comb, bool* ok) {
+int32_t choose_entry(const Ctx& x, int32_t clip, int8_t entry, const int8_t* comb, bool* ok, float dc,
+                     bool hold_ok) {
   int32_t n = x.lib.length(clip);
   bool cyclic = x.lib.cyclic(clip);
   int8_t p[MAX_K];
   bool search = cyclic && entry != ENTRY_FIRST;
   if (!search) {
-    *ok = (0 < n) && can_join(x, clip, 0, comb, p);
+    *ok = (0 < n) && can_join(x, clip, 0, comb, p, hold_count(x, clip, 0, dc, hold_ok));
     return 0;
   }
   int32_t width = n < x.lib.L ? n : x.lib.L;
   bool any_ok = false;
   int32_t e_best = 0, e_same = 0, best_score = -1;
   for (int32_t e0 = 0; e0 < width; ++e0) {
-    if (!can_join(x, clip, e0, comb, p)) continue;
+    if (!can_join(x, clip, e0, comb, p, hold_count(x, clip, e0, dc, hold_ok))) continue;
     if (!any_ok) e_best = e0;
     any_ok = true;
     if (entry != ENTRY_SAME) break;
@@ -734,7 +750,8 @@ bool _freeze_row(const Ctx& x, Char& c, const Info& ci, int j, const float* eff,
       d[i] = c.share(i, j);
     }
     int8_t st = c.status[i];
-    voters[i] = present && st != LEAVING && _joined(st) && !past_end(e, ci.n[i], ci.cyclic[i]);
+    // (a held element casts no vote)
+    voters[i] = present && c.adv(i, j) && st != LEAVING && _joined(st) && !past_end(e, ci.n[i], ci.cyclic[i]);
     v_act[i] = _vote_activation(c, i, eff[i], cap[i]);
   }
   layered_weights(A, c.priority, v_act, voters, v, nullptr);
@@ -755,16 +772,21 @@ void _refreeze(const Ctx& x, Char& c, const Info& ci, int j0, int j1, const floa
   for (int j = j0; j <= j1; ++j) _freeze_row(x, c, ci, j, eff, cap, false);
 }
 
-// _boundary._join: slot i joins at element e0 and progress f (step-relative time uj).
-void _join(const Ctx& x, Char& c, int i, int32_t e0, float f, float uj) {
+// _boundary._join: slot i joins at element e0 and progress f (step-relative time uj), its
+// entry element shown in m rows (m - 1 holds); row1_frozen: row 1's share is set here.
+void _join(const Ctx& x, Char& c, int i, int32_t e0, float f, float uj, int32_t m, bool row1_frozen) {
   int32_t clip = c.clip[i];
   int32_t n = x.lib.length(clip);
   bool cyclic = x.lib.cyclic(clip);
   int32_t rows[MAX_K];
-  entry_rows(x, clip, e0, rows);
-  float l0 = x.lib.duration_at(clip, rows[0], n, cyclic);
-  float l1 = x.lib.duration_at(clip, rows[1], n, cyclic);
-  float tau = fma_(f, l0, x.lib.start_at(clip, e0));  // start + f * l0 (FMA, see fma_)
+  entry_rows(x, clip, e0, rows, m);
+  float full0 = x.lib.duration_at(clip, rows[0], n, cyclic);
+  bool held = m > 1;
+  float l0 = held ? full0 / static_cast<float>(m) : full0;
+  float rest = full0 - l0;
+  float l1 = held ? rest / static_cast<float>(m - 1) : x.lib.duration_at(clip, rows[1], n, cyclic);
+  float rem = held ? (row1_frozen ? rest - l1 : rest) : 0.0f;
+  float tau = fma_(f, full0, x.lib.start_at(clip, e0));  // start + f * l0 (FMA, see fma_)
   float fi = c.fade_in[i];
   bool instant = fi <= 0.0f;
   float safe_fi = instant ? 1.0f : fi;
@@ -772,7 +794,7 @@ void _join(const Ctx& x, Char& c, int i, int32_t e0, float f, float uj) {
   for (int r = 0; r < x.K; ++r) {
     c.elem(i, r) = static_cast<int16_t>(rows[r]);
     c.present(i, r) = true;
-    c.adv(i, r) = true;
+    c.adv(i, r) = r == 0 || r >= m;
     c.released(i, r) = false;
   }
   c.ramp[i] = instant ? 1.0f : 0.0f;
@@ -782,14 +804,14 @@ void _join(const Ctx& x, Char& c, int i, int32_t e0, float f, float uj) {
   c.has_prev[i] = false;
   c.share(i, 0) = l0;
   c.share(i, 1) = l1;
-  c.rem[i] = 0.0f;
+  c.rem[i] = rem;
   c.share_prev[i] = 0.0f;
 }
 
 // _boundary._try_pending: the eligible pending requests in queue order (age descending,
 // ties to the lower slot), each seeing the previous joins.
-void _try_pending(const Ctx& x, Char& c, const bool* eligible, float f, float uj, bool* joined,
-                  bool* dropped) {
+void _try_pending(const Ctx& x, Char& c, const bool* eligible, float f, float uj, bool hold_ok,
+                  bool row1_frozen, bool* joined, bool* dropped) {
   const int A = x.A;
   int order[MAX_A];
   for (int i = 0; i < A; ++i) {  // stable_order(-age): stable by age descending
@@ -808,11 +830,12 @@ void _try_pending(const Ctx& x, Char& c, const bool* eligible, float f, float uj
     if (!go) continue;  // (select: nothing changes for a slot that does not go)
     row_combination(x, c, comb);
     bool ok;
-    int32_t e0 = choose_entry(x, c.clip[i], c.entry[i], comb, &ok);
+    float dc = c.dur[0];
+    int32_t e0 = choose_entry(x, c.clip[i], c.entry[i], comb, &ok, dc, hold_ok);
     bool join = ok, fail = !ok;
     int32_t rd = c.tried[i] ? c.retries[i] + 1 : 0;
     bool drop = fail && (x.max_start_delay >= 0) && (rd >= x.max_start_delay);
-    if (join) _join(x, c, i, e0, f, uj);
+    if (join) _join(x, c, i, e0, f, uj, hold_count(x, c.clip[i], e0, dc, hold_ok), row1_frozen);
     c.tried[i] = true;
     if (fail) c.retries[i] = rd;
     if (drop) c.status[i] = FREE;
@@ -921,7 +944,8 @@ void boundary(const Ctx& x, Char& c, bool cut, Flags& fl) {
   }
   bool any_joined = false;
   if (any_pending) {
-    _try_pending(x, c, pending, 0.0f, 0.0f, joined, dropped);
+    bool hold_ok = c.voted[0] && !idle && !x.join_vote;  // (a joiner is held where D_c stays)
+    _try_pending(x, c, pending, 0.0f, 0.0f, hold_ok, false, joined, dropped);
     for (int i = 0; i < A; ++i) any_joined = any_joined || joined[i];
   } else {
     for (int i = 0; i < A; ++i) joined[i] = dropped[i] = false;
@@ -1089,7 +1113,8 @@ bool apply_commands(const Ctx& x, Char& c, const Cmd& cmd, Flags& flags) {
     float dc = c.dur[0];
     float f = at_start ? 0.0f : clip_(u / (dc > 0.0f ? dc : 1.0f), 0.0f, 1.0f);
     float uj = at_start ? 0.0f : u;
-    _try_pending(x, c, eligible, f, uj, joined, dropped_t);
+    bool hold_ok = !at_start && u <= 0.0f && c.voted[0] && !x.join_vote;
+    _try_pending(x, c, eligible, f, uj, hold_ok, true, joined, dropped_t);
     for (int i = 0; i < A; ++i) any_joined = any_joined || joined[i];
   } else {
     for (int i = 0; i < A; ++i) joined[i] = dropped_t[i] = false;
@@ -1265,7 +1290,7 @@ Layout make_layout(int A, int K) {
 void frame_range(const Dims& d, const Library& lib, const Params& prm, State& s, const Commands& cmd,
                  Frame& out, int64_t n0, int64_t n1) {
   const Ctx x{Lib{lib, d.C, d.L}, d.A, d.K, *prm.idle_step, *prm.min_step, *prm.tension, *prm.dt,
-              *prm.max_start_delay, *prm.join_vote};
+              *prm.max_start_delay, *prm.join_vote, *prm.join_rate};
   const Layout L = make_layout(d.A, d.K);
   for (int64_t n = n0; n < n1; ++n) {
     Char c(s, L, d, n);

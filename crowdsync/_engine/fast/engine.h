@@ -62,7 +62,7 @@ namespace cs {
 // Parameters (scalars), then the frame's dt (scalar) and rate ([N]).
 #define CS_PARAM_FIELDS(X)                                                                  \
   X(idle_step, float, "") X(min_step, float, "") X(max_start_delay, int32_t, "")            \
-  X(tension, float, "") X(join_vote, bool, "") X(dt, float, "") X(rate, float, "N")
+  X(tension, float, "") X(join_vote, bool, "") X(join_rate, float, "") X(dt, float, "") X(rate, float, "N")
 
 #define CS_FRAME_FIELDS(X)                                                                  \
   X(clip, int32_t, "A") X(motion_time, float, "A") X(weight, float, "A")                    \
