@@ -326,7 +326,8 @@ class RefCharacter:
         stays (no re-freeze) shows its entry element in ``m`` rows, ``m`` one plus the
         number of ``k`` in ``1 .. window`` with ``L[e0] > k · join_rate · D_c`` (held
         ``m - 1`` times; each row plays ``L[e0] / m``); None: never (``m = 1``). A held
-        element casts no vote on its step (rules 2-3 holds too).
+        element (rules 2-3 holds too) casts no vote on its step while an advancing action
+        votes.
 
     Commands (``step``'s ``commands``) are dicts ``{"kind": "start" | "stop" | "reset",
     "slot": int, "clip": int, "priority": float, "fade_in": float, "fade_out": float,
@@ -561,10 +562,12 @@ class RefCharacter:
     def _votes(self, j: int, t: float):
         """Votes and duration of row ``j`` from its (already set) shares."""
         row = self.rows[j]
-        # A held element (adv False) casts no vote.
+        # A held element (adv False) casts no vote while an advancing action votes.
         voters = [i for i in range(self.A)
-                  if row.present[i] and row.adv[i] and self.slots[i].status != LEAVING
+                  if row.present[i] and self.slots[i].status != LEAVING
                   and not self._clip(i).past_end(row.e[i])]
+        if any(row.adv[i] for i in voters):
+            voters = [i for i in voters if row.adv[i]]
         row.v = [0.0] * self.A
         if voters:
             w, _ = layered_weights([self.slots[i].req.priority for i in voters],

@@ -46,9 +46,11 @@ def freeze_row(s: CharState, lib: LibraryArrays, prm: Params, j: int, eff, cap,
     else:
         d = s.share[:, j]
         rem_out = s.rem
-    # A held element (rules 2-3, a join's hold) casts no vote: it plays its share in the
-    # step the advancing actions' elements set.
-    voters = present & s.adv[:, j] & (s.status != LEAVING) & joined_mask(s) & ~pl.past_end(e, n, cyclic)
+    # A held element (rules 2-3, a join's hold) casts no vote while an advancing action
+    # votes: it plays its share in the step the advancing elements set.
+    can = present & (s.status != LEAVING) & joined_mask(s) & ~pl.past_end(e, n, cyclic)
+    advancing = can & s.adv[:, j]
+    voters = jnp.where(jnp.any(advancing), advancing, can)
     v, _ = layered_weights(s.priority, _vote_activation(s, eff, cap), voters)
     dur, voted = weighted_duration(v, d, prm.idle_step)
     clamped = dur < prm.min_step

@@ -750,10 +750,14 @@ bool _freeze_row(const Ctx& x, Char& c, const Info& ci, int j, const float* eff,
       d[i] = c.share(i, j);
     }
     int8_t st = c.status[i];
-    // (a held element casts no vote)
-    voters[i] = present && c.adv(i, j) && st != LEAVING && _joined(st) && !past_end(e, ci.n[i], ci.cyclic[i]);
+    voters[i] = present && st != LEAVING && _joined(st) && !past_end(e, ci.n[i], ci.cyclic[i]);
     v_act[i] = _vote_activation(c, i, eff[i], cap[i]);
   }
+  // A held element casts no vote while an advancing action votes.
+  bool any_adv = false;
+  for (int i = 0; i < A; ++i) any_adv = any_adv || (voters[i] && c.adv(i, j));
+  if (any_adv)
+    for (int i = 0; i < A; ++i) voters[i] = voters[i] && c.adv(i, j);
   layered_weights(A, c.priority, v_act, voters, v, nullptr);
   bool voted;
   float dur = weighted_duration(A, v, d, x.idle_step, &voted);
