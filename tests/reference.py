@@ -1344,7 +1344,7 @@ def ref_try_start(clips, clip, rows, new_clip: int, entry: str, window: int) -> 
                  released=list(r["released"]) + [False]) for r in rows]
     ch = _stage(clips, list(clip) + [-1], [0.0] * a, [ACTIVE] * a, full, window)
     got = []
-    ch._join = lambda req, e0, f, t, boundary: got.append(e0)  # the join itself is not this stage
+    ch._join = lambda req, e0, f, t, boundary, m=1: got.append(e0)  # the join itself is not this stage
     req = _Request(rid=-1, slot=a - 1, clip=int(new_clip), priority=0.0, fade_in=0.0, fade_out=0.0,
                    entry=entry, frame=0)
     ch.commands = {-1: {}}

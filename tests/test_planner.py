@@ -20,6 +20,7 @@ import crowdsync as cs
 from crowdsync._engine import boundary as B
 from crowdsync._engine import planner as pl
 from crowdsync._engine import state as S
+from crowdsync._engine.validate import ENTRIES
 
 # A one-element stand on one foot and a clip that ends on a foot (rule 2 can fail: rule 3
 # releases), a walk and a hop (rule 2 holds; a flight can keep two feet apart).
@@ -138,14 +139,14 @@ def test_try_start_matches_the_reference(data, window):
     clip[A - 1], rows_e[A - 1] = -1, [-1] * k  # the start's slot is free
     released = [[c >= 0 and data.draw(st.sampled_from([False] * 5 + [True])) for _ in range(k)] for c in clip]
     new_clip = data.draw(st.integers(0, len(lib) - 1))
-    entry = data.draw(st.sampled_from(pl.ENTRIES if lib.clips[new_clip].cyclic else ("first", "same")))
+    entry = data.draw(st.sampled_from(ENTRIES if lib.clips[new_clip].cyclic else ("first", "same")))
     rows = [dict(present=[c >= 0 for c in clip[:-1]], e=[rows_e[i][r] for i in range(A - 1)],
                  released=[released[i][r] for i in range(A - 1)]) for r in range(k)]
     want = ref_try_start(list(lib.clips), clip[:-1], rows, new_clip, entry, window)
     ph = phases_of(lib, clip, rows_e)
     present = np.array([[c >= 0] * k for c in clip])
     e0, ok = _entry(lib.arrays, jnp.asarray([max(c, 0) for c in clip], jnp.int32), jnp.asarray(ph),
-                    jnp.asarray(present), jnp.asarray(np.array(released)), jnp.int32(new_clip), jnp.int8(pl.ENTRIES.index(entry)))
+                    jnp.asarray(present), jnp.asarray(np.array(released)), jnp.int32(new_clip), jnp.int8(ENTRIES.index(entry)))
     assert bool(ok) == (want is not None), want
     event(f"{entry} {'joins' if want is not None else 'waits'}")
     if want is not None:
