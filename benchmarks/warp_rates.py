@@ -9,13 +9,17 @@ the blended feet. The transitions, clips, request times and crowdsync runs are t
 request times, the outgoing clip stopped when the incoming one joins (``--stop-at-request``
 for the stop as written).
 
-A slot-frame is *forced* when the step it falls in holds that slot (planning rule 2 or 3:
-its element is enlarged to keep the support compatible); the target counts only the
-others. The window of a run is the request to the last frame where more than one motion
-(the stand included) has weight.
+A slot-frame is *forced* (held) when the step it falls in holds that slot (planning rule
+2 or 3, or a join's hold under ``join_rate``: its element is enlarged over several steps);
+the in-range share counts only the others (the share with them is printed too). The
+window of a run is the request to the last frame where more than one motion (the stand
+included) has weight. The last line gives, with the options run (by default the
+library's defaults), the in-range share, the max and min over every slot-frame (held ones
+included) and the held slot-frames.
 
     python benchmarks/warp_rates.py [--quick] [--offsets K] [--only NAME ...]
-        [--entry ENTRY] [--stop-at-request] [--lo 0.67] [--hi 1.5] [--mocap DIR]
+        [--entry ENTRY] [--stop-at-request] [--join-vote] [--join-rate R|none]
+        [--lo 0.67] [--hi 1.5] [--mocap DIR]
 """
 
 from __future__ import annotations
@@ -69,12 +73,34 @@ def run_rates(library, clips, tr, offsets, entry, mode, **kw):
 
 
 def summary(rates, forced, lo, hi):
+    """Counts and quantiles of one set of slot-frames.
+
+    ``inside`` (also ``in_range_share``): the share of the slot-frames not forced within
+    ``[lo, hi]``; ``in_range_share_all``: the share of all of them; ``max``, ``min``: over all
+    of them (held ones included); ``held``: the forced (held) slot-frames, ``held_max``,
+    ``held_min`` their extremes; ``q``: quantiles
+    0, 1, 5, 50, 95, 99, 100 of the ones not forced.
+    """
     free = rates[~forced]
     inside = (free >= lo) & (free <= hi)
     q = np.percentile(free, [0, 1, 5, 50, 95, 99, 100]) if free.size else [np.nan] * 7
+    share = float(inside.mean()) if free.size else float("nan")
+    every = (rates >= lo) & (rates <= hi)
     return dict(n=int(rates.size), forced=int(forced.sum()), free=int(free.size),
-                inside=float(inside.mean()) if free.size else float("nan"),
+                inside=share, in_range_share=share,
+                in_range_share_all=float(every.mean()) if rates.size else float("nan"),
+                max=float(rates.max()) if rates.size else float("nan"),
+                min=float(rates.min()) if rates.size else float("nan"), held=int(forced.sum()),
+                held_max=float(rates[forced].max()) if forced.any() else float("nan"),
+                held_min=float(rates[forced].min()) if forced.any() else float("nan"),
                 below=int((free < lo).sum()), above=int((free > hi).sum()), q=[float(x) for x in q])
+
+
+def join_rate_arg(text: str):
+    """``--join-rate``: a number, ``none`` (no limit) or ``default`` (the library's)."""
+    if text.lower() == "default":
+        return "default"
+    return None if text.lower() == "none" else float(text)
 
 
 def parser():
@@ -88,6 +114,9 @@ def parser():
                     default="stop_on_join", help="stop the outgoing clip at the request (default: on the join)")
     ap.add_argument("--join-vote", action="store_true", help="synchronize(join_vote=True): a joiner at a "
                     "step's start votes on that step")
+    ap.add_argument("--join-rate", type=join_rate_arg, default="default",
+                    help="synchronize(join_rate=R): the fastest a joiner plays the step it joins at its start "
+                         "(a longer entry element is held); 'none': no limit (default: the library's)")
     ap.add_argument("--lo", type=float, default=0.67, help="lowest rate counted as in range")
     ap.add_argument("--hi", type=float, default=1.5, help="highest rate counted as in range")
     ap.add_argument("--mocap", type=pathlib.Path, default=fs.DEFAULT_MOCAP, help="shared mocap folder")
@@ -102,14 +131,19 @@ def main(argv=None):
     suite = fs.select(ap, args)
     library, clips, _ = fs.load_library(args.mocap, suite)
     lo, hi = args.lo, args.hi
+    sync_kw = dict(join_vote=args.join_vote)
+    if args.join_rate != "default":
+        sync_kw["join_rate"] = args.join_rate
+    rate_name = repr(sync_kw.get("join_rate", "default"))
     print(f"crowdsync time-warp rates dτ/dt of weighted slot-frames, {len(suite)} transitions x {offsets} "
-          f"request times, {fs.FPS:g} fps, entry {entry!r}, {args.mode}, join_vote {args.join_vote}; in range: [{lo}, {hi}]; "
-          f"forced: the slot is held by rule 2 or 3 in that step (not counted in the share)")
+          f"request times, {fs.FPS:g} fps, entry {entry!r}, {args.mode}, join_vote {args.join_vote}, join_rate "
+          f"{rate_name}; in range: [{lo}, {hi}]; forced: the slot is held in that step (rules 2-3 or a join's "
+          f"hold; not counted in the share)")
     print(f"{'transition':<18}{'slot-fr':>8}{'forced':>7}{'in range':>9}{'<lo':>5}{'>hi':>5}"
           f"{'min':>7}{'p1':>7}{'p5':>7}{'p50':>7}{'p95':>7}{'p99':>7}{'max':>7}")
     every_r, every_f, worst = [], [], []
     for tr in suite:
-        runs = run_rates(library, clips, tr, offsets, entry, args.mode, join_vote=args.join_vote)
+        runs = run_rates(library, clips, tr, offsets, entry, args.mode, **sync_kw)
         r = np.concatenate([x["rate"] for x in runs])
         f = np.concatenate([x["forced"] for x in runs])
         every_r.append(r)
@@ -126,6 +160,10 @@ def main(argv=None):
     s = summary(r, f, lo, hi)
     print(f"{'overall':<18}{s['n']:>8}{s['forced']:>7}{100 * s['inside']:>8.1f}%{s['below']:>5}{s['above']:>5}" +
           "".join(f"{x:>7.2f}" for x in s["q"]))
+    print(f"\nsuite ({len(suite)} transitions x {offsets}): in range [{lo}, {hi}] {100 * s['in_range_share']:.1f} % of "
+          f"{s['free']} slot-frames not held ({100 * s['in_range_share_all']:.1f} % of all {s['n']}); max "
+          f"{s['max']:.2f}, min {s['min']:.2f} (held included); held slot-frames {s['held']} "
+          f"(rates {s['held_min']:.2f} to {s['held_max']:.2f})")
     worst.sort(reverse=True)
     if worst:
         print("\nfurthest from 1 (not forced): transition, request t, frame end time, clip, rate, joined in that step")

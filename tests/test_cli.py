@@ -473,3 +473,34 @@ def test_quickstart_example_runs(tmp_path_factory):
     assert r.returncode == 0, r.stderr[-3000:]
     assert "character 0: clips" in r.stdout and "foot-skating ratio:" in r.stdout
     assert "start slot 1 run: joined" in r.stdout
+
+
+def test_rate_stats_counts_the_weighted_slots_of_blended_frames():
+    """dτ/dt of the weighted slots of frames where two or more slots have weight: one
+    character, 4 frames, 2 slots, rates chosen by hand."""
+    import types
+
+    from crowdsync._cli.demo.report import rate_stats
+
+    w = np.array([[[1.0, 0.0], [0.5, 0.5], [0.2, 0.8], [0.0, 1.0]]])
+    r = np.array([[[9.0, 0.0], [1.0, 3.0], [0.5, 1.2], [0.1, 1.0]]])
+    got = rate_stats(types.SimpleNamespace(weights=w, speed=r))
+    # frames 1 and 2 blend: rates 1.0, 3.0, 0.5, 1.2 -> 2 of 4 in [0.67, 1.5]
+    assert got["slot_frames"] == 4 and got["in_range_share"] == 0.5
+    assert got["min"] == 0.5 and got["max"] == 3.0 and got["range"] == [0.67, 1.5]
+    assert rate_stats(types.SimpleNamespace(weights=w[:, :1], speed=r[:, :1]))["in_range_share"] is None
+
+
+def test_demo_warp_caption_says_what_the_figure_shows(report):
+    """The warp figure's caption names its slot and clips and the dτ/dt range it plots, and
+    the crowd-wide rate figures, all from metrics.json."""
+    out, _, _ = report
+    m = json.loads((out / "metrics.json").read_text())
+    tl, rates = m["timeline"], m["rates"]
+    page = (out / "index.html").read_text()
+    assert f"slot {tl['warp_slot']} (" in page and all(html.escape(c) in page for c in tl["warp_clips"])
+    assert f"from {tl['warp_rate_min']:.2f} to {tl['warp_rate_max']:.2f}" in page
+    assert 0.0 < tl["warp_rate_min"] <= tl["warp_rate_max"]
+    assert rates["slot_frames"] > 0 and 0.0 <= rates["in_range_share"] <= 1.0
+    assert f"{100 * rates['in_range_share']:.1f} %" in page
+    assert "held) until the feet agree" not in page

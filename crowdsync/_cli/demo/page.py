@@ -8,6 +8,23 @@ from ...pose import CONSTRAINED
 from .progress import ENGINES
 
 
+def _warp_caption(tlm, who, rates) -> str:
+    """What ``warp.png`` shows, with the rates measured in it."""
+    clips = ", ".join(tlm.get("warp_clips", [])) or "its clips"
+    text = (f"Character {who}, slot {tlm.get('warp_slot', '?')} ({clips}): its clip time against real time "
+            "over the window above, as the naive crossfade plays it (its own clock, dashed) and as "
+            "crowdsync plays it (warped); below, crowdsync's speed dτ/dt (1: the clip's own pace, "
+            "above 1 hurried, below 1 slowed so that its steps line up with the other clips').")
+    lo, hi = tlm.get("warp_rate_min"), tlm.get("warp_rate_max")
+    if lo is not None:
+        text += f" While the slot has weight here, dτ/dt runs from {lo:.2f} to {hi:.2f}."
+    if rates and rates.get("in_range_share") is not None:
+        a, b = rates["range"]
+        text += (f" Over every sampled character's blended frames, {100 * rates['in_range_share']:.1f} % of "
+                 f"the weighted slots play within [{a:g}, {b:g}] (min {rates['min']:.2f}, max {rates['max']:.2f}).")
+    return text
+
+
 def write_html(out, metrics, files):
     m = metrics
     sk = m["skating"]
@@ -62,10 +79,7 @@ def write_html(out, metrics, files):
                         "Above: the naive crossfade, every clip at its own clock from its request (red "
                         "ERR: one clip plants the right foot while another plants the left). Below: "
                         f"crowdsync with the same commands and weights. {why}",
-        "warp.png": f"Character {who}: the clip time of the slot involved against real time, as the naive "
-                    "crossfade plays it (its own clock, dashed) and as crowdsync plays it (warped); "
-                    "below, crowdsync's speed dτ/dt: a dip below 1 is the clip slowed (held) until "
-                    "the feet agree (the paper's Figure 10).",
+        "warp.png": _warp_caption(tlm, who, m.get("rates")),
         "footprints.png": f"Character {who}'s feet on the floor from above over the same window, one panel "
                           "per version: a planted foot leaves one dot per step, a sliding one a streak "
                           f"ringed red (in contact: toe below 5 cm above {datum}; sliding: faster than "

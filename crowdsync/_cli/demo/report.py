@@ -153,6 +153,22 @@ def plot_clock(lib, sync, naive, i: int, window, slot: int, fps: float, cycles: 
     return fig
 
 
+RATE_RANGE = (0.67, 1.5)  # dτ/dt a viewer accepts as the clip's own motion
+
+
+def rate_stats(sync, eps: float = 1e-6) -> dict:
+    """dτ/dt of every weighted slot of the sampled characters' blended frames (more than one
+    slot weighted): ``slot_frames``, ``in_range_share`` (within :data:`RATE_RANGE`), ``min``, ``max``."""
+    w = np.asarray(sync.weights) > eps
+    blended = (w.sum(axis=-1) >= 2)[..., None] & w
+    r = np.asarray(sync.speed, np.float64)[blended]
+    lo, hi = RATE_RANGE
+    if not r.size:
+        return dict(slot_frames=0, in_range_share=None, min=None, max=None, range=list(RATE_RANGE))
+    return dict(slot_frames=int(r.size), in_range_share=float(np.mean((r >= lo) & (r <= hi))),
+                min=float(r.min()), max=float(r.max()), range=list(RATE_RANGE))
+
+
 def _slowest(sync, m: Mechanism, fps: float) -> int:
     """The conflicting slot crowdsync slowed most near the moment (else the right foot's)."""
     slots = [x[0] for x in (m.right, m.left) if x is not None] or [0]
@@ -230,6 +246,14 @@ def write_report(out, clips, metrics, sample_idx, versions, requested, delays, f
     }
     save(plot_mechanism(lib, sync, naive, i, m.window, requested, fps, line), "timeline.png")
     slot = m.delay[0] if m.delay is not None else _slowest(sync, m, fps)
+    on = np.asarray(sync.weights[i, k0:k1, slot]) > 1e-6
+    shown = np.asarray(sync.speed[i, k0:k1, slot], np.float64)[on]
+    metrics["timeline"].update(
+        warp_slot=int(slot),
+        warp_clips=sorted({lib.names[int(c)] for c in np.asarray(sync.clip_ids[i, k0:k1, slot])[on] if c >= 0}),
+        warp_rate_min=float(shown.min()) if shown.size else None,
+        warp_rate_max=float(shown.max()) if shown.size else None)
+    metrics["rates"] = rate_stats(sync)
     save(plot_clock(lib, sync, naive, i, m.window, slot, fps, cycle_lengths(clips.poses),
                     f"character {who}, slot {slot}: clip time, {k0 / fps:.1f}-{k1 / fps:.1f} s"), "warp.png")
     save(cp.plot_footprints({label: v.positions[i] for label, v in versions.items()}, fps, clips.feet,
