@@ -290,7 +290,8 @@ def _coerce(cmd, i: int) -> Command:
 def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fps: float = 60.0,
                 window: int = 5, max_actions: int = 4, idle_step: float = 0.25,
                 min_step: float = 0.02, max_start_delay: int | None = 16, tension: float = 0.0,
-                rate: float = 1.0, join_vote: bool = False, backend: str = "auto") -> Timeline:
+                rate: float = 1.0, join_vote: bool = False, join_rate: float | None = 1.5,
+                backend: str = "auto") -> Timeline:
     """Synchronizes one character's schedule of commands.
 
     Args:
@@ -301,7 +302,7 @@ def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fp
       fps: frames per second (> 0).
       window: planned steps after the current one (>= 2).
       max_actions: action slots ``A``.
-      idle_step, min_step, max_start_delay, tension, join_vote: see :class:`Crowd`.
+      idle_step, min_step, max_start_delay, tension, join_vote, join_rate: see :class:`Crowd`.
       rate: playback rate (> 0).
       backend: ``"auto"`` (default): the compiled CPU frame where it is available (the
         crowd's, see :class:`Crowd`), stepped frame by frame with nothing to compile, else
@@ -330,7 +331,7 @@ def synchronize(library: ClipLibrary, schedule: Sequence, *, duration: float, fp
                         f"got {type(schedule).__name__}") from None
     crowd = Crowd(library, 1, slots=max_actions, window=window, idle_step=idle_step,
                   min_step=min_step, max_start_delay=max_start_delay, tension=tension, join_vote=join_vote,
-                  backend=backend)
+                  join_rate=join_rate, backend=backend)
     a = crowd.config.slots
     n_frames = max(1, int(math.ceil(duration * fps - 1e-9)))
     cmds = [_coerce(c, i) for i, c in enumerate(schedule)]
