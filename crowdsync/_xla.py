@@ -7,7 +7,15 @@ a name that needs JAX), before crowdsync compiles anything:
 * **XLA:CPU flags.** jax/jaxlib 0.10.x route small reductions on XLA:CPU through YNNPACK
   fusions that measured about 20x slower for the crowd kernels (jax-ml/jax#37465). Unless
   ``XLA_FLAGS`` already chooses a value, crowdsync turns that fusion type off for
-  reductions. ``CROWDSYNC_KEEP_XLA_FLAGS=1`` leaves the flags alone.
+  reductions. On x86-64 it also caps XLA:CPU's instruction set at AVX
+  (``--xla_cpu_max_isa=AVX``) unless ``XLA_FLAGS`` sets one: on a CPU with FMA, XLA lets
+  LLVM fuse a product into the add that uses it, and which ones it fuses depends on how
+  it splits each computation (so on the shapes); without FMA instructions every product
+  and sum is rounded on its own, which the compiled CPU frame does too, so the two crowd
+  engines agree to the bit for any slots, window and library. (XLA code in the same
+  process then runs without FMA and AVX2; measured on the crowd step, see the
+  performance guide.) ``CROWDSYNC_KEEP_XLA_FLAGS=1`` leaves the flags alone (the engines
+  may then differ in the last bit).
 * **Persistent compilation cache.** The crowd engine takes tens of seconds to compile;
   JAX can keep compiled kernels on disk so that the next process loads them instead.
   crowdsync points JAX's cache at ``$XDG_CACHE_HOME/crowdsync/jax`` (by default
@@ -26,10 +34,12 @@ from __future__ import annotations
 
 import os
 import pathlib
+import platform
 import sys
 import warnings
 
 _FLAG = "--xla_cpu_experimental_ynn_fusion_type=-reduce"
+_ISA_FLAG = "--xla_cpu_max_isa=AVX"
 
 NO_CACHE_ENV = "CROWDSYNC_NO_CACHE"
 """Set (to anything non-empty) to keep crowdsync from turning JAX's compile cache on."""
@@ -56,21 +66,31 @@ def _backend_started() -> bool:
     return bool(started()) if started is not None else bool(getattr(xla_bridge, "_backends", None))
 
 
-def apply_flags() -> bool:
-    """Adds crowdsync's XLA:CPU flag to ``XLA_FLAGS``; returns whether it changed them.
+def _wanted(flags: str) -> list[str]:
+    """crowdsync's XLA:CPU flags that ``flags`` does not already choose a value for."""
+    out = [] if "xla_cpu_experimental_ynn_fusion_type" in flags else [_FLAG]
+    if "xla_cpu_max_isa" not in flags and platform.machine().lower() in ("x86_64", "amd64"):
+        out.append(_ISA_FLAG)
+    return out
 
-    Warns (one line) when the flag is needed but JAX's backend already started.
+
+def apply_flags() -> bool:
+    """Adds crowdsync's XLA:CPU flags to ``XLA_FLAGS``; returns whether it changed them.
+
+    Warns (one line) when a flag is needed but JAX's backend already started.
     """
     if os.environ.get(KEEP_FLAGS_ENV):
         return False
     flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_experimental_ynn_fusion_type" in flags:
+    wanted = _wanted(flags)
+    if not wanted:
         return False
-    os.environ["XLA_FLAGS"] = (flags + " " + _FLAG).strip()
+    os.environ["XLA_FLAGS"] = " ".join([flags, *wanted]).strip()
     if _backend_started():
         warnings.warn(
             "crowdsync was imported after JAX had already computed something, so its XLA:CPU "
-            f"flag ({_FLAG}) does not apply and the crowd step may run slower; import crowdsync "
+            f"flags ({' '.join(wanted)}) do not apply: the crowd step may run slower and the "
+            "compiled CPU frame may differ from the XLA engine in the last bit; import crowdsync "
             f"first, or set XLA_FLAGS yourself ({KEEP_FLAGS_ENV}=1 silences this)",
             RuntimeWarning, stacklevel=3)
     return True

@@ -12,6 +12,7 @@ what engine.cc has to follow, rather than as a drift of ulps elsewhere.
 from __future__ import annotations
 
 import pathlib
+import platform
 
 import jax
 import numpy as np
@@ -78,22 +79,20 @@ def _bit_identical(out):
         _identical(getattr(s_c, block), getattr(s_x, block), f"state.{block}")
 
 
-def _cpu_has_fma() -> bool:
-    try:
-        return " fma " in f" {pathlib.Path('/proc/cpuinfo').read_text().replace(chr(10), ' ')} "
-    except OSError:
-        return False
-
-
-@pytest.mark.skipif(jax.default_backend() != "cpu" or not _cpu_has_fma(), reason="XLA:CPU on an x86 CPU with FMA")
-def test_xla_cpu_fuses_a_product_feeding_an_add():
-    # engine.cc's fma_(): XLA:CPU lets LLVM contract a * b + c into one FMA. Inputs in
+@pytest.mark.skipif(jax.default_backend() != "cpu" or platform.machine().lower() not in ("x86_64", "amd64"),
+                    reason="XLA:CPU on x86-64 (crowdsync caps it at AVX there)")
+def test_xla_cpu_rounds_a_product_and_its_add_apart():
+    # engine.cc writes a * b + c as two roundings: XLA:CPU must not contract it into an FMA,
+    # which crowdsync's --xla_cpu_max_isa=AVX prevents (crowdsync/_xla.py). Inputs in
     # [0.5, 1) keep a * b + c exact in float64, so its rounding to float32 is the FMA's.
+    import os
+
+    assert "--xla_cpu_max_isa=AVX" in os.environ.get("XLA_FLAGS", ""), os.environ.get("XLA_FLAGS")
     rng = np.random.default_rng(0)
     a, b, c = (rng.uniform(0.5, 1.0, 4096).astype(np.float32) for _ in range(3))
     got = np.asarray(jax.jit(lambda a, b, c: a * b + c)(a, b, c))
     fused = (a.astype(np.float64) * b + c).astype(np.float32)
-    assert np.array_equal(got, fused), "XLA:CPU no longer fuses a * b + c: engine.cc's fma_() sites must follow"
+    assert np.array_equal(got, a * b + c), "XLA:CPU rounds a * b + c once: it fused an FMA despite the AVX cap"
     assert not np.array_equal(fused, a * b + c)  # the test can tell the two apart
 
 

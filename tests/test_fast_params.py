@@ -14,7 +14,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from test_fast import CAPACITY, MAX_LEN, clips, random_commands
 from test_fast_engine import _bit_identical
@@ -39,7 +39,7 @@ def _compiled_frame():
 
 @st.composite
 def libraries(draw):
-    k = draw(st.integers(1, CAPACITY - 2))
+    k = draw(st.integers(1, CAPACITY - 3))  # + idle and up to two fixed clips: at most CAPACITY
     idle = cs.make_clip("idle", ["DS"], [1.0], cyclic=True)
     fixed = [cs.make_clip("walk", ["RS", "DS", "LS", "DS"], [0.3, 0.1, 0.3, 0.1], cyclic=True),
              cs.make_clip("hop", ["LS", "FL", "LS"], [0.2, 0.1, 0.2], cyclic=False)]
@@ -94,6 +94,10 @@ def _reached(out):
 @given(lib=st.none() | libraries(), seed=st.integers(0, 2**31 - 1), density=st.sampled_from([0.05, 0.2, 0.5]),
        alive=st.sampled_from([1.0, 0.5, 0.25]), rates=st.sampled_from([(1.0, 1.0), (0.25, 4.0), (10.0, 60.0), (1e-3, 1e-2)]),
        **PARAMETERS)
+# The default library, seed 0: a rule 3 release and a held row in every bucket of slots
+# (the drawn examples are few, and the coverage check below must not hang on their luck).
+@example(lib=None, seed=0, density=0.5, alive=1.0, rates=(0.25, 4.0), dt=1 / 60, idle_step=0.25, min_step=0.02,
+         tension=0.0, max_start_delay=16, join_vote=False, join_rate=1.5)
 def test_fast_frame_is_the_xla_engine_over_parameters(slots, window, lib, seed, density, alive, rates, dt,
                                                       idle_step, min_step, tension, max_start_delay, join_vote,
                                                       join_rate):

@@ -7,6 +7,7 @@ Each case runs in a fresh interpreter (the settings apply once per process), wit
 
 import json
 import os
+import platform
 import subprocess
 import sys
 
@@ -77,11 +78,14 @@ def test_one_line_warning_when_jax_already_computed(tmp_path, computed_first):
     r = _python(pre + "import crowdsync; import os; print(os.environ['XLA_FLAGS'])", tmp_path)
     assert r.returncode == 0, r.stderr
     assert "xla_cpu_experimental_ynn_fusion_type=-reduce" in r.stdout
+    if platform.machine().lower() in ("x86_64", "amd64"):
+        assert "--xla_cpu_max_isa=AVX" in r.stdout  # no FMA: the two crowd engines round alike
     warned = [line for line in r.stderr.splitlines() if "RuntimeWarning" in line]
     if computed_first:
         assert len(warned) == 1 and "imported after JAX had already computed" in warned[0], r.stderr
     else:
         assert warned == [], r.stderr
     # Flags the user set are theirs: no change, no warning.
-    r = _python(pre + "import crowdsync", tmp_path, XLA_FLAGS="--xla_cpu_experimental_ynn_fusion_type=")
+    r = _python(pre + "import crowdsync", tmp_path,
+                XLA_FLAGS="--xla_cpu_experimental_ynn_fusion_type= --xla_cpu_max_isa=AVX2")
     assert "RuntimeWarning" not in r.stderr

@@ -4,12 +4,13 @@ The whole frame of a crowd (population, commands, the step boundaries, the quiet
 the outputs) runs as one C++ loop over the characters (``engine.cc``), called from inside
 ``jax.jit`` with :func:`jax.ffi.ffi_call` on the state's donated buffers, in place: no
 compaction, gather or scatter, and the busy characters cost what their work costs. The
-arithmetic is the XLA engine's, operation for operation in float32, with the fused
-multiply-adds and reciprocals XLA:CPU makes written out, so the two paths give the same
-bits on random traffic (``tests/test_fast_engine.py``; ``tests/test_fast.py`` holds them
-to identical integers and floats within 1e-6 under hypothesis). An ``XLA_FLAGS`` that
-changes XLA's CPU code generation (e.g. ``--xla_cpu_max_isa`` below AVX2) can move the
-XLA engine's last bits away from the fast path's.
+arithmetic is the XLA engine's, operation for operation in float32, with the reciprocals
+XLA:CPU makes written out and no fused multiply-adds on either side (crowdsync caps XLA:CPU
+at AVX, ``--xla_cpu_max_isa=AVX``, because which products XLA fuses into an FMA depends on
+how it splits each computation), so the two paths give the same bits on random traffic
+for any slots, window and library (``tests/test_fast_engine.py``, ``tests/test_fast_params.py``).
+An ``XLA_FLAGS`` that sets its own ``--xla_cpu_max_isa`` (or ``CROWDSYNC_KEEP_XLA_FLAGS=1``)
+can move the XLA engine's last bits away from the fast path's.
 
 The same library holds the pose stage (``pose.cc``, :func:`pose`: sampling, the rotation
 blend, the root and FK fused per character, one custom call ``crowdsync_pose``), which
@@ -89,10 +90,10 @@ TARGET = "crowdsync_frame"
 POSE_TARGET = "crowdsync_pose"
 FLAGS = ("-std=c++17", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fno-strict-aliasing", "-fPIC",
          "-shared")
-"""Compiler flags: IEEE float32 in the sources' order (no implicit FMA contraction, no
-fast-math: engine.cc writes out the fused multiply-adds XLA:CPU makes, where the CPU has
-FMA); the state's byte block is read as bools and int8 codes (no strict aliasing). The
-last one links. :func:`flags` adds the CPU's own."""
+"""Compiler flags: IEEE float32 in the sources' order (no FMA contraction, no fast-math:
+every product and sum rounded on its own, as XLA:CPU does under crowdsync's flags, which
+cap it at AVX: no FMA instructions); the state's byte block is read as bools and int8 codes
+(no strict aliasing). The last one links. :func:`flags` adds the CPU's own."""
 
 
 def _cpu_features() -> set[str]:
@@ -107,12 +108,11 @@ def _cpu_features() -> set[str]:
 
 
 def flags() -> tuple[str, ...]:
-    """:data:`FLAGS` with ``-mfma -mavx2`` where this x86-64 CPU has both: engine.cc's
-    explicit ``fmaf`` is then one instruction instead of a library call (an FMA rounds
-    once either way, so no bit changes; 14 % off the frame at N = 1 000 000). The build
-    is per machine (the flags are part of its cache key)."""
-    if platform.machine().lower() in ("x86_64", "amd64") and {"fma", "avx2"} <= _cpu_features():
-        return FLAGS[:2] + ("-mfma", "-mavx2") + FLAGS[2:]
+    """:data:`FLAGS` with ``-mavx2`` where this x86-64 CPU has it (wider integer and
+    float vectors for the loops the compiler vectorizes; no ``-mfma``: the build must not
+    fuse). The build is per machine (the flags are part of its cache key)."""
+    if platform.machine().lower() in ("x86_64", "amd64") and "avx2" in _cpu_features():
+        return FLAGS[:2] + ("-mavx2",) + FLAGS[2:]
     return FLAGS
 
 MAX_SLOTS, MAX_ROWS = 16, 16  # the C++ MAX_A and MAX_K (its scratch arrays' sizes, generated into codes.h)

@@ -33,12 +33,9 @@
 //    dead frame with ``dropped`` = the slots that were PENDING before the frame).
 //  * The quiet step reports last frame's support (support_prev) and no footstep; it does
 //    not write support_prev.
-//  * XLA:CPU's rounding is not the JAX expressions' one for one: (1) LLVM contracts a
-//    product feeding one add or subtract into an FMA (see fma_; which products depends
-//    on how XLA split the computation into fusions, read from the optimized HLO of the
-//    crowd step: the quiet step's rate * dt + u_err and neutral_tau + rate * dt, ramp +
-//    slope * h, the Hermite sums, a join's start + f * l0, weighted_duration's sum, the
-//    m1 numerator of evaluate's warp); (2) XLA's algebraic simplifier rewrites a
+//  * XLA:CPU's rounding is not the JAX expressions' one for one: (1) it would contract a
+//    product feeding an add into an FMA, differently per fusion, which crowdsync's XLA
+//    flags prevent (see "No fused multiply-adds" below); (2) XLA's algebraic simplifier rewrites a
 //    division by a broadcast scalar as a multiplication by its reciprocal (_played's
 //    seg0 / D_c); (3) it folds x + 0 and x - 0 (the Hermite's y0 = 0). Without these the
 //    two paths drift apart by ulps that grow (a cap (total - tau) / fade_out of a 0.05 s
@@ -84,27 +81,14 @@ inline float mod_(float x, float y) {
   return r;
 }
 
-// XLA:CPU compiles with LLVM's FMA contraction on (AllowFPOpFusion::Fast, "it increases
-// precision"): where the target has FMA, a float multiply whose only use is an add or
-// a subtract becomes one fused multiply-add, ``a * b + c`` -> fma(a, b, c) (for
-// ``a * b + c * d``, the left product is fused: fma(a, b, c * d)). The IR XLA emits has
-// plain fmul / fadd; the backend fuses them. So the XLA engine's results hold FMAs
-// (tests/test_fast_engine.py checks jit(a * b + c) == fma(a, b, c)). LLVM fuses a
-// product only when it has no other use, and that is decided per XLA fusion: XLA
-// recomputes a cheap product in every fusion that reads it, so the same JAX product
-// can be fused in one place and not in another (rate * dt: fused into the neutral's
-// add and the quiet step's u_err add, not into the advance loop's). The fma_() calls
-// below are the sites read off the optimized HLO of the crowd step (each fusion's
-// add / subtract with a multiply operand of one use; XLA_FLAGS=--xla_dump_to); elsewhere
-// the build's -ffp-contract=off keeps the C++ order. fma_() is a real FMA where the CPU
-// has one (as XLA's code: it targets the host), else the two roundings.
-#if defined(__x86_64__) || defined(__i386__)
-const bool kHasFma = (__builtin_cpu_init(), __builtin_cpu_supports("fma"));
-#else
-const bool kHasFma = true;  // AArch64 (and the other 64-bit targets XLA:CPU runs on) have FMA
-#endif
-
-inline float fma_(float a, float b, float c) { return kHasFma ? fmaf(a, b, c) : a * b + c; }
+// No fused multiply-adds, here or in XLA. XLA:CPU compiles with LLVM's FMA contraction on
+// (AllowFPOpFusion::Fast), so on a CPU with FMA it fuses a product whose only use is an
+// add into one FMA, and which products it fuses depends on how it split the computation
+// into fusions, which depends on the shapes (slots, window, library): no other engine can
+// follow that. crowdsync caps XLA:CPU at AVX (crowdsync/_xla.py: --xla_cpu_max_isa=AVX,
+// no FMA instructions), the build has -ffp-contract=off and no -mfma, so both engines
+// round every product and every sum on its own, in the JAX expressions' order
+// (tests/test_fast_engine.py checks that jit(a * b + c) rounds twice).
 
 inline int32_t clampi(int32_t x, int32_t lo, int32_t hi) { return x < lo ? lo : (x > hi ? hi : x); }
 
@@ -439,9 +423,9 @@ inline float _hermite(float t, float t0, float t1, float y0, float y1, float m0,
   float h10 = s * r * r;
   float h11 = -s * s * r;
   // y0 + h01 * (y1 - y0) + dt * (h10 * m0 + h11 * m1) with y0 the constant 0 of the step
-  // kernel: XLA folds 0 + x and x - 0, leaving h01 * y1 + dt * (...), two FMAs.
+  // kernel: XLA folds 0 + x and x - 0, leaving h01 * y1 + dt * (...).
   (void)y0;
-  return fma_(h01, y1, dt * fma_(h10, m0, h11 * m1));
+  return h01 * y1 + dt * (h10 * m0 + h11 * m1);
 }
 
 // _warp._step_kernel: segment [t1, t2] with optional neighbour knots 0 and 3. ``dy20``:
@@ -473,30 +457,23 @@ inline float _wrap_step(float tau, bool cyclic, float total) {
 
 // _evaluate._played (slot i), as XLA computes it: seg0 / safe (safe a per-character
 // scalar broadcast over the slots) becomes seg0 * (1 / safe) (XLA's algebraic simplifier
-// turns a division by a broadcast into a multiplication by the reciprocal), and
-// 1 - seg0 * r is fused (FMA). The factors are returned in share0 and cl: played =
-// share0 * cl (a fusion that subtracts from it fuses that product too).
-inline float _played(const Char& c, int i, float* cl_out = nullptr) {
+// turns a division by a broadcast into a multiplication by the reciprocal): played =
+// share0 * clip(1 - seg0 * r).
+inline float _played(const Char& c, int i) {
   float dc = c.dur[0];
   float safe = dc > 0.0f ? dc : 1.0f;
   float r = 1.0f / safe;
-  float cl = clip_(fma_(-c.seg0[i], r, 1.0f), 0.0f, 1.0f);
-  if (cl_out) *cl_out = cl;
+  float cl = clip_(-c.seg0[i] * r + 1.0f, 0.0f, 1.0f);
   return c.share(i, 0) * cl;
 }
 
 // _evaluate._warp_now (slot i): warped sequence time at step-relative time u.
-// ``split``: XLA computes this warp in several fusions (evaluate's, in the quiet and the
-// full step), one of which holds m1's numerator played - y0 alone, so that product is
-// fused there: fma(share0, cl, share_prev). The stops' warp (apply_commands) is one
-// fusion where played has several uses (no FMA on it).
-float _warp_now(const Ctx& x, const Char& c, const Info& ci, int i, float u, bool split) {
+float _warp_now(const Ctx& x, const Char& c, const Info& ci, int i, float u) {
   float dc = c.dur[0];
-  float cl;
-  float played = _played(c, i, &cl);
+  float played = _played(c, i);
   bool has_prev = c.has_prev[i] && (c.seg0[i] <= 0.0f);
   bool has_next = c.present(i, 1) && (c.share(i, 1) > 0.0f);
-  float dy20 = split ? fma_(c.share(i, 0), cl, c.share_prev[i]) : played - -c.share_prev[i];
+  float dy20 = played - -c.share_prev[i];
   float rel = _step_kernel(c.t_prev[i], c.seg0[i], dc, dc + c.dur[1], -c.share_prev[i], 0.0f, played,
                            played + c.share(i, 1), has_prev, has_next, x.tension, u, &dy20);
   return _wrap_step(c.tau0[i] + rel, ci.cyclic[i], ci.total[i]);
@@ -586,15 +563,14 @@ float weighted_duration(int A, const float* votes, const float* shares, float id
   for (int i = 1; i < A; ++i) total = total + votes[i];
   *voted = total > 0.0f;
   float safe = *voted ? total : 1.0f;
-  // _add of vd = votes * shares: vd[0] + vd[1] fuses the left product, each further
-  // + vd[i] fuses vd[i] (FMA contraction, see fma_).
-  float vd = A > 1 ? fma_(votes[0], shares[0], votes[1] * shares[1]) : votes[0] * shares[0];
-  for (int i = 2; i < A; ++i) vd = fma_(votes[i], shares[i], vd);
+  // _add of vd = votes * shares, left to right.
+  float vd = votes[0] * shares[0];
+  for (int i = 1; i < A; ++i) vd = vd + votes[i] * shares[i];
   return *voted ? vd / safe : idle_step;
 }
 
 // _weights.ramp_advance
-inline float ramp_advance(float ramp, float slope, float h) { return clip_(fma_(slope, h, ramp), 0.0f, 1.0f); }
+inline float ramp_advance(float ramp, float slope, float h) { return clip_(ramp + slope * h, 0.0f, 1.0f); }
 
 // --- planning (_planner.py) -----------------------------------------------------------------
 
@@ -847,7 +823,7 @@ void _join(const Ctx& x, Char& c, int i, int32_t e0, float f, float uj, int32_t 
   float rest = full0 - l0;
   float l1 = held ? rest / static_cast<float>(m - 1) : x.lib.duration_at(clip, rows[1], n, cyclic);
   float rem = held ? (row1_frozen ? rest - l1 : rest) : 0.0f;
-  float tau = fma_(f, full0, x.lib.start_at(clip, e0));  // start + f * l0 (FMA, see fma_)
+  float tau = x.lib.start_at(clip, e0) + f * full0;
   float fi = c.fade_in[i];
   bool instant = fi <= 0.0f;
   float safe_fi = instant ? 1.0f : fi;
@@ -1099,10 +1075,7 @@ inline float sanitize_rate(float rate, bool* bad) {
 }
 
 // _advance._advance_neutral: the neutral clip's sequence time h_char = rate * dt later
-// (wrapped). XLA fuses the product into the add here (its copy of rate * dt has no
-// other use in that fusion): neutral_tau + rate * dt = fma(rate, dt, neutral_tau). In the
-// recording frame (``c.rec``) XLA keeps the product, which the advance loop reads too, and
-// adds it: two roundings there.
+// (wrapped): neutral_tau + rate * dt.
 void _advance_neutral(const Ctx& x, Char& c, float rate, float dt) {
   int32_t neutral = *x.lib.l.neutral;
   if (neutral < 0) {  // (select: without a neutral clip its time is 0)
@@ -1111,15 +1084,14 @@ void _advance_neutral(const Ctx& x, Char& c, float rate, float dt) {
   }
   bool cyclic = x.lib.cyclic(neutral);
   float total = x.lib.total(neutral);
-  float t = c.rec ? c.neutral_tau + rate * dt : fma_(rate, dt, c.neutral_tau);
+  float t = c.neutral_tau + rate * dt;
   float safe = total > 0.0f ? total : 1.0f;
   c.neutral_tau = cyclic ? mod_(t, safe) : fmin_(t, total);
 }
 
 // _advance._advance_time: TwoSum accumulation of the step clock, and the ramps. ``y``
 // is h_char + u_err, its first operation, which the callers form: the quiet step's
-// h_char is the product rate * dt, which XLA fuses into it (fma(rate, dt, u_err)); the
-// advance loop's are differences (no product).
+// h_char is the product rate * dt (rate * dt + u_err); the advance loop's are differences.
 void _advance_time(const Ctx& x, Char& c, float y, float h_real) {
   float t = c.u + y;
   float bp = t - c.u;
@@ -1193,7 +1165,7 @@ bool apply_commands(const Ctx& x, Char& c, const Cmd& cmd, Flags& flags) {
       dropped[i] = true;
     }
     if (begin) {  // (select: the warp and the activation only matter here)
-      float tau = _warp_now(x, c, ci, i, c.u, false);
+      float tau = _warp_now(x, c, ci, i, c.u);
       float eff = _effective(c, ci, i, tau, nullptr);
       float fo = cmd.stop_fade[i] >= 0.0f ? cmd.stop_fade[i] : c.fade_out[i];
       bool instant = fo <= 0.0f;
@@ -1301,7 +1273,7 @@ int8_t evaluate(const Ctx& x, const Char& c, Out& o, const int8_t* support_in) {
   for (int i = 0; i < A; ++i) {
     plays[i] = _joined(c.status[i]) && c.present(i, 0);
     if (plays[i]) {
-      tau[i] = _warp_now(x, c, ci, i, u, true);
+      tau[i] = _warp_now(x, c, ci, i, u);
       eff[i] = _effective(c, ci, i, tau[i], nullptr);
     } else {
       tau[i] = eff[i] = 0.0f;
@@ -1385,7 +1357,7 @@ void quiet_step(const Ctx& x, Char& c, float rate_in, Out& o) {
   float rate = sanitize_rate(rate_in, &rate_bad);
   float left = rate * x.dt;
   _advance_neutral(x, c, rate, x.dt);
-  _advance_time(x, c, fma_(rate, x.dt, c.u_err), left / rate);  // left + u_err, fused (see fma_)
+  _advance_time(x, c, rate * x.dt + c.u_err, left / rate);  // left + u_err
   age_one(x, c);
   Flags flags;
   flags.zeros(x.A);
