@@ -96,6 +96,22 @@ def pytest_collection_modifyitems(config, items):
 MOCAP = pathlib.Path(os.environ.get("CROWDSYNC_MOCAP", pathlib.Path(__file__).resolve().parents[2] / "shared" / "mocap"))
 
 
+@pytest.fixture(scope="module")
+def lib():
+    """The built-in clip library (a module's own ``lib`` fixture overrides it)."""
+    import crowdsync as cs
+
+    return cs.builtin_library()
+
+
+@pytest.fixture(scope="module")
+def rig(lib):
+    """The built-in library's rotation rig (:func:`crowdsync.pose.make_rig_library`)."""
+    import crowdsync as cs
+
+    return cs.pose.make_rig_library(lib)
+
+
 @pytest.fixture(scope="session")
 def mocap_dir() -> pathlib.Path:
     """The shared CMU clips (../shared/mocap beside the checkout); skips where absent."""

@@ -270,14 +270,21 @@ def test_per_frame_calls_equal_the_clip_version():
         np.testing.assert_allclose(np.asarray(o), np.asarray(out)[k], atol=SAME)
 
 
+def three_walkers(f: int = 24):
+    """:func:`walk_run` as a crowd of three: ``f`` frames from three offsets into the clip,
+    each character shifted and scaled (``[F, 3, J, 3]`` positions, ``[F, 3]`` support, the
+    legs, ``[3]`` scales)."""
+    pos, sup, legs, scale = walk_run()
+    shift = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, -2.0], [-3.0, 0.0, 0.5]], np.float32)
+    crowd_pos = np.stack([pos[k:k + f] + shift[i] for i, k in enumerate((0, 20, 45))], 1)
+    crowd_sup = np.stack([sup[k:k + f] for k in (0, 20, 45)], 1)
+    return crowd_pos, crowd_sup, legs, np.array([scale, scale * 1.1, scale * 0.9], np.float32)
+
+
 @pytest.mark.parametrize("contacts", ["none", "flight"])
 def test_crowd_equals_single_characters(contacts):
-    pos, sup, legs, scale = walk_run()
-    f, n = 24, 3
-    shift = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, -2.0], [-3.0, 0.0, 0.5]], np.float32)
-    crowd_pos = np.stack([pos[k:k + f] + shift[i] for i, k in enumerate((0, 20, 45))], 1)  # [F, N, J, 3]
-    crowd_sup = np.stack([sup[k:k + f] for k in (0, 20, 45)], 1)
-    scales = np.array([scale, scale * 1.1, scale * 0.9], np.float32)
+    crowd_pos, crowd_sup, legs, scales = three_walkers()
+    f, n = crowd_pos.shape[:2]
     state = cs.pose.init_constraints(crowd_pos[0], legs)
     singles = [cs.pose.init_constraints(crowd_pos[0, i], legs) for i in range(n)]
     for k in range(f):
@@ -389,12 +396,8 @@ def test_offline_crowd_equals_the_online_stage_frame_by_frame(contacts):
     # constrain_crowd scans the crowd stage over frames: the same results as stepping the
     # per-frame crowd call (apply_support_constraints on [N, J, 3]) frame after frame,
     # including the frames where the detected contacts join the support (union).
-    pos, sup, legs, scale = walk_run()
-    f, n = 24, 3
-    shift = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, -2.0], [-3.0, 0.0, 0.5]], np.float32)
-    crowd_pos = np.stack([pos[k:k + f] + shift[i] for i, k in enumerate((0, 20, 45))], 1)  # [F, N, J, 3]
-    crowd_sup = np.stack([sup[k:k + f] for k in (0, 20, 45)], 1)
-    scales = np.array([scale, scale * 1.1, scale * 0.9], np.float32)
+    crowd_pos, crowd_sup, legs, scales = three_walkers()
+    f, n = crowd_pos.shape[:2]
     union = np.zeros((f, n), bool)
     union[10:18] = True
     out, rep = cs.pose.constrain_crowd(crowd_pos, legs, dt=DT, scale=scales, support=crowd_sup,

@@ -123,6 +123,30 @@ def test_export_characters_writes_the_poses(tmp_path, walk_run):
         assert np.abs(got - np.asarray(pose.positions)[lo:hi, k]).max() <= READ_BACK
 
 
+def test_export_characters_writes_a_glb_per_character_with_its_own_frames(tmp_path, walk_run):
+    # formats glb: <name>.glb per character, like its BVH (its span's frames, frame 0 its
+    # first), so a crowd too large for one glTF file imports agent by agent; the two files
+    # of a character read back to the same joints, and the index names both.
+    pytest.importorskip("pygltflib", reason='pygltflib missing: pip install -e ".[dev]"')
+    from exports import world_joints
+
+    rig, tl = walk_run
+    frames, f = _two_characters(tl)
+    spans = [(0, f), (10, 40)]
+    written = cs.export.export_characters(rig, frames, 1.0 / FPS, tmp_path, names=["a", "b"], spans=spans,
+                                          formats=("glb", "bvh"), index=True, origin=(1000.0, -20.0))
+    assert [p.name for p in written] == ["a.glb", "b.glb", "a.bvh", "b.bvh", "agents.csv"]
+    for k, (name, (lo, hi)) in enumerate(zip("ab", spans)):
+        g, _, got = world_joints(tmp_path / f"{name}.glb")
+        assert list(got) == [name] and len(g.skins) == 1
+        joints = got[name] - np.array([1000.0, 0.0, -20.0])   # the origin is the node's translation
+        bvh = read_back(tmp_path / f"{name}.bvh", rig)[1] - np.array([1000.0, 0.0, -20.0])
+        assert joints.shape == (hi - lo, rig.num_joints, 3)
+        assert np.abs(joints - bvh).max() <= 2 * READ_BACK
+    rows = (tmp_path / "agents.csv").read_text().splitlines()
+    assert rows[2].split(",")[:5] == ["b", "b", "b.glb b.bvh", "10", "39"]
+
+
 def test_export_characters_holds_the_root_within_its_tolerance(tmp_path, walk_run):
     rig, tl = walk_run
     frames, f = _two_characters(tl)
@@ -141,7 +165,7 @@ def test_export_characters_holds_the_root_within_its_tolerance(tmp_path, walk_ru
 
 
 @pytest.mark.parametrize("kw, match", [
-    (dict(formats=("fbx",)), "formats: expected bvh, gltf or usd, got 'fbx'"),
+    (dict(formats=("fbx",)), "formats: expected bvh, gltf, usd or glb, got 'fbx'"),
     (dict(formats=()), "formats: expected at least one"),
     (dict(names=["only"]), "names: expected 2 names"),
     (dict(root_xz=np.zeros((3, 2, 2))), "root_xz, heading: give both"),

@@ -38,16 +38,6 @@ def _compiled_stage():
         pytest.skip(f"the compiled CPU pose stage is not available: {F.reason()}")
 
 
-@pytest.fixture(scope="module")
-def lib():
-    return cs.builtin_library()
-
-
-@pytest.fixture(scope="module")
-def rig(lib):
-    return cs.pose.make_rig_library(lib)
-
-
 def _angle(a, b):
     """|a - b| for headings in [-π, π), which the two may round to opposite ends of (a wrap)."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)

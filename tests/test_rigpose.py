@@ -21,16 +21,6 @@ NO_DEADLINE = settings(deadline=None)
 FPS = 60.0
 
 
-@pytest.fixture(scope="module")
-def lib():
-    return cs.builtin_library()
-
-
-@pytest.fixture(scope="module")
-def rig(lib):
-    return cs.pose.make_rig_library(lib)
-
-
 def frames(clip, tau, weight, neutral=None, neutral_time=None, rate=None):
     clip = np.asarray(clip, np.int32)
     lead = clip.shape[:-1]

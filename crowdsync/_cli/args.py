@@ -164,8 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "held by the support constraints unless --raw.")
     x.add_argument("--characters", type=_nonnegative_int, nargs="+", default=[0, 1, 2], metavar="I",
                    help="indices of the characters to write, in [0, --crowd) (default 0 1 2)")
-    x.add_argument("--format", nargs="+", choices=("bvh", "gltf", "usd"), default=["bvh", "gltf"],
-                   help="file formats (default bvh and gltf; usd writes crowd.usd, UsdSkel with one shared "
+    x.add_argument("--format", nargs="+", choices=("bvh", "gltf", "usd", "glb"), default=["bvh", "gltf"],
+                   help="file formats (default bvh and gltf; glb writes character_I.glb each; usd writes crowd.usd, UsdSkel with one shared "
                         "skeleton, and needs usd-core: pip install \"crowdsync[usd]\")")
     x.add_argument("--out", type=pathlib.Path, default=pathlib.Path("crowdsync-export"), metavar="DIR",
                    help="output folder, created if needed (default ./crowdsync-export)")

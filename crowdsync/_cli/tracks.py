@@ -56,9 +56,12 @@ def add_parser(sub, positive_float) -> None:
     t.add_argument("--agents", nargs="+", default=["all"], metavar="ID",
                    help="agent ids to export as animation files, or all (default all; they are posed "
                         "and written in chunks, so memory stays bounded)")
-    t.add_argument("--format", nargs="+", choices=("bvh", "gltf", "usd", "none"), default=None,
+    t.add_argument("--format", nargs="+", choices=("bvh", "gltf", "usd", "glb", "none"), default=None,
                    help="animation files to write (default bvh and gltf; gltf needs pygltflib, "
-                        "pip install \"crowdsync[export]\"; usd writes crowd.usd, UsdSkel with one shared "
+                        "pip install \"crowdsync[export]\", and writes crowd.glb, a skeleton per agent; glb "
+                        "writes <agent>.glb per agent, its own frames only, for crowds too large to import "
+                        "as one file; "
+                        "usd writes crowd.usd, UsdSkel with one shared "
                         "skeleton and each agent invisible outside its span, and needs usd-core, "
                         "pip install \"crowdsync[usd]\"; none: only the table, metrics and plot)")
     t.add_argument("--raw", action="store_true",

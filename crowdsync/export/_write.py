@@ -21,7 +21,7 @@ import pathlib
 
 import numpy as np
 
-FORMATS = ("bvh", "gltf", "usd")
+FORMATS = ("bvh", "gltf", "usd", "glb")
 _FIELDS = ("clip", "motion_time", "weight", "neutral", "neutral_time", "rate", "support")
 CHUNK = 64
 """Characters posed, constrained and handed to the writers at a time (the memory bound)."""
@@ -53,25 +53,35 @@ def _constrain(rig, pose, support, neutral, dt, scale, params):
     return pose._replace(positions=pos, rotations=rot)
 
 
-class _BvhWriter:
-    """``<name>.bvh`` per character, each written as soon as its chunk is posed."""
+class _EachWriter:
+    """A file per character, each written as soon as its chunk is posed, holding the
+    character's own frames (its span): ``<name>.bvh`` (``kind="bvh"``) or ``<name>.glb``
+    (``kind="glb"``, one skeleton in a file of its own: what a crowd too large for one
+    glTF file imports as, agent by agent)."""
 
-    def __init__(self, out, rig, fps, names, scale, ranges, origin):
+    def __init__(self, out, rig, fps, names, scale, ranges, origin, kind):
         self.out, self.rig, self.fps, self.names, self.scale, self.ranges = out, rig, fps, names, scale, ranges
-        self.shift = np.array([origin[0], 0.0, origin[1]])
+        self.origin, self.kind = origin, kind
         self.files = {}
 
     def add(self, first: int, pose) -> None:
         from ._bvh import write_bvh
+        from ._gltf import write_gltf
 
         for c in range(np.asarray(pose.rotations).shape[1]):   # one file per character
             i = first + c
             lo, hi = self.ranges[i]
             piece = type(pose)(*(None if x is None else np.asarray(x)[lo:hi, c] for x in pose))
-            if self.shift.any():   # float64 from here on: the text keeps the far origin's millimetres
-                piece = piece._replace(positions=np.asarray(piece.positions, np.float64) + self.shift)
-            self.files[i] = [pathlib.Path(write_bvh(self.out / f"{self.names[i]}.bvh", self.rig, piece, self.fps,
-                                                    scale=float(self.scale[i])))]
+            path = self.out / f"{self.names[i]}.{self.kind}"
+            if self.kind == "glb":
+                write_gltf(path, self.rig, piece, self.fps, scale=float(self.scale[i]), names=[self.names[i]],
+                           origin=self.origin)
+            else:
+                if self.origin.any():   # float64 from here on: the text keeps the far origin's millimetres
+                    shift = np.array([self.origin[0], 0.0, self.origin[1]])
+                    piece = piece._replace(positions=np.asarray(piece.positions, np.float64) + shift)
+                write_bvh(path, self.rig, piece, self.fps, scale=float(self.scale[i]))
+            self.files[i] = [pathlib.Path(path)]
 
     def close(self) -> dict:
         return self.files
@@ -171,9 +181,12 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
       spans: ``(first, stop)`` frame range per character: its BVH file holds those frames,
         and in the glTF file (which holds all ``F`` frames) the character is hidden (scale
         0, ``STEP`` keys) before ``first`` and from ``stop`` on; default all frames.
-      formats: a subset of :data:`FORMATS` ``("bvh", "gltf", "usd")`` (default bvh and
-        gltf; glTF needs pygltflib, USD usd-core: ``crowd.usd``, UsdSkel with one shared
-        skeleton, see :func:`crowdsync.export.write_usd`).
+      formats: a subset of :data:`FORMATS` ``("bvh", "gltf", "usd", "glb")`` (default bvh
+        and gltf): ``bvh`` a ``<name>.bvh`` per character, ``gltf`` one ``crowd.glb`` with a
+        skeleton per character, ``usd`` one ``crowd.usd`` (UsdSkel with one shared skeleton,
+        see :func:`crowdsync.export.write_usd`; needs usd-core), ``glb`` a ``<name>.glb``
+        per character holding its span's frames, like its BVH (a crowd too large to import
+        as one glTF file; glTF needs pygltflib).
       constraints: hold the planted feet (the support constraints driven by the frames'
         synchronized support); False writes the raw synchronized blend.
       slots: ``A`` (default the frames' slot axis).
@@ -199,9 +212,10 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
         of ``total`` characters), or None.
 
     Returns:
-      The files written: ``<name>.bvh`` per character, then ``crowd.glb``, ``crowd.usd``, then (``index``)
+      The files written, in the order of ``formats`` (``<name>.bvh`` or ``<name>.glb`` per
+      character, ``crowd.glb``, ``crowd.usd``), then (``index``)
       ``agents.csv`` (per character: agent, name, files, first and last frame, first and
-      last time in seconds; a BVH file's frame 0 is the first frame, crowd.glb's and
+      last time in seconds; a BVH or per-character glb file's frame 0 is the first frame, crowd.glb's and
       crowd.usd's frame 0 is frame 0, at ``start_time``).
     """
     from ..pose import RigLibrary, init_pose_state, make_rig_library, pose_frames
@@ -210,9 +224,9 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
     formats = tuple(formats)
     for fmt in formats:
         if fmt not in FORMATS:
-            raise ValueError(f"formats: expected bvh, gltf or usd, got {fmt!r}")
+            raise ValueError(f"formats: expected bvh, gltf, usd or glb, got {fmt!r}")
     if not formats:
-        raise ValueError("formats: expected at least one of bvh, gltf, usd, got none")
+        raise ValueError("formats: expected at least one of bvh, gltf, usd, glb, got none")
     clip = np.asarray(getattr(frames, "clip", None)) if hasattr(frames, "clip") else None
     if clip is None or clip.ndim != 3:
         raise ValueError("frames.clip: expected int[F, K, A] (frames stacked over the chosen characters), "
@@ -258,9 +272,11 @@ def export_characters(library, frames, dt: float, out, *, names=None, scale=None
     fps = 1.0 / dt
     writers = {}
     if "bvh" in formats:
-        writers["bvh"] = _BvhWriter(out, rig, fps, names, sc, ranges, o)
+        writers["bvh"] = _EachWriter(out, rig, fps, names, sc, ranges, o, "bvh")
     if "gltf" in formats:
         writers["gltf"] = _GltfWriter(out, rig, fps, names, sc, ranges if spans is not None else None, o, f)
+    if "glb" in formats:
+        writers["glb"] = _EachWriter(out, rig, fps, names, sc, ranges, o, "glb")
     if "usd" in formats:
         writers["usd"] = _UsdWriter(out, rig, fps, names, sc, ranges if spans is not None else None, o, f)
     size = min(k, CHUNK if chunk is None else int(chunk))

@@ -692,14 +692,21 @@ def constrain_crowd(positions, legs: LegJoints, *, dt, scale, support=None, cont
     Raises:
       ValueError: bad shapes or phase codes.
     """
-    if not isinstance(legs, LegJoints):
-        raise TypeError(f"legs: expected a LegJoints (make_leg_joints), got {type(legs).__name__}")
-    p = jnp.asarray(positions, jnp.float32)
-    if p.ndim != 4 or p.shape[-1] != 3 or p.shape[0] < 1:
-        raise ValueError(f"positions: expected shape [F, N, J, 3] with F >= 1, got {p.shape}")
+    p = _clip_positions(positions, legs, "[F, N, J, 3]")
     f, n = p.shape[:2]
     sc = np.broadcast_to(np.asarray(scale, np.float32), (n,))
     return _run(p, (f, n), legs, dt, sc, support, contacts, params, union)
+
+
+def _clip_positions(positions, legs, spec: str):
+    """``positions`` as float32 of the shape ``spec`` names (``"[F, J, 3]"`` or
+    ``"[F, N, J, 3]"``, F >= 1), with ``legs`` a :class:`LegJoints`."""
+    if not isinstance(legs, LegJoints):
+        raise TypeError(f"legs: expected a LegJoints (make_leg_joints), got {type(legs).__name__}")
+    p = jnp.asarray(positions, jnp.float32)
+    if p.ndim != spec.count(",") + 1 or p.shape[-1] != 3 or p.shape[0] < 1:
+        raise ValueError(f"positions: expected shape {spec} with F >= 1, got {p.shape}")
+    return p
 
 
 def _run(p, shape, legs, dt, scale, support, contacts, params, union):
@@ -747,11 +754,7 @@ def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, conta
     Raises:
       ValueError: bad shapes or phase codes.
     """
-    if not isinstance(legs, LegJoints):
-        raise TypeError(f"legs: expected a LegJoints (make_leg_joints), got {type(legs).__name__}")
-    p = jnp.asarray(positions, jnp.float32)
-    if p.ndim != 3 or p.shape[-1] != 3 or p.shape[0] < 1:
-        raise ValueError(f"positions: expected shape [F, J, 3] with F >= 1, got {p.shape}")
+    p = _clip_positions(positions, legs, "[F, J, 3]")
     return _run(p, (p.shape[0],), legs, dt, scale, support, contacts, params, union)
 
 
