@@ -22,7 +22,11 @@ or best, fades, priorities, cyclic and one-shot clips), stops (the action's own 
 another), ``max_start_delay``, ``idle_step``, ``min_step``, ``tension``, any window and slot
 count (at most 8 slots), every character at rate 1. It has no reset, no ``entry="same"``, no
 ``join_vote`` and no frame flags (released, clamped, dropped ...): the crowd benchmark's
-traffic has none of them. It computes the reference's clocks for that traffic: elements,
+traffic has none of them. A join plays its entry element in the step frozen before it (the
+paper's squeeze, ``join_rate=None``): the library's default ``join_rate`` holds a long entry
+element over more steps instead, which changes a few joins' clocks, not the work per frame,
+so ``--check`` holds the anchor to the reference with ``join_rate=None``. A held element
+(rules 2 and 3) casts no vote on its step while an advancing one votes, as in the library. It computes the reference's clocks for that traffic: elements,
 supports, clips and step boundaries exactly, motion times, weights and the neutral weight to
 ``CLOCK_TOL`` (the warp is evaluated as a cubic's power form, the ramp as ``b + slope * t``,
 so the last bits differ).
@@ -321,12 +325,17 @@ def _votes(S, L, P, n, j, t):
     F, I, E, R, C, CI = S[0], S[1], S[2], S[3], S[4], S[5]
     a = R.shape[1]
     mask, act = S[6][0], S[6][1]
+    advancing = False
     for i in range(a):
         c = I[n, i, CLIP]
         m = (R[n, i, j] & PRESENT) != 0 and I[n, i, STATUS] != LEAVING and (L[4][c] or E[n, i, j] < L[3][c])
         mask[i] = 1.0 if m else 0.0
+        advancing = advancing or (m and (R[n, i, j] & ADV) != 0)
+    for i in range(a):
+        if advancing and (R[n, i, j] & ADV) == 0:
+            mask[i] = 0.0   # a held element casts no vote while an advancing one votes
         act[i] = 0.0
-        if m:
+        if mask[i] != 0.0:
             act[i] = min(1.0, _cap(S, L, n, i, P[3])) if I[n, i, STATUS] == ACTIVE else _act(S, L, n, i, t, P[3])
     v = S[6][3]
     _layered(S, n, mask, act, v)
@@ -789,7 +798,7 @@ def check_clock(n: int = 24, slots: int = 4, n_frames: int = 900, seed: int = 3,
     names = ("walk", "run", "hop_left", "hop_right", "idle", "jump", "punch", "stand_r", "late_l")
     traffic = make_traffic(lib, n, slots, n_frames, seed=seed, gap=(0.2, 1.5), clips=names)
     kw = dict(slots=slots, window=window, max_start_delay=4)
-    refs = [RefCharacter(clips, **kw) for _ in range(n)]
+    refs = [RefCharacter(clips, join_rate=None, **kw) for _ in range(n)]   # the paper's squeeze (module docstring)
     anc = ClockAnchor(clips, n, **kw)
     length = np.array([c.length for c in clips])
     cyc = np.array([c.cyclic for c in clips])

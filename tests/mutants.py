@@ -50,6 +50,7 @@ GUARD = ("tests/test_oracle.py::test_rule_2_ties_go_to_the_lower_slot",
          "tests/test_oracle.py::test_fast_path_matches_reference_over_parameters",
          "tests/test_synchronize_fast.py", "tests/test_oracle.py",
          "tests/test_fast_engine.py", "tests/test_fast_params.py::test_fast_frame_is_the_xla_engine_over_parameters",
+         "tests/test_fast_params.py::test_fast_frame_is_the_xla_engine_over_parameters_at_16_slots",
          "tests/test_fast.py")
 
 

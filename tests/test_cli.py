@@ -187,10 +187,14 @@ def test_demo_says_how_its_pictures_were_chosen(report):
     assert "quantiles of the skating gain" in page and "is picked first for a delayed start" in page
     # Every figure names the datum its contact heights are measured from.
     assert page.count("above y = 0") >= 4 and "the built-in clips" in page
-    # Progress while compiling, with what to expect (the compiled CPU frame is built once
-    # per machine; the XLA engine compiles, from the cache after the first run).
+    # Progress while compiling, with what to expect (the compiled CPU frame came with the
+    # package, or is built once per machine; the XLA engine compiles, from the cache after
+    # the first run).
     if m["engine"] == "the compiled CPU frame":
-        assert "preparing the crowd step" in stderr and "built once per machine, about" in stderr
+        from crowdsync._engine import fast
+
+        where = "installed with the package" if fast.packaged_path().exists() else "built once per machine, about"
+        assert "preparing the crowd step" in stderr and where in stderr
     else:
         assert "compiling the crowd step" in stderr and "first run: about" in stderr
     assert m["engine"] in ("the compiled CPU frame", "the XLA engine")

@@ -89,18 +89,17 @@ def _reached(out):
         REACHED[name] = REACHED.get(name, 0) + hit
 
 
-@pytest.mark.parametrize("slots, window", BUCKETS, ids=[f"A{a}-w{w}" for a, w in BUCKETS])
-@settings(deadline=None, max_examples=max(6, settings.default.max_examples // 10))
-@given(lib=st.none() | libraries(), seed=st.integers(0, 2**31 - 1), density=st.sampled_from([0.05, 0.2, 0.5]),
-       alive=st.sampled_from([1.0, 0.5, 0.25]), rates=st.sampled_from([(1.0, 1.0), (0.25, 4.0), (10.0, 60.0), (1e-3, 1e-2)]),
-       **PARAMETERS)
+DRAWS = dict(lib=st.none() | libraries(), seed=st.integers(0, 2**31 - 1), density=st.sampled_from([0.05, 0.2, 0.5]),
+             alive=st.sampled_from([1.0, 0.5, 0.25]),
+             rates=st.sampled_from([(1.0, 1.0), (0.25, 4.0), (10.0, 60.0), (1e-3, 1e-2)]), **PARAMETERS)
 # The default library, seed 0: a rule 3 release and a held row in every bucket of slots
 # (the drawn examples are few, and the coverage check below must not hang on their luck).
-@example(lib=None, seed=0, density=0.5, alive=1.0, rates=(0.25, 4.0), dt=1 / 60, idle_step=0.25, min_step=0.02,
-         tension=0.0, max_start_delay=16, join_vote=False, join_rate=1.5)
-def test_fast_frame_is_the_xla_engine_over_parameters(slots, window, lib, seed, density, alive, rates, dt,
-                                                      idle_step, min_step, tension, max_start_delay, join_vote,
-                                                      join_rate):
+REACHES = dict(lib=None, seed=0, density=0.5, alive=1.0, rates=(0.25, 4.0), dt=1 / 60, idle_step=0.25,
+               min_step=0.02, tension=0.0, max_start_delay=16, join_vote=False, join_rate=1.5)
+
+
+def over_parameters(slots, window, lib, seed, density, alive, rates, dt, idle_step, min_step, tension,
+                    max_start_delay, join_vote, join_rate):
     if lib is None:
         lib = cs.ClipLibrary([cs.make_clip("idle", ["DS"], [1.0], cyclic=True),
                               cs.make_clip("walk", ["RS", "DS", "LS", "DS"], [0.3, 0.1, 0.3, 0.1], cyclic=True),
@@ -114,11 +113,36 @@ def test_fast_frame_is_the_xla_engine_over_parameters(slots, window, lib, seed, 
     _bit_identical(out)
 
 
+# Every example compiles the XLA engine anew (its parameters are constants of the kernel):
+# the widest bucket (16 slots, window 9) takes about 30 s an example on this machine, so it
+# draws a third as many (the explore profile draws more of each).
+@pytest.mark.parametrize("slots, window", BUCKETS[:2], ids=[f"A{a}-w{w}" for a, w in BUCKETS[:2]])
+@settings(deadline=None, max_examples=max(6, settings.default.max_examples // 10))
+@given(**DRAWS)
+@example(**REACHES)
+def test_fast_frame_is_the_xla_engine_over_parameters(slots, window, lib, seed, density, alive, rates, dt,
+                                                      idle_step, min_step, tension, max_start_delay, join_vote,
+                                                      join_rate):
+    over_parameters(slots, window, lib, seed, density, alive, rates, dt, idle_step, min_step, tension,
+                    max_start_delay, join_vote, join_rate)
+
+
+@settings(deadline=None, max_examples=max(3, settings.default.max_examples // 30))
+@given(**DRAWS)
+@example(**REACHES)
+def test_fast_frame_is_the_xla_engine_over_parameters_at_16_slots(lib, seed, density, alive, rates, dt, idle_step,
+                                                                  min_step, tension, max_start_delay, join_vote,
+                                                                  join_rate):
+    over_parameters(*BUCKETS[2], lib, seed, density, alive, rates, dt, idle_step, min_step, tension,
+                    max_start_delay, join_vote, join_rate)
+
+
 def test_the_examples_reach_every_row_state_and_flag():
     """Over the examples above (run here if not yet): every planner row state and flag."""
     if not REACHED:
-        for slots, window in BUCKETS:
+        for slots, window in BUCKETS[:2]:
             test_fast_frame_is_the_xla_engine_over_parameters(slots, window)
+        test_fast_frame_is_the_xla_engine_over_parameters_at_16_slots()
     print(f"reached: {REACHED}")
     missing = [name for name, hits in REACHED.items() if hits == 0]
     assert not missing, f"no example reached {missing}: {REACHED}"

@@ -668,10 +668,19 @@ def test_properties_hold_on_a_busy_fixed_schedule():
              stop(2.5, 3, 0.0), start(2.6, 1, 1, 2.0, 0.1, 0.1, "best"), stop(3.5, 0)]
     params = dict(window=2, slots=4, idle_step=0.25, min_step=0.02, max_start_delay=16,
                   tension=0.0, rate=1.0)
-    tl = ref_synchronize(clips, sched, duration=4.5, fps=60, check=True, **params)
+    # The paper's squeeze (join_rate=None): the schedule this test was written for.
+    tl = ref_synchronize(clips, sched, duration=4.5, fps=60, check=True, join_rate=None, **params)
     check_timeline(tl, clips, params)
     held = [(s["index"], i) for s in tl.steps for i in range(4) if s["held"][i]]
     assert len(held) >= 3 and {i for _, i in held} == {0, 1}
+    # With the default join_rate the jump (slot 2), joining at step 5's start, has its 0.2 s
+    # entry element held over two steps (at most 1.5 x the frozen step each); the steps
+    # after it move, so the skip waits three boundaries and the hop joins before its stop.
+    held_tl = ref_synchronize(clips, sched, duration=4.5, fps=60, check=True, **params)
+    check_timeline(held_tl, clips, params)
+    assert [(s["index"], i) for s in held_tl.steps for i in range(4) if s["held"][i] and i == 2] == [(5, 2)]
+    assert [(c["status"], c["delay_steps"]) for c in held_tl.commands] == [
+        ("joined", 0), ("joined", 3), ("joined", 0), ("joined", 0), ("joined", 1)]
     assert [c["status"] for c in tl.commands] == ["joined"] * 3 + ["dropped", "joined"]
     assert tl.commands[3]["reason"] == "stopped while pending"
     assert tl.commands[1]["delay_steps"] == 1  # the skip waited one boundary
