@@ -103,27 +103,29 @@ group, the time-warp rates dτ/dt of the blended slot-frames (``warp_rates.slot_
 the share within [0.67, 1.5], the extremes, and the slot-frames the rules hold (outside
 both).
 
-**Measured** (library defaults, 64 runs, 2-core shared machine at load 9.8 to 13.1, 154 s;
-GMD at y = 0 / window datum; pops: release gaps above 5 cm; IK misses; drift mean / max; the
-stage's defaults; the baselines' lock by the stage's contact rule, the better of the two in
-every cell):
+**Measured** (library defaults: the root within 5 cm of its track, hip and knee terms,
+``join_rate=1.5``; 64 runs, 2-core machine at load about 1, 76.5 s; GMD at y = 0 / window
+datum; pops: release gaps above 5 cm; IK misses; drift mean / max; the baselines' lock by the
+stage's contact rule, the better of the two rules in every cell):
 
 ================== ============= ============= ============= ============= ==== ====== =============
 method             gait switches one-shots     stand         overall       pops IK     drift (cm)
 ================== ============= ============= ============= ============= ==== ====== =============
-naive + lock       0.052 / 0.165 0.013 / 0.029 0.100 / 0.117 0.033 / 0.084 68   4.23 % 12.6 / 39.0
-normalized + lock  0.024 / 0.091 0.013 / 0.029 0.100 / 0.117 0.024 / 0.058 64   3.81 % 13.3 / 35.5
-marker + lock      0.019 / 0.076 0.013 / 0.029 0.100 / 0.117 0.022 / 0.052 57   2.28 % 13.8 / 35.5
-crowdsync + lock   0.007 / 0.057 0.032 / 0.030 0.117 / 0.117 0.030 / 0.046 45   3.04 % 19.2 / 41.9
-crowdsync raw      0.033 / 0.117 0.130 / 0.133 0.200 / 0.200 0.101 / 0.133
+naive + lock       0.063 / 0.180 0.011 / 0.026 0.108 / 0.108 0.036 / 0.086 88   2.69 % 3.7 / 5.0
+normalized + lock  0.024 / 0.091 0.011 / 0.026 0.108 / 0.108 0.023 / 0.055 94   1.90 % 4.0 / 5.0
+marker + lock      0.019 / 0.078 0.011 / 0.026 0.108 / 0.108 0.021 / 0.050 93   0.87 % 4.1 / 5.0
+crowdsync + lock   0.007 / 0.057 0.033 / 0.040 0.108 / 0.108 0.030 / 0.051 83   1.86 % 4.3 / 5.0
+crowdsync raw      0.033 / 0.117 0.139 / 0.154 0.200 / 0.200 0.107 / 0.145
 ================== ============= ============= ============= ============= ==== ====== =============
 
-Issue 21's targets are not met: crowdsync + lock is 1.39x / 0.89x the best baseline + lock
-(target 0.8x), raw crowdsync 1.01x the best raw baseline (0.101, marker); the one-shots are
-what loses (raw 0.130 against 0.100; the jump, hops and punch join late or are squeezed: dτ/dt
-up to 9.4, 90.4 % of blended slot-frames within [0.67, 1.5]); the gait switches win (0.007 /
-0.057 against 0.019 / 0.076). The lock's costs: straight knees 1.9 % raw to 18.5 %,
-hyperextension 0.6 % to 5.6 %, ease-out lag p95 21.9 cm; see ``benchmarks/README.md``.
+Met: root drift max 5.0 cm (target 5.5), IK misses 1.86 % (2 %), straight knees 1.8 % raw
+to 0.2 % locked (at most 5 points up). Not met: crowdsync + lock is 1.42x / 1.01x the best
+baseline + lock (target 0.8x), raw crowdsync 1.09x the best raw baseline (0.098, marker);
+83 release pops above 5 cm (target 15), hyperextension 0.5 % raw to 5.4 % (target no more
+than raw), dτ/dt within [0.67, 1.5] on 93.7 % of blended slot-frames, max 2.27 (target
+99 %, at most 2). The one-shots are what loses (raw 0.139 against 0.096: the jump, hops and
+punch join late or are held); the gait switches win (0.007 / 0.057 against 0.019 / 0.078).
+Ease-out lag p95 29.9 cm; see ``benchmarks/README.md``.
 
     python benchmarks/foot_skating.py [--quick] [--offsets K] [--entry first|best|same] [--join-vote]
         [--lock NAME=VALUE ...] [--no-stand-contacts] [--datum floor|window]
