@@ -327,9 +327,13 @@ def traffic_arrays(rng, n_frames: int, n: int, slots: int, p_event: float) -> di
 
 
 @pytest.mark.slow
-def test_no_frame_ever_combines_to_err_under_random_traffic():
-    """1 000 characters, 10 000 frames (about 2.8 min of game time each), run in chunks."""
-    n, slots, chunk, n_chunks = 1000, SLOTS, 500, 20
+def test_no_frame_ever_combines_to_err_under_random_traffic(both_backends):
+    """1 000 characters, 10 000 frames (about 2.8 min of game time each) on the compiled CPU
+    frame, run in chunks; the XLA engine plays the first 2 500 of them (the two engines are
+    bit-identical on such traffic, tests/test_fast_engine.py; the full run took 107 s in CI
+    on XLA, under 31 s on the compiled frame)."""
+    n, slots, chunk = 1000, SLOTS, 500
+    n_chunks = 5 if both_backends == "xla" else 20
     crowd = cs.Crowd(LIB, n, slots=slots, window=WINDOW)
     rng = np.random.default_rng(99)
     state = crowd.init()
@@ -371,8 +375,9 @@ def test_no_frame_ever_combines_to_err_under_random_traffic():
         totals["released"] += int(released.sum())
         totals["multi"] += int(((clip >= 0).sum(-1) >= 2).sum())
     # The traffic exercised joins, drops and several actions at once.
-    assert totals["joined"] > 20_000 and totals["dropped"] > 1000 and totals["released"] > 100, totals
-    assert totals["multi"] > 10 ** 5, totals
+    share = n_chunks / 20
+    assert totals["joined"] > 20_000 * share and totals["dropped"] > 1000 * share, totals
+    assert totals["released"] > 100 * share and totals["multi"] > 10 ** 5 * share, totals
     assert totals["excused"] > 0, totals  # the excuse above was exercised
 
 

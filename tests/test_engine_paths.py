@@ -4,15 +4,17 @@ A crowd frame (crowdsync/_engine/population.py) runs the full frame step only fo
 with commands or a pending start, the boundary step for the busy ones that only cross a
 step boundary, and the quiet step for the rest. On random traffic, every character a
 shorter step serves gets from it what the full step with no commands gives it, in every
-field of its state and of its frame: from the boundary step every float to the bit; from
-the quiet step integers exactly and floats within 1e-6, because XLA's CPU backend fuses
-the quiet step's ``rate * dt + u_err`` into one FMA while the full step rounds the
-product first (its advance loop carries it), so the step clock can differ in its last bit.
+field of its state and of its frame, every float to the bit. (Where XLA:CPU may fuse
+multiply-adds, i.e. crowdsync's cap at AVX is not in ``XLA_FLAGS``, the quiet step's floats
+are held within 1e-6: XLA then fuses its ``rate * dt + u_err`` into one FMA while the full
+step rounds the product first, so the step clock can differ in its last bit.)
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
+import re
 
 import jax
 import jax.numpy as jnp
@@ -61,13 +63,17 @@ def _compare(got, want, rows, step: str, atol: float = 0.0):
             _same(getattr(f_g, name), getattr(f_w, name), rows, f"{step}: frame.{name}", atol)
 
 
+# Bit for bit where XLA:CPU is capped below FMA (crowdsync/_xla.py), else within the FMA's last bit.
+QUIET_ATOL = 0.0 if re.search(r"--xla_cpu_max_isa=AVX(\s|$)", os.environ.get("XLA_FLAGS", "")) else 1e-6
+
+
 # Each example plays 40 frames through four kernels: a sixteenth of the profile's budget
 # (6 examples in CI; 62 under the explore profile's 1000, CROWDSYNC_EXPLORE_EXAMPLES scales it).
 @settings(deadline=None, max_examples=max(6, settings.default.max_examples // 16))
 @given(seed=st.integers(0, 2**31 - 1), density=st.sampled_from([0.05, 0.2]),
        rates=st.sampled_from([(1.0, 1.0), (0.25, 4.0), (10.0, 60.0)]), join_vote=st.booleans())
 @example(seed=0, density=0.2, rates=(0.25, 4.0), join_vote=False)
-@example(seed=0, density=0.05, rates=(0.25, 4.0), join_vote=False)  # frame 36: the quiet step's FMA in u_err
+@example(seed=0, density=0.05, rates=(0.25, 4.0), join_vote=False)  # frame 36: u_err, where XLA fuses an FMA
 def test_each_step_is_the_full_step_on_the_characters_it_serves(seed, density, rates, join_vote):
     rng = np.random.default_rng(seed)
     crowd = cs.Crowd(LIB, N, slots=4, window=5, backend="xla", join_vote=join_vote,
@@ -85,7 +91,7 @@ def test_each_step_is_the_full_step_on_the_characters_it_serves(seed, density, r
         want = _full(s, dataclasses.replace(none, spawn=None, despawn=None), *args)
         rows = full & ~commands
         _compare(_boundary(s, *args), want, rows, f"frame {f}, boundary step")
-        _compare(_quiet(s, *args), want, ~full, f"frame {f}, quiet step", atol=1e-6)  # the FMA
+        _compare(_quiet(s, *args), want, ~full, f"frame {f}, quiet step", atol=QUIET_ATOL)
         served["boundary"] += int(rows.sum())
         served["quiet"] += int((~full).sum())
         state, _ = crowd.step(state, cmd, dt=float(DT), rate=rate)

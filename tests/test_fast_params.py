@@ -25,7 +25,10 @@ from crowdsync._engine import fast as F
 from crowdsync._engine.codes import SlotStatus
 
 N, FRAMES = 16, 48
-BUCKETS = [(1, 2), (3, 4), (16, 9)]  # (slots, window): one XLA compile each
+# (slots, window): one XLA compile each. The widest is 16 slots (the most there are) with the
+# shortest window: the XLA engine compiles for about 2.8 min of CPU there (4 min at window 9;
+# 34 s at 4 slots, window 5); two bytes of window bits are tests/test_fast_engine.py's.
+BUCKETS = [(1, 2), (3, 4), (16, 2)]
 BAD_RATES = np.array([0.0, -1.0, np.inf, np.nan, 1e4, 1e-5], np.float32)
 REACHED: dict[str, int] = {}
 
@@ -113,9 +116,9 @@ def over_parameters(slots, window, lib, seed, density, alive, rates, dt, idle_st
     _bit_identical(out)
 
 
-# Every example compiles the XLA engine anew (its parameters are constants of the kernel):
-# the widest bucket (16 slots, window 9) takes about 30 s an example on this machine, so it
-# draws a third as many (the explore profile draws more of each).
+# The first example of a bucket compiles its XLA engine; the next ones reuse it (about 10 s
+# an example at 16 slots), so the widest bucket draws a third as many (the explore profile
+# draws more of each).
 @pytest.mark.parametrize("slots, window", BUCKETS[:2], ids=[f"A{a}-w{w}" for a, w in BUCKETS[:2]])
 @settings(deadline=None, max_examples=max(6, settings.default.max_examples // 10))
 @given(**DRAWS)

@@ -44,8 +44,17 @@ def _bits_of(x) -> np.ndarray:
     return x.view(np.uint32) if x.dtype == np.float32 else x
 
 
+# Each new shape compiles the packing kernels (about 1.7 s here): the derandomized CI profile
+# draws from a few shapes at the flag bytes' edges (K = 8 | 9 and 16 | 17), the explore
+# profile from every shape.
+if settings.default.derandomize:
+    SHAPES = dict(n=st.sampled_from([1, 3]), a=st.sampled_from([1, 4]), k=st.sampled_from([8, 9, 16, 17]))
+else:
+    SHAPES = dict(n=st.integers(1, 5), a=st.integers(1, 6), k=st.integers(3, 19))
+
+
 @settings(deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 5), a=st.integers(1, 6), k=st.integers(3, 19))
+@given(seed=st.integers(0, 2**31 - 1), **SHAPES)
 def test_pack_unpack_round_trips_every_field(seed, n, a, k):
     s = _random_state(np.random.default_rng(seed), n, a, k)
     p = S.pack_state(s)

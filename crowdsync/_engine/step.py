@@ -81,10 +81,10 @@ def quiet_step(s: CharState, lib: LibraryArrays, prm: Params, clip_tau0, dt, rat
     only for the characters that have commands or cross a boundary; for the others both
     compute the same operations, except that the support is last frame's
     (``support_prev``: row 0 has not changed since) instead of being combined again, and
-    no footstep is possible. The results agree to the bit in integers; in floats the step
-    clock can differ in its last bit, because XLA's CPU backend fuses this step's
-    ``rate * dt + u_err`` into one FMA where the full step rounds the product first
-    (``tests/test_engine_paths.py``).
+    no footstep is possible. The results agree to the bit (``tests/test_engine_paths.py``)
+    where XLA:CPU makes no fused multiply-adds (crowdsync caps it at AVX on x86-64); where
+    it does, the step clock can differ in its last bit, because XLA fuses this step's
+    ``rate * dt + u_err`` into one FMA where the full step rounds the product first.
     """
     dtype = s.u.dtype
     rate, rate_bad = sanitize_rate(rate, dtype)
