@@ -42,6 +42,7 @@ RUNS = {
     "refine": (["--out", "{tmp}"], {"mocap"}),
     "sharding": (["--out", "{tmp}/sharding.json"], set()),
     "soak": (["--json", "{tmp}/soak.json", "--quiet"], set()),
+    "tracks_files": (["--json", "{tmp}/tracks_files.json"], {"jupedsim"}),
     "warp": (["--out", "{tmp}/warp.json"], set()),
     "warp_rates": ([], {"mocap"}),
     "usd_import": (["--json", "{tmp}/usd_import.json"], {"usd", "bpy"}),
