@@ -1,7 +1,7 @@
-"""Mutation check of the compiled CPU path: do the tests notice a one-line bug in engine.cc or pose.cc?
+"""Mutation check of the compiled CPU path: do the tests notice a one-line bug in engine.cc, pose.cc or ffi.cc?
 
-Each mutant is one line of ``crowdsync/_engine/fast/engine.cc`` (the crowd frame) or
-``pose.cc`` (the pose stage) changed (a tie-break, a leave check, a clamp, a sign, a flag,
+Each mutant is one line of ``crowdsync/_engine/fast/engine.cc`` (the crowd frame),
+``pose.cc`` (the pose stage) or ``ffi.cc`` (the split over threads) changed (a tie-break, a leave check, a clamp, a sign, a flag,
 an off-by-one). For each, this script copies the C++
 sources to a temporary folder, applies the change, and runs the guard tests in a fresh
 process with ``CROWDSYNC_FAST_SOURCES`` pointing the build at the copy and
@@ -164,7 +164,12 @@ POSE_MUTANTS = tuple(Mutant(what, old, new, "pose.cc") for what, old, new in (
     ("an unstarted character's speed taken from its last frame (the started check lost)",
      "same = started && prev_id >= 0;", "same = prev_id >= 0;"),
 ))
-MUTANTS = MUTANTS + POSE_MUTANTS
+# The threads' split of a frame (ffi.cc), under the frame's guard.
+FFI_MUTANTS = (
+    Mutant("the threads' split: each chunk ends one character short (off by one)",
+           "      range(n0, std::min(n, n0 + chunk));", "      range(n0, std::min(n, n0 + chunk - 1));", "ffi.cc"),
+)
+MUTANTS = MUTANTS + POSE_MUTANTS + FFI_MUTANTS
 
 
 def line_of(text: str, old: str, file: str = "engine.cc") -> int:
@@ -212,11 +217,11 @@ def main() -> int:
     ap.add_argument("--only", default="", help="comma-separated mutant numbers (default: all)")
     ap.add_argument("--tests", default="", help="the guard: pytest node ids, space-separated (default GUARD for "
                     "engine.cc's mutants, POSE_GUARD for pose.cc's)")
-    ap.add_argument("--file", default="", help="only the mutants of this file (engine.cc or pose.cc)")
+    ap.add_argument("--file", default="", help="only the mutants of this file (engine.cc, pose.cc or ffi.cc)")
     ap.add_argument("--timeout", type=float, default=3600.0, help="seconds per mutant")
     args = ap.parse_args()
     original = {name: (SOURCES / name).read_text() for name in FILES}
-    texts = {f: original[f] for f in ("engine.cc", "pose.cc")}
+    texts = {f: original[f] for f in ("engine.cc", "pose.cc", "ffi.cc")}
     picked = [int(k) for k in args.only.split(",") if k] or list(range(1, len(MUTANTS) + 1))
     picked = [k for k in picked if not args.file or MUTANTS[k - 1].file == args.file]
 

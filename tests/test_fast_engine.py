@@ -2,11 +2,13 @@
 
 tests/test_fast.py holds the two paths to 1e-6; these hold them to the bit (every float
 identical), which is what engine.cc is written for: it copies XLA:CPU's own rounding,
-including the two places where XLA does not compute the JAX expressions as written
-(LLVM's FMA contraction of a product feeding an add, and the algebraic simplifier's
-division by a broadcast scalar as a multiplication by its reciprocal). The last two tests
-check those XLA behaviours themselves, so a jaxlib that changes them fails here, naming
-what engine.cc has to follow, rather than as a drift of ulps elsewhere.
+including the place where XLA does not compute the JAX expressions as written (the
+algebraic simplifier's division by a broadcast scalar as a multiplication by its
+reciprocal), and neither side fuses a product into an add (crowdsync caps XLA:CPU at AVX on
+x86-64). The last two tests check those XLA behaviours themselves, so a jaxlib that changes
+them fails here, naming what engine.cc has to follow, rather than as a drift of ulps
+elsewhere. A crowd large enough to be split over threads is its columns played in crowds
+too small to be split, bit for bit.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import platform
 import jax
 import numpy as np
 import pytest
-from test_fast import CAPACITY, MAX_LEN, play
+from test_fast import CAPACITY, MAX_LEN, play, random_commands
 
 import crowdsync as cs
 from crowdsync._engine import fast as F
@@ -66,6 +68,37 @@ def test_a_window_of_two_bytes_of_bits_is_bit_identical():
     out = play(_library(), 4, 0.3, False, True, (0.25, 4.0), window=9, frames=64, n=24)
     assert np.asarray(out["xla"][0].present)[:, :, 8:].any(), "no slot planned past row 7: the second byte untested"
     _bit_identical(out)
+
+
+def test_a_frame_split_over_threads_is_its_columns_played_alone():
+    """12 365 characters (split over the intra-op threads in chunks taken in turn: at least
+    8 192 for two threads) against the same columns as four crowds of at most 4 096 (one call
+    each), on random traffic with a population whose live columns come first: every field of
+    the state and the frame, every bit. (The C++ alone: no XLA engine compiles here.)"""
+    lib = _library()
+    n, cut, frames = 3 * 4096 + 77, [0, 4096, 8192, 12288, 3 * 4096 + 77], 12
+    rng = np.random.default_rng(7)
+    big = cs.Crowd(lib, n, backend="cpu")
+    cmds = random_commands(big, rng, frames, 0.1, population=True)
+    rate = rng.uniform(0.25, 4.0, n).astype(np.float32)
+    alive = np.arange(n) < n // 4 + 1000                       # the live columns first, as a pool fills
+    alive[rng.choice(n, 500, replace=False)] ^= True           # and some holes and strays
+    whole = big.run(big.init(alive=alive), cmds, 1 / 60, rate)
+    parts = []
+    for a, b in zip(cut[:-1], cut[1:]):
+        crowd = cs.Crowd(lib, b - a, backend="cpu")
+        part = jax.tree_util.tree_map(lambda x: x[:, a:b], cmds)
+        parts.append(crowd.run(crowd.init(alive=alive[a:b]), part, 1 / 60, rate[a:b]))
+    (s_w, f_w) = whole
+    for name in cs.Frame._fields:
+        if getattr(f_w, name) is not None:
+            joined = np.concatenate([np.asarray(getattr(f, name)) for _, f in parts], axis=1)
+            _identical(getattr(f_w, name), joined, f"frame.{name}")
+    for block in S.BLOCKS:
+        joined = np.concatenate([np.asarray(getattr(s, block)) for s, _ in parts], axis=0)
+        _identical(getattr(s_w, block), joined, f"state.{block}")
+    _identical(s_w.alive, np.concatenate([np.asarray(s.alive) for s, _ in parts]), "state.alive")
+    assert np.asarray(f_w.boundaries).sum() > 1000 and np.asarray(f_w.joined).any()
 
 
 def _bit_identical(out):

@@ -69,6 +69,34 @@ cs::Dims DimsOf(const int64_t* dims) {
 // not change a single bit of the results.
 constexpr int64_t kPerTask = 4096;
 
+// Runs ``range(n0, n1)`` over the characters [0, n), on the calling thread and up to
+// ``pool``'s threads (at least ``per_task`` characters each): in chunks taken in turn from
+// a shared counter, about eight per thread, so that the threads end together however the
+// work lies over the columns (a population's live columns first, a busy stretch). Below
+// ``2 per_task`` characters, or without a pool, one call on this thread.
+template <class Range>
+void Split(ffi::ThreadPool* pool, int64_t n, int64_t per_task, const Range& range) {
+  const int64_t tasks = pool ? std::min<int64_t>(pool->num_threads(), n / per_task) : 1;
+  if (tasks <= 1) {
+    range(int64_t{0}, n);
+    return;
+  }
+  const int64_t chunk = std::max<int64_t>(per_task / 4, (n + 8 * tasks - 1) / (8 * tasks));
+  std::atomic<int64_t> next{0};
+  std::atomic<int64_t> left{tasks - 1};
+  auto work = [&] {
+    for (int64_t n0; (n0 = next.fetch_add(chunk, std::memory_order_relaxed)) < n;)
+      range(n0, std::min(n, n0 + chunk));
+  };
+  for (int64_t t = 1; t < tasks; ++t)
+    pool->Schedule([&] {
+      work();
+      left.fetch_sub(1, std::memory_order_release);
+    });
+  work();
+  while (left.load(std::memory_order_acquire) > 0) std::this_thread::yield();
+}
+
 // ``in``: state, commands, library, params (cs_layout order); ``out``: state, frame. The
 // state is stepped in ``out`` (copied from ``in`` first unless they are the same buffers).
 // ``pool`` (may be null): XLA's intra-op thread pool, the frame split over its threads.
@@ -82,22 +110,7 @@ void Run(const cs::Dims& d, void* const* in, void* const* out, const size_t* sta
   Library_(l, in + kState + kCommands);
   Params_(p, in + kState + kCommands + kLibrary);
   Frame_(f, out + kState);
-  int64_t tasks = pool ? std::min<int64_t>(pool->num_threads(), d.N / kPerTask) : 1;
-  if (tasks <= 1) {
-    cs::frame_range(d, l, p, s, c, f, 0, d.N);
-    return;
-  }
-  std::atomic<int64_t> left{tasks - 1};
-  const int64_t per = (d.N + tasks - 1) / tasks;
-  for (int64_t t = 1; t < tasks; ++t) {
-    int64_t n0 = t * per, n1 = std::min(d.N, n0 + per);
-    pool->Schedule([&, n0, n1] {
-      cs::frame_range(d, l, p, s, c, f, n0, n1);
-      left.fetch_sub(1, std::memory_order_release);
-    });
-  }
-  cs::frame_range(d, l, p, s, c, f, 0, std::min(d.N, per));
-  while (left.load(std::memory_order_acquire) > 0) std::this_thread::yield();
+  Split(pool, d.N, kPerTask, [&](int64_t n0, int64_t n1) { cs::frame_range(d, l, p, s, c, f, n0, n1); });
 }
 
 ffi::Error FrameImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::RemainingRets rets) {
@@ -194,22 +207,7 @@ ffi::Error PoseImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Remainin
   PoseRig_(rig, in);
   PoseInputs_(pin, in + kPoseRig);
   PoseOutputs_(pout, out);
-  int64_t tasks = std::min<int64_t>(pool.num_threads(), d.N / kPosePerTask);
-  if (tasks <= 1) {
-    cs::pose_range(d, rig, pin, pout, 0, d.N);
-    return ffi::Error::Success();
-  }
-  std::atomic<int64_t> left{tasks - 1};
-  const int64_t per = (d.N + tasks - 1) / tasks;
-  for (int64_t t = 1; t < tasks; ++t) {
-    int64_t n0 = t * per, n1 = std::min(d.N, n0 + per);
-    pool.Schedule([&, n0, n1] {
-      cs::pose_range(d, rig, pin, pout, n0, n1);
-      left.fetch_sub(1, std::memory_order_release);
-    });
-  }
-  cs::pose_range(d, rig, pin, pout, 0, std::min(d.N, per));
-  while (left.load(std::memory_order_acquire) > 0) std::this_thread::yield();
+  Split(&pool, d.N, kPosePerTask, [&](int64_t n0, int64_t n1) { cs::pose_range(d, rig, pin, pout, n0, n1); });
   return ffi::Error::Success();
 }
 
