@@ -89,3 +89,64 @@ def test_alive_mask_and_errors(played, tmp_path):
     path.write_text(",".join(COLUMNS) + "\n1,x,0,0,walk,0,1,1,0,DS,0\n")
     with pytest.raises(ValueError, match="one.csv:2: frame: 'x' is not a number"):
         cs.export.read_play_table(path)
+
+
+def _reference_table(library, frames, dt, agents, alive, start_time) -> str:
+    """The table as its first writer wrote it: csv.writer, row by row (the independent check
+    of the vectorized writer, byte for byte)."""
+    import csv
+    import io
+
+    from crowdsync.export._table import _PHASE_NAMES
+
+    def field(name):
+        return np.stack([np.asarray(getattr(f, name)) for f in frames])
+
+    clip, tau, weight, rate, neutral = (field(x) for x in ("clip", "motion_time", "weight", "rate", "neutral"))
+    support, steps = field("support"), field("footsteps")
+    neutral_time = None if getattr(frames[0], "neutral_time", None) is None else field("neutral_time")
+    names = list(library.names)
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow(COLUMNS)
+    for k in range(clip.shape[0]):
+        t = repr(start_time + (k + 1) * dt)
+        for i in np.flatnonzero(alive[k]):
+            common = (repr(float(rate[k, i])), repr(float(neutral[k, i])), _PHASE_NAMES[int(support[k, i])],
+                      int(steps[k, i]))
+            for s in np.flatnonzero(clip[k, i] >= 0):
+                w.writerow((int(agents[i]), k, t, int(s), names[int(clip[k, i, s])], repr(float(tau[k, i, s])),
+                            repr(float(weight[k, i, s]))) + common)
+            nt = "" if neutral_time is None else repr(float(neutral_time[k, i]))
+            w.writerow((int(agents[i]), k, t, -1, names[library.neutral], nt, repr(float(neutral[k, i]))) + common)
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("with_neutral_time, block", [(True, 50_000), (False, 50_000), (True, 9)])
+def test_the_table_is_the_row_by_row_writers_byte_for_byte(played, tmp_path, monkeypatch, with_neutral_time, block):
+    """Agents in and out (a random alive mask), ids out of order, a start time and dt that
+    round, every slot and the neutral row; with and without the neutral clock; a clip name
+    the csv module must quote; in one block of frames and in blocks of two frames."""
+    from crowdsync.export import _table
+
+    monkeypatch.setattr(_table, "_BLOCK", block)
+    lib, frames = played
+    if not with_neutral_time:
+        frames = [f._replace(neutral_time=None) for f in frames]
+    renamed = cs.ClipLibrary([cs.make_clip("walk, fast" if c.name == "walk" else c.name, c.phases, c.durations,
+                                           cyclic=c.cyclic) for c in lib.clips], neutral=lib.names[lib.neutral])
+    alive = np.random.default_rng(3).random((F, N)) < 0.7
+    ids = np.array([40, 7, 1000003, 12])
+    path = tmp_path / "play.csv"
+    rows = cs.export.write_play_table(path, renamed, frames, 1 / 30, agents=ids, alive=alive, start_time=0.1)
+    want = _reference_table(renamed, frames, 1 / 30, ids, alive, 0.1)
+    got = path.read_bytes().decode("utf-8")
+    assert rows == want.count("\r\n") - 1
+    if got != want:
+        g, w = got.split("\r\n"), want.split("\r\n")
+        line = next(j for j, (a, b) in enumerate(zip(g, w)) if a != b)
+        raise AssertionError(f"line {line + 1}: got {g[line]!r}, want {w[line]!r}")
+    assert '"walk, fast"' in got
+    empty = tmp_path / "empty.csv"
+    assert cs.export.write_play_table(empty, lib, frames, DT, alive=np.zeros((F, N), bool)) == 0
+    assert empty.read_bytes() == (",".join(COLUMNS) + "\r\n").encode()

@@ -190,3 +190,16 @@ def test_parquet_without_pyarrow_is_refused_early(tmp_path, capsys, monkeypatch)
     monkeypatch.setitem(sys.modules, "pyarrow", None)
     assert main(["animate-tracks", str(f), "--out", str(tmp_path / "o")]) == 1
     assert 'reading Parquet needs pyarrow: pip install "crowdsync[parquet]"' in capsys.readouterr().err
+
+
+def test_the_written_files_are_listed_in_one_short_line():
+    """A crowd's BVH files as their count, first and last (1 459 names made a 20 kB line)."""
+    import pathlib
+
+    from crowdsync._cli.tracks import _listing
+
+    many = [pathlib.Path(f"out/agent_{i}.bvh") for i in range(1459)] + [pathlib.Path("out/crowd.glb"),
+                                                                       pathlib.Path("out/agents.csv")]
+    assert _listing(many) == "1459 BVH files (agent_0.bvh ... agent_1458.bvh) crowd.glb agents.csv"
+    few = [pathlib.Path("agent_3.bvh"), pathlib.Path("agent_9.bvh"), pathlib.Path("agents.csv")]
+    assert _listing(few) == "agent_3.bvh agent_9.bvh agents.csv"

@@ -215,8 +215,22 @@ def run(args) -> int:
     finally:
         bar.close()
     if written:
-        print(f"  wrote {out}/: " + " ".join(p.name for p in written))
+        print(f"  wrote {out}/: " + _listing(written))
     return 0
+
+
+def _listing(paths, most: int = 6) -> str:
+    """The files' names; a run of more than ``most`` files of one type as its count, first and last."""
+    groups: dict[str, list[str]] = {}
+    for p in paths:
+        groups.setdefault(p.suffix.lower(), []).append(p.name)
+    out = []
+    for suffix, names in groups.items():
+        if len(names) > most:
+            out.append(f"{len(names)} {suffix.lstrip('.').upper()} files ({names[0]} ... {names[-1]})")
+        else:
+            out.extend(names)
+    return " ".join(out)
 
 
 def _input(report) -> dict:

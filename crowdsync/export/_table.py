@@ -101,25 +101,71 @@ def write_play_table(path, library, frames, dt: float, *, agents=None, alive=Non
         k, i, s = (int(x) for x in np.argwhere(bad)[0])
         raise ValueError(f"frames: clip[{k}, {i}, {s}] = {int(clip[k, i, s])} is not in the library "
                          f"({len(names)} clips)")
-    neutral_name = names[library.neutral]
     path = pathlib.Path(path)
-    rows = 0
+    times = start_time + (np.arange(f) + 1) * dt
+    # Blocks of frames of about 50 000 agent-frames, so that the cells held at once stay small.
+    per = max(1, _BLOCK // max(1, n))
+    count = 0
     with open(path, "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(COLUMNS)
-        for k in range(f):
-            t = repr(start_time + (k + 1) * dt)
-            for i in np.flatnonzero(keep[k]):
-                common = (repr(float(rate[k, i])), repr(float(neutral[k, i])),
-                          _PHASE_NAMES[int(support[k, i])], int(steps[k, i]))
-                agent = int(ids[i])
-                for s in np.flatnonzero(clip[k, i] >= 0):
-                    w.writerow((agent, k, t, int(s), names[int(clip[k, i, s])], repr(float(tau[k, i, s])),
-                                repr(float(weight[k, i, s]))) + common)
-                nt = "" if neutral_time is None else repr(float(neutral_time[k, i]))
-                w.writerow((agent, k, t, -1, neutral_name, nt, repr(float(neutral[k, i]))) + common)
-                rows += 1 + int((clip[k, i] >= 0).sum())
-    return rows
+        csv.writer(fh).writerow(COLUMNS)
+        for k0 in range(0, f, per):
+            b = slice(k0, min(f, k0 + per))
+            cols = _rows(names, library.neutral, keep[b], ids, k0, times[b], clip[b], tau[b], weight[b], rate[b],
+                         neutral[b], support[b], steps[b], None if neutral_time is None else neutral_time[b])
+            if cols:
+                fh.write("\r\n".join(map(",".join, zip(*cols))) + "\r\n")
+                count += len(cols[0])
+    return count
+
+
+_BLOCK = 50_000
+
+
+def _cell(text: str) -> str:
+    """``text`` as the csv module writes it in a row (quoted where it must be)."""
+    import io
+
+    buf = io.StringIO()
+    csv.writer(buf).writerow([text, ""])
+    return buf.getvalue()[:-3]  # (the row's "," + empty field + "\r\n" dropped)
+
+
+def _text(x) -> list[str]:
+    """Floats as ``repr(float(x))`` writes them (NumPy's shortest round-trip form, the same)."""
+    return np.asarray(x, np.float64).astype(str).tolist()
+
+
+def _rows(names, neutral_id, keep, ids, k0, times, clip, tau, weight, rate, neutral, support, steps,
+          neutral_time) -> list[list[str]]:
+    """A block of frames (the first is frame ``k0``; ``times`` their end times) as the table's
+    columns, lists of cells, vectorized over the agent-frames: per frame, the kept agents in
+    column order, each with its playing slots in order and then its neutral row (``[]`` when
+    nothing is kept)."""
+    kk, ii = np.nonzero(keep)                               # frame-major, agents in order
+    if kk.size == 0:
+        return []
+    a = clip.shape[2]
+    active = clip[kk, ii] >= 0                              # [M, A]
+    per = active.sum(1) + 1                                 # the slots' rows and the neutral's
+    g = np.repeat(np.arange(kk.size), per)                  # each row's agent-frame
+    pos = np.arange(g.size) - (np.cumsum(per) - per)[g]
+    is_neutral = pos == per[g] - 1
+    order = np.argsort(~active, axis=1, kind="stable")      # the playing slots first, in order
+    slot = np.where(is_neutral, -1, order[g, np.minimum(pos, a - 1)])
+    k, i, s = kk[g], ii[g], np.maximum(slot, 0)
+    cells = np.array([_cell(n) for n in names] + [_cell(names[neutral_id])], dtype=object)
+    clip_name = cells[np.where(is_neutral, len(names), clip[k, i, s])]
+    tau_cell = np.array(_text(tau[k, i, s]), dtype=object)
+    if neutral_time is None:
+        tau_cell[is_neutral] = ""
+    else:
+        tau_cell[is_neutral] = np.array(_text(neutral_time[k, i][is_neutral]), dtype=object)
+    w = np.where(is_neutral, neutral[k, i].astype(np.float64), weight[k, i, s].astype(np.float64))
+    time = np.array(_text(times), dtype=object)
+    phase = np.array(_PHASE_NAMES, dtype=object)
+    return [ids[i].astype(str).tolist(), (k + k0).astype(str).tolist(), time[k].tolist(), slot.astype(str).tolist(),
+            clip_name.tolist(), tau_cell.tolist(), _text(w), _text(rate[k, i]), _text(neutral[k, i]),
+            phase[support[k, i].astype(np.int64)].tolist(), steps[k, i].astype(np.int64).astype(str).tolist()]
 
 
 def read_play_table(path) -> dict[str, np.ndarray]:
