@@ -325,3 +325,19 @@ def test_fuzz_only_motion_file_errors(text):
         assert np.all(np.isfinite(m.positions))
         assert m.positions.shape[1] == len(m.joint_names) == len(m.parents)
         assert m.fps > 0
+
+
+def test_motion_lines_are_savetxts_text():
+    """The BVH writer's frame lines are ``np.savetxt(fmt="%.6f")``'s, byte for byte (signs of
+    zero, rounding at the sixth decimal, large and tiny values)."""
+    import io
+
+    from crowdsync.export._bvh import _motion_lines
+
+    rng = np.random.default_rng(0)
+    rows = rng.standard_normal((300, 57)) * 10.0 ** rng.integers(-9, 6, (300, 57))
+    rows[0, :4] = [-0.0, 0.0, -1e-9, 0.0000005]
+    buf = io.StringIO()
+    np.savetxt(buf, rows, fmt="%.6f")
+    assert _motion_lines(rows) == buf.getvalue()
+    assert _motion_lines(np.zeros((0, 6))) == ""

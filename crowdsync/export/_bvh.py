@@ -127,8 +127,18 @@ def bvh_text(joint_names, parents, offsets, rotations, root_positions, fps: floa
     f = rot.shape[0]
     rows = np.concatenate([root_pos / unit, eul.reshape(f, -1)], axis=1)
     out.write(f"MOTION\nFrames: {f}\nFrame Time: {1.0 / fps:.8f}\n")
-    np.savetxt(out, rows, fmt="%.6f")
+    out.write(_motion_lines(rows))
     return out.getvalue()
+
+
+def _motion_lines(rows: np.ndarray) -> str:
+    """``np.savetxt(rows, fmt="%.6f")``'s text, formatted in one call (savetxt formats row by
+    row: a fifth of a crowd's BVH export)."""
+    rows = np.asarray(rows, np.float64)
+    if rows.size == 0:
+        return ""
+    line = " ".join(["%.6f"] * rows.shape[1]) + "\n"
+    return (line * rows.shape[0]) % tuple(rows.ravel().tolist())
 
 
 def write_bvh(path, rig, pose, fps: float, *, character: int | None = None, scale=None,
