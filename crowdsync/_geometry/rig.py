@@ -102,10 +102,14 @@ def local_rotations_from_positions(positions: np.ndarray, parents: Sequence[int]
             # The twist about the children's common axis is carried by s's second singular
             # value: the prior stays far below it, unless the children are collinear (a single
             # child) and the twist is free; then the prior picks the shortest arc.
-            sv = np.linalg.svd(s, compute_uv=False)                   # [F, 3]
-            free = sv[:, 1] <= COLLINEAR * sv[:, 0]
-            weight = np.where(free, np.sum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), axis=-1),
-                              sv[:, 1])
+            total = np.sum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), axis=-1)
+            if len(kids[k]) == 1:
+                # s = a bᵀ has rank one: its second singular value is rounding (at most
+                # 5e-16 of the first), always below COLLINEAR, so no SVD is needed.
+                weight = total
+            else:
+                sv = np.linalg.svd(s, compute_uv=False)               # [F, 3]
+                weight = np.where(sv[:, 1] <= COLLINEAR * sv[:, 0], total, sv[:, 1])
             s = s + (PRIOR * weight)[:, None, None] * np.eye(3)
             local[:, k] = _horn(s)
         world[:, k] = Q.quat_multiply(par, local[:, k])
