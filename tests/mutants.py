@@ -20,7 +20,8 @@ first failure)::
     python tests/mutants.py --file pose.cc  # the pose stage's mutants (their guard: POSE_GUARD)
 
 This is not a test module (pytest does not collect it): it is the tool that showed the
-tests kill every mutant below; each mutant the first guard missed got a test of its own.
+tests kill every mutant below but one, which is equivalent (marked: it changes no value);
+each mutant the first guard missed got a test of its own.
 """
 
 from __future__ import annotations
@@ -98,7 +99,9 @@ MUTANTS = (
            "auto lt = [&](int a, int b) { return key[a] <= key[b] || (isnan_(key[b]) && !isnan_(key[a])); };"),
     Mutant("the quiet step taken when a boundary falls exactly at the frame's end",
            "return has_cmd || (c.dur[0] - c.u <= left);", "return has_cmd || (c.dur[0] - c.u < left);"),
-    Mutant("evaluate reads u past the step's end (no clamp)",
+    # Equivalent (survives by design): _hermite clamps its time to the step's segment as well,
+    # so evaluate's clamp changes no finite value (u is never NaN: rates are sanitized); kept.
+    Mutant("evaluate reads u past the step's end (no clamp; equivalent: _hermite clamps too)",
            "float u = fmin_(c.u, c.dur[0]);", "float u = c.u;"),
     Mutant("one boundary fewer per frame before overflow",
            "while (cut || (count < MAX_CROSSINGS && c.dur[0] - c.u <= left)) {",
