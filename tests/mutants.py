@@ -20,7 +20,7 @@ first failure)::
     python tests/mutants.py --file pose.cc  # the pose stage's mutants (their guard: POSE_GUARD)
 
 This is not a test module (pytest does not collect it): it is the tool that showed the
-tests kill every mutant below but one, which is equivalent (marked: it changes no value);
+tests kill every mutant below but two, which are equivalent (marked: they change no value);
 each mutant the first guard missed got a test of its own.
 """
 
@@ -118,7 +118,9 @@ MUTANTS = (
     Mutant("a despawn drops the active slots instead of the pending ones",
            "for (int i = 0; i < d.A; ++i) dropped[i] = c.status[i] == PENDING;",
            "for (int i = 0; i < d.A; ++i) dropped[i] = c.status[i] == ACTIVE;"),
-    Mutant("the cycle wrap: a time equal to the cycle's length not wrapped",
+    # Equivalent (survives by design): the wrap's second conditional step (t >= safe) wraps a
+    # time equal to the cycle's length that this first step leaves, to the same 0.
+    Mutant("the cycle wrap: a time equal to the cycle's length not wrapped (equivalent: the second step wraps it)",
            "float t = neg ? tau + safe : (tau >= safe ? tau - safe : tau);",
            "float t = neg ? tau + safe : (tau > safe ? tau - safe : tau);"),
     Mutant("a step at exactly min_step reported clamped",
