@@ -105,12 +105,13 @@ def write_play_table(path, library, frames, dt: float, *, agents=None, alive=Non
     times = start_time + (np.arange(f) + 1) * dt
     # Blocks of frames of about 50 000 agent-frames, so that the cells held at once stay small.
     per = max(1, _BLOCK // max(1, n))
+    cells = np.array([_cell(name) for name in names], dtype=object)   # the clip names, quoted once
     count = 0
     with open(path, "w", newline="", encoding="utf-8") as fh:
         csv.writer(fh).writerow(COLUMNS)
         for k0 in range(0, f, per):
             b = slice(k0, min(f, k0 + per))
-            cols = _rows(names, library.neutral, keep[b], ids, k0, times[b], clip[b], tau[b], weight[b], rate[b],
+            cols = _rows(cells, library.neutral, keep[b], ids, k0, times[b], clip[b], tau[b], weight[b], rate[b],
                          neutral[b], support[b], steps[b], None if neutral_time is None else neutral_time[b])
             if cols:
                 fh.write("\r\n".join(map(",".join, zip(*cols))) + "\r\n")
@@ -135,9 +136,10 @@ def _text(x) -> list[str]:
     return np.asarray(x, np.float64).astype(str).tolist()
 
 
-def _rows(names, neutral_id, keep, ids, k0, times, clip, tau, weight, rate, neutral, support, steps,
+def _rows(cells, neutral_id, keep, ids, k0, times, clip, tau, weight, rate, neutral, support, steps,
           neutral_time) -> list[list[str]]:
-    """A block of frames (the first is frame ``k0``; ``times`` their end times) as the table's
+    """A block of frames (the first is frame ``k0``; ``times`` their end times; ``cells`` the
+    clip names as written) as the table's
     columns, lists of cells, vectorized over the agent-frames: per frame, the kept agents in
     column order, each with its playing slots in order and then its neutral row (``[]`` when
     nothing is kept)."""
@@ -153,8 +155,7 @@ def _rows(names, neutral_id, keep, ids, k0, times, clip, tau, weight, rate, neut
     order = np.argsort(~active, axis=1, kind="stable")      # the playing slots first, in order
     slot = np.where(is_neutral, -1, order[g, np.minimum(pos, a - 1)])
     k, i, s = kk[g], ii[g], np.maximum(slot, 0)
-    cells = np.array([_cell(n) for n in names] + [_cell(names[neutral_id])], dtype=object)
-    clip_name = cells[np.where(is_neutral, len(names), clip[k, i, s])]
+    clip_name = cells[np.where(is_neutral, neutral_id, clip[k, i, s])]
     tau_cell = np.array(_text(tau[k, i, s]), dtype=object)
     if neutral_time is None:
         tau_cell[is_neutral] = ""

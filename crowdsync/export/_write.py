@@ -62,6 +62,7 @@ class _EachWriter:
     def __init__(self, out, rig, fps, names, scale, ranges, origin, kind):
         self.out, self.rig, self.fps, self.names, self.scale, self.ranges = out, rig, fps, names, scale, ranges
         self.origin, self.kind = origin, kind
+        self.shift = np.array([origin[0], 0.0, origin[1]])   # a BVH root's far origin, on the ground
         self.files = {}
 
     def add(self, first: int, pose) -> None:
@@ -77,9 +78,8 @@ class _EachWriter:
                 write_gltf(path, self.rig, piece, self.fps, scale=float(self.scale[i]), names=[self.names[i]],
                            origin=self.origin)
             else:
-                if self.origin.any():   # float64 from here on: the text keeps the far origin's millimetres
-                    shift = np.array([self.origin[0], 0.0, self.origin[1]])
-                    piece = piece._replace(positions=np.asarray(piece.positions, np.float64) + shift)
+                if self.shift.any():   # float64 from here on: the text keeps the far origin's millimetres
+                    piece = piece._replace(positions=np.asarray(piece.positions, np.float64) + self.shift)
                 write_bvh(path, self.rig, piece, self.fps, scale=float(self.scale[i]))
             self.files[i] = [pathlib.Path(path)]
 
