@@ -64,6 +64,17 @@ cs::Dims DimsOf(const int64_t* dims) {
                   static_cast<int>(dims[4])};
 }
 
+// The frame's views on its buffers: ``in`` state, commands, library, params (cs_layout
+// order); ``out`` state (stepped there), frame.
+void BindFrame(void* const* in, void* const* out, cs::State& s, cs::Commands& c, cs::Library& l, cs::Params& p,
+               cs::Frame& f) {
+  State_(s, out);
+  Commands_(c, in + kState);
+  Library_(l, in + kState + kCommands);
+  Params_(p, in + kState + kCommands + kLibrary);
+  Frame_(f, out + kState);
+}
+
 // Characters per task when the frame is split over XLA's intra-op threads: below this a
 // thread's start costs more than it saves. Characters are independent, so the split does
 // not change a single bit of the results.
@@ -105,11 +116,7 @@ void Run(const cs::Dims& d, void* const* in, void* const* out, const size_t* sta
   for (int i = 0; i < kState; ++i)
     if (in[i] != out[i]) std::memcpy(out[i], in[i], state_bytes[i]);
   cs::State s; cs::Commands c; cs::Library l; cs::Params p; cs::Frame f;
-  State_(s, out);
-  Commands_(c, in + kState);
-  Library_(l, in + kState + kCommands);
-  Params_(p, in + kState + kCommands + kLibrary);
-  Frame_(f, out + kState);
+  BindFrame(in, out, s, c, l, p, f);
   Split(pool, d.N, kPerTask, [&](int64_t n0, int64_t n1) { cs::frame_range(d, l, p, s, c, f, n0, n1); });
 }
 
@@ -270,11 +277,7 @@ int cs_frame_record_ptrs(void* const* in, void* const* out, void* const* rs, voi
   for (int i = 0; i < kState; ++i)
     if (in[i] != out[i]) return 2;
   cs::State s; cs::Commands c; cs::Library l; cs::Params p; cs::Frame f; cs::RecordState r; cs::Records o;
-  State_(s, out);
-  Commands_(c, in + kState);
-  Library_(l, in + kState + kCommands);
-  Params_(p, in + kState + kCommands + kLibrary);
-  Frame_(f, out + kState);
+  BindFrame(in, out, s, c, l, p, f);
   RecordState_(r, rs);
   Records_(o, rec);
   cs::frame_range_record(d, l, p, s, c, f, r, o, 0, d.N);
