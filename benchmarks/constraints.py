@@ -138,7 +138,7 @@ def suite_crowd(mocap: pathlib.Path, names, offsets: int):
     suite = [t for t in FS.SUITE if t.name in names]
     # The suite's clips with their full skeleton and rotations (the rotation pose needs them;
     # the suite's own loader reduces the poses to the common joints for its position blend).
-    with mock.patch.object(cs.pose, "common_joints", lambda poses: poses):
+    with mock.patch("crowdsync.pose._positions.common_joints", lambda poses: poses):
         library, clips, _ = FS.load_library(mocap, suite)
     tls, scales, labels = [], [], []
     for tr in suite:

@@ -505,3 +505,42 @@ def test_lock_costs_on_hand_made_legs():
     assert ang[0] == pytest.approx(180.0) and ang[1] < 170.0 and 177.0 < ang[2] < 178.0
     behind = cs.pose.knee_behind(p, legs)[0, :, 0]
     np.testing.assert_allclose(behind, [0.0, -0.1, 0.01], atol=1e-9)
+
+
+def test_a_straight_leg_bends_its_knee_towards_the_locked_foot():
+    """A straight blended leg gives the IK no pole, so the knee bends towards the foot's
+    direction: that of the foot as the lock placed it (turned by the lock's heading), not of
+    the blended one. Hand-made frame: the left leg straight and vertical, its foot locked
+    where it is but turned by 150 degrees, the hips lowered 4 cm so the leg must bend; the
+    knee ends in front of the hip-ankle line of the foot it stands on (behind it, the knee
+    would be hyperextended)."""
+    pos, _, legs, scale = walk_run()
+    p = np.array(pos[30], np.float64)
+    h, k, a = legs.hip[0], legs.knee[0], legs.ankle[0]
+    l1, l2 = np.linalg.norm(p[k] - p[h]), np.linalg.norm(p[a] - p[k])
+    move = p[h] - np.array([0.0, l1 + l2, 0.0]) - p[a]
+    p[list(legs.foot[0])] += move                                        # the foot under the hip
+    p[k] = p[h] - np.array([0.0, l1, 0.0])                               # the leg straight
+    st = C.init_constraints(jnp.asarray(p, jnp.float32), legs)
+    turn = np.radians(150.0)
+    ankle, toe = p[a], p[legs.toe[0]]
+    rel = toe - ankle
+    c, s = np.cos(turn), np.sin(turn)
+    toe = ankle + np.array([rel[0] * c + rel[2] * s, rel[1], rel[2] * c - rel[0] * s])
+    held = np.array(st.held)
+    held[0] = np.stack([ankle[[0, 2]], toe[[0, 2]]])
+    yaw = np.array(st.lock_yaw)
+    yaw[0] = np.arctan2(toe[0] - ankle[0], toe[2] - ankle[2])
+    st = st._replace(planted=jnp.asarray([True, False]), weight=jnp.asarray([1.0, 0.0], jnp.float32),
+                     held=jnp.asarray(held, jnp.float32), lock_yaw=jnp.asarray(yaw, jnp.float32),
+                     drop=jnp.float32(0.04))
+    prm = cs.pose.ConstraintParams(knee_soft=0.0, hip_speed=0.0)
+    _, out, rep = cs.pose.apply_support_constraints(st, jnp.asarray(p, jnp.float32), int(cs.Phase.LS), legs,
+                                                    dt=DT, scale=scale, params=prm)
+    out = np.asarray(out, np.float64)
+    assert abs(float(rep.drop) - 0.04) < 1e-6
+    np.testing.assert_allclose(out[a][[0, 2]], ankle[[0, 2]], atol=HOLD)         # the lock holds the ankle
+    np.testing.assert_allclose(out[legs.toe[0]][[0, 2]], toe[[0, 2]], atol=HOLD)  # turned as locked
+    assert cs.pose.knee_angles(out, legs)[0] < 170.0                             # the leg really bends
+    behind = cs.pose.knee_behind(out, legs)[0]
+    assert behind < -0.05 * l1, behind                                           # forwards, not backwards

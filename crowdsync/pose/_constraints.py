@@ -443,7 +443,9 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     eased = start + soft * (1.0 - jnp.exp(-(dist - start) / jnp.maximum(soft, 1e-9)))
     dist2 = jnp.where((soft > 0) & (dist > start), eased, dist)
     aim = hip + to * (dist2 / jnp.maximum(dist, 1e-12))[:, None]
-    sol = two_bone_ik(hip, knee, foot[:, 0] + down[None, :], aim, hint=foot[:, 1] - foot[:, 0],
+    # A straight blended leg gives no pole: its knee bends towards the foot as the lock placed it
+    # (turned by the lock's heading), so it does not fold backwards over a turned foot.
+    sol = two_bone_ik(hip, knee, foot[:, 0] + down[None, :], aim, hint=placed[:, 1] - placed[:, 0],
                       max_stretch=prm.max_stretch)
     sol = sol._replace(miss=_norm(sol.ankle - target))
     active = s > 0
