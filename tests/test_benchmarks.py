@@ -28,6 +28,7 @@ RUNS = {
     "claims": ([], set()),
     "cold_start": ([], set()),
     "constraints": (["--out", "{tmp}"], set()),
+    "constraints --quality": (["--quality", "--out", "{tmp}"], {"mocap"}),
     "contacts": (["--out", "{tmp}/contacts.json"], {"mocap"}),
     "controller_tracks": (["--json", "{tmp}/tracks.json"], {"jupedsim"}),
     "controller_tracks --living": (["--living", "--json", "{tmp}/living.json"], {"jupedsim"}),
