@@ -16,11 +16,14 @@ is the first call's minus a steady frame (numba: the anchors' compile or cache l
 
 Then the posed crowd (``--pose-n``, default 1 000 and 10 000): ``Crowd.step`` (compiled CPU
 frame) + ``crowdsync.pose.pose_frame`` (the compiled CPU pose stage, ``backend="auto"``) +
-``crowdsync.pose.apply_support_constraints`` (18-joint built-in rig), timed as one frame
-and part by part (``step``, ``pose``, ``constraints``), against the pose anchor (sample each
-slot's two frames, blend, root, FK, numba, one thread) alone and with the clock anchor
-before it; beside them ``pose (JAX)``: ``pose_frame(backend="xla")``, the JAX stages, on the
-same crowd frames (``--no-pose-xla`` leaves it out).
+``crowdsync.pose.apply_support_constraints`` (the compiled CPU constraint stage,
+``backend="auto"``; 18-joint built-in rig), timed as one frame and part by part (``step``,
+``pose``, ``constraints``), against the pose anchor (sample each slot's two frames, blend,
+root, FK, numba, one thread) alone and with the clock anchor before it; beside them
+``pose (JAX)``: ``pose_frame(backend="xla")``, the JAX stages, on the same crowd frames
+(``--no-pose-xla`` leaves it out), and ``constraints (JAX)``:
+``apply_support_constraints(backend="xla")``, the JAX step, on the same posed frames with
+a state of its own (``--no-constraints-xla`` leaves it out).
 
 Traffic: every character starts or stops an action every 1–3 s (uniform), on a random
 slot (a start if the host believes the slot free, else a stop), a random clip (walk,
@@ -315,9 +318,11 @@ def measure(methods, lib, n, slots, *, frames, warmup, seed=0, window=5) -> list
 
 # --- the posed crowd ------------------------------------------------------------------------
 
-def measure_posed(lib, n, slots, *, frames, warmup, seed=0, anchors=True, pose_xla=True) -> list:
+def measure_posed(lib, n, slots, *, frames, warmup, seed=0, anchors=True, pose_xla=True,
+                  constraints_xla=True) -> list:
     """``Crowd.step`` + ``pose_frame`` + ``apply_support_constraints`` against the pose anchor
-    (and, with ``pose_xla``, the JAX pose stage on the same frames)."""
+    (and, with ``pose_xla``, the JAX pose stage on the same frames; with ``constraints_xla``,
+    the JAX constraint step on the same posed frames)."""
     rig = cs.pose.make_rig_library(lib)
     legs = cs.pose.make_leg_joints(rig.feet, rig.parents, rig.root)
     total = warmup + frames
@@ -335,10 +340,13 @@ def measure_posed(lib, n, slots, *, frames, warmup, seed=0, anchors=True, pose_x
         ntime = np.zeros(n, np.float32)
         period = lib.clips[lib.neutral].total if lib.neutral >= 0 else 1.0
         ones = np.ones(n, np.float32)
-    names = ("posed", "  step", "  pose", "  constraints", "pose (JAX)", "clock anchor", "pose anchor")
+    names = ("posed", "  step", "  pose", "  constraints", "pose (JAX)", "constraints (JAX)", "clock anchor",
+             "pose anchor")
     times = {k: ([], []) for k in names}
     parts = {}
     xst = cs.pose.init_pose_state(slots, n)
+    xcst = None
+    posed = {}
 
     def engine_frame(f):
         nonlocal pst, cst
@@ -354,6 +362,7 @@ def measure_posed(lib, n, slots, *, frames, warmup, seed=0, anchors=True, pose_x
         cst, pos, _ = cs.pose.apply_support_constraints(cst, p.positions, fr.support, legs, dt=DT, scale=scale)
         jax.block_until_ready((pst, cst, pos))
         c3 = _clock()
+        posed.update(positions=p.positions, support=fr.support)
         for name, a, b in (("  step", c0, c1), ("  pose", c1, c2), ("  constraints", c2, c3)):
             parts[name] = (b[0] - a[0], b[1] - a[1])
 
@@ -361,6 +370,14 @@ def measure_posed(lib, n, slots, *, frames, warmup, seed=0, anchors=True, pose_x
         nonlocal xst
         xst, p = cs.pose.pose_frame(rig, xst, eng.fr, DT, backend="xla")
         jax.block_until_ready((xst, p))
+
+    def xla_constraints_frame():
+        nonlocal xcst
+        if xcst is None:
+            xcst = cs.pose.init_constraints(posed["positions"], legs)
+        xcst, pos, _ = cs.pose.apply_support_constraints(xcst, posed["positions"], posed["support"], legs, dt=DT,
+                                                         scale=scale, backend="xla")
+        jax.block_until_ready((xcst, pos))
 
     first = None
     for f in range(total):
@@ -383,6 +400,8 @@ def measure_posed(lib, n, slots, *, frames, warmup, seed=0, anchors=True, pose_x
             jobs = jobs[1:] + jobs[:1]  # the anchors first every other frame
         if pose_xla:  # right after the engine's step, whose crowd frame it poses
             jobs.insert([nm for nm, _ in jobs].index("posed") + 1, ("pose (JAX)", xla_pose_frame))
+        if constraints_xla:  # after the engine's frame, whose posed crowd it constrains
+            jobs.insert([nm for nm, _ in jobs].index("posed") + 1, ("constraints (JAX)", xla_constraints_frame))
         for name, job in jobs:
             w0, c0 = _clock()
             job()
@@ -430,12 +449,12 @@ def print_table(rows):
 def print_posed(rows):
     by = {r["method"]: r for r in rows}
     pa, ca = by.get("pose anchor"), by.get("clock anchor")
-    print(f"{'posed crowd':14s} {'N':>7s} {'wall ms':>9s} {'p95 ms':>8s} {'CPU ms':>8s} {'CPU/pose anchor':>15s} "
+    print(f"{'posed crowd':17s} {'N':>7s} {'wall ms':>9s} {'p95 ms':>8s} {'CPU ms':>8s} {'CPU/pose anchor':>15s} "
           f"{'CPU/both anchors':>16s} {'wall/both':>9s} {'load':>5s}")
     for r in rows:
         both = None if pa is None or ca is None else pa["cpu_ms"] + ca["cpu_ms"]
         both_w = None if pa is None or ca is None else pa["median_ms"] + ca["median_ms"]
-        print(f"{r['method']:14s} {r['N']:>7d} {r['median_ms']:>9.3f} {r['p95_ms']:>8.3f} {r['cpu_ms']:>8.3f} "
+        print(f"{r['method']:17s} {r['N']:>7d} {r['median_ms']:>9.3f} {r['p95_ms']:>8.3f} {r['cpu_ms']:>8.3f} "
               f"{_ratio(None if pa is None else r['cpu_ms'] / pa['cpu_ms']):>15s} "
               f"{_ratio(None if both is None else r['cpu_ms'] / both):>16s} "
               f"{_ratio(None if both_w is None else r['median_ms'] / both_w):>9s} {r['load']:>5.2f}")
@@ -453,6 +472,8 @@ def main(argv=None):
     ap.add_argument("--warmup", type=int, default=60, help="untimed frames first (frame 0 compiles)")
     ap.add_argument("--pose-n", default="1000,10000", help="comma-separated crowd sizes of the posed crowd (0 skips it)")
     ap.add_argument("--no-pose-xla", action="store_true", help="leave the JAX pose stage out of the posed crowd")
+    ap.add_argument("--no-constraints-xla", action="store_true",
+                    help="leave the JAX constraint step out of the posed crowd")
     ap.add_argument("--pose-frames", type=int, default=30, help="timed frames of the posed crowd")
     ap.add_argument("--quick", action="store_true",
                     help="a smoke run: N = 1 000, 10 frames, the posed crowd at 1 000 (the numba anchors "
@@ -498,7 +519,7 @@ def main(argv=None):
     for pose_n in pose_ns:
         print(f"... posed crowd N={pose_n}: {pose_frames} frames after {warmup}", flush=True)
         rows_n = measure_posed(lib, pose_n, args.slots, frames=pose_frames, warmup=warmup, anchors=anchors,
-                               pose_xla=not args.no_pose_xla)
+                               pose_xla=not args.no_pose_xla, constraints_xla=not args.no_constraints_xla)
         print_posed(rows_n)
         posed += rows_n
     print()

@@ -1,7 +1,8 @@
-"""Mutation check of the compiled CPU path: do the tests notice a one-line bug in engine.cc, pose.cc or ffi.cc?
+"""Mutation check of the compiled CPU path: do the tests notice a one-line bug in engine.cc, pose.cc, constraints.cc or ffi.cc?
 
 Each mutant is one line of ``crowdsync/_engine/fast/engine.cc`` (the crowd frame),
-``pose.cc`` (the pose stage) or ``ffi.cc`` (the split over threads) changed (a tie-break, a leave check, a clamp, a sign, a flag,
+``pose.cc`` (the pose stage), ``constraints.cc`` (the constraint stage) or ``ffi.cc`` (the
+split over threads) changed (a tie-break, a leave check, a clamp, a sign, a flag, an index,
 an off-by-one). For each, this script copies the C++
 sources to a temporary folder, applies the change, and runs the guard tests in a fresh
 process with ``CROWDSYNC_FAST_SOURCES`` pointing the build at the copy and
@@ -18,6 +19,7 @@ first failure)::
     python tests/mutants.py --only 3,7      # some of them
     python tests/mutants.py --tests "tests/test_fast.py tests/test_oracle.py"
     python tests/mutants.py --file pose.cc  # the pose stage's mutants (their guard: POSE_GUARD)
+    python tests/mutants.py --file constraints.cc  # the constraint stage's (CONSTRAINTS_GUARD)
 
 This is not a test module (pytest does not collect it): it is the tool that showed the
 tests kill every mutant below but two, which are equivalent (marked: they change no value);
@@ -39,7 +41,7 @@ import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SOURCES = ROOT / "crowdsync" / "_engine" / "fast"
-FILES = ("engine.h", "engine.cc", "ffi.cc", "pose.h", "pose.cc")
+FILES = ("engine.h", "engine.cc", "ffi.cc", "pose.h", "pose.cc", "constraints.h", "constraints.cc")
 # The guard, cheapest killers first (pytest -x stops at the first failure): the targeted
 # tests, then the C++-only sweep against the reference, then synchronize's timelines on the
 # compiled frame (every field against the XLA engine's, and test_oracle's against the
@@ -57,6 +59,11 @@ GUARD = ("tests/test_oracle.py::test_rule_2_ties_go_to_the_lower_slot",
 
 # The pose stage's guard: its edge cases first (cheap), then the random tables and frames.
 POSE_GUARD = ("tests/test_pose_kernel.py::test_edge_cases", "tests/test_pose_kernel.py")
+# The constraint stage's guard: its hand-made frames first (cheap), then the whole module.
+CONSTRAINTS_GUARD = ("tests/test_constraints_kernel.py::test_edge_cases",
+                     "tests/test_constraints_kernel.py::test_a_straight_leg_under_a_turned_lock",
+                     "tests/test_constraints_kernel.py")
+GUARDS = {"pose.cc": POSE_GUARD, "constraints.cc": CONSTRAINTS_GUARD}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,12 +176,24 @@ POSE_MUTANTS = tuple(Mutant(what, old, new, "pose.cc") for what, old, new in (
     ("an unstarted character's speed taken from its last frame (the started check lost)",
      "same = started && prev_id >= 0;", "same = prev_id >= 0;"),
 ))
+CONSTRAINTS_MUTANTS = tuple(Mutant(what, old, new, "constraints.cc") for what, old, new in (
+    ("a straight leg's knee bends towards the blended foot, not the placed one (the hint)",
+     "const V3 hint = place(placed_at[s], foot[s][1]) - target[s];", "const V3 hint = foot[s][1] - foot[s][0];"),
+    ("the root follows the anchored feet's slide instead of cancelling it (sign)",
+     "float ox = s_off[0] - (share0 * slide[0][0] + share1 * slide[1][0]);",
+     "float ox = s_off[0] + (share0 * slide[0][0] + share1 * slide[1][0]);"),
+    ("a held foot follows while its own foot anchors, not the other one (index)",
+     "const bool follow = holding[s] && !landed[s] && (sw[s] >= 1.0f) && anchor[1 - s];",
+     "const bool follow = holding[s] && !landed[s] && (sw[s] >= 1.0f) && anchor[s];"),
+    ("the lock's weight not clamped at 1 (clamp)",
+     "weight[s] = clip_(s_weight[s] + up, 0.0f, 1.0f);", "weight[s] = max_(s_weight[s] + up, 0.0f);"),
+))
 # The threads' split of a frame (ffi.cc), under the frame's guard.
 FFI_MUTANTS = (
     Mutant("the threads' split: each chunk ends one character short (off by one)",
            "      range(n0, std::min(n, n0 + chunk));", "      range(n0, std::min(n, n0 + chunk - 1));", "ffi.cc"),
 )
-MUTANTS = MUTANTS + POSE_MUTANTS + FFI_MUTANTS
+MUTANTS = MUTANTS + POSE_MUTANTS + FFI_MUTANTS + CONSTRAINTS_MUTANTS
 
 
 def line_of(text: str, old: str, file: str = "engine.cc") -> int:
@@ -221,12 +240,13 @@ def main() -> int:
     ap.add_argument("--list", action="store_true", help="list the mutants and exit")
     ap.add_argument("--only", default="", help="comma-separated mutant numbers (default: all)")
     ap.add_argument("--tests", default="", help="the guard: pytest node ids, space-separated (default GUARD for "
-                    "engine.cc's mutants, POSE_GUARD for pose.cc's)")
-    ap.add_argument("--file", default="", help="only the mutants of this file (engine.cc, pose.cc or ffi.cc)")
+                    "engine.cc's mutants, POSE_GUARD for pose.cc's, CONSTRAINTS_GUARD for constraints.cc's)")
+    ap.add_argument("--file", default="",
+                    help="only the mutants of this file (engine.cc, pose.cc, constraints.cc or ffi.cc)")
     ap.add_argument("--timeout", type=float, default=3600.0, help="seconds per mutant")
     args = ap.parse_args()
     original = {name: (SOURCES / name).read_text() for name in FILES}
-    texts = {f: original[f] for f in ("engine.cc", "pose.cc", "ffi.cc")}
+    texts = {f: original[f] for f in ("engine.cc", "pose.cc", "constraints.cc", "ffi.cc")}
     picked = [int(k) for k in args.only.split(",") if k] or list(range(1, len(MUTANTS) + 1))
     picked = [k for k in picked if not args.file or MUTANTS[k - 1].file == args.file]
 
@@ -243,7 +263,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="crowdsync_mutants_") as tmp:
         for k in picked:
             m = MUTANTS[k - 1]
-            tests = args.tests.split() or list(POSE_GUARD if m.file == "pose.cc" else GUARD)
+            tests = args.tests.split() or list(GUARDS.get(m.file, GUARD))
             verdict, detail, seconds = run(m, tests, pathlib.Path(tmp), args.timeout, original)
             killed += verdict == "killed"
             print(f"{k:2d}  {where(m)} {verdict:12s} {seconds:6.0f} s  {m.what}"

@@ -63,10 +63,21 @@ support plants:
   the ease has it, carrying its gap into a new plant).
 
 Lengths are relative to the character's leg length ``scale`` (metres), like the contact
-rule's. Pure JAX; one character per call, or a leading ``N`` axis (``vmap``) for a crowd.
-The per-frame crowd stage is the one implementation: :func:`constrain_crowd` scans it over
-a whole crowd's frames at once (offline, e.g. for export), :func:`constrain_clip` over one
-character's.
+rule's. One character per call, or a leading ``N`` axis for a crowd. The per-frame crowd
+stage is the one implementation: :func:`constrain_crowd` scans it over a whole crowd's
+frames at once (offline, e.g. for export), :func:`constrain_clip` over one character's.
+
+**The compiled CPU stage.** On the CPU (``backend="auto"``, where the crowd's compiled frame
+is built) the per-character step (:func:`_step`, for the support each character follows) runs
+as one C++ custom call over the whole crowd (``crowdsync/_engine/fast/constraints.cc``,
+split over XLA's threads); the support itself (the contacts detected on the pose, where
+``contacts`` or ``union`` ask for them) is still chosen in JAX. Online and offline (and one
+character, a crowd of one) take the same kernel, so they stay identical to each other. It
+agrees with the JAX step to float32 rounding (``tests/test_constraints_kernel.py`` states
+the tolerances); derivatives through it are the JAX step's (its JVP, recomputed).
+``backend="xla"`` (accelerators), ``CROWDSYNC_FAST=0`` and legs it cannot hold
+(:func:`crowdsync._engine.fast.constraints_supports`) run the JAX step, which stays the
+reference.
 """
 
 from __future__ import annotations
@@ -79,6 +90,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._engine import fast as _fast
 from .._engine.algebra import Phase
 from ..motion import FootJoints
 from ._ik import DEFAULT_MAX_STRETCH, turn_foot, two_bone_ik, yaw_of
@@ -495,37 +507,112 @@ def _contact_support(state: ConstraintState, p, legs: LegJoints, prm: Constraint
                      jnp.where(c[0], jnp.int8(Phase.LS), jnp.int8(Phase.FL))))
 
 
-def _frame(state, p, support, legs, prm, dt, scale, contacts, union=None):
-    """One character's frame: the support the stage follows (``contacts``, and where ``union``
-    the detected contacts joined as ``"union"`` does), then :func:`_step`. ``contacts="all"``:
-    the detected contacts alone."""
+def _frame_support(state, p, support, legs, prm, dt, scale, contacts, union=None):
+    """One character's support for the frame: the one given, with the detected contacts
+    added as ``contacts`` says (and where ``union``, as ``"union"`` does);
+    ``contacts="all"``: the detected contacts alone."""
     if contacts == "all":
-        return _step(state, p, _contact_support(state, p, legs, prm, dt, scale), legs, prm, dt, scale)
+        return _contact_support(state, p, legs, prm, dt, scale)
     if contacts != "none" or union is not None:
         detected = _contact_support(state, p, legs, prm, dt, scale)
         given = support
         support = _fill(given, _settled(state, detected) if contacts == "union" else detected, contacts)
         if union is not None:
             support = jnp.where(union, _fill(given, _settled(state, detected), "union"), support)
+    return support
+
+
+def _frame(state, p, support, legs, prm, dt, scale, contacts, union=None, compiled=False):
+    """One character's frame: the support the stage follows (:func:`_frame_support`), then
+    :func:`_step` (``compiled``: the compiled step, on a crowd of one)."""
+    support = _frame_support(state, p, support, legs, prm, dt, scale, contacts, union)
+    if compiled:
+        one = functools.partial(jax.tree_util.tree_map, lambda x: x[None])
+        res = _step_compiled(one(state), p[None], jnp.asarray(support, jnp.int8)[None], legs, prm, dt,
+                             jnp.asarray(scale, jnp.float32)[None])
+        return jax.tree_util.tree_map(lambda x: x[0], res)
     return _step(state, p, support, legs, prm, dt, scale)
 
 
-def _crowd_frame(state, p, support, legs, prm, dt, scale, contacts, union=None):
-    """The crowd stage: :func:`_frame` vmapped over the leading ``N`` axis (the one
-    implementation, per frame online and under :func:`_scan` offline)."""
+def _crowd_frame(state, p, support, legs, prm, dt, scale, contacts, union=None, compiled=False):
+    """The crowd stage (the one implementation, per frame online and under :func:`_scan`
+    offline): :func:`_frame` vmapped over the leading ``N`` axis, or (``compiled``) the
+    support of :func:`_frame_support` vmapped, then one compiled step over the crowd."""
     u = jnp.zeros(support.shape, bool) if union is None else union
+    if compiled:
+        if contacts != "none" or union is not None:
+            support = jax.vmap(lambda st, q, s, sc, un: _frame_support(st, q, s, legs, prm, dt, sc, contacts,
+                                                                        None if union is None else un))(
+                state, p, support, scale, u)
+        return _step_compiled(state, p, jnp.asarray(support, jnp.int8), legs, prm, dt, scale)
     return jax.vmap(lambda st, q, s, sc, un: _frame(st, q, s, legs, prm, dt, sc, contacts,
                                                      None if union is None else un))(state, p, support, scale, u)
 
 
-@functools.partial(jax.jit, static_argnames=("legs", "contacts"))
-def _step_jit(state, p, support, legs, prm, dt, scale, contacts):
-    return _frame(state, p, support, legs, prm, dt, scale, contacts)
+def _params_vector(prm: ConstraintParams):
+    """``float32[19]``: the parameters in the compiled call's order (:data:`fast.CONSTRAINTS_PARAMS`)."""
+    return jnp.stack([jnp.asarray(getattr(prm, f), jnp.float32) for f in _fast.CONSTRAINTS_PARAMS])
 
 
-@functools.partial(jax.jit, static_argnames=("legs", "contacts"))
-def _crowd_step(state, p, support, legs, prm, dt, scale, contacts):
-    return _crowd_frame(state, p, support, legs, prm, dt, scale, contacts)
+def _crowd_step_jax(state, p, support, legs, prm, dt, scale):
+    """:func:`_step` vmapped over the crowd (the compiled step's reference and its gradient)."""
+    return jax.vmap(lambda st, q, s, sc: _step(st, q, s, legs, prm, dt, sc))(state, p, support, scale)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(3,))
+def _step_compiled(state, p, support, legs, prm, dt, scale):
+    """:func:`_step` over a crowd (``[N, ...]``; ``support int8[N]``, ``scale float32[N]``) as
+    one custom call of the compiled CPU stage (``crowdsync/_engine/fast/constraints.cc``);
+    its derivatives are the JAX step's (its JVP, recomputed: a gradient then has the JAX
+    step's zeros where an output is not used, not a zero cotangent times its NaNs)."""
+    sup = jnp.asarray(support, jnp.int8)
+    res = _fast.constraints(state._asdict(), dict(positions=p, support=sup, scale=scale, dt=dt,
+                                                  params=_params_vector(prm), legs=_fast.constraints_legs(legs)))
+    new = ConstraintState(**{f: res[f] for f in ConstraintState._fields})
+    report = ConstraintReport(
+        weight=res["report_weight"], planted=res["report_planted"], holding=new.planted, roll=new.roll,
+        target=res["target"], miss=res["miss"], stretch=res["stretch"], released=res["released"],
+        release_gap=res["release_gap"], offset=new.offset, support=sup, drop=new.drop)
+    return new, res["out"], report
+
+
+@_step_compiled.defjvp
+def _step_compiled_jvp(legs, primals, tangents):
+    state, p, support, prm, dt, scale = primals
+    out = _step_compiled(state, p, support, legs, prm, dt, scale)
+    _, dout = jax.jvp(lambda st, q, s, pr, d, sc: _crowd_step_jax(st, q, jnp.asarray(s, jnp.int8), legs, pr, d, sc),
+                      primals, tangents)
+    return out, dout
+
+BACKENDS = ("auto", "xla", "cpu")
+"""The constraint stage's backends, as :func:`crowdsync.pose.pose_frame`'s."""
+
+
+def _compiled_for(backend: str, legs: LegJoints, joints: int) -> bool:
+    """Whether the stage runs the compiled CPU step (``backend`` as :func:`pose_frame`'s)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: {backend!r} is not one of {BACKENDS}")
+    if backend == "xla":
+        return False
+    why = _fast.constraints_supports(legs, joints)
+    if backend == "cpu":
+        if not _fast.available():
+            raise _fast.BuildError(f"backend: 'cpu' asked for, but the compiled CPU constraint stage is not "
+                                   f"available: {_fast.reason()}")
+        if why is not None:
+            raise ValueError(f"backend: 'cpu' cannot constrain these legs: {why}")
+        return True
+    return why is None and jax.default_backend() == "cpu" and _fast.available()
+
+
+@functools.partial(jax.jit, static_argnames=("legs", "contacts", "compiled"))
+def _step_jit(state, p, support, legs, prm, dt, scale, contacts, compiled=False):
+    return _frame(state, p, support, legs, prm, dt, scale, contacts, compiled=compiled)
+
+
+@functools.partial(jax.jit, static_argnames=("legs", "contacts", "compiled"))
+def _crowd_step(state, p, support, legs, prm, dt, scale, contacts, compiled=False):
+    return _crowd_frame(state, p, support, legs, prm, dt, scale, contacts, compiled=compiled)
 
 
 @functools.partial(jax.jit, static_argnames=("legs",))
@@ -545,7 +632,8 @@ def _check(positions, legs):
 
 
 def apply_support_constraints(state: ConstraintState, positions, support, legs: LegJoints, *,
-                              dt, scale, params: ConstraintParams | None = None, contacts: str = "none"):
+                              dt, scale, params: ConstraintParams | None = None, contacts: str = "none",
+                              backend: str = "auto"):
     """One frame of the support constraints (module docstring).
 
     The footstep events are the changes of the support (``Frame.footsteps`` reports the
@@ -568,6 +656,10 @@ def apply_support_constraints(state: ConstraintState, positions, support, legs: 
         nothing about the feet the others plant); ``"union"``, every foot either plants
         (except that a foot whose lock is still easing out is not planted again by a
         detected contact).
+      backend: ``"auto"`` (default): the compiled CPU step where it is available (JAX on
+        the CPU, the crowd's compiled frame built, legs it holds), else the JAX step;
+        ``"xla"``: always the JAX step; ``"cpu"``: the compiled step, or an error when it
+        cannot run (module docstring). The two agree to float32 rounding.
 
     Returns:
       ``(state, positions float32[..., J, 3], report ConstraintReport)``.
@@ -575,13 +667,14 @@ def apply_support_constraints(state: ConstraintState, positions, support, legs: 
     p = _check(positions, legs)
     prm = ConstraintParams() if params is None else params
     sup = jnp.asarray(support, jnp.int8)
+    compiled = _compiled_for(backend, legs, p.shape[-2])
     if p.ndim == 3:
         n = p.shape[0]
         sc = jnp.broadcast_to(jnp.asarray(scale, jnp.float32), (n,))
         return _crowd_step(state, p, jnp.broadcast_to(sup, (n,)), legs, prm, jnp.float32(dt), sc,
-                           _check_mode(contacts))
+                           _check_mode(contacts), compiled=compiled)
     return _step_jit(state, p, sup, legs, prm, jnp.float32(dt), jnp.asarray(scale, jnp.float32),
-                     _check_mode(contacts))
+                     _check_mode(contacts), compiled=compiled)
 
 
 def contact_support(state: ConstraintState, positions, legs: LegJoints, *, dt, scale,
@@ -640,17 +733,19 @@ def _check_mode(contacts):
     return contacts
 
 
-@functools.partial(jax.jit, static_argnames=("legs", "contacts", "unions"))
-def _scan(positions, support, union, legs, prm, dt, scale, contacts, unions=True):
+@functools.partial(jax.jit, static_argnames=("legs", "contacts", "unions", "compiled"))
+def _scan(positions, support, union, legs, prm, dt, scale, contacts, unions=True, compiled=False):
     """The stage over ``F`` frames: a ``lax.scan`` of the per-frame stage, the crowd's
     (:func:`_crowd_frame`) for positions ``[F, N, J, 3]`` (support and union ``[F, N]``,
-    scale ``[N]``), one character's (:func:`_frame`) for ``[F, J, 3]``."""
+    scale ``[N]``), one character's (:func:`_frame`) for ``[F, J, 3]``; ``compiled``: the
+    compiled step, as the per-frame calls take it."""
     crowd = positions.ndim == 4
     frame = _crowd_frame if crowd else _frame
 
     def body(state, x):
         p, sup, uni = x
-        state, out, rep = frame(state, p, sup, legs, prm, dt, scale, contacts, uni if unions else None)
+        state, out, rep = frame(state, p, sup, legs, prm, dt, scale, contacts, uni if unions else None,
+                                compiled=compiled)
         return state, (out, rep)
 
     _, (out, rep) = jax.lax.scan(body, init_constraints(positions[0], legs), (positions, support, union))
@@ -670,7 +765,7 @@ def _check_support(support, shape):
 
 
 def constrain_crowd(positions, legs: LegJoints, *, dt, scale, support=None, contacts: str = "none",
-                    params: ConstraintParams | None = None, union=None):
+                    params: ConstraintParams | None = None, union=None, backend: str = "auto"):
     """The stage over a whole crowd's clips at once (offline): a scan over frames of the
     crowd stage, the same as calling :func:`apply_support_constraints` with the crowd's
     frame after frame.
@@ -687,6 +782,8 @@ def constrain_crowd(positions, legs: LegJoints, *, dt, scale, support=None, cont
       union: ``bool[F, N]`` or None: frames where the detected contacts add to ``support``
         as ``contacts="union"`` does whatever ``contacts`` says (e.g. where the neutral
         stand is blended in).
+      backend: as for :func:`apply_support_constraints` (the same choice, so offline and
+        online run the same step).
 
     Returns:
       ``(positions float32[F, N, J, 3], report ConstraintReport with leading [F, N] axes)``.
@@ -697,7 +794,7 @@ def constrain_crowd(positions, legs: LegJoints, *, dt, scale, support=None, cont
     p = _clip_positions(positions, legs, "[F, N, J, 3]")
     f, n = p.shape[:2]
     sc = np.broadcast_to(np.asarray(scale, np.float32), (n,))
-    return _run(p, (f, n), legs, dt, sc, support, contacts, params, union)
+    return _run(p, (f, n), legs, dt, sc, support, contacts, params, union, backend)
 
 
 def _clip_positions(positions, legs, spec: str):
@@ -711,27 +808,29 @@ def _clip_positions(positions, legs, spec: str):
     return p
 
 
-def _run(p, shape, legs, dt, scale, support, contacts, params, union):
+def _run(p, shape, legs, dt, scale, support, contacts, params, union, backend):
     prm = ConstraintParams() if params is None else params
+    compiled = _compiled_for(backend, legs, p.shape[-2])
     contacts = "all" if support is None else _check_mode(contacts)
     sup = np.zeros(shape, np.int8) if support is None else _check_support(support, shape)
     uni = np.zeros(shape, bool) if union is None else np.asarray(union)
     if uni.shape != shape or uni.dtype != bool:
         raise ValueError(f"union: expected bool{list(shape)}, got {uni.dtype}{list(uni.shape)}")
     return _scan(p, jnp.asarray(sup, jnp.int8), jnp.asarray(uni), legs, prm, jnp.float32(dt),
-                 jnp.asarray(scale, jnp.float32), contacts, unions=union is not None)
+                 jnp.asarray(scale, jnp.float32), contacts, unions=union is not None, compiled=compiled)
 
 
-def _crowd_clip(positions, support, legs, prm, dt, scale, contacts):
+def _crowd_clip(positions, support, legs, prm, dt, scale, contacts, compiled=False):
     """:func:`_scan` of the crowd stage with characters first (``[S, F, J, 3]``, ``[S, F]``,
     ``[S]``; no union), outputs characters first."""
     out, rep = _scan(jnp.swapaxes(positions, 0, 1), jnp.swapaxes(support, 0, 1),
-                     jnp.zeros(support.shape[::-1], bool), legs, prm, dt, scale, contacts, unions=False)
+                     jnp.zeros(support.shape[::-1], bool), legs, prm, dt, scale, contacts, unions=False,
+                     compiled=compiled)
     return jnp.swapaxes(out, 0, 1), jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), rep)
 
 
 def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, contacts: str = "none",
-                   params: ConstraintParams | None = None, union=None):
+                   params: ConstraintParams | None = None, union=None, backend: str = "auto"):
     """The stage over one character's whole clip, frame after frame (offline; the same as
     calling :func:`apply_support_constraints` on every frame, and as :func:`constrain_crowd`
     for a crowd of one).
@@ -749,6 +848,7 @@ def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, conta
       union: ``bool[F]`` or None: frames where the detected contacts add to ``support`` as
         ``contacts="union"`` does whatever ``contacts`` says (e.g. where the neutral stand is
         blended in: it stands in double support but is not part of the synchronized support).
+      backend: as for :func:`apply_support_constraints`.
 
     Returns:
       ``(positions float32[F, J, 3], report ConstraintReport with a leading F axis)``.
@@ -757,7 +857,7 @@ def constrain_clip(positions, legs: LegJoints, *, dt, scale, support=None, conta
       ValueError: bad shapes or phase codes.
     """
     p = _clip_positions(positions, legs, "[F, J, 3]")
-    return _run(p, (p.shape[0],), legs, dt, scale, support, contacts, params, union)
+    return _run(p, (p.shape[0],), legs, dt, scale, support, contacts, params, union, backend)
 
 
 # --- measuring the stage (host-side) ----------------------------------------------------------
@@ -818,7 +918,7 @@ def constraint_metrics(raw, constrained, report: ConstraintReport, fps: float, l
 
 
 def compare_locks(synchronized, support, naive, legs: LegJoints, *, dt: float, scale, feet: FootJoints,
-                  params: ConstraintParams | None = None, contacts: str = "flight") -> dict:
+                  params: ConstraintParams | None = None, contacts: str = "flight", backend: str = "auto") -> dict:
     """Synchronized blends with the support lock against naive ones with the contact lock.
 
     For ``S`` characters (a demo's crowd): the synchronized poses go through the stage driven
@@ -836,6 +936,7 @@ def compare_locks(synchronized, support, naive, legs: LegJoints, *, dt: float, s
       scale: ``float[S]`` leg lengths in metres.
       feet: the skeleton's :class:`~crowdsync.motion.FootJoints` (the toes are measured).
       params: :class:`ConstraintParams`.
+      backend: as for :func:`apply_support_constraints`.
 
     Returns:
       ``{"synchronized" | "naive": {"raw" | "lock": dict(ratio_y0, ratio_window, ...)}}``,
@@ -867,6 +968,7 @@ def compare_locks(synchronized, support, naive, legs: LegJoints, *, dt: float, s
         bad = sup[(sup < 0) | (sup > int(Phase.ERR))][0]
         raise ValueError(f"support: phase code {int(bad)} out of range [0, 5)")
     prm = ConstraintParams() if params is None else params
+    compiled = _compiled_for(backend, legs, sync.shape[-2])
     # Both crowds in one vmapped call (the same as constrain_clip on each character): the
     # naive one with a support of flight everywhere, which "flight" and "union" both replace
     # by the contacts detected on the pose (the lock constrain_clip drives without a support).
@@ -875,10 +977,10 @@ def compare_locks(synchronized, support, naive, legs: LegJoints, *, dt: float, s
     drive = np.concatenate([sup, np.full(sup.shape, int(Phase.FL))]).astype(np.int8)
     done2, reps2 = _crowd_clip(jnp.asarray(np.concatenate([sync, nai])), jnp.asarray(drive), legs, prm,
                                jnp.float32(dt), jnp.asarray(np.concatenate([sc, sc])),
-                               mode if contacts != "none" else "none")
+                               mode if contacts != "none" else "none", compiled)
     if contacts == "none":  # the naive half needs the detected contacts
         done_n, reps_n = _crowd_clip(jnp.asarray(nai), jnp.asarray(drive[s:]), legs, prm, jnp.float32(dt),
-                                     jnp.asarray(sc), mode)
+                                     jnp.asarray(sc), mode, compiled)
         done2 = jnp.concatenate([done2[:s], done_n])
         reps2 = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[:s], b]), reps2, reps_n)
     done2, reps2 = np.asarray(done2), jax.tree_util.tree_map(np.asarray, reps2)

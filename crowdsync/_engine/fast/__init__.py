@@ -15,7 +15,12 @@ can move the XLA engine's last bits away from the fast path's.
 The same library holds the pose stage (``pose.cc``, :func:`pose`: sampling, the rotation
 blend, the root and FK fused per character, one custom call ``crowdsync_pose``), which
 :func:`crowdsync.pose.pose_frame` runs on the CPU; it agrees with the JAX stages to float32
-rounding, not bit for bit (``tests/test_pose_kernel.py`` states the tolerances).
+rounding, not bit for bit (``tests/test_pose_kernel.py`` states the tolerances), and the
+support-constraint stage (``constraints.cc``, :func:`constraints`: the locks, the anchored
+root, the hips and the leg IK per character, one custom call ``crowdsync_constraints``),
+which :func:`crowdsync.pose.apply_support_constraints` and the offline
+:func:`crowdsync.pose.constrain_crowd` / ``constrain_clip`` run on the CPU, also to float32
+rounding (``tests/test_constraints_kernel.py``).
 
 **Toolchain.** C++17 against the XLA FFI headers that jaxlib ships
 (:func:`jax.ffi.include_dir`), compiled with the system's C++ compiler (``$CXX``, else
@@ -71,13 +76,13 @@ from ..algebra import Phase
 from ..codes import Anomaly, Entry, Footstep, SlotStatus
 
 _HERE = pathlib.Path(__file__).resolve().parent
-SOURCES = ("engine.h", "engine.cc", "ffi.cc", "pose.h", "pose.cc")
-UNITS = ("engine", "ffi", "pose")  # the sources compiled, each to its object
-UNIT_FLAGS = {"pose": ("-O3", "-fno-trapping-math")}
+SOURCES = ("engine.h", "engine.cc", "ffi.cc", "pose.h", "pose.cc", "constraints.h", "constraints.cc")
+UNITS = ("engine", "ffi", "pose", "constraints")  # the sources compiled, each to its object
+UNIT_FLAGS = {"pose": ("-O3", "-fno-trapping-math"), "constraints": ("-O3", "-fno-trapping-math")}
 """Flags one unit adds to :func:`flags`: the pose stage's joint loops are vectorized (-O3;
 no trapping math lets the normalization's guarded divisions be computed in every lane and
-selected). Neither changes a rounding: -ffp-contract=off still holds, nothing is
-reassociated."""
+selected), and the constraint stage is built the same way. Neither changes a rounding:
+-ffp-contract=off still holds, nothing is reassociated."""
 SOURCES_ENV = "CROWDSYNC_FAST_SOURCES"
 """A folder holding other :data:`SOURCES` to build instead of the package's (for developing the engine, and for ``tests/mutants.py``, which builds altered
 copies to check that the tests notice)."""
@@ -88,6 +93,7 @@ instead of falling back to the XLA engine, so a test suite fails rather than ski
 (``CROWDSYNC_FAST=0``, the deliberate opt-out, still turns it off)."""
 TARGET = "crowdsync_frame"
 POSE_TARGET = "crowdsync_pose"
+CONSTRAINTS_TARGET = "crowdsync_constraints"
 FLAGS = ("-std=c++17", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fno-strict-aliasing", "-fPIC",
          "-shared")
 """Compiler flags: IEEE float32 in the sources' order (no FMA contraction, no fast-math:
@@ -286,10 +292,10 @@ def build(force: bool = False, *, out: pathlib.Path | str | None = None) -> path
     if path.exists() and not force:
         return path
     folder.mkdir(parents=True, exist_ok=True)
-    # ffi.cc (with XLA's headers, the slow one) does not read engine.cc or pose.cc: its
-    # object is kept and reused while ffi.cc, the headers and the codes are the same (an
-    # engine.cc or pose.cc edit then recompiles that file alone).
-    ffi_obj = folder / f"crowdsync_ffi_{_key(cxx, src, ('engine.h', 'pose.h', 'ffi.cc'))}.o"
+    # ffi.cc (with XLA's headers, the slow one) does not read engine.cc, pose.cc or
+    # constraints.cc: its object is kept and reused while ffi.cc, the headers and the codes
+    # are the same (an edit of one of those then recompiles that file alone).
+    ffi_obj = folder / f"crowdsync_ffi_{_key(cxx, src, ('engine.h', 'pose.h', 'constraints.h', 'ffi.cc'))}.o"
     _compile(cxx, src, folder, path, ffi_obj)
     return path
 
@@ -342,6 +348,10 @@ class _Loaded:
             raise BuildError(f"{path}: no cs_pose_layout() (a library from an older source)")
         self.dll.cs_pose_layout.restype = ctypes.c_char_p
         self.pose_layout = _parse_pose(self.dll.cs_pose_layout().decode())
+        if not hasattr(self.dll, "cs_constraints_layout"):
+            raise BuildError(f"{path}: no cs_constraints_layout() (a library from an older source)")
+        self.dll.cs_constraints_layout.restype = ctypes.c_char_p
+        self.constraints_layout = _parse_constraints(self.dll.cs_constraints_layout().decode())
         self.record_layout = None
         if hasattr(self.dll, "cs_record_layout"):  # recording (synchronize): a library from these sources has it
             self.dll.cs_record_layout.restype = ctypes.c_char_p
@@ -351,6 +361,7 @@ class _Loaded:
             self.dll.cs_current_record.argtypes = [ctypes.c_void_p] * 4
         jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(self.dll.cs_frame), platform="cpu")
         jax.ffi.register_ffi_target(POSE_TARGET, jax.ffi.pycapsule(self.dll.cs_pose), platform="cpu")
+        jax.ffi.register_ffi_target(CONSTRAINTS_TARGET, jax.ffi.pycapsule(self.dll.cs_constraints), platform="cpu")
 
 
 def _parse(text: str) -> dict[str, tuple[Field, ...]]:
@@ -687,3 +698,80 @@ def pose(rig: dict, inputs: dict, *, refine: int, given: bool) -> dict:
     outs = [jax.ShapeDtypeStruct(shapes[nm], t) for nm, t in lay["outputs"]]
     res = jax.ffi.ffi_call(POSE_TARGET, outs)(*args, refine=np.int32(refine), given=np.int32(bool(given)))
     return dict(zip(POSE_OUTPUTS, res))
+
+
+# --- the constraint stage ------------------------------------------------------------------------
+
+CONSTRAINTS_STATE = ("offset", "weight", "planted", "held", "lock_yaw", "roll", "heel_min", "low_min", "prev_feet",
+                     "drop")
+"""The constraint state's fields in the call's order (``crowdsync.pose.ConstraintState``'s)."""
+CONSTRAINTS_INPUTS = ("positions", "support", "scale", "dt", "params", "legs")
+CONSTRAINTS_OUTPUTS = ("out", "report_weight", "report_planted", "target", "miss", "stretch", "released",
+                       "release_gap")
+CONSTRAINTS_PARAMS = ("ease_in", "ease_out", "max_stretch", "heel_rise", "lift_height", "restore_time",
+                      "restore_speed", "restore_speed_held", "max_drift", "root_tolerance", "slack", "follow_speed",
+                      "hip_drop", "hip_reach", "hip_speed", "knee_soft", "contact_height", "contact_speed", "floor")
+"""``crowdsync.pose.ConstraintParams``' fields, the order of the call's parameter buffer."""
+CONSTRAINTS_MAX_FOOT = POSE_MAX_JOINTS  # the C++ CONS_MAX_FOOT: joints per foot at most
+
+
+def _parse_constraints(text: str) -> dict[str, tuple]:
+    """``cs_constraints_layout()``'s groups, checked against :data:`CONSTRAINTS_STATE`,
+    :data:`CONSTRAINTS_INPUTS`, :data:`CONSTRAINTS_OUTPUTS` and :data:`CONSTRAINTS_PARAMS`."""
+    groups = {}
+    for part in text.split(";"):
+        group, fields = part.split("=")
+        if group == "params":
+            groups[group] = tuple(f for f in fields.split(",") if f)
+            continue
+        groups[group] = tuple((n, np.dtype(_CTYPES[t])) for n, t in (f.split(":") for f in fields.split(",") if f))
+    for group, want in (("state", CONSTRAINTS_STATE), ("inputs", CONSTRAINTS_INPUTS),
+                        ("outputs", CONSTRAINTS_OUTPUTS), ("params", CONSTRAINTS_PARAMS)):
+        got = tuple(n if isinstance(n, str) else n[0] for n in groups.get(group, ()))
+        if got != want:
+            raise BuildError(f"cs_constraints_layout: {group} {got}, expected {want} (constraints.h and "
+                             "fast/__init__.py must list the same buffers)")
+    return groups
+
+
+def constraints_supports(legs, joints: int) -> str | None:
+    """Why a skeleton of ``joints`` joints with legs ``legs`` (``crowdsync.pose.LegJoints``)
+    cannot run on the compiled constraint stage (None when it can)."""
+    p = len(legs.foot[0])
+    if len(legs.foot[1]) != p or p < 2:
+        return f"feet of {len(legs.foot[0])} / {len(legs.foot[1])} joints: the compiled constraint stage needs " \
+               "both padded to one length of at least 2 (the ankle and one more)"
+    if p > CONSTRAINTS_MAX_FOOT:
+        return f"feet of {p} joints: the compiled constraint stage holds at most {CONSTRAINTS_MAX_FOOT}"
+    idx = (*legs.hip, *legs.knee, *legs.ankle, *legs.toe, *legs.foot[0], *legs.foot[1])
+    bad = [j for j in idx if not 0 <= j < joints]
+    if bad:
+        return f"leg joint {bad[0]} outside the skeleton's {joints} joints"
+    return None
+
+
+def constraints_legs(legs) -> np.ndarray:
+    """The legs buffer of the constraint call: ``int32[8 + 2 P]`` (hip, knee, ankle, toe,
+    left then right each; then each side's ``P`` foot joints)."""
+    return np.asarray([*legs.hip, *legs.knee, *legs.ankle, *legs.toe, *legs.foot[0], *legs.foot[1]], np.int32)
+
+
+def constraints(state: dict, inputs: dict) -> dict:
+    """The constraint stage of a crowd frame on the compiled CPU path (inside jit): one custom call.
+
+    Args:
+      state: the :data:`CONSTRAINTS_STATE` arrays by name (``[N, ...]``, see ``constraints.h``).
+      inputs: the :data:`CONSTRAINTS_INPUTS` arrays by name (``params``: ``float32[19]`` in
+        :data:`CONSTRAINTS_PARAMS`' order, ``legs``: :func:`constraints_legs`).
+
+    Returns:
+      The new state's fields and the :data:`CONSTRAINTS_OUTPUTS` by name.
+    """
+    lay = _load().constraints_layout
+    args = [jnp.asarray(state[n], t) for n, t in lay["state"]] + [jnp.asarray(inputs[n], t) for n, t in lay["inputs"]]
+    n, j = args[len(lay["state"])].shape[:2]
+    shapes = {"out": (n, j, 3), "target": (n, 2, 3)}
+    outs = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in args[:len(lay["state"])]]
+    outs += [jax.ShapeDtypeStruct(shapes.get(nm, (n, 2)), t) for nm, t in lay["outputs"]]
+    res = jax.ffi.ffi_call(CONSTRAINTS_TARGET, outs)(*args)
+    return dict(zip(CONSTRAINTS_STATE + CONSTRAINTS_OUTPUTS, res))

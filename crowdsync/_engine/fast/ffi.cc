@@ -1,14 +1,16 @@
 // Entry points of the compiled CPU frame: the XLA FFI custom call ``cs_frame`` (one call
 // per frame, inside jit, in place on the donated state) and ``cs_frame_ptrs`` (the same
 // frame on plain pointers, for ctypes), plus ``cs_layout`` (the buffer order, which the
-// Python side reads instead of repeating it); and the pose stage's custom call ``cs_pose``
-// (pose.cc) with ``cs_pose_layout``.
+// Python side reads instead of repeating it); the pose stage's custom call ``cs_pose``
+// (pose.cc) with ``cs_pose_layout``; and the constraint stage's ``cs_constraints``
+// (constraints.cc) with ``cs_constraints_layout``.
 #include <algorithm>
 #include <atomic>
 #include <cstring>
 #include <string>
 #include <thread>
 
+#include "constraints.h"
 #include "engine.h"
 #include "pose.h"
 #include "xla/ffi/api/ffi.h"
@@ -218,6 +220,83 @@ ffi::Error PoseImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Remainin
   return ffi::Error::Success();
 }
 
+// --- the constraint stage ---------------------------------------------------------------------
+
+#define CS_CONS_COUNT(name, T) +1
+#define CS_CONS_COUNT_PARAM(name) +1
+constexpr int kConsState = 0 CS_CONS_STATE(CS_CONS_COUNT);
+constexpr int kConsArgs = kConsState + 0 CS_CONS_INPUTS(CS_CONS_COUNT);
+constexpr int kConsRets = kConsState + 0 CS_CONS_OUTPUTS(CS_CONS_COUNT);
+constexpr int kConsParams = 0 CS_CONS_PARAMS(CS_CONS_COUNT_PARAM);
+#define CS_CONS_NAME(name, T) #name ":" #T ","
+#define CS_CONS_PARAM_NAME(name) #name ","
+const char kConsLayout[] = "state=" CS_CONS_STATE(CS_CONS_NAME) ";inputs=" CS_CONS_INPUTS(CS_CONS_NAME)
+    ";outputs=" CS_CONS_OUTPUTS(CS_CONS_NAME) ";params=" CS_CONS_PARAMS(CS_CONS_PARAM_NAME);
+#define CS_CONS_ASSIGN(name, T) v.name = static_cast<const T*>(p[i++]);
+#define CS_CONS_ASSIGN_OUT(name, T) v.name = static_cast<T*>(p[i++]);
+#define CS_CONS_ASSIGN_PARAM(name) v.name = p[i++];
+void ConsStateIn_(cs::ConsStateIn& v, void* const* p) { int i = 0; CS_CONS_STATE(CS_CONS_ASSIGN) }
+void ConsStateOut_(cs::ConsStateOut& v, void* const* p) { int i = 0; CS_CONS_STATE(CS_CONS_ASSIGN_OUT) }
+void ConsInputs_(cs::ConsInputs& v, void* const* p) { int i = 0; CS_CONS_INPUTS(CS_CONS_ASSIGN) }
+void ConsOutputs_(cs::ConsOutputs& v, void* const* p) { int i = 0; CS_CONS_OUTPUTS(CS_CONS_ASSIGN_OUT) }
+void ConsParams_(cs::ConsParams& v, const float* p) { int i = 0; CS_CONS_PARAMS(CS_CONS_ASSIGN_PARAM) }
+
+// Characters per task of the constraint stage (a character costs a fraction of a microsecond).
+constexpr int64_t kConsPerTask = 1024;
+
+ffi::Error ConstraintsImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::RemainingRets rets) {
+  if (args.size() != kConsArgs || rets.size() != kConsRets)
+    return ffi::Error::InvalidArgument("cs_constraints: " + std::to_string(args.size()) + " arguments and " +
+                                       std::to_string(rets.size()) + " results, expected " +
+                                       std::to_string(kConsArgs) + " and " + std::to_string(kConsRets));
+  void* in[kConsArgs];
+  void* out[kConsRets];
+  int64_t dim[kConsArgs][2] = {};
+  int64_t count[kConsArgs] = {};
+  for (int i = 0; i < kConsArgs; ++i) {
+    auto b = args.get<ffi::AnyBuffer>(i);
+    if (b.has_error()) return b.error();
+    in[i] = b->untyped_data();
+    auto dims = b->dimensions();
+    for (size_t k = 0; k < dims.size() && k < 2; ++k) dim[i][k] = dims[k];
+    count[i] = static_cast<int64_t>(b->element_count());
+  }
+  for (int i = 0; i < kConsRets; ++i) {
+    auto r = rets.get<ffi::AnyBuffer>(i);
+    if (r.has_error()) return r.error();
+    out[i] = (*r)->untyped_data();
+  }
+  // N, J from positions [N, J, 3]; the legs [8 + 2 P]; the parameters [kConsParams].
+  constexpr int kPositions = kConsState, kParamsBuf = kConsState + 4, kLegs = kConsState + 5;
+  cs::ConsDims d{dim[kPositions][0], static_cast<int>(dim[kPositions][1])};
+  const int64_t nl = count[kLegs];
+  const int P = static_cast<int>((nl - 8) / 2);
+  if (count[kParamsBuf] != kConsParams || nl < 12 || (nl - 8) % 2 != 0 || P > cs::CONS_MAX_FOOT)
+    return ffi::Error::InvalidArgument("cs_constraints: " + std::to_string(count[kParamsBuf]) + " parameters (expected " +
+                                       std::to_string(kConsParams) + "), legs of " + std::to_string(nl) +
+                                       " joints (expected 8 + 2 P, 2 <= P <= " + std::to_string(cs::CONS_MAX_FOOT) + ")");
+  const int32_t* lj = static_cast<const int32_t*>(in[kLegs]);
+  for (int64_t i = 0; i < nl; ++i)
+    if (lj[i] < 0 || lj[i] >= d.J)
+      return ffi::Error::InvalidArgument("cs_constraints: leg joint " + std::to_string(lj[i]) + " outside the " +
+                                         std::to_string(d.J) + " joints");
+  cs::ConsLegs legs;
+  for (int s = 0; s < 2; ++s)
+    legs.hip[s] = lj[s], legs.knee[s] = lj[2 + s], legs.ankle[s] = lj[4 + s], legs.toe[s] = lj[6 + s];
+  legs.P = P;
+  legs.foot = lj + 8;
+  cs::ConsParams prm;
+  ConsParams_(prm, static_cast<const float*>(in[kParamsBuf]));
+  cs::ConsStateIn sin; cs::ConsStateOut sout; cs::ConsInputs cin; cs::ConsOutputs cout;
+  ConsStateIn_(sin, in);
+  ConsInputs_(cin, in + kConsState);
+  ConsStateOut_(sout, out);
+  ConsOutputs_(cout, out + kConsState);
+  Split(&pool, d.N, kConsPerTask,
+        [&](int64_t n0, int64_t n1) { cs::constraints_range(d, legs, prm, sin, cin, sout, cout, n0, n1); });
+  return ffi::Error::Success();
+}
+
 }  // namespace
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(cs_frame, FrameImpl,
@@ -229,6 +308,8 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(cs_pose, PoseImpl,
                                   .RemainingRets()
                                   .Attr<int32_t>("refine")
                                   .Attr<int32_t>("given"));
+XLA_FFI_DEFINE_HANDLER_SYMBOL(cs_constraints, ConstraintsImpl,
+                              ffi::Ffi::Bind().Ctx<ffi::ThreadPool>().RemainingArgs().RemainingRets());
 
 extern "C" {
 
@@ -236,6 +317,9 @@ const char* cs_layout() { return kLayout; }
 
 // The pose call's buffer order (pose.h's X-macros), which the Python side reads.
 const char* cs_pose_layout() { return kPoseLayout; }
+
+// The constraint call's buffer order and its parameters' (constraints.h's X-macros).
+const char* cs_constraints_layout() { return kConsLayout; }
 
 // The codes and limits this library was compiled with, "NAME=value;..." (CS_CONSTANTS of
 // the generated codes.h, each value read from the compiled symbol): the loader compares
