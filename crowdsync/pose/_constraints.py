@@ -622,6 +622,22 @@ def _contact_jit(state, p, legs, prm, dt, scale):
     return _contact_support(state, p, legs, prm, dt, scale)
 
 
+@functools.lru_cache(maxsize=32)
+def _on_device(prm: ConstraintParams) -> ConstraintParams:
+    """``prm`` with its fields as float32 device scalars (kept per parameter set): a per-frame
+    call then passes them as they are instead of converting 19 Python floats every frame
+    (a fifth of the compiled stage's cost at 1 000 characters). The same traced float32
+    values inside the jitted stage, so the same results."""
+    return jax.device_put(jax.tree_util.tree_map(np.float32, prm))
+
+
+def _frame_params(prm: ConstraintParams) -> ConstraintParams:
+    try:
+        return _on_device(prm)
+    except TypeError:  # fields that are not hashable (arrays, tracers): as they are
+        return prm
+
+
 def _check(positions, legs):
     if not isinstance(legs, LegJoints):
         raise TypeError(f"legs: expected a LegJoints (make_leg_joints), got {type(legs).__name__}")
@@ -665,7 +681,7 @@ def apply_support_constraints(state: ConstraintState, positions, support, legs: 
       ``(state, positions float32[..., J, 3], report ConstraintReport)``.
     """
     p = _check(positions, legs)
-    prm = ConstraintParams() if params is None else params
+    prm = _frame_params(ConstraintParams() if params is None else params)
     sup = jnp.asarray(support, jnp.int8)
     compiled = _compiled_for(backend, legs, p.shape[-2])
     if p.ndim == 3:
