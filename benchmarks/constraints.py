@@ -20,7 +20,9 @@ character per run); it is posed by :func:`crowdsync.pose.pose_frames` (bones at 
 lengths) and goes through :func:`crowdsync.pose.constrain_crowd` once per variant of
 :class:`crowdsync.pose.ConstraintParams` (the root free, the 5 cm bound alone, then the
 bound with each idea: lowering the hips, knee damping, more bone stretch, a held foot that
-follows its blend past the slack; the defaults keep the bound, the hips and 2 % damping). Per variant, over all frames and characters
+follows its blend past the slack, a lock that waits for the foot to come down, nearly
+straight knees that bend forwards only; the defaults keep the bound, the hips, 2 % damping,
+the settling and the knee rule). Per variant, over all frames and characters
 (:func:`crowdsync.pose.lock_costs`, :func:`crowdsync.pose.skating_ratio`): root drift mean
 and max, release pops above 5 cm, IK misses (share of locked foot-frames), straight knees
 (> 178 deg) and hyperextension (knee > 5 mm behind the hip-ankle line) against the raw
@@ -112,7 +114,7 @@ QUALITY_SUITE = ("walk>run", "run>walk", "walk>stand", "stand>walk", "walk>jump>
                  "walk>hopR", "walk>punch", "walk02>walk07", "walk07>walk12", "walk12>walk02",
                  "run09a>run09b", "run09b>run09a")
 """The foot-skating suite's transitions between clips of one skeleton (one rig library)."""
-OFF = dict(hip_drop=0.0, knee_soft=0.0)
+OFF = dict(hip_drop=0.0, knee_soft=0.0, settle_height=0.0, knee_straight=0.0)
 VARIANTS = {
     "root free, no hips/damping (old)": dict(OFF, root_tolerance=float("inf")),
     "root bound 5 cm alone": dict(OFF),
@@ -121,12 +123,17 @@ VARIANTS = {
     "bound + knee damping 4 %": dict(OFF, knee_soft=0.04),
     "bound + bone stretch 6 %": dict(OFF, max_stretch=0.06),
     "bound + follow past the slack": dict(OFF, follow_speed=0.3),
-    "bound + hips + damping 2 % (default)": dict(),
-    "bound + hips + damping 4 %": dict(knee_soft=0.04),
+    "bound + settle 5 %": dict(OFF, settle_height=0.05),
+    "bound + straight knees forwards": dict(OFF, knee_straight=0.15),
+    "bound + hips + damping 2 % (before)": dict(settle_height=0.0, knee_straight=0.0),
+    "bound + hips + damping + settle + knees": dict(),
+    "bound + hips + damping 4 % + settle + knees": dict(knee_soft=0.04),
     "default, root free": dict(root_tolerance=float("inf")),
 }
 """The variants ``--quality`` measures: keyword arguments of ConstraintParams over its
-defaults (the 5 cm bound, hips adjusted, knee damping 2 %)."""
+defaults (the 5 cm bound, hips adjusted, knee damping 2 %, the lock settling where the foot
+comes down, nearly straight knees bending forwards only; the last row but two is the
+default)."""
 
 
 def suite_crowd(mocap: pathlib.Path, names, offsets: int):
@@ -192,18 +199,18 @@ def print_quality(res: dict) -> None:
     print(f"support-constraint stage on {res['characters']} synchronized runs ({len(res['transitions'])} "
           f"transitions x {res['offsets']} request times, CMU mb2 captures), {res['frames']} frames at "
           f"{res['fps']:g} fps, rotation pose; machine: {res['machine']}")
-    head = (f"{'variant':<38} {'drift mean':>10} {'max cm':>7} {'pops':>5} {'miss %':>7} {'straight %':>10} "
+    head = (f"{'variant':<44} {'drift mean':>10} {'max cm':>7} {'pops':>5} {'miss %':>7} {'straight %':>10} "
             f"{'hyper %':>8} {'skate y0':>9} {'window':>7}")
     print(head)
     raw = res["rows"]["raw blend"]
     for label, r in res["rows"].items():
         if label == "raw blend":
-            print(f"{label:<38} {'':>10} {'':>7} {'':>5} {'':>7} "
+            print(f"{label:<44} {'':>10} {'':>7} {'':>5} {'':>7} "
                   f"{100 * res['rows']['root bound 5 cm alone']['straight_knee_share_raw']:>10.1f} "
                   f"{100 * res['rows']['root bound 5 cm alone']['hyperextension_share_raw']:>8.1f} "
                   f"{raw['ratio_y0']:>9.4f} {raw['ratio_window']:>7.4f}")
             continue
-        print(f"{label:<38} {100 * r['drift_mean_m']:>8.1f}cm {100 * r['drift_max_m']:>7.1f} {r['pops']:>5d} "
+        print(f"{label:<44} {100 * r['drift_mean_m']:>8.1f}cm {100 * r['drift_max_m']:>7.1f} {r['pops']:>5d} "
               f"{100 * r['miss_share']:>7.2f} {100 * r['straight_knee_share']:>10.1f} "
               f"{100 * r['hyperextension_share']:>8.1f} {r['ratio_y0']:>9.4f} {r['ratio_window']:>7.4f}")
 

@@ -187,6 +187,10 @@ CONSTRAINTS_MUTANTS = tuple(Mutant(what, old, new, "constraints.cc") for what, o
      "const bool follow = holding[s] && !landed[s] && (sw[s] >= 1.0f) && anchor[s];"),
     ("the lock's weight not clamped at 1 (clamp)",
      "weight[s] = clip_(s_weight[s] + up, 0.0f, 1.0f);", "weight[s] = max_(s_weight[s] + up, 0.0f);"),
+    ("a waiting lock keeps the foot where the support first planted it (settle_height)",
+     "    if (landed[s] || waiting[s]) {", "    if (landed[s]) {"),
+    ("a nearly straight knee's correction does not fade out (knee_straight)",
+     "off = off + mul(alt, max_(-dot(off, alt), 0.0f) * fade);", "off = off + mul(alt, max_(-dot(off, alt), 0.0f));"),
 ))
 # The threads' split of a frame (ffi.cc), under the frame's guard.
 FFI_MUTANTS = (

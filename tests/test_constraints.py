@@ -544,3 +544,46 @@ def test_a_straight_leg_bends_its_knee_towards_the_locked_foot():
     assert cs.pose.knee_angles(out, legs)[0] < 170.0                             # the leg really bends
     behind = cs.pose.knee_behind(out, legs)[0]
     assert behind < -0.05 * l1, behind                                           # forwards, not backwards
+
+
+def test_a_lock_waits_for_the_foot_to_come_down():
+    """A support plants a foot before its heel strikes (a capture's contacts are detected
+    with a margin). With ``settle_height`` (default 0.05 leg lengths) the lock does not take a
+    foot still above that height over the floor: it shows the blended foot (at the moved
+    root) and anchors nothing, then locks where the foot comes down; off (0), it locks the
+    foot in the air where the support first planted it. Hand-made frames: the left foot,
+    planted all along, comes down from 8 cm above its rest over 7 frames while it moves
+    1 cm a frame forwards, then slides on at 2 mm a frame (a blend's inconsistency)."""
+    pos, _, legs, scale = walk_run()
+    rest = np.minimum(pos[:, legs.ankle[0], 1], pos[:, legs.toe[0], 1])
+    base = np.array(pos[int(np.argmin(rest))], np.float64)                 # the left foot at rest
+    frames = 20
+    p = np.repeat(base[None], frames, 0)
+    k = np.arange(frames)
+    dy = np.maximum(0.08 - 0.012 * k, 0.0)
+    dz = np.where(k <= 6, 0.01 * k, 0.06 + 0.002 * (k - 6))
+    foot = list(legs.foot[0])
+    p[:, foot, 1] += dy[:, None]
+    p[:, foot, 2] += dz[:, None]
+    sup = np.full(frames, int(cs.Phase.LS), np.int8)
+    low = np.minimum(p[:, legs.ankle[0], 1], p[:, legs.toe[0], 1])
+    wait = low > 0.05 * scale
+    assert wait[:3].all() and not wait[-10:].any()
+    last = int(np.flatnonzero(wait)[-1])                                    # the last frame in the air
+    prm = dict(hip_drop=0.0, knee_soft=0.0)
+    a = legs.ankle[0]
+    out, rep = cs.pose.constrain_clip(jnp.asarray(p, jnp.float32), legs, dt=DT, scale=scale, support=sup,
+                                      params=cs.pose.ConstraintParams(**prm))
+    out, rep = np.asarray(out, np.float64), jax.tree_util.tree_map(np.asarray, rep)
+    assert (rep.weight[wait, 0] == 0).all() and (rep.weight[~wait, 0] > 0).all()
+    np.testing.assert_allclose(out[wait][:, foot], p[wait][:, foot] + rep.offset[wait][:, None], atol=SAME)
+    np.testing.assert_allclose(rep.offset[wait], 0.0, atol=SAME)            # nothing anchored the root
+    # Locked where it came down: the ankle stays at its blended place of the last frame in the air.
+    np.testing.assert_allclose(out[last + 3:, a][:, [0, 2]], np.broadcast_to(p[last, a, [0, 2]], (frames - last - 3, 2)),
+                               atol=HOLD)
+    # Off, the lock holds it where the support first planted it, in the air.
+    off, rep0 = cs.pose.constrain_clip(jnp.asarray(p, jnp.float32), legs, dt=DT, scale=scale, support=sup,
+                                       params=cs.pose.ConstraintParams(settle_height=0.0, **prm))
+    assert (np.asarray(rep0.weight)[1:, 0] > 0).all()
+    np.testing.assert_allclose(np.asarray(off)[3:, a][:, [0, 2]], np.broadcast_to(p[0, a, [0, 2]], (frames - 3, 2)),
+                               atol=HOLD)

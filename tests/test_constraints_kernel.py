@@ -115,7 +115,7 @@ def _crowd(f=180):
 def step_by_step(pos, sup, legs, scales, prm, what, *, frames=None):
     """Both steps from the JAX run's state on every frame; returns what the report covered."""
     state = cs.pose.init_constraints(pos[0], legs)
-    seen = dict(support=set(), released=0, landed=0, dropped=0, stretched=0, follow=0)
+    seen = dict(support=set(), released=0, landed=0, dropped=0, stretched=0, follow=0, waited=0)
     for k in range(pos.shape[0] if frames is None else frames):
         args = (state, pos[k], sup[k], legs, prm, jnp.float32(DT), scales)
         got = one_step(*args, compiled=True)
@@ -127,6 +127,7 @@ def step_by_step(pos, sup, legs, scales, prm, what, *, frames=None):
         seen["landed"] += int((np.asarray(rep.holding) & ~np.asarray(state.planted)).sum())
         seen["dropped"] += int((np.asarray(rep.drop) > 0).sum())
         seen["stretched"] += int((np.asarray(rep.stretch) > 1).sum())
+        seen["waited"] += int((np.asarray(rep.holding) & (np.asarray(rep.weight) == 0)).sum())
         state = want[0]
     return seen
 
@@ -143,6 +144,10 @@ PARAMS = {
     "max_stretch 0.2, fast hips": cs.pose.ConstraintParams(max_stretch=0.2, hip_speed=5.0, hip_drop=0.3),
     "instant eases, held return": cs.pose.ConstraintParams(ease_in=0.0, ease_out=0.0, restore_speed_held=0.5,
                                                             restore_time=0.0),
+    # The built-in walk lands its feet 3.1-3.5 cm up: a settle height of 3 % of the leg
+    # (2.7 cm) makes its locks wait; a wide straight-knee share bends more knees forwards.
+    "settle 0.03, knee_straight 0.5": cs.pose.ConstraintParams(settle_height=0.03, knee_straight=0.5),
+    "settle 0, knee_straight 0": cs.pose.ConstraintParams(settle_height=0.0, knee_straight=0.0),
 }
 
 
@@ -156,6 +161,8 @@ def test_real_motion_step_by_step(case):
     assert {int(cs.Phase.DS), int(cs.Phase.LS), int(cs.Phase.RS)} <= seen["support"]
     if PARAMS[case].hip_drop > 0:
         assert seen["dropped"] > 0
+    if case.startswith("settle 0.03"):
+        assert seen["waited"] > 0
 
 
 def test_every_support_code_on_real_motion():
@@ -287,7 +294,8 @@ RANDOM_PARAMS = st.builds(
     restore_speed_held=st.sampled_from([0.0, 0.05, 1.0]), root_tolerance=st.sampled_from([0.05, float("inf")]),
     slack=st.sampled_from([0.0, 0.05]), follow_speed=st.sampled_from([0.0, 0.5]),
     hip_drop=st.sampled_from([0.0, 0.1, 0.3]), hip_speed=st.sampled_from([0.5, 50.0]),
-    knee_soft=st.sampled_from([0.0, 0.02, 0.1]))
+    knee_soft=st.sampled_from([0.0, 0.02, 0.1]), knee_straight=st.sampled_from([0.0, 0.15, 0.5]),
+    settle_height=st.sampled_from([0.0, 0.02, 0.05]))
 
 
 @pytest.mark.property

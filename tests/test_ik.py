@@ -68,6 +68,29 @@ def test_straight_blended_leg_bends_towards_the_hint():
     np.testing.assert_allclose(float(jnp.linalg.norm(sol.knee[jnp.asarray([0, 2])])), 0.6, atol=EXACT)
 
 
+def test_nearly_straight_knee_bends_forwards_not_backwards():
+    # Bones of length sqrt(1.0001) (the blended knee 1 cm behind the hip-ankle line, against
+    # the hint +Z); the target at 1.6 folds the leg: x = 0.8, h = sqrt(1.0001 - 0.64).
+    knee, ankle, target, hint = f32(0, -1, -0.01), f32(0, -2, 0), f32(0, -1.6, 0), f32(0, 0, 1)
+    h = float(np.sqrt(1.0001 - 0.64))
+    sol = cs.pose.two_bone_ik(HIP, knee, ankle, target, hint=hint)
+    np.testing.assert_allclose(sol.knee, [0, -0.8, -h], atol=EXACT)         # off: folds backwards
+    sol = cs.pose.two_bone_ik(HIP, knee, ankle, target, hint=hint, straight=0.15)
+    np.testing.assert_allclose(sol.knee, [0, -0.8, h], atol=EXACT)          # forwards, towards the hint
+    np.testing.assert_allclose(sol.ankle, target, atol=EXACT)
+    # A bent knee keeps its own direction, even against the hint (beyond twice the share).
+    sol = cs.pose.two_bone_ik(HIP, f32(0, -0.8, -0.6), f32(0, -1.6, 0), target, hint=hint, straight=0.15)
+    np.testing.assert_allclose(sol.knee, [0, -0.8, -0.6], atol=EXACT)
+    # Between the share and twice it the correction fades: a knee offset (0.1, 0, -0.2) from
+    # the axis (|off| = 0.2236, thigh sqrt(1.05), so 1.455 shares) keeps 1 - 0.545 of its
+    # backward part: the pole turns from (0.447, 0, -0.894) to (0.740, 0, -0.673); the leg
+    # reaches its own ankle, so x = 1 and h = sqrt(0.05).
+    sol = cs.pose.two_bone_ik(HIP, f32(0.1, -1, -0.2), f32(0, -2, 0), f32(0, -2, 0), hint=hint, straight=0.15)
+    np.testing.assert_allclose(sol.knee, [0.16542, -1.0, -0.15046], atol=1e-5)
+    sol = cs.pose.two_bone_ik(HIP, f32(0.1, -1, -0.2), f32(0, -2, 0), f32(0, -2, 0), hint=hint)
+    np.testing.assert_allclose(sol.knee, [0.1, -1.0, -0.2], atol=EXACT)      # off: the blended knee
+
+
 def test_too_close_folds_the_leg():
     # l1 = 1, l2 = 0.5: nothing closer than 0.5 is reachable; the leg folds along the axis.
     sol = cs.pose.two_bone_ik(HIP, f32(0, -1, 0), f32(0, -1, 0.5), f32(0, -0.2, 0))

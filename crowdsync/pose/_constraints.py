@@ -209,6 +209,18 @@ class ConstraintParams:
         then stops short by what is softened (reported as ``miss``, and a lock the leg
         does not reach is dragged along). 0: off; 0.02 by default (straight knees from
         about a tenth of the leg-frames to almost none, with the hips adjusted).
+      knee_straight: a knee whose offset from its hip-target axis is below this share of the
+        thigh is nearly straight and bends only forwards (towards its foot) when the IK folds
+        the leg: the part of its offset that points backwards is dropped (fading out up to
+        twice the share; :func:`two_bone_ik`'s ``straight``). 0: off; 0.15 by default (a
+        knee within about 17 degrees of straight, thigh and shin alike).
+      settle_height: a foot the support plants while its lowest joint (ankle or toe) is more
+        than this many leg lengths above ``floor`` is not locked yet: the lock takes the
+        blended foot as it is, anchors nothing, and locks where the foot comes down. A
+        support's phases begin before the heel strikes (the captures' contacts are detected
+        with a margin), and a lock taken there held the foot in the air and pulled the
+        root after it. 0: off (lock at the support's landing); 0.05 by default (about
+        4.5 cm on a 0.9 m leg). It assumes the flat floor at ``floor``.
       contact_height: :func:`contact_support`'s height threshold, leg lengths above ``floor``.
       contact_speed: its speed threshold, leg lengths per second.
       floor: the floor height in metres.
@@ -230,6 +242,8 @@ class ConstraintParams:
     hip_reach: float = 0.97
     hip_speed: float = 0.5
     knee_soft: float = 0.02
+    knee_straight: float = 0.15
+    settle_height: float = 0.05
     contact_height: float = 0.2
     contact_speed: float = 1.3
     floor: float = 0.0
@@ -388,7 +402,13 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     # The support-anchored root: the feet the support keeps planted cancel their mean slide
     # (in double support the body stays between them, where both legs reach best); a foot the
     # lock holds after the support lifted it is leaving and anchors nothing.
-    anchor = planted & state.planted & ~landed
+    # A foot the support plants while the blended one is still above the floor (a support's
+    # phase starts before the heel strikes) is not locked yet: the lock takes the blended
+    # foot as it is and anchors nothing until the foot comes within settle_height of the floor
+    # (locking it in the air held it where it was and pulled the root after it).
+    settle = jnp.asarray(prm.settle_height, f32)
+    waiting = holding & (state.weight <= 0.0) & (settle > 0) & (low - jnp.asarray(prm.floor, f32) > settle * scale)
+    anchor = planted & state.planted & ~landed & ~waiting
     slide = _xz(_lerp(feet[:, 0], feet[:, 1], r) - _lerp(state.prev_feet[:, 0], state.prev_feet[:, 1], r))
     share = anchor.astype(f32) / jnp.maximum(jnp.sum(anchor.astype(f32)), 1.0)
     off = _xz(state.offset) - jnp.sum(share[:, None] * slide, axis=0)
@@ -420,9 +440,10 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     now = place(state.held, state.lock_yaw, _smooth(state.weight))
     release_gap = jnp.max(_norm(now[:, :2] - foot[:, :2]), axis=-1)
     released = ~holding & state.planted & (state.weight > 0)
-    held = jnp.where(landed[:, None, None], _xz(now[:, :2]), state.held)
-    lock_yaw = jnp.where(landed, yaw_of(now[:, 1] - now[:, 0]), state.lock_yaw)
-    up = jnp.where(holding, dt / jnp.maximum(jnp.asarray(prm.ease_in, f32), 1e-6),
+    grab = landed | waiting  # a waiting lock takes the foot anew every frame
+    held = jnp.where(grab[:, None, None], _xz(now[:, :2]), state.held)
+    lock_yaw = jnp.where(grab, yaw_of(now[:, 1] - now[:, 0]), state.lock_yaw)
+    up = jnp.where(holding, jnp.where(waiting, 0.0, dt / jnp.maximum(jnp.asarray(prm.ease_in, f32), 1e-6)),
                    -dt / jnp.maximum(jnp.asarray(prm.ease_out, f32), 1e-6))
     weight = jnp.clip(state.weight + up, 0.0, 1.0)
     s = _smooth(weight)
@@ -458,7 +479,7 @@ def _step(state: ConstraintState, p, support, legs: LegJoints, prm: ConstraintPa
     # A straight blended leg gives no pole: its knee bends towards the foot as the lock placed it
     # (turned by the lock's heading), so it does not fold backwards over a turned foot.
     sol = two_bone_ik(hip, knee, foot[:, 0] + down[None, :], aim, hint=placed[:, 1] - placed[:, 0],
-                      max_stretch=prm.max_stretch)
+                      max_stretch=prm.max_stretch, straight=prm.knee_straight)
     sol = sol._replace(miss=_norm(sol.ankle - target))
     active = s > 0
     bent = active | (drop > 0)

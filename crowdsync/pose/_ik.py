@@ -12,7 +12,10 @@ that misses); beyond that the reach is clamped and the ankle stops short on the 
 line (the miss is reported). A target closer than ``|l1 - l2|`` folds the leg. A blended
 leg that is straight gives no pole; then the knee bends towards ``hint`` (the foot's
 direction, so knees bend forwards), and if that is degenerate too, towards any
-perpendicular.
+perpendicular. A leg that is nearly straight (``straight``) gives an unreliable one: its
+knee's offset loses any part that points against ``hint``, so a knee that the blend left a
+few millimetres behind its hip-ankle line bends forwards as the IK folds the leg, instead
+of folding it backwards (hyperextended).
 
 **The foot** is a rigid body carried by the ankle: :func:`turn_foot` turns the ankle's
 descendants about the vertical through a pivot and moves them with it, so every distance
@@ -78,7 +81,8 @@ def _any_perpendicular(u):
     return _unit(_reject(ref, u))[0]
 
 
-def two_bone_ik(hip, knee, ankle, target, *, hint=None, max_stretch=DEFAULT_MAX_STRETCH) -> LegSolution:
+def two_bone_ik(hip, knee, ankle, target, *, hint=None, max_stretch=DEFAULT_MAX_STRETCH,
+                straight=0.0) -> LegSolution:
     """Places the knee and ankle of a leg so the ankle reaches ``target`` (module docstring).
 
     Args:
@@ -89,6 +93,11 @@ def two_bone_ik(hip, knee, ankle, target, *, hint=None, max_stretch=DEFAULT_MAX_
       hint: ``float32[..., 3]`` the direction the knee bends towards when the blended leg is
         straight (default: any perpendicular).
       max_stretch: ``float`` (may be traced) largest lengthening of both bones, a fraction.
+      straight: ``float`` (may be traced) the knee's offset from the hip-target axis, as a
+        fraction of the thigh, below which the leg counts as nearly straight: there the
+        offset's component against ``hint`` is removed, and above it that correction fades
+        out linearly, to none at twice the offset (a bent knee keeps its own direction).
+        0: off. Needs ``hint``.
 
     Returns:
       :class:`LegSolution`. Bone lengths are exact wherever ``stretch == 1``.
@@ -108,12 +117,19 @@ def two_bone_ik(hip, knee, ankle, target, *, hint=None, max_stretch=DEFAULT_MAX_
     x = (a * a - b * b + dc * dc) / (2.0 * jnp.maximum(dc, _EPS))
     h = jnp.sqrt(jnp.maximum(a * a - x * x, 0.0))
     # The knee direction: the blended knee's offset from the hip-target axis.
-    pole, pn = _unit(_reject(knee - hip, u))
+    off = _reject(knee - hip, u)
     if hint is None:
         alt = _any_perpendicular(u)
     else:
         alt, an = _unit(_reject(jnp.asarray(hint, jnp.float32), u))
-        alt = jnp.where((an > 1e-6)[..., None], alt, _any_perpendicular(u))
+        ok = an > 1e-6
+        alt = jnp.where(ok[..., None], alt, _any_perpendicular(u))
+        # A nearly straight knee's offset loses what points backwards (against the hint).
+        lim = jnp.asarray(straight, jnp.float32) * l1
+        fade = jnp.clip(2.0 - _norm(off) / jnp.maximum(lim, _EPS), 0.0, 1.0)
+        back = jnp.maximum(-_dot(off, alt), 0.0) * fade
+        off = off + jnp.where(ok & (lim > 0), back, 0.0)[..., None] * alt
+    pole, pn = _unit(off)
     # A knee (nearly) on the axis gives no direction; below 1e-3 of the thigh its rounding
     # would tilt the pole off the axis' normal plane (and the bones off their lengths).
     pole = jnp.where((pn > 1e-3 * jnp.maximum(l1, _EPS))[..., None], pole, alt)

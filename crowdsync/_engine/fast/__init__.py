@@ -710,7 +710,8 @@ CONSTRAINTS_OUTPUTS = ("out", "report_weight", "report_planted", "target", "miss
                        "release_gap")
 CONSTRAINTS_PARAMS = ("ease_in", "ease_out", "max_stretch", "heel_rise", "lift_height", "restore_time",
                       "restore_speed", "restore_speed_held", "max_drift", "root_tolerance", "slack", "follow_speed",
-                      "hip_drop", "hip_reach", "hip_speed", "knee_soft", "contact_height", "contact_speed", "floor")
+                      "hip_drop", "hip_reach", "hip_speed", "knee_soft", "knee_straight", "settle_height", "contact_height",
+                      "contact_speed", "floor")
 """``crowdsync.pose.ConstraintParams``' fields, the order of the call's parameter buffer."""
 CONSTRAINTS_MAX_FOOT = POSE_MAX_JOINTS  # the C++ CONS_MAX_FOOT: joints per foot at most
 

@@ -66,8 +66,8 @@ inline V3 any_perpendicular(V3 u) {
 
 struct Leg { V3 knee, ankle; float stretch; };
 
-// _ik.two_bone_ik (with a hint).
-Leg two_bone_ik(V3 hip, V3 knee, V3 ankle, V3 target, V3 hint, float max_stretch) {
+// _ik.two_bone_ik (with a hint and straight).
+Leg two_bone_ik(V3 hip, V3 knee, V3 ankle, V3 target, V3 hint, float max_stretch, float straight) {
   const float l1 = norm(knee - hip);
   const float l2 = norm(ankle - knee);
   float d;
@@ -82,9 +82,17 @@ Leg two_bone_ik(V3 hip, V3 knee, V3 ankle, V3 target, V3 hint, float max_stretch
   const float x = (a * a - b * b + dc * dc) / (2.0f * max_(dc, kEps));
   const float h = std::sqrt(max_(a * a - x * x, 0.0f));
   float pn, an;
-  V3 pole = unit(reject(knee - hip, u), &pn);
+  V3 off = reject(knee - hip, u);
   V3 alt = unit(reject(hint, u), &an);
-  if (!(an > 1e-6f)) alt = any_perpendicular(u);
+  const bool ok = an > 1e-6f;
+  if (!ok) alt = any_perpendicular(u);
+  // A nearly straight knee's offset loses what points backwards (against the hint).
+  const float lim = straight * l1;
+  if (ok && lim > 0.0f) {
+    const float fade = clip_(2.0f - norm(off) / max_(lim, kEps), 0.0f, 1.0f);
+    off = off + mul(alt, max_(-dot(off, alt), 0.0f) * fade);
+  }
+  V3 pole = unit(off, &pn);
   if (!(pn > 1e-3f * max_(l1, kEps))) pole = alt;
   pole = unit(reject(pole, u));
   return Leg{hip + mul(u, x) + mul(pole, h), hip + mul(u, dc), stretch};
@@ -134,7 +142,7 @@ void constrain_one(const ConsDims& d, const ConsLegs& legs, const ConsParams& pr
   const float lift = prm.lift_height * scale;
   const float slack = prm.slack * scale;
   float gap[2], low[2], low_min[2], heel_min[2], roll[2];
-  bool holding[2], landed[2], anchor[2];
+  bool holding[2], landed[2], waiting[2], anchor[2];
   for (int s = 0; s < 2; ++s) {
     low[s] = min_(feet[s][0].y, feet[s][1].y);
     float g0 = norm_xz(s_held[4 * s] - (feet[s][0].x + s_off[0]), s_held[4 * s + 1] - (feet[s][0].z + s_off[2]));
@@ -149,7 +157,10 @@ void constrain_one(const ConsDims& d, const ConsLegs& legs, const ConsParams& pr
     heel_min[s] = landed[s] ? ank_y : min_(s_heel[s], ank_y);
     const float rise = (ank_y - heel_min[s]) / max_(prm.heel_rise * scale, 1e-6f);
     roll[s] = landed[s] ? 0.0f : (holding[s] ? max_(s_roll[s], clip_(rise, 0.0f, 1.0f)) : s_roll[s]);
-    anchor[s] = planted[s] && s_planted[s] && !landed[s];
+    // A foot the support plants while still above the floor is not locked yet (it waits).
+    waiting[s] = holding[s] && (s_weight[s] <= 0.0f) && (prm.settle_height > 0.0f) &&
+                 (low[s] - prm.floor > prm.settle_height * scale);
+    anchor[s] = planted[s] && s_planted[s] && !landed[s] && !waiting[s];
   }
 
   // --- the support-anchored root, its return and its bounds
@@ -192,19 +203,21 @@ void constrain_one(const ConsDims& d, const ConsLegs& legs, const ConsParams& pr
   Placement placed_at[2];
   V3 locked[2][2];
   for (int s = 0; s < 2; ++s) {
-    // A landing locks the foot where it is now (under whatever lock is still easing out).
+    // A landing locks the foot where it is now (under whatever lock is still easing out);
+    // a waiting lock takes it anew every frame.
     const Placement now_at = placement(pivot[s], s_held + 4 * s, s_yaw[s], raw_yaw[s], roll[s], smooth(s_weight[s]));
     const V3 now0 = place(now_at, foot[s][0]), now1 = place(now_at, foot[s][1]);
     release_gap[s] = max_(norm(now0 - foot[s][0]), norm(now1 - foot[s][1]));
     released[s] = !holding[s] && s_planted[s] && (s_weight[s] > 0.0f);
-    if (landed[s]) {
+    if (landed[s] || waiting[s]) {
       held[s][0] = now0.x, held[s][1] = now0.z, held[s][2] = now1.x, held[s][3] = now1.z;
       lock_yaw[s] = yaw_of(now1 - now0);
     } else {
       for (int i = 0; i < 4; ++i) held[s][i] = s_held[4 * s + i];
       lock_yaw[s] = s_yaw[s];
     }
-    const float up = holding[s] ? dt / max_(prm.ease_in, 1e-6f) : -dt / max_(prm.ease_out, 1e-6f);
+    const float up =
+        holding[s] ? (waiting[s] ? 0.0f : dt / max_(prm.ease_in, 1e-6f)) : -dt / max_(prm.ease_out, 1e-6f);
     weight[s] = clip_(s_weight[s] + up, 0.0f, 1.0f);
     sw[s] = smooth(weight[s]);
     const Placement lk = placement(pivot[s], held[s], lock_yaw[s], raw_yaw[s], roll[s], 1.0f);
@@ -250,7 +263,7 @@ void constrain_one(const ConsDims& d, const ConsLegs& legs, const ConsParams& pr
     const V3 aim = hip[s] + mul(to, dist2 / max_(dist, 1e-12f));
     // A straight blended leg gives no pole: its knee bends towards the foot as the lock placed it.
     const V3 hint = place(placed_at[s], foot[s][1]) - target[s];
-    const Leg sol = two_bone_ik(hip[s], knee[s], foot[s][0] + down, aim, hint, prm.max_stretch);
+    const Leg sol = two_bone_ik(hip[s], knee[s], foot[s][0] + down, aim, hint, prm.max_stretch, prm.knee_straight);
     const float miss = norm(sol.ankle - target[s]);
     const bool active = sw[s] > 0.0f;
     const bool bent = active || drop > 0.0f;

@@ -34,8 +34,8 @@ namespace cs {
 #define CS_CONS_PARAMS(X)                                                                      \
   X(ease_in) X(ease_out) X(max_stretch) X(heel_rise) X(lift_height) X(restore_time)            \
   X(restore_speed) X(restore_speed_held) X(max_drift) X(root_tolerance) X(slack)               \
-  X(follow_speed) X(hip_drop) X(hip_reach) X(hip_speed) X(knee_soft) X(contact_height)          \
-  X(contact_speed) X(floor)
+  X(follow_speed) X(hip_drop) X(hip_reach) X(hip_speed) X(knee_soft) X(knee_straight)           \
+  X(settle_height) X(contact_height) X(contact_speed) X(floor)
 
 #define CS_CONS_IN_POINTER(name, T) const T* name;
 #define CS_CONS_OUT_POINTER(name, T) T* name;
