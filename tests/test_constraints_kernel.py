@@ -298,8 +298,7 @@ RANDOM_PARAMS = st.builds(
     settle_height=st.sampled_from([0.0, 0.02, 0.05]))
 
 
-@pytest.mark.property
-@settings(deadline=None, max_examples=60)
+@settings(deadline=None)  # the examples and their count: tests/conftest.py's profile (ci: derandomized)
 @given(seed=st.integers(0, 2**32 - 1), prm=RANDOM_PARAMS)
 def test_random_states_and_params(seed, prm):
     """Random states, supports, scales and parameters on real poses: one step, every field."""
