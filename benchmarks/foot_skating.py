@@ -103,29 +103,31 @@ group, the time-warp rates dτ/dt of the blended slot-frames (``warp_rates.slot_
 the share within [0.67, 1.5], the extremes, and the slot-frames the rules hold (outside
 both).
 
-**Measured** (library defaults: the root within 5 cm of its track, hip and knee terms,
-``join_rate=1.5``; 64 runs, 2-core machine at load about 1, 76.5 s; GMD at y = 0 / window
-datum; pops: release gaps above 5 cm; IK misses; drift mean / max; the baselines' lock by the
-stage's contact rule, the better of the two rules in every cell):
+**Measured** (library defaults: the root within 5 cm of its track, hip and knee terms, the
+lock waiting for the foot to come down, ``join_rate=1.5``; 64 runs, 2-core machine at load
+about 5.5, 82.2 s; GMD at y = 0 / window datum; pops: release gaps above 5 cm; IK misses;
+drift mean / max; the baselines' lock by the stage's contact rule, the better of the two
+rules in every cell):
 
 ================== ============= ============= ============= ============= ==== ====== =============
 method             gait switches one-shots     stand         overall       pops IK     drift (cm)
 ================== ============= ============= ============= ============= ==== ====== =============
-naive + lock       0.063 / 0.180 0.011 / 0.026 0.108 / 0.108 0.036 / 0.086 88   2.69 % 3.7 / 5.0
-normalized + lock  0.024 / 0.091 0.011 / 0.026 0.108 / 0.108 0.023 / 0.055 94   1.90 % 4.0 / 5.0
-marker + lock      0.019 / 0.078 0.011 / 0.026 0.108 / 0.108 0.021 / 0.050 93   0.87 % 4.1 / 5.0
-crowdsync + lock   0.007 / 0.057 0.033 / 0.040 0.108 / 0.108 0.030 / 0.051 83   1.86 % 4.3 / 5.0
+naive + lock       0.057 / 0.161 0.010 / 0.025 0.075 / 0.075 0.031 / 0.076 72   2.48 % 3.3 / 5.0
+normalized + lock  0.024 / 0.100 0.010 / 0.025 0.075 / 0.075 0.020 / 0.055 72   1.40 % 3.4 / 5.0
+marker + lock      0.020 / 0.089 0.010 / 0.025 0.075 / 0.075 0.019 / 0.051 69   0.65 % 3.4 / 5.0
+crowdsync + lock   0.007 / 0.063 0.004 / 0.010 0.050 / 0.050 0.009 / 0.031 55   0.85 % 3.4 / 5.0
 crowdsync raw      0.033 / 0.117 0.139 / 0.154 0.200 / 0.200 0.107 / 0.145
 ================== ============= ============= ============= ============= ==== ====== =============
 
-Met: root drift max 5.0 cm (target 5.5), IK misses 1.86 % (2 %), straight knees 1.8 % raw
-to 0.2 % locked (at most 5 points up). Not met: crowdsync + lock is 1.42x / 1.01x the best
-baseline + lock (target 0.8x), raw crowdsync 1.09x the best raw baseline (0.098, marker);
-83 release pops above 5 cm (target 15), hyperextension 0.5 % raw to 5.4 % (target no more
-than raw), dτ/dt within [0.67, 1.5] on 93.7 % of blended slot-frames, max 2.27 (target
-99 %, at most 2). The one-shots are what loses (raw 0.139 against 0.096: the jump, hops and
-punch join late or are held); the gait switches win (0.007 / 0.057 against 0.019 / 0.078).
-Ease-out lag p95 29.9 cm; see ``benchmarks/README.md``.
+Met: crowdsync + lock 0.48x / 0.61x the best baseline + lock (marker; target 0.8x), root
+drift max 5.0 cm (target 5.5), IK misses 0.85 % (2 %), straight knees 1.8 % raw to 0.2 %
+locked (at most 5 points up). Not met: raw crowdsync 1.09x the best raw baseline (0.098,
+marker); 55 release pops above 5 cm, 23 in gait switches (targets 15 and 0);
+hyperextension 0.5 % raw to 1.2 % (target no more than raw; every counted leg-frame has its
+knee bent below 150 deg: :data:`BENT_DEG`); dτ/dt within [0.67, 1.5] on 93.7 % of blended
+slot-frames, max 2.27 (target 99 %, at most 2). Raw, the one-shots are what loses (0.139
+against 0.096: the jump, hops and punch join late or are held); locked, crowdsync wins
+every group. Ease-out lag p95 26.8 cm; see ``benchmarks/README.md``.
 
     python benchmarks/foot_skating.py [--quick] [--offsets K] [--entry first|best|same] [--join-vote]
         [--lock NAME=VALUE ...] [--no-stand-contacts] [--datum floor|window]
@@ -503,6 +505,11 @@ STRAIGHT_DEG = cs.pose.STRAIGHT_KNEE_DEG
 HYPER_M = cs.pose.HYPEREXTENSION_M
 """A knee more than this behind the hip-ankle line (metres, against the foot's forward) is hyperextended."""
 
+BENT_DEG = 150.0
+"""A knee counted as hyperextended with its angle below this (degrees) is a folded leg whose
+foot points back (a tuck, a kick): the foot's direction, the count's "forwards", is not the
+leg's there. ``hyperextension_bent_share`` says how many of the counted leg-frames are such."""
+
 
 def knee_counts(p, frames: slice) -> dict:
     """Straight and hyperextended leg-frames of a posed character over ``frames``.
@@ -513,8 +520,10 @@ def knee_counts(p, frames: slice) -> dict:
     :data:`HYPER_M` (the knee bent backwards).
     """
     q = np.asarray(p, np.float64)[frames]
-    return dict(straight=int((cs.pose.knee_angles(q, LEGS) > STRAIGHT_DEG).sum()),
-                hyper=int((cs.pose.knee_behind(q, LEGS) > HYPER_M).sum()), leg_frames=2 * q.shape[0])
+    angle = cs.pose.knee_angles(q, LEGS)
+    hyper = cs.pose.knee_behind(q, LEGS) > HYPER_M
+    return dict(straight=int((angle > STRAIGHT_DEG).sum()), hyper=int(hyper.sum()),
+                hyper_bent=int((hyper & (angle < BENT_DEG)).sum()), leg_frames=2 * q.shape[0])
 
 
 def ease_lags(raw, out, rep, frames: slice) -> list:
@@ -687,7 +696,8 @@ def pool_stage(rows, lock: bool) -> dict:
     legs = sum(k["leg_frames"] for k in knees)
     out = dict(y0=gmd(None), window=gmd("window"), slide_cm_s=slide, runs=len(rows),
                straight_knee_share=sum(k["straight"] for k in knees) / legs if legs else 0.0,
-               hyperextension_share=sum(k["hyper"] for k in knees) / legs if legs else 0.0)
+               hyperextension_share=sum(k["hyper"] for k in knees) / legs if legs else 0.0,
+               hyperextension_bent_share=(sum(k["hyper_bent"] for k in knees) / max(sum(k["hyper"] for k in knees), 1)))
     if lock:
         gaps = np.asarray([g for x in lk for g in x["gaps_m"]])
         lags = np.asarray([g for x in lk for g in x["lags_m"]])
@@ -1050,6 +1060,11 @@ def main(argv=None):
           f"({stage_t['best_baseline_lock_from']['overall']}); raw crowdsync y0 {r['raw_y0']:.2f}x the best raw "
           f"baseline; rates in range {100 * rates['crowdsync']['overall']['in_range_share']:.1f} %, "
           f"max {rates['crowdsync']['overall']['max']:.2f}")
+    lk, rw = stage["crowdsync"]["lock"]["overall"], stage["crowdsync"]["raw"]["overall"]
+    print(f"  hyperextension counts {100 * lk['hyperextension_share']:.1f} % of crowdsync + lock's leg-frames "
+          f"(raw {100 * rw['hyperextension_share']:.1f} %); of those, {100 * lk['hyperextension_bent_share']:.0f} % "
+          f"(raw {100 * rw['hyperextension_bent_share']:.0f} %) have the knee bent below {BENT_DEG:g} deg: folded "
+          f"legs whose foot points back, not knees bent backwards")
     print(f"run time {elapsed:.1f} s (clips {t_load:.1f} s)")
 
     args.out.mkdir(parents=True, exist_ok=True)

@@ -382,7 +382,7 @@ def test_knee_counts_by_hand():
     p[1, 6] = [-0.1, 0.5, -0.01]               # 1 cm behind the line: hyperextended (and 177 deg: bent)
     p[2, 6] = [-0.1, 0.5, -0.004]              # 4 mm behind: straight (178.9 deg), not hyperextended
     c = FS.knee_counts(p, slice(None))
-    assert c == dict(straight=3 + 1, hyper=1, leg_frames=6)
+    assert c == dict(straight=3 + 1, hyper=1, hyper_bent=0, leg_frames=6)
 
 
 # --- the suite's schedule modes (builtin clips; two slots and a window of 2, as above) -------------------
@@ -513,6 +513,7 @@ def test_foot_skating_quick_writes_finite_figures(mocap_dir, tmp_path):
             for c in groups.values():
                 assert 0.0 <= c["y0"] <= 1.0 and 0.0 <= c["window"] <= 1.0
                 assert 0.0 <= c["straight_knee_share"] <= 1.0 and 0.0 <= c["hyperextension_share"] <= 1.0
+                assert 0.0 <= c["hyperextension_bent_share"] <= 1.0
                 if kind != "raw":
                     assert 0 <= c["pops"] <= c["releases"] and 0.0 <= c["miss_share"] <= 1.0
                     assert 0.0 <= c["ease_lag_mean_cm"] <= c["ease_lag_p95_cm"] or c["ease_lag_p95_cm"] == 0.0
@@ -561,3 +562,23 @@ def test_slot_rates_of_a_baseline_and_of_crowdsync(lib, walk_run):
     cs_pb = B.crowdsync_timing(lib, _walk_to_run(), duration=3.0, fps=FPS, slots=2, **SYNC)
     rc = WR.slot_rates(cs_pb, periods, WR.blend_frames(cs_pb, 78))
     assert rc["forced"].dtype == bool and rc["rate"].size == rc["forced"].size
+
+
+def test_knee_counts_tell_folded_legs_from_knees_bent_backwards():
+    """foot_skating.knee_counts on hand-made legs (the common joints; thigh and shin 0.45 m,
+    hips at 0.9 m, +Z forwards): the left knee 1 cm behind a straight leg with the foot
+    forwards is hyperextended and not bent; the right leg folded to about 37 degrees with
+    its foot pointing back (a tuck) is counted as hyperextended too, and as bent below
+    BENT_DEG."""
+    p = np.zeros((1, 9, 3))
+    p[0, 0] = [0.0, 0.9, 0.0]
+    p[0, 1:5] = [[0.1, 0.9, 0.0], [0.1, 0.45, -0.01], [0.1, 0.0, 0.0], [0.1, 0.0, 0.15]]
+    # Right: knee forwards and up, the ankle just below the hip, the toe behind the ankle.
+    knee = np.array([-0.1, 0.9 - 0.45 * np.cos(1.25), 0.45 * np.sin(1.25)])
+    ankle = np.array([-0.1, 0.9 - 0.12, 0.0])
+    ankle = knee + 0.45 * (ankle - knee) / np.linalg.norm(ankle - knee)
+    p[0, 5:9] = [[-0.1, 0.9, 0.0], knee, ankle, ankle + [0.0, 0.0, -0.15]]
+    angle = cs.pose.knee_angles(p, FS.LEGS)[0]
+    assert abs(angle[0] - 177.5) < 0.5 and angle[1] < 60.0, angle
+    got = FS.knee_counts(p, slice(None))
+    assert got == dict(straight=0, hyper=2, hyper_bent=1, leg_frames=2), got
