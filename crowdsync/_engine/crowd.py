@@ -89,12 +89,11 @@ def _frame(lib, prm, clip_tau0, state, cmds, dt, rate, record, buffer, chunk=Non
         return P.frame(lib, prm, clip_tau0, st, cmds, dt, rate, record, buffer, chunk or rate.shape[0])
 
     if isinstance(state, S.CrowdState):
-        if fast:  # the compiled frame reads and writes the blocks in place
-            return play(state)
-        # The XLA engine steps the fields; the barriers keep the unpacking and packing
-        # out of its fusions (its rounding follows those, and the compiled frame's follows it).
-        s, fr = play(jax.lax.optimization_barrier(S.unpack_state(state)))
-        return S.pack_state(jax.lax.optimization_barrier(s)), fr
+        # The compiled frame reads and writes the blocks in place; the XLA engine steps the
+        # fields, unpacked from the blocks and packed into them behind optimization barriers
+        # (its rounding follows its fusions, and the compiled frame's follows it), and
+        # gathers and scatters its rounds' characters as rows of the blocks.
+        return play(state)
     if state.alive is not None:
         return play(state)
     s, fr = play(dataclasses.replace(state, alive=jnp.ones(rate.shape, bool)))

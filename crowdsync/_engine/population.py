@@ -103,9 +103,64 @@ def _fresh(s: S.CharState, prm: S.Params):
 HEAVY_ROUND = 4
 
 
-def frame(lib, prm, clip_tau0, state: S.CharState, cmds: S.Commands, dt, rate, record: bool,
+def _rows(p: S.CrowdState, gi) -> S.CharState:
+    """Characters ``gi`` of stored blocks (clipped to the last), unpacked; no ``alive``."""
+    blocks = {b: jnp.take(getattr(p, b), gi, axis=0, mode="clip") for b in S.BLOCKS}
+    st = S.unpack_state(S.CrowdState(alive=jnp.zeros(gi.shape, bool), **blocks))
+    return jax.lax.optimization_barrier(dataclasses.replace(st, alive=None))
+
+
+def _set_rows(p: S.CrowdState, ids, st: S.CharState) -> S.CrowdState:
+    """Stored blocks with characters ``ids`` (out of range: dropped) set to ``st``."""
+    q = S.pack_state(jax.lax.optimization_barrier(dataclasses.replace(st, alive=None)))
+    return dataclasses.replace(p, **{b: getattr(p, b).at[ids].set(getattr(q, b), mode="drop") for b in S.BLOCKS})
+
+
+def _packed(st: S.CharState, alive) -> S.CrowdState:
+    return dataclasses.replace(S.pack_state(jax.lax.optimization_barrier(dataclasses.replace(st, alive=None))),
+                               alive=alive)
+
+
+class _ByDtype:
+    """A pytree of per-character arrays as one ``[M, W]`` array per dtype (and back).
+
+    The rounds scatter their frames into these: a few scatters per round instead of one
+    per field.
+    """
+
+    def __init__(self, one):
+        leaves, self.treedef = jax.tree_util.tree_flatten(one)
+        self.spec, used = [], {}
+        for x in leaves:
+            key, width = jnp.dtype(x.dtype).name, int(np.prod(x.shape, dtype=int))
+            self.spec.append((key, used.get(key, 0), width, tuple(x.shape)))
+            used[key] = used.get(key, 0) + width
+        self.keys = tuple(used)
+
+    def pack(self, tree):
+        cols = {k: [] for k in self.keys}
+        for x, (key, _, width, _) in zip(jax.tree_util.tree_leaves(tree), self.spec):
+            cols[key].append(x.reshape(x.shape[:1] + (width,)))
+        return {k: c[0] if len(c) == 1 else jnp.concatenate(c, axis=-1) for k, c in cols.items()}
+
+    def unpack(self, packed):
+        leaves = [packed[key][:, off:off + width].reshape(packed[key].shape[:1] + shape)
+                  for key, off, width, shape in self.spec]
+        return jax.tree_util.tree_unflatten(self.treedef, leaves)
+
+
+def frame(lib, prm, clip_tau0, state: S.CharState | S.CrowdState, cmds: S.Commands, dt, rate, record: bool,
           buffer: int | None, chunk: int):
-    """One frame of a crowd with a living population (module docstring); ``(state, Frame)``."""
+    """One frame of a crowd with a living population (module docstring); ``(state, Frame)``.
+
+    A :class:`~crowdsync._engine.state.CrowdState` (stored blocks) comes back as one: the
+    rounds gather their characters' rows from its blocks and scatter their results into
+    blocks (a few gathers and scatters per round instead of one per field; the step
+    functions see the fields, unpacked behind optimization barriers).
+    """
+    packed = state if isinstance(state, S.CrowdState) else None
+    if packed is not None:
+        state = jax.lax.optimization_barrier(S.unpack_state(packed))
     n = rate.shape[0]
     alive = state.alive
     s = dataclasses.replace(state, alive=None)
@@ -137,6 +192,8 @@ def frame(lib, prm, clip_tau0, state: S.CharState, cmds: S.Commands, dt, rate, r
         s2, f2 = leave(s2, f2, s, gone)
         s2 = _where(live | gone, s2, s)
         f2 = _where(live | gone, f2, jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), dead))
+        if packed is not None:
+            return _packed(s2, live), f2
         return dataclasses.replace(s2, alive=live), f2
 
     # 2. Compaction.
@@ -145,11 +202,20 @@ def frame(lib, prm, clip_tau0, state: S.CharState, cmds: S.Commands, dt, rate, r
     idx = jnp.nonzero(live, size=m * chunk, fill_value=n)[0]
     gather = lambda tree, gi: jax.tree_util.tree_map(lambda x: jnp.take(x, gi, axis=0, mode="clip"), tree)  # noqa: E731
     scatter = lambda out, ids, v: jax.tree_util.tree_map(lambda o, x: o.at[ids].set(x, mode="drop"), out, v)  # noqa: E731
-    out_frame = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), dead)
+    by_dtype = _ByDtype(dead)
+    out_frame = by_dtype.pack(jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), dead))
+
+    if packed is not None:  # the state's rows from its blocks, and into blocks
+        rows_of = functools.partial(_rows, packed)
+        set_rows = _set_rows
+    else:
+        rows_of = functools.partial(gather, s)
+        set_rows = scatter
 
     # 3. Quiet path: everyone in place, or the live chunks.
     def everyone(carry):
-        return quiet(s, lib, prm, clip_tau0, dt, rate)
+        st, fr = quiet(s, lib, prm, clip_tau0, dt, rate)
+        return (st if packed is None else _packed(st, packed.alive)), by_dtype.pack(fr)
 
     def in_rounds(ids, size, total, step, carry):
         """``step`` over ``ids`` in rounds of ``size`` (the first ``total`` are real), its
@@ -161,16 +227,16 @@ def frame(lib, prm, clip_tau0, state: S.CharState, cmds: S.Commands, dt, rate, r
             k, st, fr = cr
             sel = jax.lax.dynamic_slice_in_dim(ids, k * size, size)
             s2, f2 = step(jnp.minimum(sel, n - 1))
-            return k + 1, scatter(st, sel, s2), scatter(fr, sel, f2)
+            return k + 1, set_rows(st, sel, s2), scatter(fr, sel, by_dtype.pack(f2))
 
         _, st, fr = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32),) + carry)
         return st, fr
 
     def chunks(carry):
-        return in_rounds(idx, chunk, count, lambda gi: quiet(gather(s, gi), lib, prm, clip_tau0, dt,
+        return in_rounds(idx, chunk, count, lambda gi: quiet(rows_of(gi), lib, prm, clip_tau0, dt,
                                                               jnp.take(rate, gi, mode="clip")), carry)
 
-    out_state, out_frame = jax.lax.cond(count == n, everyone, chunks, (s, out_frame))
+    out_state, out_frame = jax.lax.cond(count == n, everyone, chunks, (s if packed is None else packed, out_frame))
 
     # 4. Busy buffers: the characters that only cross a step boundary, then the ones with
     # commands or a pending start (and the despawned), each compacted once, then in rounds.
@@ -183,16 +249,16 @@ def frame(lib, prm, clip_tau0, state: S.CharState, cmds: S.Commands, dt, rate, r
         return in_rounds(ids, size, jnp.sum(mask.astype(jnp.int32)), step, carry)
 
     def boundary_step(gi):
-        return crossing(gather(s, gi), lib, prm, clip_tau0, dt, jnp.take(rate, gi, mode="clip"))
+        return crossing(rows_of(gi), lib, prm, clip_tau0, dt, jnp.take(rate, gi, mode="clip"))
 
     def busy_step(gi):
-        old = gather(s, gi)
+        old = rows_of(gi)
         s2, f2 = full(old, gather(c, gi), lib, prm, clip_tau0, dt, jnp.take(rate, gi, mode="clip"))
         return leave(s2, f2, old, jnp.take(gone, gi, mode="clip"))
 
     carry = compacted(need & ~heavy, b, boundary_step, (out_state, out_frame))
     out_state, out_frame = compacted(heavy, max(64, b // HEAVY_ROUND), busy_step, carry)
-    return dataclasses.replace(out_state, alive=live), out_frame
+    return dataclasses.replace(out_state, alive=live), by_dtype.unpack(out_frame)
 
 
 @functools.partial(jax.jit, donate_argnums=(0,))

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def layered_weights(priority: jax.Array, activation: jax.Array, mask: jax.Array):
@@ -28,23 +29,34 @@ def layered_weights(priority: jax.Array, activation: jax.Array, mask: jax.Array)
     """
     a = jnp.where(mask, jnp.clip(activation, 0.0, 1.0), 0.0)
     n = priority.shape[0]
-    # Pairwise over the static, small slot axis, written out slot by slot (no small-axis
-    # reductions).
-    same = [[(priority[i] == priority[j]) & mask[i] & mask[j] for j in range(n)] for i in range(n)]
-    level_sum = [_add([jnp.where(same[i][j], a[j], 0.0) for j in range(n)]) for i in range(n)]
-    take = [jnp.minimum(level_sum[i], 1.0) for i in range(n)]
+    # Pairwise over the static, small slot axis as [A, A] arrays (row i, column j), each sum
+    # and product written out column by column in slot order (no small-axis reductions):
+    # the same operations, in the same order, as one scalar loop per slot, in a few
+    # vector ops instead of O(A^2) scalar ones (the XLA engine's compile follows the count).
+    same = (priority[:, None] == priority[None, :]) & mask[:, None] & mask[None, :]
+    level_sum = _add(_columns(jnp.where(same, a[None, :], 0.0)))
+    take = jnp.minimum(level_sum, 1.0)
     # One representative per level (its lowest slot) so each level counts once.
-    rep = [mask[j] & ~_or([same[j][k] for k in range(j)]) for j in range(n)]
-    w = []
-    for i in range(n):
-        rem_before = jnp.ones_like(a[i])
-        for j in range(n):
-            above = rep[j] & (priority[j] > priority[i])
-            rem_before = rem_before * jnp.where(above, 1.0 - take[j], 1.0)
-        safe_s = jnp.where(level_sum[i] > 0, level_sum[i], 1.0)
-        w.append(jnp.where(mask[i] & (level_sum[i] > 0), rem_before * take[i] * a[i] / safe_s, 0.0))
-    neutral = jnp.clip(1.0 - _add(w), 0.0, 1.0)
-    return jnp.stack(w), neutral
+    lower = np.tri(n, n, -1, dtype=bool)  # [j, k]: k < j
+    rep = mask & ~_or(_columns(same & lower), jnp.zeros((n,), bool))
+    above = rep[None, :] & (priority[None, :] > priority[:, None])
+    rem_before = _mul(_columns(jnp.where(above, 1.0 - take[None, :], 1.0)), jnp.ones_like(a))
+    safe_s = jnp.where(level_sum > 0, level_sum, 1.0)
+    w = jnp.where(mask & (level_sum > 0), rem_before * take * a / safe_s, 0.0)
+    neutral = jnp.clip(1.0 - _add([w[i] for i in range(n)]), 0.0, 1.0)
+    return w, neutral
+
+
+def _columns(x):
+    """The columns of a ``[A, A]`` array, in order."""
+    return [x[:, j] for j in range(x.shape[1])]
+
+
+def _mul(xs, first):
+    out = first
+    for x in xs:
+        out = out * x
+    return out
 
 
 def _add(xs):
@@ -54,8 +66,8 @@ def _add(xs):
     return out
 
 
-def _or(xs):
-    out = jnp.zeros((), bool)
+def _or(xs, first=None):
+    out = jnp.zeros((), bool) if first is None else first
     for x in xs:
         out = out | x
     return out
