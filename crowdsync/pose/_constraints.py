@@ -605,25 +605,14 @@ def _step_compiled_jvp(legs, primals, tangents):
                       primals, tangents)
     return out, dout
 
-BACKENDS = ("auto", "xla", "cpu")
+BACKENDS = _fast.BACKENDS
 """The constraint stage's backends, as :func:`crowdsync.pose.pose_frame`'s."""
 
 
 def _compiled_for(backend: str, legs: LegJoints, joints: int) -> bool:
     """Whether the stage runs the compiled CPU step (``backend`` as :func:`pose_frame`'s)."""
-    if backend not in BACKENDS:
-        raise ValueError(f"backend: {backend!r} is not one of {BACKENDS}")
-    if backend == "xla":
-        return False
-    why = _fast.constraints_supports(legs, joints)
-    if backend == "cpu":
-        if not _fast.available():
-            raise _fast.BuildError(f"backend: 'cpu' asked for, but the compiled CPU constraint stage is not "
-                                   f"available: {_fast.reason()}")
-        if why is not None:
-            raise ValueError(f"backend: 'cpu' cannot constrain these legs: {why}")
-        return True
-    return why is None and jax.default_backend() == "cpu" and _fast.available()
+    why = None if backend == "xla" else _fast.constraints_supports(legs, joints)
+    return _fast.use_compiled(backend, "constraint stage", why, "constrain these legs")
 
 
 @functools.partial(jax.jit, static_argnames=("legs", "contacts", "compiled"))

@@ -664,24 +664,14 @@ def _pose_crowd(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, 
                         given_heading, given=given, slerp=slerp, refine=refine)
 
 
-BACKENDS = ("auto", "xla", "cpu")
+BACKENDS = _fast.BACKENDS
 
 
 def _compiled_for(backend: str, rig, slots: int, slerp: bool) -> bool:
     """Whether a frame runs the compiled CPU pose stage (``backend`` as :class:`crowdsync.Crowd`'s)."""
-    if backend not in BACKENDS:
-        raise ValueError(f"backend: {backend!r} is not one of {BACKENDS}")
-    if backend == "xla":
-        return False
-    why = "slerp=True runs the JAX stage" if slerp else _fast.pose_supports(slots, rig.num_joints)
-    if backend == "cpu":
-        if not _fast.available():
-            raise _fast.BuildError(f"backend: 'cpu' asked for, but the compiled CPU pose stage is not available: "
-                                   f"{_fast.reason()}")
-        if why is not None:
-            raise ValueError(f"backend: 'cpu' cannot pose this frame: {why}")
-        return True
-    return why is None and jax.default_backend() == "cpu" and _fast.available()
+    why = None if backend == "xla" else (
+        "slerp=True runs the JAX stage" if slerp else _fast.pose_supports(slots, rig.num_joints))
+    return _fast.use_compiled(backend, "pose stage", why, "pose this frame")
 
 
 def _frame_arrays(frame: Any, lead: int):

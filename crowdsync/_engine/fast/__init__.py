@@ -467,6 +467,35 @@ def available() -> bool:
         return False
 
 
+BACKENDS = ("auto", "xla", "cpu")
+"""The compiled stages' backends (the pose stage's, the constraint stage's)."""
+
+
+def use_compiled(backend: str, stage: str, why: str | None, doing: str) -> bool:
+    """Whether a stage runs on the compiled CPU path: never for ``backend="xla"``; for
+    ``"cpu"`` always, or an error (:class:`BuildError` when the library is not available,
+    ``ValueError`` naming ``why`` when this input cannot run there: "cannot {doing}"); for
+    ``"auto"`` where it can (JAX on the CPU, the library available, ``why`` None).
+
+    Args:
+      backend: one of :data:`BACKENDS`.
+      stage: the stage's name in the messages ("pose stage").
+      why: why this input cannot run on the compiled stage, or None.
+      doing: what the stage does to it, for the message ("pose this frame").
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: {backend!r} is not one of {BACKENDS}")
+    if backend == "xla":
+        return False
+    if backend == "cpu":
+        if not available():
+            raise BuildError(f"backend: 'cpu' asked for, but the compiled CPU {stage} is not available: {reason()}")
+        if why is not None:
+            raise ValueError(f"backend: 'cpu' cannot {doing}: {why}")
+        return True
+    return why is None and jax.default_backend() == "cpu" and available()
+
+
 def reason() -> str | None:
     """Why the fast path is not available (None when it is)."""
     if _off():
