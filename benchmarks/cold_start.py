@@ -9,7 +9,12 @@ user + system, of the whole process: interpreter, imports, builds, compiles, the
   library was installed with the package);
 - ``crowd_xla``: the same with ``backend="xla"`` (the XLA step's compile);
 - ``synchronize``: a first :func:`crowdsync.synchronize` of a short walk/run schedule
-  (``backend="auto"``), and ``synchronize_xla`` the same on the XLA engine.
+  (``backend="auto"``), and ``synchronize_xla`` the same on the XLA engine;
+- ``compile_xla``: the XLA engine's ``Crowd.step`` (N characters, ``--slots`` slots) lowered
+  and compiled apart, ``jax.jit(...).lower(...)`` then ``.compile()``; its path column gives
+  the process CPU time (user + system, every thread) of each: tracing and lowering, then
+  XLA's compile (with empty caches the figure the compile-time flags of
+  ``crowdsync/_xla.py`` are about).
 
 "Empty" runs with a fresh JAX compile cache and a fresh C++ build cache (a fresh install
 with nothing compiled yet, except what the package shipped); "warm" runs again with those
@@ -46,6 +51,18 @@ SCENARIOS = {
     "crowd_xla": "import crowdsync as cs, jax\n"
                  "c = cs.Crowd(cs.builtin_library(), {n}, backend='xla')\n"
                  "s, f = c.step(c.init())\njax.block_until_ready(f)\nprint('xla')",
+    "compile_xla": "import resource, crowdsync as cs, jax, jax.numpy as jnp\n"
+                   "from crowdsync._engine import crowd as C\n"
+                   "cpu = lambda: sum(resource.getrusage(resource.RUSAGE_SELF)[:2])\n"
+                   "lib = cs.builtin_library()\n"
+                   "c = cs.Crowd(lib, {n}, slots={a}, backend='xla')\n"
+                   "st = c.init()\n"
+                   "args = (lib.arrays, c._params(), c.clip_tau0, st, c.no_commands(), "
+                   "jnp.float32(1 / 60), c._rate(None))\n"
+                   "t0 = cpu()\n"
+                   "low = C._crowd_step.lower(*args, record=False, buffer=c.buffer, chunk=c.chunk, fast=False)\n"
+                   "t1 = cpu()\nlow.compile()\nt2 = cpu()\n"
+                   "print(f'A = {a}: lower {{t1 - t0:.1f}} s, compile {{t2 - t1:.1f}} s of CPU')",
     "synchronize": "import crowdsync as cs\n" + _SCHEDULE +
                    "t = cs.synchronize(cs.builtin_library(), sched, duration=5.0)\nprint(t.num_steps)",
     "synchronize_xla": "import crowdsync as cs\n" + _SCHEDULE +
@@ -75,6 +92,7 @@ def main() -> int:
                     help="one round, N = 100, only import, crowd and synchronize (no XLA compile)")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--n", type=int, default=1000, help="characters of the first Crowd")
+    ap.add_argument("--slots", type=int, default=4, help="action slots of compile_xla's crowd")
     ap.add_argument("--only", default="", help="comma-separated scenarios (default: all)")
     ap.add_argument("--package", default=str(ROOT),
                     help="the folder crowdsync is imported from (default: this checkout; an unpacked wheel "
@@ -100,15 +118,15 @@ def main() -> int:
                 env.pop("CROWDSYNC_FAST", None)
                 for cache in ("empty", "warm"):
                     before = load()
-                    wall, cpu, out = run(SCENARIOS[s].format(n=n), env, package)
+                    wall, cpu, out = run(SCENARIOS[s].format(n=n, a=args.slots), env, package)
                     results[s, cache].append((wall, cpu, before, load()))
-                    what[s] = out
+                    what[s, cache] = out
     print(f"{'scenario':<16} {'caches':<6} {'wall s':>7} {'CPU s':>7}  load (1 min) before/after  path")
     for (s, cache), rows in results.items():
         wall = statistics.median(r[0] for r in rows)
         cpu = statistics.median(r[1] for r in rows)
         loads = " ".join(f"{r[2]}/{r[3]}" for r in rows)
-        print(f"{s:<16} {cache:<6} {wall:7.2f} {cpu:7.2f}  {loads}  {what.get(s, '')}")
+        print(f"{s:<16} {cache:<6} {wall:7.2f} {cpu:7.2f}  {loads}  {what.get((s, cache), '')}")
     return 0
 
 

@@ -16,6 +16,16 @@ a name that needs JAX), before crowdsync compiles anything:
   process then runs without FMA and AVX2; measured on the crowd step, see the
   performance guide.) ``CROWDSYNC_KEEP_XLA_FLAGS=1`` leaves the flags alone (the engines
   may then differ in the last bit).
+* **Compile time.** The XLA engine's crowd step is a large program (about 800 kernels at
+  4 slots) and XLA:CPU's first compile of it took 34 s of CPU at 4 slots, most of it in
+  LLVM (the MLIR fusion emitters, then LLVM's optimization passes and code generation).
+  Unless ``XLA_FLAGS`` chooses them, crowdsync (on jaxlib 0.10 and later, where both
+  exist) turns the fusion emitters off (``--xla_cpu_use_fusion_emitters=false``: XLA's
+  elemental emitters instead) and LLVM's expensive passes off
+  (``--xla_llvm_disable_expensive_passes=true``); neither changes a rounding (the two
+  engines stay bit for bit alike), and together they took the compile to under half
+  (the performance guide has the figures) for a crowd step that runs as fast at 10 000
+  characters. (XLA code in the same process then compiles with them too.)
 * **Persistent compilation cache.** The crowd engine takes tens of seconds to compile;
   JAX can keep compiled kernels on disk so that the next process loads them instead.
   crowdsync points JAX's cache at ``$XDG_CACHE_HOME/crowdsync/jax`` (by default
@@ -40,6 +50,8 @@ import warnings
 
 _FLAG = "--xla_cpu_experimental_ynn_fusion_type=-reduce"
 _ISA_FLAG = "--xla_cpu_max_isa=AVX"
+_COMPILE_FLAGS = ("--xla_cpu_use_fusion_emitters=false", "--xla_llvm_disable_expensive_passes=true")
+"""The compile-time flags (module docstring), each added unless ``XLA_FLAGS`` names it."""
 
 NO_CACHE_ENV = "CROWDSYNC_NO_CACHE"
 """Set (to anything non-empty) to keep crowdsync from turning JAX's compile cache on."""
@@ -66,18 +78,33 @@ def _backend_started() -> bool:
     return bool(started()) if started is not None else bool(getattr(xla_bridge, "_backends", None))
 
 
+def _jaxlib_at_least(major: int, minor: int) -> bool:
+    """Whether the installed jaxlib is at least ``major.minor`` (read without importing it)."""
+    from importlib import metadata
+
+    try:
+        parts = metadata.version("jaxlib").split(".")[:2]
+        return tuple(int("".join(ch for ch in p if ch.isdigit()) or 0) for p in parts) >= (major, minor)
+    except (metadata.PackageNotFoundError, ValueError):  # unknown: a flag it lacks would abort
+        return False
+
+
 def _wanted(flags: str) -> list[str]:
     """crowdsync's XLA:CPU flags that ``flags`` does not already choose a value for."""
     out = [] if "xla_cpu_experimental_ynn_fusion_type" in flags else [_FLAG]
     if "xla_cpu_max_isa" not in flags and platform.machine().lower() in ("x86_64", "amd64"):
         out.append(_ISA_FLAG)
+    compile_flags = [f for f in _COMPILE_FLAGS if f[2:].split("=")[0] not in flags]
+    if compile_flags and _jaxlib_at_least(0, 10):
+        out.extend(compile_flags)
     return out
 
 
 def apply_flags() -> bool:
     """Adds crowdsync's XLA:CPU flags to ``XLA_FLAGS``; returns whether it changed them.
 
-    Warns (one line) when a flag is needed but JAX's backend already started.
+    Warns (one line) when a flag is needed but JAX's backend already started (not for the
+    compile-time flags alone: without them the first compile only takes longer).
     """
     if os.environ.get(KEEP_FLAGS_ENV):
         return False
@@ -86,10 +113,11 @@ def apply_flags() -> bool:
     if not wanted:
         return False
     os.environ["XLA_FLAGS"] = " ".join([flags, *wanted]).strip()
-    if _backend_started():
+    late = [f for f in wanted if f not in _COMPILE_FLAGS]  # the compile-time ones only cost time
+    if late and _backend_started():
         warnings.warn(
             "crowdsync was imported after JAX had already computed something, so its XLA:CPU "
-            f"flags ({' '.join(wanted)}) do not apply: the crowd step may run slower and the "
+            f"flags ({' '.join(late)}) do not apply: the crowd step may run slower and the "
             "compiled CPU frame may differ from the XLA engine in the last bit; import crowdsync "
             f"first, or set XLA_FLAGS yourself ({KEEP_FLAGS_ENV}=1 silences this)",
             RuntimeWarning, stacklevel=3)

@@ -13,6 +13,8 @@ import sys
 
 import pytest
 
+from crowdsync import _xla as crowdsync_xla
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 REPORT = ("import json, jax, crowdsync; crowdsync.Crowd; "
@@ -80,6 +82,9 @@ def test_one_line_warning_when_jax_already_computed(tmp_path, computed_first):
     assert "xla_cpu_experimental_ynn_fusion_type=-reduce" in r.stdout
     if platform.machine().lower() in ("x86_64", "amd64"):
         assert "--xla_cpu_max_isa=AVX" in r.stdout  # no FMA: the two crowd engines round alike
+    if crowdsync_xla._jaxlib_at_least(0, 10):  # the crowd step's compile time (crowdsync/_xla.py)
+        assert "--xla_cpu_use_fusion_emitters=false" in r.stdout
+        assert "--xla_llvm_disable_expensive_passes=true" in r.stdout
     warned = [line for line in r.stderr.splitlines() if "RuntimeWarning" in line]
     if computed_first:
         assert len(warned) == 1 and "imported after JAX had already computed" in warned[0], r.stderr
@@ -89,3 +94,14 @@ def test_one_line_warning_when_jax_already_computed(tmp_path, computed_first):
     r = _python(pre + "import crowdsync", tmp_path,
                 XLA_FLAGS="--xla_cpu_experimental_ynn_fusion_type= --xla_cpu_max_isa=AVX2")
     assert "RuntimeWarning" not in r.stderr
+
+
+def test_a_compile_flag_the_user_set_is_kept(tmp_path):
+    r = _python("import crowdsync, os; print(os.environ['XLA_FLAGS'])", tmp_path,
+                XLA_FLAGS="--xla_cpu_use_fusion_emitters=true")
+    assert r.returncode == 0, r.stderr
+    flags = r.stdout.split()
+    assert "--xla_cpu_use_fusion_emitters=true" in flags
+    assert "--xla_cpu_use_fusion_emitters=false" not in flags
+    if crowdsync_xla._jaxlib_at_least(0, 10):
+        assert "--xla_llvm_disable_expensive_passes=true" in flags
