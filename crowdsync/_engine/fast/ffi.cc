@@ -122,28 +122,45 @@ void Run(const cs::Dims& d, void* const* in, void* const* out, const size_t* sta
   Split(pool, d.N, kPerTask, [&](int64_t n0, int64_t n1) { cs::frame_range(d, l, p, s, c, f, n0, n1); });
 }
 
-ffi::Error FrameImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::RemainingRets rets) {
-  if (args.size() != kArgs || rets.size() != kRets)
-    return ffi::Error::InvalidArgument("cs_frame: " + std::to_string(args.size()) + " arguments and " +
-                                       std::to_string(rets.size()) + " results, expected " +
-                                       std::to_string(kArgs) + " and " + std::to_string(kRets));
-  void* in[kArgs];
-  void* out[kRets];
-  size_t bytes[kState];
-  int64_t dim[kArgs][3] = {};
-  for (int i = 0; i < kArgs; ++i) {
-    auto b = args.get<ffi::AnyBuffer>(i);
-    if (b.has_error()) return b.error();
-    in[i] = b->untyped_data();
-    auto dims = b->dimensions();
-    for (size_t k = 0; k < dims.size() && k < 3; ++k) dim[i][k] = dims[k];
-    if (i < kState) bytes[i] = b->size_bytes();
+// One call's buffers: the arguments' and results' data, and the arguments' first D
+// dimensions, element counts and byte sizes (each handler reads what it needs).
+template <int NA, int NR, int D>
+struct Buffers {
+  void* in[NA];
+  void* out[NR];
+  int64_t dim[NA][D] = {};
+  int64_t count[NA] = {};
+  size_t bytes[NA] = {};
+};
+
+// Fills ``b`` from a call's buffers, or says why not (``name``: the call, for the message).
+template <int NA, int NR, int D>
+ffi::Error Gather(const char* name, ffi::RemainingArgs& args, ffi::RemainingRets& rets, Buffers<NA, NR, D>& b) {
+  if (args.size() != NA || rets.size() != NR)
+    return ffi::Error::InvalidArgument(std::string(name) + ": " + std::to_string(args.size()) + " arguments and " +
+                                       std::to_string(rets.size()) + " results, expected " + std::to_string(NA) +
+                                       " and " + std::to_string(NR));
+  for (int i = 0; i < NA; ++i) {
+    auto a = args.get<ffi::AnyBuffer>(i);
+    if (a.has_error()) return a.error();
+    b.in[i] = a->untyped_data();
+    auto dims = a->dimensions();
+    for (size_t k = 0; k < dims.size() && k < D; ++k) b.dim[i][k] = dims[k];
+    b.count[i] = static_cast<int64_t>(a->element_count());
+    b.bytes[i] = a->size_bytes();
   }
-  for (int i = 0; i < kRets; ++i) {
+  for (int i = 0; i < NR; ++i) {
     auto r = rets.get<ffi::AnyBuffer>(i);
     if (r.has_error()) return r.error();
-    out[i] = (*r)->untyped_data();
+    b.out[i] = (*r)->untyped_data();
   }
+  return ffi::Error::Success();
+}
+
+ffi::Error FrameImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::RemainingRets rets) {
+  Buffers<kArgs, kRets, 3> b;
+  if (ffi::Error e = Gather("cs_frame", args, rets, b); e.failure()) return e;
+  const auto& dim = b.dim;
   // N from the ints block [N, 3A], A from its width, K from the rows block [N, A K], C
   // and L from the library's phases [C, L].
   constexpr int ints = IndexOf(kStateNames, "ints"), rows = IndexOf(kStateNames, "rows");
@@ -157,7 +174,7 @@ ffi::Error FrameImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Remaini
     return ffi::Error::InvalidArgument("cs_frame: slots " + std::to_string(d.A) + " / window rows " +
                                        std::to_string(d.K) + " exceed the compiled bounds " +
                                        std::to_string(cs::MAX_A) + " / " + std::to_string(cs::MAX_K));
-  Run(d, in, out, bytes, &pool);
+  Run(d, b.in, b.out, b.bytes, &pool);
   return ffi::Error::Success();
 }
 
@@ -182,25 +199,9 @@ constexpr int64_t kPosePerTask = 512;
 
 ffi::Error PoseImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::RemainingRets rets, int32_t refine,
                     int32_t given) {
-  if (args.size() != kPoseArgs || rets.size() != kPoseRets)
-    return ffi::Error::InvalidArgument("cs_pose: " + std::to_string(args.size()) + " arguments and " +
-                                       std::to_string(rets.size()) + " results, expected " +
-                                       std::to_string(kPoseArgs) + " and " + std::to_string(kPoseRets));
-  void* in[kPoseArgs];
-  void* out[kPoseRets];
-  int64_t dim[kPoseArgs][2] = {};
-  for (int i = 0; i < kPoseArgs; ++i) {
-    auto b = args.get<ffi::AnyBuffer>(i);
-    if (b.has_error()) return b.error();
-    in[i] = b->untyped_data();
-    auto dims = b->dimensions();
-    for (size_t k = 0; k < dims.size() && k < 2; ++k) dim[i][k] = dims[k];
-  }
-  for (int i = 0; i < kPoseRets; ++i) {
-    auto r = rets.get<ffi::AnyBuffer>(i);
-    if (r.has_error()) return r.error();
-    out[i] = (*r)->untyped_data();
-  }
+  Buffers<kPoseArgs, kPoseRets, 2> b;
+  if (ffi::Error e = Gather("cs_pose", args, rets, b); e.failure()) return e;
+  const auto& dim = b.dim;
   // N, A from clip [N, A]; C from num_frames [C]; R from table [R, 2, 4, J]; J from offsets [3, J].
   constexpr int kClip = kPoseRig + 6, kTable = 0, kFrames = 2, kOffsets = 6;
   cs::PoseDims d{dim[kClip][0], static_cast<int>(dim[kClip][1]), static_cast<int>(dim[kOffsets][1]),
@@ -213,9 +214,9 @@ ffi::Error PoseImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Remainin
                                        ": the compiled pose holds at most " + std::to_string(cs::POSE_MAX_K - 1) +
                                        " slots and " + std::to_string(cs::POSE_MAX_J) + " joints");
   cs::PoseRig rig; cs::PoseInputs pin; cs::PoseOutputs pout;
-  PoseRig_(rig, in);
-  PoseInputs_(pin, in + kPoseRig);
-  PoseOutputs_(pout, out);
+  PoseRig_(rig, b.in);
+  PoseInputs_(pin, b.in + kPoseRig);
+  PoseOutputs_(pout, b.out);
   Split(&pool, d.N, kPosePerTask, [&](int64_t n0, int64_t n1) { cs::pose_range(d, rig, pin, pout, n0, n1); });
   return ffi::Error::Success();
 }
@@ -245,27 +246,12 @@ void ConsParams_(cs::ConsParams& v, const float* p) { int i = 0; CS_CONS_PARAMS(
 constexpr int64_t kConsPerTask = 1024;
 
 ffi::Error ConstraintsImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::RemainingRets rets) {
-  if (args.size() != kConsArgs || rets.size() != kConsRets)
-    return ffi::Error::InvalidArgument("cs_constraints: " + std::to_string(args.size()) + " arguments and " +
-                                       std::to_string(rets.size()) + " results, expected " +
-                                       std::to_string(kConsArgs) + " and " + std::to_string(kConsRets));
-  void* in[kConsArgs];
-  void* out[kConsRets];
-  int64_t dim[kConsArgs][2] = {};
-  int64_t count[kConsArgs] = {};
-  for (int i = 0; i < kConsArgs; ++i) {
-    auto b = args.get<ffi::AnyBuffer>(i);
-    if (b.has_error()) return b.error();
-    in[i] = b->untyped_data();
-    auto dims = b->dimensions();
-    for (size_t k = 0; k < dims.size() && k < 2; ++k) dim[i][k] = dims[k];
-    count[i] = static_cast<int64_t>(b->element_count());
-  }
-  for (int i = 0; i < kConsRets; ++i) {
-    auto r = rets.get<ffi::AnyBuffer>(i);
-    if (r.has_error()) return r.error();
-    out[i] = (*r)->untyped_data();
-  }
+  Buffers<kConsArgs, kConsRets, 2> b;
+  if (ffi::Error e = Gather("cs_constraints", args, rets, b); e.failure()) return e;
+  const auto& dim = b.dim;
+  const auto& count = b.count;
+  void* const* in = b.in;
+  void* const* out = b.out;
   // N, J from positions [N, J, 3]; the legs [8 + 2 P]; the parameters [kConsParams].
   constexpr int kPositions = kConsState, kParamsBuf = kConsState + 4, kLegs = kConsState + 5;
   cs::ConsDims d{dim[kPositions][0], static_cast<int>(dim[kPositions][1])};
