@@ -253,6 +253,8 @@ void constrain_one(const ConsDims& d, const ConsLegs& legs, const ConsParams& pr
 
   // --- the legs: knee damping, IK where a lock has weight (or the hips are lowered)
   float* tgt = out.target + 6 * c;
+  bool bent[2];
+  V3 fix[2];  // the ankle's correction by the IK (where the leg is bent), for its foot below
   for (int s = 0; s < 2; ++s) {
     const float soft = prm.knee_soft * length[s];
     const V3 to = target[s] - hip[s];
@@ -266,17 +268,17 @@ void constrain_one(const ConsDims& d, const ConsLegs& legs, const ConsParams& pr
     const Leg sol = two_bone_ik(hip[s], knee[s], foot[s][0] + down, aim, hint, prm.max_stretch, prm.knee_straight);
     const float miss = norm(sol.ankle - target[s]);
     const bool active = sw[s] > 0.0f;
-    const bool bent = active || drop > 0.0f;
-    const V3 fix = sol.ankle - target[s];
+    bent[s] = active || drop > 0.0f;
+    fix[s] = sol.ankle - target[s];
     store(tgt + 3 * s, target[s]);
     out.miss[2 * c + s] = active ? miss : 0.0f;
     out.stretch[2 * c + s] = active ? sol.stretch : 1.0f;
-    if (bent) {
+    if (bent[s]) {
       store(o + 3 * legs.knee[s], sol.knee);
     }
     // The reach clamped: a fully locked foot the leg cannot reach is dragged to the ankle.
     float dx = 0.0f, dz = 0.0f;
-    if (sw[s] >= 1.0f) dx = fix.x, dz = fix.z;
+    if (sw[s] >= 1.0f) dx = fix[s].x, dz = fix[s].z;
     // A held foot past the slack follows its blend, by the excess, at up to follow_speed,
     // while the other foot anchors the root.
     const bool follow = holding[s] && !landed[s] && (sw[s] >= 1.0f) && anchor[1 - s];
@@ -289,16 +291,13 @@ void constrain_one(const ConsDims& d, const ConsLegs& legs, const ConsParams& pr
     if (follow) dx = dx + tx, dz = dz + tz;
     float* h = ns.held + 8 * c + 4 * s;
     h[0] = locked[s][0].x + dx, h[1] = locked[s][0].z + dz, h[2] = locked[s][1].x + dx, h[3] = locked[s][1].z + dz;
-    // Written after both knees: the feet (a foot joint listed twice is written twice alike).
-    foot[s][0] = bent ? fix : V3{0.0f, 0.0f, 0.0f};  // reused below as the ankle's correction
   }
+  // Written after both knees: the feet (a foot joint listed twice is written twice alike).
   for (int s = 0; s < 2; ++s) {
-    const bool bent = sw[s] > 0.0f || drop > 0.0f;
-    if (!bent) continue;  // a free leg keeps its blended foot (the body's copy above)
-    const V3 fix = foot[s][0];
+    if (!bent[s]) continue;  // a free leg keeps its blended foot (the body's copy above)
     for (int i = 0; i < P; ++i) {
       const V3 pt = load(p + 3 * legs.foot[s * P + i]) + offset;
-      store(o + 3 * legs.foot[s * P + i], place(placed_at[s], pt) + fix);
+      store(o + 3 * legs.foot[s * P + i], place(placed_at[s], pt) + fix[s]);
     }
   }
 
