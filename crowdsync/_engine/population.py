@@ -110,15 +110,16 @@ def _rows(p: S.CrowdState, gi) -> S.CharState:
     return jax.lax.optimization_barrier(dataclasses.replace(st, alive=None))
 
 
+def _packed(st: S.CharState, alive) -> S.CrowdState:
+    """``st`` packed into blocks behind an optimization barrier, with ``alive``."""
+    q = S.pack_state(jax.lax.optimization_barrier(dataclasses.replace(st, alive=None)))
+    return dataclasses.replace(q, alive=alive)
+
+
 def _set_rows(p: S.CrowdState, ids, st: S.CharState) -> S.CrowdState:
     """Stored blocks with characters ``ids`` (out of range: dropped) set to ``st``."""
-    q = S.pack_state(jax.lax.optimization_barrier(dataclasses.replace(st, alive=None)))
+    q = _packed(st, None)
     return dataclasses.replace(p, **{b: getattr(p, b).at[ids].set(getattr(q, b), mode="drop") for b in S.BLOCKS})
-
-
-def _packed(st: S.CharState, alive) -> S.CrowdState:
-    return dataclasses.replace(S.pack_state(jax.lax.optimization_barrier(dataclasses.replace(st, alive=None))),
-                               alive=alive)
 
 
 class _ByDtype:

@@ -571,7 +571,7 @@ def _crowd_frame(state, p, support, legs, prm, dt, scale, contacts, union=None, 
 
 
 def _params_vector(prm: ConstraintParams):
-    """``float32[19]``: the parameters in the compiled call's order (:data:`fast.CONSTRAINTS_PARAMS`)."""
+    """``float32[P]``: the parameters in the compiled call's order (:data:`fast.CONSTRAINTS_PARAMS`)."""
     return jnp.stack([jnp.asarray(getattr(prm, f), jnp.float32) for f in _fast.CONSTRAINTS_PARAMS])
 
 
@@ -605,6 +605,7 @@ def _step_compiled_jvp(legs, primals, tangents):
                       primals, tangents)
     return out, dout
 
+
 BACKENDS = _fast.BACKENDS
 """The constraint stage's backends, as :func:`crowdsync.pose.pose_frame`'s."""
 
@@ -635,7 +636,7 @@ def _contact_jit(state, p, legs, prm, dt, scale):
 @functools.lru_cache(maxsize=32)
 def _on_device(prm: ConstraintParams) -> ConstraintParams:
     """``prm`` with its fields as float32 device scalars (kept per parameter set): a per-frame
-    call then passes them as they are instead of converting 19 Python floats every frame
+    call then passes them as they are instead of converting every field's Python float each frame
     (a fifth of the compiled stage's cost at 1 000 characters). The same traced float32
     values inside the jitted stage, so the same results."""
     return jax.device_put(jax.tree_util.tree_map(np.float32, prm))

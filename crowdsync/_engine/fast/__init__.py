@@ -681,19 +681,30 @@ POSE_INPUTS = ("root_xz", "heading", "prev_clip", "prev_tau", "prev_neutral_time
 POSE_OUTPUTS = ("positions", "rotations", "orientations", "next_xz", "next_heading")
 
 
-def _parse_pose(text: str) -> dict[str, tuple[tuple[str, np.dtype], ...]]:
-    """``cs_pose_layout()``'s groups, checked against :data:`POSE_RIG`, :data:`POSE_INPUTS`
-    and :data:`POSE_OUTPUTS` (the order the Python side passes the buffers in)."""
+def _parse_groups(text: str, call: str, header: str, expected: dict[str, tuple[str, ...]],
+                  bare: tuple[str, ...] = ()) -> dict[str, tuple]:
+    """A stage call's layout (``"group=name:type,...;..."``: ``call``'s string, declared in
+    ``header``), its groups checked against ``expected`` (group -> names, the order the
+    Python side passes the buffers in). Groups in ``bare`` list names only (no types)."""
     groups = {}
     for part in text.split(";"):
         group, fields = part.split("=")
-        groups[group] = tuple((n, np.dtype(_CTYPES[t])) for n, t in (f.split(":") for f in fields.split(",") if f))
-    for group, want in (("rig", POSE_RIG), ("inputs", POSE_INPUTS), ("outputs", POSE_OUTPUTS)):
-        got = tuple(n for n, _ in groups.get(group, ()))
+        names = [f for f in fields.split(",") if f]
+        groups[group] = (tuple(names) if group in bare else
+                         tuple((n, np.dtype(_CTYPES[t])) for n, t in (f.split(":") for f in names)))
+    for group, want in expected.items():
+        got = tuple(n if isinstance(n, str) else n[0] for n in groups.get(group, ()))
         if got != want:
-            raise BuildError(f"cs_pose_layout: {group} {got}, expected {want} (pose.h and fast/__init__.py "
+            raise BuildError(f"{call}: {group} {got}, expected {want} ({header} and fast/__init__.py "
                              "must list the same buffers)")
     return groups
+
+
+def _parse_pose(text: str) -> dict[str, tuple[tuple[str, np.dtype], ...]]:
+    """``cs_pose_layout()``'s groups, checked against :data:`POSE_RIG`, :data:`POSE_INPUTS`
+    and :data:`POSE_OUTPUTS`."""
+    return _parse_groups(text, "cs_pose_layout", "pose.h",
+                         {"rig": POSE_RIG, "inputs": POSE_INPUTS, "outputs": POSE_OUTPUTS})
 
 
 def pose_supports(slots: int, joints: int) -> str | None:
@@ -748,20 +759,9 @@ CONSTRAINTS_MAX_FOOT = POSE_MAX_JOINTS  # the C++ CONS_MAX_FOOT: joints per foot
 def _parse_constraints(text: str) -> dict[str, tuple]:
     """``cs_constraints_layout()``'s groups, checked against :data:`CONSTRAINTS_STATE`,
     :data:`CONSTRAINTS_INPUTS`, :data:`CONSTRAINTS_OUTPUTS` and :data:`CONSTRAINTS_PARAMS`."""
-    groups = {}
-    for part in text.split(";"):
-        group, fields = part.split("=")
-        if group == "params":
-            groups[group] = tuple(f for f in fields.split(",") if f)
-            continue
-        groups[group] = tuple((n, np.dtype(_CTYPES[t])) for n, t in (f.split(":") for f in fields.split(",") if f))
-    for group, want in (("state", CONSTRAINTS_STATE), ("inputs", CONSTRAINTS_INPUTS),
-                        ("outputs", CONSTRAINTS_OUTPUTS), ("params", CONSTRAINTS_PARAMS)):
-        got = tuple(n if isinstance(n, str) else n[0] for n in groups.get(group, ()))
-        if got != want:
-            raise BuildError(f"cs_constraints_layout: {group} {got}, expected {want} (constraints.h and "
-                             "fast/__init__.py must list the same buffers)")
-    return groups
+    return _parse_groups(text, "cs_constraints_layout", "constraints.h",
+                         {"state": CONSTRAINTS_STATE, "inputs": CONSTRAINTS_INPUTS,
+                          "outputs": CONSTRAINTS_OUTPUTS, "params": CONSTRAINTS_PARAMS}, bare=("params",))
 
 
 def constraints_supports(legs, joints: int) -> str | None:
@@ -791,8 +791,8 @@ def constraints(state: dict, inputs: dict) -> dict:
 
     Args:
       state: the :data:`CONSTRAINTS_STATE` arrays by name (``[N, ...]``, see ``constraints.h``).
-      inputs: the :data:`CONSTRAINTS_INPUTS` arrays by name (``params``: ``float32[19]`` in
-        :data:`CONSTRAINTS_PARAMS`' order, ``legs``: :func:`constraints_legs`).
+      inputs: the :data:`CONSTRAINTS_INPUTS` arrays by name (``params``: one float32 per
+        :data:`CONSTRAINTS_PARAMS` entry, in its order, ``legs``: :func:`constraints_legs`).
 
     Returns:
       The new state's fields and the :data:`CONSTRAINTS_OUTPUTS` by name.
