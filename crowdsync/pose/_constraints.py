@@ -618,12 +618,30 @@ def _compiled_for(backend: str, legs: LegJoints, joints: int) -> bool:
 
 @functools.partial(jax.jit, static_argnames=("legs", "contacts", "compiled"))
 def _step_jit(state, p, support, legs, prm, dt, scale, contacts, compiled=False):
-    return _frame(state, p, support, legs, prm, dt, scale, contacts, compiled=compiled)
+    f32 = jnp.float32
+    return _frame(state, jnp.asarray(p, f32), jnp.asarray(support, jnp.int8), legs, prm, jnp.asarray(dt, f32),
+                  jnp.asarray(scale, f32), contacts, compiled=compiled)
 
 
 @functools.partial(jax.jit, static_argnames=("legs", "contacts", "compiled"))
 def _crowd_step(state, p, support, legs, prm, dt, scale, contacts, compiled=False):
     return _crowd_frame(state, p, support, legs, prm, dt, scale, contacts, compiled=compiled)
+
+
+def _crowd_step_traced(state, p, support, legs, prm, dt, scale, contacts, compiled=False):
+    """:func:`apply_support_constraints`' crowd frame inside a trace: the inputs as given (host
+    or device arrays of any dtype; ``support`` and ``scale`` of shape ``[]`` or ``[N]``) cast
+    and broadcast here, inside the jitted program, then :func:`_crowd_frame` (so a frame
+    dispatches no JAX operation of its own before the one call)."""
+    f32 = jnp.float32
+    p = jnp.asarray(p, f32)
+    n = p.shape[0]
+    sup = jnp.broadcast_to(jnp.asarray(support, jnp.int8), (n,))
+    sc = jnp.broadcast_to(jnp.asarray(scale, f32), (n,))
+    return _crowd_frame(state, p, sup, legs, prm, jnp.asarray(dt, f32), sc, contacts, compiled=compiled)
+
+
+_crowd_step_jit = jax.jit(_crowd_step_traced, static_argnames=("legs", "contacts", "compiled"))
 
 
 @functools.partial(jax.jit, static_argnames=("legs",))
@@ -649,10 +667,17 @@ def _frame_params(prm: ConstraintParams) -> ConstraintParams:
         return prm
 
 
+def _as_array(x, dtype):
+    """``x`` as an array without a device operation: a JAX array (or tracer) or a NumPy array
+    as it is, anything else through NumPy as ``dtype``."""
+    return x if isinstance(x, (jax.Array, np.ndarray)) else np.asarray(x, dtype)
+
+
 def _check(positions, legs):
+    """``positions`` as an array without a device operation (cast inside the jitted call)."""
     if not isinstance(legs, LegJoints):
         raise TypeError(f"legs: expected a LegJoints (make_leg_joints), got {type(legs).__name__}")
-    p = jnp.asarray(positions, jnp.float32)
+    p = _as_array(positions, np.float32)
     if p.ndim not in (2, 3) or p.shape[-1] != 3:
         raise ValueError(f"positions: expected shape [J, 3] or [N, J, 3], got {p.shape}")
     return p
@@ -693,15 +718,13 @@ def apply_support_constraints(state: ConstraintState, positions, support, legs: 
     """
     p = _check(positions, legs)
     prm = _frame_params(ConstraintParams() if params is None else params)
-    sup = jnp.asarray(support, jnp.int8)
+    sup = _as_array(support, np.int8)
+    sc = _as_array(scale, np.float32)
+    dt = dt if isinstance(dt, jax.Array) else np.float32(dt)
     compiled = _compiled_for(backend, legs, p.shape[-2])
     if p.ndim == 3:
-        n = p.shape[0]
-        sc = jnp.broadcast_to(jnp.asarray(scale, jnp.float32), (n,))
-        return _crowd_step(state, p, jnp.broadcast_to(sup, (n,)), legs, prm, jnp.float32(dt), sc,
-                           _check_mode(contacts), compiled=compiled)
-    return _step_jit(state, p, sup, legs, prm, jnp.float32(dt), jnp.asarray(scale, jnp.float32),
-                     _check_mode(contacts), compiled=compiled)
+        return _crowd_step_jit(state, p, sup, legs, prm, dt, sc, _check_mode(contacts), compiled=compiled)
+    return _step_jit(state, p, sup, legs, prm, dt, sc, _check_mode(contacts), compiled=compiled)
 
 
 def contact_support(state: ConstraintState, positions, legs: LegJoints, *, dt, scale,

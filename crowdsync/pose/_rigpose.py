@@ -653,15 +653,39 @@ def _pose_compiled_bwd(given, refine, primals, cotangent):
 _pose_compiled.defvjp(_pose_compiled_fwd, _pose_compiled_bwd)
 
 
-@functools.partial(jax.jit, static_argnames=("given", "slerp", "refine", "compiled"))
-def _pose_crowd(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
-                given_heading, *, given, slerp, refine, compiled=False):
+def _pose_crowd_body(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
+                     given_heading, *, given, slerp, refine, compiled=False):
     """The crowd frame: the JAX stages, or (``compiled``) the compiled CPU stage."""
     if compiled:
         return _pose_compiled(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
                               given_heading, given, refine)
     return _pose_stages(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
                         given_heading, given=given, slerp=slerp, refine=refine)
+
+
+_pose_crowd = jax.jit(_pose_crowd_body, static_argnames=("given", "slerp", "refine", "compiled"))
+
+
+def _pose_frame_traced(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, root_xz, heading, *,
+                       slerp, refine, compiled):
+    """:func:`pose_frame`'s frame inside a trace: the inputs as given (host or device arrays of
+    any dtype, ``rate`` / ``scale`` / ``root_xz`` None for their defaults) cast, broadcast and
+    defaulted here, inside the jitted program, then :func:`_pose_crowd_body` (so a frame
+    dispatches no JAX operation of its own before the one call)."""
+    f32 = jnp.float32
+    n = clip.shape[0]
+    clip = jnp.asarray(clip, jnp.int32)
+    tau, weight, neutral, neutral_time = (jnp.asarray(x, f32) for x in (tau, weight, neutral, neutral_time))
+    rate = jnp.ones((n,), f32) if rate is None else jnp.asarray(rate, f32)
+    sc = jnp.broadcast_to(jnp.asarray(rig.leg_length if scale is None else scale, f32), (n,))
+    given = root_xz is not None
+    gx = jnp.broadcast_to(jnp.asarray(root_xz, f32), (n, 2)) if given else jnp.zeros((n, 2), f32)
+    gh = jnp.broadcast_to(jnp.asarray(heading, f32), (n,)) if given else jnp.zeros((n,), f32)
+    return _pose_crowd_body(rig, state, clip, tau, weight, neutral, neutral_time, rate, jnp.asarray(dt, f32), sc,
+                            gx, gh, given=given, slerp=slerp, refine=refine, compiled=compiled)
+
+
+_pose_frame_jit = jax.jit(_pose_frame_traced, static_argnames=("slerp", "refine", "compiled"))
 
 
 BACKENDS = _fast.BACKENDS
@@ -674,24 +698,36 @@ def _compiled_for(backend: str, rig, slots: int, slerp: bool) -> bool:
     return _fast.use_compiled(backend, "pose stage", why, "pose this frame")
 
 
+def _as_array(x, dtype):
+    """``x`` as an array without a device operation: a JAX array (or tracer) or a NumPy array
+    as it is (cast inside the jitted call), anything else through NumPy as ``dtype``."""
+    return x if isinstance(x, (jax.Array, np.ndarray)) else np.asarray(x, dtype)
+
+
+def _host_scalar(x):
+    """A float argument as a float32 host scalar (a JAX array or tracer as it is)."""
+    return x if isinstance(x, jax.Array) else np.float32(x)
+
+
 def _frame_arrays(frame: Any, lead: int):
-    """``clip, motion_time, weight, neutral, neutral_time, rate`` of a frame-like object."""
+    """``clip, motion_time, weight, neutral, neutral_time, rate`` of a frame-like object
+    (arrays as they are, cast inside the jitted call; ``rate`` None where the frame has none)."""
     try:
-        clip = jnp.asarray(frame.clip, jnp.int32)
-        tau = jnp.asarray(frame.motion_time, jnp.float32)
-        weight = jnp.asarray(frame.weight, jnp.float32)
-        neutral = jnp.asarray(frame.neutral, jnp.float32)
-        neutral_time = jnp.asarray(frame.neutral_time, jnp.float32)
+        clip = _as_array(frame.clip, np.int32)
+        tau = _as_array(frame.motion_time, np.float32)
+        weight = _as_array(frame.weight, np.float32)
+        neutral = _as_array(frame.neutral, np.float32)
+        neutral_time = _as_array(frame.neutral_time, np.float32)
     except AttributeError as e:
         raise TypeError(f"frame: expected a crowdsync.Frame (or an object with clip, motion_time, "
                         f"weight, neutral, neutral_time), missing {e.name!r}") from None
     rate = getattr(frame, "rate", None)
-    rate = jnp.ones(neutral.shape, jnp.float32) if rate is None else jnp.asarray(rate, jnp.float32)
+    rate = None if rate is None else _as_array(rate, np.float32)
     if clip.ndim != lead + 1 or tau.shape != clip.shape or weight.shape != clip.shape:
         raise ValueError(f"frame: clip, motion_time, weight: expected one shape with {lead + 1} axes, got "
                          f"{clip.shape}, {tau.shape}, {weight.shape}")
     for nm, x in (("neutral", neutral), ("neutral_time", neutral_time), ("rate", rate)):
-        if x.shape != clip.shape[:-1]:
+        if x is not None and x.shape != clip.shape[:-1]:
             raise ValueError(f"frame.{nm}: expected shape {clip.shape[:-1]}, got {x.shape}")
     return clip, tau, weight, neutral, neutral_time, rate
 
@@ -740,23 +776,20 @@ def pose_frame(rig: RigLibrary, state: PoseState, frame, dt, *, scale=None, root
     Returns:
       ``(state, pose)``: the next :class:`PoseState` and the :class:`RigPose`.
     """
-    clip = jnp.asarray(frame.clip) if hasattr(frame, "clip") else None
-    single = clip is not None and clip.ndim == 1
+    clip = getattr(frame, "clip", None)
+    single = clip is not None and np.ndim(clip) == 1
     fr = _frame_arrays(frame, 0 if single else 1)
     if single:
-        fr = tuple(x[None] for x in fr)
+        fr = tuple(None if x is None else jnp.asarray(x)[None] for x in fr)
         state = jax.tree_util.tree_map(lambda x: x[None], state)
         root_xz = None if root_xz is None else jnp.asarray(root_xz)[None]
         heading = None if heading is None else jnp.asarray(heading)[None]
-    n = fr[0].shape[0]
     _check(rig, state, fr[0], root_xz, heading)
-    sc = jnp.broadcast_to(jnp.asarray(rig.leg_length if scale is None else scale, jnp.float32), (n,))
-    given = root_xz is not None
-    gx = jnp.broadcast_to(jnp.asarray(root_xz, jnp.float32), (n, 2)) if given else jnp.zeros((n, 2), jnp.float32)
-    gh = jnp.broadcast_to(jnp.asarray(heading, jnp.float32), (n,)) if given else jnp.zeros((n,), jnp.float32)
     compiled = _compiled_for(backend, rig, fr[0].shape[1], bool(slerp))
-    new, pose = _pose_crowd(rig, state, *fr, jnp.asarray(dt, jnp.float32), sc, gx, gh,
-                            given=given, slerp=bool(slerp), refine=int(refine), compiled=compiled)
+    if root_xz is not None:
+        root_xz, heading = _as_array(root_xz, np.float32), _as_array(heading, np.float32)
+    new, pose = _pose_frame_jit(rig, state, *fr, _host_scalar(dt), None if scale is None else _as_array(scale, np.float32),
+                                root_xz, heading, slerp=bool(slerp), refine=int(refine), compiled=compiled)
     if single:
         new, pose = (jax.tree_util.tree_map(lambda x: x[0], t) for t in (new, pose))
     return new, pose
@@ -792,6 +825,8 @@ def pose_frames(rig: RigLibrary, state: PoseState, frames, dt, *, scale=None, ro
     clip = jnp.asarray(frames.clip) if hasattr(frames, "clip") else None
     single = clip is not None and clip.ndim == 2
     fr = _frame_arrays(frames, 1 if single else 2)
+    fr = tuple(jnp.asarray(x, jnp.int32 if i == 0 else jnp.float32) if x is not None else
+               jnp.ones(fr[3].shape, jnp.float32) for i, x in enumerate(fr))
     if single:
         fr = tuple(x[:, None] for x in fr)
         state = jax.tree_util.tree_map(lambda x: x[None], state)
