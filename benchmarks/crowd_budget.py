@@ -19,7 +19,9 @@ frame) + ``crowdsync.pose.pose_frame`` (the compiled CPU pose stage, ``backend="
 ``crowdsync.pose.apply_support_constraints`` (the compiled CPU constraint stage,
 ``backend="auto"``; 18-joint built-in rig), timed as one frame and part by part (``step``,
 ``pose``, ``constraints``), against the pose anchor (sample each slot's two frames, blend,
-root, FK, numba, one thread) alone and with the clock anchor before it; beside them
+root, FK, numba, one thread) alone and with the clock anchor before it; ``posed (one call)``:
+the same frame as ``crowdsync.pose.PosedCrowd.step`` (the three stages fused into one jitted
+call, on a crowd of its own with the same traffic; ``--no-posed-call`` leaves it out); beside them
 ``pose (JAX)``: ``pose_frame(backend="xla")``, the JAX stages, on the same crowd frames
 (``--no-pose-xla`` leaves it out), and ``constraints (JAX)``:
 ``apply_support_constraints(backend="xla")``, the JAX step, on the same posed frames with
@@ -319,10 +321,11 @@ def measure(methods, lib, n, slots, *, frames, warmup, seed=0, window=5) -> list
 # --- the posed crowd ------------------------------------------------------------------------
 
 def measure_posed(lib, n, slots, *, frames, warmup, seed=0, anchors=True, pose_xla=True,
-                  constraints_xla=True) -> list:
+                  constraints_xla=True, posed_call=True) -> list:
     """``Crowd.step`` + ``pose_frame`` + ``apply_support_constraints`` against the pose anchor
-    (and, with ``pose_xla``, the JAX pose stage on the same frames; with ``constraints_xla``,
-    the JAX constraint step on the same posed frames)."""
+    (with ``posed_call``, ``PosedCrowd.step``, the same frame in one call, on the same traffic;
+    with ``pose_xla``, the JAX pose stage on the same frames; with ``constraints_xla``, the JAX
+    constraint step on the same posed frames)."""
     rig = cs.pose.make_rig_library(lib)
     legs = cs.pose.make_leg_joints(rig.feet, rig.parents, rig.root)
     total = warmup + frames
@@ -340,8 +343,17 @@ def measure_posed(lib, n, slots, *, frames, warmup, seed=0, anchors=True, pose_x
         ntime = np.zeros(n, np.float32)
         period = lib.clips[lib.neutral].total if lib.neutral >= 0 else 1.0
         ones = np.ones(n, np.float32)
-    names = ("posed", "  step", "  pose", "  constraints", "pose (JAX)", "constraints (JAX)", "clock anchor",
-             "pose anchor")
+    names = ("posed", "  step", "  pose", "  constraints", "posed (one call)", "pose (JAX)", "constraints (JAX)",
+             "clock anchor", "pose anchor")
+    if posed_call:
+        one = JaxRunner("posed (one call)", lib, n, slots, traffic, backend="cpu")
+        fused = cs.pose.PosedCrowd(one.crowd, rig, legs=legs)
+        fst = fused.init()
+
+    def fused_frame(f):
+        nonlocal fst
+        fst, out = fused.step(fst, one.cmds, dt=DT)
+        jax.block_until_ready((fst, out))
     times = {k: ([], []) for k in names}
     parts = {}
     xst = cs.pose.init_pose_state(slots, n)
@@ -384,6 +396,9 @@ def measure_posed(lib, n, slots, *, frames, warmup, seed=0, anchors=True, pose_x
         eng.prepare(f)
         ev = frame_events(traffic, f)
         jobs = [("posed", functools.partial(engine_frame, f))]
+        if posed_call:
+            one.prepare(f)
+            jobs.append(("posed (one call)", functools.partial(fused_frame, f)))
         if anchors:
             ntime[:] = ((f + 1) / FPS) % period
             box = {}
@@ -474,6 +489,8 @@ def main(argv=None):
     ap.add_argument("--no-pose-xla", action="store_true", help="leave the JAX pose stage out of the posed crowd")
     ap.add_argument("--no-constraints-xla", action="store_true",
                     help="leave the JAX constraint step out of the posed crowd")
+    ap.add_argument("--no-posed-call", action="store_true",
+                    help="leave PosedCrowd.step (the posed frame in one call) out of the posed crowd")
     ap.add_argument("--pose-frames", type=int, default=30, help="timed frames of the posed crowd")
     ap.add_argument("--quick", action="store_true",
                     help="a smoke run: N = 1 000, 10 frames, the posed crowd at 1 000 (the numba anchors "
@@ -519,7 +536,8 @@ def main(argv=None):
     for pose_n in pose_ns:
         print(f"... posed crowd N={pose_n}: {pose_frames} frames after {warmup}", flush=True)
         rows_n = measure_posed(lib, pose_n, args.slots, frames=pose_frames, warmup=warmup, anchors=anchors,
-                               pose_xla=not args.no_pose_xla, constraints_xla=not args.no_constraints_xla)
+                               pose_xla=not args.no_pose_xla, constraints_xla=not args.no_constraints_xla,
+                               posed_call=not args.no_posed_call)
         print_posed(rows_n)
         posed += rows_n
     print()

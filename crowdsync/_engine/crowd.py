@@ -472,6 +472,16 @@ class Crowd:
         Returns:
           ``(state, Frame)`` with a leading ``N`` axis on every field.
         """
+        args, fast = self._step_args(state, commands, dt, rate, record)
+        if out is not None:
+            EV.check_out(out, self.num_characters, self.config.slots, record)
+            return _crowd_step_into(*args, out, record=record, buffer=self.buffer, chunk=self.chunk, fast=fast)
+        return _crowd_step(*args, record=record, buffer=self.buffer, chunk=self.chunk, fast=fast)
+
+    def _step_args(self, state, commands, dt, rate, record: bool = False):
+        """:meth:`step`'s checks and its frame's arguments: ``((library arrays, params,
+        clip_tau0, state, commands, dt, rate), fast)`` (also what
+        :class:`crowdsync.pose.PosedCrowd` passes its jitted frame)."""
         dt = V.check_float("dt", dt, positive=True)
         V.check_state(state, self.num_characters, self.config.slots, record)
         if commands is None:
@@ -482,14 +492,8 @@ class Crowd:
             commands = EV.scatter_events(commands, self.num_characters, self.config.slots)
         else:
             self._check_commands(commands)
-        if out is not None:
-            EV.check_out(out, self.num_characters, self.config.slots, record)
-            return _crowd_step_into(self._library.arrays, self._params(), self.clip_tau0, state, commands,
-                                    np.float32(dt), self._rate(rate), out, record=record,
-                                    buffer=self.buffer, chunk=self.chunk, fast=self._fast_for(state))
-        return _crowd_step(self._library.arrays, self._params(), self.clip_tau0, state,
-                           commands, np.float32(dt), self._rate(rate), record=record,
-                           buffer=self.buffer, chunk=self.chunk, fast=self._fast_for(state))
+        return ((self._library.arrays, self._params(), self.clip_tau0, state, commands, np.float32(dt),
+                 self._rate(rate)), self._fast_for(state))
 
     def run(self, state: S.CrowdState, commands: S.Commands, dt: float = 1 / 60, rate=None,
             *, record: bool = False):

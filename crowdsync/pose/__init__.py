@@ -5,7 +5,8 @@ the frame's weights, integrate the root, forward kinematics: bones at their rest
 the one every exported file comes from; clips of different skeletons play together on the
 common leg joint set (:func:`make_rig_library` with ``common=True``). Then the support
 constraints that plant a foot while the synchronized support says it stands (two-bone IK,
-releases eased out), and the foot-skating metrics that measure both.
+releases eased out), and the foot-skating metrics that measure both. :class:`PosedCrowd` runs
+a crowd's step, its pose and its constraints as one jitted call a frame.
 """
 
 from ._rigpose import (
@@ -44,6 +45,11 @@ from ._constraints import (
     lock_costs as lock_costs,
     lock_table as lock_table,
     make_leg_joints as make_leg_joints,
+)
+from ._posed import (
+    PosedCrowd as PosedCrowd,
+    PosedFrame as PosedFrame,
+    PosedState as PosedState,
 )
 from ._ik import (
     LegSolution as LegSolution,
