@@ -20,8 +20,9 @@ frame) + ``crowdsync.pose.pose_frame`` (the compiled CPU pose stage, ``backend="
 ``backend="auto"``; 18-joint built-in rig), timed as one frame and part by part (``step``,
 ``pose``, ``constraints``), against the pose anchor (sample each slot's two frames, blend,
 root, FK, numba, one thread) alone and with the clock anchor before it; ``posed (one call)``:
-the same frame as ``crowdsync.pose.PosedCrowd.step`` (the three stages fused into one jitted
-call, on a crowd of its own with the same traffic; ``--no-posed-call`` leaves it out); beside them
+the same frame as ``crowdsync.pose.PosedCrowd.step`` (the three stages in one jitted call: the
+crowd frame's custom call, then the pose and the constraints in one; on a crowd of its own
+with the same traffic; ``--no-posed-call`` leaves it out); beside them
 ``pose (JAX)``: ``pose_frame(backend="xla")``, the JAX stages, on the same crowd frames
 (``--no-pose-xla`` leaves it out), and ``constraints (JAX)``:
 ``apply_support_constraints(backend="xla")``, the JAX step, on the same posed frames with

@@ -64,6 +64,8 @@ CONSTRAINTS_GUARD = ("tests/test_constraints_kernel.py::test_edge_cases",
                      "tests/test_constraints_kernel.py::test_a_straight_leg_under_a_turned_lock",
                      "tests/test_constraints_kernel.py")
 GUARDS = {"pose.cc": POSE_GUARD, "constraints.cc": CONSTRAINTS_GUARD}
+# The posed frame's guard (PosedCrowd: the crowd frame, then cs_posed, against the three calls).
+POSED_GUARD = ("tests/test_posed.py",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,6 +74,7 @@ class Mutant:
     old: str  # the text of the line changed (must occur once in the file)
     new: str
     file: str = "engine.cc"
+    guard: tuple[str, ...] = ()  # its own guard (default: its file's, GUARDS, else GUARD)
 
 
 MUTANTS = (
@@ -196,6 +199,13 @@ CONSTRAINTS_MUTANTS = tuple(Mutant(what, old, new, "constraints.cc") for what, o
 FFI_MUTANTS = (
     Mutant("the threads' split: each chunk ends one character short (off by one)",
            "      range(n0, std::min(n, n0 + chunk));", "      range(n0, std::min(n, n0 + chunk - 1));", "ffi.cc"),
+    # The pose and the constraints in one call (cs_posed), under PosedCrowd's tests.
+    Mutant("cs_posed constrains the rotations buffer as positions (index)",
+           "? b.in[kPoseArgs + i] : i == kPositions ? b.out[0] : b.in[kPoseArgs + i - 1];",
+           "? b.in[kPoseArgs + i] : i == kPositions ? b.out[1] : b.in[kPoseArgs + i - 1];", "ffi.cc", POSED_GUARD),
+    Mutant("cs_posed: each block of characters ends one short (off by one)",
+           "      const int64_t c1 = std::min(n1, c0 + kPosedBlock);",
+           "      const int64_t c1 = std::min(n1, c0 + kPosedBlock - 1);", "ffi.cc", POSED_GUARD),
 )
 MUTANTS = MUTANTS + POSE_MUTANTS + FFI_MUTANTS + CONSTRAINTS_MUTANTS
 
@@ -267,7 +277,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="crowdsync_mutants_") as tmp:
         for k in picked:
             m = MUTANTS[k - 1]
-            tests = args.tests.split() or list(GUARDS.get(m.file, GUARD))
+            tests = args.tests.split() or list(m.guard or GUARDS.get(m.file, GUARD))
             verdict, detail, seconds = run(m, tests, pathlib.Path(tmp), args.timeout, original)
             killed += verdict == "killed"
             print(f"{k:2d}  {where(m)} {verdict:12s} {seconds:6.0f} s  {m.what}"

@@ -1,9 +1,11 @@
 """``crowdsync.pose.PosedCrowd``: the crowd step, the pose stage and the support constraints in one jitted call.
 
 Its frame is the three calls' (``Crowd.step``, ``pose_frame``, ``apply_support_constraints``
-on the frame's support) traced into one program. On the compiled CPU stages the three
-custom calls are the same either way, so the two runs are held to the same bits, frame
-after frame with each side's state carried; on the JAX stages (``backend="xla"``) XLA
+on the frame's support) traced into one program. On the compiled CPU stages it runs the
+crowd's custom call, then the pose and the constraints in one (``cs_posed``, the same
+per-character code block by block), so the two runs are held to the same bits, frame after
+frame with each side's state carried (``tests/mutants.py`` has one-line bugs of
+``cs_posed`` that these tests kill); on the JAX stages (``backend="xla"``) XLA
 may fuse the one program differently from the three, so the poses are held to the pose
 kernel's float32 tolerance (``tests/test_pose_kernel.py``) and the constrained positions
 to the constraint kernel's multi-frame one (``tests/test_constraints_kernel.py``).
@@ -20,7 +22,7 @@ import crowdsync as cs
 from crowdsync._engine import fast as F
 
 DT = 1 / 60
-N, A, FRAMES = 24, 3, 40
+N, A, FRAMES = 150, 3, 40  # N: three of cs_posed's blocks of 64 characters (the last one short)
 
 
 def traffic(lib, crowd, frames, seed=0):
@@ -36,7 +38,7 @@ def traffic(lib, crowd, frames, seed=0):
     return out
 
 
-def three_calls(crowd, rig, legs, cmds, backend, scale=None):
+def three_calls(crowd, rig, legs, cmds, backend, scale=None, contacts="none"):
     """The reference: the three calls a frame, each side's state carried."""
     state, pst, cst = crowd.init(), cs.pose.init_pose_state(A, N), None
     sc = rig.leg_length if scale is None else scale
@@ -47,7 +49,7 @@ def three_calls(crowd, rig, legs, cmds, backend, scale=None):
         if cst is None:
             cst = cs.pose.init_constraints(pose.positions, legs)
         cst, pos, rep = cs.pose.apply_support_constraints(cst, pose.positions, fr.support, legs, dt=DT, scale=sc,
-                                                          backend=backend)
+                                                          backend=backend, contacts=contacts)
         out.append((fr, pose, pos, rep, cst))
     return out
 
@@ -92,6 +94,19 @@ def test_the_fused_frame_is_the_three_calls_on_the_compiled_stages(lib, rig, leg
         moving += int(np.any(np.asarray(g[1].positions) != np.asarray(got[0][1].positions)))
     assert moving > FRAMES // 2  # the crowd moves: the frames differ
     assert np.asarray(got[-1][3].planted).any()  # and feet get planted
+
+
+def test_contacts_take_the_two_compiled_calls_and_give_the_three_calls_results(lib, rig, legs, crowd):
+    """``contacts="union"``: the support is chosen in JAX from the pose, between the two
+    compiled calls (not the one ``cs_posed`` call), still the three calls' bits."""
+    if not F.available():
+        pytest.skip(f"the compiled CPU path is not available: {F.reason()}")
+    cmds = traffic(lib, crowd, 16, seed=2)
+    want = three_calls(crowd, rig, legs, cmds, "auto", contacts="union")
+    got = fused(cs.pose.PosedCrowd(crowd, rig, legs=legs, contacts="union"), cmds)
+    for f, (g, w) in enumerate(zip(got, want)):
+        for i, (a, b) in enumerate(zip(_leaves(g), _leaves(w))):
+            np.testing.assert_array_equal(a, b, err_msg=f"frame {f}, leaf {i}")
 
 
 def test_the_fused_frame_is_the_three_calls_on_the_jax_stages(lib, rig, legs, crowd):
@@ -144,7 +159,7 @@ def test_errors_name_the_field_and_the_value(lib, rig, crowd):
         P(crowd, lib)
     with pytest.raises(TypeError, match="legs: expected a LegJoints"):
         P(crowd, rig, legs=(1, 2))
-    with pytest.raises(ValueError, match=r"scale: shape \(3,\) must be \(\) or \(24,\)"):
+    with pytest.raises(ValueError, match=r"scale: shape \(3,\) must be \(\) or \(150,\)"):
         P(crowd, rig, scale=np.ones(3))
     with pytest.raises(ValueError, match="scale: leg lengths must be finite and > 0, got -1.0"):
         P(crowd, rig, scale=-1.0)
@@ -159,7 +174,7 @@ def test_errors_name_the_field_and_the_value(lib, rig, crowd):
     posed = P(crowd, rig)
     with pytest.raises(TypeError, match="state: expected a PosedState"):
         posed.step(crowd.init())
-    with pytest.raises(ValueError, match=r"state.pose.clip: expected shape \(24, 3\)"):
+    with pytest.raises(ValueError, match=r"state.pose.clip: expected shape \(150, 3\)"):
         posed.step(cs.pose.PosedState(crowd.init(), cs.pose.init_pose_state(A + 1, N), None))
     with pytest.raises(ValueError, match="dt"):
         posed.step(posed.init(), None, dt=-1.0)

@@ -587,8 +587,18 @@ def _step_compiled(state, p, support, legs, prm, dt, scale):
     its derivatives are the JAX step's (its JVP, recomputed: a gradient then has the JAX
     step's zeros where an output is not used, not a zero cotangent times its NaNs)."""
     sup = jnp.asarray(support, jnp.int8)
-    res = _fast.constraints(state._asdict(), dict(positions=p, support=sup, scale=scale, dt=dt,
-                                                  params=_params_vector(prm), legs=_fast.constraints_legs(legs)))
+    res = _fast.constraints(state._asdict(), _compiled_inputs(p, sup, legs, prm, dt, scale))
+    return _compiled_result(res, sup)
+
+
+def _compiled_inputs(p, support, legs, prm, dt, scale):
+    """The compiled constraint call's inputs by name (:func:`crowdsync._engine.fast.constraints`)."""
+    return dict(positions=p, support=support, scale=scale, dt=dt, params=_params_vector(prm),
+                legs=_fast.constraints_legs(legs))
+
+
+def _compiled_result(res, sup):
+    """``(state, positions, report)`` from the compiled constraint call's outputs by name."""
     new = ConstraintState(**{f: res[f] for f in ConstraintState._fields})
     report = ConstraintReport(
         weight=res["report_weight"], planted=res["report_planted"], holding=new.planted, roll=new.roll,
@@ -628,17 +638,22 @@ def _crowd_step(state, p, support, legs, prm, dt, scale, contacts, compiled=Fals
     return _crowd_frame(state, p, support, legs, prm, dt, scale, contacts, compiled=compiled)
 
 
+def _crowd_step_inputs(n, support, dt, scale):
+    """``support`` and ``scale`` (shape ``[]`` or ``[N]``, any dtype) broadcast to ``[N]``, and
+    ``dt``, cast inside a trace: ``(support int8[N], dt float32, scale float32[N])``."""
+    f32 = jnp.float32
+    return (jnp.broadcast_to(jnp.asarray(support, jnp.int8), (n,)), jnp.asarray(dt, f32),
+            jnp.broadcast_to(jnp.asarray(scale, f32), (n,)))
+
+
 def _crowd_step_traced(state, p, support, legs, prm, dt, scale, contacts, compiled=False):
     """:func:`apply_support_constraints`' crowd frame inside a trace: the inputs as given (host
-    or device arrays of any dtype; ``support`` and ``scale`` of shape ``[]`` or ``[N]``) cast
-    and broadcast here, inside the jitted program, then :func:`_crowd_frame` (so a frame
-    dispatches no JAX operation of its own before the one call)."""
-    f32 = jnp.float32
-    p = jnp.asarray(p, f32)
-    n = p.shape[0]
-    sup = jnp.broadcast_to(jnp.asarray(support, jnp.int8), (n,))
-    sc = jnp.broadcast_to(jnp.asarray(scale, f32), (n,))
-    return _crowd_frame(state, p, sup, legs, prm, jnp.asarray(dt, f32), sc, contacts, compiled=compiled)
+    or device arrays of any dtype) cast and broadcast here (:func:`_crowd_step_inputs`), inside
+    the jitted program, then :func:`_crowd_frame` (so a frame dispatches no JAX operation of
+    its own before the one call)."""
+    p = jnp.asarray(p, jnp.float32)
+    sup, dt, sc = _crowd_step_inputs(p.shape[0], support, dt, scale)
+    return _crowd_frame(state, p, sup, legs, prm, dt, sc, contacts, compiled=compiled)
 
 
 _crowd_step_jit = jax.jit(_crowd_step_traced, static_argnames=("legs", "contacts", "compiled"))

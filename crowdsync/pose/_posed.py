@@ -2,10 +2,13 @@
 
 :class:`PosedCrowd` runs what a game loop runs every frame, :meth:`crowdsync.Crowd.step`,
 :func:`~crowdsync.pose.pose_frame` and :func:`~crowdsync.pose.apply_support_constraints`
-on the frame's support, as one jitted XLA program: on the CPU the three compiled custom calls
-(``crowdsync/_engine/fast``) one after the other with nothing between them but the buffers
-they pass on, so a frame pays one dispatch and no eager JAX operation (the three calls pay
-three, and their glue). The results are the three calls' (the same jitted stages traced
+on the frame's support, as one jitted XLA program: on the CPU two compiled custom calls
+(``crowdsync/_engine/fast``), the crowd's frame, then the pose and the constraints in one
+(``cs_posed``: each block of characters posed, then constrained, while its positions are in
+the cache; the first frame, which starts the constraint state from its pose, and
+``contacts`` other than ``"none"``, whose support is chosen in JAX from the pose, take the
+two calls), with nothing between them but the buffers they pass on, so a frame pays one
+dispatch and no eager JAX operation (the three calls pay three, and their glue). The results are the three calls' (the same jitted stages traced
 into one program: ``tests/test_posed.py`` holds them to each other), on either backend;
 the crowd state is donated as :meth:`crowdsync.Crowd.step` donates it.
 """
@@ -19,6 +22,7 @@ import jax
 import numpy as np
 
 from .._engine import crowd as _crowd
+from .._engine import fast as _fast
 from .._engine import state as S
 from .._engine.crowd import Crowd
 from . import _constraints as K
@@ -64,6 +68,18 @@ def _posed_step(lib, prm, clip_tau0, cstate, cmds, dt, rate, rig, pstate, kstate
     """One posed frame: :func:`crowdsync._engine.crowd._frame`, :func:`R._pose_frame_traced`
     and :func:`K._crowd_step_traced` (what the three jitted calls run), in one program."""
     cstate, fr = _crowd._frame(lib, prm, clip_tau0, cstate, cmds, dt, rate, False, buffer, chunk, fast)
+    if pose_compiled and constraints_compiled and contacts == "none" and kstate is not None:
+        # Both compiled stages in one custom call (fast.posed): the same arithmetic.
+        args, given = R._pose_frame_inputs(rig, fr.clip, fr.motion_time, fr.weight, fr.neutral, fr.neutral_time,
+                                           fr.rate, dt, scale, None, None)
+        sup, kdt, ksc = K._crowd_step_inputs(fr.clip.shape[0], fr.support, dt,
+                                             rig.leg_length if scale is None else scale)
+        cons = K._compiled_inputs(None, sup, legs, kprm, kdt, ksc)
+        res = _fast.posed(*R._compiled_args(rig, pstate, *args), kstate._asdict(), cons, refine=refine, given=given)
+        clip, tau, _, _, neutral_time = args[:5]
+        pstate, pose = R._compiled_result(res, pstate, clip, tau, neutral_time, args[8], args[9], given)
+        kstate, pos, report = K._compiled_result(res, sup)
+        return PosedState(cstate, pstate, kstate), PosedFrame(fr, pose, pos, report)
     pstate, pose = R._pose_frame_traced(rig, pstate, fr.clip, fr.motion_time, fr.weight, fr.neutral, fr.neutral_time,
                                         fr.rate, dt, scale, None, None, slerp=False, refine=refine,
                                         compiled=pose_compiled)

@@ -619,26 +619,35 @@ def _depth_parents(rig) -> np.ndarray:
     return np.asarray([at[rig.parents[j]] if rig.parents[j] >= 0 else -1 for j in rig.order], np.int32)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(12, 13))
-def _pose_compiled(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz, given_heading,
-                   given, refine):
-    """:func:`_pose_stages` (slerp=False) as one custom call of the compiled CPU pose stage
-    (``crowdsync/_engine/fast/pose.cc``); its gradient is the JAX stages' (recomputed)."""
-    out = _fast.pose(
-        dict(table=rig.table, root_table=rig.root_table, num_frames=rig.num_frames, fps=rig.fps, cyclic=rig.cyclic,
-             neutral=rig.neutral, offsets=rig.offsets_ordered, parent=_depth_parents(rig),
-             unorder=np.asarray(rig.unorder, np.int32)),
-        dict(root_xz=state.root_xz, heading=state.heading, prev_clip=state.clip, prev_tau=state.motion_time,
-             prev_neutral_time=state.neutral_time, started=state.started, clip=clip, motion_time=tau, weight=weight,
-             neutral_weight=neutral, neutral_time=neutral_time, rate=rate, dt=dt, scale=scale, given_xz=given_xz,
-             given_heading=given_heading),
-        refine=refine, given=given)
+def _compiled_args(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz, given_heading):
+    """The compiled pose call's rig and input buffers by name (:func:`crowdsync._engine.fast.pose`)."""
+    return (dict(table=rig.table, root_table=rig.root_table, num_frames=rig.num_frames, fps=rig.fps, cyclic=rig.cyclic,
+                 neutral=rig.neutral, offsets=rig.offsets_ordered, parent=_depth_parents(rig),
+                 unorder=np.asarray(rig.unorder, np.int32)),
+            dict(root_xz=state.root_xz, heading=state.heading, prev_clip=state.clip, prev_tau=state.motion_time,
+                 prev_neutral_time=state.neutral_time, started=state.started, clip=clip, motion_time=tau,
+                 weight=weight, neutral_weight=neutral, neutral_time=neutral_time, rate=rate, dt=dt, scale=scale,
+                 given_xz=given_xz, given_heading=given_heading))
+
+
+def _compiled_result(out, state, clip, tau, neutral_time, given_xz, given_heading, given):
+    """``(PoseState, RigPose)`` from the compiled pose call's outputs by name."""
     xz, th = (given_xz, given_heading) if given else (state.root_xz, state.heading)
     new = PoseState(root_xz=out["next_xz"], heading=out["next_heading"], clip=clip.astype(jnp.int32),
                     motion_time=tau.astype(jnp.float32), neutral_time=neutral_time.astype(jnp.float32),
                     started=jnp.ones(clip.shape[:1], bool))
     return new, RigPose(positions=out["positions"], rotations=out["rotations"], orientations=out["orientations"],
                         root_xz=xz, heading=th)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(12, 13))
+def _pose_compiled(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz, given_heading,
+                   given, refine):
+    """:func:`_pose_stages` (slerp=False) as one custom call of the compiled CPU pose stage
+    (``crowdsync/_engine/fast/pose.cc``); its gradient is the JAX stages' (recomputed)."""
+    out = _fast.pose(*_compiled_args(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
+                                     given_heading), refine=refine, given=given)
+    return _compiled_result(out, state, clip, tau, neutral_time, given_xz, given_heading, given)
 
 
 def _pose_compiled_fwd(*args):
@@ -666,12 +675,11 @@ def _pose_crowd_body(rig, state, clip, tau, weight, neutral, neutral_time, rate,
 _pose_crowd = jax.jit(_pose_crowd_body, static_argnames=("given", "slerp", "refine", "compiled"))
 
 
-def _pose_frame_traced(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, root_xz, heading, *,
-                       slerp, refine, compiled):
-    """:func:`pose_frame`'s frame inside a trace: the inputs as given (host or device arrays of
-    any dtype, ``rate`` / ``scale`` / ``root_xz`` None for their defaults) cast, broadcast and
-    defaulted here, inside the jitted program, then :func:`_pose_crowd_body` (so a frame
-    dispatches no JAX operation of its own before the one call)."""
+def _pose_frame_inputs(rig, clip, tau, weight, neutral, neutral_time, rate, dt, scale, root_xz, heading):
+    """:func:`pose_frame`'s inputs as given (host or device arrays of any dtype, ``rate`` /
+    ``scale`` / ``root_xz`` None for their defaults) cast, broadcast and defaulted inside a
+    trace: ``(clip, tau, weight, neutral, neutral_time, rate, dt, scale, given_xz,
+    given_heading)`` as :func:`_pose_crowd_body` takes them, and ``given``."""
     f32 = jnp.float32
     n = clip.shape[0]
     clip = jnp.asarray(clip, jnp.int32)
@@ -681,8 +689,15 @@ def _pose_frame_traced(rig, state, clip, tau, weight, neutral, neutral_time, rat
     given = root_xz is not None
     gx = jnp.broadcast_to(jnp.asarray(root_xz, f32), (n, 2)) if given else jnp.zeros((n, 2), f32)
     gh = jnp.broadcast_to(jnp.asarray(heading, f32), (n,)) if given else jnp.zeros((n,), f32)
-    return _pose_crowd_body(rig, state, clip, tau, weight, neutral, neutral_time, rate, jnp.asarray(dt, f32), sc,
-                            gx, gh, given=given, slerp=slerp, refine=refine, compiled=compiled)
+    return (clip, tau, weight, neutral, neutral_time, rate, jnp.asarray(dt, f32), sc, gx, gh), given
+
+
+def _pose_frame_traced(rig, state, clip, tau, weight, neutral, neutral_time, rate, dt, scale, root_xz, heading, *,
+                       slerp, refine, compiled):
+    """:func:`pose_frame`'s frame inside a trace: :func:`_pose_frame_inputs` (so a frame
+    dispatches no JAX operation of its own before the one call), then :func:`_pose_crowd_body`."""
+    args, given = _pose_frame_inputs(rig, clip, tau, weight, neutral, neutral_time, rate, dt, scale, root_xz, heading)
+    return _pose_crowd_body(rig, state, *args, given=given, slerp=slerp, refine=refine, compiled=compiled)
 
 
 _pose_frame_jit = jax.jit(_pose_frame_traced, static_argnames=("slerp", "refine", "compiled"))

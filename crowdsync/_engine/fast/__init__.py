@@ -20,7 +20,9 @@ support-constraint stage (``constraints.cc``, :func:`constraints`: the locks, th
 root, the hips and the leg IK per character, one custom call ``crowdsync_constraints``),
 which :func:`crowdsync.pose.apply_support_constraints` and the offline
 :func:`crowdsync.pose.constrain_crowd` / ``constrain_clip`` run on the CPU, also to float32
-rounding (``tests/test_constraints_kernel.py``).
+rounding (``tests/test_constraints_kernel.py``). :func:`posed` runs the two in one custom call
+``crowdsync_posed`` (each block of characters posed, then constrained, the same code), which
+:class:`crowdsync.pose.PosedCrowd` takes (``tests/test_posed.py``).
 
 **Toolchain.** C++17 against the XLA FFI headers that jaxlib ships
 (:func:`jax.ffi.include_dir`), compiled with the system's C++ compiler (``$CXX``, else
@@ -94,6 +96,7 @@ instead of falling back to the XLA engine, so a test suite fails rather than ski
 TARGET = "crowdsync_frame"
 POSE_TARGET = "crowdsync_pose"
 CONSTRAINTS_TARGET = "crowdsync_constraints"
+POSED_TARGET = "crowdsync_posed"
 FLAGS = ("-std=c++17", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fno-strict-aliasing", "-fPIC",
          "-shared")
 """Compiler flags: IEEE float32 in the sources' order (no FMA contraction, no fast-math:
@@ -362,6 +365,9 @@ class _Loaded:
         jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(self.dll.cs_frame), platform="cpu")
         jax.ffi.register_ffi_target(POSE_TARGET, jax.ffi.pycapsule(self.dll.cs_pose), platform="cpu")
         jax.ffi.register_ffi_target(CONSTRAINTS_TARGET, jax.ffi.pycapsule(self.dll.cs_constraints), platform="cpu")
+        if not hasattr(self.dll, "cs_posed"):
+            raise BuildError(f"{path}: no cs_posed (a library from an older source)")
+        jax.ffi.register_ffi_target(POSED_TARGET, jax.ffi.pycapsule(self.dll.cs_posed), platform="cpu")
 
 
 def _parse(text: str) -> dict[str, tuple[Field, ...]]:
@@ -805,3 +811,35 @@ def constraints(state: dict, inputs: dict) -> dict:
     outs += [jax.ShapeDtypeStruct(shapes.get(nm, (n, 2)), t) for nm, t in lay["outputs"]]
     res = jax.ffi.ffi_call(CONSTRAINTS_TARGET, outs)(*args)
     return dict(zip(CONSTRAINTS_STATE + CONSTRAINTS_OUTPUTS, res))
+
+
+# --- the pose and the constraints in one call ------------------------------------------------------
+
+def posed(rig: dict, inputs: dict, state: dict, cons: dict, *, refine: int, given: bool) -> dict:
+    """:func:`pose` then :func:`constraints` of its positions as one custom call (inside jit):
+    each block of characters is posed, then constrained (``ffi.cc``'s ``cs_posed``), so the
+    positions pass between the two through the cache; the same arithmetic as the two calls.
+
+    Args:
+      rig, inputs, refine, given: as :func:`pose`'s.
+      state: as :func:`constraints`'; cons: its inputs but ``positions`` (the pose's).
+
+    Returns:
+      The :data:`POSE_OUTPUTS`, then the constraint state's fields and the
+      :data:`CONSTRAINTS_OUTPUTS`, by name.
+    """
+    loaded = _load()
+    lay, clay = loaded.pose_layout, loaded.constraints_layout
+    args = [jnp.asarray(rig[n], t) for n, t in lay["rig"]] + [jnp.asarray(inputs[n], t) for n, t in lay["inputs"]]
+    n = args[len(lay["rig"]) + POSE_INPUTS.index("clip")].shape[0]
+    j = args[POSE_RIG.index("offsets")].shape[1]
+    shapes = {"positions": (n, j, 3), "rotations": (n, j, 4), "orientations": (n, j, 3, 3), "next_xz": (n, 2),
+              "next_heading": (n,)}
+    outs = [jax.ShapeDtypeStruct(shapes[nm], t) for nm, t in lay["outputs"]]
+    cstate = [jnp.asarray(state[nm], t) for nm, t in clay["state"]]
+    args += cstate + [jnp.asarray(cons[nm], t) for nm, t in clay["inputs"] if nm != "positions"]
+    outs += [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in cstate]
+    cshapes = {"out": (n, j, 3), "target": (n, 2, 3)}
+    outs += [jax.ShapeDtypeStruct(cshapes.get(nm, (n, 2)), t) for nm, t in clay["outputs"]]
+    res = jax.ffi.ffi_call(POSED_TARGET, outs)(*args, refine=np.int32(refine), given=np.int32(bool(given)))
+    return dict(zip(POSE_OUTPUTS + CONSTRAINTS_STATE + CONSTRAINTS_OUTPUTS, res))

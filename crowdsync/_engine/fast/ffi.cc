@@ -2,8 +2,8 @@
 // per frame, inside jit, in place on the donated state) and ``cs_frame_ptrs`` (the same
 // frame on plain pointers, for ctypes), plus ``cs_layout`` (the buffer order, which the
 // Python side reads instead of repeating it); the pose stage's custom call ``cs_pose``
-// (pose.cc) with ``cs_pose_layout``; and the constraint stage's ``cs_constraints``
-// (constraints.cc) with ``cs_constraints_layout``.
+// (pose.cc) with ``cs_pose_layout``; the constraint stage's ``cs_constraints``
+// (constraints.cc) with ``cs_constraints_layout``; and ``cs_posed``, the two in one call.
 #include <algorithm>
 #include <atomic>
 #include <cstring>
@@ -197,15 +197,14 @@ void PoseOutputs_(cs::PoseOutputs& v, void* const* p) { int i = 0; CS_POSE_OUTPU
 // Characters per task of the pose stage (a character costs about a microsecond).
 constexpr int64_t kPosePerTask = 512;
 
-ffi::Error PoseImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::RemainingRets rets, int32_t refine,
-                    int32_t given) {
-  Buffers<kPoseArgs, kPoseRets, 2> b;
-  if (ffi::Error e = Gather("cs_pose", args, rets, b); e.failure()) return e;
-  const auto& dim = b.dim;
+// The pose call's views on its buffers (``in``: rig, inputs; ``out``: outputs; ``dim``: the
+// inputs' first two dimensions), or why not.
+ffi::Error BindPose(void* const* in, void* const* out, const int64_t (*dim)[2], int32_t refine, int32_t given,
+                    cs::PoseDims& d, cs::PoseRig& rig, cs::PoseInputs& pin, cs::PoseOutputs& pout) {
   // N, A from clip [N, A]; C from num_frames [C]; R from table [R, 2, 4, J]; J from offsets [3, J].
   constexpr int kClip = kPoseRig + 6, kTable = 0, kFrames = 2, kOffsets = 6;
-  cs::PoseDims d{dim[kClip][0], static_cast<int>(dim[kClip][1]), static_cast<int>(dim[kOffsets][1]),
-                 dim[kFrames][0], dim[kFrames][0] > 0 ? dim[kTable][0] / dim[kFrames][0] : 0, refine, given != 0};
+  d = cs::PoseDims{dim[kClip][0], static_cast<int>(dim[kClip][1]), static_cast<int>(dim[kOffsets][1]),
+                   dim[kFrames][0], dim[kFrames][0] > 0 ? dim[kTable][0] / dim[kFrames][0] : 0, refine, given != 0};
   if (d.A + 1 > cs::POSE_MAX_K || d.J > cs::POSE_MAX_J || d.J < 1 || d.C < 1 || d.Fmax * d.C != dim[kTable][0] ||
       refine < 0)
     return ffi::Error::InvalidArgument("cs_pose: slots " + std::to_string(d.A) + ", joints " + std::to_string(d.J) +
@@ -213,10 +212,18 @@ ffi::Error PoseImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Remainin
                                        std::to_string(dim[kTable][0]) + ", refine " + std::to_string(refine) +
                                        ": the compiled pose holds at most " + std::to_string(cs::POSE_MAX_K - 1) +
                                        " slots and " + std::to_string(cs::POSE_MAX_J) + " joints");
-  cs::PoseRig rig; cs::PoseInputs pin; cs::PoseOutputs pout;
-  PoseRig_(rig, b.in);
-  PoseInputs_(pin, b.in + kPoseRig);
-  PoseOutputs_(pout, b.out);
+  PoseRig_(rig, in);
+  PoseInputs_(pin, in + kPoseRig);
+  PoseOutputs_(pout, out);
+  return ffi::Error::Success();
+}
+
+ffi::Error PoseImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::RemainingRets rets, int32_t refine,
+                    int32_t given) {
+  Buffers<kPoseArgs, kPoseRets, 2> b;
+  if (ffi::Error e = Gather("cs_pose", args, rets, b); e.failure()) return e;
+  cs::PoseDims d; cs::PoseRig rig; cs::PoseInputs pin; cs::PoseOutputs pout;
+  if (ffi::Error e = BindPose(b.in, b.out, b.dim, refine, given, d, rig, pin, pout); e.failure()) return e;
   Split(&pool, d.N, kPosePerTask, [&](int64_t n0, int64_t n1) { cs::pose_range(d, rig, pin, pout, n0, n1); });
   return ffi::Error::Success();
 }
@@ -245,20 +252,17 @@ void ConsParams_(cs::ConsParams& v, const float* p) { int i = 0; CS_CONS_PARAMS(
 // Characters per task of the constraint stage (a character costs a fraction of a microsecond).
 constexpr int64_t kConsPerTask = 1024;
 
-ffi::Error ConstraintsImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::RemainingRets rets) {
-  Buffers<kConsArgs, kConsRets, 2> b;
-  if (ffi::Error e = Gather("cs_constraints", args, rets, b); e.failure()) return e;
-  const auto& dim = b.dim;
-  const auto& count = b.count;
-  void* const* in = b.in;
-  void* const* out = b.out;
-  // N, J from positions [N, J, 3]; the legs [8 + 2 P]; the parameters [kConsParams].
-  constexpr int kPositions = kConsState, kParamsBuf = kConsState + 4, kLegs = kConsState + 5;
-  cs::ConsDims d{dim[kPositions][0], static_cast<int>(dim[kPositions][1])};
-  const int64_t nl = count[kLegs];
+// One constraint call's views on its buffers (``in``: state, inputs; ``out``: state, outputs),
+// for ``n`` characters of ``j`` joints, ``nparams`` parameters and ``nl`` leg joints; or why not.
+ffi::Error BindConstraints(void* const* in, void* const* out, int64_t n, int j, int64_t nparams, int64_t nl,
+                           cs::ConsDims& d, cs::ConsLegs& legs, cs::ConsParams& prm, cs::ConsStateIn& sin,
+                           cs::ConsInputs& cin, cs::ConsStateOut& sout, cs::ConsOutputs& cout) {
+  // The parameters [kConsParams]; the legs [8 + 2 P].
+  constexpr int kParamsBuf = kConsState + 4, kLegs = kConsState + 5;
+  d = cs::ConsDims{n, j};
   const int P = static_cast<int>((nl - 8) / 2);
-  if (count[kParamsBuf] != kConsParams || nl < 12 || (nl - 8) % 2 != 0 || P > cs::CONS_MAX_FOOT)
-    return ffi::Error::InvalidArgument("cs_constraints: " + std::to_string(count[kParamsBuf]) + " parameters (expected " +
+  if (nparams != kConsParams || nl < 12 || (nl - 8) % 2 != 0 || P > cs::CONS_MAX_FOOT)
+    return ffi::Error::InvalidArgument("cs_constraints: " + std::to_string(nparams) + " parameters (expected " +
                                        std::to_string(kConsParams) + "), legs of " + std::to_string(nl) +
                                        " joints (expected 8 + 2 P, 2 <= P <= " + std::to_string(cs::CONS_MAX_FOOT) + ")");
   const int32_t* lj = static_cast<const int32_t*>(in[kLegs]);
@@ -266,20 +270,70 @@ ffi::Error ConstraintsImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::R
     if (lj[i] < 0 || lj[i] >= d.J)
       return ffi::Error::InvalidArgument("cs_constraints: leg joint " + std::to_string(lj[i]) + " outside the " +
                                          std::to_string(d.J) + " joints");
-  cs::ConsLegs legs;
   for (int s = 0; s < 2; ++s)
     legs.hip[s] = lj[s], legs.knee[s] = lj[2 + s], legs.ankle[s] = lj[4 + s], legs.toe[s] = lj[6 + s];
   legs.P = P;
   legs.foot = lj + 8;
-  cs::ConsParams prm;
   ConsParams_(prm, static_cast<const float*>(in[kParamsBuf]));
-  cs::ConsStateIn sin; cs::ConsStateOut sout; cs::ConsInputs cin; cs::ConsOutputs cout;
   ConsStateIn_(sin, in);
   ConsInputs_(cin, in + kConsState);
   ConsStateOut_(sout, out);
   ConsOutputs_(cout, out + kConsState);
+  return ffi::Error::Success();
+}
+
+ffi::Error ConstraintsImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::RemainingRets rets) {
+  Buffers<kConsArgs, kConsRets, 2> b;
+  if (ffi::Error e = Gather("cs_constraints", args, rets, b); e.failure()) return e;
+  // N, J from positions [N, J, 3].
+  constexpr int kPositions = kConsState, kParamsBuf = kConsState + 4, kLegs = kConsState + 5;
+  cs::ConsDims d; cs::ConsLegs legs; cs::ConsParams prm;
+  cs::ConsStateIn sin; cs::ConsInputs cin; cs::ConsStateOut sout; cs::ConsOutputs cout;
+  if (ffi::Error e = BindConstraints(b.in, b.out, b.dim[kPositions][0], static_cast<int>(b.dim[kPositions][1]),
+                                     b.count[kParamsBuf], b.count[kLegs], d, legs, prm, sin, cin, sout, cout);
+      e.failure())
+    return e;
   Split(&pool, d.N, kConsPerTask,
         [&](int64_t n0, int64_t n1) { cs::constraints_range(d, legs, prm, sin, cin, sout, cout, n0, n1); });
+  return ffi::Error::Success();
+}
+
+// --- the posed stage: the pose and the constraints of a frame in one call ----------------------
+
+// The arguments: the pose call's (rig, inputs), the constraint state, then the constraint
+// inputs but the positions (the pose's, passed on inside); the results: the pose's outputs,
+// then the constraint call's (state, outputs). Each chunk of characters is posed, then
+// constrained while its positions are still in the cache.
+constexpr int kPosedArgs = kPoseArgs + kConsArgs - 1;
+// Characters posed before they are constrained (their positions, 18 joints: 14 kB, stay in
+// the L1 / L2 cache between the two).
+constexpr int64_t kPosedBlock = 64;
+constexpr int kPosedRets = kPoseRets + kConsRets;
+
+ffi::Error PosedImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::RemainingRets rets, int32_t refine,
+                     int32_t given) {
+  Buffers<kPosedArgs, kPosedRets, 2> b;
+  if (ffi::Error e = Gather("cs_posed", args, rets, b); e.failure()) return e;
+  cs::PoseDims pd; cs::PoseRig rig; cs::PoseInputs pin; cs::PoseOutputs pout;
+  if (ffi::Error e = BindPose(b.in, b.out, b.dim, refine, given, pd, rig, pin, pout); e.failure()) return e;
+  // The constraint call's buffers in its order: the positions are the pose's output.
+  constexpr int kPositions = kConsState;
+  void* cin_[kConsArgs];
+  for (int i = 0; i < kConsArgs; ++i)
+    cin_[i] = i < kPositions ? b.in[kPoseArgs + i] : i == kPositions ? b.out[0] : b.in[kPoseArgs + i - 1];
+  const int64_t np = b.count[kPoseArgs + kConsState + 3], nl = b.count[kPoseArgs + kConsState + 4];
+  cs::ConsDims d; cs::ConsLegs legs; cs::ConsParams prm;
+  cs::ConsStateIn sin; cs::ConsInputs cin; cs::ConsStateOut sout; cs::ConsOutputs cout;
+  if (ffi::Error e = BindConstraints(cin_, b.out + kPoseRets, pd.N, pd.J, np, nl, d, legs, prm, sin, cin, sout, cout);
+      e.failure())
+    return e;
+  Split(&pool, pd.N, kPosePerTask, [&](int64_t n0, int64_t n1) {
+    for (int64_t c0 = n0; c0 < n1; c0 += kPosedBlock) {
+      const int64_t c1 = std::min(n1, c0 + kPosedBlock);
+      cs::pose_range(pd, rig, pin, pout, c0, c1);
+      cs::constraints_range(d, legs, prm, sin, cin, sout, cout, c0, c1);
+    }
+  });
   return ffi::Error::Success();
 }
 
@@ -296,6 +350,13 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(cs_pose, PoseImpl,
                                   .Attr<int32_t>("given"));
 XLA_FFI_DEFINE_HANDLER_SYMBOL(cs_constraints, ConstraintsImpl,
                               ffi::Ffi::Bind().Ctx<ffi::ThreadPool>().RemainingArgs().RemainingRets());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(cs_posed, PosedImpl,
+                              ffi::Ffi::Bind()
+                                  .Ctx<ffi::ThreadPool>()
+                                  .RemainingArgs()
+                                  .RemainingRets()
+                                  .Attr<int32_t>("refine")
+                                  .Attr<int32_t>("given"));
 
 extern "C" {
 
