@@ -97,8 +97,9 @@ class PosedCrowd:
     :meth:`step` is :meth:`crowdsync.Crowd.step`, then :func:`~crowdsync.pose.pose_frame` of its
     frame (``slerp=False``), then :func:`~crowdsync.pose.apply_support_constraints` of that
     pose on the frame's ``support``, fused into one XLA program (module docstring): the same
-    results, for what the three calls' dispatches and glue cost (at 1 000 characters, about
-    a fifth of the compiled stages' time; ``benchmarks/crowd_budget.py`` times both).
+    results, one dispatch (``benchmarks/crowd_budget.py`` times both: at 1 000 characters
+    1.85 against 2.01 ms of CPU a frame, medians of three runs at load 3.2-3.8; what a call
+    costs by itself is mostly JAX's per-buffer cost, which the one call does not lower).
 
     Args:
       crowd: the :class:`crowdsync.Crowd` (its backend and configuration are used as they are;
