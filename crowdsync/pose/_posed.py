@@ -152,6 +152,7 @@ class PosedCrowd:
         self.params = K.ConstraintParams() if params is None else params
         if not isinstance(self.params, K.ConstraintParams):
             raise TypeError(f"params: expected a ConstraintParams, got {type(self.params).__name__}")
+        self._kprm = K._frame_params(self.params)  # its fields as float32 device scalars, once
         self.contacts = K._check_mode(contacts)
         self.refine = int(refine)
         # Which stages run compiled (an error here for backend="cpu" where one cannot).
@@ -184,7 +185,7 @@ class PosedCrowd:
             raise ValueError(f"state.pose.clip: expected shape {(self.crowd.num_characters, self.crowd.config.slots)}"
                              f" (characters, slots), got {state.pose.clip.shape}")
         args, fast = self.crowd._step_args(state.crowd, commands, dt, rate)
-        return _posed_step(*args, self.rig, state.pose, state.constraints, K._frame_params(self.params), self.scale,
+        return _posed_step(*args, self.rig, state.pose, state.constraints, self._kprm, self.scale,
                            fast=fast, buffer=self.crowd.buffer, chunk=self.crowd.chunk, legs=self.legs,
                            contacts=self.contacts, refine=self.refine, pose_compiled=self._pose_compiled,
                            constraints_compiled=self._constraints_compiled)
