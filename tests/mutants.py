@@ -199,7 +199,9 @@ CONSTRAINTS_MUTANTS = tuple(Mutant(what, old, new, "constraints.cc") for what, o
 FFI_MUTANTS = (
     Mutant("the threads' split: each chunk ends one character short (off by one)",
            "      range(n0, std::min(n, n0 + chunk));", "      range(n0, std::min(n, n0 + chunk - 1));", "ffi.cc"),
-    # The pose and the constraints in one call (cs_posed), under PosedCrowd's tests.
+)
+# The pose and the constraints in one call (ffi.cc's cs_posed), under PosedCrowd's tests.
+POSED_MUTANTS = (
     Mutant("cs_posed constrains the rotations buffer as positions (index)",
            "? b.in[kPoseArgs + i] : i == kPositions ? b.out[0] : b.in[kPoseArgs + i - 1];",
            "? b.in[kPoseArgs + i] : i == kPositions ? b.out[1] : b.in[kPoseArgs + i - 1];", "ffi.cc", POSED_GUARD),
@@ -207,7 +209,8 @@ FFI_MUTANTS = (
            "      const int64_t c1 = std::min(n1, c0 + kPosedBlock);",
            "      const int64_t c1 = std::min(n1, c0 + kPosedBlock - 1);", "ffi.cc", POSED_GUARD),
 )
-MUTANTS = MUTANTS + POSE_MUTANTS + FFI_MUTANTS + CONSTRAINTS_MUTANTS
+# Numbered in the order they were written (new groups go last, so a mutant keeps its number).
+MUTANTS = MUTANTS + POSE_MUTANTS + FFI_MUTANTS + CONSTRAINTS_MUTANTS + POSED_MUTANTS
 
 
 def line_of(text: str, old: str, file: str = "engine.cc") -> int:
