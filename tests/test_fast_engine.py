@@ -101,6 +101,43 @@ def test_a_frame_split_over_threads_is_its_columns_played_alone():
     assert np.asarray(f_w.boundaries).sum() > 1000 and np.asarray(f_w.joined).any()
 
 
+def test_a_fragmented_population_is_its_live_columns_played_alone():
+    """1 500 characters, a quarter alive at random columns, one stretch of 256 all alive and
+    one all dead (the compiled frame visits a block's live columns from a list and writes
+    its dead frames field by field), on random traffic for every column (the dead ones'
+    commands are ignored): the live columns are a crowd of only them, every field of the
+    state and the frame, every bit; the dead columns' frames are the dead frame (clip -1,
+    every other field 0) and their state does not change. (The C++ alone.)"""
+    lib = _library()
+    n, frames = 1500, 12
+    rng = np.random.default_rng(11)
+    alive = rng.random(n) < 0.25
+    alive[512:768] = True
+    alive[1024:1280] = False
+    live = np.flatnonzero(alive)
+    big = cs.Crowd(lib, n, backend="cpu")
+    cmds = random_commands(big, rng, frames, 0.1, population=False)
+    rate = rng.uniform(0.25, 4.0, n).astype(np.float32)
+    start = big.init(alive=alive)
+    start_blocks = {b: np.array(getattr(start, b)) for b in S.BLOCKS}
+    s_w, f_w = big.run(start, cmds, 1 / 60, rate)
+    alone = cs.Crowd(lib, len(live), backend="cpu")
+    s_a, f_a = alone.run(alone.init(alive=True), jax.tree_util.tree_map(lambda x: x[:, live], cmds), 1 / 60,
+                         rate[live])
+    dead = np.flatnonzero(~alive)
+    for name in cs.Frame._fields:
+        if getattr(f_w, name) is not None:
+            got = np.asarray(getattr(f_w, name))
+            _identical(got[:, live], getattr(f_a, name), f"frame.{name} (live)")
+            _identical(got[:, dead], np.full_like(got[:, dead], -1 if name == "clip" else 0), f"frame.{name} (dead)")
+    for block in S.BLOCKS:
+        got = np.asarray(getattr(s_w, block))
+        _identical(got[live], getattr(s_a, block), f"state.{block} (live)")
+        _identical(got[dead], start_blocks[block][dead], f"state.{block} (dead)")
+    _identical(s_w.alive, alive, "state.alive")
+    assert np.asarray(f_a.boundaries).sum() > 100 and np.asarray(f_a.joined).any()
+
+
 def _bit_identical(out):
     (s_x, f_x), (s_c, f_c) = out["xla"], out["cpu"]
     for name in cs.Frame._fields:

@@ -47,6 +47,7 @@
 #include <cmath>
 #include <cstdint>
 #include <string>
+#include <string_view>
 
 namespace cs {
 namespace {
@@ -1440,6 +1441,66 @@ void frame_one(const Ctx& x, const Layout& L, const Dims& d, State& s, const Com
   c.alive = true;
 }
 
+// frame_range's columns in blocks of this many: the block's dead frames are written
+// field by field over the block (wide stores, and the live columns' outputs are then in
+// the cache), and only its live columns are visited, from a list.
+constexpr int64_t kColumnBlock = 256;
+// How many live columns ahead their state rows are prefetched (a fragmented population's
+// live columns are scattered: the hardware prefetcher does not follow them).
+constexpr int kPrefetchAhead = 4;
+
+// The columns of [b0, b1) that frame_one has to visit: alive, spawned or despawned (a
+// dead column's frame is the dead frame and its state does not change), as offsets from
+// b0 into ``cols``; returns their count. Branch-free (a random alive pattern mispredicts).
+int live_columns(const State& s, const Commands& cmd, int64_t b0, int64_t b1, int32_t* cols) {
+  int m = 0;
+  for (int64_t n = b0; n < b1; ++n) {
+    const bool visit = s.alive[n] | (cmd.spawn ? cmd.spawn[n] : false) | (cmd.despawn ? cmd.despawn[n] : false);
+    cols[m] = static_cast<int32_t>(n - b0);
+    m += visit ? 1 : 0;
+  }
+  return m;
+}
+
+// _dead_frame (dropped none) for every character of [b0, b1): clip -1, every other field
+// 0 (DS, FREE and false are 0), one field at a time over the range.
+void dead_frames(const Dims& d, Frame& f, int64_t b0, int64_t b1) {
+  static_assert(DS == 0 && FREE == 0, "a dead frame's phase, status and support are zeros");
+#define CS_DEAD_FILL(name, T, shape)                                                        \
+  {                                                                                         \
+    const int64_t w = *shape ? d.A : 1;                                                     \
+    std::fill(f.name + b0 * w, f.name + b1 * w, static_cast<T>(std::string_view(#name) == "clip" ? -1 : 0)); \
+  }
+  CS_FRAME_FIELDS(CS_DEAD_FILL)
+#undef CS_DEAD_FILL
+}
+
+// Prefetches every cache line of character n's row of a state block (for writing).
+// Always inlined, as prefetch_column: GCC finds a function of prefetches alone free of side
+// effects and drops its calls.
+template <class T>
+__attribute__((always_inline)) inline void prefetch_row(const T* block, int64_t width, int64_t n) {
+  const char* p = reinterpret_cast<const char*>(block + n * width);
+  const int64_t bytes = width * static_cast<int64_t>(sizeof(T));
+  for (int64_t b = 0; b < bytes; b += 64) __builtin_prefetch(p + b, 1);
+  __builtin_prefetch(p + bytes - 1, 1);
+}
+
+// Prefetches what frame_one reads of character n: its state rows, its rate and the
+// commands the quiet path tests (reset, stop, start).
+__attribute__((always_inline)) inline void prefetch_column(const Layout& L, const Dims& d, const State& s,
+                                                           const Commands& cmd, const Params& prm, int64_t n) {
+  prefetch_row(s.hot, L.width[B_hot], n);
+  prefetch_row(s.cold, L.width[B_cold], n);
+  prefetch_row(s.ints, L.width[B_ints], n);
+  prefetch_row(s.rows, L.width[B_rows], n);
+  prefetch_row(s.codes, L.width[B_codes], n);
+  __builtin_prefetch(prm.rate + n);
+  __builtin_prefetch(cmd.reset + n);
+  __builtin_prefetch(cmd.stop + n * d.A);
+  __builtin_prefetch(cmd.start + n * d.A);
+}
+
 Ctx make_ctx(const Dims& d, const Library& lib, const Params& prm) {
   return Ctx{Lib{lib, d.C, d.L}, d.A, d.K, *prm.idle_step, *prm.min_step, *prm.tension, *prm.dt,
              *prm.max_start_delay, *prm.join_vote, *prm.join_rate};
@@ -1451,7 +1512,17 @@ void frame_range(const Dims& d, const Library& lib, const Params& prm, State& s,
                  Frame& out, int64_t n0, int64_t n1) {
   const Ctx x = make_ctx(d, lib, prm);
   const Layout L = make_layout(d.A, d.K);
-  for (int64_t n = n0; n < n1; ++n) frame_one(x, L, d, s, cmd, out, prm, n, nullptr);
+  int32_t cols[kColumnBlock];
+  for (int64_t b0 = n0; b0 < n1; b0 += kColumnBlock) {
+    const int64_t b1 = std::min(n1, b0 + kColumnBlock);
+    const int m = live_columns(s, cmd, b0, b1, cols);
+    for (int j = 0; j < m && j < kPrefetchAhead; ++j) prefetch_column(L, d, s, cmd, prm, b0 + cols[j]);
+    if (m < b1 - b0) dead_frames(d, out, b0, b1);
+    for (int j = 0; j < m; ++j) {
+      if (j + kPrefetchAhead < m) prefetch_column(L, d, s, cmd, prm, b0 + cols[j + kPrefetchAhead]);
+      frame_one(x, L, d, s, cmd, out, prm, b0 + cols[j], nullptr);
+    }
+  }
 }
 
 void frame_range_record(const Dims& d, const Library& lib, const Params& prm, State& s, const Commands& cmd,
