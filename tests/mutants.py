@@ -145,13 +145,6 @@ MUTANTS = (
            "r.plan_cand(i, q) = r.plan_cand(i, q + 1);"),
     Mutant("recording: rule 2 recorded as rule 3",
            "    rule = ok2 ? 2 : 3;", "    rule = 3;"),
-    Mutant("a spawned dead column not visited (the live list misses the spawns)",
-           "const bool visit = s.alive[n] | (cmd.spawn ? cmd.spawn[n] : false) | (cmd.despawn ? cmd.despawn[n] : false);",
-           "const bool visit = s.alive[n] | (cmd.despawn ? cmd.despawn[n] : false);"),
-    Mutant("a dead column's frame reports clip 0, not -1 (the block's dead frames)",
-           "static_cast<T>(std::string_view(#name) == \"clip\" ? -1 : 0)", "static_cast<T>(0)"),
-    Mutant("each block's last column neither stepped nor given a frame (off by one)",
-           "const int64_t b1 = std::min(n1, b0 + kColumnBlock);", "const int64_t b1 = std::min(n1, b0 + kColumnBlock - 1);"),
 )
 
 
@@ -216,8 +209,18 @@ POSED_MUTANTS = (
            "      const int64_t c1 = std::min(n1, c0 + kPosedBlock);",
            "      const int64_t c1 = std::min(n1, c0 + kPosedBlock - 1);", "ffi.cc", POSED_GUARD),
 )
+# frame_range's live list and its blocks' dead frames (engine.cc), under the frame's guard.
+POPULATION_MUTANTS = (
+    Mutant("a spawned dead column not visited (the live list misses the spawns)",
+           "const bool visit = s.alive[n] | (cmd.spawn ? cmd.spawn[n] : false) | (cmd.despawn ? cmd.despawn[n] : false);",
+           "const bool visit = s.alive[n] | (cmd.despawn ? cmd.despawn[n] : false);"),
+    Mutant("a dead column's frame reports clip 0, not -1 (the block's dead frames)",
+           "static_cast<T>(std::string_view(#name) == \"clip\" ? -1 : 0)", "static_cast<T>(0)"),
+    Mutant("each block's last column neither stepped nor given a frame (off by one)",
+           "const int64_t b1 = std::min(n1, b0 + kColumnBlock);", "const int64_t b1 = std::min(n1, b0 + kColumnBlock - 1);"),
+)
 # Numbered in the order they were written (new groups go last, so a mutant keeps its number).
-MUTANTS = MUTANTS + POSE_MUTANTS + FFI_MUTANTS + CONSTRAINTS_MUTANTS + POSED_MUTANTS
+MUTANTS = MUTANTS + POSE_MUTANTS + FFI_MUTANTS + CONSTRAINTS_MUTANTS + POSED_MUTANTS + POPULATION_MUTANTS
 
 
 def line_of(text: str, old: str, file: str = "engine.cc") -> int:
