@@ -735,15 +735,26 @@ def pose(rig: dict, inputs: dict, *, refine: int, given: bool) -> dict:
     Returns:
       The :data:`POSE_OUTPUTS` by name.
     """
-    lay = _load().pose_layout
+    args, outs, _, _ = _pose_call(_load().pose_layout, rig, inputs)
+    res = jax.ffi.ffi_call(POSE_TARGET, outs)(*args, refine=np.int32(refine), given=np.int32(bool(given)))
+    return dict(zip(POSE_OUTPUTS, res))
+
+
+def _pose_call(lay: dict, rig: dict, inputs: dict):
+    """The pose call's arguments in its order, its results' shapes, and ``(N, J)``."""
     args = [jnp.asarray(rig[n], t) for n, t in lay["rig"]] + [jnp.asarray(inputs[n], t) for n, t in lay["inputs"]]
     n = args[len(lay["rig"]) + POSE_INPUTS.index("clip")].shape[0]
     j = args[POSE_RIG.index("offsets")].shape[1]
     shapes = {"positions": (n, j, 3), "rotations": (n, j, 4), "orientations": (n, j, 3, 3), "next_xz": (n, 2),
               "next_heading": (n,)}
-    outs = [jax.ShapeDtypeStruct(shapes[nm], t) for nm, t in lay["outputs"]]
-    res = jax.ffi.ffi_call(POSE_TARGET, outs)(*args, refine=np.int32(refine), given=np.int32(bool(given)))
-    return dict(zip(POSE_OUTPUTS, res))
+    return args, [jax.ShapeDtypeStruct(shapes[nm], t) for nm, t in lay["outputs"]], n, j
+
+
+def _constraints_outs(lay: dict, state_args: list, n: int, j: int) -> list:
+    """The constraint call's results' shapes: the state's (as given), then its outputs."""
+    shapes = {"out": (n, j, 3), "target": (n, 2, 3)}
+    return ([jax.ShapeDtypeStruct(a.shape, a.dtype) for a in state_args]
+            + [jax.ShapeDtypeStruct(shapes.get(nm, (n, 2)), t) for nm, t in lay["outputs"]])
 
 
 # --- the constraint stage ------------------------------------------------------------------------
@@ -806,9 +817,7 @@ def constraints(state: dict, inputs: dict) -> dict:
     lay = _load().constraints_layout
     args = [jnp.asarray(state[n], t) for n, t in lay["state"]] + [jnp.asarray(inputs[n], t) for n, t in lay["inputs"]]
     n, j = args[len(lay["state"])].shape[:2]
-    shapes = {"out": (n, j, 3), "target": (n, 2, 3)}
-    outs = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in args[:len(lay["state"])]]
-    outs += [jax.ShapeDtypeStruct(shapes.get(nm, (n, 2)), t) for nm, t in lay["outputs"]]
+    outs = _constraints_outs(lay, args[:len(lay["state"])], n, j)
     res = jax.ffi.ffi_call(CONSTRAINTS_TARGET, outs)(*args)
     return dict(zip(CONSTRAINTS_STATE + CONSTRAINTS_OUTPUTS, res))
 
@@ -829,17 +838,10 @@ def posed(rig: dict, inputs: dict, state: dict, cons: dict, *, refine: int, give
       :data:`CONSTRAINTS_OUTPUTS`, by name.
     """
     loaded = _load()
-    lay, clay = loaded.pose_layout, loaded.constraints_layout
-    args = [jnp.asarray(rig[n], t) for n, t in lay["rig"]] + [jnp.asarray(inputs[n], t) for n, t in lay["inputs"]]
-    n = args[len(lay["rig"]) + POSE_INPUTS.index("clip")].shape[0]
-    j = args[POSE_RIG.index("offsets")].shape[1]
-    shapes = {"positions": (n, j, 3), "rotations": (n, j, 4), "orientations": (n, j, 3, 3), "next_xz": (n, 2),
-              "next_heading": (n,)}
-    outs = [jax.ShapeDtypeStruct(shapes[nm], t) for nm, t in lay["outputs"]]
+    clay = loaded.constraints_layout
+    args, outs, n, j = _pose_call(loaded.pose_layout, rig, inputs)
     cstate = [jnp.asarray(state[nm], t) for nm, t in clay["state"]]
     args += cstate + [jnp.asarray(cons[nm], t) for nm, t in clay["inputs"] if nm != "positions"]
-    outs += [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in cstate]
-    cshapes = {"out": (n, j, 3), "target": (n, 2, 3)}
-    outs += [jax.ShapeDtypeStruct(cshapes.get(nm, (n, 2)), t) for nm, t in clay["outputs"]]
+    outs += _constraints_outs(clay, cstate, n, j)
     res = jax.ffi.ffi_call(POSED_TARGET, outs)(*args, refine=np.int32(refine), given=np.int32(bool(given)))
     return dict(zip(POSE_OUTPUTS + CONSTRAINTS_STATE + CONSTRAINTS_OUTPUTS, res))

@@ -341,22 +341,15 @@ ffi::Error PosedImpl(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Remaini
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(cs_frame, FrameImpl,
                               ffi::Ffi::Bind().Ctx<ffi::ThreadPool>().RemainingArgs().RemainingRets());
-XLA_FFI_DEFINE_HANDLER_SYMBOL(cs_pose, PoseImpl,
-                              ffi::Ffi::Bind()
-                                  .Ctx<ffi::ThreadPool>()
-                                  .RemainingArgs()
-                                  .RemainingRets()
-                                  .Attr<int32_t>("refine")
-                                  .Attr<int32_t>("given"));
+// The pose call's binding (cs_pose, cs_posed): the buffers, then its two attributes.
+static auto PoseBinding() {
+  return ffi::Ffi::Bind().Ctx<ffi::ThreadPool>().RemainingArgs().RemainingRets().Attr<int32_t>("refine").Attr<int32_t>(
+      "given");
+}
+XLA_FFI_DEFINE_HANDLER_SYMBOL(cs_pose, PoseImpl, PoseBinding());
 XLA_FFI_DEFINE_HANDLER_SYMBOL(cs_constraints, ConstraintsImpl,
                               ffi::Ffi::Bind().Ctx<ffi::ThreadPool>().RemainingArgs().RemainingRets());
-XLA_FFI_DEFINE_HANDLER_SYMBOL(cs_posed, PosedImpl,
-                              ffi::Ffi::Bind()
-                                  .Ctx<ffi::ThreadPool>()
-                                  .RemainingArgs()
-                                  .RemainingRets()
-                                  .Attr<int32_t>("refine")
-                                  .Attr<int32_t>("given"));
+XLA_FFI_DEFINE_HANDLER_SYMBOL(cs_posed, PosedImpl, PoseBinding());
 
 extern "C" {
 
