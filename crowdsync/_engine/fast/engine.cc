@@ -46,6 +46,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstdlib>
 #include <string>
 
 namespace cs {
@@ -1385,6 +1386,303 @@ void _dead_frame(const Ctx& x, Out& o, const bool* dropped) {
   o.rate_clamped = false; o.boundaries = 0;
 }
 
+
+// --- the quiet step in SIMD lanes ---------------------------------------------------------------
+//
+// The quiet characters (about 95 % of a frame's) take quiet_step's arithmetic W at a time,
+// one character per lane of GCC vectors (AVX2: 8 float32 lanes): their fields are gathered
+// from the state's blocks into per-slot lane vectors, stepped and evaluated there, and
+// scattered back into the state and the frame. Each lane computes exactly quiet_step's
+// operations in quiet_step's order (vector IEEE adds, multiplies and divisions round as the
+// scalar ones; no FMA, nothing reassociated); quiet_step's branches become selects, and a
+// value a select drops reaches no output (the unselected side of a guarded division is
+// computed and dropped, so the build needs no trapping math). fmax_v / fmin_v are
+// fmax_ / fmin_ lane by lane (NaN first, then +0 over -0). layered_weights' slot loops run
+// over every slot with selects where the scalar version skips the slots that do not play
+// (they add +0 to sums >= +0, and the factors they would multiply by are selected away).
+// CROWDSYNC_FAST_LANES=0 (read at every frame) takes every quiet character through
+// quiet_step instead (the reference the lanes are tested against bit for bit).
+
+constexpr int W = 8;  // lanes
+typedef float vf __attribute__((vector_size(W * sizeof(float))));
+typedef int32_t vi __attribute__((vector_size(W * sizeof(int32_t))));
+
+inline vf splat(float x) { return vf{} + x; }
+inline vi splati(int32_t x) { return vi{} + x; }
+inline vi isnan_v(vf x) { return x != x; }
+inline vi signbit_v(vf x) { return reinterpret_cast<vi&>(x) < 0; }
+
+// fmax_ / fmin_ lane by lane: a NaN a, else a NaN b, else the signed zero rule, else the larger.
+inline vf fmax_v(vf a, vf b) {
+  vf r = a > b ? a : b;
+  r = a == b ? (signbit_v(a) ? b : a) : r;
+  r = isnan_v(b) ? b : r;
+  return isnan_v(a) ? a : r;
+}
+inline vf fmin_v(vf a, vf b) {
+  vf r = a < b ? a : b;
+  r = a == b ? (signbit_v(a) ? a : b) : r;
+  r = isnan_v(b) ? b : r;
+  return isnan_v(a) ? a : r;
+}
+inline vf clip_v(vf x, float lo, float hi) { return fmin_v(fmax_v(x, splat(lo)), splat(hi)); }
+inline vf clip_v(vf x, float lo, vf hi) { return fmin_v(fmax_v(x, splat(lo)), hi); }
+
+// _warp._safe_div in lanes.
+inline vf safe_div_v(vf num, vf den, vi ok) { return ok ? num / den : splat(0.0f); }
+inline vf secant_v(vf t0, vf t1, vf y0, vf y1, vi present) {
+  vf dt = t1 - t0;
+  return safe_div_v(y1 - y0, dt, present & (dt > 0.0f));
+}
+inline vf cardinal_v(vf t_prev, vf t_next, vf dy, vf d_left, vf d_right, float tension) {
+  vf span = t_next - t_prev;
+  vf m = (1.0f - tension) * safe_div_v(dy, span, span > 0.0f);
+  return clip_v(m, 0.0f, 3.0f * fmin_v(d_left, d_right));
+}
+
+// One chunk's quiet characters, a lane each: quiet_step's inputs (gathered), then its results.
+struct Lanes {
+  vf rate_in, u, u_err, ntau, dur0, dur1;
+  vf priority[MAX_A], fade_out[MAX_A], ramp[MAX_A], slope[MAX_A], share0[MAX_A], share1[MAX_A],
+      t_prev[MAX_A], share_prev[MAX_A], tau0[MAX_A], seg0[MAX_A], total[MAX_A];
+  vi status[MAX_A], present0[MAX_A], present1[MAX_A], has_prev[MAX_A], cyclic[MAX_A], age[MAX_A];
+  // results
+  vf rate, tau[MAX_A], eff[MAX_A], w[MAX_A], neutral;
+  vi bad, plays[MAX_A];
+};
+
+// quiet_step for the characters idx[0 .. nl) (nl <= W; the lanes past nl repeat idx[0]
+// and are not written back).
+void quiet_lanes(const Ctx& x, const Layout& L, const Dims& d, State& s, const Params& prm, Frame& out,
+                 const int64_t* idx, int nl) {
+  const int A = x.A, KB = (x.K + 7) / 8;
+  const int64_t wh = L.width[B_hot], wi = L.width[B_ints], wr = L.width[B_rows], wc = L.width[B_codes];
+  const int64_t* o = L.offset;
+  Lanes v;
+  for (int l = 0; l < W; ++l) {  // gather
+    const int64_t n = idx[l < nl ? l : 0];
+    const float* h = s.hot + n * wh;
+    const int32_t* in = s.ints + n * wi;
+    const uint8_t* cd = s.codes + n * wc;
+    v.rate_in[l] = prm.rate[n];
+    v.u[l] = h[o[F_u]]; v.u_err[l] = h[o[F_u_err]]; v.ntau[l] = h[o[F_neutral_tau]];
+    v.dur0[l] = h[o[F_dur]]; v.dur1[l] = h[o[F_dur] + 1];
+    for (int i = 0; i < A; ++i) {
+      v.priority[i][l] = h[o[F_priority] + i]; v.fade_out[i][l] = h[o[F_fade_out] + i];
+      v.ramp[i][l] = h[o[F_ramp] + i]; v.slope[i][l] = h[o[F_slope] + i];
+      v.share0[i][l] = h[o[F_share] + 2 * i]; v.share1[i][l] = h[o[F_share] + 2 * i + 1];
+      v.t_prev[i][l] = h[o[F_t_prev] + i]; v.share_prev[i][l] = h[o[F_share_prev] + i];
+      v.tau0[i][l] = h[o[F_tau0] + i]; v.seg0[i][l] = h[o[F_seg0] + i];
+      const int32_t clip = x.lib.c(in[o[F_clip] + i]);
+      v.total[i][l] = x.lib.l.total[clip];
+      v.cyclic[i][l] = x.lib.l.cyclic[clip] ? -1 : 0;
+      v.age[i][l] = in[o[F_age] + i];
+      v.status[i][l] = static_cast<int8_t>(cd[o[F_status] + i]);
+      const uint8_t p = cd[o[F_present] + i * KB];
+      v.present0[i][l] = (p & 1u) ? -1 : 0;
+      v.present1[i][l] = (p & 2u) ? -1 : 0;
+      v.has_prev[i][l] = cd[o[F_has_prev] + i] ? -1 : 0;
+    }
+  }
+  (void)wr;
+
+  // sanitize_rate
+  const vi absbits = reinterpret_cast<vi&>(v.rate_in) & 0x7fffffff;
+  v.bad = ~((absbits < 0x7f800000) & (v.rate_in > 0.0f));
+  const vf fixed = isnan_v(v.rate_in) ? splat(1.0f) : clip_v(v.rate_in, 1e-3f, 1e3f);
+  const vf rate = v.bad ? fixed : v.rate_in;
+  v.rate = rate;
+  const float dt = x.dt;
+  const vf left = rate * dt;
+  // _advance_neutral (the cyclic wrap's fmodf lane by lane)
+  const int32_t neutral = *x.lib.l.neutral;
+  if (neutral < 0) {
+    v.ntau = splat(0.0f);
+  } else {
+    const bool cyc = x.lib.cyclic(neutral);
+    const float total = x.lib.total(neutral);
+    const vf t = v.ntau + rate * dt;
+    const float safe = total > 0.0f ? total : 1.0f;
+    if (cyc)
+      for (int l = 0; l < W; ++l) v.ntau[l] = mod_(t[l], safe);
+    else
+      v.ntau = fmin_v(t, splat(total));
+  }
+  // _advance_time (TwoSum), y = rate * dt + u_err
+  const vf y = rate * dt + v.u_err;
+  const vf h_real = left / rate;
+  {
+    const vf t = v.u + y;
+    const vf bp = t - v.u;
+    const vf err = (v.u - (t - bp)) + (y - bp);
+    v.u = t;
+    v.u_err = err;
+  }
+  for (int i = 0; i < A; ++i) {
+    v.ramp[i] = clip_v(v.ramp[i] + v.slope[i] * h_real, 0.0f, 1.0f);
+    const vi a1 = v.age[i] + 1;
+    v.age[i] = a1 < AGE_MAX ? a1 : splati(AGE_MAX);
+  }
+  // evaluate: every slot's warp and activation (kept where it plays)
+  const vf dc = v.dur0;
+  const vf ue = fmin_v(v.u, dc);
+  const vf safe = dc > 0.0f ? dc : splat(1.0f);
+  const vf rcp = 1.0f / safe;
+  const vf t3n = dc + v.dur1;
+  for (int i = 0; i < A; ++i) {
+    const vi st = v.status[i];
+    const vi joined = (st == splati(ACTIVE)) | (st == splati(STOPPING)) | (st == splati(LEAVING));
+    v.plays[i] = joined & v.present0[i];
+    // _played
+    const vf cl = clip_v(-v.seg0[i] * rcp + 1.0f, 0.0f, 1.0f);
+    const vf played = v.share0[i] * cl;
+    const vi hp = v.has_prev[i] & (v.seg0[i] <= 0.0f);
+    const vi hn = v.present1[i] & (v.share1[i] > 0.0f);
+    const vf yp = -v.share_prev[i];
+    const vf dy20 = played - yp;
+    // _step_kernel(t_prev, seg0, dc, dc + dur1, -share_prev, 0, played, played + share1)
+    const vf t1 = v.seg0[i], t2 = dc;
+    const vf t0 = hp ? v.t_prev[i] : t1;
+    const vf y0 = hp ? yp : splat(0.0f);
+    const vf t3 = hn ? t3n : t2;
+    const vf y3 = hn ? played + v.share1[i] : played;
+    const vf d0 = secant_v(t0, t1, y0, splat(0.0f), hp);
+    const vf d1 = secant_v(t1, t2, splat(0.0f), played, splati(-1));
+    const vf d2 = secant_v(t2, t3, played, y3, hn);
+    const vf m1 = hp ? cardinal_v(t0, t2, dy20, d0, d1, x.tension) : d1;
+    const vf m2 = hn ? cardinal_v(t1, t3, y3 - 0.0f, d1, d2, x.tension) : d1;
+    // _hermite(ue, t1, t2, 0, played, m1, m2)
+    const vf hdt = t2 - t1;
+    const vf tc = ue < t1 ? t1 : (ue > t2 ? t2 : ue);
+    const vf sx = hdt > 0.0f ? (tc - t1) / hdt : splat(1.0f);
+    const vf r = 1.0f - sx;
+    const vf h01 = sx * sx * (3.0f - 2.0f * sx);
+    const vf h10 = sx * r * r;
+    const vf h11 = -sx * sx * r;
+    const vf rel = h01 * played + hdt * (h10 * m1 + h11 * m2);
+    // _wrap_step
+    const vf tau_in = v.tau0[i] + rel;
+    const vf total = v.total[i];
+    const vf safe_t = total > 0.0f ? total : splat(1.0f);
+    const vi neg = tau_in < 0.0f;
+    vf tw = neg ? tau_in + safe_t : (tau_in >= safe_t ? tau_in - safe_t : tau_in);
+    tw = (~neg & (tw >= safe_t)) ? tw - safe_t : tw;
+    const vf tau = v.cyclic[i] ? tw : fmin_v(tau_in, total);
+    // _effective: activation_cap, then min(ramp, cap)
+    const vf lft = total - tau;
+    const vf fo = v.fade_out[i];
+    const vf safe_f = fo > 0.0f ? fo : splat(1.0f);
+    vf cap = fo > 0.0f ? lft / safe_f : (lft > 0.0f ? splat(1.0f) : splat(0.0f));
+    cap = clip_v(cap, 0.0f, 1.0f);
+    cap = v.cyclic[i] ? splat(1.0f) : cap;
+    const vf eff = (joined & (st != splati(LEAVING))) ? fmin_v(v.ramp[i], cap) : splat(0.0f);
+    v.tau[i] = v.plays[i] ? tau : splat(0.0f);
+    v.eff[i] = v.plays[i] ? eff : splat(0.0f);
+  }
+  // layered_weights(priority, eff, plays): each slot's level sum (the playing slots of its
+  // priority, in slot order), the first of each level, what the levels above leave. With
+  // one slot playing, its level sum is its activation whatever its priority (a NaN one too),
+  // as layered_weights' one-slot case.
+  vf a[MAX_A], level_sum[MAX_A], take[MAX_A];
+  vi rep[MAX_A];
+  vi count = splati(0);
+  for (int i = 0; i < A; ++i) {
+    a[i] = v.plays[i] ? clip_v(v.eff[i], 0.0f, 1.0f) : splat(0.0f);
+    count = count - v.plays[i];
+  }
+  const vi alone = count == 1;
+  for (int i = 0; i < A; ++i) {
+    vf sum = splat(0.0f);
+    vi seen = splati(0);
+    for (int j = 0; j < A; ++j) {
+      const vi same = v.plays[j] & ((v.priority[j] == v.priority[i]) | (j == i ? alone : splati(0)));
+      sum = same ? sum + a[j] : sum;
+      if (j < i) seen = seen | same;
+    }
+    level_sum[i] = sum;
+    take[i] = fmin_v(sum, splat(1.0f));
+    rep[i] = ~seen;
+  }
+  vf total = splat(0.0f);
+  for (int i = 0; i < A; ++i) {
+    vf rem_before = splat(1.0f);
+    for (int j = 0; j < A; ++j) {
+      const vi above = v.plays[j] & rep[j] & (v.priority[j] > v.priority[i]);
+      rem_before = above ? rem_before * (1.0f - take[j]) : rem_before;
+    }
+    const vf wi_ = rem_before * take[i] * a[i] / level_sum[i];
+    v.w[i] = (v.plays[i] & (level_sum[i] > 0.0f)) ? wi_ : splat(0.0f);
+    total = i == 0 ? v.w[0] : total + v.w[i];
+  }
+  v.neutral = clip_v(1.0f - total, 0.0f, 1.0f);
+
+  // scatter: the state's clock, neutral time, ramps and ages; the frame
+  const float ntau0 = neutral >= 0 ? x.lib.clip_tau0(neutral) : 0.0f;
+  for (int l = 0; l < nl; ++l) {
+    const int64_t n = idx[l];
+    float* h = s.hot + n * wh;
+    int32_t* in = s.ints + n * wi;
+    const uint8_t* cd = s.codes + n * wc;
+    const int16_t* rows = s.rows + n * wr;
+    h[o[F_u]] = v.u[l]; h[o[F_u_err]] = v.u_err[l]; h[o[F_neutral_tau]] = v.ntau[l];
+    bool pending = false;
+    const int64_t na = n * A;
+    for (int i = 0; i < A; ++i) {
+      h[o[F_ramp] + i] = v.ramp[i][l];
+      in[o[F_age] + i] = v.age[i][l];
+      const int32_t clip = in[o[F_clip] + i];
+      const bool plays = v.plays[i][l] != 0;
+      const int8_t st = static_cast<int8_t>(cd[o[F_status] + i]);
+      out.clip[na + i] = plays ? clip : -1;
+      out.motion_time[na + i] = plays ? v.tau[i][l] + x.lib.clip_tau0(clip) : 0.0f;
+      out.weight[na + i] = v.w[i][l];
+      out.activation[na + i] = v.eff[i][l];
+      out.phase[na + i] = v.present0[i][l] ? x.lib.phase_at(clip, rows[o[F_elem] + i * x.K])
+                                             : static_cast<int8_t>(DS);
+      out.status[na + i] = st;
+      out.joined[na + i] = false;
+      out.dropped[na + i] = false;
+      pending = pending || st == PENDING;
+    }
+    out.neutral[n] = v.neutral[l];
+    out.neutral_time[n] = neutral >= 0 ? v.ntau[l] + ntau0 : 0.0f;
+    out.support[n] = static_cast<int8_t>(cd[o[F_support_prev]]);
+    out.rate[n] = v.rate[l];
+    out.footsteps[n] = 0;
+    out.pending[n] = pending;
+    out.released[n] = false; out.clamped[n] = false; out.overflow[n] = false; out.cut[n] = false;
+    out.stop_ignored[n] = false;
+    out.rate_clamped[n] = v.bad[l] != 0;
+    out.boundaries[n] = 0;
+  }
+}
+
+// The state's rows of character n into the cache, kAhead characters before they are read:
+// the frame reads some thirty arrays in step, more streams than the CPU's prefetcher follows.
+// (A macro: GCC finds a function of prefetches alone free of side effects and drops its call.)
+constexpr int64_t kAhead = 16;
+#define CS_PREFETCH_ROW(ptr, bytes)                                                  \
+  do {                                                                               \
+    const char* p_ = reinterpret_cast<const char*>(ptr);                             \
+    for (int64_t k_ = 0; k_ < (bytes) + 63; k_ += 64) __builtin_prefetch(p_ + k_);  \
+  } while (0)
+
+// frame_one's test for the lanes: a live character (not spawned, not despawned) with no
+// command and no step boundary this frame (needs_full_step false), read from the blocks.
+inline bool is_quiet(const Ctx& x, const Layout& L, const Dims& d, const State& s, const Commands& cmd,
+                     const Params& prm, int64_t n) {
+  if (!s.alive[n] || (cmd.spawn && cmd.spawn[n]) || (cmd.despawn && cmd.despawn[n]) || cmd.reset[n]) return false;
+  const bool* stop = cmd.stop + n * d.A;
+  const bool* start = cmd.start + n * d.A;
+  bool has_cmd = false;
+  for (int i = 0; i < d.A; ++i) has_cmd = has_cmd || stop[i] || start[i];
+  if (has_cmd) return false;
+  bool rate_bad;
+  const float rate = sanitize_rate(prm.rate[n], &rate_bad);
+  const float* h = s.hot + n * L.width[B_hot];
+  return !(h[L.offset[F_dur]] - h[L.offset[F_u]] <= rate * x.dt);
+}
+
 }  // namespace
 
 // _population.frame for characters [n0, n1): spawn (a reset), despawn (cleared, dead),
@@ -1451,7 +1749,30 @@ void frame_range(const Dims& d, const Library& lib, const Params& prm, State& s,
                  Frame& out, int64_t n0, int64_t n1) {
   const Ctx x = make_ctx(d, lib, prm);
   const Layout L = make_layout(d.A, d.K);
-  for (int64_t n = n0; n < n1; ++n) frame_one(x, L, d, s, cmd, out, prm, n, nullptr);
+  const char* lanes = std::getenv("CROWDSYNC_FAST_LANES");
+  if (lanes && std::string(lanes) == "0") {  // every character alone (quiet_step: the lanes' reference)
+    for (int64_t n = n0; n < n1; ++n) frame_one(x, L, d, s, cmd, out, prm, n, nullptr);
+    return;
+  }
+  // The quiet characters W at a time in lanes, in the order they come; the others alone.
+  int64_t idx[W];
+  int nl = 0;
+  for (int64_t n = n0; n < n1; ++n) {
+    if (n + kAhead < n1) {
+      const int64_t m = n + kAhead;
+      CS_PREFETCH_ROW(s.hot + m * L.width[B_hot], L.width[B_hot] * 4);
+      CS_PREFETCH_ROW(s.ints + m * L.width[B_ints], L.width[B_ints] * 4);
+      CS_PREFETCH_ROW(s.rows + m * L.width[B_rows], L.width[B_rows] * 2);
+      CS_PREFETCH_ROW(s.codes + m * L.width[B_codes], L.width[B_codes]);
+    }
+    if (!is_quiet(x, L, d, s, cmd, prm, n)) {
+      frame_one(x, L, d, s, cmd, out, prm, n, nullptr);
+    } else if ((idx[nl++] = n), nl == W) {
+      quiet_lanes(x, L, d, s, prm, out, idx, nl);
+      nl = 0;
+    }
+  }
+  if (nl > 0) quiet_lanes(x, L, d, s, prm, out, idx, nl);
 }
 
 void frame_range_record(const Dims& d, const Library& lib, const Params& prm, State& s, const Commands& cmd,
