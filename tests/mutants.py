@@ -52,7 +52,8 @@ GUARD = ("tests/test_oracle.py::test_rule_2_ties_go_to_the_lower_slot",
          "tests/test_fast_params.py::test_bad_rates_inside_jit_are_clamped_alike",
          "tests/test_oracle.py::test_fast_path_matches_reference_over_parameters",
          "tests/test_synchronize_fast.py", "tests/test_oracle.py",
-         "tests/test_fast_engine.py", "tests/test_fast_params.py::test_fast_frame_is_the_xla_engine_over_parameters",
+         "tests/test_fast_lanes.py", "tests/test_fast_engine.py",
+         "tests/test_fast_params.py::test_fast_frame_is_the_xla_engine_over_parameters",
          "tests/test_fast_params.py::test_fast_frame_is_the_xla_engine_over_parameters_at_16_slots",
          "tests/test_fast.py")
 
@@ -142,6 +143,20 @@ MUTANTS = (
            "r.plan_cand(i, q) = r.plan_cand(i, q + 1);"),
     Mutant("recording: rule 2 recorded as rule 3",
            "    rule = ok2 ? 2 : 3;", "    rule = 3;"),
+    # The quiet characters' SIMD lanes (quiet_lanes; tests/test_fast_lanes.py).
+    Mutant("lanes: a lone playing slot's level sum follows its NaN priority (the one-slot case lost)",
+           "const vi same = v.plays[j] & ((v.priority[j] == v.priority[i]) | (j == i ? alone : splati(0)));",
+           "const vi same = v.plays[j] & (v.priority[j] == v.priority[i]);"),
+    Mutant("lanes: jnp.maximum of -0 and +0 is -0 (the signed zero rule lost)",
+           "r = a == b ? (signbit_v(a) ? b : a) : r;", "r = a == b ? a : r;"),
+    Mutant("lanes: an infinite rate is not sanitized (the finite check lost)",
+           "v.bad = ~((absbits < 0x7f800000) & (v.rate_in > 0.0f));", "v.bad = ~(v.rate_in > 0.0f);"),
+    Mutant("lanes: the TwoSum's error term drops the clock's part",
+           "const vf err = (v.u - (t - bp)) + (y - bp);", "const vf err = y - bp;"),
+    Mutant("lanes: row 1's present bit read from row 0 (index)",
+           "v.present1[i][l] = (p & 2u) ? -1 : 0;", "v.present1[i][l] = (p & 1u) ? -1 : 0;"),
+    Mutant("lanes: the last, partial chunk of quiet characters not stepped",
+           "  if (nl > 0) quiet_lanes(x, L, d, s, prm, out, idx, nl);", "  if (nl == W) quiet_lanes(x, L, d, s, prm, out, idx, nl);"),
 )
 
 

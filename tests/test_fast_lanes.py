@@ -1,0 +1,195 @@
+"""The compiled frame's quiet characters in SIMD lanes (engine.cc ``quiet_lanes``) are
+``quiet_step`` bit for bit, and the XLA engine.
+
+The frame takes the characters that only advance their clocks and evaluate their warps
+(no command, no step boundary: about 95 % of a frame's) eight at a time in vector lanes;
+``CROWDSYNC_FAST_LANES=0`` takes every one through the scalar ``quiet_step`` instead (read
+at every frame). These hold the two to the bit on crowds whose size is no multiple of the
+lane width (a last, partial chunk), with dead, busy and quiet characters side by side, at
+every slot count 1..16 (window 9 at some: two bytes of window bits per slot), with rates
+that are not finite and positive (NaN, infinities, zero, negative, subnormal, outside the
+clamp), and on states whose quiet fields hold the values the selects must get right
+(NaN and signed-zero priorities, levels of equal priority, NaN ramps and fades, cut
+segments); and hold the lanes to the XLA engine on such rates.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_fast import CAPACITY, MAX_LEN, random_commands
+from test_fast_engine import _bit_identical, _identical
+
+import crowdsync as cs
+from crowdsync._engine import crowd as C
+from crowdsync._engine import fast as F
+from crowdsync._engine import state as S
+
+LANES = "CROWDSYNC_FAST_LANES"
+W = 8  # engine.cc's lane width
+
+# Rates the lanes must sanitize as quiet_step does (each taken by some characters).
+ODD_RATES = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, -1.0, 1e-30, 1e-45, 5e-4, 1e-3, 1e3, 2e3, 1e30,
+                      0.25, 4.0], np.float32)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _compiled_frame():
+    if not F.available():
+        pytest.skip(f"the compiled CPU frame is not available: {F.reason()}")
+
+
+def _library():
+    return cs.ClipLibrary([cs.make_clip("idle", ["DS"], [1.0], cyclic=True),
+                           cs.make_clip("walk", ["RS", "DS", "LS", "DS"], [0.3, 0.1, 0.3, 0.1], cyclic=True),
+                           cs.make_clip("hop", ["LS", "FL", "LS"], [0.2, 0.1, 0.2], cyclic=False),
+                           cs.make_clip("run", ["RS", "FL", "LS", "FL"], [0.2, 0.1, 0.2, 0.1], cyclic=True),
+                           cs.make_clip("wave", ["DS", "RS"], [0.4, 0.03], cyclic=False)],
+                          capacity=CAPACITY, max_length=MAX_LEN, neutral="idle")
+
+
+def _rates(rng, n):
+    rate = rng.uniform(0.25, 4.0, n).astype(np.float32)
+    odd = rng.random(n) < 0.3
+    rate[odd] = rng.choice(ODD_RATES, int(odd.sum()))
+    return rate
+
+
+def _run(crowd, state, cmds, rate, dt=1 / 60):
+    """``crowd``'s frames over ``cmds`` (a leading frame axis) at ``rate``, passed inside jit
+    (Crowd.step refuses a rate that is not finite and positive on the host; a rate computed
+    on the device is clamped and flagged): (final state, stacked frames) as NumPy."""
+    frames = []
+    rate = jax.device_put(np.asarray(rate, np.float32))
+    for f in range(np.asarray(cmds.start).shape[0]):
+        cmd = jax.tree_util.tree_map(lambda x: x[f], cmds)
+        state, fr = C._crowd_step(crowd.library.arrays, crowd._params(), crowd.clip_tau0, state, cmd, np.float32(dt),
+                                  rate, buffer=crowd.buffer, chunk=crowd.chunk, fast=crowd.fast)
+        frames.append(jax.tree_util.tree_map(np.asarray, fr))
+    return jax.tree_util.tree_map(np.asarray, state), jax.tree_util.tree_map(lambda *x: np.stack(x), *frames)
+
+
+def _same(a, b, where):
+    for name in cs.Frame._fields:
+        if getattr(a[1], name) is not None:
+            _identical(getattr(a[1], name), getattr(b[1], name), f"{where} frame.{name}")
+    for block in S.BLOCKS:
+        _identical(getattr(a[0], block), getattr(b[0], block), f"{where} state.{block}")
+    _identical(a[0].alive, b[0].alive, f"{where} state.alive")
+
+
+def _both(monkeypatch, play):
+    """``play()`` through the lanes and through quiet_step: (lanes, scalar)."""
+    monkeypatch.setenv(LANES, "0")
+    scalar = play()
+    monkeypatch.delenv(LANES)
+    lanes = play()
+    return lanes, scalar
+
+
+@pytest.mark.parametrize("slots", range(1, 17))
+def test_the_lanes_are_quiet_step_at_every_slot_count(slots, monkeypatch):
+    lib = _library()
+    n = 3 * W + 1 + slots % (W - 1)  # never a multiple of the lane width
+    window = 9 if slots % 3 == 0 else 5
+    rng = np.random.default_rng(100 + slots)
+    crowd = cs.Crowd(lib, n, slots=slots, window=window, backend="cpu", tension=0.5)
+    frames = 40
+    cmds = random_commands(crowd, rng, frames, 0.08, population=True)
+    rate = _rates(rng, n)
+    alive = rng.random(n) < 0.8
+
+    def play():
+        return _run(crowd, crowd.init(alive=alive), cmds, rate)
+
+    lanes, scalar = _both(monkeypatch, play)
+    _same(lanes, scalar, f"slots {slots}:")
+    # the lanes had work, and chunks mixed quiet characters with busy and dead ones
+    fr = lanes[1]
+    has_cmd = np.asarray(cmds.start).any(-1) | np.asarray(cmds.stop).any(-1) | np.asarray(cmds.reset)
+    live = fr.rate > 0  # a dead frame's rate is 0
+    quiet = live & (fr.boundaries == 0) & ~has_cmd
+    assert quiet.sum() > frames * W, "too few quiet characters for the lanes"
+    assert ((quiet.sum(-1) % W) != 0).mean() > 0.5, "the last chunk was rarely partial"
+    assert (~live).any() and (live & ~quiet).any(), "no dead or busy characters beside the quiet ones"
+
+
+def _odd_state(crowd, state, rng):
+    """``state`` with the quiet step's fields set, here and there, to the values its selects
+    and NaN rules decide: NaN, infinite and signed-zero priorities and levels of equal
+    priority, NaN / out-of-range ramps, slopes and fades, cut and empty segments, a
+    saturating age, NaN and zero durations."""
+    s = jax.tree_util.tree_map(np.asarray, state.unpack())
+    n, a = s.priority.shape
+
+    def some(x, values, p=0.25):
+        x = np.array(x)
+        m = rng.random(x.shape) < p
+        x[m] = rng.choice(np.asarray(values, x.dtype), int(m.sum()))
+        return x
+
+    nan, inf = np.nan, np.inf
+    age_max = int(F.constants()["AGE_MAX"])
+    fields = dict(
+        priority=some(s.priority, [nan, inf, -inf, 0.0, -0.0, 1.0, 1.0, 2.0], 0.5),
+        ramp=some(s.ramp, [nan, 0.0, -0.0, 0.5, 1.0, 1.5, -0.5]),
+        slope=some(s.slope, [nan, inf, -inf, 0.0, 3.0, -3.0]),
+        fade_out=some(s.fade_out, [nan, 0.0, -0.0, -1.0, 0.05, 0.5]),
+        share=some(s.share, [nan, 0.0, -0.0, 0.1, 0.5, -0.1]),
+        share_prev=some(s.share_prev, [nan, 0.0, 0.2]),
+        t_prev=some(s.t_prev, [nan, 0.0, -0.2, 0.3]),
+        tau0=some(s.tau0, [nan, -0.0, -1.0, 0.2, 5.0, 1e9]),
+        seg0=some(s.seg0, [nan, -0.0, 0.0, 0.1, -0.1, 1.0]),
+        u_err=some(s.u_err, [nan, -0.0, 1e-9]),
+        neutral_tau=some(s.neutral_tau, [nan, -1.0, 0.99, 3.5, 1e9]),
+        age=some(s.age, [age_max - 1, age_max]),
+        has_prev=some(s.has_prev, [True, False]),
+        dur=some(s.dur, [nan, 0.0, -0.0, 1e9]),
+    )
+    return state.replace(**fields)
+
+
+@pytest.mark.parametrize("slots, seed", [(1, 0), (2, 1), (4, 2), (5, 3), (8, 4), (16, 5)])
+def test_the_lanes_are_quiet_step_on_odd_states(slots, seed, monkeypatch):
+    lib = _library()
+    n = 5 * W + 3
+    rng = np.random.default_rng(seed)
+    crowd = cs.Crowd(lib, n, slots=slots, window=5, backend="cpu")
+    frames = 24
+    cmds = random_commands(crowd, rng, frames, 0.4, population=False)
+    rate = rng.uniform(0.5, 2.0, n).astype(np.float32)
+    state, _ = crowd.run(crowd.init(), cmds, 1 / 60, rate)  # a crowd in play: several slots each
+    odd = jax.tree_util.tree_map(np.asarray, _odd_state(crowd, state, rng))
+    few = random_commands(crowd, rng, 6, 0.05, population=False)  # mostly quiet frames
+    rate = _rates(rng, n)
+
+    def play():
+        return _run(crowd, jax.tree_util.tree_map(jnp.asarray, odd), few, rate)
+
+    lanes, scalar = _both(monkeypatch, play)
+    _same(lanes, scalar, f"slots {slots}:")
+    fr = lanes[1]
+    assert (fr.boundaries[0] == 0).sum() > W, "too few quiet characters for the lanes"
+    assert any(np.isnan(getattr(fr, f)).any() for f in ("weight", "motion_time", "activation", "neutral_time")), \
+        "no NaN reached the frame"
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_lanes_with_odd_rates_are_the_xla_engine(seed):
+    """37 characters (four chunks and a partial one), a population, rates of every kind: the
+    compiled frame (lanes) against the XLA engine, every field, every bit."""
+    lib = _library()
+    n = 4 * W + 5
+    rng = np.random.default_rng(seed)
+    kw = dict(slots=4, window=5, join_vote=bool(seed), tension=0.5)
+    cmds = random_commands(cs.Crowd(lib, n, backend="xla", **kw), rng, 48, 0.05, True)
+    rate = _rates(rng, n)
+    alive = rng.random(n) < 0.8
+    out = {}
+    for backend in ("xla", "cpu"):
+        crowd = cs.Crowd(lib, n, backend=backend, **kw)
+        out[backend] = _run(crowd, crowd.init(alive=alive), cmds, rate)
+    assert out["cpu"][1].rate_clamped.any() and (out["cpu"][1].boundaries == 0).sum() > 48 * W
+    _bit_identical(out)
