@@ -71,13 +71,25 @@ def _run(crowd, state, cmds, rate, dt=1 / 60):
     return jax.tree_util.tree_map(np.asarray, state), jax.tree_util.tree_map(lambda *x: np.stack(x), *frames)
 
 
+def _bits(got, want, where: str):
+    """Bit for bit: floats by their bits (-0 is not +0), any NaN the same as any NaN."""
+    got, want = np.asarray(got), np.asarray(want)
+    if not np.issubdtype(want.dtype, np.floating):
+        return _identical(got, want, where)
+    assert got.dtype == want.dtype and got.shape == want.shape, where
+    same = (got.view(np.uint32) == want.view(np.uint32)) | (np.isnan(got) & np.isnan(want))
+    if not same.all():
+        i = tuple(int(v) for v in np.argwhere(~same)[0])
+        raise AssertionError(f"{where}{list(i)}: lanes {got[i]!r}, quiet_step {want[i]!r} ({int((~same).sum())} differ)")
+
+
 def _same(a, b, where):
     for name in cs.Frame._fields:
         if getattr(a[1], name) is not None:
-            _identical(getattr(a[1], name), getattr(b[1], name), f"{where} frame.{name}")
+            _bits(getattr(a[1], name), getattr(b[1], name), f"{where} frame.{name}")
     for block in S.BLOCKS:
-        _identical(getattr(a[0], block), getattr(b[0], block), f"{where} state.{block}")
-    _identical(a[0].alive, b[0].alive, f"{where} state.alive")
+        _bits(getattr(a[0], block), getattr(b[0], block), f"{where} state.{block}")
+    _bits(a[0].alive, b[0].alive, f"{where} state.alive")
 
 
 def _both(monkeypatch, play):
@@ -135,7 +147,7 @@ def _odd_state(crowd, state, rng):
     fields = dict(
         priority=some(s.priority, [nan, inf, -inf, 0.0, -0.0, 1.0, 1.0, 2.0], 0.5),
         ramp=some(s.ramp, [nan, 0.0, -0.0, 0.5, 1.0, 1.5, -0.5]),
-        slope=some(s.slope, [nan, inf, -inf, 0.0, 3.0, -3.0]),
+        slope=some(s.slope, [nan, inf, -inf, 0.0, -0.0, -1e-45, 3.0, -3.0]),
         fade_out=some(s.fade_out, [nan, 0.0, -0.0, -1.0, 0.05, 0.5]),
         share=some(s.share, [nan, 0.0, -0.0, 0.1, 0.5, -0.1]),
         share_prev=some(s.share_prev, [nan, 0.0, 0.2]),

@@ -1445,9 +1445,11 @@ struct Lanes {
   vf rate_in, u, u_err, ntau, dur0, dur1;
   vf priority[MAX_A], fade_out[MAX_A], ramp[MAX_A], slope[MAX_A], share0[MAX_A], share1[MAX_A],
       t_prev[MAX_A], share_prev[MAX_A], tau0[MAX_A], seg0[MAX_A], total[MAX_A];
-  vi status[MAX_A], present0[MAX_A], present1[MAX_A], has_prev[MAX_A], cyclic[MAX_A], age[MAX_A];
+  vf clip_tau0[MAX_A];  // of the slot's clip
+  vi status[MAX_A], present0[MAX_A], present1[MAX_A], has_prev[MAX_A], cyclic[MAX_A], age[MAX_A], clip[MAX_A];
+  vi phase[MAX_A];  // of row 0's element (DS where row 0 is absent)
   // results
-  vf rate, tau[MAX_A], eff[MAX_A], w[MAX_A], neutral;
+  vf rate, motion_time[MAX_A], eff[MAX_A], w[MAX_A], neutral;
   vi bad, plays[MAX_A];
 };
 
@@ -1455,36 +1457,53 @@ struct Lanes {
 // and are not written back).
 void quiet_lanes(const Ctx& x, const Layout& L, const Dims& d, State& s, const Params& prm, Frame& out,
                  const int64_t* idx, int nl) {
-  const int A = x.A, KB = (x.K + 7) / 8;
+  const int A = x.A, K = x.K, KB = (x.K + 7) / 8, C = x.lib.C, LL = x.lib.L;
+  // Every pointer and offset in a local: the stores through the state's and the frame's
+  // pointers would otherwise make the compiler reload them (no strict aliasing).
+  float* const hot = s.hot; int32_t* const ints = s.ints; const int16_t* const rows = s.rows;
+  const uint8_t* const codes = s.codes;
   const int64_t wh = L.width[B_hot], wi = L.width[B_ints], wr = L.width[B_rows], wc = L.width[B_codes];
-  const int64_t* o = L.offset;
+  const int64_t oPr = L.offset[F_priority], oFo = L.offset[F_fade_out], oRa = L.offset[F_ramp],
+                oSl = L.offset[F_slope], oSh = L.offset[F_share], oTp = L.offset[F_t_prev],
+                oSp = L.offset[F_share_prev], oT0 = L.offset[F_tau0], oS0 = L.offset[F_seg0], oDu = L.offset[F_dur],
+                oU = L.offset[F_u], oUe = L.offset[F_u_err], oNt = L.offset[F_neutral_tau], oCl = L.offset[F_clip],
+                oAg = L.offset[F_age], oEl = L.offset[F_elem], oSt = L.offset[F_status], oPs = L.offset[F_present],
+                oHp = L.offset[F_has_prev], oSu = L.offset[F_support_prev];
+  const float* const lib_total = x.lib.l.total; const bool* const lib_cyclic = x.lib.l.cyclic;
+  const float* const lib_tau0 = x.lib.l.clip_tau0; const int8_t* const lib_phases = x.lib.l.phases;
+  const float* const rate_in = prm.rate;
   Lanes v;
   for (int l = 0; l < W; ++l) {  // gather
     const int64_t n = idx[l < nl ? l : 0];
-    const float* h = s.hot + n * wh;
-    const int32_t* in = s.ints + n * wi;
-    const uint8_t* cd = s.codes + n * wc;
-    v.rate_in[l] = prm.rate[n];
-    v.u[l] = h[o[F_u]]; v.u_err[l] = h[o[F_u_err]]; v.ntau[l] = h[o[F_neutral_tau]];
-    v.dur0[l] = h[o[F_dur]]; v.dur1[l] = h[o[F_dur] + 1];
+    const float* h = hot + n * wh;
+    const int32_t* in = ints + n * wi;
+    const int16_t* el = rows + n * wr;
+    const uint8_t* cd = codes + n * wc;
+    v.rate_in[l] = rate_in[n];
+    v.u[l] = h[oU]; v.u_err[l] = h[oUe]; v.ntau[l] = h[oNt];
+    v.dur0[l] = h[oDu]; v.dur1[l] = h[oDu + 1];
     for (int i = 0; i < A; ++i) {
-      v.priority[i][l] = h[o[F_priority] + i]; v.fade_out[i][l] = h[o[F_fade_out] + i];
-      v.ramp[i][l] = h[o[F_ramp] + i]; v.slope[i][l] = h[o[F_slope] + i];
-      v.share0[i][l] = h[o[F_share] + 2 * i]; v.share1[i][l] = h[o[F_share] + 2 * i + 1];
-      v.t_prev[i][l] = h[o[F_t_prev] + i]; v.share_prev[i][l] = h[o[F_share_prev] + i];
-      v.tau0[i][l] = h[o[F_tau0] + i]; v.seg0[i][l] = h[o[F_seg0] + i];
-      const int32_t clip = x.lib.c(in[o[F_clip] + i]);
-      v.total[i][l] = x.lib.l.total[clip];
-      v.cyclic[i][l] = x.lib.l.cyclic[clip] ? -1 : 0;
-      v.age[i][l] = in[o[F_age] + i];
-      v.status[i][l] = static_cast<int8_t>(cd[o[F_status] + i]);
-      const uint8_t p = cd[o[F_present] + i * KB];
+      v.priority[i][l] = h[oPr + i]; v.fade_out[i][l] = h[oFo + i];
+      v.ramp[i][l] = h[oRa + i]; v.slope[i][l] = h[oSl + i];
+      v.share0[i][l] = h[oSh + 2 * i]; v.share1[i][l] = h[oSh + 2 * i + 1];
+      v.t_prev[i][l] = h[oTp + i]; v.share_prev[i][l] = h[oSp + i];
+      v.tau0[i][l] = h[oT0 + i]; v.seg0[i][l] = h[oS0 + i];
+      const int32_t clip = in[oCl + i];
+      const int32_t cc = clampi(clip, 0, C - 1);  // Lib::c
+      v.clip[i][l] = clip;
+      v.total[i][l] = lib_total[cc];
+      v.cyclic[i][l] = lib_cyclic[cc] ? -1 : 0;
+      v.clip_tau0[i][l] = lib_tau0[cc];
+      v.age[i][l] = in[oAg + i];
+      v.status[i][l] = static_cast<int8_t>(cd[oSt + i]);
+      const uint8_t p = cd[oPs + i * KB];
       v.present0[i][l] = (p & 1u) ? -1 : 0;
       v.present1[i][l] = (p & 2u) ? -1 : 0;
-      v.has_prev[i][l] = cd[o[F_has_prev] + i] ? -1 : 0;
+      v.has_prev[i][l] = cd[oHp + i] ? -1 : 0;
+      v.phase[i][l] = (p & 1u) ? lib_phases[static_cast<int64_t>(cc) * LL + clampi(el[oEl + i * K], 0, LL - 1)]
+                               : static_cast<int8_t>(DS);  // Lib::phase_at
     }
   }
-  (void)wr;
 
   // sanitize_rate
   const vi absbits = reinterpret_cast<vi&>(v.rate_in) & 0x7fffffff;
@@ -1576,7 +1595,7 @@ void quiet_lanes(const Ctx& x, const Layout& L, const Dims& d, State& s, const P
     cap = clip_v(cap, 0.0f, 1.0f);
     cap = v.cyclic[i] ? splat(1.0f) : cap;
     const vf eff = (joined & (st != splati(LEAVING))) ? fmin_v(v.ramp[i], cap) : splat(0.0f);
-    v.tau[i] = v.plays[i] ? tau : splat(0.0f);
+    v.motion_time[i] = v.plays[i] ? tau + v.clip_tau0[i] : splat(0.0f);
     v.eff[i] = v.plays[i] ? eff : splat(0.0f);
   }
   // layered_weights(priority, eff, plays): each slot's level sum (the playing slots of its
@@ -1618,35 +1637,33 @@ void quiet_lanes(const Ctx& x, const Layout& L, const Dims& d, State& s, const P
 
   // scatter: the state's clock, neutral time, ramps and ages; the frame
   const float ntau0 = neutral >= 0 ? x.lib.clip_tau0(neutral) : 0.0f;
+  int32_t* const o_clip = out.clip; float* const o_mt = out.motion_time; float* const o_w = out.weight;
+  float* const o_act = out.activation; int8_t* const o_ph = out.phase; int8_t* const o_st = out.status;
+  bool* const o_jo = out.joined; bool* const o_dr = out.dropped;
   for (int l = 0; l < nl; ++l) {
     const int64_t n = idx[l];
-    float* h = s.hot + n * wh;
-    int32_t* in = s.ints + n * wi;
-    const uint8_t* cd = s.codes + n * wc;
-    const int16_t* rows = s.rows + n * wr;
-    h[o[F_u]] = v.u[l]; h[o[F_u_err]] = v.u_err[l]; h[o[F_neutral_tau]] = v.ntau[l];
+    float* h = hot + n * wh;
+    int32_t* in = ints + n * wi;
+    h[oU] = v.u[l]; h[oUe] = v.u_err[l]; h[oNt] = v.ntau[l];
     bool pending = false;
     const int64_t na = n * A;
     for (int i = 0; i < A; ++i) {
-      h[o[F_ramp] + i] = v.ramp[i][l];
-      in[o[F_age] + i] = v.age[i][l];
-      const int32_t clip = in[o[F_clip] + i];
-      const bool plays = v.plays[i][l] != 0;
-      const int8_t st = static_cast<int8_t>(cd[o[F_status] + i]);
-      out.clip[na + i] = plays ? clip : -1;
-      out.motion_time[na + i] = plays ? v.tau[i][l] + x.lib.clip_tau0(clip) : 0.0f;
-      out.weight[na + i] = v.w[i][l];
-      out.activation[na + i] = v.eff[i][l];
-      out.phase[na + i] = v.present0[i][l] ? x.lib.phase_at(clip, rows[o[F_elem] + i * x.K])
-                                             : static_cast<int8_t>(DS);
-      out.status[na + i] = st;
-      out.joined[na + i] = false;
-      out.dropped[na + i] = false;
+      h[oRa + i] = v.ramp[i][l];
+      in[oAg + i] = v.age[i][l];
+      const int8_t st = static_cast<int8_t>(v.status[i][l]);
+      o_clip[na + i] = v.plays[i][l] ? v.clip[i][l] : -1;
+      o_mt[na + i] = v.motion_time[i][l];
+      o_w[na + i] = v.w[i][l];
+      o_act[na + i] = v.eff[i][l];
+      o_ph[na + i] = static_cast<int8_t>(v.phase[i][l]);
+      o_st[na + i] = st;
+      o_jo[na + i] = false;
+      o_dr[na + i] = false;
       pending = pending || st == PENDING;
     }
     out.neutral[n] = v.neutral[l];
     out.neutral_time[n] = neutral >= 0 ? v.ntau[l] + ntau0 : 0.0f;
-    out.support[n] = static_cast<int8_t>(cd[o[F_support_prev]]);
+    out.support[n] = static_cast<int8_t>(codes[n * wc + oSu]);
     out.rate[n] = v.rate[l];
     out.footsteps[n] = 0;
     out.pending[n] = pending;
