@@ -131,8 +131,9 @@ def test_the_lanes_are_quiet_step_at_every_slot_count(slots, monkeypatch):
 def _odd_state(crowd, state, rng):
     """``state`` with the quiet step's fields set, here and there, to the values its selects
     and NaN rules decide: NaN, infinite and signed-zero priorities and levels of equal
-    priority, NaN / out-of-range ramps, slopes and fades, cut and empty segments, a
-    saturating age, NaN and zero durations."""
+    priority, NaN / out-of-range ramps, slopes and fades, cut and empty segments, rows 0
+    and 1 present or not (a next segment with a share but no row), a saturating age, NaN
+    and zero durations."""
     s = jax.tree_util.tree_map(np.asarray, state.unpack())
     n, a = s.priority.shape
 
@@ -158,6 +159,7 @@ def _odd_state(crowd, state, rng):
         neutral_tau=some(s.neutral_tau, [nan, -1.0, 0.99, 3.5, 1e9]),
         age=some(s.age, [age_max - 1, age_max]),
         has_prev=some(s.has_prev, [True, False]),
+        present=np.concatenate([some(s.present[..., :2], [True, False]), s.present[..., 2:]], axis=-1),
         dur=some(s.dur, [nan, 0.0, -0.0, 1e9]),
     )
     return state.replace(**fields)

@@ -8,7 +8,10 @@
 // evaluate / _finish; the building blocks (float semantics, library lookups, the warp,
 // the weights, the planner) come first. Every function works on one character (``Char``,
 // a view of its slice of the crowd's buffers, updated in place) with fixed-size stack
-// scratch (MAX_A, MAX_K): no allocation, no exceptions, no recursion.
+// scratch (MAX_A, MAX_K): no allocation, no exceptions, no recursion. The exception is
+// the quiet step's second form, quiet_lanes (after _dead_frame): frame_range takes the
+// quiet characters (no command, no boundary: most of a frame's) eight at a time through
+// it, one character per SIMD lane, with quiet_step's operations in quiet_step's order.
 //
 // What a transcription has to get right (the JAX code's semantics that are not C's):
 //  * jnp.maximum / jnp.minimum propagate NaN (XLA's max/min), unlike fmaxf / fminf; so
@@ -1513,7 +1516,9 @@ void quiet_lanes(const Ctx& x, const Layout& L, const Dims& d, State& s, const P
   v.rate = rate;
   const float dt = x.dt;
   const vf left = rate * dt;
-  // _advance_neutral (the cyclic wrap's fmodf lane by lane)
+  // _advance_neutral. The cyclic wrap mod_(t, safe), safe > 0: for 0 <= t < 2 safe (-0
+  // included) it is t, or t - safe where t >= safe (exact there: Sterbenz), as fmodf's exact
+  // remainder; any other lane (negative, past two cycles, NaN) takes mod_ itself.
   const int32_t neutral = *x.lib.l.neutral;
   if (neutral < 0) {
     v.ntau = splat(0.0f);
@@ -1522,10 +1527,14 @@ void quiet_lanes(const Ctx& x, const Layout& L, const Dims& d, State& s, const P
     const float total = x.lib.total(neutral);
     const vf t = v.ntau + rate * dt;
     const float safe = total > 0.0f ? total : 1.0f;
-    if (cyc)
-      for (int l = 0; l < W; ++l) v.ntau[l] = mod_(t[l], safe);
-    else
+    if (cyc) {
+      const vi near = (t >= 0.0f) & (t < 2.0f * safe);
+      v.ntau = t >= safe ? t - safe : t;
+      for (int l = 0; l < W; ++l)
+        if (!near[l]) v.ntau[l] = mod_(t[l], safe);
+    } else {
       v.ntau = fmin_v(t, splat(total));
+    }
   }
   // _advance_time (TwoSum), y = rate * dt + u_err
   const vf y = rate * dt + v.u_err;
