@@ -3,7 +3,13 @@
 The whole frame of a crowd (population, commands, the step boundaries, the quiet step and
 the outputs) runs as one C++ loop over the characters (``engine.cc``), called from inside
 ``jax.jit`` with :func:`jax.ffi.ffi_call` on the state's donated buffers, in place: no
-compaction, gather or scatter, and the busy characters cost what their work costs. The
+compaction of the buffers, and the busy characters cost what their work costs. The quiet
+characters (no command, no step boundary this frame: most of a frame's) go eight at a time
+through SIMD lanes (``quiet_lanes``: their fields gathered into vector registers, the
+quiet step computed there with selects for its branches, the results scattered back), the
+others one by one through the full step; ``CROWDSYNC_FAST_LANES=0`` (read at every frame)
+takes the quiet ones one by one through the scalar quiet step instead, the lanes'
+reference (``tests/test_fast_lanes.py`` holds them to the bit). The
 arithmetic is the XLA engine's, operation for operation in float32, with the reciprocals
 XLA:CPU makes written out and no fused multiply-adds on either side (crowdsync caps XLA:CPU
 at AVX, ``--xla_cpu_max_isa=AVX``, because which products XLA fuses into an FMA depends on
