@@ -18,8 +18,9 @@ built-in library, ``benchmarks/crowd_budget.py``'s command traffic):
 All of one capacity share one compiled step (the alive count is traced): the run checks
 that the timed frames compiled nothing. Scenarios are timed in interleaved rounds (every
 scenario runs ``--frames`` frames per round) so that load changes hit them all alike;
-the table gives the median ms per frame over every round and its ratio to ``only the
-live`` of the same share.
+the table gives the median wall ms per frame over every round and its ratio to ``only the
+live`` of the same share, then the same for the process's CPU time (every thread: the
+compiled frame splits a large crowd over two).
 
 Usage::
 
@@ -84,10 +85,11 @@ class Scenario:
         jax.block_until_ready(self.cmds)
 
     def frame(self):
-        t = time.perf_counter()
+        """``(wall s, CPU s)`` of one frame (CPU: the process's, every thread)."""
+        t, c = time.perf_counter(), time.process_time()
         self.state, fr = self.crowd.step(self.state, self.cmds, dt=DT)
         jax.block_until_ready((self.state, fr))
-        return time.perf_counter() - t
+        return time.perf_counter() - t, time.process_time() - c
 
 
 def scenarios(lib, n, slots, frames_total, seed=0, backend="auto"):
@@ -144,19 +146,23 @@ def main(argv=None):
                     s.prepare(args.warmup + r * args.frames + k)
                     s.times.append(s.frame())
         compiled = _crowd._crowd_step._cache_size() - cache0
-        ideal = {s.share: float(np.median(s.times)) for s in sc if s.name.startswith("only")}
+        wall = {s.name: np.array([t[0] for t in s.times]) for s in sc}
+        cpu = {s.name: np.array([t[1] for t in s.times]) for s in sc}
         full = next(s for s in sc if s.name.startswith(("no population", "contiguous 100")))
-        ideal[1.0] = float(np.median(full.times))
+        ideal = {s.share: s.name for s in sc if s.name.startswith("only")}
+        ideal[1.0] = full.name
         engine = "the compiled CPU frame" if sc[-1].crowd.fast else "the XLA engine"
         print(f"\nN = {n}, A = {args.A}, window 5, {engine}: {args.rounds} rounds x {args.frames} frames "
               f"(setup and warm-up {time.perf_counter() - t0:.0f} s); step executables compiled "
               f"while timed: {compiled}; load {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
-        print(f"{'scenario':<40} {'alive':>7} {'median ms':>10} {'p95 ms':>8} {'vs only the live':>17}")
+        print(f"{'scenario':<40} {'alive':>7} {'median ms':>10} {'p95 ms':>8} {'vs only the live':>17} "
+              f"{'CPU ms':>8} {'CPU vs only the live':>21}")
         for s in sc:
-            med = float(np.median(s.times))
+            med, cmed = float(np.median(wall[s.name])), float(np.median(cpu[s.name]))
             alive = int(s.alive.sum()) if not s.name.startswith("only") else s.crowd.num_characters
-            print(f"{s.name:<40} {alive:>7} {med * 1e3:>10.2f} {np.percentile(s.times, 95) * 1e3:>8.2f} "
-                  f"{med / ideal[s.share]:>17.2f}")
+            base = ideal[s.share]
+            print(f"{s.name:<40} {alive:>7} {med * 1e3:>10.2f} {np.percentile(wall[s.name], 95) * 1e3:>8.2f} "
+                  f"{med / np.median(wall[base]):>17.2f} {cmed * 1e3:>8.2f} {cmed / np.median(cpu[base]):>21.2f}")
 
 
 if __name__ == "__main__":
