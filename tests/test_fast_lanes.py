@@ -19,6 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from test_fast import CAPACITY, MAX_LEN, random_commands
 from test_fast_engine import _bit_identical, _identical
 
@@ -207,3 +209,35 @@ def test_the_lanes_with_odd_rates_are_the_xla_engine(seed):
         out[backend] = _run(crowd, crowd.init(alive=alive), cmds, rate)
     assert out["cpu"][1].rate_clamped.any() and (out["cpu"][1].boundaries == 0).sum() > 48 * W
     _bit_identical(out)
+
+
+@settings(deadline=None, max_examples=max(10, settings.default.max_examples // 4))
+@given(slots=st.sampled_from([1, 2, 3, 4, 7, 16]), n=st.sampled_from([1, 7, 9, 29]),
+       window=st.sampled_from([2, 5, 9]), seed=st.integers(0, 2**31 - 1),
+       busy=st.sampled_from([0.0, 0.02, 0.2]), alive=st.sampled_from([0.3, 0.9, 1.0]),
+       odd_rates=st.booleans(), dt=st.sampled_from([1 / 60, 1 / 24, 0.2]))
+def test_the_lanes_are_quiet_step_on_random_crowds(slots, n, window, seed, busy, alive, odd_rates, dt):
+    """Random crowds (few shapes, so the draws share compiles): the lanes and quiet_step give
+    the same bits, whatever the mix of quiet, busy and dead characters in a chunk."""
+    import os
+    lib = _library()
+    rng = np.random.default_rng(seed)
+    crowd = cs.Crowd(lib, n, slots=slots, window=window, backend="cpu")
+    cmds = random_commands(crowd, rng, 12, busy, population=True)
+    rate = _rates(rng, n) if odd_rates else rng.uniform(0.5, 2.0, n).astype(np.float32)
+    mask = rng.random(n) < alive
+
+    def play():
+        return _run(crowd, crowd.init(alive=mask), cmds, rate, dt)
+
+    old = os.environ.get(LANES)
+    try:
+        os.environ[LANES] = "0"
+        scalar = play()
+        os.environ.pop(LANES)
+        lanes = play()
+    finally:
+        os.environ.pop(LANES, None)
+        if old is not None:
+            os.environ[LANES] = old
+    _same(lanes, scalar, f"slots {slots}, n {n}, window {window}, seed {seed}:")
