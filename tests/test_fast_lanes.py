@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_fast import CAPACITY, MAX_LEN, random_commands
-from test_fast_engine import _bit_identical, _identical
+from test_fast import random_commands
+from test_fast_engine import _bit_identical, _compiled_frame, _identical, _library  # noqa: F401 (the fixture)
 
 import crowdsync as cs
 from crowdsync._engine import crowd as C
@@ -35,21 +35,6 @@ W = 8  # engine.cc's lane width
 # Rates the lanes must sanitize as quiet_step does (each taken by some characters).
 ODD_RATES = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, -1.0, 1e-30, 1e-45, 5e-4, 1e-3, 1e3, 2e3, 1e30,
                       0.25, 4.0], np.float32)
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _compiled_frame():
-    if not F.available():
-        pytest.skip(f"the compiled CPU frame is not available: {F.reason()}")
-
-
-def _library():
-    return cs.ClipLibrary([cs.make_clip("idle", ["DS"], [1.0], cyclic=True),
-                           cs.make_clip("walk", ["RS", "DS", "LS", "DS"], [0.3, 0.1, 0.3, 0.1], cyclic=True),
-                           cs.make_clip("hop", ["LS", "FL", "LS"], [0.2, 0.1, 0.2], cyclic=False),
-                           cs.make_clip("run", ["RS", "FL", "LS", "FL"], [0.2, 0.1, 0.2, 0.1], cyclic=True),
-                           cs.make_clip("wave", ["DS", "RS"], [0.4, 0.03], cyclic=False)],
-                          capacity=CAPACITY, max_length=MAX_LEN, neutral="idle")
 
 
 def _rates(rng, n):
