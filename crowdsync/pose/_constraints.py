@@ -95,6 +95,7 @@ from .._engine.algebra import Phase
 from ..motion import FootJoints
 from ._ik import DEFAULT_MAX_STRETCH, turn_foot, two_bone_ik, yaw_of
 from ._positions import wrap_angle
+from ._rigpose import host_array, host_scalar  # the host-side argument casts the pose stage uses too
 
 # --- configuration --------------------------------------------------------------------------
 
@@ -682,17 +683,11 @@ def _frame_params(prm: ConstraintParams) -> ConstraintParams:
         return prm
 
 
-def _as_array(x, dtype):
-    """``x`` as an array without a device operation: a JAX array (or tracer) or a NumPy array
-    as it is, anything else through NumPy as ``dtype``."""
-    return x if isinstance(x, (jax.Array, np.ndarray)) else np.asarray(x, dtype)
-
-
 def _check(positions, legs):
     """``positions`` as an array without a device operation (cast inside the jitted call)."""
     if not isinstance(legs, LegJoints):
         raise TypeError(f"legs: expected a LegJoints (make_leg_joints), got {type(legs).__name__}")
-    p = _as_array(positions, np.float32)
+    p = host_array(positions, np.float32)
     if p.ndim not in (2, 3) or p.shape[-1] != 3:
         raise ValueError(f"positions: expected shape [J, 3] or [N, J, 3], got {p.shape}")
     return p
@@ -733,9 +728,9 @@ def apply_support_constraints(state: ConstraintState, positions, support, legs: 
     """
     p = _check(positions, legs)
     prm = _frame_params(ConstraintParams() if params is None else params)
-    sup = _as_array(support, np.int8)
-    sc = _as_array(scale, np.float32)
-    dt = dt if isinstance(dt, jax.Array) else np.float32(dt)
+    sup = host_array(support, np.int8)
+    sc = host_array(scale, np.float32)
+    dt = host_scalar(dt)
     compiled = _compiled_for(backend, legs, p.shape[-2])
     if p.ndim == 3:
         return _crowd_step_jit(state, p, sup, legs, prm, dt, sc, _check_mode(contacts), compiled=compiled)

@@ -713,13 +713,13 @@ def _compiled_for(backend: str, rig, slots: int, slerp: bool) -> bool:
     return _fast.use_compiled(backend, "pose stage", why, "pose this frame")
 
 
-def _as_array(x, dtype):
+def host_array(x, dtype):
     """``x`` as an array without a device operation: a JAX array (or tracer) or a NumPy array
     as it is (cast inside the jitted call), anything else through NumPy as ``dtype``."""
     return x if isinstance(x, (jax.Array, np.ndarray)) else np.asarray(x, dtype)
 
 
-def _host_scalar(x):
+def host_scalar(x):
     """A float argument as a float32 host scalar (a JAX array or tracer as it is)."""
     return x if isinstance(x, jax.Array) else np.float32(x)
 
@@ -728,16 +728,16 @@ def _frame_arrays(frame: Any, lead: int):
     """``clip, motion_time, weight, neutral, neutral_time, rate`` of a frame-like object
     (arrays as they are, cast inside the jitted call; ``rate`` None where the frame has none)."""
     try:
-        clip = _as_array(frame.clip, np.int32)
-        tau = _as_array(frame.motion_time, np.float32)
-        weight = _as_array(frame.weight, np.float32)
-        neutral = _as_array(frame.neutral, np.float32)
-        neutral_time = _as_array(frame.neutral_time, np.float32)
+        clip = host_array(frame.clip, np.int32)
+        tau = host_array(frame.motion_time, np.float32)
+        weight = host_array(frame.weight, np.float32)
+        neutral = host_array(frame.neutral, np.float32)
+        neutral_time = host_array(frame.neutral_time, np.float32)
     except AttributeError as e:
         raise TypeError(f"frame: expected a crowdsync.Frame (or an object with clip, motion_time, "
                         f"weight, neutral, neutral_time), missing {e.name!r}") from None
     rate = getattr(frame, "rate", None)
-    rate = None if rate is None else _as_array(rate, np.float32)
+    rate = None if rate is None else host_array(rate, np.float32)
     if clip.ndim != lead + 1 or tau.shape != clip.shape or weight.shape != clip.shape:
         raise ValueError(f"frame: clip, motion_time, weight: expected one shape with {lead + 1} axes, got "
                          f"{clip.shape}, {tau.shape}, {weight.shape}")
@@ -802,8 +802,8 @@ def pose_frame(rig: RigLibrary, state: PoseState, frame, dt, *, scale=None, root
     _check(rig, state, fr[0], root_xz, heading)
     compiled = _compiled_for(backend, rig, fr[0].shape[1], bool(slerp))
     if root_xz is not None:
-        root_xz, heading = _as_array(root_xz, np.float32), _as_array(heading, np.float32)
-    new, pose = _pose_frame_jit(rig, state, *fr, _host_scalar(dt), None if scale is None else _as_array(scale, np.float32),
+        root_xz, heading = host_array(root_xz, np.float32), host_array(heading, np.float32)
+    new, pose = _pose_frame_jit(rig, state, *fr, host_scalar(dt), None if scale is None else host_array(scale, np.float32),
                                 root_xz, heading, slerp=bool(slerp), refine=int(refine), compiled=compiled)
     if single:
         new, pose = (jax.tree_util.tree_map(lambda x: x[0], t) for t in (new, pose))
