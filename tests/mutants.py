@@ -109,7 +109,7 @@ MUTANTS = (
            "auto lt = [&](int a, int b) { return key[a] < key[b] || (isnan_(key[b]) && !isnan_(key[a])); };",
            "auto lt = [&](int a, int b) { return key[a] <= key[b] || (isnan_(key[b]) && !isnan_(key[a])); };"),
     Mutant("the quiet step taken when a boundary falls exactly at the frame's end",
-           "return has_cmd || (c.dur[0] - c.u <= left);", "return has_cmd || (c.dur[0] - c.u < left);"),
+           "return has_cmd || (dur0 - u <= left);", "return has_cmd || (dur0 - u < left);"),
     # Equivalent (survives by design): _hermite clamps its time to the step's segment as well,
     # so evaluate's clamp changes no finite value (u is never NaN: rates are sanitized); kept.
     Mutant("evaluate reads u past the step's end (no clamp; equivalent: _hermite clamps too)",

@@ -1369,14 +1369,16 @@ void quiet_step(const Ctx& x, Char& c, float rate_in, Out& o) {
   _finish(x, c, o, rate, rate_bad, flags, 0, false, true);
 }
 
-// _engine.needs_full_step: commands, or a step boundary within this frame.
-bool needs_full_step(const Ctx& x, const Char& c, const Cmd& cmd, float rate_in) {
+// _engine.needs_full_step: commands, or a step boundary within this frame (``dur0``, ``u``:
+// the character's step duration and step time; frame_range's lane test reads them from the
+// blocks without building a Char).
+bool needs_full_step(const Ctx& x, float dur0, float u, const Cmd& cmd, float rate_in) {
   bool rate_bad;
   float rate = sanitize_rate(rate_in, &rate_bad);
   float left = rate * x.dt;
   bool has_cmd = cmd.reset;
   for (int i = 0; i < x.A; ++i) has_cmd = has_cmd || cmd.stop[i] || cmd.start[i];
-  return has_cmd || (c.dur[0] - c.u <= left);
+  return has_cmd || (dur0 - u <= left);
 }
 
 // _population._dead_frame: clip -1, every other field 0 (dropped: the despawned's pending).
@@ -1684,20 +1686,13 @@ void quiet_lanes(const Ctx& x, const Layout& L, const Dims& d, State& s, const P
   }
 }
 
-// frame_one's test for the lanes: a live character (not spawned, not despawned) with no
-// command and no step boundary this frame (needs_full_step false), read from the blocks.
+// frame_one's test for the lanes: a live character (not spawned, not despawned) for which
+// needs_full_step is false, its step read from the blocks.
 inline bool is_quiet(const Ctx& x, const Layout& L, const Dims& d, const State& s, const Commands& cmd,
                      const Params& prm, int64_t n) {
-  if (!s.alive[n] || (cmd.spawn && cmd.spawn[n]) || (cmd.despawn && cmd.despawn[n]) || cmd.reset[n]) return false;
-  const bool* stop = cmd.stop + n * d.A;
-  const bool* start = cmd.start + n * d.A;
-  bool has_cmd = false;
-  for (int i = 0; i < d.A; ++i) has_cmd = has_cmd || stop[i] || start[i];
-  if (has_cmd) return false;
-  bool rate_bad;
-  const float rate = sanitize_rate(prm.rate[n], &rate_bad);
+  if (!s.alive[n] || (cmd.spawn && cmd.spawn[n]) || (cmd.despawn && cmd.despawn[n])) return false;
   const float* h = s.hot + n * L.width[B_hot];
-  return !(h[L.offset[F_dur]] - h[L.offset[F_u]] <= rate * x.dt);
+  return !needs_full_step(x, h[L.offset[F_dur]], h[L.offset[F_u]], Cmd(cmd, d, n, false), prm.rate[n]);
 }
 
 }  // namespace
@@ -1748,7 +1743,7 @@ void frame_one(const Ctx& x, const Layout& L, const Dims& d, State& s, const Com
   }
   Cmd k(cmd, d, n, spawn);
   float rate = prm.rate[n];
-  if (rec || needs_full_step(x, c, k, rate))
+  if (rec || needs_full_step(x, c.dur[0], c.u, k, rate))
     frame_step(x, c, k, rate, o);
   else
     quiet_step(x, c, rate, o);
